@@ -1,0 +1,1 @@
+"""Capture stage: sources (synthetic, file, V4L2, DepthAI) that record Sessions."""

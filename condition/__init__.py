@@ -1,0 +1,1 @@
+"""Condition stage: Scan points -> HVG-3D condition clips."""

@@ -1,0 +1,1 @@
+"""Evaluate stage: TACO-style video metrics, full frame and masked region."""

@@ -1,0 +1,1 @@
+"""Generate stage: the point-cloud-ControlNet image-to-video generator."""

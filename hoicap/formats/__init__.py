@@ -1,0 +1,1 @@
+"""The on-disk formats: Session (capture), Scan (reconstruction), ConditionClip (HVG-3D condition)."""

@@ -1,0 +1,59 @@
+"""Small camera-geometry helpers in the project's conventions (numpy, float64)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def invert_pose(T: np.ndarray) -> np.ndarray:
+    """Invert rigid transforms [..., 4, 4] (``world_from_cam`` from ``cam_from_world``)."""
+    T = np.asarray(T, dtype=np.float64)
+    R = T[..., :3, :3]
+    t = T[..., :3, 3:]
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3:] = -Rt @ t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def transform_points(T: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to points [N, 3] -> [N, 3]."""
+    T = np.asarray(T, dtype=np.float64)
+    return np.asarray(xyz, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+
+
+def project_points(K: np.ndarray, cam_from_world: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project world points [N, 3] to pixels [N, 2] (pinhole, no distortion) and depths z [N] (m)."""
+    pc = transform_points(cam_from_world, xyz)
+    z = pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (pc[:, :2] / z[:, None]) @ np.asarray(K)[:2, :2].T + np.asarray(K)[:2, 2]
+    return uv, z
+
+
+def backproject_depth(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Depth image [H, W] (m, NaN = none) -> camera-frame points [H, W, 3] (pixel centres at integers)."""
+    H, W = depth.shape
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    K = np.asarray(K, dtype=np.float64)
+    x = (u - K[0, 2]) / K[0, 0] * depth
+    y = (v - K[1, 2]) / K[1, 1] * depth
+    return np.stack([x, y, depth.astype(np.float64)], axis=-1)
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+    """``cam_from_world`` of an OpenCV camera at ``eye`` looking at ``target`` (y down on screen)."""
+    eye = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross(z, np.array([0.0, 1.0, 0.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    world_from_cam = np.eye(4)
+    world_from_cam[:3, :3] = np.stack([x, y, z], axis=1)
+    world_from_cam[:3, 3] = eye
+    return invert_pose(world_from_cam)

@@ -1,0 +1,175 @@
+"""Atomic file writes and the image encodings used by every on-disk format.
+
+A writer never leaves a half-written file under its final name: it writes to a
+temporary file in the same folder, flushes it to disk and renames it over the
+target (``os.replace`` is atomic on POSIX and Windows).
+
+Image conventions on disk:
+
+* RGB: 8-bit PNG (or JPEG for real captures), RGB channel order in memory.
+* depth: 16-bit PNG, millimetres, 0 = no measurement.
+* confidence: 8-bit PNG, ``value / 255`` in [0, 1]; 0 = no measurement.
+* label maps: 8-bit PNG, 0 background, 1 left hand, 2 right hand, 3.. objects.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from hoicap.errors import FormatError, NotFoundError
+
+DEPTH_SCALE_MM = 1000.0  # depth PNG value per metre
+CONF_SCALE = 255.0  # confidence PNG value for confidence 1.0
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
+    """Open ``path`` for binary writing so that it appears complete or not at all."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_open(path) as f:
+        f.write(data)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def dumps_json(obj: Any) -> str:
+    """Deterministic, human-readable JSON (sorted keys are not used: field order is meaningful)."""
+    return json.dumps(obj, indent=2, default=_json_default, allow_nan=False) + "\n"
+
+
+def atomic_write_json(path: str | Path, obj: Any) -> None:
+    """Write ``obj`` as JSON to ``path`` atomically."""
+    atomic_write_bytes(path, dumps_json(obj).encode())
+
+
+def read_json(path: str | Path) -> Any:
+    """Read a JSON file, raising :class:`FormatError` for truncated or invalid JSON."""
+    path = Path(path)
+    if not path.is_file():
+        raise NotFoundError(path, "file")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise FormatError(path, f"not valid JSON ({e}); the file is truncated or corrupt") from None
+
+
+def atomic_save_npz(path: str | Path, arrays: Mapping[str, np.ndarray], compress: bool = True) -> None:
+    """Save arrays to an ``.npz`` atomically (deterministic bytes for the same arrays)."""
+    buf = io.BytesIO()
+    (np.savez_compressed if compress else np.savez)(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _imencode(path: Path, image: np.ndarray) -> bytes:
+    import cv2
+
+    ext = path.suffix.lower()
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 6] if ext == ".png" else [cv2.IMWRITE_JPEG_QUALITY, 95]
+    ok, data = cv2.imencode(ext, image, params)
+    if not ok:
+        raise ValueError(f"could not encode {path.name} as {ext}")
+    return data.tobytes()
+
+
+def write_rgb(path: str | Path, rgb: np.ndarray) -> None:
+    """Write an RGB uint8 image [H, W, 3] (PNG or JPEG by suffix), atomically."""
+    path = Path(path)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"RGB image must be uint8 [H, W, 3], got {rgb.dtype} {rgb.shape}")
+    atomic_write_bytes(path, _imencode(path, np.ascontiguousarray(rgb[..., ::-1])))
+
+
+def write_gray(path: str | Path, image: np.ndarray) -> None:
+    """Write a single-channel uint8 or uint16 PNG [H, W], atomically."""
+    path = Path(path)
+    if image.ndim != 2 or image.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"gray image must be uint8/uint16 [H, W], got {image.dtype} {image.shape}")
+    atomic_write_bytes(path, _imencode(path, np.ascontiguousarray(image)))
+
+
+def _imread(path: Path, flags: int) -> np.ndarray:
+    import cv2
+
+    if not path.is_file():
+        raise NotFoundError(path, "image")
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        raise FormatError(path, "cannot be decoded as an image (truncated or not an image file)")
+    return image
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """Read an image file as RGB uint8 [H, W, 3]."""
+    import cv2
+
+    image = _imread(Path(path), cv2.IMREAD_COLOR)
+    return np.ascontiguousarray(image[..., ::-1])
+
+
+def read_gray(path: str | Path) -> np.ndarray:
+    """Read a single-channel PNG unchanged (uint8 or uint16) [H, W]."""
+    import cv2
+
+    image = _imread(Path(path), cv2.IMREAD_UNCHANGED)
+    if image.ndim != 2:
+        raise FormatError(path, f"expected a single-channel image, got shape {image.shape}")
+    return image
+
+
+def depth_to_png(depth_m: np.ndarray) -> np.ndarray:
+    """Depth in metres (float, NaN/<=0 = none) [H, W] -> uint16 millimetres (0 = none)."""
+    d = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    mm = np.rint(d * DEPTH_SCALE_MM)
+    mm[(mm < 0) | (mm > 65535)] = 0
+    return mm.astype(np.uint16)
+
+
+def depth_from_png(depth_mm: np.ndarray, scale: float = DEPTH_SCALE_MM) -> np.ndarray:
+    """uint16 depth PNG (``scale`` values per metre) -> float32 metres with NaN for no measurement."""
+    d = depth_mm.astype(np.float32) / np.float32(scale)
+    d[depth_mm == 0] = np.nan
+    return d
+
+
+def confidence_to_png(conf: np.ndarray) -> np.ndarray:
+    """Confidence in [0, 1] [H, W] -> uint8 (``round(255 c)``)."""
+    c = np.clip(np.nan_to_num(np.asarray(conf, dtype=np.float64), nan=0.0), 0.0, 1.0)
+    return np.rint(c * CONF_SCALE).astype(np.uint8)
+
+
+def confidence_from_png(conf_u8: np.ndarray) -> np.ndarray:
+    """uint8 confidence PNG -> float32 in [0, 1]."""
+    return conf_u8.astype(np.float32) / np.float32(CONF_SCALE)

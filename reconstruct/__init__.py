@@ -1,0 +1,1 @@
+"""Reconstruct stage: Session -> camera poses, depth, masks, per-frame world points (Scan)."""
