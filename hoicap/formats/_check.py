@@ -17,8 +17,11 @@ from hoicap.errors import FormatError, SchemaVersionError
 Shape = Sequence[int | str | None]
 
 
-def _shape_str(shape: Shape) -> str:
-    return "[" + ", ".join("*" if s is None else str(s) for s in shape) + "]"
+def _shape_str(shape: Shape, dims: dict[str, int] | None = None) -> str:
+    """``[T, 8192, 3]``: known named sizes are shown as numbers, unknown ones by name, free ones as ``*``."""
+    dims = dims or {}
+    return "[" + ", ".join("*" if s is None else str(dims.get(s, s)) if isinstance(s, str) else str(s)
+                           for s in shape) + "]"
 
 
 def check_array(
@@ -38,20 +41,19 @@ def check_array(
     """
     if dims is None:
         dims = {}
+    known = dict(dims)
     if value is None:
         raise FormatError(path, "missing", field)
     arr = np.asarray(value)
     if arr.ndim != len(shape):
-        raise FormatError(path, f"expected shape {_shape_str(shape)}, got {tuple(arr.shape)}", field)
+        raise FormatError(path, f"expected shape {_shape_str(shape, known)}, got {tuple(arr.shape)}", field)
     for size, want in zip(arr.shape, shape, strict=True):
         if isinstance(want, str):
             have = dims.setdefault(want, size)
             if have != size:
-                raise FormatError(
-                    path, f"expected shape {_shape_str(shape)} with {want}={have}, got {tuple(arr.shape)}",
-                    field)
+                raise FormatError(path, f"expected shape {_shape_str(shape, known)}, got {tuple(arr.shape)}", field)
         elif want is not None and size != want:
-            raise FormatError(path, f"expected shape {_shape_str(shape)}, got {tuple(arr.shape)}", field)
+            raise FormatError(path, f"expected shape {_shape_str(shape, known)}, got {tuple(arr.shape)}", field)
     if dtype is not None:
         allowed = tuple(dtype) if isinstance(dtype, (list, tuple)) else (dtype,)
         if not any(arr.dtype == np.dtype(d) for d in allowed):

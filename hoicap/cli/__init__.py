@@ -1,0 +1,1 @@
+"""The ``hoicap`` command line."""

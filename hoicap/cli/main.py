@@ -1,0 +1,177 @@
+"""``hoicap``: the command-line entry point.
+
+Stage commands live with their stages and are mounted here. Library code raises
+:class:`~hoicap.errors.HoicapError` (and the builtin errors it subclasses); this
+module turns any error into one line on stderr and a non-zero exit code, with
+the traceback under ``--verbose``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import traceback
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from hoicap.errors import HoicapError
+from hoicap.log import get_logger, setup_logging
+
+app = typer.Typer(
+    name="hoicap",
+    help="Hand-object-interaction capture to HVG-3D conditions: capture, reconstruct, condition, generate, evaluate.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+_state: dict[str, bool] = {"verbose": False}
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        from hoicap import __version__
+
+        typer.echo(f"hoicap {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v",
+                                          help="Debug logging; errors show their traceback.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Warnings and errors only; no progress bars.")] = False,
+    version: Annotated[bool, typer.Option("--version", callback=_version_callback, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """Hand-object-interaction capture to HVG-3D conditions."""
+    _state["verbose"] = verbose
+    setup_logging(verbose=verbose, quiet=quiet)
+
+
+@app.command("env")
+def env_command(
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """Versions, devices, and which optional backends and weights are available (with how to enable the rest)."""
+    from hoicap.env import report
+
+    rep = report()
+    if as_json:
+        typer.echo(json.dumps(rep, indent=2))
+        return
+    typer.echo(f"hoicap {rep['hoicap']}  Python {rep['python']}  {rep['platform']}  CPUs: {rep['cpus']}")
+    dev = rep["devices"]
+    typer.echo(f"torch CUDA available: {'yes' if dev.get('torch_cuda') else 'no'}"
+               + (f" ({', '.join(dev['cuda_devices'])})" if dev.get("cuda_devices") else ""))
+    typer.echo("\npackages:")
+    for name, e in rep["packages"].items():
+        state = "ok" if e["imports"] else ("not installed" if e["version"] is None else f"FAILS: {e.get('error')}")
+        typer.echo(f"  {name:32s} {e['version'] or '-':14s} {state}")
+    typer.echo("\noptional backends and weights:")
+    for b in rep["backends"]:
+        typer.echo(f"  [{'yes' if b['available'] else ' no'}] {b['name']}  (used by: {b['used_by']})")
+        if b["available"] and b["where"]:
+            typer.echo(f"        found: {b['where']}")
+        elif not b["available"]:
+            if b["where"]:
+                typer.echo(f"        note: {b['where']}")
+            typer.echo(f"        enable: {b['enable']}")
+    typer.echo("\ncaches searched: " + ", ".join(f"{k}={v}" for k, v in rep["caches"].items()))
+
+
+@app.command("inspect")
+def inspect_command(
+    path: Annotated[Path, typer.Argument(help="A session folder, a scan folder or a condition clip (.npz).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    preview: Annotated[Path | None, typer.Option(
+        "--preview", help="Also write a contact-sheet PNG (sessions: RGB, depth, confidence, masks).")] = None,
+) -> None:
+    """Validate PATH and print what it holds; exit code 0 when valid, 1 (with the reason) when not."""
+    from hoicap.formats.load import load
+
+    obj = load(path)
+    summary = obj.summary()
+    if preview is not None:
+        summary["preview"] = str(_write_preview(obj, preview))
+    if as_json:
+        typer.echo(json.dumps({"valid": True, **summary}, indent=2, default=str))
+    else:
+        _print_summary(summary)
+
+
+def _write_preview(obj: Any, out: Path) -> Path:
+    from hoicap.formats.session import Session
+
+    if not isinstance(obj, Session):
+        raise HoicapError("--preview is available for sessions only")
+    try:
+        from hoicap.preview import session_contact_sheet
+    except ImportError as e:
+        raise HoicapError(f"preview is unavailable: {e}") from None
+    return session_contact_sheet(obj, out)
+
+
+def _print_summary(summary: dict[str, Any], indent: int = 0) -> None:
+    pad = "  " * indent
+    for key, value in summary.items():
+        if isinstance(value, dict) and value and len(json.dumps(value, default=str)) > 100:
+            typer.echo(f"{pad}{key}:")
+            _print_summary(value, indent + 1)
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            typer.echo(f"{pad}{key}:")
+            for item in value:
+                typer.echo(f"{pad}  -")
+                _print_summary(item, indent + 2)
+        else:
+            typer.echo(f"{pad}{key}: {json.dumps(value, default=str) if not isinstance(value, str) else value}")
+
+
+def _one_line(e: BaseException) -> str:
+    text = str(e).strip() or type(e).__name__
+    first = text.splitlines()[0]
+    return first if isinstance(e, HoicapError) else f"{type(e).__name__}: {first}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (0 ok, 1 error, 2 usage error, 130 interrupted)."""
+    try:
+        app(args=argv, prog_name="hoicap", standalone_mode=False)
+        return 0
+    except typer.Exit as e:
+        return int(e.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        typer.echo("hoicap: interrupted", err=True)
+        return 130
+    except Exception as e:  # noqa: BLE001 - every error ends as one line and a non-zero exit
+        if hasattr(e, "show") and isinstance(getattr(e, "exit_code", None), int):  # click/typer usage errors
+            e.show()
+            return int(e.exit_code)
+        _report(e, internal=not isinstance(e, (HoicapError, OSError, ValueError)))
+        return EXIT_ERROR
+
+
+def _report(e: BaseException, internal: bool) -> None:
+    log = get_logger()
+    if _state["verbose"]:
+        traceback.print_exception(type(e), e, e.__traceback__, file=sys.stderr)
+    msg = _one_line(e)
+    if internal:
+        msg += "  (unexpected: rerun with --verbose for the traceback, and please report it)"
+    if log.handlers:
+        log.debug("error", exc_info=False)
+    typer.echo(f"hoicap: error: {msg}", err=True)
+
+
+def console_main() -> None:
+    """Console-script entry point."""
+    sys.exit(main())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    console_main()

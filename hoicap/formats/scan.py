@@ -1,0 +1,346 @@
+"""Scan: what reconstruction writes (format ``hoicap.scan``, schema version 1).
+
+Layout (docs/formats.md has every field)::
+
+    SCAN/
+      manifest.json              frames, intrinsics, label names, every stage's config/inputs/status
+      frames.npz                 timestamps_ns int64 [F]; cam_from_world float64 [F, 4, 4] (NaN = not posed)
+      points/<frame>.npz         xyz float32 [N, 3] world m; colors uint8 [N, 3]; confidence float32 [N] in [0, 1];
+                                 labels uint8 [N]
+      masks/<frame>.png          uint8 label map (written by the mask stage)
+      depth/<frame>.png          uint16 mm, confidence/<frame>.png uint8 (written by the depth stage)
+      sfm/                       COLMAP model when SfM ran, with pycolmap's log
+
+Per-frame files are written atomically one by one; the manifest records which
+stages finished, so a killed run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from hoicap import io as hio
+from hoicap.errors import FormatError, InputError, NotFoundError
+from hoicap.formats._check import (
+    check_array,
+    check_header,
+    check_intrinsics,
+    check_labels,
+    check_pose_stack,
+    label_names_from_json,
+)
+from hoicap.formats._model import Strict, parse_model
+
+FORMAT = "hoicap.scan"
+SCHEMA_VERSION = 1
+MANIFEST_FILE = "manifest.json"
+FRAMES_FILE = "frames.npz"
+
+
+class StageRecord(Strict):
+    """One stage's entry in the manifest."""
+
+    status: Literal["running", "done", "failed"]
+    #: the stage's resolved configuration (every parameter, defaults included)
+    config: dict[str, Any] = Field(default_factory=dict)
+    #: what the stage read (paths, and what it chose automatically, with why)
+    inputs: dict[str, Any] = Field(default_factory=dict)
+    #: what it measured (registered fraction, reprojection error, flagged frames, ...)
+    info: dict[str, Any] = Field(default_factory=dict)
+    started: str = ""
+    finished: str = ""
+
+
+class ScanDoc(Strict):
+    """The contents of ``manifest.json``."""
+
+    format: Literal["hoicap.scan"] = FORMAT
+    schema_version: int = SCHEMA_VERSION
+    #: the input the scan was made from: {"path": ..., "kind": "session" | "video" | ...}
+    input: dict[str, Any] = Field(default_factory=dict)
+    #: name of the camera whose frames, intrinsics and poses the scan holds (the rig's reference)
+    camera: str = "cam0"
+    K: list[list[float]]
+    #: [width, height] in pixels
+    image_size: list[int]
+    frame_names: list[str]
+    label_names: dict[str, str] = Field(default_factory=dict)
+    stages: dict[str, StageRecord] = Field(default_factory=dict)
+    #: frames flagged by a stage: {frame_name: [reasons]}
+    flags: dict[str, list[str]] = Field(default_factory=dict)
+
+    @field_validator("image_size")
+    @classmethod
+    def _size(cls, v: list[int]) -> list[int]:
+        if len(v) != 2 or min(v) <= 0:
+            raise ValueError("expected [width, height] > 0")
+        return v
+
+    @field_validator("frame_names")
+    @classmethod
+    def _names(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError("frame names must be unique")
+        if any(not n or "/" in n for n in v):
+            raise ValueError("frame names must be non-empty file stems")
+        return v
+
+
+@dataclass(frozen=True)
+class FramePoints:
+    """The points of one frame, in the world frame."""
+
+    xyz: np.ndarray  # float32 [N, 3] metres
+    colors: np.ndarray  # uint8 [N, 3]
+    confidence: np.ndarray  # float32 [N] in [0, 1]
+    labels: np.ndarray  # uint8 [N]
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _check_points(path: Path, arrays: dict[str, np.ndarray], label_names: dict[int, str]) -> FramePoints:
+    dims: dict[str, int] = {}
+    xyz = check_array(path, "xyz", arrays.get("xyz"), ("N", 3), np.float32, dims, finite=True)
+    colors = check_array(path, "colors", arrays.get("colors"), ("N", 3), np.uint8, dims)
+    conf = check_array(path, "confidence", arrays.get("confidence"), ("N",), np.float32, dims, finite=True)
+    labels = check_array(path, "labels", arrays.get("labels"), ("N",), np.uint8, dims)
+    if len(conf) and (conf.min() < 0 or conf.max() > 1):
+        raise FormatError(path, f"must lie in [0, 1], found [{conf.min():.3g}, {conf.max():.3g}]", "confidence")
+    check_labels(path, "labels", labels, label_names)
+    return FramePoints(xyz, colors, conf, labels)
+
+
+class Scan:
+    """A reconstruction, read from its folder. Use :func:`hoicap.load` or :meth:`Scan.read`."""
+
+    def __init__(self, root: Path, doc: ScanDoc, timestamps_ns: np.ndarray, cam_from_world: np.ndarray) -> None:
+        self.root = root
+        self.doc = doc
+        self.timestamps_ns = timestamps_ns
+        #: float64 [F, 4, 4]; all-NaN for frames that could not be posed
+        self.cam_from_world = cam_from_world
+        self.label_names: dict[int, str] = label_names_from_json(root / MANIFEST_FILE, doc.label_names)
+
+    @classmethod
+    def read(cls, path: str | Path) -> Scan:
+        root = Path(path)
+        file = root / MANIFEST_FILE
+        if not file.is_file():
+            raise NotFoundError(file, "scan manifest", "is this a scan folder?")
+        raw = hio.read_json(file)
+        check_header(file, raw, FORMAT, SCHEMA_VERSION)
+        doc = parse_model(ScanDoc, file, raw)
+        check_intrinsics(file, "K", doc.K)
+        frames_path = root / FRAMES_FILE
+        arrays = _load_npz(frames_path)
+        dims = {"F": len(doc.frame_names)}
+        ts = check_array(frames_path, "timestamps_ns", arrays.get("timestamps_ns"), ("F",), np.int64, dims)
+        if np.any(np.diff(ts) <= 0):
+            raise FormatError(frames_path, "timestamps must increase", "timestamps_ns")
+        poses = check_pose_stack(frames_path, "cam_from_world", arrays.get("cam_from_world"), dims, "F",
+                                 allow_nan=True)
+        return cls(root, doc, ts, poses.astype(np.float64))
+
+    @property
+    def K(self) -> np.ndarray:
+        """Intrinsics [3, 3] of the scan's camera."""
+        return np.asarray(self.doc.K, dtype=np.float64)
+
+    @property
+    def frame_names(self) -> list[str]:
+        return self.doc.frame_names
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return int(self.doc.image_size[0]), int(self.doc.image_size[1])
+
+    @property
+    def stages(self) -> dict[str, StageRecord]:
+        return self.doc.stages
+
+    def __len__(self) -> int:
+        return len(self.doc.frame_names)
+
+    def _name(self, i: int) -> str:
+        if not 0 <= i < len(self):
+            raise InputError(f"frame {i} is out of range: the scan has {len(self)} frames (0..{len(self) - 1})")
+        return self.doc.frame_names[i]
+
+    def points(self, i: int) -> FramePoints:
+        """World xyz, colours, confidence and labels of frame ``i``."""
+        path = self.root / "points" / f"{self._name(i)}.npz"
+        if not path.is_file():
+            raise NotFoundError(path, "frame points", "the points stage has not run for this frame")
+        return _check_points(path, _load_npz(path), self.label_names)
+
+    def masks(self, i: int) -> np.ndarray | None:
+        """Label map uint8 [H, W] of frame ``i``, or None before the mask stage ran."""
+        path = self.root / "masks" / f"{self._name(i)}.png"
+        if not path.is_file():
+            return None
+        m = hio.read_gray(path)
+        if m.dtype != np.uint8 or m.shape != (self.image_size[1], self.image_size[0]):
+            raise FormatError(path, f"expected uint8 [{self.image_size[1]}, {self.image_size[0]}], "
+                              f"got {m.dtype} {m.shape}")
+        check_labels(path, "labels", m, self.label_names)
+        return m
+
+    def depth(self, i: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Depth float32 [H, W] (m, NaN = none) and confidence [H, W] in [0, 1], or None before depth ran."""
+        name = self._name(i)
+        d, c = self.root / "depth" / f"{name}.png", self.root / "confidence" / f"{name}.png"
+        if not d.is_file():
+            return None
+        return hio.depth_from_png(hio.read_gray(d)), hio.confidence_from_png(hio.read_gray(c))
+
+    def summary(self) -> dict[str, Any]:
+        """What ``hoicap inspect`` shows: frames, stages with configs, points per frame, labels."""
+        posed = int(np.isfinite(self.cam_from_world[:, 0, 0]).sum())
+        counts, conf_hist, label_counts = [], np.zeros(10, dtype=np.int64), {}
+        for i in range(len(self)):
+            if not (self.root / "points" / f"{self.frame_names[i]}.npz").is_file():
+                counts.append(None)
+                continue
+            p = self.points(i)
+            counts.append(len(p))
+            conf_hist += np.histogram(p.confidence, bins=10, range=(0, 1))[0]
+            for lab, n in zip(*np.unique(p.labels, return_counts=True), strict=True):
+                label_counts[int(lab)] = label_counts.get(int(lab), 0) + int(n)
+        have = [c for c in counts if c is not None]
+        dur = float(self.timestamps_ns[-1] - self.timestamps_ns[0]) / 1e9 if len(self) > 1 else 0.0
+        return {
+            "kind": "scan", "path": str(self.root), "schema_version": self.doc.schema_version,
+            "input": self.doc.input, "camera": self.doc.camera, "image_size": list(self.image_size),
+            "frames": len(self), "posed_frames": posed, "duration_s": round(dur, 3),
+            "stages": {k: v.model_dump() for k, v in self.doc.stages.items()},
+            "label_names": {str(k): v for k, v in self.label_names.items()},
+            "points_per_frame": {"frames_with_points": len(have),
+                                 "min": min(have) if have else None, "median": int(np.median(have)) if have else None,
+                                 "max": max(have) if have else None},
+            "points_by_label": {self.label_names.get(k, "background" if k == 0 else str(k)): v
+                                for k, v in sorted(label_counts.items())},
+            "confidence_histogram": {"bins": np.linspace(0, 1, 11).round(2).tolist(), "counts": conf_hist.tolist()},
+            "flagged_frames": self.doc.flags,
+        }
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise NotFoundError(path, "file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as e:  # BadZipFile, EOFError, ValueError (pickled object arrays)
+        raise FormatError(path, f"cannot be read as .npz ({type(e).__name__}: {e}); truncated or corrupt") from None
+
+
+class ScanWriter:
+    """Creates or reopens a scan folder; stages record themselves with :meth:`stage`."""
+
+    def __init__(self, root: str | Path, doc: ScanDoc, timestamps_ns: np.ndarray) -> None:
+        self.root = Path(root)
+        self.doc = doc
+        ts = np.asarray(timestamps_ns, dtype=np.int64)
+        if ts.shape != (len(doc.frame_names),):
+            raise InputError(f"{len(doc.frame_names)} frame names but {ts.shape} timestamps")
+        self.timestamps_ns = ts
+        frames = self.root / FRAMES_FILE
+        if frames.is_file():
+            self.cam_from_world = _load_npz(frames)["cam_from_world"].astype(np.float64)
+        else:
+            self.cam_from_world = np.full((len(ts), 4, 4), np.nan)
+        self.label_names = label_names_from_json(self.root / MANIFEST_FILE, doc.label_names)
+
+    @classmethod
+    def create(cls, root: str | Path, *, K: np.ndarray, image_size: tuple[int, int], frame_names: list[str],
+               timestamps_ns: np.ndarray, input: dict[str, Any], camera: str = "cam0",
+               label_names: dict[int, str] | None = None) -> ScanWriter:
+        """Start a new scan (the folder may exist; a previous manifest is replaced)."""
+        doc = ScanDoc(input=input, camera=camera, K=np.asarray(K, dtype=np.float64).tolist(),
+                      image_size=[int(image_size[0]), int(image_size[1])], frame_names=list(frame_names),
+                      label_names={str(k): v for k, v in (label_names or {}).items()})
+        w = cls(root, doc, timestamps_ns)
+        w.save()
+        return w
+
+    @classmethod
+    def open(cls, root: str | Path) -> ScanWriter:
+        """Reopen an existing scan to resume or add stages."""
+        scan = Scan.read(root)
+        w = cls(root, scan.doc, scan.timestamps_ns)
+        w.cam_from_world = scan.cam_from_world.copy()
+        return w
+
+    def save(self) -> None:
+        """Write ``frames.npz`` then ``manifest.json``, each atomically."""
+        hio.atomic_save_npz(self.root / FRAMES_FILE,
+                            {"timestamps_ns": self.timestamps_ns, "cam_from_world": self.cam_from_world})
+        hio.atomic_write_json(self.root / MANIFEST_FILE, self.doc.model_dump(mode="json"))
+
+    def set_label_names(self, label_names: dict[int, str]) -> None:
+        self.doc.label_names = {str(k): v for k, v in label_names.items()}
+        self.label_names = dict(label_names)
+
+    def set_poses(self, cam_from_world: np.ndarray) -> None:
+        """Per-frame ``cam_from_world`` [F, 4, 4] (rows of NaN for unposed frames)."""
+        T = np.asarray(cam_from_world, dtype=np.float64)
+        if T.shape != self.cam_from_world.shape:
+            raise InputError(f"expected poses of shape {self.cam_from_world.shape}, got {T.shape}")
+        check_pose_stack(self.root / FRAMES_FILE, "cam_from_world", T, {"F": len(T)}, "F", allow_nan=True)
+        self.cam_from_world = T
+
+    def write_points(self, i: int, xyz: np.ndarray, colors: np.ndarray, confidence: np.ndarray,
+                     labels: np.ndarray) -> Path:
+        """Write frame ``i``'s world points (validated first); returns the file."""
+        path = self.root / "points" / f"{self.doc.frame_names[i]}.npz"
+        arrays = {"xyz": np.asarray(xyz, np.float32), "colors": np.asarray(colors, np.uint8),
+                  "confidence": np.asarray(confidence, np.float32), "labels": np.asarray(labels, np.uint8)}
+        _check_points(path, arrays, self.label_names)
+        hio.atomic_save_npz(path, arrays)
+        return path
+
+    def write_mask(self, i: int, labels: np.ndarray) -> Path:
+        """Write frame ``i``'s label map uint8 [H, W]."""
+        path = self.root / "masks" / f"{self.doc.frame_names[i]}.png"
+        W, H = self.doc.image_size
+        if labels.shape != (H, W):
+            raise InputError(f"mask must be [{H}, {W}], got {labels.shape}")
+        check_labels(path, "labels", labels, self.label_names)
+        hio.write_gray(path, np.asarray(labels, dtype=np.uint8))
+        return path
+
+    def write_depth(self, i: int, depth_m: np.ndarray, confidence: np.ndarray) -> None:
+        """Write frame ``i``'s depth (m) and confidence ([0, 1])."""
+        name = self.doc.frame_names[i]
+        hio.write_gray(self.root / "confidence" / f"{name}.png", hio.confidence_to_png(confidence))
+        hio.write_gray(self.root / "depth" / f"{name}.png", hio.depth_to_png(depth_m))
+
+    def stage_done(self, name: str) -> bool:
+        rec = self.doc.stages.get(name)
+        return rec is not None and rec.status == "done"
+
+    def start_stage(self, name: str, config: dict[str, Any], inputs: dict[str, Any] | None = None) -> None:
+        self.doc.stages[name] = StageRecord(status="running", config=config, inputs=inputs or {}, started=_now())
+        self.save()
+
+    def finish_stage(self, name: str, info: dict[str, Any] | None = None, failed: bool = False) -> None:
+        rec = self.doc.stages[name]
+        rec.status = "failed" if failed else "done"
+        rec.info = info or {}
+        rec.finished = _now()
+        self.save()
+
+    def flag(self, i: int, reason: str) -> None:
+        self.doc.flags.setdefault(self.doc.frame_names[i], []).append(reason)

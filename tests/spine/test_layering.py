@@ -1,0 +1,73 @@
+"""A stage never imports a later stage; the formats never import a stage.
+
+Order: capture < reconstruct < condition < generate; evaluate stands apart (it
+may read condition packages through the spine). The CLI (hoicap/cli) mounts
+the stages and is exempt.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+ORDER = ["capture", "reconstruct", "condition", "generate"]
+STAGES = [*ORDER, "evaluate"]
+
+
+def _allowed(stage: str) -> set[str]:
+    if stage == "evaluate":
+        return {"evaluate"}
+    return set(ORDER[: ORDER.index(stage) + 1])
+
+
+def _imported_stages(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), filename=str(path))
+    found = set()
+    for node in ast.walk(tree):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        for name in names:
+            parts = name.split(".")
+            if parts[0] == "hoicap" and len(parts) > 1 and parts[1] in STAGES:
+                found.add(parts[1])
+            elif parts[0] in STAGES:  # a bare `import capture` would also be a layering breach
+                found.add(parts[0])
+    return found
+
+
+def violations() -> list[str]:
+    bad = []
+    for stage in STAGES:
+        for path in (ROOT / stage).rglob("*.py"):
+            extra = _imported_stages(path) - _allowed(stage)
+            if extra:
+                bad.append(f"{path.relative_to(ROOT)} imports later/other stages {sorted(extra)}")
+    for path in (ROOT / "hoicap").rglob("*.py"):
+        if "cli" in path.relative_to(ROOT / "hoicap").parts or path.name == "env.py":
+            continue  # the CLI mounts every stage; env probes them for availability
+        extra = _imported_stages(path)
+        if extra:
+            bad.append(f"{path.relative_to(ROOT)} (spine) imports stages {sorted(extra)}")
+    return bad
+
+
+def test_no_stage_imports_a_later_stage():
+    assert violations() == []
+
+
+def test_the_check_catches_a_breach(tmp_path, monkeypatch):
+    fake = tmp_path / "capture"
+    fake.mkdir()
+    (fake / "bad.py").write_text("from hoicap.reconstruct import x\nimport hoicap.generate.model\n")
+    assert _imported_stages(fake / "bad.py") == {"reconstruct", "generate"}
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path, raising=False)
+    globals()["ROOT"] = tmp_path
+    try:
+        (tmp_path / "hoicap").mkdir()
+        assert any("capture/bad.py" in v for v in violations())
+    finally:
+        globals()["ROOT"] = Path(__file__).resolve().parents[2]
