@@ -1,0 +1,117 @@
+"""Temporal metrics of the HVG-3D supplement: ST-SSIM (eqs. 9-10) and GMSD-Temporal (eqs. 11-13).
+
+No public reference implementation exists; the definitions below are the ones hoicap fixes where the
+supplement is silent (``docs/evaluate.md`` gives the reasoning), and the tests check them on hand-computed
+cases.
+
+* ST-SSIM: ``SSIM_3D`` of a block of ``w = 3`` frames is SSIM with a spatio-temporal window: the 11 x 11
+  Gaussian (sigma 1.5) of :func:`~hoicap.evaluate.metrics.pixel.ssim` in space times a uniform 3-frame window
+  in time, so the local moments are the means over the 3 frames of the per-frame Gaussian moments. Inside a
+  block of 3 frames the window has one temporal position; the block's value is the mean of the SSIM map over
+  the valid spatial positions and the channels. ST-SSIM is the mean over the ``T - 2`` blocks (eq. 10).
+* GMSD-T: frames are converted to luma ``Y = 0.2989 R + 0.5870 G + 0.1140 B`` (0-255). The gradient of eq. (11)
+  is spatio-temporal, which is why eq. (13) runs over ``t = 2..T``: ``g_t = sqrt(Gx^2 + Gy^2 + Gt^2)`` with
+  GMSD's Prewitt derivatives ``Gx = Y * [1 0 -1]/3`` (summed over 3 rows; ``Gy`` likewise) and the backward
+  difference ``Gt = Y_t - Y_{t-1}``, on the ``(H-2) x (W-2)`` pixels where the 3 x 3 stencil fits. ``eps`` of
+  eq. (12) is GMSD's ``c = 170`` (8-bit scale). ``Var_{x,y}`` in eq. (13) is the sum of squared deviations
+  from the frame's mean GMS (so dividing by ``HW`` gives the variance); GMSD-T is
+  ``sqrt(mean_{t=2..T} var_{x,y}(GMS_t))``, the RMS of the per-frame GMSDs.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from hoicap.errors import InputError
+from hoicap.evaluate.metrics.pixel import SSIM_RADIUS, check_pair, ssim_from_stats, ssim_stats
+
+ST_SSIM_WINDOW = 3
+GMSD_C = 170.0
+LUMA = (0.2989, 0.5870, 0.1140)
+
+
+def ssim_and_st_ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 255.0, window: int = ST_SSIM_WINDOW,
+                     chunk: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-frame SSIM ``[T]`` and per-block SSIM_3D ``[T - window + 1]`` from one pass of Gaussian filtering.
+
+    Shape:
+        pred, gt: ``[T, C, H, W]`` in ``[0, data_range]``; ``T >= window``.
+    """
+    check_pair(pred, gt)
+    T = gt.shape[0]
+    if T < window:
+        raise InputError(f"ST-SSIM needs at least {window} frames, got {T}")
+    per_frame: list[torch.Tensor] = []
+    per_block: list[torch.Tensor] = []
+    prev: torch.Tensor | None = None  # the last window-1 frames' moments, carried between chunks
+    for s in range(0, T, chunk):
+        st = ssim_stats(pred[s:s + chunk], gt[s:s + chunk], data_range)  # [5, t, C, h, w]
+        per_frame.append(ssim_from_stats(st).mean(dim=(2, 3), dtype=torch.float64).mean(1))
+        full = st if prev is None else torch.cat([prev, st], dim=1)
+        n = full.shape[1] - window + 1
+        if n > 0:
+            acc = full[:, 0:n].clone()
+            for k in range(1, window):
+                acc += full[:, k:k + n]
+            acc /= window
+            per_block.append(ssim_from_stats(acc).mean(dim=(2, 3), dtype=torch.float64).mean(1))
+        prev = full[:, -(window - 1):] if window > 1 else None
+    return torch.cat(per_frame), torch.cat(per_block)
+
+
+def st_ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 255.0, window: int = ST_SSIM_WINDOW) -> torch.Tensor:
+    """SSIM_3D of every block of ``window`` consecutive frames, eq. (9): ``[T - window + 1]`` float64.
+
+    The clip's ST-SSIM (eq. 10) is the mean of this vector.
+    """
+    return ssim_and_st_ssim(pred, gt, data_range, window)[1]
+
+
+def luma(video: torch.Tensor) -> torch.Tensor:
+    """``[T, 3, H, W]`` RGB -> ``[T, H, W]`` luma (BT.601 weights, same range as the input)."""
+    if video.ndim != 4 or video.shape[1] != 3:
+        raise InputError(f"expected RGB video [T, 3, H, W], got {tuple(video.shape)}")
+    w = torch.tensor(LUMA, dtype=torch.float32, device=video.device).view(1, 3, 1, 1)
+    return (video.to(torch.float32) * w).sum(1)
+
+
+def spatiotemporal_gradient(y: torch.Tensor) -> torch.Tensor:
+    """Gradient magnitude ``g_t`` of eq. (11) for ``t = 2..T``.
+
+    Shape:
+        y: ``[T, H, W]`` luma; output ``[T - 1, H - 2, W - 2]``.
+    """
+    T, H, W = y.shape
+    if T < 2 or H < 3 or W < 3:
+        raise InputError(f"GMSD-T needs at least 2 frames of 3x3 pixels, got {T} frames of {H}x{W}")
+    kx = torch.tensor([[1.0, 0.0, -1.0]] * 3, device=y.device).div(3).view(1, 1, 3, 3)
+    ky = kx.transpose(2, 3)
+    yt = y[1:].unsqueeze(1)
+    gx = F.conv2d(yt, kx).squeeze(1)
+    gy = F.conv2d(yt, ky).squeeze(1)
+    gt = (y[1:] - y[:-1])[:, 1:H - 1, 1:W - 1]
+    return torch.sqrt(gx * gx + gy * gy + gt * gt)
+
+
+def gmsd_t_frames(pred: torch.Tensor, gt: torch.Tensor, c: float = GMSD_C) -> torch.Tensor:
+    """Per-frame variance of the gradient-magnitude similarity, ``var_{x,y}(GMS_t)`` for ``t = 2..T``.
+
+    Shape:
+        pred, gt: ``[T, 3, H, W]`` in 0-255; output ``[T - 1]`` float64. GMSD-T of the clip (eq. 13) is
+        ``sqrt(mean(output))``.
+    """
+    check_pair(pred, gt)
+    g = spatiotemporal_gradient(luma(gt))
+    gh = spatiotemporal_gradient(luma(pred))
+    gms = (2 * g * gh + c) / (g * g + gh * gh + c)
+    return gms.flatten(1).double().var(dim=1, unbiased=False)
+
+
+def gmsd_t(pred: torch.Tensor, gt: torch.Tensor, c: float = GMSD_C) -> float:
+    """GMSD-Temporal of one clip, eq. (13): ``sqrt(mean_{t=2..T} var_{x,y}(GMS_t))`` (lower is better)."""
+    return float(gmsd_t_frames(pred, gt, c).mean().sqrt())
+
+
+__all__ = ["ST_SSIM_WINDOW", "GMSD_C", "ssim_and_st_ssim", "st_ssim", "gmsd_t", "gmsd_t_frames", "luma",
+           "spatiotemporal_gradient", "SSIM_RADIUS"]
