@@ -39,12 +39,17 @@ SCHEMA_VERSION = 1
 SESSION_FILE = "session.json"
 FRAMES_FILE = "frames.csv"
 FRAME_COLUMNS = ("index", "timestamp_ns", "rgb", "depth", "confidence")
+#: rgb (required), depth, confidence: per frame; imu: one CSV of samples; poses: per-frame poses given by the
+#: input (a dataset's tracked poses), not estimated by hoicap
+STREAMS = ("rgb", "depth", "confidence", "imu", "poses")
+IMAGE_ENCODINGS = ("png", "jpeg", "png16-mm", "png8-unit")
+IMU_COLUMNS = ("timestamp_ns", "ax", "ay", "az", "gx", "gy", "gz")
 
 
 class Stream(Strict):
     """One stream of a camera: where its data lies and how it is encoded."""
 
-    encoding: Literal["png", "jpeg", "video", "png16-mm", "png8-unit"]
+    encoding: Literal["png", "jpeg", "video", "png16-mm", "png8-unit", "csv-imu", "npz-poses"]
     #: folder (image encodings) or file (``video``), relative to the session folder
     path: str
     #: depth PNG values per metre (``png16-mm``: 1000)
@@ -96,9 +101,9 @@ class CameraInfo(Strict):
     def _streams(cls, v: dict[str, Stream]) -> dict[str, Stream]:
         if "rgb" not in v:
             raise ValueError("every camera needs an 'rgb' stream")
-        unknown = set(v) - {"rgb", "depth", "confidence"}
+        unknown = set(v) - set(STREAMS)
         if unknown:
-            raise ValueError(f"unknown streams {sorted(unknown)}; known: rgb, depth, confidence")
+            raise ValueError(f"unknown streams {sorted(unknown)}; known: {', '.join(STREAMS)}")
         return v
 
     @property
@@ -142,6 +147,8 @@ class SessionDoc(Strict):
     sync: dict[str, Any] = Field(default_factory=dict)
     #: True when ``gt/`` holds ground truth (synthetic captures)
     has_gt: bool = False
+    #: what was done to the session after recording (``hoicap session repair``, calibration), oldest first
+    history: list[dict[str, Any]] = Field(default_factory=list)
 
     @field_validator("cameras")
     @classmethod
@@ -229,14 +236,11 @@ class Session:
         frames = {}
         for cam in doc.cameras:
             index = _read_frames_csv(root / cam.name / FRAMES_FILE, cam)
-            for key in ("rgb", "depth", "confidence"):
-                stream = cam.streams.get(key)
-                if stream is None:
-                    continue
+            for key, stream in cam.streams.items():
                 target = root / stream.path
-                if stream.encoding == "video":
+                if stream.encoding in ("video", "csv-imu", "npz-poses"):
                     if not target.is_file():
-                        raise FormatError(file, f"video file {target} is missing", f"{cam.name}.streams.{key}")
+                        raise FormatError(file, f"{key} file {target} is missing", f"{cam.name}.streams.{key}")
                 elif not target.is_dir():
                     raise FormatError(file, f"stream folder {target} is missing", f"{cam.name}.streams.{key}")
             frames[cam.name] = index
@@ -326,6 +330,37 @@ class Session:
         return hio.confidence_from_png(
             hio.read_gray(self.root / stream.path / self._frames[cam.name].confidence[i]))
 
+    def poses(self, camera: str | None = None) -> np.ndarray | None:
+        """Per-frame ``cam_from_world`` [F, 4, 4] given by the input (e.g. a dataset's tracked poses), or None."""
+        cam = self.camera(camera)
+        stream = cam.streams.get("poses")
+        if stream is None:
+            return None
+        from hoicap.formats._check import check_pose_stack
+
+        path = self.root / stream.path
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                poses = z["cam_from_world"]
+        except Exception as e:  # noqa: BLE001 - BadZipFile, KeyError, EOFError
+            raise FormatError(path, f"cannot be read ({type(e).__name__}: {e})") from None
+        return check_pose_stack(path, "cam_from_world", poses, {"F": self.num_frames(cam.name)}, "F", allow_nan=True)
+
+    def imu(self, camera: str | None = None) -> np.ndarray | None:
+        """IMU samples [N, 7]: timestamp_ns, accelerometer (m/s^2, xyz), gyroscope (rad/s, xyz); or None."""
+        cam = self.camera(camera)
+        stream = cam.streams.get("imu")
+        if stream is None:
+            return None
+        path = self.root / stream.path
+        try:
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        except ValueError as e:
+            raise FormatError(path, f"is not a valid IMU CSV ({e})") from None
+        if data.size and data.shape[1] != len(IMU_COLUMNS):
+            raise FormatError(path, f"expected columns {','.join(IMU_COLUMNS)}")
+        return data.reshape(-1, len(IMU_COLUMNS))
+
     # -- ground truth -----------------------------------------------------------------------------
     @property
     def gt(self) -> Any:
@@ -380,29 +415,44 @@ class SessionWriter:
         self._counts: dict[str, int] = {}
         self._last_ts: dict[str, int] = {}
         self._csv: dict[str, Any] = {}
+        self._imu: dict[str, Any] = {}
+        self._poses: dict[str, list[np.ndarray]] = {}
+        self._ts: dict[str, list[int]] = {c.name: [] for c in self.doc.cameras}
         for cam in self.doc.cameras:
             cam_dir = self.root / cam.name
             cam_dir.mkdir(parents=True, exist_ok=True)
             for stream in cam.streams.values():
-                if stream.encoding != "video":
+                if stream.encoding in IMAGE_ENCODINGS:
                     (self.root / stream.path).mkdir(parents=True, exist_ok=True)
             f = open(cam_dir / FRAMES_FILE, "w", newline="")  # noqa: SIM115 - closed in close()
             f.write(",".join(FRAME_COLUMNS) + "\n")
             f.flush()
             self._csv[cam.name] = f
             self._counts[cam.name] = 0
+            if "imu" in cam.streams:
+                g = open(self.root / cam.streams["imu"].path, "w", newline="")  # noqa: SIM115
+                g.write(",".join(IMU_COLUMNS) + "\n")
+                g.flush()
+                self._imu[cam.name] = g
         self._write_doc()
 
     @staticmethod
     def camera(name: str, width: int, height: int, K: np.ndarray | None, *, depth: bool = False,
-               confidence: bool = False, rgb_encoding: str = "png", **kw: Any) -> CameraInfo:
+               confidence: bool = False, rgb_encoding: str = "png", imu: bool = False, poses: bool = False,
+               **kw: Any) -> CameraInfo:
         """A :class:`CameraInfo` with the standard stream folders under ``<name>/``."""
         streams = {"rgb": Stream(encoding=rgb_encoding, path=f"{name}/rgb")}  # type: ignore[arg-type]
+        if imu:
+            streams["imu"] = Stream(encoding="csv-imu", path=f"{name}/imu.csv",
+                                    meaning="accelerometer m/s^2, gyroscope rad/s, device axes")
+        if poses:
+            streams["poses"] = Stream(encoding="npz-poses", path=f"{name}/poses.npz",
+                                      meaning=kw.pop("poses_meaning", "cam_from_world given by the input"))
         if depth:
             streams["depth"] = Stream(encoding="png16-mm", path=f"{name}/depth", scale=hio.DEPTH_SCALE_MM)
+        meaning = kw.pop("confidence_meaning", "")
         if confidence:
-            streams["confidence"] = Stream(encoding="png8-unit", path=f"{name}/confidence", **(
-                {"meaning": kw.pop("confidence_meaning")} if "confidence_meaning" in kw else {}))
+            streams["confidence"] = Stream(encoding="png8-unit", path=f"{name}/confidence", meaning=meaning)
         K_list = None if K is None else np.asarray(K, dtype=np.float64).tolist()
         return CameraInfo(name=name, width=width, height=height, K=K_list, streams=streams, **kw)
 
@@ -439,13 +489,53 @@ class SessionWriter:
         os.fsync(f.fileno())
         self._counts[camera] = i + 1
         self._last_ts[camera] = timestamp_ns
+        self._ts[camera].append(timestamp_ns)
         return i
+
+    def add_imu(self, camera: str, samples: np.ndarray) -> None:
+        """Append IMU samples [N, 7] (timestamp_ns, ax, ay, az in m/s^2, gx, gy, gz in rad/s)."""
+        f = self._imu.get(camera)
+        if f is None:
+            raise InputError(f"camera '{camera}' has no imu stream")
+        samples = np.asarray(samples, dtype=np.float64).reshape(-1, len(IMU_COLUMNS))
+        for row in samples:
+            f.write(f"{int(row[0])}," + ",".join(f"{v:.9g}" for v in row[1:]) + "\n")
+        f.flush()
+
+    def add_pose(self, camera: str, cam_from_world: np.ndarray) -> None:
+        """The pose [4, 4] (given by the input) of the frame last added to ``camera``; written on close."""
+        cam = next((c for c in self.doc.cameras if c.name == camera), None)
+        if cam is None or "poses" not in cam.streams:
+            raise InputError(f"camera '{camera}' has no poses stream")
+        self._poses.setdefault(camera, []).append(np.asarray(cam_from_world, dtype=np.float64).reshape(4, 4))
+
+    def timestamps_ns(self, camera: str) -> np.ndarray:
+        """Timestamps of the frames written so far to ``camera``, int64 [F]."""
+        return np.asarray(self._ts[camera], dtype=np.int64)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Frames written so far per camera."""
+        return dict(self._counts)
+
+    def close_files(self) -> None:
+        """Close the index files without finalising (the session stays 'recording')."""
+        self._close_files()
+
+    def _close_files(self) -> None:
+        for f in [*self._csv.values(), *self._imu.values()]:
+            if not f.closed:
+                f.close()
 
     def close(self, status: str = "complete") -> Path:
         """Close the frame index files and finalise ``session.json``; returns the session folder."""
-        for f in self._csv.values():
-            if not f.closed:
-                f.close()
+        self._close_files()
+        for camera, pose_list in self._poses.items():
+            poses = np.stack(pose_list)
+            if len(poses) != self._counts[camera]:
+                raise InputError(f"camera '{camera}': {len(poses)} poses for {self._counts[camera]} frames")
+            cam = next(c for c in self.doc.cameras if c.name == camera)
+            hio.atomic_save_npz(self.root / cam.streams["poses"].path, {"cam_from_world": poses})
         if status == "complete":
             empty = [n for n, c in self._counts.items() if c == 0]
             if empty:
@@ -461,5 +551,4 @@ class SessionWriter:
         if exc_type is None:
             self.close()
         else:  # leave it marked 'recording': a reader refuses it until it is repaired
-            for f in self._csv.values():
-                f.close()
+            self._close_files()
