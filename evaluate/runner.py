@@ -152,7 +152,8 @@ class Evaluator:
         if "psnr" in act:
             curve = psnr(p, g, m).cpu()
             out["psnr"] = _nanmean(curve[valid])
-            self.per_frame_psnr[region][name] = [float(v) if ok else math.nan for v, ok in zip(curve, valid, strict=True)]
+            self.per_frame_psnr[region][name] = [float(v) if ok else math.nan
+                                                 for v, ok in zip(curve, valid, strict=True)]
         if "ssim" in act or "st_ssim" in act:
             if T < ST_SSIM_WINDOW and "st_ssim" in act:
                 raise InputError(f"clip '{name}' has {T} frames; ST-SSIM needs at least {ST_SSIM_WINDOW}")

@@ -305,7 +305,8 @@ class CLIPImageFeatures(nn.Module):
 
     def identity(self) -> dict[str, Any]:
         return {"network": f"clip image encoder ({self.model.config.vision_config.model_type})",
-                "path": str(self.location.path), "features": f"projected image embedding, {self.model.config.projection_dim}-d",
+                "path": str(self.location.path),
+                "features": f"projected image embedding, {self.model.config.projection_dim}-d",
                 "input": f"shorter side {self.size} bicubic, centre crop, CLIP mean/std"}
 
 

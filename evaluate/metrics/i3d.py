@@ -72,7 +72,8 @@ class Unit3D(nn.Module):
         x = self.conv(_same_pad(x, self.kernel, self.stride))
         if self.bn:
             shape = (1, -1, 1, 1, 1)
-            x = (x - self.bn_mean.view(shape)) * torch.rsqrt(self.bn_var.view(shape) + BN_EPS) + self.bn_bias.view(shape)
+            inv = torch.rsqrt(self.bn_var.view(shape) + BN_EPS)
+            x = (x - self.bn_mean.view(shape)) * inv + self.bn_bias.view(shape)
         return F.relu(x) if self.relu else x
 
 

@@ -30,7 +30,7 @@ SSIM_K2 = 0.03
 
 
 def check_pair(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor | None = None) -> None:
-    """Raise :class:`InputError` unless ``pred`` and ``gt`` are equal-shaped ``[T, C, H, W]`` (mask ``[T, 1, H, W]``)."""
+    """Raise :class:`InputError` unless pred and gt are equal-shaped ``[T, C, H, W]`` (mask ``[T, 1, H, W]``)."""
     if pred.ndim != 4 or gt.ndim != 4:
         raise InputError(f"videos must be [T, C, H, W], got pred {tuple(pred.shape)} and gt {tuple(gt.shape)}")
     if pred.shape != gt.shape:

@@ -60,7 +60,8 @@ def ssim_and_st_ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 2
     return torch.cat(per_frame), torch.cat(per_block)
 
 
-def st_ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 255.0, window: int = ST_SSIM_WINDOW) -> torch.Tensor:
+def st_ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 255.0,
+            window: int = ST_SSIM_WINDOW) -> torch.Tensor:
     """SSIM_3D of every block of ``window`` consecutive frames, eq. (9): ``[T - window + 1]`` float64.
 
     The clip's ST-SSIM (eq. 10) is the mean of this vector.
