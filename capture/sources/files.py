@@ -96,7 +96,11 @@ class _Stream:
         self.depth, self.depth_scale, self.poses = depth, depth_scale, poses
 
     def __iter__(self) -> Iterator[Frame]:
-        rgb_iter = (hio.read_rgb(p) for p in self.rgb) if isinstance(self.rgb, list) else _video_rgb(self.rgb)
+        if isinstance(self.rgb, list):
+            timed: Iterator[tuple[int, np.ndarray]] = zip(
+                (int(t) for t in self.timestamps_ns), (hio.read_rgb(p) for p in self.rgb), strict=False)
+        else:  # a video: the timestamps of the decoded frames themselves (a packet may decode to no frame)
+            timed = _video_rgb(self.rgb)
         if self.depth is None:
             depth_iter: Iterator[np.ndarray | None] = iter(lambda: None, 0)
         elif isinstance(self.depth, list):
@@ -104,7 +108,15 @@ class _Stream:
                           for p in self.depth)
         else:
             depth_iter = (hio.depth_from_png(d, self.depth_scale) for d in _video_gray16(self.depth))
-        for i, (t, rgb, depth) in enumerate(zip(self.timestamps_ns, rgb_iter, depth_iter, strict=False)):
+        t0: int | None = None
+        last = -1
+        for i, ((t, rgb), depth) in enumerate(zip(timed, depth_iter, strict=False)):
+            t0 = t if t0 is None else t0
+            t -= t0
+            if t <= last:
+                log.warning("camera %s: frame %d repeats timestamp %d ns; skipped", self.name, i, t)
+                continue
+            last = t
             if rgb.shape[:2] != (self.height, self.width):
                 raise FormatError(self.rgb[i] if isinstance(self.rgb, list) else self.rgb,
                                   f"frame {i} is {rgb.shape[1]}x{rgb.shape[0]}, the first was {self.width}x"
@@ -117,11 +129,10 @@ class _Stream:
             yield Frame(self.name, int(t), rgb, depth=depth, confidence=conf, pose=pose)
 
 
-def _video_rgb(path: Path) -> Iterator[np.ndarray]:
+def _video_rgb(path: Path) -> Iterator[tuple[int, np.ndarray]]:
     from hoicap.video import VideoReader
 
-    for _, rgb in VideoReader(path).frames():
-        yield rgb
+    yield from VideoReader(path).frames()
 
 
 def _video_gray16(path: Path) -> Iterator[np.ndarray]:
@@ -133,15 +144,14 @@ def _video_gray16(path: Path) -> Iterator[np.ndarray]:
 
 
 def _video_timestamps(path: Path) -> tuple[np.ndarray, int, int]:
-    """Container timestamps (ns, as decoded, de-duplicated) and the frame size of a video."""
+    """Packet timestamps (ns, from 0; an estimate of the frames: the frames' own are used when decoding) and
+    the frame size of a video. Raises when the video holds no frame."""
     from hoicap.video import VideoReader
 
     reader = VideoReader(path)
     ts = reader.timestamps_ns()
-    if len(ts) == 0:
+    if len(ts) == 0 or next(reader.frames(), None) is None:
         raise FormatError(path, "holds no video frames")
-    if np.any(np.diff(ts) <= 0):
-        raise FormatError(path, "has repeated frame timestamps; remux it (ffmpeg -i IN -c copy OUT.mp4)")
     return ts - ts[0], reader.width, reader.height
 
 
@@ -157,8 +167,10 @@ class FileSource(Source):
 
     def __init__(self, path: str | Path, layout: str = "auto", K: np.ndarray | None = None, fps: float | None = None,
                  depth_scale: float | None = None, calibration: str | Path | None = None,
-                 calibration_units: str = "m") -> None:
+                 calibration_units: str = "m", realtime: bool = False) -> None:
         self.path = Path(path)
+        #: replay at the speed of the timestamps, like a live device (for testing live pipelines)
+        self.realtime = self.live = realtime
         if layout not in self.LAYOUTS:
             raise InputError(f"unknown layout {layout!r}; choose from {', '.join(self.LAYOUTS)}")
         self.layout = layout
@@ -212,6 +224,22 @@ class FileSource(Source):
         return self._cameras
 
     def frames(self) -> Iterator[Frame]:
+        if not self.realtime:
+            yield from self._frames()
+            return
+        import time
+
+        start: float | None = None
+        t0 = 0
+        for frame in self._frames():
+            if start is None:
+                start, t0 = time.monotonic(), frame.timestamp_ns
+            delay = (frame.timestamp_ns - t0) / 1e9 - (time.monotonic() - start)
+            if delay > 0:
+                time.sleep(delay)
+            yield frame
+
+    def _frames(self) -> Iterator[Frame]:
         if len(self._streams) == 1:
             yield from self._streams[0]
             return
@@ -234,6 +262,7 @@ class FileSource(Source):
 
     def info(self) -> SourceInfo:
         return SourceInfo("file", {"path": str(self.path.resolve()), "layout": self.layout, "fps": self.fps,
+                                   "realtime": self.realtime,
                                    "depth_scale": self.depth_scale,
                                    "calibration": str(self.calibration) if self.calibration else None})
 

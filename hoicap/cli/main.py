@@ -105,6 +105,22 @@ def inspect_command(
         _print_summary(summary)
 
 
+def _mount_stages() -> None:
+    """Mount the stage commands (each stage module imports its heavy dependencies only when a command runs)."""
+    from hoicap.capture.cli import app as capture_app
+    from hoicap.capture.cli_sources import calibrate_app, register, session_app
+    from hoicap.evaluate.cli import evaluate_command
+
+    register(capture_app)
+    app.add_typer(capture_app, name="capture")
+    app.add_typer(session_app, name="session")
+    app.add_typer(calibrate_app, name="calibrate")
+    app.command("evaluate")(evaluate_command)
+
+
+_mount_stages()
+
+
 def _write_preview(obj: Any, out: Path) -> Path:
     from hoicap.formats.session import Session
 
@@ -141,8 +157,8 @@ def _one_line(e: BaseException) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 1 error, 2 usage error, 130 interrupted)."""
     try:
-        app(args=argv, prog_name="hoicap", standalone_mode=False)
-        return 0
+        rv = app(args=argv, prog_name="hoicap", standalone_mode=False)
+        return rv if isinstance(rv, int) else 0  # click returns typer.Exit's code in this mode
     except typer.Exit as e:
         return int(e.exit_code)
     except (typer.Abort, KeyboardInterrupt):
