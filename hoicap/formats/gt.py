@@ -7,7 +7,8 @@ Layout::
                                hand_joints [F, 2, 21, 3] world metres (hand 0 left, 1 right; NaN = absent);
                                joints_2d__<camera> [F, 2, 21, 2] pixels (NaN = absent);
                                object_poses [F, O, 4, 4] ``world_from_object``
-    gt/points/000000.npz       xyz float32 [N, 3] world, labels uint8 [N] (surface samples per instance)
+    gt/points/000000.npz       xyz float32 [N, 3] world, labels uint8 [N] (surface samples per instance),
+                               optional normals float32 [N, 3] (unit, outward)
     gt/masks/<camera>/000000.png   uint8 instance labels
     gt/depth/<camera>/000000.png   uint16 noise-free depth, ``depth_scale`` values per metre (0 = none)
 """
@@ -145,6 +146,15 @@ class GroundTruth:
         except FileNotFoundError:
             raise NotFoundError(path, "ground-truth points") from None
 
+    def normals(self, frame: int) -> np.ndarray | None:
+        """Unit outward surface normals float32 [N, 3] of :meth:`points`, or None when not recorded."""
+        path = self.root / "points" / f"{self._frame(frame):06d}.npz"
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return z["normals"] if "normals" in z.files else None
+        except FileNotFoundError:
+            raise NotFoundError(path, "ground-truth points") from None
+
     def masks(self, camera: str, frame: int) -> np.ndarray:
         """Instance label map uint8 [H, W] of ``camera`` at ``frame``."""
         self._cam(camera)
@@ -165,11 +175,16 @@ class GroundTruthWriter:
         self.root.mkdir(parents=True, exist_ok=True)
 
     def write_frame(self, frame: int, xyz: np.ndarray, labels: np.ndarray, masks: Mapping[str, np.ndarray],
-                    depth: Mapping[str, np.ndarray]) -> None:
-        """Per-frame data: GT points (world m) with labels, label maps and noise-free depth (m) per camera."""
+                    depth: Mapping[str, np.ndarray], normals: np.ndarray | None = None) -> None:
+        """Per-frame data: GT points (world m) with labels (and optional normals [N, 3]), label maps and
+        noise-free depth (m) per camera."""
         name = f"{frame:06d}"
-        hio.atomic_save_npz(self.root / "points" / f"{name}.npz",
-                            {"xyz": np.asarray(xyz, dtype=np.float32), "labels": np.asarray(labels, np.uint8)})
+        arrays = {"xyz": np.asarray(xyz, dtype=np.float32), "labels": np.asarray(labels, np.uint8)}
+        if normals is not None:
+            if np.shape(normals) != arrays["xyz"].shape:
+                raise InputError(f"normals must have the shape of xyz {arrays['xyz'].shape}, got {np.shape(normals)}")
+            arrays["normals"] = np.asarray(normals, dtype=np.float32)
+        hio.atomic_save_npz(self.root / "points" / f"{name}.npz", arrays)
         for cam, m in masks.items():
             hio.write_gray(self.root / "masks" / cam / f"{name}.png", np.asarray(m, dtype=np.uint8))
         for cam, d in depth.items():
