@@ -34,12 +34,13 @@ def cache_key(cfg: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def cached_capture(scene: str, **options: Any) -> Path:
+def cached_capture(scene: str, cache_dir: str | Path | None = None, **options: Any) -> Path:
     """The session folder of a synthetic capture of ``scene`` with ``options``, rendering it if needed.
 
     ``options`` are :class:`~hoicap.capture.synthetic.config.SyntheticConfig` fields
     (``cameras=2, frames=12, width=160, height=120, depth=True, seed=7``, ...);
     ``size="160x120"`` and ``distortion="mild"`` are accepted as on the command line.
+    ``cache_dir`` overrides :func:`cache_root`.
     """
     from hoicap.capture.synthetic.config import SyntheticConfig, parse_distortion, parse_size
     from hoicap.capture.synthetic.recorder import render_into
@@ -49,7 +50,7 @@ def cached_capture(scene: str, **options: Any) -> Path:
     if isinstance(options.get("distortion"), str):
         options["distortion"] = parse_distortion(options["distortion"])
     cfg = SyntheticConfig(scene=scene, **options)
-    root = cache_root()
+    root = Path(cache_dir) if cache_dir is not None else cache_root()
     final = root / f"{scene}-{cache_key(cfg)}"
     if (final / "session.json").is_file():
         return final

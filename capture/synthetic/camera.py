@@ -35,7 +35,7 @@ class CameraModel:
 
             pts = np.stack([u.ravel(), v.ravel()], -1)[:, None, :]
             crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
-            xy = cv2.undistortPointsIter(pts, self.K, self.dist, None, None, crit)[:, 0, :]
+            xy = cv2.undistortPoints(pts, self.K, self.dist, R=None, P=None, criteria=crit)[:, 0, :]
             x, y = xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape)
         else:
             x = (u - self.K[0, 2]) / self.K[0, 0]
@@ -61,7 +61,7 @@ def intrinsics(width: int, height: int, hfov_deg: float) -> np.ndarray:
 def rig_poses(n: int, distance: float = 0.72, elevation_deg: float = 38.0) -> list[np.ndarray]:
     """``cam_from_world`` of ``n`` static cameras on an arc facing the operator across the table."""
     if n == 1:
-        az = np.array([50.0])
+        az = np.array([62.0])
     else:
         az = np.linspace(25.0, 155.0, n) if n <= 4 else np.linspace(0.0, 360.0, n, endpoint=False) + 90.0
     el = np.radians(elevation_deg)

@@ -120,7 +120,7 @@ class _Builder:
 
 def _rest(side: str, T_grasp: np.ndarray) -> np.ndarray:
     """A relaxed pose near the operator, oriented like the grasp that follows."""
-    d = np.array([0.13, -0.22, 0.09]) if side == "right" else np.array([-0.13, -0.22, 0.09])
+    d = np.array([0.09, -0.17, 0.08]) if side == "right" else np.array([-0.09, -0.17, 0.08])
     return offset(T_grasp, d)
 
 

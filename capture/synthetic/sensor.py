@@ -1,6 +1,7 @@
 """The depth sensor model: stereo-like noise, holes at depth discontinuities, and a confidence in [0, 1].
 
-* noise: ``sigma(z, theta) = SIGMA_REF * (z / Z_REF)**2 * (1 + 0.5 * (1 - cos theta))`` metres,
+* noise: spatially correlated Gaussian (white noise blurred over ~1 px) with standard deviation
+  ``sigma(z, theta) = SIGMA_REF * (z / Z_REF)**2 * (1 + 0.5 * (1 - cos theta))`` metres,
   ``theta`` the angle of incidence: 2 mm at 0.7 m facing the camera (OAK-D-like at close range);
 * holes: a pixel whose 4-neighbour depth jump exceeds ``2 cm + 3 % z`` is an edge; edges dilated by
   ``HOLE_PX`` pixels get depth 0 (none) and confidence 0; beyond ``MAX_RANGE`` there is no depth either;
@@ -17,7 +18,8 @@ Z_REF = 0.7  # m
 SIGMA_CONF = 0.006  # m
 EDGE_PX = 4.0
 HOLE_PX = 1
-MAX_RANGE = 4.0  # m
+CORR_PX = 0.8  # correlation length of the noise (Gaussian sigma, pixels)
+MAX_RANGE = 2.0  # m (a desk-range stereo setting: farther surfaces get no depth)
 MEANING = ("synthetic sensor model: exp(-sigma/6 mm) * min(1, edge distance / 4 px), "
            "sigma = 2 mm * (z / 0.7 m)^2 * (1 + 0.5 (1 - cos incidence)); 0 = hole")
 
@@ -44,7 +46,11 @@ def sense(depth_true: np.ndarray, cos_incidence: np.ndarray, rng: np.random.Gene
     holes = cv2.dilate(edge.astype(np.uint8), kernel) > 0
     d_edge = cv2.distanceTransform((~holes).astype(np.uint8), cv2.DIST_L2, 3)
     sigma = noise_sigma(z, cos_incidence)
-    noisy = z + rng.normal(0.0, 1.0, z.shape) * sigma
+    # block-matching stereo noise is spatially correlated over a few pixels: blurred white noise, unit variance
+    white = rng.standard_normal(z.shape).astype(np.float32)
+    corr = cv2.GaussianBlur(white, (0, 0), CORR_PX)
+    corr *= np.float32(1.0 / max(float(corr.std()), 1e-6))
+    noisy = z + corr.astype(np.float64) * sigma
     conf = np.exp(-sigma / SIGMA_CONF) * np.minimum(1.0, d_edge / EDGE_PX)
     bad = holes | ~valid
     noisy[bad] = np.nan

@@ -87,8 +87,10 @@ class Texture:
         rows = -(-n // cols)
         mx = np.zeros(rows * cols, np.float32)
         my = np.zeros(rows * cols, np.float32)
-        mx[:n] = u * (w / self.extent[0]) - 0.5
-        my[:n] = v * (h / self.extent[1]) - 0.5
+        # cv2.pyrDown centres level-l pixel i on level-0 pixel 2^l i: scale level-0 pixel-centre coordinates
+        h0, w0 = self.levels[0].shape[:2]
+        mx[:n] = (u * (w0 / self.extent[0]) - 0.5) / 2**level
+        my[:n] = (v * (h0 / self.extent[1]) - 0.5) / 2**level
         border = cv2.BORDER_WRAP if self.wrap else cv2.BORDER_REPLICATE
         out = cv2.remap(img, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=border)
         return out.reshape(-1, 3)[:n]

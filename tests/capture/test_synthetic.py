@@ -1,0 +1,173 @@
+"""``hoicap capture synthetic``: presets, determinism, the command line, the cache, the contact sheet."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hoicap
+from hoicap.capture.synthetic import PRESETS, SyntheticConfig, record
+from hoicap.capture.synthetic.hand import HandShape, joints_local
+from hoicap.capture.synthetic.recorder import render_into
+from hoicap.conventions import HAND_JOINT_PARENTS
+
+TINY = {"frames": 4, "size": "96x72", "depth": True, "gt_points": 64}
+HANDS = {"lift": {"right"}, "pour": {"right"}, "slide": {"right"}, "handover": {"left", "right"},
+         "bimanual": {"left", "right"}, "charuco": set()}
+
+
+def _digest(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("scene", PRESETS)
+def test_every_preset_renders_a_valid_session_with_ground_truth(synthetic_session, scene):
+    s = hoicap.load(synthetic_session(scene, **TINY))
+    gt = s.gt
+    assert s.status == "complete" and s.doc.has_gt and s.num_frames() == 4
+    assert s.rgb("cam0", 3).shape == (72, 96, 3) and s.depth("cam0", 3).shape == (72, 96)
+    assert s.take.task and s.take.objects
+    present = {side for h, side in enumerate(("left", "right")) if np.isfinite(gt.hand_joints(0)[h]).all()}
+    assert present == HANDS[scene]
+    names = set(gt.label_names.values())
+    assert {f"{side}_hand" for side in present} | set(s.take.objects) == names
+    xyz, labels = gt.points(2)
+    assert set(np.unique(labels)) == set(gt.label_names) and len(xyz) == 64 * len(gt.label_names)
+    seen = set().union(*(np.unique(gt.masks("cam0", f)).tolist() for f in range(4)))
+    assert seen - {0}, "no labelled instance is visible in any frame"
+    assert gt.object_poses(0).shape == (len(gt.doc.objects), 4, 4)
+
+
+def test_same_seed_gives_byte_identical_files_and_another_seed_does_not(tmp_path):
+    cfg = SyntheticConfig(scene="handover", cameras=2, frames=3, width=64, height=48, depth=True, seed=11,
+                          gt_points=32)
+    a, b = render_into(cfg, tmp_path / "a"), render_into(cfg, tmp_path / "b")
+    da, db = _digest(a), _digest(b)
+    assert len(da) > 20 and da == db
+    c = render_into(SyntheticConfig(**{**cfg.__dict__, "seed": 12}), tmp_path / "c")
+    dc = _digest(c)
+    assert dc.keys() == da.keys()
+    assert dc["cam0/rgb/000000.png"] != da["cam0/rgb/000000.png"]
+
+
+@pytest.mark.slow
+def test_worker_processes_give_the_same_bytes(tmp_path):
+    cfg = SyntheticConfig(scene="pour", frames=4, width=64, height=48, depth=True, seed=4, gt_points=32)
+    assert _digest(render_into(cfg, tmp_path / "a", workers=1)) == _digest(render_into(cfg, tmp_path / "b",
+                                                                                        workers=2))
+
+
+def test_handheld_camera_moves_with_parallax(synthetic_session):
+    s = hoicap.load(synthetic_session("lift", camera_path="handheld", frames=5, size="64x48", gt_points=32))
+    T = s.gt.cam_from_world("cam0")
+    centres = np.stack([-t[:3, :3].T @ t[:3, 3] for t in T])
+    assert np.linalg.norm(centres[-1] - centres[0]) > 0.3  # a wide baseline for SfM
+    assert np.all(np.linalg.norm(np.diff(centres, axis=0), axis=1) > 0.01)
+    np.testing.assert_allclose(s.camera("cam0").rig_pose, np.eye(4))
+
+
+def test_hand_model_proportions_and_flexion():
+    shape = HandShape(length=0.19)
+    J0, J1 = joints_local(shape, 0.0), joints_local(shape, 1.0)
+    bones = [np.linalg.norm(J0[j] - J0[p]) for j, p in enumerate(HAND_JOINT_PARENTS) if p >= 0]
+    assert len(bones) == 20 and min(bones) > 0.01
+    assert np.linalg.norm(J0[12] - J0[0]) == pytest.approx(0.19, rel=0.04)  # wrist to middle tip = hand length
+    for tip in (8, 12, 16, 20):  # fingers curl towards the palm (-z) as the grasp closes
+        assert np.linalg.norm(J1[tip] - J1[0]) < 0.8 * np.linalg.norm(J0[tip] - J0[0])
+        assert J1[tip - 1, 2] < J0[tip - 1, 2] - 0.02  # the DIP joint moves under the palm
+    for j, p in enumerate(HAND_JOINT_PARENTS):  # bone lengths do not change with the pose
+        if p >= 0:
+            assert np.linalg.norm(J1[j] - J1[p]) == pytest.approx(np.linalg.norm(J0[j] - J0[p]), rel=1e-9)
+
+
+def test_hand_size_and_skin_are_randomised_per_seed(synthetic_session):
+    lengths, skins = set(), set()
+    for seed in (0, 1, 2):
+        gt = hoicap.load(synthetic_session("lift", frames=1, size="32x24", seed=seed, gt_points=16)).gt
+        hand = gt.doc.scene["hands"]["right"]
+        assert 0.17 <= hand["length_m"] <= 0.20
+        lengths.add(hand["length_m"])
+        skins.add(tuple(hand["skin_rgb"]))
+    assert len(lengths) == 3 and len(skins) >= 2
+
+
+def test_cache_renders_once_and_leaves_no_temporary_folders(tmp_path):
+    from hoicap.capture.synthetic.cache import cached_capture
+
+    a = cached_capture("slide", cache_dir=tmp_path, frames=2, size="32x24", gt_points=16)
+    stamp = (a / "session.json").stat().st_mtime_ns
+    b = cached_capture("slide", cache_dir=tmp_path, frames=2, size="32x24", gt_points=16)
+    assert a == b and (b / "session.json").stat().st_mtime_ns == stamp
+    c = cached_capture("slide", cache_dir=tmp_path, frames=2, size="32x24", gt_points=16, seed=1)
+    assert c != a
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([a.name, c.name])
+
+
+def test_contact_sheet_has_a_row_per_stream_and_a_column_per_frame(synthetic_session, tmp_path):
+    from hoicap.io import read_rgb
+    from hoicap.preview import session_contact_sheet
+
+    s = hoicap.load(synthetic_session("pour", cameras=2, **TINY))
+    out = session_contact_sheet(s, tmp_path / "sheet.png", frames=3)
+    img = read_rgb(out)
+    assert img.shape == (2 * 4 * 72, 3 * 96, 3)  # 2 cameras x (rgb, depth, confidence, masks), 3 frames
+    one = read_rgb(session_contact_sheet(s, tmp_path / "one.png", frames=2, camera="cam1"))
+    assert one.shape == (4 * 72, 2 * 96, 3)
+
+
+def test_record_refuses_to_replace_a_session_without_overwrite(tmp_path):
+    cfg = SyntheticConfig(scene="lift", frames=1, width=32, height=24, gt_points=16)
+    out = record(cfg, tmp_path / "s")
+    with pytest.raises(hoicap.errors.InputError, match="--overwrite"):
+        record(cfg, out)
+    assert record(cfg, out, overwrite=True, preview=True) == out
+    assert (out / "preview.png").is_file() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+# -- the command line -----------------------------------------------------------------------------------------
+
+
+def _cli(capsys, *args: str) -> tuple[int, str]:
+    from hoicap.cli.main import main
+
+    code = main(["capture", "synthetic", *args])
+    return code, capsys.readouterr().err
+
+
+def test_cli_writes_a_session_with_the_documented_options(tmp_path, capsys):
+    out = tmp_path / "s"
+    code, err = _cli(capsys, "--scene", "pour", "--cameras", "2", "--frames", "2", "--fps", "20", "--size", "48x32",
+                     "--depth", "--seed", "7", "--gt-points", "16", "--distortion", "mild", "-o", str(out))
+    assert code == 0, err
+    s = hoicap.load(out)
+    src = s.doc.source
+    assert (src["scene"], src["cameras"], src["frames"], src["fps"], src["seed"], src["depth"]) == \
+        ("pour", 2, 2, 20.0, 7, True)
+    assert s.camera("cam1").has_depth and len(s.camera("cam0").dist) == 5
+    assert s.doc.created.startswith("2024-01-01")  # deterministic, derived from the seed
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--scene", "juggle"], "unknown scene 'juggle'"),
+    (["--frames", "0"], "--frames must be at least 1"),
+    (["--size", "big"], "--size must be WIDTHxHEIGHT"),
+    (["--cameras", "0"], "--cameras must be 1..16"),
+    (["--camera-path", "handheld", "--cameras", "2"], "use --cameras 1"),
+    (["--distortion", "1,2"], "--distortion needs 4 or 5"),
+])
+def test_cli_bad_inputs_fail_with_one_clear_line(tmp_path, capsys, args, message):
+    code, err = _cli(capsys, *args, "-o", str(tmp_path / "s"))
+    assert code == 1
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "s").exists()
+
+
+def test_cli_refuses_an_existing_session_without_overwrite(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert _cli(capsys, "--frames", "1", "--size", "32x24", "--gt-points", "16", "-o", str(out))[0] == 0
+    code, err = _cli(capsys, "--frames", "1", "--size", "32x24", "-o", str(out))
+    assert code == 1 and "already holds a session; pass --overwrite" in err
