@@ -94,3 +94,51 @@ def test_clip_loading_code_on_tiny_random_model(tmp_path):
     assert e.shape == (3, 16)
     torch.testing.assert_close(net(x), e)
     assert net.identity()["features"].endswith("16-d")
+
+
+def test_lpips_matches_the_lpips_package_on_the_same_backbone(tmp_path, monkeypatch):
+    """The LPIPS head (scaling, unit-normalisation, lin layers, spatial mean, sum over layers) against the
+    ``lpips`` package, with torchvision stubbed by the same AlexNet stand-in weights (torchvision may be absent)."""
+    import shutil
+    import sys
+    import types
+    from importlib.util import find_spec
+
+    spec = find_spec("lpips")
+    if spec is None:
+        pytest.skip("lpips package not installed")
+    shutil.copy(next(iter(spec.submodule_search_locations)) + "/weights/v0.1/alex.pth", tmp_path / "alex.pth")
+    torch.manual_seed(1)
+
+    def alexnet_features() -> torch.nn.Sequential:
+        return torch.nn.Sequential(
+            torch.nn.Conv2d(3, 64, 11, 4, 2), torch.nn.ReLU(), torch.nn.MaxPool2d(3, 2),
+            torch.nn.Conv2d(64, 192, 5, 1, 2), torch.nn.ReLU(), torch.nn.MaxPool2d(3, 2),
+            torch.nn.Conv2d(192, 384, 3, 1, 1), torch.nn.ReLU(), torch.nn.Conv2d(384, 256, 3, 1, 1), torch.nn.ReLU(),
+            torch.nn.Conv2d(256, 256, 3, 1, 1), torch.nn.ReLU(), torch.nn.MaxPool2d(3, 2))
+
+    feats = alexnet_features()
+    torch.save({f"features.{k}": v for k, v in feats.state_dict().items()}, tmp_path / ALEXNET_FILE)
+
+    class _AlexNet:
+        def __init__(self, **_: object) -> None:
+            self.features = alexnet_features()
+            self.features.load_state_dict(feats.state_dict())
+
+    tv = types.ModuleType("torchvision")
+    tv.models = types.SimpleNamespace(alexnet=_AlexNet, vgg16=None, squeezenet1_1=None)
+    monkeypatch.setitem(sys.modules, "torchvision", tv)
+    monkeypatch.setitem(sys.modules, "torchvision.models", tv.models)
+    for name in [n for n in sys.modules if n == "lpips" or n.startswith("lpips.")]:
+        monkeypatch.delitem(sys.modules, name)
+    try:
+        import lpips
+    except ImportError as e:
+        pytest.skip(f"lpips package cannot be imported here ({e})")
+    ref_net = lpips.LPIPS(net="alex", verbose=False).eval()
+    ours = LPIPSAlex(tmp_path)
+    x = torch.rand(2, 3, 64, 80) * 255
+    y = (x + torch.randn_like(x) * 30).clamp(0, 255)
+    with torch.no_grad():
+        ref = ref_net(x / 127.5 - 1, y / 127.5 - 1).flatten()
+    torch.testing.assert_close(ours(x, y), ref, rtol=1e-4, atol=1e-6)
