@@ -1,0 +1,58 @@
+"""``auto``: which pose and depth source an input allows, and why (the reason goes into the manifest)."""
+
+from __future__ import annotations
+
+from hoicap.errors import InputError
+from hoicap.formats.session import Session
+from hoicap.reconstruct.config import ReconstructConfig
+
+
+def _is_rig(session: Session) -> bool:
+    return len(session.cameras) >= 2 and all(c.cam_from_rig is not None and c.K is not None
+                                             for c in session.cameras)
+
+
+def _static_calibrated(session: Session) -> bool:
+    src = session.doc.source
+    return src.get("kind") == "synthetic" and src.get("camera_path") == "static"
+
+
+def choose_poses(cfg: ReconstructConfig, session: Session, camera: str) -> tuple[str, str]:
+    """(pose source, why)."""
+    req = cfg.poses.source
+    cam = session.camera(camera)
+    if req != "auto":
+        return req, "requested"
+    if "poses" in cam.streams:
+        return "session", "the input gives per-frame poses (e.g. a dataset's tracked poses)"
+    if _is_rig(session):
+        return "rig", f"a calibrated rig of {len(session.cameras)} cameras: poses from the calibration (static rig)"
+    if _static_calibrated(session):
+        return "rig", "a static calibrated camera (the session says so): world = the camera's rig frame"
+    if cam.has_depth:
+        return "rgbd-odometry", "one RGB-D camera without poses: Open3D RGB-D odometry with a pose graph"
+    return "sfm", "one RGB camera without poses: SfM (pycolmap); refused when the camera does not move"
+
+
+def choose_depth(cfg: ReconstructConfig, session: Session, camera: str, pose_source: str) -> tuple[str, str]:
+    """(depth source, why)."""
+    req = cfg.depth.source
+    cam = session.camera(camera)
+    if req != "auto":
+        return req, "requested"
+    if cam.has_depth:
+        return "sensor", "the session has a depth stream"
+    if _is_rig(session):
+        return "rig-mvs", f"{len(session.cameras)} synchronised calibrated cameras: plane-sweep stereo per timestep"
+    if pose_source == "sfm":
+        return "video-mvs", "one moving camera posed by SfM: plane sweep over temporal neighbours (static parts)"
+    from hoicap.reconstruct.backends import backends_status
+
+    status = {b["name"]: b for b in backends_status()}
+    if status.get("hand-lift", {}).get("available"):
+        return "hand-lift", "one static RGB camera: hand keypoints lifted with MediaPipe + PnP (hands only)"
+    if status.get("learned", {}).get("available"):
+        return "learned", "one static RGB camera: learned monocular depth"
+    raise InputError("one static RGB camera without depth: no depth source applies here (hand-lift needs "
+                     f"MediaPipe hand models: {status.get('hand-lift', {}).get('enable', '')}; learned depth needs "
+                     "Depth Anything V2 / VGGT weights); record with a depth camera or a second calibrated camera")

@@ -1,0 +1,64 @@
+"""``hoicap reconstruct INPUT -o SCAN``: the reconstruct stage alone (the lead mounts ``reconstruct_command``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def reconstruct_command(
+    input: Annotated[Path, typer.Argument(help="A session folder, a video, an image folder, or an RGB-D folder "
+                                               "(TUM, 7-Scenes, TACO egocentric). Non-sessions are recorded into "
+                                               "SCAN/session first.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Scan folder to write (created; resumed when it "
+                                                                 "holds a scan of the same frames).")],
+    depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned. "
+                                            "auto picks per input and records why in the manifest.")] = "auto",
+    poses: Annotated[str, typer.Option(help="Pose source: auto, sfm (pycolmap), rgbd-odometry (Open3D), rig "
+                                            "(static calibrated cameras: world = rig frame), session (the input's "
+                                            "own poses).")] = "auto",
+    masks: Annotated[str, typer.Option(help="Label maps for the points: 'none', a folder of <frame>.png label maps "
+                                            "(or a scan whose mask stage ran), or 'gt' = a synthetic session's "
+                                            "GROUND-TRUTH masks, for evaluation only.")] = "none",
+    fps: Annotated[float | None, typer.Option(help="Resample the frames to this rate (Hz) by timestamps; default: "
+                                                   "every frame.")] = None,
+    max_frames: Annotated[int | None, typer.Option("--max-frames", help="At most this many frames (after "
+                                                                         "resampling).")] = None,
+    camera: Annotated[str | None, typer.Option(help="Camera whose frames the scan holds (default: the first, the "
+                                                    "rig's reference).")] = None,
+    intrinsics: Annotated[str | None, typer.Option(help="For a bare video / image folder: 'fx,fy,cx,cy' in pixels "
+                                                        "or a file holding K.")] = None,
+    input_fps: Annotated[float | None, typer.Option("--input-fps", help="Frame rate of an image folder whose names "
+                                                                         "carry no timestamps (Hz).")] = None,
+    min_confidence: Annotated[float, typer.Option("--min-confidence", help="Keep points with confidence >= this "
+                                                                             "(every source's confidence is in "
+                                                                             "[0, 1]).")] = 0.5,
+    max_points: Annotated[int, typer.Option("--max-points", help="Points per frame at most (labelled first).")
+                          ] = 50_000,
+    device: Annotated[str, typer.Option(help="Plane-sweep device: auto (CUDA when present), cpu, cuda.")] = "auto",
+    config: Annotated[Path | None, typer.Option(help="A JSON file with a full ReconstructConfig (nested keys; "
+                                                     "unknown keys are an error); options given here override "
+                                                     "it.")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Rerun every sub-stage (and re-record the "
+                                                                 "session of a bare video).")] = False,
+) -> None:
+    """Camera poses and depth into per-frame world points with confidence (a Scan).
+
+    Writes SCAN/manifest.json (every sub-stage's config, inputs, what auto chose and why, measurements),
+    frames.npz (cam_from_world per frame, NaN = not posed), depth/ and confidence/ (uint16 mm, uint8),
+    masks/ (with --masks), points/<frame>.npz, and sfm/ (COLMAP model and pycolmap's log) when SfM ran.
+    """
+    import json
+
+    from hoicap.capture.sources.files import parse_intrinsics
+    from hoicap.reconstruct.config import ReconstructConfig, from_dict, replace
+    from hoicap.reconstruct.pipeline import run
+
+    cfg = from_dict(ReconstructConfig, json.loads(config.read_text()), str(config)) if config else ReconstructConfig()
+    cfg = replace(cfg, **{"depth.source": depth, "poses.source": poses, "masks": masks, "frames.fps": fps,
+                          "frames.max_frames": max_frames, "camera": camera, "points.min_confidence": min_confidence,
+                          "points.max_points": max_points, "depth.sweep.device": device})
+    out = run(input, output, cfg, overwrite=overwrite, intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps)
+    typer.echo(str(out))

@@ -1,0 +1,255 @@
+"""Typed, frozen configurations of the reconstruct stage; unknown keys are rejected, not ignored.
+
+Every stage records its resolved configuration (defaults included) in the scan manifest with
+:func:`as_dict`, and :func:`from_dict` reads one back (a misspelt key is an :class:`InputError`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from hoicap.conventions import CONFIDENCE_THRESHOLD, MAX_POINTS_PER_FRAME
+from hoicap.errors import InputError
+
+POSE_SOURCES = ("auto", "sfm", "rgbd-odometry", "rig", "session")
+DEPTH_SOURCES = ("auto", "sensor", "rig-mvs", "video-mvs", "hand-lift", "learned")
+
+C = TypeVar("C")
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise InputError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+@dataclass(frozen=True)
+class FramesConfig:
+    """Which frames the scan holds, and which of them SfM uses."""
+
+    #: resample the reference camera to this rate by timestamps (Hz); None = keep every frame
+    fps: float | None = None
+    #: at most this many frames (after resampling); None = all
+    max_frames: int | None = None
+    #: SfM keyframes: at most this many (chosen by sharpness and motion); every frame is posed afterwards
+    max_keyframes: int = 80
+    #: long side of the images SfM matches on (pixels); depth and points keep full resolution
+    match_size: int = 1024
+    #: a frame whose variance of Laplacian is below this fraction of the clip's median is "blurry"
+    blur_fraction: float = 0.35
+
+    def __post_init__(self) -> None:
+        if self.fps is not None and self.fps <= 0:
+            raise InputError(f"--fps must be > 0, got {self.fps}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise InputError(f"max_frames must be >= 1, got {self.max_frames}")
+        if self.max_keyframes < 2:
+            raise InputError(f"max_keyframes must be >= 2, got {self.max_keyframes}")
+        if self.match_size < 64:
+            raise InputError(f"match_size must be >= 64 pixels, got {self.match_size}")
+
+
+@dataclass(frozen=True)
+class SfmConfig:
+    """pycolmap SIFT SfM."""
+
+    #: 'auto' (exhaustive up to ``exhaustive_max`` images, else sequential), 'sequential', 'exhaustive'
+    matching: str = "auto"
+    exhaustive_max: int = 60
+    #: sequential matching: neighbours matched per image (quadratic overlap adds 2^k neighbours too)
+    overlap: int = 10
+    #: a vocabulary-tree file for loop detection in sequential matching ('' = none: none ships offline)
+    vocab_tree: str = ""
+    #: SIFT features per image
+    max_features: int = 8192
+    #: 'known' (the session's K, refined by BA), 'shared' (one unknown camera), 'fixed' (K held constant)
+    intrinsics: str = "known"
+    #: exclude hand/object pixels from feature extraction (the label maps, or a cheap skin/motion mask)
+    mask_dynamic: bool = True
+    #: refuse when fewer than this fraction of the keyframes registered
+    min_registered_fraction: float = 0.5
+    #: refuse when the median baseline / median scene depth is below this (no parallax: a static camera)
+    min_parallax: float = 0.02
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_choice("sfm.matching", self.matching, ("auto", "sequential", "exhaustive"))
+        _check_choice("sfm.intrinsics", self.intrinsics, ("known", "shared", "fixed"))
+        if not 0 < self.min_registered_fraction <= 1:
+            raise InputError(f"sfm.min_registered_fraction must be in (0, 1], got {self.min_registered_fraction}")
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """Open3D RGB-D odometry with keyframes and a pose graph."""
+
+    #: a new keyframe when the motion since the last one exceeds these (m, degrees)
+    keyframe_translation: float = 0.10
+    keyframe_rotation_deg: float = 10.0
+    #: also try loop closures against keyframes this many keyframes back or more
+    loop_min_gap: int = 3
+    #: depth beyond this is ignored (m)
+    max_depth: float = 4.0
+    #: fitness below which an edge is rejected (fraction of correspondences)
+    min_fitness: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.keyframe_translation <= 0 or self.keyframe_rotation_deg <= 0:
+            raise InputError("odometry keyframe thresholds must be > 0")
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """Where camera poses come from."""
+
+    source: str = "auto"
+    sfm: SfmConfig = field(default_factory=SfmConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+
+    def __post_init__(self) -> None:
+        _check_choice("--poses", self.source, POSE_SOURCES)
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """Plane-sweep stereo (rig-mvs and video-mvs)."""
+
+    #: depth range (m) and number of planes (uniform in inverse depth)
+    min_depth: float = 0.3
+    max_depth: float = 2.0
+    planes: int = 96
+    #: matching cost window (pixels, odd)
+    window: int = 7
+    #: video-mvs: temporal neighbours on each side
+    neighbours: int = 2
+    #: confidence = exp(-cost / cost_scale) * peak ratio; cost is 1 - NCC in [0, 2]
+    cost_scale: float = 0.25
+    #: 'cpu', 'cuda' or 'auto' (cuda when present)
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        if not 0 < self.min_depth < self.max_depth:
+            raise InputError(f"sweep depth range must satisfy 0 < min < max, got {self.min_depth}..{self.max_depth}")
+        if self.planes < 4:
+            raise InputError(f"sweep planes must be >= 4, got {self.planes}")
+        if self.window < 3 or self.window % 2 == 0:
+            raise InputError(f"sweep window must be odd and >= 3, got {self.window}")
+        _check_choice("sweep.device", self.device, ("auto", "cpu", "cuda"))
+
+
+@dataclass(frozen=True)
+class LearnedConfig:
+    """Learned depth backends (weights from the user's cache or a path; nothing is downloaded)."""
+
+    #: 'depth-anything' or 'vggt'
+    model: str = "depth-anything"
+    #: a local folder with the weights (Hugging Face layout); '' = the standard caches
+    weights: str = ""
+    #: scale alignment: 'sfm' (SfM points), 'hand' (hand size), 'none' (relative depth)
+    align: str = "sfm"
+
+    def __post_init__(self) -> None:
+        _check_choice("learned.model", self.model, ("depth-anything", "vggt"))
+        _check_choice("learned.align", self.align, ("sfm", "hand", "none"))
+
+
+@dataclass(frozen=True)
+class DepthConfig:
+    """Where depth comes from."""
+
+    source: str = "auto"
+    sweep: SweepConfig = field(default_factory=SweepConfig)
+    learned: LearnedConfig = field(default_factory=LearnedConfig)
+
+    def __post_init__(self) -> None:
+        _check_choice("--depth", self.source, DEPTH_SOURCES)
+
+
+@dataclass(frozen=True)
+class PointsConfig:
+    """Per-frame world points."""
+
+    #: keep pixels with confidence >= this (the [0, 1] contract; 0.5 as HVG-3D)
+    min_confidence: float = CONFIDENCE_THRESHOLD
+    #: at most this many points per frame (labelled points are kept first)
+    max_points: int = MAX_POINTS_PER_FRAME
+    #: Open3D statistical outlier removal: neighbours and std ratio; 0 neighbours = off
+    outlier_neighbors: int = 16
+    outlier_std: float = 2.0
+    #: multi-view consistency: drop points whose depth disagrees with a neighbouring view's by more than this
+    #: fraction of depth (only where another view has depth); 0 = off
+    consistency: float = 0.02
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.min_confidence <= 1:
+            raise InputError(f"min_confidence must be in [0, 1], got {self.min_confidence}")
+        if self.max_points < 1:
+            raise InputError(f"max_points must be >= 1, got {self.max_points}")
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    """The whole stage."""
+
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    poses: PoseConfig = field(default_factory=PoseConfig)
+    depth: DepthConfig = field(default_factory=DepthConfig)
+    points: PointsConfig = field(default_factory=PointsConfig)
+    #: label maps: 'none', 'gt' (synthetic ground truth, for evaluation only), or a folder of <frame>.png /
+    #: a scan folder whose masks/ the mask stage wrote
+    masks: str = "none"
+    #: camera of the session whose frames the scan holds (default: the first, the rig's reference)
+    camera: str | None = None
+
+
+def as_dict(cfg: Any) -> dict[str, Any]:
+    """A configuration as a plain dict (nested), for the manifest."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(cls: type[C], data: dict[str, Any] | None, where: str = "config") -> C:
+    """Build ``cls`` from a (nested) dict; unknown keys raise :class:`InputError` naming the known ones."""
+    data = dict(data or {})
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise InputError(f"{where}: unknown keys {unknown}; known: {', '.join(fields)}")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        sub = _NESTED.get((cls.__name__, name))
+        kwargs[name] = from_dict(sub, value, f"{where}.{name}") if sub is not None and isinstance(value, dict) \
+            else value
+    return cls(**kwargs)
+
+
+def replace(cfg: C, **changes: Any) -> C:
+    """``dataclasses.replace`` with nested dotted keys: ``replace(cfg, **{"depth.source": "sensor"})``."""
+    top: dict[str, Any] = {}
+    nested: dict[str, dict[str, Any]] = {}
+    for key, value in changes.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            top[head] = value
+    names = {f.name for f in dataclasses.fields(cfg)}  # type: ignore[arg-type]
+    for head in [*top, *nested]:
+        if head not in names:
+            raise InputError(f"unknown option {head!r}; known: {', '.join(sorted(names))}")
+    for head, sub in nested.items():
+        top[head] = replace(getattr(cfg, head), **sub)
+    return dataclasses.replace(cfg, **top)  # type: ignore[type-var]
+
+
+_NESTED: dict[tuple[str, str], type] = {
+    ("ReconstructConfig", "frames"): FramesConfig,
+    ("ReconstructConfig", "poses"): PoseConfig,
+    ("ReconstructConfig", "depth"): DepthConfig,
+    ("ReconstructConfig", "points"): PointsConfig,
+    ("PoseConfig", "sfm"): SfmConfig,
+    ("PoseConfig", "odometry"): OdometryConfig,
+    ("DepthConfig", "sweep"): SweepConfig,
+    ("DepthConfig", "learned"): LearnedConfig,
+}

@@ -1,0 +1,34 @@
+"""Depth sources; each yields per-frame depth (m, NaN = none) and confidence in [0, 1] with a stated meaning."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from hoicap.errors import InputError
+from hoicap.formats.session import Session
+
+#: what the confidence of each source means (also in docs/reconstruct.md)
+MEANINGS = {
+    "sensor": "the session's own confidence stream (its 'meaning' is recorded); 1 where depth, 0 where none "
+              "when the session has no confidence",
+    "rig-mvs": "exp(-NCC cost / cost_scale) x (1 - best/second-best cost ratio) of the plane-sweep cost volume",
+    "video-mvs": "as rig-mvs over temporal neighbours; moving parts match no neighbour and get low confidence",
+    "hand-lift": "MediaPipe landmark presence x hand-surface fit; only hand pixels",
+    "learned": "backend confidence mapped to [0, 1] (VGGT: 1 - 1/conf; Depth Anything: 1 inside the image)",
+}
+
+
+def sensor_depth(session: Session, camera: str, frames: list[int]) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """The session's depth (m) and confidence ([0, 1]; 1 where depth when the session has none) per frame."""
+    cam = session.camera(camera)
+    if not cam.has_depth:
+        raise InputError(f"--depth sensor: camera '{camera}' of {session.root} has no depth stream; choose "
+                         "--depth rig-mvs (several calibrated cameras), video-mvs (a moving camera) or hand-lift")
+    for i in frames:
+        d = session.depth(camera, i)
+        c = session.confidence(camera, i)
+        if c is None:
+            c = np.isfinite(d).astype(np.float32)
+        yield d, c

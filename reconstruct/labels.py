@@ -1,0 +1,106 @@
+"""Per-frame label maps for the points stage: ``labels_for_frame(i) -> uint8 [H, W] | None``.
+
+The mask stage (``reconstruct/masks``) writes ``SCAN/masks/<frame>.png``; the points stage only needs
+the small interface :class:`LabelSource`, so any tool's masks can be plugged in:
+
+* :class:`NoLabels` (``--masks none``): every point gets label 0;
+* :class:`FolderLabels` (``--masks PATH``): ``PATH/<frame>.png`` label maps (a scan folder's ``masks/`` too),
+  label names from ``PATH/labels.json`` or the scan manifest;
+* :class:`GroundTruthLabels` (``--masks gt``): a synthetic session's ground-truth masks. **Ground truth, for
+  evaluation only**: it measures reconstruction without mask errors; a real scan uses the mask stage.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from hoicap import io as hio
+from hoicap.conventions import HAND_LABELS
+from hoicap.errors import FormatError, InputError, NotFoundError
+from hoicap.formats.session import Session
+
+
+@runtime_checkable
+class LabelSource(Protocol):
+    """Label maps of the scan's frames (0 background, 1 left hand, 2 right hand, 3.. objects)."""
+
+    #: names of the labels other than 0
+    label_names: dict[int, str]
+    #: what the labels are, for the manifest (e.g. ``{"kind": "gt"}``)
+    description: dict[str, str]
+
+    def labels_for_frame(self, i: int) -> np.ndarray | None:
+        """uint8 [H, W] label map of scan frame ``i``, or None when that frame has none."""
+        ...
+
+
+class NoLabels:
+    """No masks: every point is background (label 0)."""
+
+    label_names: dict[int, str] = {}
+    description = {"kind": "none"}
+
+    def labels_for_frame(self, i: int) -> np.ndarray | None:
+        return None
+
+
+class GroundTruthLabels:
+    """A synthetic session's ground-truth masks (for evaluation, never for a real scan)."""
+
+    def __init__(self, session: Session, camera: str, session_frames: list[int]) -> None:
+        gt = session.gt
+        if gt is None:
+            raise InputError(f"--masks gt needs a synthetic session with ground truth; {session.root} has no gt/ "
+                             "(use the mask stage's masks, a folder of label maps, or --masks none)")
+        self.gt, self.camera, self.frames = gt, camera, list(session_frames)
+        self.label_names = dict(gt.label_names)
+        self.description = {"kind": "gt", "note": "synthetic ground-truth masks, for evaluation only"}
+
+    def labels_for_frame(self, i: int) -> np.ndarray | None:
+        return self.gt.masks(self.camera, self.frames[i]).astype(np.uint8)
+
+
+class FolderLabels:
+    """``<folder>/<frame_name>.png`` label maps (or a scan folder's ``masks/``)."""
+
+    def __init__(self, folder: str | Path, frame_names: list[str], size: tuple[int, int]) -> None:
+        root = Path(folder)
+        if not root.exists():
+            raise NotFoundError(root, "mask folder", "give a folder of <frame>.png label maps, 'gt' or 'none'")
+        names: dict[int, str] = {}
+        if (root / "manifest.json").is_file():  # a scan folder written by the mask stage
+            doc = hio.read_json(root / "manifest.json")
+            names = {int(k): v for k, v in doc.get("label_names", {}).items()}
+            root = root / "masks"
+        elif (root / "labels.json").is_file():
+            names = {int(k): v for k, v in json.loads((root / "labels.json").read_text()).items()}
+        self.root, self.frame_names, self.size = root, frame_names, size
+        self.label_names = names or dict(HAND_LABELS)
+        self.description = {"kind": "folder", "path": str(root)}
+
+    def labels_for_frame(self, i: int) -> np.ndarray | None:
+        path = self.root / f"{self.frame_names[i]}.png"
+        if not path.is_file():
+            return None
+        m = hio.read_gray(path)
+        W, H = self.size
+        if m.dtype != np.uint8 or m.shape != (H, W):
+            raise FormatError(path, f"label map must be uint8 [{H}, {W}], got {m.dtype} {m.shape}")
+        unknown = sorted(set(np.unique(m).tolist()) - {0} - set(self.label_names))
+        if unknown:
+            self.label_names.update({k: f"label_{k}" for k in unknown})
+        return m
+
+
+def open_labels(spec: str, session: Session, camera: str, session_frames: list[int], frame_names: list[str],
+                size: tuple[int, int]) -> LabelSource:
+    """The label source named by ``--masks``: 'none', 'gt' or a path."""
+    if spec in ("", "none"):
+        return NoLabels()
+    if spec == "gt":
+        return GroundTruthLabels(session, camera, session_frames)
+    return FolderLabels(spec, frame_names, size)

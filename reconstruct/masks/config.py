@@ -1,0 +1,140 @@
+"""Typed, frozen configurations of the mask stage; unknown keys are rejected with the list of known ones."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field, fields
+from typing import Any, TypeVar
+
+from hoicap.errors import InputError
+
+C = TypeVar("C")
+
+
+def from_dict(cls: type[C], data: dict[str, Any] | None, where: str = "") -> C:
+    """Build the dataclass ``cls`` from ``data`` (nested dicts for nested configs); unknown keys raise."""
+    data = dict(data or {})
+    known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise InputError(f"unknown mask option{'s' if len(unknown) > 1 else ''} "
+                         f"{', '.join(where + k for k in unknown)}; known: {', '.join(where + k for k in known)}")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        default = known[name].default_factory() if known[name].default_factory is not dataclasses.MISSING \
+            else known[name].default
+        if dataclasses.is_dataclass(default) and isinstance(value, dict):
+            value = from_dict(type(default), value, f"{where}{name}.")
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Every field (defaults included), nested configs as dicts."""
+    return dataclasses.asdict(cfg)
+
+
+@dataclass(frozen=True)
+class HandConfig:
+    """Hand detection (MediaPipe) and hand masks from landmarks."""
+
+    #: "mediapipe" (the hand landmarker, when installed), "prompt" (only hands given as prompts), "off"
+    detector: str = "mediapipe"
+    #: palm-detection score threshold in [0, 1]
+    min_detection_confidence: float = 0.3
+    #: landmark presence threshold in [0, 1] (tracking mode)
+    min_tracking_confidence: float = 0.5
+    #: 0 (lite) or 1 (full) landmark model
+    model_complexity: int = 1
+    #: the input is mirrored (selfie camera); MediaPipe's handedness assumes mirrored images
+    mirrored: bool = False
+    #: finger thickness as a fraction of the wrist-to-middle-MCP length
+    finger_width: float = 0.28
+    #: refine the landmark mask with GrabCut (else the skeleton/hull mask is used as is)
+    refine: bool = True
+    #: frames a hand identity is kept (by position) after its detection was lost
+    keep_frames: int = 5
+    #: weight of the detector's handedness vs the position prior when assigning left/right (0..1)
+    handedness_weight: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.detector not in ("mediapipe", "prompt", "off"):
+            raise InputError(f"hands.detector must be mediapipe, prompt or off, got {self.detector!r}")
+        for name in ("min_detection_confidence", "min_tracking_confidence", "handedness_weight"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise InputError(f"hands.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.model_complexity not in (0, 1):
+            raise InputError(f"hands.model_complexity must be 0 or 1, got {self.model_complexity}")
+
+
+@dataclass(frozen=True)
+class ObjectConfig:
+    """Object discovery and propagation."""
+
+    #: "prompt" (only prompted objects), "auto" (regions in contact with a hand that move with it), "both"
+    mode: str = "both"
+    #: at most this many automatically found objects
+    max_auto: int = 3
+    #: minimal object area as a fraction of the image
+    min_area: float = 0.0015
+    #: an object is lost when its area drops below this fraction of its reference area
+    lost_ratio: float = 0.15
+    #: frames after which a lost object is searched for again (re-detection)
+    redetect_every: int = 1
+    #: colour-histogram similarity (Bhattacharyya, lower = closer) accepted for a re-detection
+    redetect_max_distance: float = 0.45
+    #: with depth: table-plane RANSAC inlier distance (m) and height above it that counts as an object (m)
+    plane_distance: float = 0.008
+    min_height: float = 0.012
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("prompt", "auto", "both"):
+            raise InputError(f"objects.mode must be prompt, auto or both, got {self.mode!r}")
+
+
+@dataclass(frozen=True)
+class QualityConfig:
+    """Per-frame checks; a frame with a flag is listed in the scan manifest."""
+
+    #: flag when the area changes by more than this factor from the previous frame
+    area_jump: float = 1.8
+    #: flag when the IoU with the previous frame drops below this
+    min_iou: float = 0.5
+    #: ignore area jumps of masks smaller than this many pixels
+    min_pixels: int = 64
+
+
+@dataclass(frozen=True)
+class MaskConfig:
+    """The mask stage: backend name, its options, hands, objects, quality checks."""
+
+    #: "classical" (offline default), "sam2" (the sam2 video predictor), "import" (label maps from another tool)
+    backend: str = "classical"
+    #: processing size: the long image side is scaled to at most this many pixels (masks come back at full size)
+    work_size: int = 640
+    #: DIS optical flow preset: "ultrafast", "fast" or "medium"
+    flow: str = "fast"
+    #: GrabCut iterations per refinement (0 = flow warping only)
+    grabcut_iters: int = 2
+    #: margin around a mask (pixels at work size) inside which the refinement may move its boundary
+    band: int = 12
+    #: backend-specific options (see each backend's ``default_conf``)
+    options: dict[str, Any] = field(default_factory=dict)
+    hands: HandConfig = field(default_factory=HandConfig)
+    objects: ObjectConfig = field(default_factory=ObjectConfig)
+    quality: QualityConfig = field(default_factory=QualityConfig)
+
+    def __post_init__(self) -> None:
+        if self.flow not in ("ultrafast", "fast", "medium"):
+            raise InputError(f"flow must be ultrafast, fast or medium, got {self.flow!r}")
+        if self.work_size < 64:
+            raise InputError(f"work_size must be at least 64 pixels, got {self.work_size}")
+        if self.grabcut_iters < 0:
+            raise InputError(f"grabcut_iters must be >= 0, got {self.grabcut_iters}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> MaskConfig:
+        return from_dict(cls, data)
+
+    def replace(self, **changes: Any) -> MaskConfig:
+        return dataclasses.replace(self, **changes)

@@ -1,0 +1,271 @@
+"""The reconstruct stage: ``run(input, out, config) -> Path`` writes a Scan (poses, depth, masks, points).
+
+Sub-stages recorded in the manifest, each skipped when it finished before with the same configuration
+(unless ``overwrite``): ``frames`` -> ``masks`` (only with ``--masks gt`` or a folder) -> ``poses`` ->
+``depth`` -> ``points``. A changed configuration reruns that sub-stage and every one after it.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoicap.errors import HoicapError, InputError
+from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter
+from hoicap.formats.session import Session
+from hoicap.log import get_logger, progress
+from hoicap.reconstruct.config import ReconstructConfig, as_dict, from_dict
+from hoicap.reconstruct.frames import resample
+from hoicap.reconstruct.inputs import check_session, open_input
+from hoicap.reconstruct.labels import FolderLabels, LabelSource, NoLabels, open_labels
+
+log = get_logger("reconstruct")
+STAGES = ("frames", "masks", "poses", "depth", "points")
+
+
+def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str, Any] | None = None,
+        overwrite: bool = False, *, intrinsics: np.ndarray | None = None, input_fps: float | None = None) -> Path:
+    """Reconstruct ``input`` (session folder, video, image folder, RGB-D folder) into the scan folder ``out``.
+
+    ``intrinsics`` K [3, 3] and ``input_fps`` apply when a bare video / image folder is recorded first into
+    ``out/session``. Returns ``out``.
+    """
+    cfg = config if isinstance(config, ReconstructConfig) else from_dict(ReconstructConfig, config)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=overwrite)
+    camera = cfg.camera or session.camera_names[0]
+    check_session(session, camera)
+    cam = session.camera(camera)
+    sel = resample(session.timestamps_ns(camera), cfg.frames.fps, cfg.frames.max_frames)
+    names = [f"{i:06d}" for i in sel]
+    ts = session.timestamps_ns(camera)[sel]
+    _check_frames(session, camera, sel)
+
+    w = _open_writer(out, names, ts, cam, input_rec, overwrite)
+    rerun = overwrite
+    rerun = _stage(w, "frames", {"frames": as_dict(cfg.frames), "camera": camera}, rerun,
+                   lambda: ({"session_frames": sel, "fps_out": _fps(ts)}, {"source_frames":
+                            session.num_frames(camera), "kept": len(sel)}))
+
+    labels = _labels(cfg, session, camera, sel, names, (cam.width, cam.height), w)
+    if not isinstance(labels, NoLabels) and not (isinstance(labels, FolderLabels) and labels.root == out / "masks"):
+        def masks() -> tuple[dict, dict]:
+            w.set_label_names(labels.label_names)
+            n = 0
+            for k in range(len(sel)):
+                m = labels.labels_for_frame(k)
+                if m is not None:
+                    w.write_mask(k, m)
+                    n += 1
+            return dict(labels.description), {"frames_with_masks": n}
+        rerun = _stage(w, "masks", {"masks": cfg.masks}, rerun, masks)
+
+    from hoicap.reconstruct.choose import choose_depth, choose_poses
+
+    pose_src, pose_why = choose_poses(cfg, session, camera)
+
+    def poses() -> tuple[dict, dict]:
+        res = _run_poses(pose_src, cfg, session, camera, sel, out, labels)
+        w.set_poses(res.cam_from_world)
+        w.doc.K = np.asarray(res.K, dtype=np.float64).tolist()
+        posed = int(np.isfinite(res.cam_from_world[:, 0, 0]).sum())
+        for k in np.flatnonzero(~np.isfinite(res.cam_from_world[:, 0, 0])):
+            w.flag(int(k), f"not posed by {pose_src}")
+        return {"source": pose_src, "why": pose_why}, {**res.info, "posed_frames": posed, "frames": len(sel)}
+    rerun = _stage(w, "poses", {"source": pose_src, "requested": cfg.poses.source, **_pose_cfg(cfg, pose_src)},
+                   rerun, poses)
+
+    depth_src, depth_why = choose_depth(cfg, session, camera, pose_src)
+
+    def depth() -> tuple[dict, dict]:
+        from hoicap.reconstruct.depth import MEANINGS
+
+        t0 = time.perf_counter()
+        info = _run_depth(depth_src, cfg, session, camera, sel, w, labels)
+        dt = time.perf_counter() - t0
+        info["seconds_per_frame"] = round(dt / max(len(sel), 1), 4)
+        return {"source": depth_src, "why": depth_why, "confidence_meaning": MEANINGS[depth_src]}, info
+    rerun = _stage(w, "depth", {"source": depth_src, "requested": cfg.depth.source, **_depth_cfg(cfg, depth_src)},
+                   rerun, depth)
+
+    def points() -> tuple[dict, dict]:
+        return {"masks": labels.description}, _run_points(cfg, session, camera, sel, w, labels)
+    _stage(w, "points", as_dict(cfg.points), rerun, points)
+    return out
+
+
+# -- helpers ---------------------------------------------------------------------------------------
+def _fps(ts: np.ndarray) -> float | None:
+    return round((len(ts) - 1) / ((ts[-1] - ts[0]) / 1e9), 4) if len(ts) > 1 and ts[-1] > ts[0] else None
+
+
+def _check_frames(session: Session, camera: str, sel: list[int]) -> None:
+    """Refuse black frames and frames whose size differs from the camera's."""
+    cam = session.camera(camera)
+    black = 0
+    for i in sel:
+        rgb = session.rgb(camera, i)
+        if rgb.shape[:2] != (cam.height, cam.width):
+            raise InputError(f"{session.root}: frame {i} of camera '{camera}' is {rgb.shape[1]}x{rgb.shape[0]}, "
+                             f"the camera is {cam.width}x{cam.height}; all frames must have one size (resize them)")
+        if rgb.max() <= 8:
+            black += 1
+    if black == len(sel):
+        raise InputError(f"{session.root}: every frame of camera '{camera}' is black (max value <= 8); check the "
+                         "lens cap, exposure or the video decoding")
+    if black:
+        log.warning("%d of %d frames are black; they get no points", black, len(sel))
+
+
+def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: dict, overwrite: bool
+                 ) -> ScanWriter:
+    if (out / MANIFEST_FILE).is_file() and not overwrite:
+        w = ScanWriter.open(out)
+        if w.doc.frame_names != names or w.doc.camera != cam.name:
+            raise InputError(f"{out} holds a scan of other frames (or another camera); pass --overwrite to "
+                             "replace it, or choose another output folder")
+        return w
+    return ScanWriter.create(out, K=cam.intrinsics, image_size=(cam.width, cam.height), frame_names=names,
+                             timestamps_ns=ts, input=input_rec, camera=cam.name)
+
+
+def _stage(w: ScanWriter, name: str, config: dict[str, Any], rerun: bool, fn: Any) -> bool:
+    """Run sub-stage ``name`` unless it finished with the same config; returns whether later stages must rerun."""
+    rec = w.doc.stages.get(name)
+    if not rerun and rec is not None and rec.status == "done" and rec.config == _jsonable(config):
+        log.info("%s: done before with the same configuration; skipped", name)
+        return False
+    log.info("%s: %s", name, config)
+    w.start_stage(name, _jsonable(config))
+    try:
+        inputs, info = fn()
+    except HoicapError as e:
+        w.doc.stages[name].info = {"error": str(e)}
+        w.finish_stage(name, {"error": str(e)}, failed=True)
+        raise
+    except Exception as e:
+        w.finish_stage(name, {"error": f"{type(e).__name__}: {e}"}, failed=True)
+        raise
+    w.doc.stages[name].inputs = _jsonable(inputs)
+    w.finish_stage(name, _jsonable(info))
+    return True
+
+
+def _jsonable(x: Any) -> Any:
+    import json
+
+    return json.loads(json.dumps(x, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+
+def _labels(cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], names: list[str],
+            size: tuple[int, int], w: ScanWriter) -> LabelSource:
+    if cfg.masks in ("", "none") and w.stage_done("masks") and (w.root / "masks").is_dir():
+        return FolderLabels(w.root, names, size)  # the mask stage ran on this scan
+    return open_labels(cfg.masks, session, camera, sel, names, size)
+
+
+def _pose_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
+    if src == "sfm":
+        return {"sfm": as_dict(cfg.poses.sfm), "frames": as_dict(cfg.frames)}
+    if src == "rgbd-odometry":
+        return {"odometry": as_dict(cfg.poses.odometry)}
+    return {}
+
+
+def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
+    if src in ("rig-mvs", "video-mvs"):
+        return {"sweep": as_dict(cfg.depth.sweep)}
+    if src == "learned":
+        return {"learned": as_dict(cfg.depth.learned)}
+    return {}
+
+
+def _run_poses(src: str, cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], out: Path,
+               labels: LabelSource) -> Any:
+    from hoicap.reconstruct import poses as P
+
+    if src == "session":
+        return P.session_poses(session, camera, sel)
+    if src == "rig":
+        return P.rig_poses(session, camera, sel)
+    if src == "sfm":
+        from hoicap.reconstruct.poses.sfm import sfm_poses
+
+        return sfm_poses(session, camera, sel, out / "sfm", cfg.poses.sfm, cfg.frames, labels)
+    if src == "rgbd-odometry":
+        from hoicap.reconstruct.poses.odometry import odometry_poses
+
+        return odometry_poses(session, camera, sel, cfg.poses.odometry)
+    raise InputError(f"unknown pose source {src!r}")
+
+
+def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], w: ScanWriter,
+               labels: LabelSource) -> dict[str, Any]:
+    if src == "sensor":
+        from hoicap.reconstruct.depth import sensor_depth
+
+        it = sensor_depth(session, camera, sel)
+    elif src == "rig-mvs":
+        from hoicap.reconstruct.depth.sweep import rig_mvs
+
+        it = rig_mvs(session, camera, sel, cfg.depth.sweep)
+    elif src == "video-mvs":
+        from hoicap.reconstruct.depth.sweep import video_mvs
+
+        it = video_mvs(session, camera, sel, w.cam_from_world, np.asarray(w.doc.K), cfg.depth.sweep)
+    elif src == "hand-lift":
+        from hoicap.reconstruct.depth.handlift import hand_lift_depth
+
+        it = hand_lift_depth(session, camera, sel, np.asarray(w.doc.K))
+    elif src == "learned":
+        from hoicap.reconstruct.depth.learned import learned_depth
+
+        it = learned_depth(session, camera, sel, cfg.depth.learned, w)
+    else:
+        raise InputError(f"unknown depth source {src!r}")
+    valid, confs = [], []
+    for k, (d, c) in enumerate(progress(it, f"depth ({src})", total=len(sel))):
+        c = np.where(np.isfinite(d), np.clip(c, 0.0, 1.0), 0.0).astype(np.float32)
+        w.write_depth(k, d, c)
+        valid.append(float(np.isfinite(d).mean()))
+        confs.append(float(np.mean(c[np.isfinite(d)])) if np.isfinite(d).any() else 0.0)
+    w.save()
+    return {"valid_fraction_mean": round(float(np.mean(valid)), 4) if valid else 0.0,
+            "confidence_mean": round(float(np.mean(confs)), 4) if confs else 0.0}
+
+
+def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], w: ScanWriter,
+                labels: LabelSource) -> dict[str, Any]:
+    from hoicap.reconstruct.points import frame_points
+
+    scan = Scan.read(w.root)
+    K = scan.K
+    cam = session.camera(camera)
+    dist = cam.dist if np.allclose(K, cam.intrinsics) else []  # SfM-refined K: undistorted pinhole
+    if labels.label_names:
+        w.set_label_names({**w.label_names, **labels.label_names})
+    rng = np.random.default_rng(cfg.points.seed)
+    counts, dropped = [], 0
+    for k, i in enumerate(progress(sel, "points", total=len(sel))):
+        T = scan.cam_from_world[k]
+        dc = scan.depth(k)
+        if not np.isfinite(T).all() or dc is None:
+            w.flag(k, "no points: not posed" if dc is not None else "no points: no depth")
+            w.write_points(k, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+            counts.append(0)
+            continue
+        lab = labels.labels_for_frame(k)
+        cloud, info = frame_points(session.rgb(camera, i), dc[0], dc[1], lab, K, T, cfg.points, dist, rng=rng)
+        dropped += info["outliers_removed"]
+        if len(cloud.xyz) == 0:
+            w.flag(k, "no points")
+        w.write_points(k, cloud.xyz, cloud.colors, cloud.confidence, cloud.labels)
+        counts.append(len(cloud.xyz))
+    w.save()
+    return {"points_per_frame_median": int(np.median(counts)) if counts else 0,
+            "points_total": int(np.sum(counts)), "outliers_removed": dropped,
+            "frames_without_points": int(np.sum(np.asarray(counts) == 0))}

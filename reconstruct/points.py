@@ -1,0 +1,124 @@
+"""Per-frame world points: back-projection, colour, confidence, labels, consistency and outlier removal."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hoicap.geometry import invert_pose, transform_points
+from hoicap.reconstruct.config import PointsConfig
+
+
+@dataclass(frozen=True)
+class Cloud:
+    """Points of one frame (world metres)."""
+
+    xyz: np.ndarray  # float32 [N, 3]
+    colors: np.ndarray  # uint8 [N, 3]
+    confidence: np.ndarray  # float32 [N] in [0, 1]
+    labels: np.ndarray  # uint8 [N]
+
+
+def pixel_rays(K: np.ndarray, size: tuple[int, int], dist: list[float] | np.ndarray | None = None) -> np.ndarray:
+    """Normalised rays (x/z, y/z) [H, W, 2] of every pixel centre (integers), undistorted when ``dist`` is given."""
+    W, H = size
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    K = np.asarray(K, dtype=np.float64)
+    if dist is None or len(dist) == 0 or not np.any(np.asarray(dist)):
+        return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]], axis=-1)
+    import cv2
+
+    pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    und = cv2.undistortPoints(pts, K, np.asarray(dist, dtype=np.float64))
+    return und.reshape(H, W, 2)
+
+
+def consistency(depth: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray,
+                others: list[tuple[np.ndarray, np.ndarray, np.ndarray]], tol: float) -> np.ndarray:
+    """Multi-view check of a depth map [H, W] (m) against other views' (depth, cam_from_world, K).
+
+    A pixel is rejected (False) when some other view sees its 3D point (in the image, with depth) and every
+    such view measures a depth differing by more than ``tol`` x depth there; pixels seen by no other view pass.
+    """
+    H, W = depth.shape
+    ok_any = np.zeros((H, W), bool)
+    seen_any = np.zeros((H, W), bool)
+    rays = pixel_rays(K, (W, H))
+    pc = np.concatenate([rays * depth[..., None], depth[..., None]], axis=-1).reshape(-1, 3)
+    valid = np.isfinite(pc).all(axis=1)
+    world = transform_points(invert_pose(cam_from_world), pc[valid])
+    for d_j, T_j, K_j in others:
+        q = transform_points(T_j, world)
+        z = q[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.rint(q[:, 0] / z * K_j[0, 0] + K_j[0, 2]).astype(np.int64, copy=False)
+            v = np.rint(q[:, 1] / z * K_j[1, 1] + K_j[1, 2]).astype(np.int64, copy=False)
+        Hj, Wj = d_j.shape
+        inside = (z > 0) & (u >= 0) & (u < Wj) & (v >= 0) & (v < Hj)
+        dj = np.full(len(z), np.nan)
+        dj[inside] = d_j[v[inside], u[inside]]
+        seen = np.isfinite(dj)
+        agree = seen & (np.abs(dj - z) <= tol * z)
+        # a point hidden behind a nearer surface in view j is not a contradiction
+        occluded = seen & (dj < z * (1 - tol))
+        s = np.zeros(H * W, bool)
+        a = np.zeros(H * W, bool)
+        s[np.flatnonzero(valid)] = seen & ~occluded
+        a[np.flatnonzero(valid)] = agree
+        seen_any |= s.reshape(H, W)
+        ok_any |= a.reshape(H, W)
+    return ~seen_any | ok_any
+
+
+def remove_outliers(xyz: np.ndarray, neighbors: int, std_ratio: float) -> np.ndarray:
+    """Boolean keep-mask [N] of Open3D's statistical outlier removal (legacy API)."""
+    if neighbors <= 0 or len(xyz) <= neighbors:
+        return np.ones(len(xyz), bool)
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(xyz, np.float64)))
+    _, idx = pcd.remove_statistical_outlier(nb_neighbors=neighbors, std_ratio=std_ratio)
+    keep = np.zeros(len(xyz), bool)
+    keep[np.asarray(idx, dtype=np.int64)] = True
+    return keep
+
+
+def frame_points(rgb: np.ndarray, depth: np.ndarray, confidence: np.ndarray, labels: np.ndarray | None,
+                 K: np.ndarray, cam_from_world: np.ndarray, cfg: PointsConfig, dist: list[float] | None = None,
+                 keep: np.ndarray | None = None, rng: np.random.Generator | None = None) -> tuple[Cloud, dict]:
+    """World points of one frame from its depth (m) [H, W], confidence [H, W], RGB [H, W, 3], labels [H, W].
+
+    Keeps pixels with finite depth and confidence >= ``cfg.min_confidence`` (and ``keep`` when given),
+    removes statistical outliers per label (so a hand is not cleaned against the table), caps the count at
+    ``cfg.max_points`` keeping labelled points first. Returns the cloud and counts of what was dropped.
+    """
+    H, W = depth.shape
+    rng = rng or np.random.default_rng(cfg.seed)
+    ok = np.isfinite(depth) & (depth > 0) & (confidence >= cfg.min_confidence)
+    if keep is not None:
+        ok &= keep
+    rays = pixel_rays(K, (W, H), dist)
+    z = depth[ok].astype(np.float64)
+    pc = np.concatenate([rays[ok] * z[:, None], z[:, None]], axis=1)
+    xyz = transform_points(invert_pose(cam_from_world), pc)
+    lab = labels[ok].astype(np.uint8) if labels is not None else np.zeros(len(z), np.uint8)
+    col, conf = rgb[ok], confidence[ok].astype(np.float32)
+    info = {"valid_pixels": int(ok.sum())}
+    keep_o = np.ones(len(xyz), bool)
+    for value in np.unique(lab):
+        sel = np.flatnonzero(lab == value)
+        keep_o[sel] = remove_outliers(xyz[sel], cfg.outlier_neighbors, cfg.outlier_std)
+    info["outliers_removed"] = int((~keep_o).sum())
+    xyz, col, conf, lab = xyz[keep_o], col[keep_o], conf[keep_o], lab[keep_o]
+    if len(xyz) > cfg.max_points:
+        labelled = np.flatnonzero(lab > 0)
+        rest = np.flatnonzero(lab == 0)
+        if len(labelled) >= cfg.max_points:
+            pick = rng.choice(labelled, cfg.max_points, replace=False)
+        else:
+            pick = np.concatenate([labelled, rng.choice(rest, cfg.max_points - len(labelled), replace=False)])
+        pick.sort()
+        info["capped"] = int(len(xyz) - len(pick))
+        xyz, col, conf, lab = xyz[pick], col[pick], conf[pick], lab[pick]
+    return Cloud(xyz.astype(np.float32), col.astype(np.uint8), np.clip(conf, 0, 1), lab), info
