@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from hoicap import io as hio
-from reconstruct.masks.config import QualityConfig
+from hoicap.reconstruct.masks.config import QualityConfig
 
 #: overlay colours per label (RGB): background unused, left hand, right hand, then objects
 PALETTE = np.array([[0, 0, 0], [255, 60, 60], [60, 220, 60], [60, 120, 255], [255, 220, 0], [255, 0, 255],

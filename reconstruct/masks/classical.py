@@ -1,0 +1,497 @@
+"""The classical tracker: DIS optical flow propagation, GrabCut refinement, MediaPipe hands, re-detection.
+
+Every mask is carried from frame to frame by warping it with dense optical flow and
+snapping the warped mask to the image with GrabCut inside a narrow band. Anchors
+(a prompt, a hand's landmarks, an automatic detection, a re-detection) restart the
+propagation. All processing happens at ``work_size``; label maps come back at full size.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS, LABEL_LEFT_HAND, LABEL_RIGHT_HAND
+from hoicap.log import get_logger, progress
+from hoicap.reconstruct.masks.config import MaskConfig
+from hoicap.reconstruct.masks.hands import HandIdentities, MediaPipeHands, landmark_mask, mediapipe_available
+from hoicap.reconstruct.masks.prompts import Prompt
+
+log = get_logger("masks")
+_PRESETS = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+            "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}
+
+
+class Frames:
+    """The clip at work size: RGB [h, w, 3] and gray [h, w] per frame, read lazily and kept."""
+
+    def __init__(self, read: Callable[[int], np.ndarray], n: int, size: tuple[int, int], work_size: int) -> None:
+        self.read, self.n = read, n
+        self.W, self.H = size
+        self.scale = min(1.0, work_size / max(self.W, self.H))
+        self.w, self.h = max(1, round(self.W * self.scale)), max(1, round(self.H * self.scale))
+        self._rgb: dict[int, np.ndarray] = {}
+        self._gray: dict[int, np.ndarray] = {}
+
+    def full(self, i: int) -> np.ndarray:
+        return self.read(i)
+
+    def rgb(self, i: int) -> np.ndarray:
+        if i not in self._rgb:
+            im = self.read(i)
+            if im.shape[:2] != (self.H, self.W):
+                raise ValueError(f"frame {i} is {im.shape[1]}x{im.shape[0]}, expected {self.W}x{self.H}")
+            if self.scale < 1.0:
+                im = cv2.resize(im, (self.w, self.h), interpolation=cv2.INTER_AREA)
+            self._rgb[i] = np.ascontiguousarray(im)
+            self._gray[i] = cv2.cvtColor(self._rgb[i], cv2.COLOR_RGB2GRAY)
+        return self._rgb[i]
+
+    def gray(self, i: int) -> np.ndarray:
+        self.rgb(i)
+        return self._gray[i]
+
+
+class FlowCache:
+    """Dense DIS flow between neighbouring frames, computed once per ordered pair."""
+
+    def __init__(self, frames: Frames, preset: str) -> None:
+        self.frames = frames
+        self.dis = cv2.DISOpticalFlow_create(_PRESETS[preset])
+        self._cache: dict[tuple[int, int], np.ndarray] = {}
+        grid = np.mgrid[0:frames.h, 0:frames.w].astype(np.float32)
+        self._gx, self._gy = grid[1], grid[0]
+        self.seconds = 0.0
+
+    def flow(self, i: int, j: int) -> np.ndarray:
+        """Flow [h, w, 2] (px) from frame ``i`` to ``j``: pixel x of i moves to x + flow(x) in j."""
+        key = (i, j)
+        if key not in self._cache:
+            t = time.perf_counter()
+            self._cache[key] = self.dis.calc(self.frames.gray(i), self.frames.gray(j), None)
+            self.seconds += time.perf_counter() - t
+            if len(self._cache) > 8:
+                self._cache.pop(next(iter(self._cache)))
+        return self._cache[key]
+
+    def warp(self, mask: np.ndarray, src: int, dst: int) -> np.ndarray:
+        """A mask (uint8 [h, w]) of frame ``src`` carried to frame ``dst`` (backward warping with flow dst->src)."""
+        f = self.flow(dst, src)
+        return cv2.remap(mask, self._gx + f[..., 0], self._gy + f[..., 1], cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _disc(r: int) -> np.ndarray:
+    r = max(1, int(r))
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def grabcut_refine(rgb: np.ndarray, prior: np.ndarray, band: int, iters: int, sure: np.ndarray | None = None,
+                   forbid: np.ndarray | None = None) -> np.ndarray:
+    """Snap a prior mask (bool [h, w]) to the image with GrabCut inside ``band`` px of its boundary.
+
+    ``sure`` marks definite foreground (default: the prior eroded by band/3), ``forbid`` definite background
+    (e.g. other instances). Returns bool [h, w]; the prior itself when GrabCut cannot run.
+    """
+    if iters <= 0 or not prior.any():
+        return prior & ~forbid if forbid is not None else prior
+    h, w = prior.shape
+    pm = prior.astype(np.uint8)
+    grown = cv2.dilate(pm, _disc(band)).astype(bool)
+    ys, xs = np.nonzero(grown)
+    m = band
+    y0, y1 = max(0, ys.min() - m), min(h, ys.max() + m + 1)
+    x0, x1 = max(0, xs.min() - m), min(w, xs.max() + m + 1)
+    roi = (slice(y0, y1), slice(x0, x1))
+    gc = np.full((y1 - y0, x1 - x0), cv2.GC_BGD, np.uint8)
+    gc[grown[roi]] = cv2.GC_PR_BGD
+    gc[prior[roi]] = cv2.GC_PR_FGD
+    if sure is None:
+        sure = cv2.erode(pm, _disc(max(1, band // 3))).astype(bool)
+    gc[sure[roi] & prior[roi]] = cv2.GC_FGD
+    if forbid is not None:
+        gc[forbid[roi]] = cv2.GC_BGD
+    fg_n = np.count_nonzero((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD))
+    bg_n = np.count_nonzero((gc == cv2.GC_BGD) | (gc == cv2.GC_PR_BGD))
+    if fg_n < 16 or bg_n < 16:
+        return prior & ~forbid if forbid is not None else prior
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    try:
+        cv2.grabCut(np.ascontiguousarray(rgb[roi]), gc, None, bgd, fgd, iters, cv2.GC_INIT_WITH_MASK)
+    except cv2.error:
+        return prior & ~forbid if forbid is not None else prior
+    out = np.zeros_like(prior)
+    out[roi] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    return _keep_overlapping(out, prior)
+
+
+def _keep_overlapping(mask: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """The connected components of ``mask`` that overlap ``prior`` by at least 30% of their area."""
+    n, cc, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 2:
+        return mask
+    overlap = np.bincount(cc[prior], minlength=n)
+    keep = overlap >= 0.3 * stats[:, cv2.CC_STAT_AREA]
+    keep[0] = False
+    return keep[cc]
+
+
+def grabcut_box(rgb: np.ndarray, box: tuple[int, int, int, int], iters: int = 5,
+                forbid: np.ndarray | None = None) -> np.ndarray:
+    """Segment the object inside a box (x0, y0, x1, y1, px) with GrabCut; bool [h, w]."""
+    h, w = rgb.shape[:2]
+    x0, y0, x1, y1 = max(0, box[0]), max(0, box[1]), min(w, box[2]), min(h, box[3])
+    gc = np.full((h, w), cv2.GC_BGD, np.uint8)
+    gc[y0:y1, x0:x1] = cv2.GC_PR_FGD
+    if forbid is not None:
+        gc[forbid] = cv2.GC_BGD
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    try:
+        cv2.grabCut(np.ascontiguousarray(rgb), gc, None, bgd, fgd, max(1, iters), cv2.GC_INIT_WITH_MASK)
+    except cv2.error:
+        out = np.zeros((h, w), bool)
+        out[y0:y1, x0:x1] = True
+        return out
+    m = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    return _largest(m) if m.any() else m
+
+
+def grabcut_points(rgb: np.ndarray, points: np.ndarray, iters: int = 5,
+                   forbid: np.ndarray | None = None) -> np.ndarray:
+    """Segment the object under foreground points [N, 2] (px) with GrabCut around them; bool [h, w]."""
+    h, w = rgb.shape[:2]
+    pts = np.round(points).astype(int)
+    span = max(24, int(np.ptp(pts, axis=0).max() * 2) if len(pts) > 1 else 24)
+    c0, c1 = pts.min(0) - span, pts.max(0) + span
+    gc = np.full((h, w), cv2.GC_BGD, np.uint8)
+    gc[max(0, c0[1]):min(h, c1[1]), max(0, c0[0]):min(w, c1[0])] = cv2.GC_PR_BGD
+    for x, y in pts:
+        cv2.circle(gc, (int(x), int(y)), max(3, span // 6), cv2.GC_PR_FGD, -1)
+        cv2.circle(gc, (int(x), int(y)), 2, cv2.GC_FGD, -1)
+    if forbid is not None:
+        gc[forbid] = cv2.GC_BGD
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    try:
+        cv2.grabCut(np.ascontiguousarray(rgb), gc, None, bgd, fgd, max(1, iters), cv2.GC_INIT_WITH_MASK)
+    except cv2.error:
+        return gc == cv2.GC_FGD
+    m = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    seeds = np.zeros((h, w), bool)
+    seeds[np.clip(pts[:, 1], 0, h - 1), np.clip(pts[:, 0], 0, w - 1)] = True
+    return _keep_overlapping(m, cv2.dilate(seeds.astype(np.uint8), _disc(2)).astype(bool))
+
+
+def _largest(mask: np.ndarray) -> np.ndarray:
+    n, cc, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 2:
+        return mask
+    return cc == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+
+
+def _hist(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    h = cv2.calcHist([hsv], [0, 1], mask.astype(np.uint8), [30, 32], [0, 180, 0, 256])
+    cv2.normalize(h, h, 0, 255, cv2.NORM_MINMAX)
+    return h
+
+
+@dataclass
+class _Instance:
+    """One tracked label: anchors (frame -> prior mask + optional sure mask) and how far to propagate."""
+
+    label: int
+    name: str
+    anchors: dict[int, tuple[np.ndarray, np.ndarray | None]]
+    #: frames a mask is propagated beyond its last anchor (None = unlimited)
+    reach: int | None = None
+    redetect: bool = True
+
+
+class ClassicalTracker:
+    """Hands and objects through a clip; see the module docstring."""
+
+    def __init__(self, cfg: MaskConfig) -> None:
+        self.cfg = cfg
+
+    # -- hands ------------------------------------------------------------------------------------
+    def detect_hands(self, frames: Frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """MediaPipe on every frame (full size): landmarks 2D [F, 2, 21, 2] px, 3D [F, 2, 21, 3], scores [F, 2]."""
+        from hoicap.reconstruct.masks.result import empty_landmarks
+
+        l2, l3, sc = empty_landmarks(frames.n)
+        info: dict[str, Any] = {"detector": "none"}
+        if self.cfg.hands.detector != "mediapipe":
+            info["why"] = f"hands.detector = {self.cfg.hands.detector}"
+            return l2, l3, sc, info
+        if not mediapipe_available():
+            info["why"] = "MediaPipe is not installed; hands come from prompts only"
+            log.warning("MediaPipe is not installed: hands come from prompts only (%s)", info["why"])
+            return l2, l3, sc, info
+        det = MediaPipeHands(self.cfg.hands)
+        ids = HandIdentities(self.cfg.hands)
+        raw = 0
+        t = time.perf_counter()
+        try:
+            for i in progress(range(frames.n), "hand landmarks", total=frames.n):
+                dets = det.detect(frames.full(i))
+                raw += len(dets) > 0
+                for s, d in enumerate(ids.assign(dets)):
+                    if d is not None:
+                        l2[i, s], l3[i, s], sc[i, s] = d.xy, d.xyz, d.score
+        finally:
+            det.close()
+        info = {"detector": "mediapipe", "frames_with_detection": raw, "handedness_overruled": ids.swaps_prevented,
+                "seconds": round(time.perf_counter() - t, 3)}
+        return l2, l3, sc, info
+
+    # -- the whole clip -------------------------------------------------------------------------------
+    def run(self, frames: Frames, prompts: list[Prompt], depth: Callable[[int], np.ndarray | None] | None = None,
+            K: np.ndarray | None = None) -> dict[str, Any]:
+        """Track everything; returns label maps at full size, label names, landmarks and info."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        flows = FlowCache(frames, cfg.flow)
+        l2, l3, sc, hand_info = self.detect_hands(frames)
+        self._support(frames, depth, K)
+        names: dict[int, str] = {}
+        instances: list[_Instance] = []
+        # hands: landmark anchors, plus prompts naming a hand
+        for label, s in ((LABEL_LEFT_HAND, 0), (LABEL_RIGHT_HAND, 1)):
+            anchors: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+            for i in np.nonzero(~np.isnan(l2[:, s, 0, 0]))[0]:
+                xy = l2[i, s] * frames.scale
+                prior = landmark_mask(xy, (frames.h, frames.w), cfg.hands.finger_width).astype(bool)
+                sure = landmark_mask(xy, (frames.h, frames.w), cfg.hands.finger_width, 0.35).astype(bool)
+                anchors[int(i)] = (prior, sure)
+            prompted = [p for p in prompts if p.name == HAND_LABELS[label]]
+            for p in prompted:
+                anchors[p.frame] = (self._prompt_mask(frames, p, self._forbid(p.frame, None, frames)), None)
+            if anchors:
+                names[label] = HAND_LABELS[label]
+                reach = None if prompted else cfg.hands.keep_frames
+                instances.append(_Instance(label, HAND_LABELS[label], anchors, reach, redetect=bool(prompted)))
+        hand_maps = self._track_all(frames, flows, instances, np.zeros((frames.n, frames.h, frames.w), np.uint8))
+        # objects from prompts
+        label = FIRST_OBJECT_LABEL
+        objs: dict[str, _Instance] = {}
+        for p in prompts:
+            if p.is_hand:
+                continue
+            if p.name not in objs:
+                objs[p.name] = _Instance(label, p.name, {})
+                names[label] = p.name
+                label += 1
+            forbid = self._forbid(p.frame, hand_maps)
+            objs[p.name].anchors[p.frame] = (self._prompt_mask(frames, p, forbid), None)
+        maps = self._track_all(frames, flows, list(objs.values()), hand_maps)
+        auto_info: dict[str, Any] = {"mode": cfg.objects.mode}
+        if cfg.objects.mode in ("auto", "both"):
+            found = self._auto_objects(frames, flows, maps, depth, K, label)
+            auto_info["found"] = [{"name": a.name, "frame": next(iter(a.anchors)), "why": w} for a, w in found]
+            for inst, _ in found:
+                names[inst.label] = inst.name
+            if found:
+                maps = self._track_all(frames, flows, [a for a, _ in found], maps)
+        full = self._to_full(frames, maps)
+        return {"label_maps": full, "label_names": names, "landmarks_2d": l2, "landmarks_3d": l3,
+                "hand_scores": sc,
+                "info": {"hands": hand_info, "objects": auto_info, "work_size": [frames.w, frames.h],
+                         "seconds": round(time.perf_counter() - t0, 3), "flow_seconds": round(flows.seconds, 3)}}
+
+    def _support(self, frames: Frames, depth: Callable[[int], np.ndarray | None] | None,
+                 K: np.ndarray | None) -> None:
+        """With depth: per frame, pixels on the table plane or far behind it (never hand/object) and pixels
+        standing on the table (hand or object). Without depth both are None."""
+        self.background: list[np.ndarray | None] = [None] * frames.n
+        self.above: list[np.ndarray | None] = [None] * frames.n
+        if depth is None or K is None:
+            return
+        plane = None
+        oc = self.cfg.objects
+        for i in range(frames.n):
+            d = depth(i)
+            if d is None:
+                continue
+            self.above[i], self.background[i], plane = _above_table(d, K, frames, oc.plane_distance,
+                                                                     oc.min_height, plane)
+        self.plane = plane
+
+    def _forbid(self, i: int, base: np.ndarray | None, frames: Frames | None = None) -> np.ndarray:
+        """Pixels instance ``i`` may not take: other labels of ``base`` and (with depth) table and walls."""
+        f = base[i] > 0 if base is not None else np.zeros((frames.h, frames.w), bool)  # type: ignore[union-attr]
+        bg = self.background[i] if hasattr(self, "background") else None
+        return f | bg if bg is not None else f
+
+    def _to_full(self, frames: Frames, maps: np.ndarray) -> np.ndarray:
+        if frames.scale >= 1.0:
+            return maps
+        return np.stack([cv2.resize(m, (frames.W, frames.H), interpolation=cv2.INTER_NEAREST) for m in maps])
+
+    def _prompt_mask(self, frames: Frames, p: Prompt, forbid: np.ndarray | None) -> np.ndarray:
+        rgb = frames.rgb(p.frame)
+        s = frames.scale
+        if p.box is not None:
+            x0, y0, x1, y1 = p.region()
+            box = (int(x0 * s), int(y0 * s), int(np.ceil(x1 * s)), int(np.ceil(y1 * s)))
+            m = grabcut_box(rgb, box, 5, forbid)
+        else:
+            m = grabcut_points(rgb, np.asarray(p.points) * s, 5, forbid)
+        return m
+
+    # -- propagation ----------------------------------------------------------------------------------
+    def _track_all(self, frames: Frames, flows: FlowCache, instances: list[_Instance], base: np.ndarray) -> np.ndarray:
+        """Track each instance through the clip and paint it onto a copy of ``base`` (existing labels win)."""
+        out = base.copy()
+        for inst in instances:
+            masks = self._track(frames, flows, inst, base)
+            for i, m in masks.items():
+                out[i][m & (out[i] == 0)] = inst.label
+        return out
+
+    def _track(self, frames: Frames, flows: FlowCache, inst: _Instance, base: np.ndarray) -> dict[int, np.ndarray]:
+        cfg = self.cfg
+        if not inst.anchors:
+            return {}
+        first = min(inst.anchors)
+        result: dict[int, np.ndarray] = {}
+        ref: dict[str, Any] = {}
+        for direction, order in ((1, range(first, frames.n)), (-1, range(first - 1, -1, -1))):
+            prev: np.ndarray | None = None if direction == 1 else result.get(first)
+            since = 0
+            lost = False
+            for i in order:
+                forbid = self._forbid(i, base)
+                rgb = frames.rgb(i)
+                if i in inst.anchors:
+                    prior, sure = inst.anchors[i]
+                    m = grabcut_refine(rgb, prior & ~forbid, cfg.band, cfg.grabcut_iters, sure, forbid) \
+                        if sure is not None else prior & ~forbid
+                    since, lost = 0, False
+                    ref = {"area": max(int(m.sum()), 1), "hist": _hist(rgb, m), "last": m}
+                elif prev is None or (inst.reach is not None and since >= inst.reach):
+                    prev = None
+                    continue
+                elif lost:
+                    m = self._redetect(rgb, ref, forbid) if inst.redetect else None
+                    if m is None:
+                        continue
+                    lost = False
+                    since = 0
+                else:
+                    warped = flows.warp(prev.astype(np.uint8), i - direction, i).astype(bool)
+                    m = grabcut_refine(rgb, warped & ~forbid, cfg.band, cfg.grabcut_iters, None, forbid)
+                    since += 1
+                if ref and m.sum() < cfg.objects.lost_ratio * ref["area"]:
+                    lost = True
+                    ref["last"] = prev if prev is not None else ref.get("last")
+                    prev = m
+                    continue
+                result[i] = m
+                prev = m
+        return result
+
+    def _redetect(self, rgb: np.ndarray, ref: dict[str, Any], forbid: np.ndarray) -> np.ndarray | None:
+        """Find a lost object again by its colour histogram (back-projection, then GrabCut); None if not found."""
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        bp = cv2.calcBackProject([hsv], [0, 1], ref["hist"], [0, 180, 0, 256], 1)
+        bp[forbid] = 0
+        cand = cv2.morphologyEx((bp > 64).astype(np.uint8), cv2.MORPH_OPEN, _disc(1))
+        n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
+        best = None
+        for k in range(1, n):
+            area = stats[k, cv2.CC_STAT_AREA]
+            if not 0.3 * ref["area"] <= area <= 3.0 * ref["area"]:
+                continue
+            comp = cc == k
+            d = cv2.compareHist(ref["hist"], _hist(rgb, comp), cv2.HISTCMP_BHATTACHARYYA)
+            if d <= self.cfg.objects.redetect_max_distance and (best is None or d < best[0]):
+                best = (d, comp)
+        if best is None:
+            return None
+        return grabcut_refine(rgb, best[1], self.cfg.band, max(1, self.cfg.grabcut_iters), None, forbid)
+
+    # -- automatic objects ----------------------------------------------------------------------------
+    def _auto_objects(self, frames: Frames, flows: FlowCache, maps: np.ndarray,
+                      depth: Callable[[int], np.ndarray | None] | None, K: np.ndarray | None,
+                      first_label: int) -> list[tuple[_Instance, str]]:
+        """Regions in contact with a hand that move with it (flow), or stand on the table next to it (depth)."""
+        cfg = self.cfg.objects
+        hw = frames.h * frames.w
+        min_px = cfg.min_area * hw
+        found: list[tuple[_Instance, str]] = []
+        claimed = maps.copy()
+        label = first_label
+        plane = None
+        for i in range(frames.n - 1):
+            if len(found) >= cfg.max_auto:
+                break
+            hands = (maps[i] == LABEL_LEFT_HAND) | (maps[i] == LABEL_RIGHT_HAND)
+            if not hands.any():
+                continue
+            near = cv2.dilate(hands.astype(np.uint8), _disc(max(3, int(0.03 * max(frames.w, frames.h))))).astype(bool)
+            f = flows.flow(i, i + 1)
+            mag = np.linalg.norm(f - np.median(f.reshape(-1, 2), axis=0), axis=2)
+            hand_speed = float(np.median(mag[hands])) if hands.any() else 0.0
+            cand = (mag > max(0.7, 0.4 * hand_speed)) & (claimed[i] == 0)
+            why = "moves with the hand (optical flow)"
+            d = depth(i) if depth is not None else None
+            if d is not None and K is not None:
+                above, _, plane = _above_table(d, K, frames, cfg.plane_distance, cfg.min_height, plane)
+                if above is not None:
+                    cand = above & (claimed[i] == 0) & ~hands
+                    why = "stands above the table plane next to the hand (depth, RANSAC)"
+            cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(2))
+            n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
+            for k in range(1, n):
+                if stats[k, cv2.CC_STAT_AREA] < min_px or stats[k, cv2.CC_STAT_AREA] > 0.25 * hw:
+                    continue
+                comp = cc == k
+                if not (comp & near).any():
+                    continue
+                m = grabcut_refine(frames.rgb(i), comp, self.cfg.band, max(1, self.cfg.grabcut_iters), None,
+                                   claimed[i] > 0)
+                if m.sum() < min_px:
+                    continue
+                name = f"object_{label - first_label + 1}"
+                found.append((_Instance(label, name, {i: (m, None)}), why))
+                claimed[i][m] = label
+                label += 1
+                if len(found) >= cfg.max_auto:
+                    break
+        return found
+
+
+def _above_table(depth_m: np.ndarray, K: np.ndarray, frames: Frames, dist: float, min_height: float,
+                 plane: np.ndarray | None, max_height: float = 0.35
+                 ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """Pixels (work size, bool) between ``min_height`` and ``max_height`` above the dominant plane (Open3D
+    RANSAC, fitted once), pixels with depth that are not (table, walls), and the plane [4]."""
+    import open3d as o3d
+
+    d = cv2.resize(depth_m, (frames.w, frames.h), interpolation=cv2.INTER_NEAREST)
+    Ks = K.copy()
+    Ks[:2] *= frames.scale
+    v, u = np.mgrid[0:frames.h, 0:frames.w]
+    ok = np.isfinite(d) & (d > 0)
+    if ok.sum() < 100:
+        return None, None, plane
+    z = d[ok]
+    pts = np.stack([(u[ok] - Ks[0, 2]) * z / Ks[0, 0], (v[ok] - Ks[1, 2]) * z / Ks[1, 1], z], 1)
+    if plane is None:
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[:: max(1, len(pts) // 20000)]))
+        model, inliers = pc.segment_plane(dist, 3, 200)
+        plane = np.asarray(model, np.float64)
+        if plane[2] > 0:  # normal towards the camera (camera looks along +z)
+            plane = -plane
+    h = pts @ plane[:3] + plane[3]
+    above = np.zeros((frames.h, frames.w), bool)
+    # only what stands on the table, not the walls far behind it
+    above[ok] = (h > min_height) & (h < max_height)
+    background = np.zeros_like(above)
+    background[ok] = (h <= min_height) | (h >= max_height)
+    return above, background, plane

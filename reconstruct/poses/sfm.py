@@ -1,0 +1,297 @@
+"""SfM with pycolmap: masked SIFT on keyframes, sequential / exhaustive matching, incremental mapping + BA.
+
+Only SIFT is used: pycolmap's learned features (ALIKED, LightGlue, ...) abort the process without ONNX support.
+Frames that are not keyframes are registered afterwards by PnP against the model's 3D points (OpenCV SIFT
+matches to the nearest registered keyframe). pycolmap's log goes to ``SCAN/sfm/colmap.log``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoicap import io as hio
+from hoicap.errors import InputError
+from hoicap.formats.session import Session
+from hoicap.log import get_logger
+from hoicap.reconstruct.config import FramesConfig, SfmConfig
+from hoicap.reconstruct.frames import select_keyframes
+from hoicap.reconstruct.labels import LabelSource, NoLabels
+from hoicap.reconstruct.poses import PoseRefusal, PoseResult
+
+log = get_logger("reconstruct")
+
+ALTERNATIVES = ("a static camera gives SfM no parallax: use --poses rig for a calibrated static camera "
+                "(world = camera frame) with --depth hand-lift / sensor, a second calibrated camera (rig-mvs), "
+                "or move the camera around the scene")
+
+
+@contextlib.contextmanager
+def redirect_native_log(path: Path) -> Iterator[None]:
+    """Send everything written to the process's stdout/stderr (pycolmap's glog included) into ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    with open(path, "ab") as f:
+        os.dup2(f.fileno(), 1)
+        os.dup2(f.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+
+
+def skin_mask(rgb: np.ndarray) -> np.ndarray:
+    """Cheap hand mask: YCrCb skin range (Cr 135..180, Cb 85..135), opened and dilated. bool [H, W]."""
+    import cv2
+
+    ycc = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)
+    m = ((ycc[..., 1] >= 135) & (ycc[..., 1] <= 180) & (ycc[..., 2] >= 85) & (ycc[..., 2] <= 135)).astype(np.uint8)
+    m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    return cv2.dilate(m, np.ones((7, 7), np.uint8)) > 0
+
+
+def _dynamic_mask(rgb: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
+    """Pixels to exclude from features: labelled hands/objects (dilated), else the skin mask. bool [H, W]."""
+    import cv2
+
+    if labels is not None:
+        return cv2.dilate((labels > 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    return skin_mask(rgb)
+
+
+def _camera_params(K: np.ndarray, dist: list[float], s: float) -> tuple[str, str]:
+    fx, fy, cx, cy = K[0, 0] * s, K[1, 1] * s, (K[0, 2] + 0.5) * s - 0.5, (K[1, 2] + 0.5) * s - 0.5
+    if dist and np.any(dist):
+        d = (list(dist) + [0, 0, 0, 0])[:4]
+        return "OPENCV", ",".join(f"{v:.10g}" for v in (fx, fy, cx, cy, *d))
+    return "PINHOLE", ",".join(f"{v:.10g}" for v in (fx, fy, cx, cy))
+
+
+def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, cfg: SfmConfig,
+              fcfg: FramesConfig, labels: LabelSource | None = None) -> PoseResult:
+    """Poses of the scan's ``frames`` (session indices) by SfM; raises :class:`PoseRefusal` when impossible."""
+    import cv2
+    import pycolmap
+
+    labels = labels or NoLabels()
+    n = len(frames)
+    if n < 2:
+        raise PoseRefusal(f"SfM needs at least 2 frames, the input has {n}; " + ALTERNATIVES)
+    cam = session.camera(camera)
+    K = cam.intrinsics
+    if cfg.intrinsics != "shared" and K is None:
+        raise InputError(f"sfm.intrinsics={cfg.intrinsics!r} needs the camera's K; pass --intrinsics or use 'shared'")
+    keys, kinfo = select_keyframes(lambda k: session.rgb(camera, frames[k]), n, fcfg.max_keyframes,
+                                   fcfg.blur_fraction)
+    if kinfo["motion_px"] < 0.5 * max(n - 1, 1) and kinfo["motion_px"] < 5.0:
+        raise PoseRefusal(f"the camera does not move (median background motion {kinfo['motion_px']} px over {n} "
+                          f"frames): no parallax for SfM; " + ALTERNATIVES)
+    if workdir.exists():
+        shutil.rmtree(workdir)
+    img_dir, mask_dir = workdir / "images", workdir / "masks"
+    s = min(1.0, fcfg.match_size / max(cam.width, cam.height))
+    names = []
+    for k in keys:
+        rgb = session.rgb(camera, frames[k])
+        name = f"{frames[k]:06d}.png"
+        small = cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else rgb
+        hio.write_rgb(img_dir / name, small)
+        if cfg.mask_dynamic:
+            dyn = _dynamic_mask(rgb, labels.labels_for_frame(k))
+            keep = cv2.resize((~dyn).astype(np.uint8) * 255, (small.shape[1], small.shape[0]),
+                              interpolation=cv2.INTER_NEAREST)
+            hio.write_gray(mask_dir / f"{name}.png", keep.astype(np.uint8))
+        names.append(name)
+    db = workdir / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    if cfg.intrinsics != "shared":
+        reader.camera_model, reader.camera_params = _camera_params(K, cam.dist, s)
+    if cfg.mask_dynamic:
+        reader.mask_path = str(mask_dir)
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.sift.max_num_features = cfg.max_features
+    extraction.num_threads = os.cpu_count() or 2
+    matching = cfg.matching if cfg.matching != "auto" else ("exhaustive" if len(keys) <= cfg.exhaustive_max
+                                                            else "sequential")
+    pycolmap.set_random_seed(cfg.seed)
+    log_path = workdir / "colmap.log"
+    with redirect_native_log(log_path):
+        pycolmap.extract_features(db, img_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+                                  reader_options=reader, extraction_options=extraction,
+                                  device=pycolmap.Device.cpu)
+        if matching == "exhaustive":
+            pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+        else:
+            pairing = pycolmap.SequentialPairingOptions()
+            pairing.overlap = cfg.overlap
+            if cfg.vocab_tree:
+                pairing.loop_detection = True
+                pairing.vocab_tree_path = cfg.vocab_tree
+            pycolmap.match_sequential(db, pairing_options=pairing, device=pycolmap.Device.cpu)
+        opts = pycolmap.IncrementalPipelineOptions()
+        opts.random_seed = cfg.seed
+        opts.min_model_size = 3
+        opts.multiple_models = False
+        opts.ba_refine_focal_length = cfg.intrinsics != "fixed"
+        opts.ba_refine_extra_params = cfg.intrinsics != "fixed"
+        opts.ba_refine_principal_point = False
+        models = pycolmap.incremental_mapping(db, img_dir, workdir / "model", opts)
+    if not models:
+        raise PoseRefusal(f"SfM registered no model from {len(keys)} keyframes (too little texture or parallax; "
+                          f"see {log_path}); " + ALTERNATIVES)
+    rec = max(models.values(), key=lambda r: r.num_reg_images())
+    rec.write(workdir / "model")
+    registered = {im.name: im for im in rec.images.values() if im.has_pose}
+    frac = len(registered) / len(keys)
+    info: dict[str, Any] = {
+        "keyframes": len(keys), "registered_keyframes": len(registered), "registered_fraction": round(frac, 4),
+        "mean_reprojection_error_px": round(float(rec.compute_mean_reprojection_error()), 4),
+        "mean_track_length": round(float(rec.compute_mean_track_length()), 3),
+        "points3D": int(rec.num_points3D()), "matching": matching, "match_scale": round(s, 4),
+        "log": str(log_path), "model": str(workdir / "model"), "blurry_frames": kinfo["blurry"],
+        "loop_detection": bool(cfg.vocab_tree) if matching == "sequential" else None,
+    }
+    if frac < 0.4 or frac < cfg.min_registered_fraction:
+        log.warning("SfM registered only %d of %d keyframes (%.0f%%)", len(registered), len(keys), 100 * frac)
+    if frac < cfg.min_registered_fraction:
+        raise PoseRefusal(f"SfM registered {len(registered)} of {len(keys)} keyframes ({100 * frac:.0f}% < "
+                          f"{100 * cfg.min_registered_fraction:.0f}%); see {log_path}; " + ALTERNATIVES)
+    cam_model = next(iter(rec.cameras.values()))
+    Ks = np.asarray(cam_model.calibration_matrix(), dtype=np.float64)
+    K_full = Ks.copy()
+    K_full[:2] /= s
+    K_full[0, 2] = (Ks[0, 2] + 0.5) / s - 0.5
+    K_full[1, 2] = (Ks[1, 2] + 0.5) / s - 0.5
+    T = np.full((n, 4, 4), np.nan)
+    key_of = {f"{frames[k]:06d}.png": k for k in keys}
+    for name, im in registered.items():
+        M = np.eye(4)
+        M[:3] = im.cam_from_world().matrix()
+        T[key_of[name]] = M
+    # parallax: spread of the camera centres relative to the scene depth
+    centres = np.array([-(T[k][:3, :3].T @ T[k][:3, 3]) for k in key_of.values() if np.isfinite(T[k, 0, 0])])
+    pts = np.array([p.xyz for p in rec.points3D.values()])
+    depth = np.median([np.median((pts - c) @ T[k][2, :3]) for c, k in
+                       zip(centres, [k for k in key_of.values() if np.isfinite(T[k, 0, 0])], strict=True)])
+    spread = float(np.linalg.norm(centres - centres.mean(0), axis=1).max())
+    info["parallax"] = round(spread / max(float(depth), 1e-9), 5)
+    if info["parallax"] < cfg.min_parallax:
+        raise PoseRefusal(f"SfM camera centres spread {info['parallax']:.4f} x the scene depth (< {cfg.min_parallax})"
+                          ": too little parallax for reliable poses; " + ALTERNATIVES)
+    if cam.has_depth:
+        scale, used = _metric_scale(session, camera, frames, rec, registered, key_of, s)
+        if scale is not None:
+            rec.transform(pycolmap.Sim3d(scale, pycolmap.Rotation3d(), np.zeros(3)))
+            rec.write(workdir / "model")
+            for k in key_of.values():
+                if np.isfinite(T[k, 0, 0]):
+                    T[k, :3, 3] *= scale
+            info["scale"] = f"metric: SfM scaled by {scale:.6g} (median sensor depth / SfM depth of {used} points)"
+    info.setdefault("scale", "arbitrary (SfM); align with Sim(3) or a metric source")
+    info["pnp_registered"] = _register_rest(session, camera, frames, keys, T, rec, registered, key_of, s, K_full,
+                                            cam_model, labels)
+    return PoseResult(T, K_full if cfg.intrinsics != "fixed" else K, info)
+
+
+def _metric_scale(session: Session, camera: str, frames: list[int], rec: Any, registered: dict[str, Any],
+                  key_of: dict[str, int], s: float) -> tuple[float | None, int]:
+    """Metres per SfM unit: median of sensor depth / SfM depth at the observations of 3D points."""
+    ratios = []
+    for name, im in registered.items():
+        d = session.depth(camera, frames[key_of[name]])
+        M = np.eye(4)
+        M[:3] = im.cam_from_world().matrix()
+        for p in im.points2D:
+            if not p.has_point3D():
+                continue
+            u, v = int(round((p.xy[0] + 0.5) / s - 0.5)), int(round((p.xy[1] + 0.5) / s - 0.5))
+            if 0 <= v < d.shape[0] and 0 <= u < d.shape[1] and np.isfinite(d[v, u]):
+                z = M[2, :3] @ rec.points3D[p.point3D_id].xyz + M[2, 3]
+                if z > 0:
+                    ratios.append(d[v, u] / z)
+    if len(ratios) < 20:
+        return None, len(ratios)
+    return float(np.median(ratios)), len(ratios)
+
+
+def _register_rest(session: Session, camera: str, frames: list[int], keys: list[int], T: np.ndarray, rec: Any,
+                   registered: dict[str, Any], key_of: dict[str, int], s: float, K_full: np.ndarray,
+                   cam_model: Any, labels: LabelSource) -> int:
+    """PnP for the frames that are not keyframes (OpenCV SIFT matched to the nearest registered keyframe)."""
+    import cv2
+    import pycolmap
+
+    rest = [k for k in range(len(frames)) if not np.isfinite(T[k, 0, 0])]
+    if not rest:
+        return 0
+    reg_keys = sorted(key_of[n] for n in registered)
+    if not reg_keys:
+        return 0
+    sift = cv2.SIFT_create(4000)
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    cache: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def feats(k: int) -> tuple[Any, np.ndarray]:
+        rgb = session.rgb(camera, frames[k])
+        small = cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else rgb
+        gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
+        dyn = _dynamic_mask(rgb, labels.labels_for_frame(k))
+        m = cv2.resize((~dyn).astype(np.uint8) * 255, (gray.shape[1], gray.shape[0]),
+                       interpolation=cv2.INTER_NEAREST)
+        return sift.detectAndCompute(gray, m)
+
+    def key_data(k: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+        if k not in cache:
+            kp, des = feats(k)
+            im = registered[f"{frames[k]:06d}.png"]
+            obs = [(p.xy, rec.points3D[p.point3D_id].xyz) for p in im.points2D if p.has_point3D()]
+            xy = np.array([o[0] for o in obs]).reshape(-1, 2)
+            xyz = np.array([o[1] for o in obs]).reshape(-1, 3)
+            cache[k] = (kp, des, xy, xyz)
+        return cache[k]
+
+    from scipy.spatial import cKDTree
+
+    done = 0
+    for k in rest:
+        near = min(reg_keys, key=lambda r: abs(r - k))
+        kp_k, des_k, xy, xyz = key_data(near)
+        kp, des = feats(k)
+        if des is None or des_k is None or len(xy) < 10:
+            continue
+        pairs = [m for m, m2 in (p for p in matcher.knnMatch(des, des_k, k=2) if len(p) == 2)
+                 if m.distance < 0.8 * m2.distance]
+        if len(pairs) < 15:
+            continue
+        tree = cKDTree(xy)
+        p2, p3 = [], []
+        for m in pairs:
+            d, j = tree.query(kp_k[m.trainIdx].pt)
+            if d < 1.5:
+                p2.append(kp[m.queryIdx].pt)
+                p3.append(xyz[j])
+        if len(p2) < 12:
+            continue
+        ans = pycolmap.estimate_and_refine_absolute_pose(np.asarray(p2, np.float64), np.asarray(p3, np.float64),
+                                                         cam_model)
+        if ans is None or ans["num_inliers"] < 12:
+            continue
+        M = np.eye(4)
+        M[:3] = ans["cam_from_world"].matrix()
+        T[k] = M
+        done += 1
+    return done

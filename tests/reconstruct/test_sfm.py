@@ -1,0 +1,69 @@
+"""SfM with pycolmap: synthetic handheld capture (ATE), the real fox set, refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hoicap.formats.scan import Scan
+from hoicap.formats.session import Session
+from hoicap.reconstruct.config import FramesConfig, SfmConfig
+from hoicap.reconstruct.gt_eval import evaluate_scan
+from hoicap.reconstruct.metrics import ate, camera_centres
+from hoicap.reconstruct.pipeline import run
+from hoicap.reconstruct.poses import PoseRefusal
+from hoicap.reconstruct.poses.sfm import sfm_poses
+
+from .fox import FOX, fox_session
+from .helpers import synthetic
+
+
+@pytest.fixture(scope="module")
+def handheld():
+    return synthetic(scene="pour", camera_path="handheld", frames=20, width=320, height=240, depth=True, seed=3)
+
+
+@pytest.mark.slow
+def test_sfm_handheld_ate_within_1_percent_and_metric_points(tmp_path, handheld):
+    out = run(handheld, tmp_path / "scan", {"masks": "gt", "poses": {"source": "sfm"}, "depth": {"source": "sensor"},
+                                            "frames": {"max_keyframes": 12}})
+    scan = Scan.read(out)
+    info = scan.stages["poses"].info
+    assert info["registered_fraction"] >= 0.9 and info["pnp_registered"] >= 1
+    assert info["mean_reprojection_error_px"] < 1.0 and info["mean_track_length"] > 2
+    assert info["posed_frames"] == 20
+    assert (out / "sfm" / "colmap.log").stat().st_size > 0 and (out / "sfm" / "model" / "images.bin").is_file()
+    assert info["scale"].startswith("metric")
+    res = evaluate_scan(scan, Session.read(handheld))
+    assert res["ate"]["rmse_fraction_of_length"] <= 0.01, res["ate"]
+    assert 0.97 < res["ate"]["scale"] < 1.03  # metric from the sensor depth
+    for name, d in res["chamfer_max_frame_m"].items():
+        assert d <= 0.005, (name, d)
+
+
+def test_sfm_refuses_a_static_camera(tmp_path):
+    static = synthetic(scene="pour", cameras=1, frames=6, width=160, height=120, seed=4)
+    with pytest.raises(PoseRefusal, match="does not move.*--poses rig"):
+        run(static, tmp_path / "scan", {"poses": {"source": "sfm"}})
+    assert Scan.read(tmp_path / "scan").stages["poses"].status == "failed"
+
+
+def test_sfm_refuses_one_frame(tmp_path):
+    one = synthetic(scene="pour", cameras=1, frames=1, width=160, height=120, seed=4)
+    with pytest.raises(PoseRefusal, match="at least 2 frames"):
+        run(one, tmp_path / "scan", {"poses": {"source": "sfm"}})
+
+
+@pytest.mark.realdata
+@pytest.mark.slow
+@pytest.mark.skipif(not FOX.is_dir(), reason="../shared/data/real/sfm/fox is absent")
+def test_sfm_fox_against_reference_poses(tmp_path):
+    root, gt = fox_session(tmp_path / "fox", step=4, long_side=480)
+    res = sfm_poses(Session.read(root), "cam0", list(range(len(gt))), tmp_path / "sfm", SfmConfig(mask_dynamic=False),
+                    FramesConfig())
+    assert res.info["registered_fraction"] == 1.0
+    a = ate(res.cam_from_world, gt)
+    c = camera_centres(gt)
+    radius = float(np.linalg.norm(c - c.mean(0), axis=1).max())
+    assert a["rotation_max_deg"] < 1.0, a
+    assert a["max_m"] < 0.01 * radius, (a["max_m"], radius)
