@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-app = typer.Typer(help="Record a session (synthetic renders with ground truth; devices and files in later issues).",
+app = typer.Typer(help="Record a session: synthetic renders with ground truth, files, V4L2 webcams, DepthAI OAK.",
                   no_args_is_help=True)
 
 
@@ -45,6 +45,8 @@ def synthetic(
     preview: Annotated[bool, typer.Option(
         "--preview", help="Also write OUTPUT/preview.png, a contact sheet of RGB, depth, confidence, masks.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a session already in OUTPUT.")] = False,
+    workers: Annotated[int, typer.Option(
+        help="Render processes (0: automatic, by capture size); the output does not depend on it.")] = 0,
 ) -> None:
     """Render a synthetic hand-object capture: a Session like a real capture's, plus ground truth in gt/.
 
@@ -58,5 +60,5 @@ def synthetic(
     cfg = SyntheticConfig(scene=scene, cameras=cameras, camera_path=camera_path, frames=frames, fps=fps, width=w,
                           height=h, depth=depth, distortion=parse_distortion(distortion), hfov_deg=fov,
                           shadows=shadows, seed=seed, gt_points=gt_points, rgb_format=rgb_format)
-    out = record(cfg, output, overwrite=overwrite, preview=preview)
+    out = record(cfg, output, overwrite=overwrite, preview=preview, workers=workers or None)
     typer.echo(str(out))

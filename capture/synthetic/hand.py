@@ -50,21 +50,42 @@ class HandShape:
     skin: tuple[float, float, float] = (0.85, 0.64, 0.52)
 
 
-def joints_local(shape: HandShape, g: float) -> np.ndarray:
+def _clear(p: np.ndarray, wrap: tuple[float, float, float] | None, r: float) -> bool:
+    """Whether a joint at ``p`` of radius ``r`` stays outside the held cylinder (axis along y, hand frame)."""
+    if wrap is None:
+        return True
+    return float(np.hypot(p[0] - wrap[0], p[2] - wrap[1])) >= wrap[2] + r
+
+
+def _segment(p: np.ndarray, length: float, direction, lo: float, hi: float, wrap, r: float) -> tuple[float, np.ndarray]:
+    """The largest angle in [lo, hi] whose segment end stays clear of ``wrap`` (or ``lo``), and that end."""
+    if wrap is not None:
+        for a in np.linspace(hi, lo, 13):
+            q = p + length * direction(a)
+            if _clear(q, wrap, r) and _clear(p + 0.5 * length * direction(a), wrap, r):
+                return float(a), q
+    return hi if wrap is None else lo, p + length * direction(hi if wrap is None else lo)
+
+
+def joints_local(shape: HandShape, g: float, wrap: tuple[float, float, float] | None = None) -> np.ndarray:
     """The 21 joints [21, 3] (m) of a right hand in its hand frame at grasp ``g`` in [0, 1].
 
-    Order: :data:`hoicap.conventions.HAND_JOINT_NAMES`.
+    ``wrap`` = (x, z, radius) (m, hand frame) of a held cylinder whose axis runs along the hand's y:
+    each phalanx flexes as far as ``g`` asks but stops where it would enter the cylinder, so the
+    fingers and thumb close around the object instead of through it. Order:
+    :data:`hoicap.conventions.HAND_JOINT_NAMES`.
     """
     L, g = shape.length, float(np.clip(g, 0.0, 1.2))
     J = np.zeros((21, 3))
-    # thumb: CMC, then three segments; it swings under the palm (opposition) as g grows
-    yaw, pitch = np.radians(48.0 - 22.0 * g), np.radians(18.0 + 30.0 * g)
+    # thumb: CMC, then three segments; as g grows it swings under the palm (opposition) and its
+    # distal segments curl back towards the fingers, wrapping the other side of a held object
+    yaw = np.radians(48.0 - 38.0 * g)
     p = np.array(THUMB_CMC) * [L, L * shape.width, L]
     J[1] = p
-    bend = np.radians([0.0, 8.0 + 30.0 * g, 10.0 + 45.0 * g])
     for k in range(3):
-        d = _rz(yaw - np.sum(bend[: k + 1])) @ _ry(pitch + 0.15 * k * g) @ np.array([1.0, 0, 0])
-        p = p + THUMB_LENGTHS[k] * L * d
+        rest, want = np.radians(18.0), np.radians(18.0 + g * (52.0 - 15.0 * k))
+        _, p = _segment(p, THUMB_LENGTHS[k] * L, lambda a: _rz(yaw) @ _ry(a) @ np.array([1.0, 0, 0]),
+                        min(rest, want), want, wrap if k else None, 0.05 * L)
         J[2 + k] = p
     for f, name in enumerate(("index", "middle", "ring", "pinky")):
         x, y = _MCP[name]
@@ -73,21 +94,27 @@ def joints_local(shape: HandShape, g: float) -> np.ndarray:
         J[base] = p
         flex = _FLEX_REST + g * _FLEX_GAIN[name] * (_FLEX_GRASP - _FLEX_REST)
         splay = _SPLAY[name] * (1.0 - 0.6 * min(g, 1.0))
+        total = 0.0
         for k in range(3):
-            d = _rz(splay) @ _ry(float(np.sum(flex[: k + 1]))) @ np.array([1.0, 0, 0])
-            p = p + _PHALANX[name][k] * L * d
+            def direction(a: float, total: float = total, splay: float = splay) -> np.ndarray:
+                return _rz(splay) @ _ry(total + a) @ np.array([1.0, 0, 0])
+
+            a, p = _segment(p, _PHALANX[name][k] * L, direction, _FLEX_REST[k], float(flex[k]), wrap,
+                            _RADIUS[name] * L * 0.9)
+            total += a
             J[base + 1 + k] = p
     return J
 
 
-def hand_mesh_local(shape: HandShape, g: float) -> tuple[Mesh, np.ndarray]:
+def hand_mesh_local(shape: HandShape, g: float, wrap: tuple[float, float, float] | None = None
+                    ) -> tuple[Mesh, np.ndarray]:
     """Surface of a right hand (hand frame) and its joints [21, 3], at grasp ``g``.
 
     The topology (vertex and triangle count and order) does not depend on ``g``,
     so surface samples chosen once stay on the same skin as the fingers move.
     """
     L = shape.length
-    J = joints_local(shape, g)
+    J = joints_local(shape, g, wrap)
     parts = [
         superellipsoid(np.array([0.27, 0.205 * shape.width, PALM_HALF_THICKNESS]) * L, exponent=0.45),
         capsule([-0.34 * L, 0, -0.01 * L], [0.02 * L, 0, -0.01 * L], 0.11 * L, 0.115 * L, segments=16),
@@ -112,9 +139,11 @@ def _translate(t: np.ndarray) -> np.ndarray:
     return T
 
 
-def hand_world(shape: HandShape, side: str, world_from_hand: np.ndarray, g: float) -> tuple[Mesh, np.ndarray]:
-    """World-frame mesh and joints [21, 3] of the ``side`` ("left" or "right") hand."""
-    mesh, J = hand_mesh_local(shape, g)
+def hand_world(shape: HandShape, side: str, world_from_hand: np.ndarray, g: float,
+               wrap: tuple[float, float, float] | None = None) -> tuple[Mesh, np.ndarray]:
+    """World-frame mesh and joints [21, 3] of the ``side`` ("left" or "right") hand (``wrap``: see
+    :func:`joints_local`, given in the frame of the right hand it is mirrored from)."""
+    mesh, J = hand_mesh_local(shape, g, wrap)
     if side == "left":
         mesh = mesh.mirrored_y()
         J = J * [1.0, -1.0, 1.0]

@@ -35,6 +35,8 @@ class Script:
     hand_poses: dict[str, np.ndarray] = field(default_factory=dict)
     grasps: dict[str, np.ndarray] = field(default_factory=dict)
     object_poses: np.ndarray | None = None
+    #: per hand [F, 3]: the held cylinder (x, z, radius) in the hand frame the fingers close around, NaN = none
+    wraps: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -43,6 +45,10 @@ class _Attach:
     u0: float
     u1: float
     object_from_hand: np.ndarray
+    #: side grasps: (axis x, axis y, radius) of the grasp cylinder in the object frame and the time window
+    #: (pre-grasp to pre-release) in which the fingers close around it
+    cylinder: tuple[float, float, float] | None = None
+    window: tuple[float, float] = (0.0, 0.0)
 
 
 class _Builder:
@@ -100,9 +106,21 @@ class _Builder:
                 gs.append(g)
             script.hand_poses[side] = np.stack(poses)
             script.grasps[side] = np.asarray(gs)
+            script.wraps[side] = np.stack([self._wrap(side, float(ui), T) for ui, T in zip(u, poses, strict=True)])
         script.object_poses = np.stack([[tr.at(float(ui))[0] for tr in self.tracks] for ui in u]).reshape(
             len(u), len(self.tracks), 4, 4)
         return script
+
+    def _wrap(self, side: str, u: float, world_from_hand: np.ndarray) -> np.ndarray:
+        for a in self.attach[side]:
+            if a.cylinder is None or not a.window[0] <= u <= a.window[1]:
+                continue
+            T = invert_pose(world_from_hand) @ self.obj_pose(a.obj, u)
+            if abs(T[1, 2]) < 0.9:  # the object's axis is not along the hand's flexion axis
+                continue
+            p = T[:3, :3] @ [a.cylinder[0], a.cylinder[1], 0.0] + T[:3, 3]
+            return np.array([p[0], p[2], a.cylinder[2]])
+        return np.full(3, np.nan)
 
     def distractors(self, n: int, slots: list[tuple[float, float]], kinds: tuple[str, ...]) -> None:
         order = self.rng.permutation(len(slots))[:n]
@@ -145,6 +163,8 @@ def _reach_grasp_release(b: _Builder, side: str, k: int, keys: list[float], z: f
     T_g = side_grasp(T_obj, obj.grasp_axis, obj.grasp_radius, z, alpha, side, L)
     g = _closure(obj) if g is None else g
     b.grasp_hand(side, k, keys[2], keys[3], T_g)
+    b.attach[side][-1].cylinder = (obj.grasp_axis[0], obj.grasp_axis[1], obj.grasp_radius)
+    b.attach[side][-1].window = (keys[1], keys[4])
     T_end = b.attached_pose(side, keys[3])
     tr = b.hand_tracks[side]
     tr.add(keys[0], _rest(side, T_g), 0.15).add(keys[1], _away(T_g), 0.0).add(keys[2], T_g, g)

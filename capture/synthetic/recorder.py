@@ -44,8 +44,11 @@ def _check_output(out: Path, overwrite: bool) -> None:
 
 
 def record(cfg: SyntheticConfig, out: str | Path, overwrite: bool = False, preview: bool = False,
-           workers: int | None = None) -> Path:
-    """Render ``cfg`` into the session folder ``out`` (written in a temporary folder, then moved there)."""
+           workers: int | None = 1) -> Path:
+    """Render ``cfg`` into the session folder ``out`` (written in a temporary folder, then moved there).
+
+    ``workers``: render processes; ``None`` chooses by size (:func:`default_workers`). With more than one,
+    processes are spawned, so a calling script needs an ``if __name__ == "__main__":`` guard."""
     out = Path(out)
     _check_output(out, overwrite)
     log = get_logger("capture")
@@ -84,7 +87,9 @@ def _instances(script: Script, f: int, skin_noise: Noise3D) -> tuple[list[Instan
         if side not in script.hands:
             continue
         shape = script.hands[side]
-        mesh, J = hand_world(shape, side, script.hand_poses[side][f], float(script.grasps[side][f]))
+        w = script.wraps[side][f]
+        mesh, J = hand_world(shape, side, script.hand_poses[side][f], float(script.grasps[side][f]),
+                             tuple(float(x) for x in w) if np.isfinite(w).all() else None)
         joints[h] = J
         skin = np.asarray(shape.skin)
         insts.append(Instance(mesh, label, lambda loc, fp, s=skin: skin_albedo(s, loc, skin_noise)))
@@ -174,12 +179,12 @@ def default_workers(cfg: SyntheticConfig) -> int:
     return max(1, min(os.cpu_count() or 1, 4))
 
 
-def render_into(cfg: SyntheticConfig, root: Path, workers: int | None = None) -> Path:
+def render_into(cfg: SyntheticConfig, root: Path, workers: int | None = 1) -> Path:
     """Render every frame of ``cfg`` and write the session and ``gt/`` into the empty folder ``root``.
 
     ``workers`` > 1 renders frames in that many processes (spawned, each rebuilding the
-    scene from ``cfg``); the output does not depend on it: every random draw is seeded
-    by (seed, purpose, camera, frame).
+    scene from ``cfg``; ``None`` = :func:`default_workers`); the output does not depend on it:
+    every random draw is seeded by (seed, purpose, camera, frame).
     """
     from hoicap.formats.gt import GroundTruthWriter, GTCamera
     from hoicap.formats.session import SessionWriter, Take

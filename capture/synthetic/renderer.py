@@ -22,6 +22,7 @@ Albedo = Callable[[np.ndarray, np.ndarray], np.ndarray]
 TABLE_SIZE = (1.2, 0.9)  # m, x by y, top at z = 0
 FLOOR_Z = -0.74
 ROOM_RADIUS = 2.2
+EXPOSURE = 1.3  # camera gain applied to the shaded colour before clipping
 
 
 @dataclass
@@ -158,7 +159,7 @@ class FrameScene:
             srays[:, 3:] = to_light
             occ = self.scene.test_occlusions(o3d.core.Tensor(srays), tnear=1e-4, tfar=1.0, nthreads=1).numpy()
             lit = lit * np.where(occ, 0.12, 1.0).astype(np.float32)
-        shade = light.ambient + (1.0 - light.ambient) * light.intensity * lit
+        shade = (light.ambient + (1.0 - light.ambient) * light.intensity * lit) * np.float32(EXPOSURE)
         rgb = np.empty((H * W, 3), np.float32)
         rgb[:] = background
         rgb[idx] = albedo * shade[:, None]
