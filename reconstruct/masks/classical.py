@@ -275,7 +275,7 @@ class ClassicalTracker:
                 names[label] = HAND_LABELS[label]
                 reach = None if prompted else cfg.hands.keep_frames
                 instances.append(_Instance(label, HAND_LABELS[label], anchors, reach, redetect=bool(prompted)))
-        hand_maps = self._track_all(frames, flows, instances, np.zeros((frames.n, frames.h, frames.w), np.uint8))
+        empty = np.zeros((frames.n, frames.h, frames.w), np.uint8)
         # objects from prompts
         label = FIRST_OBJECT_LABEL
         objs: dict[str, _Instance] = {}
@@ -286,9 +286,9 @@ class ClassicalTracker:
                 objs[p.name] = _Instance(label, p.name, {})
                 names[label] = p.name
                 label += 1
-            forbid = self._forbid(p.frame, hand_maps)
+            forbid = self._forbid(p.frame, empty)
             objs[p.name].anchors[p.frame] = (self._prompt_mask(frames, p, forbid), None)
-        maps = self._track_all(frames, flows, list(objs.values()), hand_maps)
+        maps = self._track_all(frames, flows, instances + list(objs.values()), empty)
         auto_info: dict[str, Any] = {"mode": cfg.objects.mode}
         if cfg.objects.mode in ("auto", "both"):
             found = self._auto_objects(frames, flows, maps, depth, K, label)
@@ -338,62 +338,108 @@ class ClassicalTracker:
         if p.box is not None:
             x0, y0, x1, y1 = p.region()
             box = (int(x0 * s), int(y0 * s), int(np.ceil(x1 * s)), int(np.ceil(y1 * s)))
-            m = grabcut_box(rgb, box, 5, forbid)
+            above = self.above[p.frame] if hasattr(self, "above") else None
+            inside = np.zeros(rgb.shape[:2], bool)
+            inside[box[1]:box[3], box[0]:box[2]] = True
+            if above is not None and (above & inside).sum() > 0.1 * inside.sum():
+                # depth: what stands on the table inside the box, snapped to the image
+                cand = cv2.morphologyEx((above & inside).astype(np.uint8), cv2.MORPH_CLOSE, _disc(2)).astype(bool)
+                sure = cv2.erode((above & inside).astype(np.uint8), _disc(1)).astype(bool)
+                out = forbid | ~inside if forbid is not None else ~inside
+                m = grabcut_refine(rgb, _largest(cand & ~out), max(3, self.cfg.band // 2), 5, sure, out)
+            else:
+                m = grabcut_box(rgb, box, 5, forbid)
         else:
             m = grabcut_points(rgb, np.asarray(p.points) * s, 5, forbid)
         return m
 
     # -- propagation ----------------------------------------------------------------------------------
     def _track_all(self, frames: Frames, flows: FlowCache, instances: list[_Instance], base: np.ndarray) -> np.ndarray:
-        """Track each instance through the clip and paint it onto a copy of ``base`` (existing labels win)."""
-        out = base.copy()
-        for inst in instances:
-            masks = self._track(frames, flows, inst, base)
-            for i, m in masks.items():
-                out[i][m & (out[i] == 0)] = inst.label
-        return out
+        """Track all instances jointly through the clip and paint them onto a copy of ``base`` (its labels win).
 
-    def _track(self, frames: Frames, flows: FlowCache, inst: _Instance, base: np.ndarray) -> dict[int, np.ndarray]:
-        cfg = self.cfg
-        if not inst.anchors:
-            return {}
-        first = min(inst.anchors)
-        result: dict[int, np.ndarray] = {}
-        ref: dict[str, Any] = {}
-        for direction, order in ((1, range(first, frames.n)), (-1, range(first - 1, -1, -1))):
-            prev: np.ndarray | None = None if direction == 1 else result.get(first)
-            since = 0
-            lost = False
+        A forward sweep carries each instance from its first anchor to the end, a backward sweep from its first
+        anchor to the start. In each frame every instance's prior is its anchor or its warped previous mask;
+        GrabCut refines each prior while the other instances' cores and (with depth) the table are background.
+        """
+        out = base.copy()
+        insts = [x for x in instances if x.anchors]
+        if not insts:
+            return out
+        firsts = {x.label: min(x.anchors) for x in insts}
+        state: dict[int, dict[str, Any]] = {x.label: {"prev": None, "since": 0, "lost": False, "ref": {}}
+                                            for x in insts}
+        done: dict[int, set[int]] = {x.label: set() for x in insts}
+        for direction, order in ((1, range(frames.n)), (-1, range(frames.n - 1, -1, -1))):
+            for st in state.values():
+                st.update(prev=None, since=0, lost=False)
             for i in order:
-                forbid = self._forbid(i, base)
+                active = [x for x in insts if (i >= firsts[x.label]) == (direction == 1)
+                          or (direction == -1 and i == firsts[x.label])]
+                if direction == -1:
+                    for x in active:  # the backward sweep starts from the forward result at the first anchor
+                        if i == firsts[x.label]:
+                            st = state[x.label]
+                            st["prev"] = out[i] == x.label
+                            st["lost"] = False
+                    active = [x for x in active if i < firsts[x.label]]
+                if not active:
+                    continue
+                priors: dict[int, tuple[np.ndarray, np.ndarray | None, str]] = {}
+                for x in active:
+                    st = state[x.label]
+                    if i in x.anchors:
+                        prior, sure = x.anchors[i]
+                        priors[x.label] = (prior, sure, "anchor")
+                    elif st["prev"] is None or (x.reach is not None and st["since"] >= x.reach):
+                        st["prev"] = None
+                    elif st["lost"]:
+                        priors[x.label] = (st["prev"], None, "lost")
+                    else:
+                        warped = flows.warp(st["prev"].astype(np.uint8), i - direction, i).astype(bool)
+                        priors[x.label] = (warped, None, "warp")
                 rgb = frames.rgb(i)
-                if i in inst.anchors:
-                    prior, sure = inst.anchors[i]
-                    m = grabcut_refine(rgb, prior & ~forbid, cfg.band, cfg.grabcut_iters, sure, forbid) \
-                        if sure is not None else prior & ~forbid
-                    since, lost = 0, False
-                    ref = {"area": max(int(m.sum()), 1), "hist": _hist(rgb, m), "last": m}
-                elif prev is None or (inst.reach is not None and since >= inst.reach):
-                    prev = None
-                    continue
-                elif lost:
-                    m = self._redetect(rgb, ref, forbid) if inst.redetect else None
-                    if m is None:
+                bg = self._forbid(i, base)
+                cores = {k: cv2.erode(p[0].astype(np.uint8), _disc(2)).astype(bool) for k, p in priors.items()}
+                results: dict[int, np.ndarray] = {}
+                for x in active:
+                    if x.label not in priors:
                         continue
-                    lost = False
-                    since = 0
-                else:
-                    warped = flows.warp(prev.astype(np.uint8), i - direction, i).astype(bool)
-                    m = grabcut_refine(rgb, warped & ~forbid, cfg.band, cfg.grabcut_iters, None, forbid)
-                    since += 1
-                if ref and m.sum() < cfg.objects.lost_ratio * ref["area"]:
-                    lost = True
-                    ref["last"] = prev if prev is not None else ref.get("last")
-                    prev = m
-                    continue
-                result[i] = m
-                prev = m
-        return result
+                    prior, sure, kind = priors[x.label]
+                    st = state[x.label]
+                    forbid = bg.copy()
+                    for k, c in cores.items():
+                        if k != x.label:
+                            forbid |= c
+                    if kind == "lost":
+                        m = self._redetect(rgb, st["ref"], forbid) if x.redetect else None
+                        if m is None:
+                            continue
+                        st["lost"] = False
+                    elif kind == "anchor" and sure is None:
+                        m = prior & ~forbid
+                    else:
+                        m = grabcut_refine(rgb, prior & ~forbid, self.cfg.band, self.cfg.grabcut_iters, sure, forbid)
+                    if kind == "anchor":
+                        st["since"] = 0
+                        st["ref"] = {"area": max(int(m.sum()), 1), "hist": _hist(rgb, m)}
+                    else:
+                        st["since"] += 1
+                    if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"]:
+                        st["lost"] = True
+                        continue
+                    results[x.label] = m
+                    st["prev"] = m
+                # paint: a pixel claimed twice goes to the instance whose prior holds it
+                for k, m in results.items():
+                    free = out[i] == 0
+                    contested = np.zeros_like(m)
+                    for k2, m2 in results.items():
+                        if k2 != k:
+                            contested |= m2
+                    mine = m & (~contested | priors[k][0])
+                    out[i][mine & free] = k
+                    done[k].add(i)
+        return out
 
     def _redetect(self, rgb: np.ndarray, ref: dict[str, Any], forbid: np.ndarray) -> np.ndarray | None:
         """Find a lost object again by its colour histogram (back-projection, then GrabCut); None if not found."""
