@@ -9,6 +9,7 @@ Lengths are fractions of the hand length ``L`` (wrist to middle fingertip, m).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,7 +58,8 @@ def _clear(p: np.ndarray, wrap: tuple[float, float, float] | None, r: float) -> 
     return float(np.hypot(p[0] - wrap[0], p[2] - wrap[1])) >= wrap[2] + r
 
 
-def _segment(p: np.ndarray, length: float, direction, lo: float, hi: float, wrap, r: float) -> tuple[float, np.ndarray]:
+def _segment(p: np.ndarray, length: float, direction: Callable[[float], np.ndarray], lo: float, hi: float,
+             wrap: tuple[float, float, float] | None, r: float) -> tuple[float, np.ndarray]:
     """The largest angle in [lo, hi] whose segment end stays clear of ``wrap`` (or ``lo``), and that end."""
     if wrap is not None:
         for a in np.linspace(hi, lo, 13):
@@ -151,7 +153,7 @@ def hand_world(shape: HandShape, side: str, world_from_hand: np.ndarray, g: floa
     return mesh.transformed(world_from_hand), J @ R.T + t
 
 
-def skin_albedo(skin: np.ndarray, local: np.ndarray, noise3d) -> np.ndarray:  # noqa: ANN001
+def skin_albedo(skin: np.ndarray, local: np.ndarray, noise3d: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """Skin colour [N, 3] at texture coordinates ``local`` [N, 3]: the tone with fine mottling."""
     n = noise3d(local * 60.0)
     m = noise3d(local * 15.0 + 3.1)

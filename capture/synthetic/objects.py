@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from hoicap.capture.synthetic.mesh import Mesh, box, capsule, concat, lathe, rect, tube_arc
-from hoicap.capture.synthetic.textures import Noise3D, Texture, _palette, charuco_image
+from hoicap.capture.synthetic.textures import Noise3D, Texture, charuco_image, palette
 
 KINDS = ("mug", "kettle", "bottle", "box", "cylinder", "bowl")
 
@@ -48,7 +48,7 @@ class SceneObject:
 
 def _pattern_albedo(rng: np.random.Generator, noise: Noise3D) -> Albedo:
     """A colour, a second colour in a random pattern (stripes, checks, dots, band) and fine noise."""
-    c1, c2 = _palette(rng, 2)
+    c1, c2 = palette(rng, 2)
     kind = int(rng.integers(0, 4))
     freq = float(rng.uniform(40, 110))
     offset = rng.uniform(0, 50, 3)
@@ -121,7 +121,7 @@ def make_object(kind: str, name: str, rng: np.random.Generator, scale: float = 1
 def _box(name: str, rng: np.random.Generator, noise: Noise3D, size: tuple[float, float, float]) -> SceneObject:
     sx, sy, sz = size
     card = np.array([0.72, 0.55, 0.36]) * rng.uniform(0.85, 1.1)
-    ink = _palette(rng, 1)[0]
+    ink = palette(rng, 1)[0]
     freq = rng.uniform(60, 120)
 
     def albedo(local: np.ndarray, footprint: np.ndarray) -> np.ndarray:

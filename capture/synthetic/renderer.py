@@ -48,8 +48,6 @@ class Light:
 
 def environment(rng: np.random.Generator) -> list[Instance]:
     """Table, floor and the surrounding wall, with seeded feature-rich textures (label 0)."""
-    import cv2  # noqa: F401  (textures draw with OpenCV)
-
     wood = np.array([0.62, 0.45, 0.30]) * rng.uniform(0.8, 1.15, 3)
     table_tex = Texture(feature_rich(rng, 900, 1200, 900, np.clip(wood, 0, 1), scale=0.8), TABLE_SIZE)
     floor_tex = Texture(feature_rich(rng, 768, 768, 150, np.array([0.45, 0.45, 0.5]), scale=2.0), (6.0, 6.0))

@@ -25,7 +25,7 @@ def _noise_image(rng: np.random.Generator, h: int, w: int, octaves: int = 5, bas
     return np.clip((out - out.min()) / (np.ptp(out) + 1e-6), 0, 1)
 
 
-def _palette(rng: np.random.Generator, n: int) -> np.ndarray:
+def palette(rng: np.random.Generator, n: int) -> np.ndarray:
     """``n`` random saturated-ish colours, float [n, 3] in [0, 1]."""
     import cv2
 
@@ -42,7 +42,7 @@ def feature_rich(rng: np.random.Generator, h: int, w: int, shapes: int, base_rgb
     fine = _noise_image(rng, h, w, octaves=3, base=64)
     img = base_rgb[None, None] * (0.65 + 0.45 * noise[..., None]) * (0.9 + 0.2 * fine[..., None])
     img = np.ascontiguousarray(np.rint(np.clip(img, 0, 1) * 255).astype(np.uint8))
-    cols = _palette(rng, shapes)
+    cols = palette(rng, shapes)
     for k in range(shapes):
         c = tuple(int(round(float(x) * 255)) for x in cols[k])
         x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
