@@ -258,30 +258,33 @@ def bimanual(b: _Builder) -> str:
     return "lift the box with both hands and carry it"
 
 
-def charuco(b: _Builder, view_dir: np.ndarray) -> str:
+def charuco(b: _Builder, view_dirs: np.ndarray) -> str:
+    """The board through eight poses; each faces one camera of the rig in turn (half-way to the rig's mean
+    direction, so neighbouring cameras see it too), tilted by up to ~25 degrees and turned in its plane."""
     board = make_board()
     b.objects.append(board)
     w, h = board.size["width_m"], board.size["height_m"]
+    mean = view_dirs.mean(0) / np.linalg.norm(view_dirs.mean(0))
     tr = Track()
-    n = 6
+    n = 8
     for i in range(n):
-        # face (-z of the board) towards the cameras, tilted by up to ~35 degrees
-        d = view_dir + b.rng.uniform(-0.45, 0.45, 3) * [1, 1, 0.6]
-        zb = -d / np.linalg.norm(d)
+        d = 0.5 * view_dirs[i % len(view_dirs)] + 0.5 * mean + b.rng.uniform(-0.25, 0.25, 3) * [1, 1, 0.6]
+        zb = -d / np.linalg.norm(d)  # the printed face looks along -z of the board, towards the cameras
         xb = np.cross([0.0, 0.0, 1.0], zb)
         xb = -xb / np.linalg.norm(xb)
         yb = np.cross(zb, xb)
         R = np.stack([xb, yb, zb], axis=1) @ rot("z", float(b.rng.uniform(-20, 20)))
-        centre = np.array([b.rng.uniform(-0.08, 0.08), b.rng.uniform(-0.08, 0.08), b.rng.uniform(0.12, 0.24)])
+        centre = np.array([b.rng.uniform(-0.06, 0.06), b.rng.uniform(-0.06, 0.06), b.rng.uniform(0.12, 0.22)])
         tr.add(i / (n - 1), pose(R, centre - R @ [w / 2, h / 2, 0]))
     b.tracks.append(tr)
     return "move the ChArUco calibration board in front of the cameras"
 
 
-def run_preset(scene: str, rng: np.random.Generator, u: np.ndarray, view_dir: np.ndarray) -> Script:
-    """The script of ``scene`` sampled at normalised times ``u`` [F] in [0, 1]."""
+def run_preset(scene: str, rng: np.random.Generator, u: np.ndarray, view_dirs: np.ndarray) -> Script:
+    """The script of ``scene`` sampled at normalised times ``u`` [F] in [0, 1]; ``view_dirs`` [C, 3] are unit
+    vectors from the table centre towards each camera (at the first frame)."""
     fns: dict[str, Callable[[_Builder], str]] = {"lift": lift, "pour": pour, "slide": slide,
                                                 "handover": handover, "bimanual": bimanual}
     b = _Builder(rng)
-    task = charuco(b, view_dir) if scene == "charuco" else fns[scene](b)
+    task = charuco(b, np.asarray(view_dirs, dtype=np.float64)) if scene == "charuco" else fns[scene](b)
     return b.build(task, u)

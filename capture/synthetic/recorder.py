@@ -111,10 +111,9 @@ class RenderContext:
         self.rays = self.model.rays_cam().astype(np.float32)
         self.cfw = _camera_poses(cfg, self.u)
         self.names = [f"cam{i}" for i in range(len(self.cfw))]
-        centres = np.stack([invert_pose(c[0])[:3, 3] for c in self.cfw])
-        view_dir = centres.mean(0) - TARGET
+        dirs = np.stack([invert_pose(c[0])[:3, 3] for c in self.cfw]) - TARGET
         self.script = run_preset(cfg.scene, np.random.default_rng([cfg.seed, 2]), self.u,
-                                 view_dir / np.linalg.norm(view_dir))
+                                 dirs / np.linalg.norm(dirs, axis=1, keepdims=True))
         lrng = np.random.default_rng([cfg.seed, 4])
         a = lrng.uniform(0, 2 * np.pi)
         self.light = Light(np.array([0.6 * np.cos(a), 0.6 * np.sin(a) - 0.2, lrng.uniform(1.3, 1.8)]),
