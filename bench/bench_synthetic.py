@@ -11,10 +11,17 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import tempfile
 import time
 from pathlib import Path
+
+
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process and its finished children."""
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
 def main() -> None:
@@ -32,10 +39,10 @@ def main() -> None:
     root = args.out or Path(tempfile.mkdtemp(prefix="hoicap-bench-"))
     times = []
     for i in range(args.repeats):
-        t0 = time.perf_counter()
+        c0, t0 = _cpu_s(), time.perf_counter()
         out = record(cfg, root / "capture", overwrite=True, workers=args.workers or None)
         times.append(time.perf_counter() - t0)
-        print(f"run {i + 1}: {times[-1]:.2f} s")
+        print(f"run {i + 1}: {times[-1]:.2f} s wall, {_cpu_s() - c0:.2f} s CPU (this process and its workers)")
     print(f"median: {statistics.median(times):.2f} s over {len(times)} runs "
           f"(49 frames x 4 cameras, 320x240 RGB-D; {os.cpu_count()} CPUs; budget 20 s)")
     for key, value in consistency_report(hoicap.load(out)).items():

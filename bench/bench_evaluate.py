@@ -1,0 +1,155 @@
+"""Benchmark of hoicap's evaluation metrics (a measurement, not a test).
+
+1. SSIM over 49 frames of 720x480 RGB: hoicap's ``ssim`` vs ``skimage.metrics.structural_similarity`` (the
+   Wang et al. Gaussian configuration hoicap matches, and skimage's default 7x7 uniform window) and
+   ``kornia.metrics.ssim`` (11x11 Gaussian), in the same process; medians over repeats and ratios.
+2. A 100-clip evaluation: ``evaluate_dirs`` over 100 clip pairs of 49 frames at 720x480 (H.264 MP4s; 10 distinct
+   clips linked under 100 names, so encoding does not dominate), with GT masks (full + masked rows), for the
+   pixel/temporal metrics; plus the measured cost per Inception frame and per I3D segment, from which the
+   FID/FVD share of the same evaluation is extrapolated (stated as such).
+
+Usage: ``python bench/bench_evaluate.py [--clips 100] [--frames 49] [--repeats 3] [--skip-eval]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def _videos(T: int, H: int, W: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:H, :W]
+    gt = np.empty((T, H, W, 3), np.uint8)
+    for t in range(T):
+        for c in range(3):
+            gt[t, ..., c] = (127 + 100 * np.sin(xx / (9 + c) + t / 5) * np.cos(yy / 13 - t / 7)).astype(np.uint8)
+    pred = np.clip(gt + rng.normal(0, 12, gt.shape), 0, 255).astype(np.uint8)
+    return pred, gt
+
+
+def _median_time(fn, repeats: int) -> float:
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def bench_ssim(repeats: int, T: int = 49, H: int = 480, W: int = 720) -> dict:
+    from skimage.metrics import structural_similarity
+
+    from hoicap.evaluate.metrics.pixel import ssim
+
+    pred, gt = _videos(T, H, W)
+    tp = torch.from_numpy(pred).permute(0, 3, 1, 2).float()
+    tg = torch.from_numpy(gt).permute(0, 3, 1, 2).float()
+    out: dict = {"frames": T, "size": f"{W}x{H}", "threads": torch.get_num_threads()}
+    ours_vals = ssim(tp, tg).numpy()
+    out["hoicap_s"] = _median_time(lambda: ssim(tp, tg), repeats)
+
+    def sk(**kw):
+        return [structural_similarity(gt[i], pred[i], channel_axis=-1, data_range=255, **kw) for i in range(T)]
+
+    wang = dict(gaussian_weights=True, sigma=1.5, use_sample_covariance=False)
+    out["max_abs_diff_vs_skimage_gaussian"] = float(np.abs(np.array(sk(**wang)) - ours_vals).max())
+    out["skimage_gaussian_s"] = _median_time(lambda: sk(**wang), repeats)
+    out["skimage_default_s"] = _median_time(lambda: sk(), repeats)
+    try:
+        import kornia
+
+        out["kornia_s"] = _median_time(lambda: kornia.metrics.ssim(tp / 255, tg / 255, 11).mean(dim=(1, 2, 3)),
+                                       repeats)
+    except ImportError:
+        out["kornia_s"] = None
+    for k in ("skimage_gaussian", "skimage_default", "kornia"):
+        if out.get(f"{k}_s"):
+            out[f"speedup_vs_{k}"] = out[f"{k}_s"] / out["hoicap_s"]
+    out["hoicap_ms_per_frame"] = 1000 * out["hoicap_s"] / T
+    out["skimage_gaussian_ms_per_frame"] = 1000 * out["skimage_gaussian_s"] / T
+    out["skimage_default_ms_per_frame"] = 1000 * out["skimage_default_s"] / T
+    if out["kornia_s"]:
+        out["kornia_ms_per_frame"] = 1000 * out["kornia_s"] / T
+    return out
+
+
+def bench_eval(clips: int, T: int, H: int = 480, W: int = 720, distinct: int = 10) -> dict:
+    from PIL import Image
+
+    from hoicap.evaluate.runner import evaluate_dirs
+    from hoicap.video import write_video
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        src = root / "src"
+        t0 = time.perf_counter()
+        for i in range(distinct):
+            pred, gt = _videos(T, H, W, seed=i)
+            write_video(src / f"pred{i}.mp4", pred, 20)
+            write_video(src / f"gt{i}.mp4", gt, 20)
+            d = src / f"mask{i}"
+            d.mkdir()
+            for t in range(T):
+                m = np.zeros((H, W), np.uint8)
+                m[100 + 2 * t:300 + 2 * t, 200:420] = 1
+                Image.fromarray(m).save(d / f"{t:06d}.png")
+        for sub in ("pred", "gt", "masks"):
+            (root / sub).mkdir()
+        for k in range(clips):
+            i = k % distinct
+            os.symlink(src / f"pred{i}.mp4", root / "pred" / f"clip{k:03d}.mp4")
+            os.symlink(src / f"gt{i}.mp4", root / "gt" / f"clip{k:03d}.mp4")
+            os.symlink(src / f"mask{i}", root / "masks" / f"clip{k:03d}")
+        prep = time.perf_counter() - t0
+        metrics = ["l1", "psnr", "ssim", "st_ssim", "gmsd_t"]
+        t = time.perf_counter()
+        r = evaluate_dirs(str(root / "pred"), str(root / "gt"), str(root / "masks"), metrics, "auto")
+        wall = time.perf_counter() - t
+    out = {"clips": clips, "frames_per_clip": T, "size": f"{W}x{H}", "regions": ["full", "masked"],
+           "metrics": metrics, "device": r["preprocessing"]["device"], "wall_s": wall,
+           "s_per_clip": wall / clips, "fixture_prep_s": prep}
+    # Feature networks: per-unit costs, extrapolated to the same evaluation (pred + gt, full + masked).
+    from hoicap.evaluate.metrics.features import I3DFeatures, InceptionFeatures, locate
+
+    dev = r["preprocessing"]["device"]
+    if locate("inception").available:
+        net = InceptionFeatures(device=dev)
+        x = torch.from_numpy(_videos(16, H, W)[1]).permute(0, 3, 1, 2).float()
+        s = _median_time(lambda: net(x), 2) / 16
+        out["inception_s_per_frame"] = s
+        out["fid_extrapolated_s"] = s * clips * T * 2 * 2
+    if locate("i3d").available:
+        net3 = I3DFeatures(device=dev)
+        x = torch.from_numpy(_videos(16, H, W)[1]).permute(0, 3, 1, 2).float()[None]
+        s = _median_time(lambda: net3(x), 2)
+        out["i3d_s_per_segment"] = s
+        out["fvd_extrapolated_s"] = s * clips * (T // 16) * 2 * 2
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--clips", type=int, default=100)
+    ap.add_argument("--frames", type=int, default=49)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-eval", action="store_true")
+    a = ap.parse_args()
+    res = {"ssim": bench_ssim(a.repeats)}
+    print(json.dumps(res, indent=2), flush=True)
+    if not a.skip_eval:
+        res["evaluation"] = bench_eval(a.clips, a.frames)
+        print(json.dumps(res["evaluation"], indent=2))
+
+
+if __name__ == "__main__":
+    main()
