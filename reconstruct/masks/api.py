@@ -34,8 +34,8 @@ def clip_from_video(path: str | Path, max_frames: int | None = None) -> Clip:
 
     reader = VideoReader(path)
     frames = []
-    for i, f in reader.frames():
-        if max_frames is not None and i >= max_frames:
+    for _, f in reader.frames():
+        if max_frames is not None and len(frames) >= max_frames:
             break
         frames.append(f)
     reader.close()

@@ -92,11 +92,12 @@ def _disc(r: int) -> np.ndarray:
 
 
 def grabcut_refine(rgb: np.ndarray, prior: np.ndarray, band: int, iters: int, sure: np.ndarray | None = None,
-                   forbid: np.ndarray | None = None) -> np.ndarray:
+                   forbid: np.ndarray | None = None, max_pixels: int = 25600) -> np.ndarray:
     """Snap a prior mask (bool [h, w]) to the image with GrabCut inside ``band`` px of its boundary.
 
     ``sure`` marks definite foreground (default: the prior eroded by band/3), ``forbid`` definite background
-    (e.g. other instances). Returns bool [h, w]; the prior itself when GrabCut cannot run.
+    (e.g. other instances). A region larger than ``max_pixels`` is refined at a reduced scale (speed).
+    Returns bool [h, w]; the prior itself when GrabCut cannot run.
     """
     if iters <= 0 or not prior.any():
         return prior & ~forbid if forbid is not None else prior
@@ -121,12 +122,25 @@ def grabcut_refine(rgb: np.ndarray, prior: np.ndarray, band: int, iters: int, su
     if fg_n < 16 or bg_n < 16:
         return prior & ~forbid if forbid is not None else prior
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    img = np.ascontiguousarray(rgb[roi])
+    rh, rw = gc.shape
+    f = min(1.0, float(np.sqrt(max_pixels / (rh * rw))))
+    if f < 1.0:
+        small = (max(8, round(rw * f)), max(8, round(rh * f)))
+        img = cv2.resize(img, small, interpolation=cv2.INTER_AREA)
+        gc_small = cv2.resize(gc, small, interpolation=cv2.INTER_NEAREST)
+    else:
+        gc_small = gc
     try:
-        cv2.grabCut(np.ascontiguousarray(rgb[roi]), gc, None, bgd, fgd, iters, cv2.GC_INIT_WITH_MASK)
+        cv2.grabCut(img, gc_small, None, bgd, fgd, iters, cv2.GC_INIT_WITH_MASK)
     except cv2.error:
         return prior & ~forbid if forbid is not None else prior
+    fg = ((gc_small == cv2.GC_FGD) | (gc_small == cv2.GC_PR_FGD)).astype(np.uint8)
+    if f < 1.0:
+        fg = cv2.resize(fg, (rw, rh), interpolation=cv2.INTER_LINEAR)
+        fg = (fg > 0) & (gc != cv2.GC_BGD) | (gc == cv2.GC_FGD)
     out = np.zeros_like(prior)
-    out[roi] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    out[roi] = fg.astype(bool)
     return _keep_overlapping(out, prior)
 
 
@@ -200,6 +214,73 @@ def _hist(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return h
 
 
+_BINS = 16
+
+
+def colour_hist(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Normalised RGB histogram [16**3] (float64, Laplace-smoothed) of the pixels of ``mask``."""
+    q = (rgb[mask] // (256 // _BINS)).astype(np.int64)
+    idx = (q[:, 0] * _BINS + q[:, 1]) * _BINS + q[:, 2]
+    h = np.bincount(idx, minlength=_BINS**3).astype(np.float64) + 0.5
+    return h / h.sum()
+
+
+def _bin_index(rgb: np.ndarray) -> np.ndarray:
+    q = (rgb // (256 // _BINS)).astype(np.int64)
+    return (q[..., 0] * _BINS + q[..., 1]) * _BINS + q[..., 2]
+
+
+def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[int, np.ndarray], band: int,
+                 background: np.ndarray | None = None, above: np.ndarray | None = None,
+                 spatial: float = 2.5) -> dict[int, np.ndarray]:
+    """Assign the pixels near the priors (bool [h, w] per label) to one label or background at once.
+
+    Score of label k at a pixel: log p_k(colour) - ``spatial`` * distance to prior k / band; the background
+    competes with a colour model from the ring around all priors. With depth, table/wall pixels
+    (``background``) are background and pixels standing on the table (``above``) are not.
+    Returns {label: bool [h, w]}.
+    """
+    h, w = rgb.shape[:2]
+    union = np.zeros((h, w), bool)
+    for m in priors.values():
+        union |= m
+    if not union.any():
+        return {k: m.copy() for k, m in priors.items()}
+    u8 = union.astype(np.uint8)
+    zone = cv2.dilate(u8, _disc(band)).astype(bool)
+    ring = cv2.dilate(u8, _disc(2 * band)).astype(bool) & ~cv2.dilate(u8, _disc(max(2, band // 2))).astype(bool)
+    if background is not None:
+        ring |= background & zone
+    if ring.sum() < 16:
+        ring = ~union
+    bg_model = colour_hist(rgb, ring)
+    ys, xs = np.nonzero(zone)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    sub = (slice(y0, y1), slice(x0, x1))
+    idx = _bin_index(rgb[sub])
+    labels = list(priors)
+    scores = np.empty((len(labels) + 1, y1 - y0, x1 - x0), np.float32)
+    inside = (~union[sub]).astype(np.uint8)
+    d_bg = cv2.distanceTransform(1 - inside, cv2.DIST_L2, 3)  # distance into the priors
+    scores[0] = np.log(bg_model[idx]) - spatial * 0.5 * d_bg / band
+    for n, k in enumerate(labels, start=1):
+        d = cv2.distanceTransform((~priors[k][sub]).astype(np.uint8), cv2.DIST_L2, 3)
+        scores[n] = np.log(models[k][idx]) - spatial * d / band
+    if background is not None:
+        scores[1:, background[sub]] = -np.inf
+    if above is not None:
+        scores[0][above[sub]] -= 3.0
+    arg = np.argmax(scores, axis=0).astype(np.uint8)
+    arg[~zone[sub]] = 0
+    arg = cv2.medianBlur(arg, 3)
+    out = {}
+    for n, k in enumerate(labels, start=1):
+        m = np.zeros((h, w), bool)
+        m[sub] = arg == n
+        out[k] = _keep_overlapping(m, priors[k]) if priors[k].any() else m
+    return out
+
+
 @dataclass
 class _Instance:
     """One tracked label: anchors (frame -> prior mask + optional sure mask) and how far to propagate."""
@@ -232,20 +313,24 @@ class ClassicalTracker:
             info["why"] = "MediaPipe is not installed; hands come from prompts only"
             log.warning("MediaPipe is not installed: hands come from prompts only (%s)", info["why"])
             return l2, l3, sc, info
-        det = MediaPipeHands(self.cfg.hands)
+        det = MediaPipeHands(self.cfg.hands, static=not self.cfg.hands.video_mode)
         ids = HandIdentities(self.cfg.hands)
-        raw = 0
+        per_frame = []
         t = time.perf_counter()
         try:
             for i in progress(range(frames.n), "hand landmarks", total=frames.n):
-                dets = det.detect(frames.full(i))
-                raw += len(dets) > 0
-                for s, d in enumerate(ids.assign(dets)):
-                    if d is not None:
-                        l2[i, s], l3[i, s], sc[i, s] = d.xy, d.xyz, d.score
+                dets = det.detect(frames.rgb(i))  # at work size; landmarks scaled back to full-size pixels
+                for d in dets:
+                    d.xy = d.xy / frames.scale
+                per_frame.append(dets)
         finally:
             det.close()
-        info = {"detector": "mediapipe", "frames_with_detection": raw, "handedness_overruled": ids.swaps_prevented,
+        for i, pair in enumerate(ids.assign_clip(per_frame)):
+            for s, d in enumerate(pair):
+                if d is not None:
+                    l2[i, s], l3[i, s], sc[i, s] = d.xy, d.xyz, d.score
+        info = {"detector": "mediapipe", "frames_with_detection": sum(bool(d) for d in per_frame),
+                "tracklets": ids.tracklets, "handedness_overruled": ids.overruled,
                 "seconds": round(time.perf_counter() - t, 3)}
         return l2, l3, sc, info
 
@@ -369,6 +454,7 @@ class ClassicalTracker:
         state: dict[int, dict[str, Any]] = {x.label: {"prev": None, "since": 0, "lost": False, "ref": {}}
                                             for x in insts}
         done: dict[int, set[int]] = {x.label: set() for x in insts}
+        models: dict[int, np.ndarray] = {}
         for direction, order in ((1, range(frames.n)), (-1, range(frames.n - 1, -1, -1))):
             for st in state.values():
                 st.update(prev=None, since=0, lost=False)
@@ -401,6 +487,15 @@ class ClassicalTracker:
                 bg = self._forbid(i, base)
                 cores = {k: cv2.erode(p[0].astype(np.uint8), _disc(2)).astype(bool) for k, p in priors.items()}
                 results: dict[int, np.ndarray] = {}
+                joint: dict[int, np.ndarray] = {}
+                if self.cfg.refine == "colour":
+                    todo = {k: p[0] & ~bg for k, p in priors.items()
+                            if p[2] == "warp" or (p[2] == "anchor" and p[1] is not None)}
+                    todo = {k: v for k, v in todo.items() if k in models}
+                    if todo:
+                        joint = refine_joint(rgb, todo, models, self.cfg.band,
+                                             self.background[i] if hasattr(self, "background") else None,
+                                             self.above[i] if hasattr(self, "above") else None)
                 for x in active:
                     if x.label not in priors:
                         continue
@@ -417,11 +512,19 @@ class ClassicalTracker:
                         st["lost"] = False
                     elif kind == "anchor" and sure is None:
                         m = prior & ~forbid
+                    elif x.label in joint:
+                        m = joint[x.label] & ~bg
                     else:
-                        m = grabcut_refine(rgb, prior & ~forbid, self.cfg.band, self.cfg.grabcut_iters, sure, forbid)
+                        m = grabcut_refine(rgb, prior & ~forbid, self.cfg.band, self.cfg.grabcut_iters, sure, forbid,
+                                       self.cfg.grabcut_pixels)
                     if kind == "anchor":
                         st["since"] = 0
                         st["ref"] = {"area": max(int(m.sum()), 1), "hist": _hist(rgb, m)}
+                        if m.any():
+                            models[x.label] = colour_hist(rgb, m) if x.label not in models else \
+                                0.5 * models[x.label] + 0.5 * colour_hist(rgb, m)
+                    elif m.any() and x.label in models:
+                        models[x.label] = 0.9 * models[x.label] + 0.1 * colour_hist(rgb, m)
                     else:
                         st["since"] += 1
                     if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"]:
@@ -481,24 +584,42 @@ class ClassicalTracker:
                 continue
             near = cv2.dilate(hands.astype(np.uint8), _disc(max(3, int(0.03 * max(frames.w, frames.h))))).astype(bool)
             f = flows.flow(i, i + 1)
-            mag = np.linalg.norm(f - np.median(f.reshape(-1, 2), axis=0), axis=2)
-            hand_speed = float(np.median(mag[hands])) if hands.any() else 0.0
-            cand = (mag > max(0.7, 0.4 * hand_speed)) & (claimed[i] == 0)
-            why = "moves with the hand (optical flow)"
+            rel = f - np.median(f.reshape(-1, 2), axis=0)  # motion relative to the background (camera motion)
+            mag = np.linalg.norm(rel, axis=2)
+            hand_v = np.median(rel[hands], axis=0)
+            hand_speed = float(np.linalg.norm(hand_v))
+            hand_area = int(hands.sum())
+            use_depth = False
             d = depth(i) if depth is not None else None
             if d is not None and K is not None:
                 above, _, plane = _above_table(d, K, frames, cfg.plane_distance, cfg.min_height, plane)
                 if above is not None:
                     cand = above & (claimed[i] == 0) & ~hands
                     why = "stands above the table plane next to the hand (depth, RANSAC)"
+                    use_depth = True
+            if not use_depth:
+                if hand_speed < 1.0:  # a still hand moves nothing
+                    continue
+                cand = (mag > 0.4 * hand_speed) & (claimed[i] == 0)
+                why = "in contact with the hand and moving with it (optical flow)"
             cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(2))
             n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
             for k in range(1, n):
-                if stats[k, cv2.CC_STAT_AREA] < min_px or stats[k, cv2.CC_STAT_AREA] > 0.25 * hw:
+                area = stats[k, cv2.CC_STAT_AREA]
+                if area < min_px or area > min(0.25 * hw, 4 * hand_area):
                     continue
+                x, y, bw, bh = stats[k, :4]
+                if (x == 0) + (y == 0) + (x + bw >= frames.w) + (y + bh >= frames.h) >= 2:
+                    continue  # spans the frame: background, not an object
                 comp = cc == k
                 if not (comp & near).any():
                     continue
+                if not use_depth:
+                    v = np.median(rel[comp], axis=0)
+                    cos = float(v @ hand_v / (np.linalg.norm(v) * hand_speed + 1e-9))
+                    ratio = float(np.linalg.norm(v) / (hand_speed + 1e-9))
+                    if cos < 0.7 or not 0.4 <= ratio <= 2.5:
+                        continue  # does not move with the hand
                 m = grabcut_refine(frames.rgb(i), comp, self.cfg.band, max(1, self.cfg.grabcut_iters), None,
                                    claimed[i] > 0)
                 if m.sum() < min_px:

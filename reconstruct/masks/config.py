@@ -44,6 +44,9 @@ class HandConfig:
     min_detection_confidence: float = 0.3
     #: landmark presence threshold in [0, 1] (tracking mode)
     min_tracking_confidence: float = 0.5
+    #: run MediaPipe in its video (tracking) mode; off = every frame on its own, slower but its handedness
+    #: does not stick to an early mistake
+    video_mode: bool = False
     #: 0 (lite) or 1 (full) landmark model
     model_complexity: int = 1
     #: the input is mirrored (selfie camera); MediaPipe's handedness assumes mirrored images
@@ -114,8 +117,13 @@ class MaskConfig:
     work_size: int = 640
     #: DIS optical flow preset: "ultrafast", "fast" or "medium"
     flow: str = "fast"
+    #: how a warped mask is snapped to the frame: "grabcut" (per instance) or "colour" (all instances at once,
+    #: each with the colour model of its anchor frame; better when instances touch)
+    refine: str = "grabcut"
     #: GrabCut iterations per refinement (0 = flow warping only)
     grabcut_iters: int = 2
+    #: larger refinement regions are refined at a reduced scale (pixels; speed vs boundary detail)
+    grabcut_pixels: int = 12000
     #: margin around a mask (pixels at work size) inside which the refinement may move its boundary
     band: int = 12
     #: backend-specific options (see each backend's ``default_conf``)
@@ -127,6 +135,8 @@ class MaskConfig:
     def __post_init__(self) -> None:
         if self.flow not in ("ultrafast", "fast", "medium"):
             raise InputError(f"flow must be ultrafast, fast or medium, got {self.flow!r}")
+        if self.refine not in ("grabcut", "colour"):
+            raise InputError(f"refine must be grabcut or colour, got {self.refine!r}")
         if self.work_size < 64:
             raise InputError(f"work_size must be at least 64 pixels, got {self.work_size}")
         if self.grabcut_iters < 0:

@@ -41,3 +41,49 @@ def score_track(track: MaskTrack, session: Any, camera: str | None = None) -> di
         labels = [k for k in gt.label_names if (g == k).any() or (remapped == k).any()]
         per_frame.append(label_scores(remapped, g, labels))
     return {gt.label_names[k]: v for k, v in summarize(per_frame).items()}
+
+
+def reference_hands(clip: Any, cfg: Any = None) -> np.ndarray:
+    """MediaPipe alone, each frame on its own (static-image mode): hands seen per frame, int [F] (0..2),
+    and their wrists [F, 2, 2] px by detector handedness. The reference for "hands found" on real video."""
+    from hoicap.reconstruct.masks.config import HandConfig
+    from hoicap.reconstruct.masks.hands import MediaPipeHands
+
+    det = MediaPipeHands(cfg or HandConfig(), static=True)
+    counts = np.zeros(clip.num_frames, int)
+    try:
+        for i in range(clip.num_frames):
+            counts[i] = min(2, len(det.detect(clip.read(i))))
+    finally:
+        det.close()
+    return counts
+
+
+def hands_found(track: MaskTrack, reference_counts: np.ndarray) -> dict[str, float]:
+    """Of the hands the reference sees per frame, the fraction the track has a mask for
+    (sum over frames of min(hands in the track, hands in the reference) / sum of reference hands)."""
+    ours = np.array([int((track.labels(i) == 1).any()) + int((track.labels(i) == 2).any()) for i in range(len(track))])
+    ref = np.asarray(reference_counts)
+    total = int(ref.sum())
+    found = int(np.minimum(ours, ref).sum())
+    return {"reference_hands": total, "found": found, "rate": found / total if total else 1.0,
+            "frames_with_reference_hand": int((ref > 0).sum())}
+
+
+def count_swaps(track: MaskTrack) -> int:
+    """Left/right swaps between consecutive frames: both hands present in both frames and each hand's mask
+    centroid is nearer to the other hand's previous centroid than to its own."""
+    swaps = 0
+    prev = None
+    for i in range(len(track)):
+        m = track.labels(i)
+        cs = []
+        for k in (1, 2):
+            ys, xs = np.nonzero(m == k)
+            cs.append(None if len(xs) == 0 else np.array([xs.mean(), ys.mean()]))
+        if prev is not None and all(c is not None for c in cs + prev):
+            same = np.linalg.norm(cs[0] - prev[0]) + np.linalg.norm(cs[1] - prev[1])
+            cross = np.linalg.norm(cs[0] - prev[1]) + np.linalg.norm(cs[1] - prev[0])
+            swaps += int(cross < 0.5 * same)
+        prev = cs
+    return swaps

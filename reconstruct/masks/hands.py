@@ -109,46 +109,58 @@ def _hand_size(xy: np.ndarray) -> float:
 
 
 class HandIdentities:
-    """Assigns detections to the left/right identity using the detector's handedness and the position of
-    each identity's last landmarks, so a one-frame handedness flip does not swap the hands."""
+    """Left/right identities over a whole clip, robust to the detector's handedness flips.
 
-    def __init__(self, cfg: HandConfig) -> None:
+    Detections are linked frame to frame into tracklets by landmark distance (a hand that moves less than
+    ``link_gate`` palm lengths between frames stays the same hand). Each tracklet then gets one side from the
+    score-weighted vote of the detector's handedness over all its frames, blended with where it starts
+    relative to the other hand; two tracklets that overlap in time never get the same side. A one-frame (or
+    few-frame) handedness flip therefore cannot swap the hands.
+    """
+
+    def __init__(self, cfg: HandConfig, link_gate: float = 1.0, max_gap: int = 2) -> None:
         self.cfg = cfg
-        self.last: list[np.ndarray | None] = [None, None]
-        self.age = [10**6, 10**6]
-        self.swaps_prevented = 0
+        self.link_gate = link_gate
+        self.max_gap = max_gap
+        self.overruled = 0
 
-    def _pos_cost(self, d: Detection, s: int) -> float:
-        last = self.last[s]
-        if last is None or self.age[s] > self.cfg.keep_frames:
-            return 0.5
-        dist = float(np.mean(np.linalg.norm(d.xy - last, axis=1))) / (2.0 * _hand_size(last))
-        return min(1.0, dist)
+    def assign_clip(self, dets: list[list[Detection]]) -> list[list[Detection | None]]:
+        """Per frame [left, right] detections (None = absent) from per-frame detections."""
+        from scipy.optimize import linear_sum_assignment
 
-    def assign(self, dets: list[Detection]) -> list[Detection | None]:
-        """[left, right] detections of this frame (None = absent)."""
-        dets = _dedupe(dets)[:2]
-        w = self.cfg.handedness_weight
-        best: tuple[float, tuple[int, ...]] | None = None
-        for perm in ([(0,), (1,)] if len(dets) == 1 else [(0, 1), (1, 0)] if len(dets) == 2 else [()]):
-            cost = 0.0
-            for d, s in zip(dets, perm, strict=True):
-                hand_cost = (1.0 - d.score) if d.side == s else d.score
-                cost += w * hand_cost + (1 - w) * self._pos_cost(d, s)
-            if best is None or cost < best[0]:
-                best = (cost, perm)
-        out: list[Detection | None] = [None, None]
-        assert best is not None
-        for d, s in zip(dets, best[1], strict=True):
-            if d.side != s:
-                self.swaps_prevented += 1
-            out[s] = d
-        for s in range(2):
-            if out[s] is not None:
-                self.last[s] = out[s].xy  # type: ignore[union-attr]
-                self.age[s] = 0
-            else:
-                self.age[s] += 1
+        tracklets: list[dict[str, Any]] = []
+        for i, frame_dets in enumerate(dets):
+            frame_dets = _dedupe(frame_dets)[:2]
+            active = [t for t in tracklets if i - t["frames"][-1] <= self.max_gap]
+            used: set[int] = set()
+            if active and frame_dets:
+                cost = np.array([[np.mean(np.linalg.norm(d.xy - t["dets"][-1].xy, axis=1))
+                                  / _hand_size(t["dets"][-1].xy) for t in active] for d in frame_dets])
+                rows, cols = linear_sum_assignment(cost)
+                for r, c in zip(rows, cols, strict=True):
+                    if cost[r, c] <= self.link_gate:
+                        active[c]["frames"].append(i)
+                        active[c]["dets"].append(frame_dets[r])
+                        used.add(r)
+            for r, d in enumerate(frame_dets):
+                if r not in used:
+                    tracklets.append({"frames": [i], "dets": [d]})
+        for t in tracklets:
+            # vote > 0: right; each frame counts by its score; a hand seen long has a strong vote
+            t["vote"] = float(sum((d.score if d.side == 1 else -d.score) for d in t["dets"]))
+        out: list[list[Detection | None]] = [[None, None] for _ in dets]
+        owner: list[list[int | None]] = [[None, None] for _ in dets]
+        for n, t in sorted(enumerate(tracklets), key=lambda x: -abs(x[1]["vote"]) - 1e-3 * len(x[1]["frames"])):
+            side = 1 if t["vote"] > 0 else 0
+            if any(owner[i][side] is not None for i in t["frames"]):
+                side = 1 - side
+                if any(owner[i][side] is not None for i in t["frames"]):
+                    continue  # a third simultaneous hand: dropped
+            for i, d in zip(t["frames"], t["dets"], strict=True):
+                owner[i][side] = n
+                out[i][side] = d
+                self.overruled += int(d.side != side)
+        self.tracklets = len(tracklets)
         return out
 
 
@@ -157,9 +169,19 @@ def _dedupe(dets: list[Detection]) -> list[Detection]:
     dets = sorted(dets, key=lambda d: -d.score)
     keep: list[Detection] = []
     for d in dets:
-        if all(np.mean(np.linalg.norm(d.xy - k.xy, axis=1)) > 0.3 * _hand_size(k.xy) for k in keep):
+        if all(_box_iou(d.xy, k.xy) < 0.4 for k in keep):
             keep.append(d)
     return keep
+
+
+def _box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of the bounding boxes of two landmark sets [21, 2]."""
+    (ax0, ay0), (ax1, ay1) = a.min(0), a.max(0)
+    (bx0, by0), (bx1, by1) = b.min(0), b.max(0)
+    iw, ih = max(0.0, min(ax1, bx1) - max(ax0, bx0)), max(0.0, min(ay1, by1) - max(ay0, by0))
+    inter = iw * ih
+    union = (ax1 - ax0) * (ay1 - ay0) + (bx1 - bx0) * (by1 - by0) - inter
+    return float(inter / union) if union > 0 else 0.0
 
 
 def landmark_mask(xy: np.ndarray, shape: tuple[int, int], finger_width: float, scale: float = 1.0) -> np.ndarray:
