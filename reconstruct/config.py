@@ -87,12 +87,21 @@ class OdometryConfig:
     #: a new keyframe when the motion since the last one exceeds these (m, degrees)
     keyframe_translation: float = 0.10
     keyframe_rotation_deg: float = 10.0
-    #: also try loop closures against keyframes this many keyframes back or more
+    #: loop closures: keyframes at least this many keyframes back, within this distance (m) and angle (deg)
     loop_min_gap: int = 3
-    #: depth beyond this is ignored (m)
+    loop_radius: float = 0.5
+    loop_angle_deg: float = 30.0
+    #: at most this many loop closures tried per new keyframe (the nearest candidates)
+    loop_max: int = 3
+    #: depth beyond this is ignored (m); correspondences whose depth differs more than depth_diff_max (m) too
     max_depth: float = 4.0
-    #: fitness below which an edge is rejected (fraction of correspondences)
+    depth_diff_max: float = 0.07
+    #: a loop edge needs this fraction of pixels in correspondence
     min_fitness: float = 0.3
+    #: image scale for odometry (0.5 = half resolution)
+    scale: float = 0.5
+    #: ignore hand/object pixels of the label maps (when there are label maps)
+    mask_dynamic: bool = True
 
     def __post_init__(self) -> None:
         if self.keyframe_translation <= 0 or self.keyframe_rotation_deg <= 0:

@@ -199,7 +199,7 @@ def _run_poses(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     if src == "rgbd-odometry":
         from hoicap.reconstruct.poses.odometry import odometry_poses
 
-        return odometry_poses(session, camera, sel, cfg.poses.odometry)
+        return odometry_poses(session, camera, sel, cfg.poses.odometry, labels)
     raise InputError(f"unknown pose source {src!r}")
 
 

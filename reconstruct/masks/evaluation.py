@@ -11,16 +11,27 @@ from hoicap.reconstruct.masks.prompts import Prompt, prompt_from_mask
 from hoicap.reconstruct.masks.result import MaskTrack
 
 
-def gt_prompts(session: Any, camera: str | None = None, frame: int = 0, hands: bool = True) -> list[Prompt]:
-    """Box prompts around every ground-truth instance visible on ``frame`` (hands too when ``hands``)."""
+def gt_prompts(session: Any, camera: str | None = None, frame: int | None = None, hands: bool = True,
+               visible: float = 0.5) -> list[Prompt]:
+    """Box prompts around the ground-truth instances (hands too when ``hands``), as a user would draw them.
+
+    ``frame`` given: every instance visible on that frame, prompted there. ``frame=None``: each instance on
+    the first frame where its area reaches ``visible`` times its largest area in the clip (a hand that
+    enters the view later is prompted when it is in view, not on its first fingertip).
+    """
     gt = session.gt
     cam = session.camera(camera).name
-    m = gt.masks(cam, frame)
+    n = session.num_frames(cam)
+    maps = [gt.masks(cam, i) for i in range(n)] if frame is None else [gt.masks(cam, frame)]
     out = []
     for k, name in sorted(gt.label_names.items()):
-        if (k <= 2 and not hands) or not (m == k).any():
+        if k <= 2 and not hands:
             continue
-        out.append(prompt_from_mask(name, m == k, frame))
+        areas = np.array([(m == k).sum() for m in maps])
+        if areas.max() == 0:
+            continue
+        f = int(np.argmax(areas >= visible * areas.max())) if frame is None else 0
+        out.append(prompt_from_mask(name, maps[f] == k, f if frame is None else frame))
     return out
 
 

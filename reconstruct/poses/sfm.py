@@ -64,7 +64,7 @@ def skin_mask(rgb: np.ndarray) -> np.ndarray:
     return cv2.dilate(m, np.ones((7, 7), np.uint8)) > 0
 
 
-def _dynamic_mask(rgb: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
+def dynamic_mask(rgb: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
     """Pixels to exclude from features: labelled hands/objects (dilated), else the skin mask. bool [H, W]."""
     import cv2
 
@@ -111,7 +111,7 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         small = cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else rgb
         hio.write_rgb(img_dir / name, small)
         if cfg.mask_dynamic:
-            dyn = _dynamic_mask(rgb, labels.labels_for_frame(k))
+            dyn = dynamic_mask(rgb, labels.labels_for_frame(k))
             keep = cv2.resize((~dyn).astype(np.uint8) * 255, (small.shape[1], small.shape[0]),
                               interpolation=cv2.INTER_NEAREST)
             hio.write_gray(mask_dir / f"{name}.png", keep.astype(np.uint8))
@@ -249,7 +249,7 @@ def _register_rest(session: Session, camera: str, frames: list[int], keys: list[
         rgb = session.rgb(camera, frames[k])
         small = cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else rgb
         gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
-        dyn = _dynamic_mask(rgb, labels.labels_for_frame(k))
+        dyn = dynamic_mask(rgb, labels.labels_for_frame(k))
         m = cv2.resize((~dyn).astype(np.uint8) * 255, (gray.shape[1], gray.shape[0]),
                        interpolation=cv2.INTER_NEAREST)
         return sift.detectAndCompute(gray, m)

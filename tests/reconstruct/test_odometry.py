@@ -1,0 +1,43 @@
+"""RGB-D odometry (Open3D + pose graph) on 7-Scenes and on a synthetic handheld RGB-D capture."""
+
+from __future__ import annotations
+
+import pytest
+
+from hoicap.capture.record import record
+from hoicap.capture.sources.files import FileSource
+from hoicap.formats.scan import Scan
+from hoicap.formats.session import Session
+from hoicap.reconstruct.config import OdometryConfig
+from hoicap.reconstruct.gt_eval import evaluate_scan
+from hoicap.reconstruct.metrics import ate
+from hoicap.reconstruct.pipeline import run
+from hoicap.reconstruct.poses.odometry import odometry_poses
+
+from .helpers import REAL, synthetic
+
+SEVEN = REAL / "rgbd" / "7scenes"
+
+
+def test_auto_picks_odometry_for_a_moving_rgbd_camera(tmp_path):
+    handheld = synthetic(scene="pour", camera_path="handheld", frames=20, width=320, height=240, depth=True, seed=3)
+    scan = Scan.read(run(handheld, tmp_path / "scan", {"masks": "gt"}))
+    assert scan.stages["poses"].inputs["source"] == "rgbd-odometry"
+    res = evaluate_scan(scan, Session.read(handheld))
+    assert res["ate"]["rmse_fraction_of_length"] <= 0.01, res["ate"]
+    assert 0.98 < res["ate"]["scale"] < 1.02  # odometry is metric
+    for name, d in res["chamfer_max_frame_m"].items():
+        assert d <= 0.005, (name, d)
+
+
+@pytest.mark.realdata
+@pytest.mark.slow
+@pytest.mark.skipif(not SEVEN.is_dir(), reason="../shared/data/real/rgbd/7scenes is absent")
+def test_seven_scenes_ate_under_5cm(tmp_path):
+    root = tmp_path / "session"
+    record(FileSource(SEVEN), root, max_frames=50, handle_signals=False)
+    session = Session.read(root)
+    res = odometry_poses(session, "cam0", list(range(50)), OdometryConfig())
+    a = ate(res.cam_from_world, session.poses("cam0"), with_scale=False)
+    assert a["trajectory_length_m"] > 1.0
+    assert a["rmse_m"] < 0.05, a["rmse_m"]
