@@ -56,6 +56,7 @@ def cached_capture(scene: str, cache_dir: str | Path | None = None, **options: A
         return final
     root.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=root))
+    tmp.chmod(0o755)  # mkdtemp makes it private; the session is an ordinary folder
     try:
         render_into(cfg, tmp)
         try:

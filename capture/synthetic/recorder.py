@@ -55,6 +55,7 @@ def record(cfg: SyntheticConfig, out: str | Path, overwrite: bool = False, previ
     log.info("synthetic capture: %s", cfg.as_source())
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    tmp.chmod(0o755)  # mkdtemp makes it private; the session is an ordinary folder
     try:
         render_into(cfg, tmp, workers=workers)
         if preview:
