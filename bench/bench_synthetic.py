@@ -27,7 +27,7 @@ def _cpu_s() -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--workers", type=int, default=0, help="render processes (default 0: automatic)")
+    ap.add_argument("--workers", type=int, default=None, help="render processes (default: automatic)")
     ap.add_argument("--out", type=Path, default=None, help="where to render (default: a temporary folder)")
     args = ap.parse_args()
 
@@ -40,7 +40,7 @@ def main() -> None:
     times = []
     for i in range(args.repeats):
         c0, t0 = _cpu_s(), time.perf_counter()
-        out = record(cfg, root / "capture", overwrite=True, workers=args.workers or None)
+        out = record(cfg, root / "capture", overwrite=True, workers=args.workers)
         times.append(time.perf_counter() - t0)
         print(f"run {i + 1}: {times[-1]:.2f} s wall, {_cpu_s() - c0:.2f} s CPU (this process and its workers)")
     print(f"median: {statistics.median(times):.2f} s over {len(times)} runs "

@@ -45,8 +45,9 @@ def synthetic(
     preview: Annotated[bool, typer.Option(
         "--preview", help="Also write OUTPUT/preview.png, a contact sheet of RGB, depth, confidence, masks.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a session already in OUTPUT.")] = False,
-    workers: Annotated[int, typer.Option(
-        help="Render processes (0: automatic, by capture size); the output does not depend on it.")] = 0,
+    workers: Annotated[int | None, typer.Option(
+        help="Render processes besides the writing one (0: none; default: by capture size and CPUs). "
+             "The output does not depend on it.")] = None,
 ) -> None:
     """Render a synthetic hand-object capture: a Session like a real capture's, plus ground truth in gt/.
 
@@ -60,5 +61,5 @@ def synthetic(
     cfg = SyntheticConfig(scene=scene, cameras=cameras, camera_path=camera_path, frames=frames, fps=fps, width=w,
                           height=h, depth=depth, distortion=parse_distortion(distortion), hfov_deg=fov,
                           shadows=shadows, seed=seed, gt_points=gt_points, rgb_format=rgb_format)
-    out = record(cfg, output, overwrite=overwrite, preview=preview, workers=workers or None)
+    out = record(cfg, output, overwrite=overwrite, preview=preview, workers=workers)
     typer.echo(str(out))

@@ -44,11 +44,12 @@ def _check_output(out: Path, overwrite: bool) -> None:
 
 
 def record(cfg: SyntheticConfig, out: str | Path, overwrite: bool = False, preview: bool = False,
-           workers: int | None = 1) -> Path:
+           workers: int | None = 0) -> Path:
     """Render ``cfg`` into the session folder ``out`` (written in a temporary folder, then moved there).
 
-    ``workers``: render processes; ``None`` chooses by size (:func:`default_workers`). With more than one,
-    processes are spawned, so a calling script needs an ``if __name__ == "__main__":`` guard."""
+    ``workers``: render processes besides this one, which writes the files (0: render here too; ``None``:
+    :func:`default_workers`). Worker processes are spawned, so a calling script needs an
+    ``if __name__ == "__main__":`` guard."""
     out = Path(out)
     _check_output(out, overwrite)
     log = get_logger("capture")
@@ -173,17 +174,19 @@ def _worker_frame(f: int) -> dict[str, Any]:
 
 
 def default_workers(cfg: SyntheticConfig) -> int:
-    """Worker processes worth starting: none for small captures (start-up costs about a second each)."""
+    """Render processes worth starting besides the writing one: none for small captures (each costs about
+    a second to start), else one per spare CPU (the writing process keeps one busy encoding PNGs), at most 4."""
     if cfg.frames * cfg.cameras * cfg.width * cfg.height < 40 * 320 * 240:
-        return 1
-    return max(1, min(os.cpu_count() or 1, 4))
+        return 0
+    return max(1, min((os.cpu_count() or 1) - 1, 4))
 
 
-def render_into(cfg: SyntheticConfig, root: Path, workers: int | None = 1) -> Path:
+def render_into(cfg: SyntheticConfig, root: Path, workers: int | None = 0) -> Path:
     """Render every frame of ``cfg`` and write the session and ``gt/`` into the empty folder ``root``.
 
-    ``workers`` > 1 renders frames in that many processes (spawned, each rebuilding the
-    scene from ``cfg``; ``None`` = :func:`default_workers`); the output does not depend on it:
+    ``workers`` >= 1 renders frames in that many processes (spawned, each rebuilding the scene from
+    ``cfg``) while this one writes; 0 renders here; ``None`` = :func:`default_workers`. The output does not
+    depend on it:
     every random draw is seeded by (seed, purpose, camera, frame).
     """
     from hoicap.formats.gt import GroundTruthWriter, GTCamera
@@ -205,9 +208,9 @@ def render_into(cfg: SyntheticConfig, root: Path, workers: int | None = 1) -> Pa
     gtw = GroundTruthWriter(root / "gt")
     joints_all = np.full((F, 2, 21, 3), np.nan)
     j2d = {n: np.full((F, 2, 21, 2), np.nan) for n in names}
-    workers = default_workers(cfg) if workers is None else max(1, int(workers))
+    workers = default_workers(cfg) if workers is None else max(0, int(workers))
     pool = None
-    if workers > 1:
+    if workers >= 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 

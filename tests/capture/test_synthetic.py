@@ -57,7 +57,7 @@ def test_same_seed_gives_byte_identical_files_and_another_seed_does_not(tmp_path
 @pytest.mark.slow
 def test_worker_processes_give_the_same_bytes(tmp_path):
     cfg = SyntheticConfig(scene="pour", frames=4, width=64, height=48, depth=True, seed=4, gt_points=32)
-    assert _digest(render_into(cfg, tmp_path / "a", workers=1)) == _digest(render_into(cfg, tmp_path / "b",
+    assert _digest(render_into(cfg, tmp_path / "a", workers=0)) == _digest(render_into(cfg, tmp_path / "b",
                                                                                         workers=2))
 
 
