@@ -142,12 +142,18 @@ def main() -> None:
     ap.add_argument("--clips", type=int, default=100)
     ap.add_argument("--frames", type=int, default=49)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--size", default="720x480", help="WxH of the evaluation clips")
     ap.add_argument("--skip-eval", action="store_true")
+    ap.add_argument("--skip-ssim", action="store_true")
     a = ap.parse_args()
-    res = {"ssim": bench_ssim(a.repeats)}
-    print(json.dumps(res, indent=2), flush=True)
+    res: dict = {"load_average_at_start": os.getloadavg()}
+    if not a.skip_ssim:
+        res["ssim"] = bench_ssim(a.repeats)
+        print(json.dumps(res, indent=2), flush=True)
     if not a.skip_eval:
-        res["evaluation"] = bench_eval(a.clips, a.frames)
+        W, H = (int(v) for v in a.size.split("x"))
+        res["evaluation"] = bench_eval(a.clips, a.frames, H, W)
+        res["evaluation"]["load_average_at_end"] = os.getloadavg()
         print(json.dumps(res["evaluation"], indent=2))
 
 

@@ -40,9 +40,16 @@ def write_report(out: str | Path, result: dict[str, Any], label: str, inputs: di
     """Write every output file of one evaluation into ``out``; returns the JSON document written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = {"schema": SCHEMA, "label": label, "inputs": inputs or {}, **_clean(result)}
+    others = []
+    for c in compare or []:
+        if c.get("schema") != SCHEMA:  # evaluated just now (--compare LABEL=DIR): keep its full report too
+            c = {"schema": SCHEMA, **_clean(c)}
+            atomic_write_json(out / "compare" / _safe(c["label"]) / "metrics.json", c)
+        others.append(c)
+    doc = {"schema": SCHEMA, "label": label, "inputs": inputs or {}, **_clean(result),
+           "compared_with": [c["label"] for c in others]}
     atomic_write_json(out / "metrics.json", doc)
-    runs = [doc] + list(compare or [])
+    runs = [doc] + others
     atomic_write_bytes(out / "metrics.csv", metrics_csv(runs).encode())
     atomic_write_bytes(out / "table.md", table_md(runs).encode())
     if plots:
@@ -50,6 +57,10 @@ def write_report(out: str | Path, result: dict[str, Any], label: str, inputs: di
         if doc_plots:
             log.info("plots: %s", ", ".join(p.name for p in doc_plots))
     return doc
+
+
+def _safe(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name) or "run"
 
 
 def load_run(path: str | Path) -> dict[str, Any]:

@@ -189,7 +189,7 @@ class Evaluator:
                 net = self._net("i3d")
                 for src, k in ((p, 0), (g, 1)):
                     seg = src[:L].reshape(n, fn.FVD_CLIP_LEN, *src.shape[1:])
-                    feats = torch.cat([net(seg[s:s + 1]) for s in range(n)]).double().cpu().numpy()
+                    feats = torch.cat([net(seg[s:s + 4]) for s in range(0, n, 4)]).double().cpu().numpy()
                     self.stats[region]["fvd"][k].update(feats)
         return out
 

@@ -154,10 +154,14 @@ def ssim_from_stats(stats: torch.Tensor) -> torch.Tensor:
     """The SSIM map from local moments ``[5, ...]`` (population covariance, K1 = 0.01, K2 = 0.03, range 1)."""
     ux, uy, uxx, uyy, uxy = stats.unbind(0)
     c1, c2 = SSIM_K1**2, SSIM_K2**2
-    vx = uxx - ux * ux
-    vy = uyy - uy * uy
-    vxy = uxy - ux * uy
-    return ((2 * ux * uy + c1) * (2 * vxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2))
+    a = ux * uy
+    b = ux * ux
+    b.addcmul_(uy, uy)  # ux^2 + uy^2
+    num = (2 * a).add_(c1)
+    num.mul_((uxy - a).mul_(2).add_(c2))
+    den = (uxx + uyy).sub_(b).add_(c2)
+    den.mul_(b.add_(c1))
+    return num.div_(den)
 
 
 def ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 255.0, chunk: int = 8) -> torch.Tensor:

@@ -21,7 +21,6 @@ cases.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 
 from hoicap.errors import InputError
 from hoicap.evaluate.metrics.pixel import SSIM_RADIUS, check_pair, ssim_from_stats, ssim_stats
@@ -51,8 +50,8 @@ def ssim_and_st_ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 2
         full = st if prev is None else torch.cat([prev, st], dim=1)
         n = full.shape[1] - window + 1
         if n > 0:
-            acc = full[:, 0:n].clone()
-            for k in range(1, window):
+            acc = full[:, 0:n] + full[:, 1:1 + n] if window > 1 else full[:, 0:n].clone()
+            for k in range(2, window):
                 acc += full[:, k:k + n]
             acc /= window
             per_block.append(ssim_from_stats(acc).mean(dim=(2, 3), dtype=torch.float64).mean(1))
@@ -86,11 +85,11 @@ def spatiotemporal_gradient(y: torch.Tensor) -> torch.Tensor:
     T, H, W = y.shape
     if T < 2 or H < 3 or W < 3:
         raise InputError(f"GMSD-T needs at least 2 frames of 3x3 pixels, got {T} frames of {H}x{W}")
-    kx = torch.tensor([[1.0, 0.0, -1.0]] * 3, device=y.device).div(3).view(1, 1, 3, 3)
-    ky = kx.transpose(2, 3)
-    yt = y[1:].unsqueeze(1)
-    gx = F.conv2d(yt, kx).squeeze(1)
-    gy = F.conv2d(yt, ky).squeeze(1)
+    yt = y[1:]
+    dx = yt[:, :, 2:] - yt[:, :, :-2]  # Prewitt = central differences summed over 3 rows (or columns), / 3
+    gx = (dx[:, :-2] + dx[:, 1:-1] + dx[:, 2:]) / 3
+    dy = yt[:, 2:] - yt[:, :-2]
+    gy = (dy[:, :, :-2] + dy[:, :, 1:-1] + dy[:, :, 2:]) / 3
     gt = (y[1:] - y[:-1])[:, 1:H - 1, 1:W - 1]
     return torch.sqrt(gx * gx + gy * gy + gt * gt)
 

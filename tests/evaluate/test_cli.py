@@ -63,7 +63,8 @@ def test_end_to_end_all_metrics(tmp_path):
     if locate("inception").available and locate("i3d").available:
         assert agg["full"]["fid"] > 0 and agg["full"]["fvd"] >= 0 and agg["masked"]["fvd"] >= 0
         assert doc["counts"]["fvd_samples"] == 2
-        assert any("FVD" in w and "256" in w for w in doc["warnings"])
+        assert any("FVD: only 2 clips" in w and "256" in w for w in doc["warnings"])
+        assert any("FID: only 32 frames" in w and "2048" in w for w in doc["warnings"])
         assert "i3d" in doc["feature_networks"] and "inception" in doc["feature_networks"]
     for m in ("lpips", "clipscore", "clip_fid"):
         if m in doc["unavailable"]:  # reported, with the command that enables it, never silently dropped
@@ -76,6 +77,7 @@ def test_end_to_end_all_metrics(tmp_path):
     good_psnr = f"**{agg['full']['psnr']:.2f}**"
     assert good_psnr in rows[1]  # the better run is bold
     assert "ours (Full Frame)" in r.output
+    assert doc["compared_with"] == ["bad"]
     rows_csv = list(csv.DictReader((out / "metrics.csv").open()))
     assert {(x["run"], x["clip"], x["region"]) for x in rows_csv} >= {("ours", "*", "full"), ("bad", "clip1", "masked")}
     for png in ("per_clip_full.png", "per_clip_masked.png", "psnr_per_frame.png"):
