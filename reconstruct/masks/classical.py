@@ -217,11 +217,13 @@ def _hist(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
 _BINS = 16
 
 
-def colour_hist(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Normalised RGB histogram [16**3] (float64, Laplace-smoothed) of the pixels of ``mask``."""
+def colour_hist(rgb: np.ndarray, mask: np.ndarray, prior: float = 0.5) -> np.ndarray:
+    """Normalised RGB histogram [16**3] (float64) of the pixels of ``mask``, ``prior`` added to every bin."""
     q = (rgb[mask] // (256 // _BINS)).astype(np.int64)
     idx = (q[:, 0] * _BINS + q[:, 1]) * _BINS + q[:, 2]
-    h = np.bincount(idx, minlength=_BINS**3).astype(np.float64) + 0.5
+    h = np.bincount(idx, minlength=_BINS**3).astype(np.float64) + prior
+    if h.sum() == 0:
+        return np.full(_BINS**3, 1.0 / _BINS**3)
     return h / h.sum()
 
 
@@ -264,12 +266,12 @@ def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[in
     d_bg = cv2.distanceTransform(1 - inside, cv2.DIST_L2, 3)  # distance into the priors
     scores[0] = np.log(bg_model[idx]) - spatial * 0.5 * d_bg / band
     for n, k in enumerate(labels, start=1):
-        d = cv2.distanceTransform((~priors[k][sub]).astype(np.uint8), cv2.DIST_L2, 3)
+        d = np.minimum(cv2.distanceTransform((~priors[k][sub]).astype(np.uint8), cv2.DIST_L2, 3), 1e4)
         scores[n] = np.log(models[k][idx]) - spatial * d / band
     if background is not None:
         scores[1:, background[sub]] = -np.inf
     if above is not None:
-        scores[0][above[sub]] -= 3.0
+        scores[0][above[sub]] -= 1.0
     arg = np.argmax(scores, axis=0).astype(np.uint8)
     arg[~zone[sub]] = 0
     arg = cv2.medianBlur(arg, 3)
@@ -277,8 +279,19 @@ def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[in
     for n, k in enumerate(labels, start=1):
         m = np.zeros((h, w), bool)
         m[sub] = arg == n
-        out[k] = _keep_overlapping(m, priors[k]) if priors[k].any() else m
+        out[k] = _main_parts(_keep_overlapping(m, priors[k]) if priors[k].any() else m)
     return out
+
+
+def _main_parts(mask: np.ndarray, frac: float = 0.2) -> np.ndarray:
+    """The largest connected component of ``mask`` and those at least ``frac`` of its size (drops slivers that
+    leaked onto the background, keeps a hand split in two by an occluder)."""
+    n, cc, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 2:
+        return mask
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = np.concatenate([[False], areas >= frac * areas.max()])
+    return keep[cc]
 
 
 @dataclass
@@ -376,12 +389,10 @@ class ClassicalTracker:
         maps = self._track_all(frames, flows, instances + list(objs.values()), empty)
         auto_info: dict[str, Any] = {"mode": cfg.objects.mode}
         if cfg.objects.mode in ("auto", "both"):
-            found = self._auto_objects(frames, flows, maps, depth, K, label)
+            found, maps = self._auto_objects(frames, flows, maps, depth, K, label)
             auto_info["found"] = [{"name": a.name, "frame": next(iter(a.anchors)), "why": w} for a, w in found]
             for inst, _ in found:
                 names[inst.label] = inst.name
-            if found:
-                maps = self._track_all(frames, flows, [a for a, _ in found], maps)
         full = self._to_full(frames, maps)
         return {"label_maps": full, "label_names": names, "landmarks_2d": l2, "landmarks_3d": l3,
                 "hand_scores": sc,
@@ -402,8 +413,12 @@ class ClassicalTracker:
             d = depth(i)
             if d is None:
                 continue
-            self.above[i], self.background[i], plane = _above_table(d, K, frames, oc.plane_distance,
-                                                                     oc.min_height, plane)
+            above, bg, plane = _above_table(d, K, frames, oc.plane_distance, oc.min_height, plane)
+            if above is None:
+                continue
+            # pixels without depth count as background unless they lie next to something on the table
+            near = cv2.dilate(above.astype(np.uint8), _disc(max(3, self.cfg.band // 2))).astype(bool)
+            self.above[i], self.background[i] = above, bg | ~near
         self.plane = plane
 
     def _forbid(self, i: int, base: np.ndarray | None, frames: Frames | None = None) -> np.ndarray:
@@ -506,7 +521,11 @@ class ClassicalTracker:
                         if k != x.label:
                             forbid |= c
                     if kind == "lost":
-                        m = self._redetect(rgb, st["ref"], forbid) if x.redetect else None
+                        m = None
+                        if x.redetect:
+                            m = self._redetect_colour(rgb, models.get(x.label), st, forbid)
+                            if m is None:
+                                m = self._redetect(rgb, st["ref"], forbid)
                         if m is None:
                             continue
                         st["lost"] = False
@@ -527,9 +546,17 @@ class ClassicalTracker:
                         models[x.label] = 0.9 * models[x.label] + 0.1 * colour_hist(rgb, m)
                     else:
                         st["since"] += 1
-                    if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"]:
+                    if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"] and x.redetect:
+                        # mostly hidden or lost: look for it again, keep the remainder meanwhile
+                        found = self._redetect_colour(rgb, models.get(x.label), st, forbid)
+                        if found is not None and found.sum() > m.sum():
+                            m = found
+                    if m.sum() < 8:
                         st["lost"] = True
                         continue
+                    if m.sum() >= self.cfg.objects.lost_ratio * st["ref"].get("area", 0):
+                        ys, xs = np.nonzero(m)
+                        st["centre"] = (float(xs.mean()), float(ys.mean()))
                     results[x.label] = m
                     st["prev"] = m
                 # paint: a pixel claimed twice goes to the instance whose prior holds it
@@ -543,6 +570,38 @@ class ClassicalTracker:
                     out[i][mine & free] = k
                     done[k].add(i)
         return out
+
+    def _redetect_colour(self, rgb: np.ndarray, model: np.ndarray | None, st: dict[str, Any],
+                         forbid: np.ndarray) -> np.ndarray | None:
+        """Find a lost instance by its colour model: unclaimed pixels that it explains much better than the rest
+        of the frame does, as a component of at least 30% of its reference area near where it was last seen."""
+        ref = st.get("ref") or {}
+        if model is None or not ref:
+            return None
+        idx = _bin_index(rgb)
+        bg_model = colour_hist(rgb, ~forbid)
+        ratio = np.log(model[idx]) - np.log(bg_model[idx])
+        cand = (ratio > 1.5) & ~forbid
+        cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(1))
+        n, cc, stats, cents = cv2.connectedComponentsWithStats(cand, connectivity=8)
+        h, w = forbid.shape
+        centre = st.get("centre")
+        reach = 0.35 * max(h, w)
+        best = None
+        for k in range(1, n):
+            area = stats[k, cv2.CC_STAT_AREA]
+            if not 0.3 * ref["area"] <= area <= 3.0 * ref["area"]:
+                continue
+            dist = 0.0 if centre is None else float(np.hypot(*(cents[k] - np.asarray(centre))))
+            if dist > reach:
+                continue
+            score = area / ref["area"] - dist / reach
+            if best is None or score > best[0]:
+                best = (score, k)
+        if best is None:
+            return None
+        comp = cc == best[1]
+        return refine_joint(rgb, {1: comp}, {1: model}, self.cfg.band)[1] & ~forbid
 
     def _redetect(self, rgb: np.ndarray, ref: dict[str, Any], forbid: np.ndarray) -> np.ndarray | None:
         """Find a lost object again by its colour histogram (back-projection, then GrabCut); None if not found."""
@@ -567,7 +626,7 @@ class ClassicalTracker:
     # -- automatic objects ----------------------------------------------------------------------------
     def _auto_objects(self, frames: Frames, flows: FlowCache, maps: np.ndarray,
                       depth: Callable[[int], np.ndarray | None] | None, K: np.ndarray | None,
-                      first_label: int) -> list[tuple[_Instance, str]]:
+                      first_label: int) -> tuple[list[tuple[_Instance, str]], np.ndarray]:
         """Regions in contact with a hand that move with it (flow), or stand on the table next to it (depth)."""
         cfg = self.cfg.objects
         hw = frames.h * frames.w
@@ -589,6 +648,7 @@ class ClassicalTracker:
             hand_v = np.median(rel[hands], axis=0)
             hand_speed = float(np.linalg.norm(hand_v))
             hand_area = int(hands.sum())
+            hand_colour = colour_hist(frames.rgb(i), hands, 0.0)
             use_depth = False
             d = depth(i) if depth is not None else None
             if d is not None and K is not None:
@@ -614,6 +674,8 @@ class ClassicalTracker:
                 comp = cc == k
                 if not (comp & near).any():
                     continue
+                if float(np.sqrt(colour_hist(frames.rgb(i), comp, 0.0) * hand_colour).sum()) > 0.6:
+                    continue  # coloured like the hand: a part of the hand the hand mask missed
                 if not use_depth:
                     v = np.median(rel[comp], axis=0)
                     cos = float(v @ hand_v / (np.linalg.norm(v) * hand_speed + 1e-9))
@@ -625,12 +687,14 @@ class ClassicalTracker:
                 if m.sum() < min_px:
                     continue
                 name = f"object_{label - first_label + 1}"
-                found.append((_Instance(label, name, {i: (m, None)}), why))
-                claimed[i][m] = label
+                inst = _Instance(label, name, {i: (m, None)})
+                found.append((inst, why))
+                # track it through the clip now, so later candidates that are this object are not taken again
+                claimed = self._track_all(frames, flows, [inst], claimed)
                 label += 1
                 if len(found) >= cfg.max_auto:
                     break
-        return found
+        return found, claimed
 
 
 def _above_table(depth_m: np.ndarray, K: np.ndarray, frames: Frames, dist: float, min_height: float,

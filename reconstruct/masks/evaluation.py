@@ -35,21 +35,26 @@ def gt_prompts(session: Any, camera: str | None = None, frame: int | None = None
     return out
 
 
-def score_track(track: MaskTrack, session: Any, camera: str | None = None) -> dict[str, dict[str, float]]:
+def score_track(track: MaskTrack, session: Any, camera: str | None = None,
+                min_visible: float = 0.0) -> dict[str, dict[str, float]]:
     """{gt label name: {"J", "F", "frames"}} over the frames where the instance is visible in the ground truth
-    or predicted; a track label is matched to the ground truth by name."""
+    or predicted; a track label is matched to the ground truth by name. ``min_visible`` > 0 leaves out the
+    frames where the instance shows less than that fraction of its largest area in the clip (hidden)."""
     gt = session.gt
     cam = session.camera(camera).name
     by_name = {v: k for k, v in track.label_names.items()}
+    gts = [gt.masks(cam, i) for i in range(len(track))]
+    biggest = {k: max(int((g == k).sum()) for g in gts) for k in gt.label_names}
     per_frame = []
     for i in range(len(track)):
-        g = gt.masks(cam, i)
+        g = gts[i]
         p = track.labels(i)
         remapped = np.zeros_like(p)
         for k, name in gt.label_names.items():
             if name in by_name:
                 remapped[p == by_name[name]] = k
-        labels = [k for k in gt.label_names if (g == k).any() or (remapped == k).any()]
+        labels = [k for k in gt.label_names if ((g == k).any() or (remapped == k).any())
+                  and (g == k).sum() >= min_visible * biggest[k]]
         per_frame.append(label_scores(remapped, g, labels))
     return {gt.label_names[k]: v for k, v in summarize(per_frame).items()}
 

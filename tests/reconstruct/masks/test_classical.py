@@ -1,0 +1,108 @@
+"""The classical tracker on small synthetic captures, compared with their ground-truth masks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hoicap
+from hoicap.errors import InputError
+from hoicap.reconstruct.masks import track, track_clip
+from hoicap.reconstruct.masks.api import clip_from_session
+from hoicap.reconstruct.masks.config import HandConfig
+from hoicap.reconstruct.masks.evaluation import gt_prompts, score_track
+from hoicap.reconstruct.masks.hands import Detection, HandIdentities, landmark_mask
+from hoicap.reconstruct.masks.metrics import region_similarity
+
+PROMPT_ONLY = {"refine": "colour", "objects": {"mode": "prompt"}, "hands": {"detector": "prompt"}}
+
+
+@pytest.fixture(scope="module")
+def pour(synthetic_session):
+    return hoicap.load(synthetic_session("pour", frames=24, size="320x240", depth=True, seed=1))
+
+
+def test_prompted_tracking_matches_ground_truth(pour) -> None:
+    t = track(pour, config=PROMPT_ONLY, prompts=gt_prompts(pour))
+    assert t.labels(0).shape == (240, 320) and t.labels(0).dtype == np.uint8
+    assert set(t.label_names.values()) == set(pour.gt.label_names.values())
+    scores = score_track(t, pour)
+    for name, s in scores.items():
+        floor = 0.6 if name.endswith("hand") else 0.7  # 160x120 is coarse for fingers; bench/ runs 320x240
+        assert s["J"] >= floor, (name, s)
+        assert s["F"] >= floor - 0.1, (name, s)
+    assert t.info["backend"] == "classical" and t.info["inputs"]["depth"] is True
+
+
+def test_tracking_without_depth(pour) -> None:
+    clip = clip_from_session(pour, use_depth=False)
+    t = track_clip(clip, PROMPT_ONLY, gt_prompts(pour, hands=False))
+    scores = score_track(t, pour)
+    objects = [s["J"] for n, s in scores.items() if not n.endswith("hand")]
+    assert min(objects) >= 0.6, scores
+
+
+def test_propagates_backwards_from_a_later_prompt(pour) -> None:
+    last = pour.num_frames() - 1
+    prompts = [p for p in gt_prompts(pour, frame=last, hands=False)]
+    t = track(pour, config=PROMPT_ONLY, prompts=prompts)
+    by = {v: k for k, v in t.label_names.items()}
+    g = pour.gt.masks("cam0", 0)
+    inv = {v: k for k, v in pour.gt.label_names.items()}
+    js = [region_similarity(t.labels(0) == by[p.name], g == inv[p.name]) for p in prompts]
+    assert min(js) >= 0.6, js
+
+
+def test_automatic_objects_with_depth(synthetic_session) -> None:
+    s = hoicap.load(synthetic_session("lift", frames=24, size="320x240", depth=True, seed=2))
+    t = track(s, config={"refine": "colour", "objects": {"mode": "auto"}, "hands": {"detector": "prompt"}},
+              prompts=[p for p in gt_prompts(s) if p.is_hand])
+    found = t.info["objects"]["found"]
+    assert found, t.info["objects"]
+    assert "depth" in found[0]["why"]
+    # each automatic object is (a part of) a ground-truth object at the frame it was found
+    for f in found:
+        label = next(k for k, v in t.label_names.items() if v == f["name"])
+        g = s.gt.masks("cam0", f["frame"])
+        best = max(region_similarity(t.labels(f["frame"]) == label, g == k) for k in s.gt.label_names if k >= 3)
+        assert best >= 0.5, (f, best)
+
+
+def test_bad_prompts_raise(pour) -> None:
+    with pytest.raises(InputError, match="outside the 320x240 frame"):
+        track(pour, config=PROMPT_ONLY, prompts=["mug:10,10,330,50@0"])
+    with pytest.raises(InputError, match="clip has 24 frames"):
+        track(pour, config=PROMPT_ONLY, prompts=["mug:10,10,50,50@24"])
+
+
+def _det(x: float, side: int, score: float = 0.9) -> Detection:
+    xy = np.stack([np.full(21, x), np.linspace(0, 40, 21)], 1).astype(np.float32)
+    xy[9] = [x, 30]  # palm length 30 px
+    return Detection(xy, np.zeros((21, 3), np.float32), side, score)
+
+
+def test_identities_survive_handedness_flips() -> None:
+    # a right hand at x=100 and a left hand at x=300 drifting; frames 5 and 6 report the handedness swapped,
+    # frame 8 reports both as right
+    frames = []
+    for i in range(12):
+        r, left = _det(100 + 2 * i, 1), _det(300 - 2 * i, 0)
+        if i in (5, 6):
+            r.side, left.side = 0, 1
+        if i == 8:
+            left.side = 1
+        frames.append([r, left])
+    out = HandIdentities(HandConfig()).assign_clip(frames)
+    for i, (left, right) in enumerate(out):
+        assert right is not None and left is not None
+        assert right.xy[0, 0] < 200 < left.xy[0, 0], i
+
+
+def test_landmark_mask_covers_the_hand(synthetic_session) -> None:
+    s = hoicap.load(synthetic_session("pour", frames=24, size="320x240", depth=True, seed=1))
+    i = 8
+    j2 = s.gt.joints_2d("cam0", i)
+    g = s.gt.masks("cam0", i)
+    hand = 1 if not np.isnan(j2[0]).any() else 2
+    m = landmark_mask(j2[hand - 1], g.shape, HandConfig().finger_width).astype(bool)
+    assert region_similarity(m, g == hand) >= 0.4  # the skeleton drawing, before any refinement
