@@ -134,6 +134,8 @@ class SweepConfig:
     neighbours: int = 2
     #: confidence = exp(-cost / cost_scale) * peak ratio; cost is 1 - NCC in [0, 2]
     cost_scale: float = 0.25
+    #: rig-mvs: geometric check against the nearest camera's own sweep (relative depth tolerance; 0 = off)
+    consistency: float = 0.01
     #: 'cpu', 'cuda' or 'auto' (cuda when present)
     device: str = "auto"
 

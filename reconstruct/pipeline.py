@@ -129,6 +129,14 @@ def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_re
             raise InputError(f"{out} holds a scan of other frames (or another camera); pass --overwrite to "
                              "replace it, or choose another output folder")
         return w
+    # a fresh scan: drop what an earlier one left (ScanWriter reads an existing frames.npz back)
+    import shutil
+
+    for name in (MANIFEST_FILE, "frames.npz"):
+        (out / name).unlink(missing_ok=True)
+    for name in ("points", "depth", "confidence", "masks", "sfm"):
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
     return ScanWriter.create(out, K=cam.intrinsics, image_size=(cam.width, cam.height), frame_names=names,
                              timestamps_ns=ts, input=input_rec, camera=cam.name)
 
@@ -216,7 +224,8 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     elif src == "video-mvs":
         from hoicap.reconstruct.depth.sweep import video_mvs
 
-        it = video_mvs(session, camera, sel, w.cam_from_world, np.asarray(w.doc.K), cfg.depth.sweep)
+        it = video_mvs(session, camera, sel, w.cam_from_world, np.asarray(w.doc.K), cfg.depth.sweep,
+                       _sfm_depth_ranges(w.root / "sfm" / "model", w.cam_from_world))
     elif src == "hand-lift":
         from hoicap.reconstruct.depth.handlift import hand_lift_depth
 
@@ -236,6 +245,25 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     w.save()
     return {"valid_fraction_mean": round(float(np.mean(valid)), 4) if valid else 0.0,
             "confidence_mean": round(float(np.mean(confs)), 4) if confs else 0.0}
+
+
+def _sfm_depth_ranges(model: Path, cam_from_world: np.ndarray) -> list[tuple[float, float] | None] | None:
+    """Per frame: the depth range (2nd..98th percentile, widened 25 %) of the SfM points in front of it."""
+    if not (model / "points3D.bin").is_file():
+        return None
+    import pycolmap
+
+    rec = pycolmap.Reconstruction(str(model))
+    pts = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
+    out: list[tuple[float, float] | None] = []
+    for T in cam_from_world:
+        if not np.isfinite(T).all() or len(pts) < 10:
+            out.append(None)
+            continue
+        z = pts @ T[2, :3] + T[2, 3]
+        z = z[z > 0]
+        out.append((float(np.quantile(z, 0.02)) * 0.8, float(np.quantile(z, 0.98)) * 1.25) if len(z) >= 10 else None)
+    return out
 
 
 def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], w: ScanWriter,

@@ -35,11 +35,13 @@ def pixel_rays(K: np.ndarray, size: tuple[int, int], dist: list[float] | np.ndar
 
 
 def consistency(depth: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray,
-                others: list[tuple[np.ndarray, np.ndarray, np.ndarray]], tol: float) -> np.ndarray:
+                others: list[tuple[np.ndarray, np.ndarray, np.ndarray]], tol: float,
+                require_seen: bool = False) -> np.ndarray:
     """Multi-view check of a depth map [H, W] (m) against other views' (depth, cam_from_world, K).
 
     A pixel is rejected (False) when some other view sees its 3D point (in the image, with depth) and every
-    such view measures a depth differing by more than ``tol`` x depth there; pixels seen by no other view pass.
+    such view measures a depth differing by more than ``tol`` x depth there; pixels seen by no other view pass
+    (``require_seen=False``) or fail (``require_seen=True``: only confirmed pixels pass).
     """
     H, W = depth.shape
     ok_any = np.zeros((H, W), bool)
@@ -68,7 +70,7 @@ def consistency(depth: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray,
         a[np.flatnonzero(valid)] = agree
         seen_any |= s.reshape(H, W)
         ok_any |= a.reshape(H, W)
-    return ~seen_any | ok_any
+    return ok_any if require_seen else ~seen_any | ok_any
 
 
 def remove_outliers(xyz: np.ndarray, neighbors: int, std_ratio: float) -> np.ndarray:

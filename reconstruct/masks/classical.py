@@ -344,6 +344,7 @@ class ClassicalTracker:
                     l2[i, s], l3[i, s], sc[i, s] = d.xy, d.xyz, d.score
         info = {"detector": "mediapipe", "frames_with_detection": sum(bool(d) for d in per_frame),
                 "tracklets": ids.tracklets, "handedness_overruled": ids.overruled,
+                "orientation": getattr(ids, "orientation", None),
                 "seconds": round(time.perf_counter() - t, 3)}
         return l2, l3, sc, info
 
@@ -356,6 +357,8 @@ class ClassicalTracker:
         flows = FlowCache(frames, cfg.flow)
         l2, l3, sc, hand_info = self.detect_hands(frames)
         self._support(frames, depth, K)
+        has_depth = any(a is not None for a in self.above)
+        self.refine = cfg.refine if cfg.refine != "auto" else ("colour" if has_depth else "grabcut")
         names: dict[int, str] = {}
         instances: list[_Instance] = []
         # hands: landmark anchors, plus prompts naming a hand
@@ -388,7 +391,10 @@ class ClassicalTracker:
             objs[p.name].anchors[p.frame] = (self._prompt_mask(frames, p, forbid), None)
         maps = self._track_all(frames, flows, instances + list(objs.values()), empty)
         auto_info: dict[str, Any] = {"mode": cfg.objects.mode}
-        if cfg.objects.mode in ("auto", "both"):
+        if cfg.objects.mode in ("auto", "both") and not has_depth and not cfg.objects.auto_without_depth:
+            auto_info["skipped"] = ("no depth: automatic objects from optical flow alone are off by default "
+                                    "(objects.auto_without_depth = true turns them on); prompt the objects")
+        elif cfg.objects.mode in ("auto", "both"):
             found, maps = self._auto_objects(frames, flows, maps, depth, K, label)
             auto_info["found"] = [{"name": a.name, "frame": next(iter(a.anchors)), "why": w} for a, w in found]
             for inst, _ in found:
@@ -397,6 +403,7 @@ class ClassicalTracker:
         return {"label_maps": full, "label_names": names, "landmarks_2d": l2, "landmarks_3d": l3,
                 "hand_scores": sc,
                 "info": {"hands": hand_info, "objects": auto_info, "work_size": [frames.w, frames.h],
+                         "refine": self.refine,
                          "seconds": round(time.perf_counter() - t0, 3), "flow_seconds": round(flows.seconds, 3)}}
 
     def _support(self, frames: Frames, depth: Callable[[int], np.ndarray | None] | None,
@@ -503,7 +510,7 @@ class ClassicalTracker:
                 cores = {k: cv2.erode(p[0].astype(np.uint8), _disc(2)).astype(bool) for k, p in priors.items()}
                 results: dict[int, np.ndarray] = {}
                 joint: dict[int, np.ndarray] = {}
-                if self.cfg.refine == "colour":
+                if self.refine == "colour":
                     todo = {k: p[0] & ~bg for k, p in priors.items()
                             if p[2] == "warp" or (p[2] == "anchor" and p[1] is not None)}
                     todo = {k: v for k, v in todo.items() if k in models}
@@ -546,6 +553,8 @@ class ClassicalTracker:
                         models[x.label] = 0.9 * models[x.label] + 0.1 * colour_hist(rgb, m)
                     else:
                         st["since"] += 1
+                    if kind == "warp" and st["ref"] and m.sum() > self.cfg.objects.max_growth * st["ref"]["area"]:
+                        m = prior & ~forbid  # the refinement spilled onto the surroundings: keep the warped mask
                     if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"] and x.redetect:
                         # mostly hidden or lost: look for it again, keep the remainder meanwhile
                         found = self._redetect_colour(rgb, models.get(x.label), st, forbid)
@@ -570,6 +579,21 @@ class ClassicalTracker:
                     out[i][mine & free] = k
                     done[k].add(i)
         return out
+
+    @staticmethod
+    def _moves_on(frames: Frames, flows: FlowCache, comp: np.ndarray, i: int, steps: int, speed: float) -> bool:
+        """Whether the region ``comp`` of frame ``i`` keeps moving (relative to the background) over the next
+        two frames: most of it, carried by the flow, still moves faster than ``speed``."""
+        m = comp.astype(np.uint8)
+        for j in range(i + 1, min(frames.n - 1, i + 3)):
+            m = flows.warp(m, j - 1, j)
+            if m.sum() < 0.3 * comp.sum():
+                return False
+            f = flows.flow(j, j + 1)
+            rel = np.linalg.norm(f - np.median(f.reshape(-1, 2), axis=0), axis=2)
+            if np.median(rel[m > 0]) < speed:
+                return False
+        return True
 
     def _redetect_colour(self, rgb: np.ndarray, model: np.ndarray | None, st: dict[str, Any],
                          forbid: np.ndarray) -> np.ndarray | None:
@@ -648,7 +672,8 @@ class ClassicalTracker:
             hand_v = np.median(rel[hands], axis=0)
             hand_speed = float(np.linalg.norm(hand_v))
             hand_area = int(hands.sum())
-            hand_colour = colour_hist(frames.rgb(i), hands, 0.0)
+            idx = _bin_index(frames.rgb(i))
+            skin = colour_hist(frames.rgb(i), hands)[idx] > colour_hist(frames.rgb(i), ~near)[idx]
             use_depth = False
             d = depth(i) if depth is not None else None
             if d is not None and K is not None:
@@ -666,22 +691,30 @@ class ClassicalTracker:
             n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
             for k in range(1, n):
                 area = stats[k, cv2.CC_STAT_AREA]
-                if area < min_px or area > min(0.25 * hw, 4 * hand_area):
+                if area < min_px or area > min(0.25 * hw, 3 * hand_area):
                     continue
                 x, y, bw, bh = stats[k, :4]
-                if (x == 0) + (y == 0) + (x + bw >= frames.w) + (y + bh >= frames.h) >= 2:
-                    continue  # spans the frame: background, not an object
+                edges = (x == 0) + (y == 0) + (x + bw >= frames.w) + (y + bh >= frames.h)
+                if edges >= 2 or (edges and not use_depth):
+                    continue  # enters from the border: background or an arm, not an object in the hand
                 comp = cc == k
                 if not (comp & near).any():
                     continue
-                if float(np.sqrt(colour_hist(frames.rgb(i), comp, 0.0) * hand_colour).sum()) > 0.6:
-                    continue  # coloured like the hand: a part of the hand the hand mask missed
+                if found and (comp & cv2.dilate((claimed[i] >= first_label).astype(np.uint8), _disc(3)) > 0).any():
+                    continue  # touches an object found before: a piece of it, not a new object
+                if float(np.mean(skin[comp])) > 0.5:
+                    continue  # coloured like the hand: a part of it the hand mask missed, or the arm
                 if not use_depth:
                     v = np.median(rel[comp], axis=0)
                     cos = float(v @ hand_v / (np.linalg.norm(v) * hand_speed + 1e-9))
                     ratio = float(np.linalg.norm(v) / (hand_speed + 1e-9))
                     if cos < 0.7 or not 0.4 <= ratio <= 2.5:
                         continue  # does not move with the hand
+                    diff = cv2.absdiff(frames.gray(i), frames.gray(i + 1))
+                    if float(np.mean(diff[comp])) < 10.0:
+                        continue  # the image does not change there: flow bled over from the hand
+                    if not self._moves_on(frames, flows, comp, i, 2 * hand_speed, 0.4 * hand_speed):
+                        continue  # a flicker of the flow, not an object carried along
                 m = grabcut_refine(frames.rgb(i), comp, self.cfg.band, max(1, self.cfg.grabcut_iters), None,
                                    claimed[i] > 0)
                 if m.sum() < min_px:

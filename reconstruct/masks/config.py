@@ -57,8 +57,9 @@ class HandConfig:
     refine: bool = True
     #: frames a hand identity is kept (by position) after its detection was lost
     keep_frames: int = 5
-    #: weight of the detector's handedness vs the position prior when assigning left/right (0..1)
-    handedness_weight: float = 0.3
+    #: weight of the detector's handedness vs the hand's position (which side of the other hand it is on)
+    #: when a tracklet gets its side (0..1)
+    handedness_weight: float = 0.5
 
     def __post_init__(self) -> None:
         if self.detector not in ("mediapipe", "prompt", "off"):
@@ -76,6 +77,11 @@ class ObjectConfig:
 
     #: "prompt" (only prompted objects), "auto" (regions in contact with a hand that move with it), "both"
     mode: str = "both"
+    #: also look for objects automatically when the clip has no depth (optical flow and frame differencing
+    #: only; on real video this also picks up arms and clothes moving with the hand, so it is off by default)
+    auto_without_depth: bool = False
+    #: a refined mask larger than this factor times its anchor's area is replaced by its warped mask
+    max_growth: float = 2.5
     #: at most this many automatically found objects
     max_auto: int = 3
     #: minimal object area as a fraction of the image
@@ -100,9 +106,9 @@ class QualityConfig:
     """Per-frame checks; a frame with a flag is listed in the scan manifest."""
 
     #: flag when the area changes by more than this factor from the previous frame
-    area_jump: float = 1.8
+    area_jump: float = 2.0
     #: flag when the IoU with the previous frame drops below this
-    min_iou: float = 0.5
+    min_iou: float = 0.3
     #: ignore area jumps of masks smaller than this many pixels
     min_pixels: int = 64
 
@@ -117,9 +123,10 @@ class MaskConfig:
     work_size: int = 640
     #: DIS optical flow preset: "ultrafast", "fast" or "medium"
     flow: str = "fast"
-    #: how a warped mask is snapped to the frame: "grabcut" (per instance) or "colour" (all instances at once,
-    #: each with the colour model of its anchor frame; better when instances touch)
-    refine: str = "grabcut"
+    #: how a warped mask is snapped to the frame: "grabcut" (per instance), "colour" (all instances at once,
+    #: each with the colour model of its anchor frame; better when instances touch), "auto" (colour when the
+    #: clip has depth, which keeps it off the table, else grabcut)
+    refine: str = "auto"
     #: GrabCut iterations per refinement (0 = flow warping only)
     grabcut_iters: int = 2
     #: larger refinement regions are refined at a reduced scale (pixels; speed vs boundary detail)
@@ -135,8 +142,8 @@ class MaskConfig:
     def __post_init__(self) -> None:
         if self.flow not in ("ultrafast", "fast", "medium"):
             raise InputError(f"flow must be ultrafast, fast or medium, got {self.flow!r}")
-        if self.refine not in ("grabcut", "colour"):
-            raise InputError(f"refine must be grabcut or colour, got {self.refine!r}")
+        if self.refine not in ("grabcut", "colour", "auto"):
+            raise InputError(f"refine must be grabcut, colour or auto, got {self.refine!r}")
         if self.work_size < 64:
             raise InputError(f"work_size must be at least 64 pixels, got {self.work_size}")
         if self.grabcut_iters < 0:

@@ -145,9 +145,21 @@ class HandIdentities:
             for r, d in enumerate(frame_dets):
                 if r not in used:
                     tracklets.append({"frames": [i], "dets": [d]})
+        # where the hands are: with a static view, one hand stays mostly on one side of the other. The clip's
+        # orientation (does the right hand appear on the image's left, as with a camera facing the person,
+        # or on its right, as in an egocentric view) is the detector's majority opinion.
+        all_dets = [d for t in tracklets for d in t["dets"]]
+        x_mid = float(np.median([d.xy[0, 0] for d in all_dets])) if all_dets else 0.0
+        o = sum(d.score * (1 if d.side == 1 else -1) * (1 if d.xy[0, 0] < x_mid else -1) for d in all_dets)
+        orient = 1.0 if o >= 0 else -1.0
+        conf = abs(o) / max(1e-9, sum(d.score for d in all_dets))
         for t in tracklets:
             # vote > 0: right; each frame counts by its score; a hand seen long has a strong vote
-            t["vote"] = float(sum((d.score if d.side == 1 else -d.score) for d in t["dets"]))
+            hand = sum((d.score if d.side == 1 else -d.score) for d in t["dets"])
+            where = sum(orient * float(np.clip((x_mid - d.xy[0, 0]) / _hand_size(d.xy), -1, 1))
+                        for d in t["dets"]) if conf >= 0.02 else 0.0
+            t["vote"] = float(self.cfg.handedness_weight * hand + (1 - self.cfg.handedness_weight) * where)
+        self.orientation = {"right_hand_on_image_left": orient > 0, "confidence": round(conf, 3)}
         out: list[list[Detection | None]] = [[None, None] for _ in dets]
         owner: list[list[int | None]] = [[None, None] for _ in dets]
         for n, t in sorted(enumerate(tracklets), key=lambda x: -abs(x[1]["vote"]) - 1e-3 * len(x[1]["frames"])):

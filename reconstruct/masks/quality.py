@@ -22,10 +22,10 @@ def colour(label: int) -> np.ndarray:
 def compute_quality(label_maps: np.ndarray, label_names: dict[int, str],
                     cfg: QualityConfig = QualityConfig()) -> list[dict[int, dict[str, Any]]]:
     """Per frame and label: ``area`` (pixels), ``iou_prev`` (None on the first frame or when both are empty),
-    ``flags`` (``empty``, ``area jump xR``, ``iou X with previous``). ``label_maps`` uint8 [F, H, W]."""
+    ``flags`` (``empty`` when the label was there on the previous frame, ``area jump xR``,
+    ``iou X with previous``). ``label_maps`` uint8 [F, H, W]."""
     out: list[dict[int, dict[str, Any]]] = []
     prev: dict[int, np.ndarray] = {}
-    seen: set[int] = set()
     for m in label_maps:
         q: dict[int, dict[str, Any]] = {}
         for k in sorted(label_names):
@@ -33,7 +33,7 @@ def compute_quality(label_maps: np.ndarray, label_names: dict[int, str],
             area = int(np.count_nonzero(cur))
             flags: list[str] = []
             iou = None
-            if area == 0 and k in seen:
+            if area == 0 and k in prev and prev[k].any():
                 flags.append("empty")
             if k in prev:
                 p = prev[k]
@@ -47,8 +47,6 @@ def compute_quality(label_maps: np.ndarray, label_names: dict[int, str],
                         flags.append(f"area jump x{ratio:.2f}")
                     if iou is not None and iou < cfg.min_iou:
                         flags.append(f"iou {iou:.2f} with previous")
-            if area:
-                seen.add(k)
             q[k] = {"area": area, "iou_prev": None if iou is None else round(iou, 4), "flags": flags}
             prev[k] = cur
         out.append(q)

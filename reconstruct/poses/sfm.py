@@ -28,9 +28,15 @@ from hoicap.reconstruct.poses import PoseRefusal, PoseResult
 
 log = get_logger("reconstruct")
 
+FEW = ("more overlap between frames (a higher --fps or slower motion), more texture, or known intrinsics "
+       "help; ")
 ALTERNATIVES = ("a static camera gives SfM no parallax: use --poses rig for a calibrated static camera "
                 "(world = camera frame) with --depth hand-lift / sensor, a second calibrated camera (rig-mvs), "
                 "or move the camera around the scene")
+
+
+#: a skin mask covering more of the image than this is taken to be scenery, not hands, and not used
+SKIN_MAX_FRACTION = 0.2
 
 
 @contextlib.contextmanager
@@ -65,12 +71,15 @@ def skin_mask(rgb: np.ndarray) -> np.ndarray:
 
 
 def dynamic_mask(rgb: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
-    """Pixels to exclude from features: labelled hands/objects (dilated), else the skin mask. bool [H, W]."""
+    """Pixels to exclude from features: labelled hands/objects (dilated), else the skin mask (when it covers
+    at most ``SKIN_MAX_FRACTION`` of the image). bool [H, W]."""
     import cv2
 
     if labels is not None:
         return cv2.dilate((labels > 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
-    return skin_mask(rgb)
+    m = skin_mask(rgb)
+    # skin-coloured surroundings (wood, a brown table): the guess is not hands; mask nothing
+    return m if m.mean() <= SKIN_MAX_FRACTION else np.zeros_like(m)
 
 
 def _camera_params(K: np.ndarray, dist: list[float], s: float) -> tuple[str, str]:
@@ -151,8 +160,8 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         opts.ba_refine_principal_point = False
         models = pycolmap.incremental_mapping(db, img_dir, workdir / "model", opts)
     if not models:
-        raise PoseRefusal(f"SfM registered no model from {len(keys)} keyframes (too little texture or parallax; "
-                          f"see {log_path}); " + ALTERNATIVES)
+        raise PoseRefusal(f"SfM registered no model from {len(keys)} keyframes (too little texture, overlap or "
+                          f"parallax; see {log_path}); " + FEW + ALTERNATIVES)
     rec = max(models.values(), key=lambda r: r.num_reg_images())
     rec.write(workdir / "model")
     registered = {im.name: im for im in rec.images.values() if im.has_pose}
@@ -169,7 +178,7 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         log.warning("SfM registered only %d of %d keyframes (%.0f%%)", len(registered), len(keys), 100 * frac)
     if frac < cfg.min_registered_fraction:
         raise PoseRefusal(f"SfM registered {len(registered)} of {len(keys)} keyframes ({100 * frac:.0f}% < "
-                          f"{100 * cfg.min_registered_fraction:.0f}%); see {log_path}; " + ALTERNATIVES)
+                          f"{100 * cfg.min_registered_fraction:.0f}%); see {log_path}; " + FEW + ALTERNATIVES)
     cam_model = next(iter(rec.cameras.values()))
     Ks = np.asarray(cam_model.calibration_matrix(), dtype=np.float64)
     K_full = Ks.copy()

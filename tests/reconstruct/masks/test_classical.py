@@ -14,7 +14,7 @@ from hoicap.reconstruct.masks.evaluation import gt_prompts, score_track
 from hoicap.reconstruct.masks.hands import Detection, HandIdentities, landmark_mask
 from hoicap.reconstruct.masks.metrics import region_similarity
 
-PROMPT_ONLY = {"refine": "colour", "objects": {"mode": "prompt"}, "hands": {"detector": "prompt"}}
+PROMPT_ONLY = {"objects": {"mode": "prompt"}, "hands": {"detector": "prompt"}}
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,270 @@
+"""Plane-sweep stereo in torch (kornia warps and box filters): ``rig-mvs`` (synchronised calibrated views per
+timestep) and ``video-mvs`` (temporal neighbours of one camera posed by SfM).
+
+Coarse to fine per reference image: a sweep over fronto-parallel planes uniform in inverse depth at 1/4
+resolution, then per-pixel sweeps around the winner at 1/2 and full resolution. The matching cost is
+1 - NCC (zero-mean normalised cross-correlation over a ``window`` x ``window`` patch of the grey images),
+in [0, 2]; the cost of a depth hypothesis is the mean over the best half of the source views
+(occlusion-robust; video-mvs uses all views, so parts that moved between frames match no view). Confidence in [0, 1]:
+``exp(-c_best / cost_scale) * clip(1 - c_best / c_second, 0, 1) ** 0.5`` with ``c_second`` the best cost
+farther than 2 planes from the winner (a flat or repetitive cost curve gives low confidence); 0 where the
+coarse winner is the first or last plane (the surface lies outside the swept range).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+from hoicap.errors import InputError
+from hoicap.formats.session import Session
+from hoicap.geometry import invert_pose
+from hoicap.reconstruct.config import SweepConfig
+
+
+def _device(name: str) -> Any:
+    import torch
+
+    if name == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: torch sees no CUDA device here; use --device cpu or auto")
+    return torch.device("cuda" if name in ("auto", "cuda") and torch.cuda.is_available() else "cpu")
+
+
+def _gray(rgb: np.ndarray, device: Any) -> Any:
+    import torch
+
+    g = torch.from_numpy(rgb.astype(np.float32) / 255.0).to(device)
+    return (0.299 * g[..., 0] + 0.587 * g[..., 1] + 0.114 * g[..., 2])[None, None]  # [1, 1, H, W]
+
+
+class _View:
+    """A source view prepared for warping: grey image [1, 1, H, W], K [3, 3], src_from_ref [4, 4]."""
+
+    def __init__(self, gray: Any, K: np.ndarray, src_from_ref: np.ndarray) -> None:
+        import torch
+
+        self.gray = gray
+        dev = gray.device
+        self.K = torch.as_tensor(K, dtype=torch.float32, device=dev)
+        self.R = torch.as_tensor(src_from_ref[:3, :3], dtype=torch.float32, device=dev)
+        self.t = torch.as_tensor(src_from_ref[:3, 3], dtype=torch.float32, device=dev)
+
+
+def _warp(view: _View, rays: Any, depth: Any) -> Any:
+    """Source grey image seen from the reference at per-pixel depths ``depth`` [D, H, W] -> [D, 1, H, W]
+    (NaN where the point falls outside the source image or behind it)."""
+    import torch
+    from kornia.geometry.conversions import normalize_pixel_coordinates
+
+    D, H, W = depth.shape
+    X = rays[None] * depth[..., None]  # [D, H, W, 3] reference camera frame
+    Xs = X @ view.R.T + view.t
+    z = Xs[..., 2:3]
+    uv = (Xs[..., :2] / z.clamp(min=1e-6)) @ view.K[:2, :2].T + view.K[:2, 2]
+    Hs, Ws = view.gray.shape[-2:]
+    grid = normalize_pixel_coordinates(uv, Hs, Ws)
+    out = torch.nn.functional.grid_sample(view.gray.expand(D, -1, -1, -1), grid, mode="bilinear",
+                                          padding_mode="zeros", align_corners=True)
+    bad = (z[..., 0] <= 0) | (grid.abs() > 1).any(-1)
+    return out.masked_fill(bad[:, None], float("nan"))
+
+
+def _ref_stats(ref: Any, window: int) -> tuple[Any, Any]:
+    """Local mean and variance of the reference grey image [1, 1, H, W] over ``window`` patches."""
+    from kornia.filters import box_blur
+
+    k = (window, window)
+    mr = box_blur(ref, k)
+    return mr, box_blur(ref * ref, k) - mr * mr
+
+
+def _ncc_cost(ref: Any, warped: Any, window: int, stats: tuple[Any, Any] | None = None) -> Any:
+    """1 - NCC over ``window`` patches: ref [1, 1, H, W], warped [D, 1, H, W] -> cost [D, H, W] (NaN = no view).
+
+    ``stats``: the reference's (mean, variance) from :func:`_ref_stats`, computed once per image.
+    """
+    import torch
+    from kornia.filters import box_blur
+
+    valid = torch.isfinite(warped)
+    w = torch.nan_to_num(warped, nan=0.0)
+    k = (window, window)
+    mr, vr = stats if stats is not None else _ref_stats(ref, window)
+    m = box_blur(valid.float(), k)
+    mw = box_blur(w, k)
+    vw = box_blur(w * w, k) - mw * mw
+    cov = box_blur(ref * w, k) - mr * mw
+    ncc = cov / torch.sqrt((vr * vw).clamp(min=1e-10))
+    cost = (1.0 - ncc.clamp(-1, 1))[:, 0]
+    # textureless patches (no variance) and patches leaving the source image carry no information
+    bad = (m[:, 0] < 0.99) | (vr[:, 0] < 1e-5) | (vw[:, 0] < 1e-5)
+    return cost.masked_fill(bad, float("nan"))
+
+
+def _aggregate(costs: list[Any], best_of: int) -> Any:
+    """Mean of the ``best_of`` lowest costs over views per hypothesis and pixel; NaN views ignored."""
+    import torch
+
+    c = torch.stack(costs)  # [V, D, H, W]
+    c = torch.nan_to_num(c, nan=2.5)
+    k = max(1, min(best_of, c.shape[0]))
+    best = torch.topk(c, k, dim=0, largest=False).values.mean(0)
+    return best
+
+
+def _rays(K: np.ndarray, H: int, W: int, dev: Any) -> Any:
+    import torch
+
+    Kt = torch.as_tensor(K, dtype=torch.float32, device=dev)
+    v, u = torch.meshgrid(torch.arange(H, device=dev, dtype=torch.float32),
+                          torch.arange(W, device=dev, dtype=torch.float32), indexing="ij")
+    return torch.stack([(u - Kt[0, 2]) / Kt[0, 0], (v - Kt[1, 2]) / Kt[1, 1], torch.ones_like(u)], -1)
+
+
+def _scaled(K: np.ndarray, s: float) -> np.ndarray:
+    """Intrinsics of an image resized by ``s`` (pixel centres at integers)."""
+    Ks = np.asarray(K, dtype=np.float64).copy()
+    Ks[:2, :2] *= s
+    Ks[:2, 2] = (Ks[:2, 2] + 0.5) * s - 0.5
+    return Ks
+
+
+def _resize(rgb: np.ndarray, s: float) -> np.ndarray:
+    import cv2
+
+    if s == 1:
+        return rgb
+    return cv2.resize(rgb, (round(rgb.shape[1] * s), round(rgb.shape[0] * s)), interpolation=cv2.INTER_AREA)
+
+
+def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (m, NaN = none) and confidence [0, 1] of the reference image [H, W, 3] (intrinsics K [3, 3]) from
+    source views ``(rgb, K_src, src_from_ref [4, 4])``.
+
+    Coarse to fine: a sweep of ``cfg.planes`` fronto-parallel planes at 1/4 resolution, then per-pixel
+    hypotheses (+-2 steps of the level above, 11 of them, at 1/2 resolution; +-1.5 steps, 7 of them, at full
+    resolution), then a parabola fit.
+    """
+    import torch
+    import torch.nn.functional as F
+
+    if not sources:
+        raise InputError("plane sweep needs at least one source view besides the reference")
+    dev = _device(cfg.device)
+    best_of = best_of or max(1, (len(sources) + 1) // 2)
+    lo, hi = depth_range or (cfg.min_depth, cfg.max_depth)
+    H, W = ref_rgb.shape[:2]
+    with torch.no_grad():
+        inv = prev_second = None
+        step = (1.0 / lo - 1.0 / hi) / (cfg.planes - 1)
+        for level, s in enumerate((0.25, 0.5, 1.0)):
+            ref = _gray(_resize(ref_rgb, s), dev)
+            h, w = ref.shape[-2:]
+            views = [_View(_gray(_resize(rgb, s), dev), _scaled(Ks, s), T) for rgb, Ks, T in sources]
+            rays = _rays(_scaled(K, s), h, w, dev)
+            win = cfg.window if s == 1 else max(3, cfg.window - 2)
+            if level == 0:
+                hyp = torch.linspace(1.0 / lo, 1.0 / hi, cfg.planes, device=dev)[:, None, None].expand(-1, h, w)
+            else:
+                inv = F.interpolate(inv[None, None], size=(h, w), mode="bilinear", align_corners=False)[0, 0]
+                offs = (torch.linspace(-2.0, 2.0, 11, device=dev) if level == 1 else
+                        torch.linspace(-1.5, 1.5, 7, device=dev)) * step
+                step = float(offs[1] - offs[0])
+                hyp = (inv[None] + offs[:, None, None]).clamp(min=0.5 / hi)
+            costs = []
+            stats = _ref_stats(ref, win)
+            for chunk in torch.split(hyp, 16):
+                d = 1.0 / chunk
+                costs.append(_aggregate([_ncc_cost(ref, _warp(vw, rays, d), win, stats) for vw in views], best_of))
+            cost = torch.cat(costs)
+            c_best, i_best = cost.min(0)
+            if level == 0:
+                idx = torch.arange(cost.shape[0], device=dev)[:, None, None]
+                far = (idx - i_best[None]).abs() > 2
+                prev_second = torch.where(far, cost, torch.full_like(cost, 9.0)).min(0).values
+                # a winner on the first or last plane: the surface is probably outside the swept range
+                edge = ((i_best <= 0) | (i_best >= cost.shape[0] - 1)).float()
+            jc = i_best.clamp(1, cost.shape[0] - 2)
+            c0, c1, c2 = (cost.gather(0, (jc + o)[None])[0] for o in (-1, 0, 1))
+            denom = c0 - 2 * c1 + c2
+            sub = torch.where(denom > 1e-6, 0.5 * (c0 - c2) / denom, torch.zeros_like(denom)).clamp(-1, 1)
+            inv = hyp.gather(0, jc[None])[0] + sub * (hyp[1] - hyp[0] if level == 0 else step)
+        second = F.interpolate(prev_second[None, None], size=(H, W), mode="bilinear", align_corners=False)[0, 0]
+        ratio = (c_best / second.clamp(min=1e-6)).clamp(0, 1)
+        conf = torch.exp(-c_best / cfg.cost_scale) * (1 - ratio).clamp(0, 1).sqrt()
+        no_view = c_best >= 2.4  # no source view saw the pixel with texture
+        out_of_range = F.interpolate(edge[None, None], size=(H, W), mode="nearest")[0, 0] > 0.5
+        conf = conf.masked_fill(no_view | out_of_range, 0.0)
+        depth = (1.0 / inv.clamp(min=1e-6)).masked_fill(no_view, float("nan"))
+        return depth.cpu().numpy().astype(np.float32), conf.cpu().numpy().astype(np.float32)
+
+
+def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig
+            ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per timestep of the reference camera: plane sweep against the other calibrated cameras' matching frames.
+
+    With ``cfg.consistency > 0`` the nearest other camera's depth is swept too, and reference pixels whose 3D
+    point that camera sees at a different depth (relative difference > ``cfg.consistency``) get confidence 0.
+    """
+    from hoicap.capture.sync import match_frames
+    from hoicap.reconstruct.points import consistency
+
+    ref = session.camera(camera)
+    others = [c for c in session.cameras if c.name != camera]
+    if not others:
+        raise InputError(f"--depth rig-mvs needs >= 2 synchronised cameras; {session.root} has one (use "
+                         "--depth sensor, video-mvs or hand-lift)")
+    for c in [ref, *others]:
+        if c.K is None or c.cam_from_rig is None:
+            raise InputError(f"--depth rig-mvs: camera '{c.name}' has no {'intrinsics' if c.K is None else 'rig pose'}"
+                             "; calibrate the rig (`hoicap calibrate`)")
+        if c.dist and np.any(c.dist):
+            raise InputError(f"--depth rig-mvs: camera '{c.name}' has lens distortion; undistorted images are needed "
+                             "(distortion support in the sweep is not implemented yet)")
+    ts = {camera: session.timestamps_ns(camera), **{c.name: session.timestamps_ns(c.name) for c in others}}
+    matches = {m[camera]: m for m in match_frames(ts)}
+    centre = {c.name: -(c.rig_pose[:3, :3].T @ c.rig_pose[:3, 3]) for c in [ref, *others]}
+    nearest = min(others, key=lambda c: float(np.linalg.norm(centre[c.name] - centre[camera])))
+    for i in frames:
+        m = matches.get(i)
+        if m is None:
+            H, W = ref.height, ref.width
+            yield np.full((H, W), np.nan, np.float32), np.zeros((H, W), np.float32)
+            continue
+        rgb = {c.name: session.rgb(c.name, m[c.name]) for c in [ref, *others]}
+
+        def sweep_for(target: Any, rgb: dict[str, np.ndarray] = rgb) -> tuple[np.ndarray, np.ndarray]:
+            srcs = [(rgb[c.name], c.intrinsics, c.rig_pose @ invert_pose(target.rig_pose))
+                    for c in [ref, *others] if c.name != target.name]
+            return sweep_depth(rgb[target.name], target.intrinsics, srcs, cfg)
+
+        d, c = sweep_for(ref)
+        if cfg.consistency > 0:
+            d_n, c_n = sweep_for(nearest)
+            d_n = np.where(c_n >= 0.1, d_n, np.nan)
+            ok = consistency(d, ref.rig_pose, ref.intrinsics, [(d_n, nearest.rig_pose, nearest.intrinsics)],
+                             cfg.consistency, require_seen=True)
+            c = np.where(ok, c, 0.0).astype(np.float32)
+        yield d, c
+
+
+def video_mvs(session: Session, camera: str, frames: list[int], cam_from_world: np.ndarray, K: np.ndarray,
+              cfg: SweepConfig, depth_ranges: list[tuple[float, float] | None] | None = None
+              ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per frame: plane sweep against ``cfg.neighbours`` posed temporal neighbours on each side (SfM poses)."""
+    n = len(frames)
+    posed = np.isfinite(cam_from_world[:, 0, 0])
+    cam = session.camera(camera)
+    for k in range(n):
+        H, W = cam.height, cam.width
+        nb = [j for j in range(max(0, k - cfg.neighbours), min(n, k + cfg.neighbours + 1)) if j != k and posed[j]]
+        if not posed[k] or not nb:
+            yield np.full((H, W), np.nan, np.float32), np.zeros((H, W), np.float32)
+            continue
+        srcs = [(session.rgb(camera, frames[j]), K, cam_from_world[j] @ invert_pose(cam_from_world[k])) for j in nb]
+        rng = depth_ranges[k] if depth_ranges else None
+        yield sweep_depth(session.rgb(camera, frames[k]), K, srcs, cfg, rng, best_of=len(srcs))

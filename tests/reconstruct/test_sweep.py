@@ -1,0 +1,100 @@
+"""Plane-sweep stereo (rig-mvs, video-mvs): hand-computed geometry, synthetic rigs and a moving camera vs GT."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hoicap.formats.scan import Scan
+from hoicap.formats.session import Session
+from hoicap.geometry import invert_pose
+from hoicap.reconstruct.config import SweepConfig
+from hoicap.reconstruct.depth.sweep import sweep_depth
+from hoicap.reconstruct.gt_eval import evaluate_scan
+from hoicap.reconstruct.pipeline import run
+
+from .helpers import synthetic
+
+
+def _plane_pair(z: float = 0.8, baseline: float = 0.06) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A textured fronto-parallel plane at depth ``z`` seen by two cameras ``baseline`` apart along x:
+    the right view is the left shifted by the disparity f * b / z (hand-computed)."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    W, H, f = 128, 96, 120.0
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
+    big = cv2.resize(rng.integers(0, 255, (H // 4, (W + 64) // 4, 3)).astype(np.uint8), (W + 64, H),
+                     interpolation=cv2.INTER_CUBIC)
+    disp = f * baseline / z  # pixels
+    left = big[:, 32:32 + W]
+    M = np.float32([[1, 0, -32 - disp], [0, 1, 0]])  # warpAffine: dst(u) = src(u - M13) = big(u + 32 + disp)
+    right = cv2.warpAffine(big, M, (W, H), flags=cv2.INTER_CUBIC)  # right(u) = left(u + disp)
+    T = np.eye(4)
+    T[0, 3] = -baseline  # right camera at x = +baseline: right_from_left
+    return left, right, K, T
+
+
+def test_sweep_recovers_a_plane_at_known_depth():
+    left, right, K, T = _plane_pair(z=0.8)
+    d, c = sweep_depth(left, K, [(right, K, T)], SweepConfig(min_depth=0.4, max_depth=2.0, planes=48), )
+    core = (slice(10, -10), slice(20, -20))
+    good = c[core] >= 0.5
+    assert good.mean() > 0.8
+    assert np.abs(np.median(d[core][good]) - 0.8) < 0.004
+    assert np.all((c >= 0) & (c <= 1))
+
+
+def test_sweep_gives_low_confidence_where_views_disagree():
+    left, right, K, T = _plane_pair(z=0.8)
+    rng = np.random.default_rng(1)
+    right = right.copy()
+    right[:, 60:] = rng.integers(0, 255, right[:, 60:].shape)  # the right half changed between the views
+    d, c = sweep_depth(left, K, [(right, K, T)], SweepConfig(min_depth=0.4, max_depth=2.0, planes=48))
+    assert np.median(c[10:-10, 80:-10]) < 0.2 < np.median(c[10:-10, 15:40])
+
+
+@pytest.mark.slow
+def test_rig_mvs_on_a_synthetic_rig(tmp_path):
+    rig = synthetic(scene="pour", cameras=4, frames=1, width=320, height=240, seed=5)
+    scan = Scan.read(run(rig, tmp_path / "scan", {"masks": "gt"}))
+    assert scan.stages["depth"].inputs["source"] == "rig-mvs" and scan.stages["poses"].inputs["source"] == "rig"
+    res = evaluate_scan(scan, Session.read(rig), min_confidence=0.5)
+    assert res["depth_abs_rel"] < 0.02
+    assert res["chamfer_mean_m"], "no labelled instance got points"
+    for name, d in res["chamfer_max_frame_m"].items():
+        assert d <= 0.005, (name, d)
+    assert len(scan.points(0)) > 1000
+
+
+@pytest.mark.slow
+def test_video_mvs_moving_parts_get_low_confidence_not_wrong_depth():
+    """Two temporal neighbours with ground-truth poses: confident pixels are right, hands get low confidence."""
+    cap = synthetic(scene="pour", camera_path="handheld", frames=16, width=320, height=240, seed=6)
+    s = Session.read(cap)
+    T = s.gt.cam_from_world("cam0")
+    K = s.camera("cam0").intrinsics
+    k = 8
+    srcs = [(s.rgb("cam0", j), K, T[j] @ invert_pose(T[k])) for j in (6, 10)]
+    d, c = sweep_depth(s.rgb("cam0", k), K, srcs, SweepConfig(), best_of=2)
+    gt, lab = s.gt.depth("cam0", k), s.gt.masks("cam0", k)
+    ok = (c >= 0.5) & np.isfinite(gt)
+    rel = np.abs(d - gt) / gt
+    assert ok.mean() > 0.3
+    assert np.mean(rel[ok] > 0.05) < 0.03  # confident pixels are rarely wrong
+    hand = lab == 2
+    assert hand.sum() > 200
+    assert np.mean(c[hand] >= 0.5) < 0.5 * np.mean(c[(lab == 0) & np.isfinite(gt)] >= 0.5)
+
+
+@pytest.mark.slow
+def test_video_mvs_pipeline_with_sfm_poses(tmp_path):
+    cap = synthetic(scene="pour", camera_path="handheld", frames=16, width=320, height=240, seed=6)
+    scan = Scan.read(run(cap, tmp_path / "scan", {"frames": {"fps": 10.0},
+                                                  "depth": {"sweep": {"planes": 48, "neighbours": 1}}}))
+    assert scan.stages["poses"].inputs["source"] == "sfm"
+    assert scan.stages["depth"].inputs["source"] == "video-mvs"
+    res = evaluate_scan(scan, Session.read(cap), min_confidence=0.5)
+    assert res["ate"]["rmse_fraction_of_length"] < 0.01
+    assert res["depth_abs_rel"] < 0.03
+    assert min(len(scan.points(i)) for i in range(len(scan))) > 500
