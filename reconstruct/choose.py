@@ -49,10 +49,8 @@ def choose_depth(cfg: ReconstructConfig, session: Session, camera: str, pose_sou
     from hoicap.reconstruct.backends import backends_status
 
     status = {b["name"]: b for b in backends_status()}
-    if status.get("hand-lift", {}).get("available"):
+    if status["hand-lift"]["available"]:
         return "hand-lift", "one static RGB camera: hand keypoints lifted with MediaPipe + PnP (hands only)"
-    if status.get("learned", {}).get("available"):
-        return "learned", "one static RGB camera: learned monocular depth"
-    raise InputError("one static RGB camera without depth: no depth source applies here (hand-lift needs "
-                     f"MediaPipe hand models: {status.get('hand-lift', {}).get('enable', '')}; learned depth needs "
-                     "Depth Anything V2 / VGGT weights); record with a depth camera or a second calibrated camera")
+    raise InputError("one static RGB camera without depth: no depth source applies here (hand-lift needs a working "
+                     f"MediaPipe: {status['hand-lift']['enable']}; learned depth needs SfM or sensor depth to align "
+                     "its scale); record with a depth camera or a second calibrated camera, or move the camera")

@@ -304,6 +304,8 @@ class _Instance:
     #: frames a mask is propagated beyond its last anchor (None = unlimited)
     reach: int | None = None
     redetect: bool = True
+    #: how far (px) a refined mask may reach beyond its prior (None = the refinement band)
+    leash: int | None = None
 
 
 class ClassicalTracker:
@@ -375,7 +377,11 @@ class ClassicalTracker:
             if anchors:
                 names[label] = HAND_LABELS[label]
                 reach = None if prompted else cfg.hands.keep_frames
-                instances.append(_Instance(label, HAND_LABELS[label], anchors, reach, redetect=bool(prompted)))
+                # a hand known from its landmarks stays close to them: skin-coloured surroundings (a teddy bear,
+                # wooden blocks) must not be taken for it
+                leash = None if prompted else max(2, cfg.band // 3)
+                instances.append(_Instance(label, HAND_LABELS[label], anchors, reach, redetect=bool(prompted),
+                                           leash=leash))
         empty = np.zeros((frames.n, frames.h, frames.w), np.uint8)
         # objects from prompts
         label = FIRST_OBJECT_LABEL
@@ -566,6 +572,8 @@ class ClassicalTracker:
                     if m.sum() >= self.cfg.objects.lost_ratio * st["ref"].get("area", 0):
                         ys, xs = np.nonzero(m)
                         st["centre"] = (float(xs.mean()), float(ys.mean()))
+                    if x.leash is not None:
+                        m &= cv2.dilate(prior.astype(np.uint8), _disc(x.leash)).astype(bool)
                     results[x.label] = m
                     st["prev"] = m
                 # paint: a pixel claimed twice goes to the instance whose prior holds it

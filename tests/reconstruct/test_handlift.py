@@ -1,0 +1,76 @@
+"""hand-lift: PnP on hand landmarks gives metric keypoints; the capsule surface lands on the GT hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hoicap.errors import MissingDependencyError
+from hoicap.formats.scan import Scan
+from hoicap.formats.session import Session
+from hoicap.geometry import transform_points
+from hoicap.reconstruct.depth import handlift
+from hoicap.reconstruct.pipeline import run
+
+from .helpers import synthetic
+
+
+def _gt_detector(session: Session, noise_px: float = 0.0):
+    """Landmarks from the ground truth, as a detector would give them: pixels + hand-centred metric points."""
+    gt, rng = session.gt, np.random.default_rng(0)
+    state = {"i": 0}
+
+    def detect(rgb):
+        i = state["i"]
+        state["i"] += 1
+        out = []
+        for h, name in enumerate(("left", "right")):
+            uv, xyz = gt.joints_2d("cam0", i), gt.hand_joints(i)
+            if np.isnan(uv[h]).any():
+                continue
+            out.append(handlift.Hand(name, uv[h] + rng.normal(0, noise_px, uv[h].shape), xyz[h] - xyz[h][0]))
+        return out
+
+    return detect
+
+
+@pytest.fixture(scope="module")
+def static_rgb():
+    return synthetic(scene="pour", cameras=1, frames=4, width=320, height=240, seed=8)
+
+
+def test_pnp_lift_recovers_metric_keypoints(static_rgb):
+    s = Session.read(static_rgb)
+    K = s.camera("cam0").intrinsics
+    hands = _gt_detector(s, noise_px=0.5)(s.rgb("cam0", 0))
+    assert hands
+    T = s.gt.cam_from_world("cam0")[0]
+    for hand in hands:
+        X, rmse = handlift.lift(hand, K)
+        true = transform_points(T, s.gt.hand_joints(0)[0 if hand.handedness == "left" else 1])
+        assert rmse < 2.0
+        assert np.linalg.norm(X - true, axis=1).mean() < 0.01  # metric: within 1 cm at ~0.7 m
+
+
+def test_hand_lift_pipeline_puts_points_on_the_hand(tmp_path, static_rgb, monkeypatch):
+    s = Session.read(static_rgb)
+    monkeypatch.setattr(handlift, "mediapipe_detector", lambda: _gt_detector(s))
+    scan = Scan.read(run(static_rgb, tmp_path / "scan", {"depth": {"source": "hand-lift"}, "masks": "gt"}))
+    from hoicap.reconstruct.gt_eval import evaluate_scan
+
+    res = evaluate_scan(scan, s, min_confidence=0.5)
+    hand = next(n for n in res["chamfer_mean_m"] if n.endswith("hand"))
+    assert res["chamfer_mean_m"][hand] < 0.006, res
+    d, c = scan.depth(0)
+    gt_d = s.gt.depth("cam0", 0)
+    on = np.isfinite(d) & (s.gt.masks("cam0", 0) == 2)
+    assert on.sum() > 100 and np.median(np.abs(d[on] - gt_d[on])) < 0.006
+
+
+def test_mediapipe_unavailable_is_one_clear_error():
+    try:
+        det = handlift.mediapipe_detector()
+    except MissingDependencyError as e:
+        assert handlift.MEDIAPIPE_ENABLE in str(e) and "\n" not in str(e)
+    else:
+        assert callable(det)
