@@ -555,10 +555,10 @@ class ClassicalTracker:
                         if m.any():
                             models[x.label] = colour_hist(rgb, m) if x.label not in models else \
                                 0.5 * models[x.label] + 0.5 * colour_hist(rgb, m)
-                    elif m.any() and x.label in models:
-                        models[x.label] = 0.9 * models[x.label] + 0.1 * colour_hist(rgb, m)
                     else:
                         st["since"] += 1
+                        if m.any() and x.label in models:
+                            models[x.label] = 0.9 * models[x.label] + 0.1 * colour_hist(rgb, m)
                     if kind == "warp" and st["ref"] and m.sum() > self.cfg.objects.max_growth * st["ref"]["area"]:
                         m = prior & ~forbid  # the refinement spilled onto the surroundings: keep the warped mask
                     if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"] and x.redetect:

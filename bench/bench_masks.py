@@ -1,0 +1,203 @@
+"""Benchmark of the mask stage (a measurement, not a test).
+
+1. Accuracy on synthetic captures: every preset x seeds, 49 frames at 320x240, DAVIS J (IoU) and F (boundary)
+   per ground-truth label, mean over the frames where the label is visible, for
+   * ``prompt``: one box prompt per instance (hands included) on the first frame where it shows at least half
+     of its largest area (MediaPipe does not fire on the rendered hands), with depth;
+   * ``prompt-rgb``: the same without the depth stream;
+   * ``auto``: hands from prompts, objects found automatically (depth + table plane); each ground-truth object
+     is scored against the automatic object that overlaps it most.
+   J/F are also given over the frames where the instance shows >= 10% of its largest area ("visible").
+2. Speed of the classical tracker at 640x480 (synthetic, prompted hands and objects, with and without depth)
+   and on the real 1280x720 clip (work size 640, MediaPipe hands), frames/s including everything.
+3. Real clips (../shared/data/real): hands found vs MediaPipe alone (static mode, full resolution, per frame),
+   left/right swaps, contact sheets.
+
+Usage: ``python bench/bench_masks.py [--seeds 0,1,2] [--out /tmp/hoicap-bench-masks] [--skip-real]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+PRESETS = ("lift", "pour", "slide", "handover", "bimanual")
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+
+
+def _auto_scores(track: Any, session: Any) -> dict[str, dict[str, float]]:
+    from hoicap.reconstruct.masks.metrics import label_scores, summarize
+
+    gt = session.gt
+    n = len(track)
+    gts = [gt.masks("cam0", i) for i in range(n)]
+    out = {}
+    for k, name in gt.label_names.items():
+        if k < 3:
+            continue
+        best, best_j = None, -1.0
+        for lab in track.label_names:
+            if lab < 3:
+                continue
+            inter = sum(int(((track.labels(i) == lab) & (gts[i] == k)).sum()) for i in range(n))
+            union = sum(int(((track.labels(i) == lab) | (gts[i] == k)).sum()) for i in range(n))
+            j = inter / union if union else 0.0
+            if j > best_j:
+                best, best_j = lab, j
+        per = []
+        for i in range(n):
+            if (gts[i] == k).any():
+                pred = (track.labels(i) == best) if best is not None else np.zeros_like(gts[i], bool)
+                per.append({k: label_scores(pred.astype(np.uint8), (gts[i] == k).astype(np.uint8), [1])[1]})
+        s = summarize(per)
+        out[name] = s.get(k, {"J": 0.0, "F": 0.0, "frames": 0})
+    return out
+
+
+def accuracy(seeds: list[int]) -> list[dict[str, Any]]:
+    import hoicap
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.reconstruct.masks import MaskConfig
+    from hoicap.reconstruct.masks.api import clip_from_session, track_clip
+    from hoicap.reconstruct.masks.evaluation import gt_prompts, score_track
+
+    rows = []
+    for scene in PRESETS:
+        for seed in seeds:
+            s = hoicap.load(cached_capture(scene, frames=49, width=320, height=240, depth=True, seed=seed))
+            for path in ("prompt", "prompt-rgb", "auto"):
+                cfg = MaskConfig.from_dict({"objects": {"mode": "auto" if path == "auto" else "prompt"},
+                                            "hands": {"detector": "prompt"}})
+                prompts = gt_prompts(s, hands=True)
+                if path == "auto":
+                    prompts = [p for p in prompts if p.is_hand]
+                t0 = time.perf_counter()
+                tr = track_clip(clip_from_session(s, use_depth=path != "prompt-rgb"), cfg, prompts)
+                dt = time.perf_counter() - t0
+                scores = score_track(tr, s)
+                visible = score_track(tr, s, min_visible=0.1)
+                if path == "auto":
+                    scores.update(_auto_scores(tr, s))
+                for name, v in scores.items():
+                    if path == "auto" and name.endswith("hand"):
+                        continue
+                    rows.append({"scene": scene, "seed": seed, "path": path, "label": name,
+                                 "kind": "hand" if name.endswith("hand") else "object", "J": v["J"], "F": v["F"],
+                                 "J_visible": visible.get(name, v)["J"], "F_visible": visible.get(name, v)["F"],
+                                 "seconds": dt})
+                print(scene, seed, path, {r["label"]: round(r["J"], 3) for r in rows
+                                          if r["scene"] == scene and r["seed"] == seed and r["path"] == path},
+                      flush=True)
+    return rows
+
+
+def speed() -> dict[str, Any]:
+    import hoicap
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.reconstruct.masks import MaskConfig
+    from hoicap.reconstruct.masks.api import clip_from_session, clip_from_video, track_clip
+    from hoicap.reconstruct.masks.evaluation import gt_prompts
+
+    out: dict[str, Any] = {}
+    s = hoicap.load(cached_capture("pour", frames=49, width=640, height=480, depth=True, seed=0))
+    for depth in (True, False):
+        clip = clip_from_session(s, use_depth=depth)
+        frames = [clip.read(i) for i in range(clip.num_frames)]  # decode once: time the tracker, not PNG reads
+        clip.read = lambda i, f=frames: f[i]
+        if depth:
+            depths = [clip.depth(i) for i in range(clip.num_frames)]
+            clip.depth = lambda i, d=depths: d[i]
+        cfg = MaskConfig.from_dict({"objects": {"mode": "prompt"}, "hands": {"detector": "prompt"}})
+        t0 = time.perf_counter()
+        tr = track_clip(clip, cfg, gt_prompts(s))
+        dt = time.perf_counter() - t0
+        out[f"synthetic 640x480 pour, {len(tr.label_names)} labels, depth={depth}"] = round(clip.num_frames / dt, 2)
+    video = REAL / "hoi-video" / "02_cups.mp4"
+    if video.is_file():
+        clip = clip_from_video(video, 150)
+        t0 = time.perf_counter()
+        tr = track_clip(clip, MaskConfig())
+        dt = time.perf_counter() - t0
+        out["real 1280x720 (work 640x360), MediaPipe hands"] = round(clip.num_frames / dt, 2)
+        out["   of which MediaPipe s/frame"] = round(tr.info["hands"]["seconds"] / clip.num_frames, 4)
+    return out
+
+
+CLIPS = {"02_cups": ("hoi-video/02_cups.mp4", ["cup_a:574,294,734,540@0", "cup_b:832,294,996,540@0",
+                                                "cup_c:260,0,440,200@0", "ball:364,420,436,500@0"]),
+         "03_blocks": ("hoi-video/03_blocks.mp4", []),
+         "teddy": ("handheld/teddy.mp4", [])}
+
+
+def real(out: Path) -> list[dict[str, Any]]:
+    from hoicap.reconstruct.masks import MaskConfig
+    from hoicap.reconstruct.masks.api import clip_from_video, track_clip
+    from hoicap.reconstruct.masks.evaluation import count_swaps, hands_found, reference_hands
+    from hoicap.reconstruct.masks.preview import write_preview
+
+    rows = []
+    for name, (rel, prompts) in CLIPS.items():
+        path = REAL / rel
+        if not path.is_file():
+            continue
+        clip = clip_from_video(path)
+        ref = reference_hands(clip)
+        t0 = time.perf_counter()
+        tr = track_clip(clip, MaskConfig(), prompts)
+        dt = time.perf_counter() - t0
+        found = hands_found(tr, ref)
+        sheet = write_preview(tr, clip, out / f"{name}.png")
+        rows.append({"clip": name, "frames": clip.num_frames, **found, "swaps": count_swaps(tr),
+                     "flagged_frames": len(tr.flagged_frames()), "fps": round(clip.num_frames / dt, 2),
+                     "objects": tr.summary()["frames_with_label"], "sheet": str(sheet)})
+        print(rows[-1], flush=True)
+    return rows
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    lines = ["| path | scene | kind | J | F | J (visible) | F (visible) | n |", "|---|---|---|---|---|---|---|---|"]
+    keys = sorted({(r["path"], r["scene"], r["kind"]) for r in rows})
+    for path, scene, kind in keys:
+        sel = [r for r in rows if (r["path"], r["scene"], r["kind"]) == (path, scene, kind)]
+        lines.append(f"| {path} | {scene} | {kind} | {np.mean([r['J'] for r in sel]):.3f} | "
+                     f"{np.mean([r['F'] for r in sel]):.3f} | {np.mean([r['J_visible'] for r in sel]):.3f} | "
+                     f"{np.mean([r['F_visible'] for r in sel]):.3f} | {len(sel)} |")
+    for path in sorted({r["path"] for r in rows}):
+        for kind in ("hand", "object"):
+            sel = [r for r in rows if r["path"] == path and r["kind"] == kind]
+            if sel:
+                lines.append(f"| {path} | **all** | {kind} | {np.mean([r['J'] for r in sel]):.3f} | "
+                             f"{np.mean([r['F'] for r in sel]):.3f} | {np.mean([r['J_visible'] for r in sel]):.3f} "
+                             f"| {np.mean([r['F_visible'] for r in sel]):.3f} | {len(sel)} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--out", default="/tmp/hoicap-bench-masks")
+    ap.add_argument("--skip-real", action="store_true")
+    ap.add_argument("--skip-accuracy", action="store_true")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = {}
+    if not args.skip_accuracy:
+        result["accuracy"] = accuracy([int(s) for s in args.seeds.split(",")])
+        (out / "accuracy.md").write_text(_table(result["accuracy"]) + "\n")
+        print(_table(result["accuracy"]))
+    result["speed_fps"] = speed()
+    print(json.dumps(result["speed_fps"], indent=1))
+    if not args.skip_real:
+        result["real"] = real(out)
+    (out / "bench_masks.json").write_text(json.dumps(result, indent=1))
+    print("wrote", out)
+
+
+if __name__ == "__main__":
+    main()
