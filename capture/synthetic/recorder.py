@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from hoicap.capture.sync import sync_report
 from hoicap.capture.synthetic.camera import TARGET, CameraModel, handheld_poses, intrinsics, rig_poses
 from hoicap.capture.synthetic.config import SyntheticConfig
 from hoicap.capture.synthetic.hand import hand_world, skin_albedo
@@ -203,8 +204,10 @@ def render_into(cfg: SyntheticConfig, root: Path, workers: int | None = 0) -> Pa
         cams.append(SessionWriter.camera(
             name, cfg.width, cfg.height, K, depth=cfg.depth, confidence=cfg.depth, dist=list(cfg.distortion),
             cam_from_rig=rig.tolist(), fps=cfg.fps, model="hoicap synthetic pinhole", serial=f"synthetic-{i}", **kw))
+    created = _dt.datetime(2024, 1, 1, tzinfo=_dt.timezone.utc) + _dt.timedelta(seconds=cfg.seed)  # deterministic
     writer = SessionWriter(root, cams, source=cfg.as_source(), overwrite=True, rgb_format=cfg.rgb_format,
-                           take=Take(task=script.task, objects=[o.name for o in script.objects]))
+                           take=Take(task=script.task, objects=[o.name for o in script.objects]),
+                           created=created.isoformat(timespec="seconds"))
     gtw = GroundTruthWriter(root / "gt")
     joints_all = np.full((F, 2, 21, 3), np.nan)
     j2d = {n: np.full((F, 2, 21, 2), np.nan) for n in names}
@@ -239,10 +242,7 @@ def render_into(cfg: SyntheticConfig, root: Path, workers: int | None = 0) -> Pa
                objects=[{"label": FIRST_OBJECT_LABEL + k, **o.describe()} for k, o in enumerate(script.objects)],
                scene=_scene_record(cfg, script, ctx.light))
     writer.doc.has_gt = True
-    writer.doc.sync = {"synchronised": True, "clock_offsets_ns": {n: 0 for n in names},
-                       "dropped_frames": {n: 0 for n in names}}
-    created = _dt.datetime(2024, 1, 1, tzinfo=_dt.timezone.utc) + _dt.timedelta(seconds=cfg.seed)
-    writer.doc.created = created.isoformat(timespec="seconds")
+    writer.doc.sync = sync_report({n: ctx.ts for n in names}) if len(names) > 1 else {}
     return writer.close()
 
 

@@ -110,11 +110,15 @@ def _mount_stages() -> None:
     from hoicap.capture.cli import app as capture_app
     from hoicap.capture.cli_sources import calibrate_app, register, session_app
     from hoicap.evaluate.cli import evaluate_command
+    from hoicap.reconstruct.cli import reconstruct_command
+    from hoicap.reconstruct.masks.cli import masks_command
 
     register(capture_app)
     app.add_typer(capture_app, name="capture")
     app.add_typer(session_app, name="session")
     app.add_typer(calibrate_app, name="calibrate")
+    app.command("reconstruct")(reconstruct_command)
+    app.command("masks")(masks_command)
     app.command("evaluate")(evaluate_command)
 
 

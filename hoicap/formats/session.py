@@ -400,7 +400,8 @@ class SessionWriter:
     """
 
     def __init__(self, root: str | Path, cameras: Sequence[CameraInfo], source: dict[str, Any] | None = None,
-                 take: Take | None = None, overwrite: bool = False, rgb_format: str = "png") -> None:
+                 take: Take | None = None, overwrite: bool = False, rgb_format: str = "png",
+                 created: str | None = None) -> None:
         self.root = Path(root)
         if (self.root / SESSION_FILE).exists() and not overwrite:
             raise InputError(f"{self.root} already holds a session; pass --overwrite to replace it")
@@ -410,7 +411,7 @@ class SessionWriter:
             raise InputError(f"rgb_format must be png or jpg, got {rgb_format!r}")
         self.rgb_ext = rgb_format
         self.root.mkdir(parents=True, exist_ok=True)
-        self.doc = SessionDoc(created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        self.doc = SessionDoc(created=created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                               source=dict(source or {}), take=take or Take(), cameras=list(cameras))
         self._counts: dict[str, int] = {}
         self._last_ts: dict[str, int] = {}

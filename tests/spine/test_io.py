@@ -74,3 +74,10 @@ def test_odd_sized_video_and_bad_files(tmp_path):
         VideoReader(tmp_path / "text.mp4")
     assert not any(p.name.startswith(".") for p in tmp_path.iterdir())
     os.sync()
+
+
+def test_atomic_files_get_ordinary_permissions(tmp_path):
+    hio.atomic_write_bytes(tmp_path / "f.bin", b"x")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (tmp_path / "f.bin").stat().st_mode & 0o777 == 0o666 & ~mask  # not mkstemp's private 0600

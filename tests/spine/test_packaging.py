@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -15,8 +16,11 @@ STAGES = ("capture", "reconstruct", "condition", "generate", "evaluate")
 
 @pytest.mark.slow
 def test_wheel_maps_stage_folders_to_subpackages(tmp_path):
+    src = tmp_path / "src"  # build from a copy: setuptools writes build/ into the source tree
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "build", "fixtures", "tests", ".cache",
+                                                             "*.egg-info", "__pycache__"))
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
-                    str(tmp_path), str(ROOT)], check=True, capture_output=True, timeout=300)
+                    str(tmp_path), str(src)], check=True, capture_output=True, timeout=300)
     wheel = next(tmp_path.glob("hoicap-*.whl"))
     names = set(zipfile.ZipFile(wheel).namelist())
     assert "hoicap/__init__.py" in names and "hoicap/formats/session.py" in names
