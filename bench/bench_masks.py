@@ -6,7 +6,8 @@
      of its largest area (MediaPipe does not fire on the rendered hands), with depth;
    * ``prompt-rgb``: the same without the depth stream;
    * ``auto``: hands from prompts, objects found automatically (depth + table plane); each ground-truth object
-     is scored against the automatic object that overlaps it most.
+     is scored against the automatic object that overlaps it most, split into the objects the hands move
+     ("moved object") and the ones nobody touches ("still object", which the automatic path never looks for).
    J/F are also given over the frames where the instance shows >= 10% of its largest area ("visible").
 2. Speed of the classical tracker at 640x480 (synthetic, prompted hands and objects, with and without depth)
    and on the real 1280x720 clip (work size 640, MediaPipe hands), frames/s including everything.
@@ -59,6 +60,14 @@ def _auto_scores(track: Any, session: Any) -> dict[str, dict[str, float]]:
     return out
 
 
+def _moved_objects(session: Any) -> set[str]:
+    """Names of the ground-truth objects that move more than 1 cm during the clip (the manipulated ones)."""
+    gt = session.gt
+    poses = np.stack([gt.object_poses(i) for i in range(gt.num_frames)])  # [F, O, 4, 4]
+    travel = np.linalg.norm(poses[:, :, :3, 3] - poses[:1, :, :3, 3], axis=2).max(axis=0)
+    return {o["name"] for o, t in zip(gt.doc.objects, travel, strict=True) if t > 0.01}
+
+
 def accuracy(seeds: list[int]) -> list[dict[str, Any]]:
     import hoicap
     from hoicap.capture.synthetic.cache import cached_capture
@@ -83,12 +92,16 @@ def accuracy(seeds: list[int]) -> list[dict[str, Any]]:
                 visible = score_track(tr, s, min_visible=0.1)
                 if path == "auto":
                     scores.update(_auto_scores(tr, s))
+                moved = _moved_objects(s)
                 for name, v in scores.items():
                     if path == "auto" and name.endswith("hand"):
                         continue
-                    rows.append({"scene": scene, "seed": seed, "path": path, "label": name,
-                                 "kind": "hand" if name.endswith("hand") else "object", "J": v["J"], "F": v["F"],
-                                 "J_visible": visible.get(name, v)["J"], "F_visible": visible.get(name, v)["F"],
+                    vis = v if path == "auto" else visible.get(name, v)
+                    kind = "hand" if name.endswith("hand") else "object"
+                    if path == "auto":
+                        kind = "moved object" if name in moved else "still object"
+                    rows.append({"scene": scene, "seed": seed, "path": path, "label": name, "kind": kind,
+                                 "J": v["J"], "F": v["F"], "J_visible": vis["J"], "F_visible": vis["F"],
                                  "seconds": dt})
                 print(scene, seed, path, {r["label"]: round(r["J"], 3) for r in rows
                                           if r["scene"] == scene and r["seed"] == seed and r["path"] == path},
@@ -168,7 +181,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
                      f"{np.mean([r['F'] for r in sel]):.3f} | {np.mean([r['J_visible'] for r in sel]):.3f} | "
                      f"{np.mean([r['F_visible'] for r in sel]):.3f} | {len(sel)} |")
     for path in sorted({r["path"] for r in rows}):
-        for kind in ("hand", "object"):
+        for kind in ("hand", "object", "moved object", "still object"):
             sel = [r for r in rows if r["path"] == path and r["kind"] == kind]
             if sel:
                 lines.append(f"| {path} | **all** | {kind} | {np.mean([r['J'] for r in sel]):.3f} | "

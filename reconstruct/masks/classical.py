@@ -1,9 +1,11 @@
 """The classical tracker: DIS optical flow propagation, GrabCut refinement, MediaPipe hands, re-detection.
 
 Every mask is carried from frame to frame by warping it with dense optical flow and
-snapping the warped mask to the image with GrabCut inside a narrow band. Anchors
-(a prompt, a hand's landmarks, an automatic detection, a re-detection) restart the
-propagation. All processing happens at ``work_size``; label maps come back at full size.
+snapping the warped mask to the image: with GrabCut inside a narrow band (``refine =
+grabcut``), or jointly for all instances with their colour models and, when the clip
+has depth, the RANSAC table plane (``refine = colour``). Anchors (a prompt, a hand's
+landmarks, an automatic detection, a re-detection) restart the propagation, forward
+and backward. All processing happens at ``work_size``; label maps come back at full size.
 """
 
 from __future__ import annotations
@@ -280,7 +282,35 @@ def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[in
         m = np.zeros((h, w), bool)
         m[sub] = arg == n
         out[k] = _main_parts(_keep_overlapping(m, priors[k]) if priors[k].any() else m)
+    if above is not None:
+        _grow_in_depth_blobs(rgb, out, models, bg_model, above, 3 * band)
     return out
+
+
+def _grow_in_depth_blobs(rgb: np.ndarray, masks: dict[int, np.ndarray], models: dict[int, np.ndarray],
+                         bg_model: np.ndarray, above: np.ndarray, reach: int) -> None:
+    """Give each instance the unclaimed pixels of the on-table blobs it touches (within ``reach`` px) whose colour
+    it explains at least as well as the background does: a hand that moved faster than the flow followed is
+    recovered from depth. Changes ``masks`` in place."""
+    claimed = np.zeros(above.shape, bool)
+    for m in masks.values():
+        claimed |= m
+    free = above & ~claimed
+    if not free.any():
+        return
+    n, cc = cv2.connectedComponents(cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_CLOSE, _disc(1)), 8)
+    idx = _bin_index(rgb)
+    for k, m in masks.items():
+        if not m.any():
+            continue
+        blobs = np.unique(cc[m])
+        blobs = blobs[blobs > 0]
+        if not len(blobs):
+            continue
+        near = cv2.dilate(m.astype(np.uint8), _disc(reach)).astype(bool)
+        add = free & np.isin(cc, blobs) & near & (np.log(models[k][idx]) >= np.log(bg_model[idx]))
+        masks[k] = m | add
+        free &= ~add
 
 
 def _main_parts(mask: np.ndarray, frac: float = 0.2) -> np.ndarray:
@@ -481,7 +511,6 @@ class ClassicalTracker:
         firsts = {x.label: min(x.anchors) for x in insts}
         state: dict[int, dict[str, Any]] = {x.label: {"prev": None, "since": 0, "lost": False, "ref": {}}
                                             for x in insts}
-        done: dict[int, set[int]] = {x.label: set() for x in insts}
         models: dict[int, np.ndarray] = {}
         for direction, order in ((1, range(frames.n)), (-1, range(frames.n - 1, -1, -1))):
             for st in state.values():
@@ -585,7 +614,6 @@ class ClassicalTracker:
                             contested |= m2
                     mine = m & (~contested | priors[k][0])
                     out[i][mine & free] = k
-                    done[k].add(i)
         return out
 
     @staticmethod
