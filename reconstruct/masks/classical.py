@@ -10,6 +10,7 @@ and backward. All processing happens at ``work_size``; label maps come back at f
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -88,13 +89,27 @@ class FlowCache:
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
+def _within(mask: np.ndarray, r: float) -> np.ndarray:
+    """Pixels within ``r`` px (Euclidean) of a bool mask [h, w]: a dilation by a disc, at a cost independent of r."""
+    if not mask.any():
+        return np.zeros(mask.shape, bool)
+    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3) <= r
+
+
+def _distance(mask: np.ndarray) -> np.ndarray:
+    """Distance (px, float32 [h, w]) of every pixel to the nearest pixel of a bool mask (large when it is empty)."""
+    if not mask.any():
+        return np.full(mask.shape, 1e4, np.float32)
+    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 3)
+
+
 def _disc(r: int) -> np.ndarray:
     r = max(1, int(r))
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 
 
 def grabcut_refine(rgb: np.ndarray, prior: np.ndarray, band: int, iters: int, sure: np.ndarray | None = None,
-                   forbid: np.ndarray | None = None, max_pixels: int = 25600) -> np.ndarray:
+                   forbid: np.ndarray | None = None, max_pixels: int = 6000) -> np.ndarray:
     """Snap a prior mask (bool [h, w]) to the image with GrabCut inside ``band`` px of its boundary.
 
     ``sure`` marks definite foreground (default: the prior eroded by band/3), ``forbid`` definite background
@@ -105,7 +120,7 @@ def grabcut_refine(rgb: np.ndarray, prior: np.ndarray, band: int, iters: int, su
         return prior & ~forbid if forbid is not None else prior
     h, w = prior.shape
     pm = prior.astype(np.uint8)
-    grown = cv2.dilate(pm, _disc(band)).astype(bool)
+    grown = _within(prior, band)
     ys, xs = np.nonzero(grown)
     m = band
     y0, y1 = max(0, ys.min() - m), min(h, ys.max() + m + 1)
@@ -242,7 +257,7 @@ def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[in
     Score of label k at a pixel: log p_k(colour) - ``spatial`` * distance to prior k / band; the background
     competes with a colour model from the ring around all priors. With depth, table/wall pixels
     (``background``) are background and pixels standing on the table (``above``) are not.
-    Returns {label: bool [h, w]}.
+    Works inside the priors' bounding box grown by 3 bands. Returns {label: bool [h, w]}.
     """
     h, w = rgb.shape[:2]
     union = np.zeros((h, w), bool)
@@ -250,9 +265,32 @@ def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[in
         union |= m
     if not union.any():
         return {k: m.copy() for k, m in priors.items()}
-    u8 = union.astype(np.uint8)
-    zone = cv2.dilate(u8, _disc(band)).astype(bool)
-    ring = cv2.dilate(u8, _disc(2 * band)).astype(bool) & ~cv2.dilate(u8, _disc(max(2, band // 2))).astype(bool)
+    rows, cols = np.nonzero(union.any(axis=1))[0], np.nonzero(union.any(axis=0))[0]
+    g = 3 * band + 2
+    win = (slice(max(0, rows[0] - g), min(h, rows[-1] + g + 1)), slice(max(0, cols[0] - g), min(w, cols[-1] + g + 1)))
+    crop = _refine_joint_crop(np.ascontiguousarray(rgb[win]), {k: m[win] for k, m in priors.items()}, models, band,
+                              None if background is None else background[win], None if above is None else above[win],
+                              spatial)
+    out = {}
+    for k, m in crop.items():
+        full = np.zeros((h, w), bool)
+        full[win] = m
+        out[k] = full
+    return out
+
+
+def _refine_joint_crop(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[int, np.ndarray], band: int,
+                       background: np.ndarray | None, above: np.ndarray | None,
+                       spatial: float) -> dict[int, np.ndarray]:
+    h, w = rgb.shape[:2]
+    union = np.zeros((h, w), bool)
+    for m in priors.values():
+        union |= m
+    if not union.any():
+        return {k: m.copy() for k, m in priors.items()}
+    d_union = _distance(union)
+    zone = d_union <= band
+    ring = (d_union <= 2 * band) & (d_union > max(2, band // 2))
     if background is not None:
         ring |= background & zone
     if ring.sum() < 16:
@@ -307,7 +345,7 @@ def _grow_in_depth_blobs(rgb: np.ndarray, masks: dict[int, np.ndarray], models: 
         blobs = blobs[blobs > 0]
         if not len(blobs):
             continue
-        near = cv2.dilate(m.astype(np.uint8), _disc(reach)).astype(bool)
+        near = _within(m, reach)
         add = free & np.isin(cc, blobs) & near & (np.log(models[k][idx]) >= np.log(bg_model[idx]))
         masks[k] = m | add
         free &= ~add
@@ -460,7 +498,7 @@ class ClassicalTracker:
             if above is None:
                 continue
             # pixels without depth count as background unless they lie next to something on the table
-            near = cv2.dilate(above.astype(np.uint8), _disc(max(3, self.cfg.band // 2))).astype(bool)
+            near = _within(above, max(3, self.cfg.band // 2))
             self.above[i], self.background[i] = above, bg | ~near
         self.plane = plane
 
@@ -602,7 +640,7 @@ class ClassicalTracker:
                         ys, xs = np.nonzero(m)
                         st["centre"] = (float(xs.mean()), float(ys.mean()))
                     if x.leash is not None:
-                        m &= cv2.dilate(prior.astype(np.uint8), _disc(x.leash)).astype(bool)
+                        m &= _within(prior, x.leash)
                     results[x.label] = m
                     st["prev"] = m
                 # paint: a pixel claimed twice goes to the instance whose prior holds it
@@ -701,7 +739,7 @@ class ClassicalTracker:
             hands = (maps[i] == LABEL_LEFT_HAND) | (maps[i] == LABEL_RIGHT_HAND)
             if not hands.any():
                 continue
-            near = cv2.dilate(hands.astype(np.uint8), _disc(max(3, int(0.03 * max(frames.w, frames.h))))).astype(bool)
+            near = _within(hands, max(3, int(0.03 * max(frames.w, frames.h))))
             f = flows.flow(i, i + 1)
             rel = f - np.median(f.reshape(-1, 2), axis=0)  # motion relative to the background (camera motion)
             mag = np.linalg.norm(rel, axis=2)
@@ -766,6 +804,20 @@ class ClassicalTracker:
         return found, claimed
 
 
+@functools.lru_cache(maxsize=4)
+def _ray_dot(h: int, w: int, K: tuple[float, ...], plane: tuple[float, ...]) -> np.ndarray:
+    """n . (x/z, y/z, 1) per pixel [h, w] for the plane normal n and intrinsics K (row-major 9-tuple)."""
+    v, u = _pixel_grid(h, w)
+    return (plane[0] * (u - K[2]) / K[0] + plane[1] * (v - K[5]) / K[4] + plane[2]).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=4)
+def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column index arrays [h, w] (float32)."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    return v, u
+
+
 def _above_table(depth_m: np.ndarray, K: np.ndarray, frames: Frames, dist: float, min_height: float,
                  plane: np.ndarray | None, max_height: float = 0.35
                  ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
@@ -776,11 +828,19 @@ def _above_table(depth_m: np.ndarray, K: np.ndarray, frames: Frames, dist: float
     d = cv2.resize(depth_m, (frames.w, frames.h), interpolation=cv2.INTER_NEAREST)
     Ks = K.copy()
     Ks[:2] *= frames.scale
-    v, u = np.mgrid[0:frames.h, 0:frames.w]
+    v, u = _pixel_grid(frames.h, frames.w)
     ok = np.isfinite(d) & (d > 0)
     if ok.sum() < 100:
         return None, None, plane
     z = d[ok]
+    if plane is not None:  # height = z * (n . ray) + d, with the per-pixel ray dot product cached
+        ray = _ray_dot(frames.h, frames.w, tuple(Ks.ravel()), tuple(plane))
+        h = z * ray[ok] + plane[3]
+        above = np.zeros((frames.h, frames.w), bool)
+        above[ok] = (h > min_height) & (h < max_height)
+        background = np.zeros_like(above)
+        background[ok] = (h <= min_height) | (h >= max_height)
+        return above, background, plane
     pts = np.stack([(u[ok] - Ks[0, 2]) * z / Ks[0, 0], (v[ok] - Ks[1, 2]) * z / Ks[1, 1], z], 1)
     if plane is None:
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[:: max(1, len(pts) // 20000)]))

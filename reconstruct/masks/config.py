@@ -130,7 +130,7 @@ class MaskConfig:
     #: GrabCut iterations per refinement (0 = flow warping only)
     grabcut_iters: int = 2
     #: larger refinement regions are refined at a reduced scale (pixels; speed vs boundary detail)
-    grabcut_pixels: int = 12000
+    grabcut_pixels: int = 6000
     #: margin around a mask (pixels at work size) inside which the refinement may move its boundary
     band: int = 12
     #: backend-specific options (see each backend's ``default_conf``)
