@@ -93,11 +93,15 @@ class OdometryConfig:
     loop_angle_deg: float = 30.0
     #: at most this many loop closures tried per new keyframe (the nearest candidates)
     loop_max: int = 3
+    #: a loop closure may move the odometry's estimate by at most this (m; and 3 degrees): larger is a false match
+    loop_max_correction: float = 0.05
     #: depth beyond this is ignored (m); correspondences whose depth differs more than depth_diff_max (m) too
     max_depth: float = 4.0
     depth_diff_max: float = 0.07
     #: a loop edge needs this fraction of pixels in correspondence
     min_fitness: float = 0.3
+    #: an odometry result more than this (m; or 30 degrees) away from its initial guess counts as diverged
+    max_jump: float = 0.25
     #: image scale for odometry (0.5 = half resolution)
     scale: float = 0.5
     #: ignore hand/object pixels of the label maps (when there are label maps)
@@ -188,9 +192,6 @@ class PointsConfig:
     #: Open3D statistical outlier removal: neighbours and std ratio; 0 neighbours = off
     outlier_neighbors: int = 16
     outlier_std: float = 2.0
-    #: multi-view consistency: drop points whose depth disagrees with a neighbouring view's by more than this
-    #: fraction of depth (only where another view has depth); 0 = off
-    consistency: float = 0.02
     seed: int = 0
 
     def __post_init__(self) -> None:

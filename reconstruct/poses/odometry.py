@@ -65,7 +65,12 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
 
     def odo(a: Any, b: Any, init: np.ndarray) -> tuple[bool, np.ndarray, np.ndarray]:
         ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(a, b, intr, init, jac, option)
-        return bool(ok), np.asarray(T), np.asarray(info)
+        T = np.asarray(T)
+        # a 'success' that moves far from its initialisation diverged (e.g. into a wrong basin)
+        step = invert_pose(np.asarray(init)) @ T
+        if np.linalg.norm(step[:3, 3]) > cfg.max_jump or _angle_deg(step) > 30.0:
+            ok = False
+        return bool(ok), T, np.asarray(info)
 
     n = len(frames)
     images = [rgbd(k) for k in progress(range(n), "odometry: loading", total=n)]
@@ -107,7 +112,9 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
                     cands.append((dist / cfg.loop_radius + ang / cfg.loop_angle_deg, j, rel_j))
             for _, j, rel_j in sorted(cands, key=lambda c: c[0])[:cfg.loop_max]:
                 ok_l, T_l, info_l = odo(images[i], images[j], rel_j)
-                if ok_l and _fitness(info_l, W * H) >= cfg.min_fitness:
+                corr = invert_pose(rel_j) @ T_l  # how far the loop moves the odometry's estimate
+                small = np.linalg.norm(corr[:3, 3]) <= cfg.loop_max_correction and _angle_deg(corr) <= 3.0
+                if ok_l and small and _fitness(info_l, W * H) >= cfg.min_fitness:
                     graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(i, j, T_l, info_l, uncertain=True))
                     edges["loop"] += 1
             keyframes.append(i)
@@ -118,10 +125,19 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
         o3d.pipelines.registration.global_optimization(
             graph, o3d.pipelines.registration.GlobalOptimizationLevenbergMarquardt(), criteria, opt)
     Wc = np.stack([np.asarray(node.pose) for node in graph.nodes])
+    chained = np.stack(world_from_cam)
+    path = float(np.linalg.norm(np.diff(chained[:, :3, 3], axis=0), axis=1).sum())
+    moved = float(np.linalg.norm(Wc[:, :3, 3] - chained[:, :3, 3], axis=1).max())
+    graph_state = "optimised"
+    if not np.isfinite(Wc).all() or moved > 0.2 + 0.1 * path:  # the optimisation diverged: keep the odometry
+        log.warning("pose-graph optimisation moved a camera by %.2f m (path %.2f m): rejected, keeping the "
+                    "odometry chain", moved, path)
+        Wc, graph_state = chained, "rejected (diverged)"
     if edges["failed"] > n // 2:
         raise PoseRefusal(f"RGB-D odometry failed on {edges['failed']} of {n - 1} frame pairs (too little depth or "
                           "texture, or too fast motion); try --poses sfm or a higher frame rate")
-    info = {"keyframes": len(keyframes), "edges": edges, "world": "the first frame's camera", "scale": "metric"}
+    info = {"keyframes": len(keyframes), "edges": edges, "pose_graph": graph_state, "max_graph_correction_m":
+            round(moved, 4), "world": "the first frame's camera", "scale": "metric"}
     return PoseResult(invert_pose(Wc), K, info)
 
 

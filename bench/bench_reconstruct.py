@@ -1,0 +1,208 @@
+"""Benchmarks of the reconstruct stage: time per frame per backend, accuracy against ground truth, and SfM
+on a 49-frame clip against pycolmap's exhaustive defaults on the same frames.
+
+    python bench/bench_reconstruct.py [--out results.json] [--quick]
+
+Synthetic captures come from the cache (rendered on first use); real data from ../shared/data/real when
+present. Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+
+
+def _timed(fn: Any) -> tuple[Any, float]:
+    t = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t
+
+
+def _stage_seconds(scan: Any) -> dict[str, float]:
+    import datetime as dt
+
+    return {k: (dt.datetime.fromisoformat(v.finished) - dt.datetime.fromisoformat(v.started)).total_seconds()
+            for k, v in scan.stages.items()}
+
+
+def bench_pipeline(name: str, capture: dict[str, Any], config: dict[str, Any], tmp: Path) -> dict[str, Any]:
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.formats.scan import Scan
+    from hoicap.formats.session import Session
+    from hoicap.reconstruct.gt_eval import evaluate_scan
+    from hoicap.reconstruct.pipeline import run
+
+    cap = cached_capture(**capture)
+    out, dt = _timed(lambda: run(cap, tmp / name, config, overwrite=True))
+    scan = Scan.read(out)
+    res = evaluate_scan(scan, Session.read(cap), min_confidence=config.get("points", {}).get("min_confidence", 0.5))
+    n = len(scan)
+    return {"capture": capture, "config": config, "frames": n, "seconds_total": round(dt, 2),
+            "seconds_per_frame": round(dt / n, 3), "stage_seconds": _stage_seconds(scan),
+            "poses": scan.stages["poses"].inputs.get("source"), "depth": scan.stages["depth"].inputs.get("source"),
+            "chamfer_mean_mm": {k: round(v * 1000, 2) for k, v in res["chamfer_mean_m"].items()},
+            "chamfer_worst_frame_mm": {k: round(v * 1000, 2) for k, v in res["chamfer_max_frame_m"].items()},
+            "depth_abs_rel": round(res["depth_abs_rel"], 5),
+            "ate": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in res.get("ate", {}).items()},
+            "points_per_frame_median": scan.stages["points"].info["points_per_frame_median"]}
+
+
+def bench_odometry(frames: int) -> dict[str, Any]:
+    from hoicap.capture.record import record
+    from hoicap.capture.sources.files import FileSource
+    from hoicap.formats.session import Session
+    from hoicap.reconstruct.config import OdometryConfig
+    from hoicap.reconstruct.metrics import ate
+    from hoicap.reconstruct.poses.odometry import odometry_poses
+
+    src = REAL / "rgbd" / "7scenes"
+    if not src.is_dir():
+        return {"skipped": f"{src} absent"}
+    tmp = Path(tempfile.mkdtemp())
+    record(FileSource(src), tmp / "s", max_frames=frames, handle_signals=False)
+    s = Session.read(tmp / "s")
+    n = s.num_frames()
+    out = {}
+    for label, cfg in (("keyframes+loops+pose graph", OdometryConfig()),
+                       ("keyframes, no loops", OdometryConfig(loop_max=0)),
+                       ("frame-to-frame only", OdometryConfig(loop_max=0, keyframe_translation=1e-9,
+                                                              keyframe_rotation_deg=1e-9))):
+        res, dt = _timed(lambda cfg=cfg: odometry_poses(s, "cam0", list(range(n)), cfg))
+        a = ate(res.cam_from_world, s.poses("cam0"), with_scale=False)
+        out[label] = {"frames": n, "ate_rmse_m": round(a["rmse_m"], 4), "ate_max_m": round(a["max_m"], 4),
+                      "trajectory_m": round(a["trajectory_length_m"], 3), "seconds_per_frame": round(dt / n, 3),
+                      "edges": res.info["edges"]}
+    shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def bench_fox() -> dict[str, Any]:
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from hoicap.formats.session import Session
+    from hoicap.reconstruct.config import FramesConfig, SfmConfig
+    from hoicap.reconstruct.metrics import ate, camera_centres
+    from hoicap.reconstruct.poses.sfm import sfm_poses
+    from tests.reconstruct.fox import FOX, fox_session
+
+    if not FOX.is_dir():
+        return {"skipped": f"{FOX} absent"}
+    out = {}
+    for step, side in ((4, 480), (1, 960)):
+        tmp = Path(tempfile.mkdtemp())
+        root, gt = fox_session(tmp / "fox", step=step, long_side=side)
+        res, dt = _timed(lambda root=root, gt=gt, tmp=tmp: sfm_poses(
+            Session.read(root), "cam0", list(range(len(gt))), tmp / "sfm", SfmConfig(mask_dynamic=False),
+            FramesConfig()))
+        a = ate(res.cam_from_world, gt)
+        c = camera_centres(gt)
+        radius = float(np.linalg.norm(c - c.mean(0), axis=1).max())
+        out[f"{len(gt)} frames, long side {side}px"] = {
+            "registered_fraction": res.info["registered_fraction"], "seconds": round(dt, 1),
+            "rotation_mean_deg": round(a["rotation_mean_deg"], 3), "rotation_max_deg": round(a["rotation_max_deg"], 3),
+            "centre_rmse_fraction_of_radius": round(a["rmse_m"] / radius, 5),
+            "centre_max_fraction_of_radius": round(a["max_m"] / radius, 5),
+            "reprojection_px": res.info["mean_reprojection_error_px"], "track_length": res.info["mean_track_length"]}
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def bench_sfm_vs_defaults(frames: int = 49) -> dict[str, Any]:
+    """Ours (keyframes, masks, known K, seeded) vs pycolmap defaults (extract_features + match_exhaustive +
+    incremental_mapping, AUTO camera) on the same synthetic handheld clip."""
+    import pycolmap
+
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.formats.session import Session
+    from hoicap.reconstruct.config import FramesConfig, SfmConfig
+    from hoicap.reconstruct.metrics import ate
+    from hoicap.reconstruct.poses.sfm import redirect_native_log, sfm_poses
+
+    cap = cached_capture(scene="pour", camera_path="handheld", frames=frames, width=320, height=240, seed=11)
+    s = Session.read(cap)
+    gt = s.gt.cam_from_world("cam0")
+    tmp = Path(tempfile.mkdtemp())
+    ours, t_ours = _timed(lambda: sfm_poses(s, "cam0", list(range(frames)), tmp / "ours", SfmConfig(), FramesConfig()))
+    a_ours = ate(ours.cam_from_world, gt)
+    img = tmp / "plain" / "images"
+    img.mkdir(parents=True)
+    from hoicap import io as hio
+
+    for i in range(frames):
+        hio.write_rgb(img / f"{i:06d}.png", s.rgb("cam0", i))
+
+    def plain() -> Any:
+        db = tmp / "plain" / "db.db"
+        with redirect_native_log(tmp / "plain" / "log.txt"):
+            pycolmap.extract_features(db, img)
+            pycolmap.match_exhaustive(db)
+            return pycolmap.incremental_mapping(db, img, tmp / "plain" / "sparse")
+
+    models, t_plain = _timed(plain)
+    rec = max(models.values(), key=lambda r: r.num_reg_images()) if models else None
+    T = np.full((frames, 4, 4), np.nan)
+    if rec is not None:
+        for im in rec.images.values():
+            if im.has_pose:
+                M = np.eye(4)
+                M[:3] = im.cam_from_world().matrix()
+                T[int(Path(im.name).stem)] = M
+    a_plain = ate(T, gt)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return {"frames": frames,
+            "hoicap": {"seconds": round(t_ours, 2), "registered": ours.info["posed_frames"] if "posed_frames" in
+                       ours.info else int(np.isfinite(ours.cam_from_world[:, 0, 0]).sum()),
+                       "ate_fraction_of_length": round(a_ours["rmse_fraction_of_length"], 5),
+                       "keyframes": ours.info["keyframes"], "matching": ours.info["matching"]},
+            "pycolmap_defaults": {"seconds": round(t_plain, 2), "registered": int(np.isfinite(T[:, 0, 0]).sum()),
+                                  "ate_fraction_of_length": round(a_plain.get("rmse_fraction_of_length", float("nan")),
+                                                                  5)},
+            "time_ratio_hoicap_over_defaults": round(t_ours / t_plain, 3)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--quick", action="store_true", help="Fewer frames; skip the full fox and 7-Scenes runs.")
+    args = ap.parse_args()
+    import torch
+
+    tmp = Path(tempfile.mkdtemp())
+    q = args.quick
+    res: dict[str, Any] = {"machine": {"platform": platform.platform(), "torch_threads": torch.get_num_threads(),
+                                       "cuda": torch.cuda.is_available()}}
+    rgbd = dict(scene="pour", cameras=1, frames=8 if q else 20, width=320, height=240, depth=True, seed=1)
+    hand = dict(scene="pour", camera_path="handheld", frames=20, width=320, height=240, depth=True, seed=3)
+    rig = dict(scene="pour", cameras=4, frames=2 if q else 4, width=320, height=240, seed=5)
+    mono = dict(scene="pour", camera_path="handheld", frames=16, width=320, height=240, seed=6)
+    res["sensor + rig poses"] = bench_pipeline("sensor", rgbd, {"masks": "gt"}, tmp)
+    res["sensor + sfm poses"] = bench_pipeline("sfm", hand, {"masks": "gt", "poses": {"source": "sfm"},
+                                                             "depth": {"source": "sensor"}}, tmp)
+    res["sensor + rgbd-odometry"] = bench_pipeline("odo", hand, {"masks": "gt"}, tmp)
+    res["rig-mvs (4 cameras)"] = bench_pipeline("rig", rig, {"masks": "gt"}, tmp)
+    res["sfm + video-mvs"] = bench_pipeline("vmvs", mono, {"masks": "gt"}, tmp)
+    res["rgbd-odometry 7-Scenes"] = bench_odometry(30 if q else 100)
+    if not q:
+        res["sfm fox"] = bench_fox()
+    res["sfm 49 frames vs pycolmap defaults"] = bench_sfm_vs_defaults(20 if q else 49)
+    shutil.rmtree(tmp, ignore_errors=True)
+    text = json.dumps(res, indent=2)
+    print(text)
+    if args.out:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
