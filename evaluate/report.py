@@ -158,6 +158,7 @@ def write_plots(out: Path, runs: list[dict[str, Any]]) -> list[Path]:
         for ax, m in zip(axes[0], metrics, strict=True):
             data = [[e[region][m] for e in r.get("per_clip", {}).values()
                      if e.get(region, {}).get(m) is not None] for r in runs]
+            data = [d if d else [math.nan] for d in data]  # a run without this metric: an empty slot
             ax.boxplot(data, showfliers=False)
             for i, d in enumerate(data, 1):
                 ax.plot([i] * len(d), d, "o", ms=3, alpha=0.5)
