@@ -41,7 +41,15 @@ SKIN_MAX_FRACTION = 0.2
 
 @contextlib.contextmanager
 def redirect_native_log(path: Path) -> Iterator[None]:
-    """Send everything written to the process's stdout/stderr (pycolmap's glog included) into ``path``."""
+    """Send everything written to the process's stdout/stderr (pycolmap's glog included) into ``path``.
+
+    glog's INFO level is switched on meanwhile (another library may have set ``GLOG_minloglevel``).
+    """
+    import pycolmap
+
+    lg = pycolmap.logging
+    saved_levels = (lg.minloglevel, lg.logtostderr)
+    lg.minloglevel, lg.logtostderr = 0, True
     path.parent.mkdir(parents=True, exist_ok=True)
     sys.stdout.flush()
     sys.stderr.flush()
@@ -58,6 +66,7 @@ def redirect_native_log(path: Path) -> Iterator[None]:
             os.dup2(saved[1], 2)
             os.close(saved[0])
             os.close(saved[1])
+            lg.minloglevel, lg.logtostderr = saved_levels
 
 
 def skin_mask(rgb: np.ndarray) -> np.ndarray:
