@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from hoicap.conventions import HAND_LABELS
 from hoicap.errors import HoicapError, InputError
 from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter
 from hoicap.formats.session import Session
@@ -238,6 +239,10 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         raise InputError(f"unknown depth source {src!r}")
     valid, confs = [], []
     for k, (d, c) in enumerate(progress(it, f"depth ({src})", total=len(sel))):
+        if src == "hand-lift":  # the capsule surface is only the hand: never give other labels its depth
+            lab = labels.labels_for_frame(k)
+            if lab is not None:
+                d = np.where(np.isin(lab, list(HAND_LABELS)), d, np.nan).astype(np.float32)
         c = np.where(np.isfinite(d), np.clip(c, 0.0, 1.0), 0.0).astype(np.float32)
         w.write_depth(k, d, c)
         valid.append(float(np.isfinite(d).mean()))

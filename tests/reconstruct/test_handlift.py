@@ -61,6 +61,7 @@ def test_hand_lift_pipeline_puts_points_on_the_hand(tmp_path, static_rgb, monkey
     res = evaluate_scan(scan, s, min_confidence=0.5)
     hand = next(n for n in res["chamfer_mean_m"] if n.endswith("hand"))
     assert res["chamfer_mean_m"][hand] < 0.006, res
+    assert set(res["chamfer_mean_m"]) == {hand}  # the capsule depth never lands on other labels
     d, c = scan.depth(0)
     gt_d = s.gt.depth("cam0", 0)
     on = np.isfinite(d) & (s.gt.masks("cam0", 0) == 2)
