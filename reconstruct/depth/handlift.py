@@ -42,26 +42,21 @@ class HandDetector(Protocol):
 
 
 def mediapipe_detector() -> HandDetector:
-    """MediaPipe Hands (solutions API): 2D landmarks and metric world landmarks; raises when it cannot run."""
+    """MediaPipe Hands through the mask stage's wrapper (:class:`hoicap.reconstruct.masks.hands.MediaPipeHands`,
+    which also runs with protobuf >= 5): 2D landmarks and metric world landmarks; raises when it cannot run."""
     try:
-        import mediapipe as mp
+        from hoicap.reconstruct.masks.config import HandConfig
+        from hoicap.reconstruct.masks.hands import MediaPipeHands
 
-        hands = mp.solutions.hands.Hands(static_image_mode=False, max_num_hands=2, model_complexity=1)
+        hands = MediaPipeHands(HandConfig(), static=False)
+    except MissingDependencyError:
+        raise
     except Exception as e:  # noqa: BLE001 - ImportError, or protobuf mismatches raising AttributeError
         raise MissingDependencyError(f"MediaPipe hand landmarker ({type(e).__name__}: {e})", MEDIAPIPE_ENABLE) from None
 
     def detect(rgb: np.ndarray) -> list[Hand]:
-        H, W = rgb.shape[:2]
-        r = hands.process(np.ascontiguousarray(rgb))
-        out = []
-        for lm2, lm3, hd in zip(r.multi_hand_landmarks or [], r.multi_hand_world_landmarks or [],
-                                r.multi_handedness or [], strict=False):
-            uv = np.array([[p.x * W, p.y * H] for p in lm2.landmark])
-            xyz = np.array([[p.x, p.y, p.z] for p in lm3.landmark])
-            c = hd.classification[0]
-            # MediaPipe labels handedness as seen in a mirrored selfie image: swap for a world-facing camera
-            out.append(Hand("right" if c.label == "Left" else "left", uv, xyz, float(c.score)))
-        return out
+        return [Hand("left" if d.side == 0 else "right", np.asarray(d.xy, np.float64), np.asarray(d.xyz, np.float64),
+                     float(d.score)) for d in hands.detect(rgb)]
 
     return detect
 

@@ -12,7 +12,7 @@ from hoicap.geometry import transform_points
 from hoicap.reconstruct.depth import handlift
 from hoicap.reconstruct.pipeline import run
 
-from .helpers import synthetic
+from .helpers import REAL, synthetic
 
 
 def _gt_detector(session: Session, noise_px: float = 0.0):
@@ -75,3 +75,26 @@ def test_mediapipe_unavailable_is_one_clear_error():
         assert handlift.MEDIAPIPE_ENABLE in str(e) and "\n" not in str(e)
     else:
         assert callable(det)
+
+
+HANDS = REAL / "hands"
+
+
+@pytest.mark.realdata
+@pytest.mark.skipif(not (HANDS / "hamer_test1.jpg").is_file(), reason="../shared/data/real/hands is absent")
+def test_mediapipe_hand_lift_on_a_real_photo():
+    from hoicap import io as hio
+
+    try:
+        det = handlift.mediapipe_detector()
+    except MissingDependencyError as e:
+        pytest.skip(str(e))
+    img = hio.read_rgb(HANDS / "hamer_test1.jpg")
+    H, W = img.shape[:2]
+    f = 1.2 * max(W, H)  # no calibration for this photo: a typical phone focal length
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
+    d, c, info = handlift.hand_depth(img, K, det(img))
+    assert len(info["hands"]) >= 1
+    assert all(h["reprojection_rmse_px"] < 10 for h in info["hands"])
+    assert 0.2 < np.nanmedian(d) < 3.0 and np.isfinite(d).mean() > 0.01
+    assert c[np.isfinite(d)].min() > 0 and c[~np.isfinite(d)].max() == 0
