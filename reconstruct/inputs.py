@@ -43,10 +43,19 @@ def open_input(path: str | Path, scan_dir: str | Path, *, K: np.ndarray | None =
     return session, {"path": str(path.resolve()), "kind": layout, "session": str(target.resolve())}
 
 
-def check_session(session: Session, camera: str) -> None:
-    """Refuse inputs reconstruction cannot use, with one clear line each."""
+def provisional_K(width: int, height: int) -> np.ndarray:
+    """A guess of K for a camera without intrinsics: focal 1.2 x the long side (COLMAP's default), centred."""
+    f = 1.2 * max(width, height)
+    return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+
+
+def check_session(session: Session, camera: str, sfm_can_calibrate: bool = False) -> None:
+    """Refuse inputs reconstruction cannot use, with one clear line each.
+
+    ``sfm_can_calibrate``: SfM will estimate the intrinsics (one moving RGB camera), so a missing K is fine.
+    """
     cam = session.camera(camera)
-    if cam.K is None:
+    if cam.K is None and not sfm_can_calibrate:
         raise InputError(f"camera '{cam.name}' of {session.root} has no intrinsics; pass --intrinsics fx,fy,cx,cy "
                          "(pixels) or calibrate the camera (`hoicap calibrate`)")
     n = session.num_frames(cam.name)

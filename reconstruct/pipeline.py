@@ -18,9 +18,9 @@ from hoicap.errors import HoicapError, InputError
 from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter
 from hoicap.formats.session import Session
 from hoicap.log import get_logger, progress
-from hoicap.reconstruct.config import ReconstructConfig, as_dict, from_dict
+from hoicap.reconstruct.config import ReconstructConfig, as_dict, from_dict, replace
 from hoicap.reconstruct.frames import resample
-from hoicap.reconstruct.inputs import check_session, open_input
+from hoicap.reconstruct.inputs import check_session, open_input, provisional_K
 from hoicap.reconstruct.labels import FolderLabels, LabelSource, NoLabels, open_labels
 
 log = get_logger("reconstruct")
@@ -39,8 +39,15 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
     out.mkdir(parents=True, exist_ok=True)
     session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=overwrite)
     camera = cfg.camera or session.camera_names[0]
-    check_session(session, camera)
     cam = session.camera(camera)
+    # one RGB camera without K: SfM can estimate it (shared intrinsics); everything else needs K
+    sfm_calib = (cam.K is None and cfg.poses.source in ("auto", "sfm") and not cam.has_depth
+                 and "poses" not in cam.streams and len(session.cameras) == 1)
+    check_session(session, camera, sfm_can_calibrate=sfm_calib)
+    if sfm_calib:
+        log.warning("camera '%s' has no intrinsics: SfM estimates them (focal starts at 1.2 x the long side); pass "
+                    "--intrinsics for metric-quality results", camera)
+        cfg = replace(cfg, **{"poses.sfm.intrinsics": "shared"})
     sel = resample(session.timestamps_ns(camera), cfg.frames.fps, cfg.frames.max_frames)
     names = [f"{i:06d}" for i in sel]
     ts = session.timestamps_ns(camera)[sel]
@@ -138,7 +145,8 @@ def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_re
     for name in ("points", "depth", "confidence", "masks", "sfm"):
         if (out / name).is_dir():
             shutil.rmtree(out / name)
-    return ScanWriter.create(out, K=cam.intrinsics, image_size=(cam.width, cam.height), frame_names=names,
+    K = cam.intrinsics if cam.K is not None else provisional_K(cam.width, cam.height)
+    return ScanWriter.create(out, K=K, image_size=(cam.width, cam.height), frame_names=names,
                              timestamps_ns=ts, input=input_rec, camera=cam.name)
 
 
@@ -278,7 +286,8 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
     scan = Scan.read(w.root)
     K = scan.K
     cam = session.camera(camera)
-    dist = cam.dist if np.allclose(K, cam.intrinsics) else []  # SfM-refined K: undistorted pinhole
+    # the session's own K: undistort the rays; an SfM-estimated/refined K is used as a pinhole
+    dist = cam.dist if cam.K is not None and np.allclose(K, cam.intrinsics) else []
     if labels.label_names:
         w.set_label_names({**w.label_names, **labels.label_names})
     rng = np.random.default_rng(cfg.points.seed)
