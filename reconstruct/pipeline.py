@@ -137,7 +137,7 @@ def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_re
             raise InputError(f"{out} holds a scan of other frames (or another camera); pass --overwrite to "
                              "replace it, or choose another output folder")
         return w
-    # a fresh scan: drop what an earlier one left (ScanWriter reads an existing frames.npz back)
+    # a fresh scan: drop what an earlier one left (manifest first, so a crash here leaves no valid-looking scan)
     import shutil
 
     for name in (MANIFEST_FILE, "frames.npz"):

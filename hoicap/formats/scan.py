@@ -249,25 +249,24 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
 class ScanWriter:
     """Creates or reopens a scan folder; stages record themselves with :meth:`stage`."""
 
-    def __init__(self, root: str | Path, doc: ScanDoc, timestamps_ns: np.ndarray) -> None:
+    def __init__(self, root: str | Path, doc: ScanDoc, timestamps_ns: np.ndarray,
+                 cam_from_world: np.ndarray | None = None) -> None:
         self.root = Path(root)
         self.doc = doc
         ts = np.asarray(timestamps_ns, dtype=np.int64)
         if ts.shape != (len(doc.frame_names),):
             raise InputError(f"{len(doc.frame_names)} frame names but {ts.shape} timestamps")
         self.timestamps_ns = ts
-        frames = self.root / FRAMES_FILE
-        if frames.is_file():
-            self.cam_from_world = _load_npz(frames)["cam_from_world"].astype(np.float64)
-        else:
-            self.cam_from_world = np.full((len(ts), 4, 4), np.nan)
+        #: float64 [F, 4, 4]; all-NaN rows until a pose stage sets them
+        self.cam_from_world = (np.full((len(ts), 4, 4), np.nan) if cam_from_world is None
+                               else np.asarray(cam_from_world, dtype=np.float64))
         self.label_names = label_names_from_json(self.root / MANIFEST_FILE, doc.label_names)
 
     @classmethod
     def create(cls, root: str | Path, *, K: np.ndarray, image_size: tuple[int, int], frame_names: list[str],
                timestamps_ns: np.ndarray, input: dict[str, Any], camera: str = "cam0",
                label_names: dict[int, str] | None = None) -> ScanWriter:
-        """Start a new scan (the folder may exist; a previous manifest is replaced)."""
+        """Start a new scan (the folder may exist: its manifest and poses are replaced, not read)."""
         doc = ScanDoc(input=input, camera=camera, K=np.asarray(K, dtype=np.float64).tolist(),
                       image_size=[int(image_size[0]), int(image_size[1])], frame_names=list(frame_names),
                       label_names={str(k): v for k, v in (label_names or {}).items()})
@@ -279,9 +278,7 @@ class ScanWriter:
     def open(cls, root: str | Path) -> ScanWriter:
         """Reopen an existing scan to resume or add stages."""
         scan = Scan.read(root)
-        w = cls(root, scan.doc, scan.timestamps_ns)
-        w.cam_from_world = scan.cam_from_world.copy()
-        return w
+        return cls(root, scan.doc, scan.timestamps_ns, scan.cam_from_world.copy())
 
     def save(self) -> None:
         """Write ``frames.npz`` then ``manifest.json``, each atomically."""

@@ -133,3 +133,11 @@ def test_bad_mask_rejected(tmp_path):
         w.write_mask(0, np.zeros((5, 5), np.uint8))
     with pytest.raises(FormatError, match="not in label_names"):
         w.write_mask(0, np.full((24, 32), 7, np.uint8))
+
+
+def test_create_over_an_old_scan_does_not_read_its_poses(tmp_path):
+    make_scan(tmp_path / "scan", frames=3)
+    w = ScanWriter.create(tmp_path / "scan", K=np.eye(3), image_size=(8, 6), frame_names=["a", "b"],
+                          timestamps_ns=np.array([0, 1]), input={})
+    assert w.cam_from_world.shape == (2, 4, 4) and np.isnan(w.cam_from_world).all()
+    assert Scan.read(tmp_path / "scan").frame_names == ["a", "b"]
