@@ -185,8 +185,8 @@ class InceptionFeatures(nn.Module):
 class I3DFeatures(nn.Module):
     """FVD features: non-overlapping 16-frame segments -> 400-d Kinetics-400 logits of the ported I3D.
 
-    Frames are resized to 224 x 224 (bilinear, half-pixel centres, no antialiasing, like TF's
-    ``resize_bilinear`` in the FVD reference) and scaled to ``[-1, 1]``.
+    Frames are resized to 224 x 224 (torch bilinear, half-pixel centres, no antialiasing; the original TF FVD
+    code's legacy ``resize_bilinear`` samples at slightly shifted positions) and scaled to ``[-1, 1]``.
 
     Shape: ``[B, T, 3, H, W]`` (0-255) -> ``[B, 400]``.
     """
