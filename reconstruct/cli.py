@@ -53,10 +53,16 @@ def reconstruct_command(
     import json
 
     from hoicap.capture.sources.files import parse_intrinsics
+    from hoicap.errors import InputError
     from hoicap.reconstruct.config import ReconstructConfig, from_dict, replace
     from hoicap.reconstruct.pipeline import run
 
-    cfg = from_dict(ReconstructConfig, json.loads(config.read_text()), str(config)) if config else ReconstructConfig()
+    cfg = ReconstructConfig()
+    if config:
+        try:
+            cfg = from_dict(ReconstructConfig, json.loads(config.read_text()))
+        except InputError as e:
+            raise InputError(f"{config}: {e}") from None
     cfg = replace(cfg, **{"depth.source": depth, "poses.source": poses, "masks": masks, "frames.fps": fps,
                           "frames.max_frames": max_frames, "camera": camera, "points.min_confidence": min_confidence,
                           "points.max_points": max_points, "depth.sweep.device": device})

@@ -6,17 +6,15 @@ Every stage records its resolved configuration (defaults included) in the scan m
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
 
+from hoicap.config import as_dict, from_dict, replace  # noqa: F401 - the stage's config API
 from hoicap.conventions import CONFIDENCE_THRESHOLD, MAX_POINTS_PER_FRAME
 from hoicap.errors import InputError
 
 POSE_SOURCES = ("auto", "sfm", "rgbd-odometry", "rig", "session")
 DEPTH_SOURCES = ("auto", "sensor", "rig-mvs", "video-mvs", "hand-lift", "learned")
 
-C = TypeVar("C")
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
@@ -214,54 +212,3 @@ class ReconstructConfig:
     masks: str = "none"
     #: camera of the session whose frames the scan holds (default: the first, the rig's reference)
     camera: str | None = None
-
-
-def as_dict(cfg: Any) -> dict[str, Any]:
-    """A configuration as a plain dict (nested), for the manifest."""
-    return dataclasses.asdict(cfg)
-
-
-def from_dict(cls: type[C], data: dict[str, Any] | None, where: str = "config") -> C:
-    """Build ``cls`` from a (nested) dict; unknown keys raise :class:`InputError` naming the known ones."""
-    data = dict(data or {})
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise InputError(f"{where}: unknown keys {unknown}; known: {', '.join(fields)}")
-    kwargs: dict[str, Any] = {}
-    for name, value in data.items():
-        sub = _NESTED.get((cls.__name__, name))
-        kwargs[name] = from_dict(sub, value, f"{where}.{name}") if sub is not None and isinstance(value, dict) \
-            else value
-    return cls(**kwargs)
-
-
-def replace(cfg: C, **changes: Any) -> C:
-    """``dataclasses.replace`` with nested dotted keys: ``replace(cfg, **{"depth.source": "sensor"})``."""
-    top: dict[str, Any] = {}
-    nested: dict[str, dict[str, Any]] = {}
-    for key, value in changes.items():
-        head, _, rest = key.partition(".")
-        if rest:
-            nested.setdefault(head, {})[rest] = value
-        else:
-            top[head] = value
-    names = {f.name for f in dataclasses.fields(cfg)}  # type: ignore[arg-type]
-    for head in [*top, *nested]:
-        if head not in names:
-            raise InputError(f"unknown option {head!r}; known: {', '.join(sorted(names))}")
-    for head, sub in nested.items():
-        top[head] = replace(getattr(cfg, head), **sub)
-    return dataclasses.replace(cfg, **top)  # type: ignore[type-var]
-
-
-_NESTED: dict[tuple[str, str], type] = {
-    ("ReconstructConfig", "frames"): FramesConfig,
-    ("ReconstructConfig", "poses"): PoseConfig,
-    ("ReconstructConfig", "depth"): DepthConfig,
-    ("ReconstructConfig", "points"): PointsConfig,
-    ("PoseConfig", "sfm"): SfmConfig,
-    ("PoseConfig", "odometry"): OdometryConfig,
-    ("DepthConfig", "sweep"): SweepConfig,
-    ("DepthConfig", "learned"): LearnedConfig,
-}

@@ -3,35 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field, fields
-from typing import Any, TypeVar
+from dataclasses import dataclass, field
+from typing import Any
 
+from hoicap.config import as_dict as to_dict  # noqa: F401 - the stage's config API
+from hoicap.config import from_dict
 from hoicap.errors import InputError
-
-C = TypeVar("C")
-
-
-def from_dict(cls: type[C], data: dict[str, Any] | None, where: str = "") -> C:
-    """Build the dataclass ``cls`` from ``data`` (nested dicts for nested configs); unknown keys raise."""
-    data = dict(data or {})
-    known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise InputError(f"unknown mask option{'s' if len(unknown) > 1 else ''} "
-                         f"{', '.join(where + k for k in unknown)}; known: {', '.join(where + k for k in known)}")
-    kwargs: dict[str, Any] = {}
-    for name, value in data.items():
-        default = known[name].default_factory() if known[name].default_factory is not dataclasses.MISSING \
-            else known[name].default
-        if dataclasses.is_dataclass(default) and isinstance(value, dict):
-            value = from_dict(type(default), value, f"{where}{name}.")
-        kwargs[name] = value
-    return cls(**kwargs)
-
-
-def to_dict(cfg: Any) -> dict[str, Any]:
-    """Every field (defaults included), nested configs as dicts."""
-    return dataclasses.asdict(cfg)
 
 
 @dataclass(frozen=True)

@@ -15,9 +15,9 @@ def test_round_trip_and_defaults():
 
 
 def test_unknown_key_rejected_with_known_ones():
-    with pytest.raises(InputError, match=r"config.depth.sweep: unknown keys \['plane'\].*planes"):
+    with pytest.raises(InputError, match=r"unknown option depth.sweep.plane; known: .*depth.sweep.planes"):
         from_dict(ReconstructConfig, {"depth": {"sweep": {"plane": 4}}})
-    with pytest.raises(InputError, match="unknown keys"):
+    with pytest.raises(InputError, match="unknown option pose; known: frames, poses"):
         from_dict(ReconstructConfig, {"pose": {}})
 
 

@@ -34,9 +34,9 @@ def test_prompt_outside_frame_and_past_end() -> None:
 
 
 def test_config_rejects_unknown_keys() -> None:
-    with pytest.raises(InputError, match="unknown mask option hands.detectr; known: hands.detector"):
+    with pytest.raises(InputError, match="unknown option hands.detectr; known: hands.detector"):
         MaskConfig.from_dict({"hands": {"detectr": "off"}})
-    with pytest.raises(InputError, match="unknown mask option bakend"):
+    with pytest.raises(InputError, match="unknown option bakend"):
         MaskConfig.from_dict({"bakend": "sam2"})
     with pytest.raises(InputError, match="hands.detector must be"):
         MaskConfig.from_dict({"hands": {"detector": "yolo"}})
