@@ -155,6 +155,15 @@ def test_bad_inputs(tmp_path):
     (tmp_path / "fake.mp4").write_text("this is not a video")
     with pytest.raises(FormatError, match="cannot be opened as a video"):
         record(FileSource(tmp_path / "fake.mp4"), tmp_path / "s")
+    import av
+
+    c = av.open(str(tmp_path / "zero.mp4"), "w")  # zero frames: MP4 keeps no track without a packet
+    st = c.add_stream("libx264", rate=20)
+    st.width, st.height, st.pix_fmt = 64, 48, "yuv420p"
+    c.start_encoding()
+    c.close()
+    with pytest.raises(FormatError, match="has no video stream"):
+        record(FileSource(tmp_path / "zero.mp4"), tmp_path / "s")
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="holds no video, images"):
         record(FileSource(tmp_path / "empty"), tmp_path / "s")
