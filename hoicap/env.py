@@ -6,12 +6,15 @@ with the exact command that would enable it. ``hoicap env`` prints this.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import importlib
 import importlib.metadata as md
 import importlib.util
 import os
 import platform
 import sys
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -93,13 +96,30 @@ STAGE_PROBES = (
 )
 
 
+@contextlib.contextmanager
+def _native_stderr_silenced() -> Iterator[None]:
+    """Silence file descriptor 2 (C++ libraries such as MediaPipe/TFLite log there when probed)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(devnull)
+        os.close(saved)
+
+
 def backend_report() -> list[Backend]:
-    """Every optional backend and weight set, as each stage probes it (no model is loaded)."""
+    """Every optional backend and weight set, as each stage probes it (native log noise silenced)."""
     backends: list[Backend] = []
     seen: set[str] = set()
     for module, func in STAGE_PROBES:
         try:
-            entries = getattr(importlib.import_module(module), func)()
+            with _native_stderr_silenced():
+                entries = getattr(importlib.import_module(module), func)()
+                gc.collect()  # models a probe opened log on release: release them while silenced
         except Exception as e:  # noqa: BLE001 - a broken probe is itself worth reporting
             backends.append(Backend(f"{module} probes", module, False, f"{type(e).__name__}: {e}",
                                     "reinstall hoicap (bash install.sh)"))
