@@ -76,10 +76,20 @@ class FolderLabels:
             doc = hio.read_json(root / "manifest.json")
             names = {int(k): v for k, v in doc.get("label_names", {}).items()}
             root = root / "masks"
+        elif (root / "quality.json").is_file():  # a folder written by `hoicap masks` (MaskTrack.save)
+            doc = hio.read_json(root / "quality.json")
+            names = {int(k): v for k, v in doc.get("label_names", {}).items()}
         elif (root / "labels.json").is_file():
             names = {int(k): v for k, v in json.loads((root / "labels.json").read_text()).items()}
         self.root, self.frame_names, self.size = root, frame_names, size
         self.label_names = names or dict(HAND_LABELS)
+        if not names:  # a bare folder of label maps: name every label it uses up front
+            found: set[int] = set()
+            for name in frame_names:
+                path = root / f"{name}.png"
+                if path.is_file():
+                    found |= set(np.unique(hio.read_gray(path)).tolist())
+            self.label_names.update({k: f"label_{k}" for k in sorted(found - {0} - set(self.label_names))})
         self.description = {"kind": "folder", "path": str(root)}
 
     def labels_for_frame(self, i: int) -> np.ndarray | None:
