@@ -11,6 +11,7 @@ import numpy as np
 from hoicap import io as hio
 from hoicap.conventions import LABEL_LEFT_HAND, LABEL_RIGHT_HAND
 from hoicap.errors import FormatError, InputError, NotFoundError
+from hoicap.formats._check import check_header
 
 FORMAT = "hoicap.masks"
 SCHEMA_VERSION = 1
@@ -108,11 +109,7 @@ class MaskTrack:
         if not qfile.is_file():
             raise NotFoundError(qfile, "mask track", "is this a folder written by `hoicap masks`?")
         doc = hio.read_json(qfile)
-        if doc.get("format") != FORMAT:
-            raise FormatError(qfile, f"expected format {FORMAT!r}, got {doc.get('format')!r}", "format")
-        if int(doc.get("schema_version", 0)) > SCHEMA_VERSION:
-            raise FormatError(qfile, f"schema version {doc['schema_version']} is newer than this hoicap reads "
-                              f"({SCHEMA_VERSION}); upgrade hoicap", "schema_version")
+        check_header(qfile, doc, FORMAT, SCHEMA_VERSION)
         names = list(doc["frame_names"])
         W, H = doc["image_size"]
         maps = np.zeros((len(names), H, W), np.uint8)
