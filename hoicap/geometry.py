@@ -33,14 +33,28 @@ def project_points(K: np.ndarray, cam_from_world: np.ndarray, xyz: np.ndarray) -
     return uv, z
 
 
-def backproject_depth(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Depth image [H, W] (m, NaN = none) -> camera-frame points [H, W, 3] (pixel centres at integers)."""
-    H, W = depth.shape
-    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+def pixel_rays(K: np.ndarray, size: tuple[int, int], dist: np.ndarray | list[float] | None = None) -> np.ndarray:
+    """Normalised rays ``(x/z, y/z)`` [H, W, 2] of every pixel centre (integer coordinates) of a ``size = (W, H)``
+    image; with OpenCV distortion ``dist`` each pixel is undistorted (iterated to 1e-10)."""
+    W, H = size
     K = np.asarray(K, dtype=np.float64)
-    x = (u - K[0, 2]) / K[0, 0] * depth
-    y = (v - K[1, 2]) / K[1, 1] * depth
-    return np.stack([x, y, depth.astype(np.float64)], axis=-1)
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    if dist is None or not np.any(np.asarray(dist, dtype=np.float64)):
+        return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]], axis=-1)
+    import cv2
+
+    pts = np.stack([u.ravel(), v.ravel()], -1)[:, None, :]
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+    xy = cv2.undistortPoints(pts, K, np.asarray(dist, dtype=np.float64), R=None, P=None, criteria=crit)
+    return xy[:, 0, :].reshape(H, W, 2)
+
+
+def backproject_depth(depth: np.ndarray, K: np.ndarray, dist: np.ndarray | list[float] | None = None) -> np.ndarray:
+    """Z-depth image [H, W] (m, NaN = none) -> camera-frame points [H, W, 3] (pixel centres at integers)."""
+    H, W = depth.shape
+    rays = pixel_rays(K, (W, H), dist)
+    d = depth.astype(np.float64)[..., None]
+    return np.concatenate([rays * d, d], axis=-1)
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:

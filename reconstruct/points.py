@@ -6,7 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hoicap.geometry import invert_pose, transform_points
+from hoicap.geometry import (
+    invert_pose,
+    pixel_rays,
+    transform_points,
+)
 from hoicap.reconstruct.config import PointsConfig
 
 
@@ -18,20 +22,6 @@ class Cloud:
     colors: np.ndarray  # uint8 [N, 3]
     confidence: np.ndarray  # float32 [N] in [0, 1]
     labels: np.ndarray  # uint8 [N]
-
-
-def pixel_rays(K: np.ndarray, size: tuple[int, int], dist: list[float] | np.ndarray | None = None) -> np.ndarray:
-    """Normalised rays (x/z, y/z) [H, W, 2] of every pixel centre (integers), undistorted when ``dist`` is given."""
-    W, H = size
-    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-    K = np.asarray(K, dtype=np.float64)
-    if dist is None or len(dist) == 0 or not np.any(np.asarray(dist)):
-        return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]], axis=-1)
-    import cv2
-
-    pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
-    und = cv2.undistortPoints(pts, K, np.asarray(dist, dtype=np.float64))
-    return und.reshape(H, W, 2)
 
 
 def consistency(depth: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray,

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hoicap.geometry import look_at
+from hoicap.geometry import look_at, pixel_rays
 
 #: named distortion models (OpenCV k1, k2, p1, p2, k3)
 DISTORTION = {"none": [], "mild": [-0.08, 0.03, 0.0005, -0.0003, 0.0],
@@ -29,17 +29,8 @@ class CameraModel:
         Pixel centres are at integer coordinates; with distortion each distorted
         pixel is undistorted (``cv2.undistortPoints``) so rays, depth and masks follow one model.
         """
-        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
-        if len(self.dist):
-            import cv2
-
-            pts = np.stack([u.ravel(), v.ravel()], -1)[:, None, :]
-            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
-            xy = cv2.undistortPoints(pts, self.K, self.dist, R=None, P=None, criteria=crit)[:, 0, :]
-            x, y = xy[:, 0].reshape(u.shape), xy[:, 1].reshape(u.shape)
-        else:
-            x = (u - self.K[0, 2]) / self.K[0, 0]
-            y = (v - self.K[1, 2]) / self.K[1, 1]
+        xy = pixel_rays(self.K, (self.width, self.height), self.dist)
+        x, y = xy[..., 0], xy[..., 1]
         return np.stack([x, y, np.ones_like(x)], -1)
 
     def project(self, cam_from_world: np.ndarray, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

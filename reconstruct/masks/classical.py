@@ -172,6 +172,19 @@ def _keep_overlapping(mask: np.ndarray, prior: np.ndarray) -> np.ndarray:
     return keep[cc]
 
 
+def _grabcut(rgb: np.ndarray, gc: np.ndarray, iters: int, forbid: np.ndarray | None) -> np.ndarray | None:
+    """Run GrabCut on the trimap ``gc`` (updated in place; ``forbid`` forced to background); the foreground
+    bool [h, w], or None when OpenCV cannot fit its colour models."""
+    if forbid is not None:
+        gc[forbid] = cv2.GC_BGD
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    try:
+        cv2.grabCut(np.ascontiguousarray(rgb), gc, None, bgd, fgd, max(1, iters), cv2.GC_INIT_WITH_MASK)
+    except cv2.error:
+        return None
+    return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+
+
 def grabcut_box(rgb: np.ndarray, box: tuple[int, int, int, int], iters: int = 5,
                 forbid: np.ndarray | None = None) -> np.ndarray:
     """Segment the object inside a box (x0, y0, x1, y1, px) with GrabCut; bool [h, w]."""
@@ -179,16 +192,11 @@ def grabcut_box(rgb: np.ndarray, box: tuple[int, int, int, int], iters: int = 5,
     x0, y0, x1, y1 = max(0, box[0]), max(0, box[1]), min(w, box[2]), min(h, box[3])
     gc = np.full((h, w), cv2.GC_BGD, np.uint8)
     gc[y0:y1, x0:x1] = cv2.GC_PR_FGD
-    if forbid is not None:
-        gc[forbid] = cv2.GC_BGD
-    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    try:
-        cv2.grabCut(np.ascontiguousarray(rgb), gc, None, bgd, fgd, max(1, iters), cv2.GC_INIT_WITH_MASK)
-    except cv2.error:
+    m = _grabcut(rgb, gc, iters, forbid)
+    if m is None:  # GrabCut cannot model the colours (e.g. a flat box): the box itself
         out = np.zeros((h, w), bool)
         out[y0:y1, x0:x1] = True
         return out
-    m = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
     return _largest(m) if m.any() else m
 
 
@@ -204,14 +212,9 @@ def grabcut_points(rgb: np.ndarray, points: np.ndarray, iters: int = 5,
     for x, y in pts:
         cv2.circle(gc, (int(x), int(y)), max(3, span // 6), cv2.GC_PR_FGD, -1)
         cv2.circle(gc, (int(x), int(y)), 2, cv2.GC_FGD, -1)
-    if forbid is not None:
-        gc[forbid] = cv2.GC_BGD
-    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    try:
-        cv2.grabCut(np.ascontiguousarray(rgb), gc, None, bgd, fgd, max(1, iters), cv2.GC_INIT_WITH_MASK)
-    except cv2.error:
+    m = _grabcut(rgb, gc, iters, forbid)
+    if m is None:
         return gc == cv2.GC_FGD
-    m = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
     seeds = np.zeros((h, w), bool)
     seeds[np.clip(pts[:, 1], 0, h - 1), np.clip(pts[:, 0], 0, w - 1)] = True
     return _keep_overlapping(m, cv2.dilate(seeds.astype(np.uint8), _disc(2)).astype(bool))
