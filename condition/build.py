@@ -1,0 +1,350 @@
+"""The condition stage: a Scan's per-frame points -> HVG-3D condition clips in ``SCAN/conditions/``.
+
+Per clip ``NAME`` (``clip_000``, ``clip_001``, ...)::
+
+    NAME.npz                ConditionClip (written last: its presence means the clip is complete)
+    NAME.png                reference frame (the clip's first frame, at the clip size)
+    NAME.mp4                RGB video at the clip fps and size
+    NAME_normals.mp4        surface normals from the depth, (n + 1) / 2 in OpenCV camera axes
+    NAME_segmentation.mp4   label colours (hoicap.condition.maps.label_color)
+    NAME_skeleton.mp4       2D hand skeletons (black when the mask stage found no landmarks)
+    NAME_tracking.mp4       DaS-style tracking video (hoicap.condition.tracking)
+    index.json              the clips, their scan frames and flags
+
+``build_clips(scan)`` is resumable: a finished stage with the same configuration is skipped, and a killed run
+keeps the clips whose ``.npz`` was written with the same parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoicap import __version__
+from hoicap import io as hio
+from hoicap.condition.frames import Fit, Window, check_policy, windows
+from hoicap.condition.sampling import resolve_cutoff, select_frame
+from hoicap.condition.sources import FramePoints, FrameSource, GroundTruthFrames, ScanFrames
+from hoicap.config import as_dict, from_dict
+from hoicap.conventions import (
+    CONDITION_POINTS,
+    CONFIDENCE_THRESHOLD,
+    FIRST_OBJECT_LABEL,
+    HAND_LABELS,
+    MAX_POINTS_PER_FRAME,
+)
+from hoicap.errors import InputError
+from hoicap.formats.condition import ConditionClip
+from hoicap.log import get_logger, progress
+
+log = get_logger("condition")
+STAGE = "condition"
+INDEX_FILE = "index.json"
+INDEX_FORMAT = "hoicap.condition-index"
+MAP_KINDS = ("normals", "segmentation", "skeleton", "tracking")
+
+
+@dataclass(frozen=True)
+class ConditionConfig:
+    """Every parameter of the condition stage (recorded in each clip's ``params``)."""
+
+    #: keep points with confidence >= this (``absolute``) ...
+    min_confidence: float = CONFIDENCE_THRESHOLD
+    #: ... or ``percentile``: the cutoff is this percentile of the clip's hand/object point confidences
+    confidence_mode: str = "absolute"
+    confidence_percentile: float = 50.0
+    #: points per frame kept at most before sampling (seeded subsample)
+    max_points: int = MAX_POINTS_PER_FRAME
+    #: points per frame in the clip, exactly (farthest point sampling)
+    points: int = CONDITION_POINTS
+    #: fpsample KD-tree height (bucket size 2**h)
+    fps_height: int = 7
+    #: which points: "all" (hands and objects), "hands", "objects"
+    labels: str = "all"
+    #: clip frame rate (Hz), frames per clip, and the window stride (frames)
+    fps: float = 20.0
+    frames: int = 49
+    stride: int = 49
+    #: clip image size (pixels) and how another aspect gets there: "crop" (centre) or "pad" (black borders)
+    width: int = 720
+    height: int = 480
+    resize: str = "crop"
+    #: write the 2D condition maps and the tracking video beside each clip
+    maps: bool = True
+    #: seed of the cap subsample, the FPS start points and the repeats
+    seed: int = 0
+    #: the clips' text prompt; empty = the session's task description
+    prompt: str = ""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_confidence <= 1.0:
+            raise InputError(f"min_confidence must be in [0, 1] (every depth source's scale), got "
+                             f"{self.min_confidence}; use confidence_mode='percentile' for another scale")
+        if self.confidence_mode not in ("absolute", "percentile"):
+            raise InputError(f"confidence_mode must be 'absolute' or 'percentile', got {self.confidence_mode!r}")
+        if not 0.0 <= self.confidence_percentile <= 100.0:
+            raise InputError(f"confidence_percentile must be in [0, 100], got {self.confidence_percentile}")
+        if self.points < 1 or self.max_points < self.points:
+            raise InputError(f"need 1 <= points <= max_points, got points={self.points}, "
+                             f"max_points={self.max_points}")
+        if self.labels not in ("all", "hands", "objects"):
+            raise InputError(f"labels must be all, hands or objects, got {self.labels!r}")
+        if not self.fps > 0 or self.frames < 1 or self.stride < 1:
+            raise InputError(f"fps, frames and stride must be positive, got {self.fps}, {self.frames}, "
+                             f"{self.stride}")
+        if self.width < 8 or self.height < 8:
+            raise InputError(f"clip size must be at least 8x8, got {self.width}x{self.height}")
+        check_policy(self.resize)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> ConditionConfig:
+        return from_dict(cls, data)
+
+
+def _keep_labels(cfg: ConditionConfig, label_names: dict[int, str]) -> set[int] | None:
+    if cfg.labels == "all":
+        return None
+    if cfg.labels == "hands":
+        return set(HAND_LABELS)
+    return {k for k in label_names if k >= FIRST_OBJECT_LABEL} or {FIRST_OBJECT_LABEL}
+
+
+# -- one clip --------------------------------------------------------------------------------------
+def make_clip(src: FrameSource, window: Window, cfg: ConditionConfig, rng_seed: int = 0
+              ) -> tuple[ConditionClip, dict[str, Any]] | None:
+    """The ConditionClip of one window (not written), and per-frame details; None if no frame has points.
+
+    Frames are sampled with ``rng = default_rng([seed, source frame])``, so a frame samples the same way in
+    every window it falls in.
+    """
+    keep_labels = _keep_labels(cfg, src.label_names)
+    frames = window.frames
+    poses = src.cam_from_world[frames]
+    unposed = [t for t in range(len(frames)) if not np.all(np.isfinite(poses[t]))]
+    if unposed:
+        raise InputError(f"clip frames {unposed} (source frames {[frames[t] for t in unposed]}) have no camera "
+                         "pose; reconstruct with a pose source that registers them")
+    raw: dict[int, FramePoints | None] = {f: src.points(f) for f in sorted(set(frames))}
+    cutoff = resolve_cutoff(
+        [p.confidence[(p.labels > 0) if keep_labels is None else np.isin(p.labels, sorted(keep_labels))]
+         for p in raw.values() if p is not None], cfg.confidence_mode, cfg.min_confidence,
+        cfg.confidence_percentile)
+    sel = {}
+    t0 = time.perf_counter()
+    for f, p in raw.items():
+        if p is None:
+            sel[f] = None
+            continue
+        rng = np.random.default_rng([cfg.seed + rng_seed, f])
+        sel[f] = select_frame(p.xyz, p.colors, p.labels, p.confidence, cutoff=cutoff, max_points=cfg.max_points,
+                              n=cfg.points, rng=rng, fps_height=cfg.fps_height, keep_labels=keep_labels)
+    sample_s = (time.perf_counter() - t0) / max(len(raw), 1)
+    empty = [t for t, f in enumerate(frames) if sel[f] is None]
+    if len(empty) == len(frames):
+        return None
+    T, P = len(frames), cfg.points
+    have = np.concatenate([sel[f].xyz for f in frames if sel[f] is not None])
+    center, scale = ConditionClip.normalisation(have)
+    world = np.repeat(center[None, None], T, axis=0).repeat(P, axis=1)  # empty frames: the centre, label 0
+    labels = np.zeros((T, P), np.uint8)
+    colors = np.zeros((T, P, 3), np.uint8)
+    n_real = np.zeros(T, np.int32)
+    for t, f in enumerate(frames):
+        s = sel[f]
+        if s is not None:
+            world[t], labels[t], colors[t], n_real[t] = s.xyz, s.labels, s.colors, s.n_real
+    fit = Fit(src.size, (cfg.width, cfg.height), cfg.resize)
+    flags: dict[str, Any] = {}
+    if empty:
+        flags["empty_frames"] = empty
+    if T < cfg.frames:
+        flags["short"] = {"frames": T, "expected": cfg.frames}
+    if window.repeated:
+        flags["repeated_frames"] = window.repeated
+    if window.max_offset_s > 0.75 / cfg.fps:
+        flags["timing_gap_s"] = round(window.max_offset_s, 4)
+    params = {**as_dict(cfg), "confidence_cutoff": cutoff, "sampler": "fpsample.bucket_fps_kdline_sampling",
+              "source_size": list(src.size), "fit": {"scale": [fit.resized[0] / src.size[0],
+                                                               fit.resized[1] / src.size[1]],
+                                                     "offset": list(fit.offset)}}
+    provenance = {**src.provenance, "source_frames": list(frames),
+                  "session_frames": [src.session_index(f) for f in frames], "hoicap": __version__}
+    # the normalisation comes from the real points only, not from the padding at the centre
+    clip = ConditionClip(
+        points=((world - center) / scale).astype(np.float32), center=center, scale=scale, labels=labels,
+        colors=colors, n_real=n_real, K=fit.K(src.K), cam_from_world=poses,
+        image_size=(cfg.width, cfg.height), fps=float(cfg.fps), timestamps_ns=window.timestamps_ns,
+        prompt=cfg.prompt or src.prompt, label_names=dict(src.label_names), params=params,
+        provenance=provenance, flags=flags)
+    return clip, {"sample_seconds_per_frame": sample_s, "empty_frames": empty, "fit": fit}
+
+
+def write_clip(src: FrameSource, clip: ConditionClip, fit: Fit, out: Path, name: str, maps: bool = True
+               ) -> Path:
+    """Write the clip's videos, reference frame and maps, then ``NAME.npz`` (last); returns the npz path."""
+    from hoicap.video import write_video
+
+    frames = clip.provenance["source_frames"]
+    rgb = np.stack([fit.image(src.rgb(f)) for f in frames])
+    hio.write_rgb(out / f"{name}.png", rgb[0])
+    write_video(out / f"{name}.mp4", rgb, clip.fps)
+    if maps:
+        for kind, video in condition_maps(src, clip, fit).items():
+            write_video(out / f"{name}_{kind}.mp4", video, clip.fps)
+    clip.reference_name, clip.video_name = f"{name}.png", f"{name}.mp4"
+    return clip.write(out / f"{name}.npz")
+
+
+def condition_maps(src: FrameSource, clip: ConditionClip, fit: Fit) -> dict[str, np.ndarray]:
+    """The 2D condition videos of a clip, each uint8 [T, H, W, 3] at the clip size."""
+    from hoicap.condition.maps import normal_map, normals_from_depth, scale_landmarks, segmentation_map, skeleton_map
+    from hoicap.condition.tracking import tracking_frames
+
+    frames = clip.provenance["source_frames"]
+    T = len(frames)
+    size = tuple(clip.image_size)
+    blank = np.zeros((T, size[1], size[0], 3), np.uint8)
+    normals, seg, skel = blank.copy(), blank.copy(), blank.copy()
+    sx, sy = fit.resized[0] / fit.src[0], fit.resized[1] / fit.src[1]
+    for t, f in enumerate(frames):
+        d = src.depth(f)
+        if d is not None:
+            lab = src.labels(f)
+            n = normals_from_depth(d, src.K)
+            normals[t] = fit.image(normal_map(n), nearest=True)
+            if lab is not None:
+                seg[t] = fit.image(segmentation_map(lab), nearest=True)
+        else:
+            lab = src.labels(f)
+            if lab is not None:
+                seg[t] = fit.image(segmentation_map(lab), nearest=True)
+        lm = src.landmarks(f)
+        if lm is not None and np.isfinite(lm).any():
+            skel[t] = skeleton_map(scale_landmarks(lm, (sx, sy), fit.offset), size)
+    track = tracking_frames(clip.world_points(), clip.labels, clip.K, clip.cam_from_world, size)
+    return {"normals": normals, "segmentation": seg, "skeleton": skel, "tracking": track}
+
+
+# -- a whole scan ----------------------------------------------------------------------------------
+def _clip_params_match(path: Path, params: dict[str, Any]) -> bool:
+    """Whether ``path`` is a readable clip made with ``params`` (resume after a kill)."""
+    if not path.is_file():
+        return False
+    try:
+        clip = ConditionClip.read(path)
+    except Exception:  # noqa: BLE001 - a broken leftover is simply redone
+        return False
+    return {k: clip.params.get(k) for k in params} == json.loads(hio.dumps_json(params))
+
+
+def write_clips(src: FrameSource, out: str | Path, cfg: ConditionConfig | dict[str, Any] | None = None,
+                resume: bool = True) -> list[dict[str, Any]]:
+    """Make and write every clip of ``src`` into the folder ``out``; returns the index entries.
+
+    Raises :class:`InputError` when no frame of any clip has a hand or object point.
+    """
+    cfg = cfg if isinstance(cfg, ConditionConfig) else ConditionConfig.from_dict(cfg)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    wins = windows(src.timestamps_ns, cfg.fps, cfg.frames, cfg.stride)
+    if len(wins) == 1 and len(wins[0].frames) < cfg.frames:
+        log.warning("the input spans %d frames at %g fps, fewer than the %d of a clip: one short clip (flagged)",
+                    len(wins[0].frames), cfg.fps, cfg.frames)
+    entries: list[dict[str, Any]] = []
+    skipped = []
+    for k, win in enumerate(progress(wins, "condition clips", total=len(wins))):
+        name = f"clip_{k:03d}"
+        path = out / f"{name}.npz"
+        cfg_params = as_dict(cfg)
+        if resume and _clip_params_match(path, cfg_params):
+            clip = ConditionClip.read(path)
+            log.info("%s: written before with the same parameters; kept", name)
+        else:
+            made = make_clip(src, win, cfg)
+            if made is None:
+                skipped.append(name)
+                log.warning("%s (source frames %d..%d): no hand or object point in any frame; no clip written",
+                            name, win.frames[0], win.frames[-1])
+                continue
+            clip, info = made
+            write_clip(src, clip, info["fit"], out, name, cfg.maps)
+        entries.append({"name": name, "file": f"{name}.npz", "scan_frames": list(clip.provenance["source_frames"]),
+                        "frames": clip.num_frames, "n_real_min": int(clip.n_real.min()),
+                        "n_real_median": int(np.median(clip.n_real)), "flags": clip.flags})
+    if not entries:
+        raise InputError("no clip has a single hand or object point above the confidence cutoff: the masks are "
+                         "empty everywhere (or every point is below it); check the mask stage (hoicap masks "
+                         "--preview), give prompts (--object), or lower --min-confidence")
+    hio.atomic_write_json(out / INDEX_FILE, {"format": INDEX_FORMAT, "schema_version": 1, "params": as_dict(cfg),
+                                             "clips": entries, "skipped": skipped})
+    return entries
+
+
+def build_clips(scan_root: str | Path, cfg: ConditionConfig | dict[str, Any] | None = None,
+                overwrite: bool = False) -> list[Path]:
+    """The condition stage on a scan folder: writes ``SCAN/conditions/`` and the manifest's ``condition`` record.
+
+    Skipped when it finished before with the same configuration (unless ``overwrite``). Returns the clip paths.
+    """
+    from hoicap.formats.scan import ScanWriter
+
+    cfg = cfg if isinstance(cfg, ConditionConfig) else ConditionConfig.from_dict(cfg)
+    root = Path(scan_root)
+    w = ScanWriter.open(root)
+    out = root / "conditions"
+    config = as_dict(cfg)
+    rec = w.doc.stages.get(STAGE)
+    if not overwrite and rec is not None and rec.status == "done" and rec.config == config \
+            and (out / INDEX_FILE).is_file():
+        log.info("condition: done before with the same configuration; skipped")
+        index = hio.read_json(out / INDEX_FILE)
+        return [out / e["file"] for e in index["clips"]]
+    if "points" not in w.doc.stages or w.doc.stages["points"].status != "done":
+        raise InputError(f"{root}: the points stage has not finished; run `hoicap reconstruct` (or `hoicap scan`) "
+                         "first")
+    from hoicap.formats.scan import Scan
+
+    scan = Scan.read(root)
+    src = ScanFrames(scan)
+    w.start_stage(STAGE, config, {"scan": str(root.resolve()), "session": str(src.session.root)})
+    t0 = time.perf_counter()
+    try:
+        if overwrite and (out / INDEX_FILE).is_file():
+            (out / INDEX_FILE).unlink()
+        entries = write_clips(src, out, cfg, resume=not overwrite)
+    except Exception as e:
+        w.finish_stage(STAGE, {"error": f"{type(e).__name__}: {e}" if not isinstance(e, InputError) else str(e)},
+                       failed=True)
+        raise
+    for e in entries:
+        for t in e["flags"].get("empty_frames", []):
+            w.flag(e["scan_frames"][t], f"condition: {e['name']} frame {t} has no hand or object point")
+    w.finish_stage(STAGE, {"clips": len(entries), "clip_names": [e["name"] for e in entries],
+                           "seconds": round(time.perf_counter() - t0, 3),
+                           "flagged_clips": {e["name"]: e["flags"] for e in entries if e["flags"]}})
+    return [out / e["file"] for e in entries]
+
+
+def gt_clips(session: Any, out: str | Path, cfg: ConditionConfig | dict[str, Any] | None = None,
+             camera: str | None = None, visible_only: bool = True) -> list[Path]:
+    """Condition clips from a synthetic session's ground truth, written into ``out`` like :func:`build_clips`.
+
+    The same sampler, windows and resize as the scan path; points are the GT surface samples a camera sees
+    (``visible_only``), confidence 1. For training data and as references in measurements.
+    """
+    import hoicap
+
+    s = hoicap.load(session) if isinstance(session, str | Path) else session
+    src = GroundTruthFrames(s, camera, visible_only=visible_only)
+    entries = write_clips(src, out, cfg)
+    return [Path(out) / e["file"] for e in entries]
+
+
+def config_fields() -> list[str]:
+    return [f.name for f in dataclasses.fields(ConditionConfig)]

@@ -1,0 +1,160 @@
+"""``hoicap scan`` and ``hoicap condition`` (mounted by hoicap/cli/main.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+Size = Annotated[str, typer.Option("--size", help="Clip image size WxH in pixels (HVG-3D: 720x480).")]
+
+
+def _size(text: str) -> tuple[int, int]:
+    from hoicap.errors import InputError
+
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--size must be WxH in pixels (e.g. 720x480), got {text!r}") from None
+    return w, h
+
+
+def _condition_config(clip_fps: float, clip_frames: int, stride: int | None, size: str, resize: str,
+                      min_confidence: float, confidence_mode: str, percentile: float, max_points: int, seed: int,
+                      maps: bool, prompt: str | None, labels: str, config: Path | None) -> Any:
+    import json
+
+    from hoicap.condition.build import ConditionConfig
+    from hoicap.config import replace
+    from hoicap.errors import InputError
+
+    cfg = ConditionConfig()
+    if config:
+        try:
+            cfg = ConditionConfig.from_dict(json.loads(config.read_text()))
+        except (InputError, json.JSONDecodeError) as e:
+            raise InputError(f"{config}: {e}") from None
+    w, h = _size(size)
+    return replace(cfg, fps=clip_fps, frames=clip_frames, stride=stride or clip_frames, width=w, height=h,
+                   resize=resize, min_confidence=min_confidence, confidence_mode=confidence_mode,
+                   confidence_percentile=percentile, max_points=max_points, seed=seed, maps=maps,
+                   prompt=prompt if prompt is not None else cfg.prompt, labels=labels)
+
+
+# options shared by both commands
+ClipFps = Annotated[float, typer.Option("--clip-fps", help="Clip frame rate (Hz); frames are resampled by "
+                                        "timestamps.")]
+ClipFrames = Annotated[int, typer.Option("--clip-frames", help="Frames per clip (the first is the reference).")]
+Stride = Annotated[int | None, typer.Option(help="Sliding-window stride in clip frames (default: --clip-frames, "
+                                            "i.e. no overlap).")]
+Resize = Annotated[str, typer.Option(help="Another aspect than --size: crop (centre) or pad (black borders); "
+                                     "never stretched. The clip's K follows.")]
+MinConf = Annotated[float, typer.Option("--min-confidence", help="Keep points with confidence >= this (every "
+                                        "depth source's confidence is in [0, 1]).")]
+ConfMode = Annotated[str, typer.Option("--confidence-mode", help="absolute (--min-confidence) or percentile "
+                                       "(--percentile of the clip's hand/object point confidences).")]
+Percentile = Annotated[float, typer.Option(help="Percentile for --confidence-mode percentile.")]
+MaxPoints = Annotated[int, typer.Option("--max-points", help="Points per frame at most before sampling.")]
+Seed = Annotated[int, typer.Option(help="Seed of the subsampling and farthest point sampling.")]
+Maps = Annotated[bool, typer.Option("--maps/--no-maps", help="Write the 2D condition maps (normals, "
+                                    "segmentation, skeleton) and the tracking video beside each clip.")]
+Prompt = Annotated[str | None, typer.Option(help="Text prompt of the clips (default: the session's task).")]
+Labels = Annotated[str, typer.Option(help="Which points: all (hands and objects), hands, objects.")]
+Config = Annotated[Path | None, typer.Option(help="JSON file with a full ConditionConfig (unknown keys are an "
+                                             "error); options given here override it.")]
+
+
+def scan_command(
+    input: Annotated[Path, typer.Argument(help="A video file, an image folder, an RGB-D folder (TUM, 7-Scenes, "
+                                               "TACO egocentric) or a session folder.")],
+    output: Annotated[Path | None, typer.Option("--output", "-o", help="Scan folder (default ./<input name>_scan); "
+                                                "a rerun resumes it.")] = None,
+    depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned.")
+                     ] = "auto",
+    poses: Annotated[str, typer.Option(help="Pose source: auto, sfm, rgbd-odometry, rig, session.")] = "auto",
+    masks: Annotated[str, typer.Option(help="Masks: auto (= classical), classical, sam2, none, a folder of "
+                                            "<frame>.png label maps, or gt (a synthetic session's ground truth; "
+                                            "evaluation only).")] = "auto",
+    object: Annotated[list[str] | None, typer.Option(
+        "--object", help="Prompt (repeatable): name:x0,y0,x1,y1@F (a box on scan frame F) or name:x,y;x,y@F. "
+        "left_hand / right_hand prompt a hand.")] = None,
+    objects: Annotated[str, typer.Option(help="Objects: auto (prompts plus automatic discovery), prompt (only "
+                                              "--object), none (hands only).")] = "auto",
+    hands: Annotated[str, typer.Option(help="Hands: mediapipe (the hand landmarker), prompt (only --object "
+                                            "left_hand/right_hand), off.")] = "mediapipe",
+    mirrored: Annotated[bool, typer.Option(help="Mirrored (selfie) video, for MediaPipe's handedness.")] = False,
+    fps: Annotated[float | None, typer.Option(help="Resample the scan's frames to this rate (Hz); default: every "
+                                                   "frame.")] = None,
+    max_frames: Annotated[int | None, typer.Option("--max-frames", help="At most this many scan frames.")] = None,
+    camera: Annotated[str | None, typer.Option(help="Camera of a rig (default: the first, the reference).")] = None,
+    intrinsics: Annotated[str | None, typer.Option(help="For a bare video / image folder: 'fx,fy,cx,cy' (pixels) "
+                                                        "or a file holding K.")] = None,
+    input_fps: Annotated[float | None, typer.Option("--input-fps", help="Frame rate of an image folder without "
+                                                                         "timestamps (Hz).")] = None,
+    device: Annotated[str, typer.Option(help="Plane-sweep device: auto, cpu, cuda.")] = "auto",
+    clip_fps: ClipFps = 20.0,
+    clip_frames: ClipFrames = 49,
+    stride: Stride = None,
+    size: Size = "720x480",
+    resize: Resize = "crop",
+    min_confidence: MinConf = 0.5,
+    confidence_mode: ConfMode = "absolute",
+    percentile: Percentile = 50.0,
+    max_points: MaxPoints = 50_000,
+    seed: Seed = 0,
+    maps: Maps = True,
+    prompt: Prompt = None,
+    labels: Labels = "all",
+    config: Config = None,
+    report: Annotated[bool, typer.Option("--report/--no-report", help="Write SCAN/report.html.")] = True,
+    sam2_checkpoint: Annotated[Path | None, typer.Option(help="--masks sam2: the checkpoint (.pt).")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Redo every stage (and re-record the session of "
+                                                                 "a bare video).")] = False,
+) -> None:
+    """Input -> masks -> poses, depth, points -> HVG-3D condition clips (+ report.html), resumable.
+
+    Writes SCAN/session (for a bare video or folder), masks/, manifest.json, points/, depth/, sfm/,
+    conditions/clip_NNN.{npz,png,mp4} with the 2D condition maps, and report.html. Prints a summary.
+    """
+    from hoicap.capture.sources.files import parse_intrinsics
+    from hoicap.condition.scan import ScanOptions, reconstruct_overrides, run_scan
+
+    ccfg = _condition_config(clip_fps, clip_frames, stride, size, resize, min_confidence, confidence_mode,
+                             percentile, max_points, seed, maps, prompt, labels, config)
+    # the points stage keeps what the condition stage may want: in percentile mode it must not cut at 0.5
+    rmin = 0.0 if confidence_mode == "percentile" else min_confidence
+    overrides = reconstruct_overrides(depth=depth, poses=poses, fps=fps, max_frames=max_frames, camera=camera,
+                                      min_confidence=rmin, max_points=max_points, device=device)
+    opts = ScanOptions(masks=masks, prompts=tuple(object or ()), objects=objects, hands=hands, mirrored=mirrored,
+                       sam2_checkpoint=str(sam2_checkpoint) if sam2_checkpoint else None, report=report)
+    summary = run_scan(input, output, reconstruct=overrides, condition=ccfg, options=opts,
+                       intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps, overwrite=overwrite)
+    typer.echo("\n".join(summary.lines()))
+
+
+def condition_command(
+    scan: Annotated[Path, typer.Argument(help="A scan folder whose points stage finished (hoicap reconstruct).")],
+    clip_fps: ClipFps = 20.0,
+    clip_frames: ClipFrames = 49,
+    stride: Stride = None,
+    size: Size = "720x480",
+    resize: Resize = "crop",
+    min_confidence: MinConf = 0.5,
+    confidence_mode: ConfMode = "absolute",
+    percentile: Percentile = 50.0,
+    max_points: MaxPoints = 50_000,
+    seed: Seed = 0,
+    maps: Maps = True,
+    prompt: Prompt = None,
+    labels: Labels = "all",
+    config: Config = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Redo every clip.")] = False,
+) -> None:
+    """The condition stage alone: a scan's points -> SCAN/conditions/clip_NNN.npz (+ reference, video, maps)."""
+    from hoicap.condition.build import build_clips
+
+    ccfg = _condition_config(clip_fps, clip_frames, stride, size, resize, min_confidence, confidence_mode,
+                             percentile, max_points, seed, maps, prompt, labels, config)
+    for p in build_clips(scan, ccfg, overwrite=overwrite):
+        typer.echo(str(p))

@@ -1,0 +1,238 @@
+"""``hoicap scan``: input -> session -> masks -> reconstruct (poses, depth, points) -> condition clips -> report.
+
+Every stage records itself in ``SCAN/manifest.json``; a rerun skips what finished with the same configuration,
+a killed scan resumes, ``overwrite`` starts afresh. See docs/scan.md.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoicap.condition.build import ConditionConfig, build_clips
+from hoicap.config import replace
+from hoicap.errors import InputError
+from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter
+from hoicap.log import get_logger
+
+log = get_logger("scan")
+#: what ``overwrite`` removes before a fresh scan (the recorded session is re-recorded by open_input)
+SCAN_OUTPUTS = ("points", "depth", "confidence", "masks", "sfm", "conditions", "report")
+MASK_TRACKERS = ("auto", "classical", "sam2")
+
+
+@dataclass(frozen=True)
+class ScanOptions:
+    """What ``hoicap scan`` chooses beyond the stage configs."""
+
+    #: auto (= classical), classical, sam2, gt (a synthetic session's ground truth: evaluation only), none,
+    #: or a folder of <frame>.png label maps from another tool
+    masks: str = "auto"
+    #: prompts for the mask stage, "name:x0,y0,x1,y1@F" or "name:x,y;x,y@F" (F = scan frame index)
+    prompts: tuple[str, ...] = ()
+    #: objects: "auto" (the prompts plus automatic discovery), "prompt" (only the prompts), "none" (hands only)
+    objects: str = "auto"
+    #: hands: "mediapipe" (the hand landmarker), "prompt" (only hands given as prompts), "off"
+    hands: str = "mediapipe"
+    #: mirrored (selfie) video for MediaPipe's handedness
+    mirrored: bool = False
+    #: sam2 checkpoint (default: the first sam2*.pt in ~/.cache/hoicap/weights)
+    sam2_checkpoint: str | None = None
+    report: bool = True
+
+    def __post_init__(self) -> None:
+        if self.objects not in ("auto", "prompt", "none"):
+            raise InputError(f"--objects must be auto, prompt or none, got {self.objects!r}")
+
+
+@dataclass
+class ScanSummary:
+    """What ``hoicap scan`` prints at the end."""
+
+    root: Path
+    frames: int
+    posed: int
+    points_per_frame: int | None
+    clips: list[Path]
+    warnings: list[str]
+    seconds: dict[str, float]
+
+    def lines(self) -> list[str]:
+        ppf = "-" if self.points_per_frame is None else f"{self.points_per_frame:,}"
+        out = [f"scan: {self.root}",
+               f"  frames {self.frames}, posed {self.posed}, median points per frame {ppf}",
+               f"  condition clips {len(self.clips)}: " + (", ".join(p.name for p in self.clips) or "none"),
+               "  seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in self.seconds.items())]
+        if (self.root / "report.html").is_file():
+            out.append(f"  report: {self.root / 'report.html'}")
+        out += [f"  warning: {w}" for w in self.warnings]
+        return out
+
+
+def default_output(input: str | Path) -> Path:
+    """``./<input name>_scan`` in the working directory."""
+    p = Path(input)
+    return Path.cwd() / f"{(p.stem if p.is_file() else p.name) or 'input'}_scan"
+
+
+def _mask_config(opts: ScanOptions, backend: str) -> dict[str, Any]:
+    options: dict[str, Any] = {}
+    if backend == "sam2" and opts.sam2_checkpoint:
+        options["checkpoint"] = opts.sam2_checkpoint
+    return {"backend": backend, "options": options, "hands": {"detector": opts.hands, "mirrored": opts.mirrored},
+            "objects": {"mode": "both" if opts.objects == "auto" else "prompt"}}
+
+
+def run_scan(input: str | Path, out: str | Path | None = None, *, reconstruct: dict[str, Any] | None = None,
+             condition: ConditionConfig | dict[str, Any] | None = None, options: ScanOptions | None = None,
+             intrinsics: np.ndarray | None = None, input_fps: float | None = None, overwrite: bool = False
+             ) -> ScanSummary:
+    """Scan ``input`` (video, image folder, RGB-D folder, session) into ``out`` (default ``./<name>_scan``).
+
+    ``reconstruct``: dotted overrides of :class:`hoicap.reconstruct.config.ReconstructConfig`
+    (``{"depth.source": "sensor", ...}``); ``condition``: the condition stage's config.
+    """
+    from hoicap.reconstruct.config import ReconstructConfig
+    from hoicap.reconstruct.frames import resample
+    from hoicap.reconstruct.inputs import open_input, provisional_K
+    from hoicap.reconstruct.pipeline import run as reconstruct_run
+
+    opts = options or ScanOptions()
+    ccfg = condition if isinstance(condition, ConditionConfig) else ConditionConfig.from_dict(condition)
+    rcfg = replace(ReconstructConfig(), **(reconstruct or {}))
+    out = Path(out) if out is not None else default_output(input)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} exists and is not a folder; choose another output (-o)")
+    if Path(input).resolve() == out.resolve():
+        raise InputError(f"the output folder {out} is the input; choose another output (-o)")
+    out.mkdir(parents=True, exist_ok=True)
+    if overwrite:
+        _clear(out)
+    seconds: dict[str, float] = {}
+
+    t = time.perf_counter()
+    session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=overwrite)
+    camera = rcfg.camera or session.camera_names[0]
+    cam = session.camera(camera)
+    seconds["input"] = time.perf_counter() - t
+    log.info("[1/4] input: %s (%s), camera %s, %d frames", input, input_rec["kind"], camera,
+             session.num_frames(camera))
+
+    t = time.perf_counter()
+    masks_for_reconstruct = opts.masks
+    if opts.masks in MASK_TRACKERS:
+        backend = "classical" if opts.masks == "auto" else opts.masks
+        sel = resample(session.timestamps_ns(camera), rcfg.frames.fps, rcfg.frames.max_frames)
+        names = [f"{i:06d}" for i in sel]
+        ts = session.timestamps_ns(camera)[sel]
+        w = _writer(out, names, ts, cam, input_rec, provisional_K)
+        _masks_stage(w, session, camera, sel, names, _mask_config(opts, backend), list(opts.prompts))
+        masks_for_reconstruct = "none"  # reconstruct finds the scan's own masks
+    elif opts.prompts:
+        raise InputError(f"--object prompts need a mask tracker (--masks auto, classical or sam2), not "
+                         f"--masks {opts.masks}")
+    seconds["masks"] = time.perf_counter() - t
+    log.info("[2/4] masks: %s", opts.masks)
+
+    t = time.perf_counter()
+    reconstruct_run(input, out, replace(rcfg, masks=masks_for_reconstruct), intrinsics=intrinsics,
+                    input_fps=input_fps)
+    seconds["reconstruct"] = time.perf_counter() - t
+    log.info("[3/4] reconstruct: done")
+
+    t = time.perf_counter()
+    clips = build_clips(out, ccfg)
+    seconds["condition"] = time.perf_counter() - t
+    log.info("[4/4] condition: %d clip(s)", len(clips))
+
+    if opts.report:
+        t = time.perf_counter()
+        from hoicap.condition.report import write_report
+
+        write_report(out)
+        seconds["report"] = time.perf_counter() - t
+    return summarise(out, clips, seconds)
+
+
+def _clear(out: Path) -> None:
+    """Drop an earlier scan's outputs (the manifest first, so a crash here leaves no valid-looking scan)."""
+    for name in (MANIFEST_FILE, "frames.npz", "report.html"):
+        (out / name).unlink(missing_ok=True)
+    for name in SCAN_OUTPUTS:
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
+
+
+def _writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: dict, provisional_K: Any
+            ) -> ScanWriter:
+    if (out / MANIFEST_FILE).is_file():
+        w = ScanWriter.open(out)
+        if w.doc.frame_names != names or w.doc.camera != cam.name:
+            raise InputError(f"{out} holds a scan of other frames (or another camera); pass --overwrite to "
+                             "replace it, or choose another output folder")
+        return w
+    K = cam.intrinsics if cam.K is not None else provisional_K(cam.width, cam.height)
+    return ScanWriter.create(out, K=K, image_size=(cam.width, cam.height), frame_names=names, timestamps_ns=ts,
+                             input=input_rec, camera=cam.name)
+
+
+def _masks_stage(w: ScanWriter, session: Any, camera: str, sel: list[int], names: list[str],
+                 config: dict[str, Any], prompts: Sequence[str]) -> None:
+    """Track masks on the scan's frames; write label maps, landmarks and quality into SCAN/masks/."""
+    from hoicap.reconstruct.masks.api import track_clip
+    from hoicap.reconstruct.masks.backends.base import Clip
+    from hoicap.reconstruct.masks.config import MaskConfig, to_dict
+
+    cfg = MaskConfig.from_dict(config)
+    rec = w.doc.stages.get("masks")
+    if (rec is not None and rec.status == "done" and rec.config == to_dict(cfg)
+            and rec.inputs.get("prompts_given") == list(prompts)):
+        log.info("masks: done before with the same configuration and prompts; skipped")
+        return
+    cam = session.camera(camera)
+    depth = (lambda k: session.depth(camera, sel[k])) if cam.has_depth else None
+    clip = Clip(lambda k: session.rgb(camera, sel[k]), len(sel), cam.width, cam.height, depth, cam.intrinsics,
+                f"{session.root}:{camera}")
+    track = track_clip(clip, cfg, prompts)
+    track.frame_names = list(names)
+    track.info.setdefault("inputs", {})["prompts_given"] = list(prompts)
+    # SCAN/masks/ doubles as a `hoicap masks` folder: label maps, landmarks.npz (the skeleton maps) and quality
+    if (w.root / "masks").is_dir():
+        shutil.rmtree(w.root / "masks")
+    track.save(w.root / "masks")
+    track.write_to_scan(w)
+
+
+def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanSummary:
+    scan = Scan.read(root)
+    posed = int(np.isfinite(scan.cam_from_world[:, 0, 0]).sum())
+    counts = []
+    for i, n in enumerate(scan.frame_names):
+        if (root / "points" / f"{n}.npz").is_file():
+            counts.append(len(scan.points(i)))
+    warnings = []
+    if posed < len(scan):
+        warnings.append(f"{len(scan) - posed} of {len(scan)} frames have no camera pose")
+    if scan.doc.flags:
+        warnings.append(f"{len(scan.doc.flags)} frames flagged (see manifest.json 'flags')")
+    rec = scan.stages.get("condition")
+    for name, flags in (rec.info.get("flagged_clips", {}) if rec else {}).items():
+        warnings.append(f"{name}: {', '.join(sorted(flags))}")
+    return ScanSummary(root, len(scan), posed, int(np.median(counts)) if counts else None, clips, warnings,
+                       {k: round(v, 2) for k, v in seconds.items()})
+
+
+def reconstruct_overrides(**kw: Any) -> dict[str, Any]:
+    """CLI values -> dotted ReconstructConfig overrides (None = keep the default)."""
+    keys = {"depth": "depth.source", "poses": "poses.source", "fps": "frames.fps", "max_frames": "frames.max_frames",
+            "camera": "camera", "min_confidence": "points.min_confidence", "max_points": "points.max_points",
+            "device": "depth.sweep.device"}
+    return {keys[k]: v for k, v in kw.items() if v is not None}
+
+
