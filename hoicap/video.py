@@ -152,6 +152,11 @@ def write_video(path: str | Path, frames: np.ndarray | list[np.ndarray], fps: fl
                     c.mux(packet)
             for packet in stream.encode():
                 c.mux(packet)
+        from hoicap.io import _FILE_MODE
+
+        os.chmod(tmp, _FILE_MODE)  # mkstemp's 0600 would hide the video from the rest of a lab's group
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
