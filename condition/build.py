@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -312,12 +313,13 @@ def build_clips(scan_root: str | Path, cfg: ConditionConfig | dict[str, Any] | N
 
     scan = Scan.read(root)
     src = ScanFrames(scan)
+    resume = not overwrite and rec is not None and rec.config == config  # a killed run of the same config
+    if not resume and out.is_dir():
+        shutil.rmtree(out)  # clips of another configuration (or --overwrite): derived outputs, redone
     w.start_stage(STAGE, config, {"scan": str(root.resolve()), "session": str(src.session.root)})
     t0 = time.perf_counter()
     try:
-        if overwrite and (out / INDEX_FILE).is_file():
-            (out / INDEX_FILE).unlink()
-        entries = write_clips(src, out, cfg, resume=not overwrite)
+        entries = write_clips(src, out, cfg, resume=resume)
     except Exception as e:
         w.finish_stage(STAGE, {"error": f"{type(e).__name__}: {e}" if not isinstance(e, InputError) else str(e)},
                        failed=True)

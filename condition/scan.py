@@ -17,7 +17,7 @@ import numpy as np
 
 from hoicap.condition.build import ConditionConfig, build_clips
 from hoicap.config import replace
-from hoicap.errors import InputError
+from hoicap.errors import InputError, NotFoundError
 from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter
 from hoicap.log import get_logger
 
@@ -99,9 +99,6 @@ def run_scan(input: str | Path, out: str | Path | None = None, *, reconstruct: d
     (``{"depth.source": "sensor", ...}``); ``condition``: the condition stage's config.
     """
     from hoicap.reconstruct.config import ReconstructConfig
-    from hoicap.reconstruct.frames import resample
-    from hoicap.reconstruct.inputs import open_input, provisional_K
-    from hoicap.reconstruct.pipeline import run as reconstruct_run
 
     opts = options or ScanOptions()
     ccfg = condition if isinstance(condition, ConditionConfig) else ConditionConfig.from_dict(condition)
@@ -111,24 +108,46 @@ def run_scan(input: str | Path, out: str | Path | None = None, *, reconstruct: d
         raise InputError(f"{out} exists and is not a folder; choose another output (-o)")
     if Path(input).resolve() == out.resolve():
         raise InputError(f"the output folder {out} is the input; choose another output (-o)")
+    if not Path(input).exists():
+        raise NotFoundError(Path(input), "input", "give a video, an image folder, an RGB-D folder or a session")
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _run(input, out, rcfg, ccfg, opts, intrinsics, input_fps, overwrite)
+    except BaseException:
+        if created and not any(out.iterdir()):
+            out.rmdir()  # a failed first step leaves no empty scan folder behind
+        raise
+
+
+def _run(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts: ScanOptions,
+         intrinsics: np.ndarray | None, input_fps: float | None, overwrite: bool) -> ScanSummary:
+    from hoicap.reconstruct.frames import resample
+    from hoicap.reconstruct.inputs import check_session, open_input, provisional_K
+    from hoicap.reconstruct.pipeline import _check_frames
+    from hoicap.reconstruct.pipeline import run as reconstruct_run
+
     if overwrite:
         _clear(out)
     seconds: dict[str, float] = {}
 
     t = time.perf_counter()
+    log.info("[1/4] input: %s", input)
     session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=overwrite)
     camera = rcfg.camera or session.camera_names[0]
     cam = session.camera(camera)
     seconds["input"] = time.perf_counter() - t
-    log.info("[1/4] input: %s (%s), camera %s, %d frames", input, input_rec["kind"], camera,
-             session.num_frames(camera))
+    log.info("input: %s, camera %s, %d frames", input_rec["kind"], camera, session.num_frames(camera))
 
     t = time.perf_counter()
+    log.info("[2/4] masks: %s", opts.masks)
     masks_for_reconstruct = opts.masks
     if opts.masks in MASK_TRACKERS:
         backend = "classical" if opts.masks == "auto" else opts.masks
         sel = resample(session.timestamps_ns(camera), rcfg.frames.fps, rcfg.frames.max_frames)
+        # refuse what reconstruct would refuse before spending time on masks
+        check_session(session, camera, sfm_can_calibrate=cam.K is None and len(session.cameras) == 1)
+        _check_frames(session, camera, sel)
         names = [f"{i:06d}" for i in sel]
         ts = session.timestamps_ns(camera)[sel]
         w = _writer(out, names, ts, cam, input_rec, provisional_K)
@@ -138,18 +157,17 @@ def run_scan(input: str | Path, out: str | Path | None = None, *, reconstruct: d
         raise InputError(f"--object prompts need a mask tracker (--masks auto, classical or sam2), not "
                          f"--masks {opts.masks}")
     seconds["masks"] = time.perf_counter() - t
-    log.info("[2/4] masks: %s", opts.masks)
 
     t = time.perf_counter()
+    log.info("[3/4] reconstruct: poses %s, depth %s", rcfg.poses.source, rcfg.depth.source)
     reconstruct_run(input, out, replace(rcfg, masks=masks_for_reconstruct), intrinsics=intrinsics,
                     input_fps=input_fps)
     seconds["reconstruct"] = time.perf_counter() - t
-    log.info("[3/4] reconstruct: done")
 
     t = time.perf_counter()
+    log.info("[4/4] condition: %d frames per clip at %g fps, %dx%d", ccfg.frames, ccfg.fps, ccfg.width, ccfg.height)
     clips = build_clips(out, ccfg)
     seconds["condition"] = time.perf_counter() - t
-    log.info("[4/4] condition: %d clip(s)", len(clips))
 
     if opts.report:
         t = time.perf_counter()

@@ -1,0 +1,112 @@
+"""``hoicap scan`` end to end (a real subprocess): clips, summary, resume, overwrite, one-line errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hoicap
+from hoicap.formats.condition import ConditionClip
+from hoicap.formats.scan import Scan
+
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures"
+# first-frame boxes of fixtures/pour_rgbd_1cam's instances (what a user would draw); MediaPipe does not fire
+# on rendered hands, so the hand is prompted too
+PROMPTS = ["right_hand:0,35,20,61@0", "mug:92,53,108,74@0", "kettle:37,50,78,84@0", "bowl:102,85,133,111@0"]
+CLIP = ["--clip-frames", "8", "--stride", "4", "--size", "96x64"]
+
+
+def hoicap_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hoicap.cli.main", *args], capture_output=True, text=True,
+                          timeout=600, cwd=cwd)
+
+
+def _prompt_args() -> list[str]:
+    return [a for p in PROMPTS for a in ("--object", p)]
+
+
+def test_prompt_boxes_match_the_fixture():
+    gt = hoicap.load(FIXTURES / "pour_rgbd_1cam").gt
+    m = gt.masks("cam0", 0)
+    names = {v: k for k, v in gt.label_names.items()}
+    for p in PROMPTS:
+        name, box = p.split(":")
+        x0, y0, x1, y1 = (int(v) for v in box.split("@")[0].split(","))
+        ys, xs = np.nonzero(m == names[name])
+        assert abs(xs.min() - x0) <= 2 and abs(ys.min() - y0) <= 2 and abs(xs.max() - x1) <= 2, name
+
+
+@pytest.mark.slow
+def test_scan_end_to_end_resume_and_overwrite(tmp_path):
+    out = tmp_path / "scan"
+    args = ["scan", str(FIXTURES / "pour_rgbd_1cam"), "-o", str(out), "--hands", "prompt", *_prompt_args(), *CLIP]
+    proc = hoicap_cli(*args, "--no-report")
+    assert proc.returncode == 0, proc.stderr
+    assert "condition clips 2: clip_000.npz, clip_001.npz" in proc.stdout
+    assert "posed 12" in proc.stdout
+    scan = Scan.read(out)
+    assert [scan.stages[s].status for s in ("masks", "frames", "poses", "depth", "points", "condition")] == \
+        ["done"] * 6
+    assert scan.stages["depth"].inputs["source"] == "sensor"
+    clip = ConditionClip.read(out / "conditions" / "clip_001.npz")
+    assert clip.points.shape == (8, 8192, 3)
+    assert clip.provenance["source_frames"] == list(range(4, 12))
+    assert {"right_hand", "mug", "kettle", "bowl"} <= {clip.label_names[int(k)] for k in np.unique(clip.labels) if k}
+    from hoicap.condition.gt_eval import evaluate_scan_clips
+
+    res = evaluate_scan_clips(out, hoicap.load(FIXTURES / "pour_rgbd_1cam"))
+    for name, d in res["clips"]["clip_000"]["chamfer_mean_m"].items():
+        assert d <= 0.005, (name, d)  # tracked masks, sensor depth: within the 5 mm target
+    # a rerun skips every stage
+    mtime = (out / "conditions" / "clip_000.npz").stat().st_mtime_ns
+    proc = hoicap_cli(*args, "--no-report")
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "conditions" / "clip_000.npz").stat().st_mtime_ns == mtime
+    # another clip setting redoes only the condition stage; --overwrite redoes everything
+    proc = hoicap_cli(*args[:-len(CLIP)], "--clip-frames", "12", "--size", "96x64", "--no-report")
+    assert proc.returncode == 0, proc.stderr
+    assert "condition clips 1: clip_000.npz" in proc.stdout
+    assert not (out / "conditions" / "clip_001.npz").exists()
+    masks_mtime = (out / "masks" / "000000.png").stat().st_mtime_ns
+    proc = hoicap_cli(*args, "--no-report", "--overwrite")
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "masks" / "000000.png").stat().st_mtime_ns != masks_mtime
+    assert (out / "conditions" / "clip_001.npz").is_file()
+
+
+@pytest.mark.parametrize("case", ["missing", "not_video", "empty_dir", "black", "no_masks", "size"])
+def test_scan_bad_input_is_one_clear_line(tmp_path, case):
+    from hoicap.video import write_video
+
+    out = tmp_path / "out"
+    extra: list[str] = []
+    if case == "missing":
+        inp, want = tmp_path / "nope.mp4", "not found"
+    elif case == "not_video":
+        inp, want = tmp_path / "x.mp4", "cannot be opened as a video"
+        inp.write_text("not a video")
+    elif case == "empty_dir":
+        inp, want = tmp_path / "frames", "holds no video, images"
+        inp.mkdir()
+    elif case == "black":
+        inp, want = tmp_path / "black.mp4", "every frame of camera 'cam0' is black"
+        write_video(inp, np.zeros((6, 48, 64, 3), np.uint8), 10)
+    elif case == "no_masks":
+        inp, want = FIXTURES / "pour_rgbd_1cam", "masks are empty everywhere"
+        extra = ["--masks", "none", *CLIP]
+    else:
+        inp, want = FIXTURES / "pour_rgbd_1cam", "--size must be WxH"
+        extra = ["--size", "720"]
+    proc = hoicap_cli("scan", str(inp), "-o", str(out), "--no-report", *extra)
+    assert proc.returncode != 0
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("hoicap: error:")]
+    assert len(lines) == 1 and want in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+    if case in ("missing", "not_video", "empty_dir"):
+        assert not out.exists()  # nothing left behind
+    if case == "no_masks":
+        assert not list((out / "conditions").glob("*.npz"))
