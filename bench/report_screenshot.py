@@ -1,0 +1,47 @@
+"""Render a scan's report.html in headless Chromium: a screenshot and a check that its scripts ran cleanly.
+
+    python bench/report_screenshot.py SCAN [--out report.png] [--size 1280x2000] [--write] [--view 'yaw=0.8']
+
+``--write`` (re)writes the report first and times it. Needs Debian's ``chromium`` (``apt-get install -y
+chromium``). Exit code 1 when the page reports a JavaScript error or never marks itself ready.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import time
+from pathlib import Path
+
+from hoicap.condition.report import READY_TITLE, REPORT_FILE, chromium_render, write_report
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scan", type=Path)
+    ap.add_argument("--out", type=Path, default=Path("report.png"))
+    ap.add_argument("--size", default="1280x2000", help="window WxH in pixels")
+    ap.add_argument("--write", action="store_true", help="write the report first")
+    ap.add_argument("--view", default="", help="3D view start, e.g. 'yaw=0.8&pitch=0.3&zoom=1.5&color=label'")
+    args = ap.parse_args(argv)
+    if args.write or not (args.scan / REPORT_FILE).is_file():
+        t0 = time.perf_counter()
+        write_report(args.scan)
+        print(f"write_report: {time.perf_counter() - t0:.2f} s")
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    t0 = time.perf_counter()
+    dom = chromium_render(args.scan / REPORT_FILE, screenshot=args.out, window=(w, h), fragment=args.view)
+    print(f"chromium (dump-dom + screenshot): {time.perf_counter() - t0:.2f} s -> {args.out}")
+    ready = 'data-report-ready="1"' in dom and f"<title>{READY_TITLE}</title>" in dom
+    errors = re.search(r'<div id="js-errors">(.*?)</div>', dom, re.S)
+    status = re.search(r'<p id="viewer-status"[^>]*>(.*?)</p>', dom, re.S)
+    print(f"ready marker: {ready}; viewer: {status.group(1) if status else '?'}")
+    if errors and errors.group(1).strip():
+        print(f"JavaScript errors:\n{errors.group(1).strip()}")
+        return 1
+    return 0 if ready else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

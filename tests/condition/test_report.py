@@ -1,0 +1,115 @@
+"""scan/report.html: its files, its contents for full and bare scans, and a headless-Chromium run of its scripts."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hoicap.condition.report import READY_TITLE, chromium_render, find_chromium, write_report
+from hoicap.formats.scan import Scan
+from hoicap.video import write_video
+
+from .test_export import N_FRAMES, add_clips, make_scan
+
+
+@pytest.fixture
+def session(synthetic_session: Callable[..., Path]) -> Path:
+    return synthetic_session(frames=N_FRAMES, size="64x48")
+
+
+@pytest.fixture
+def full_scan(tmp_path: Path, session: Path) -> Path:
+    root = make_scan(tmp_path / "full", session)
+    add_clips(root, n_clips=1, size=(96, 72))
+    for suffix in ("", "_tracking"):  # videos the lead's builder writes beside the clip
+        write_video(root / "conditions" / f"clip_000{suffix}.mp4",
+                    np.full((N_FRAMES - 1, 72, 96, 3), 120, np.uint8), 20.0)
+    return root
+
+
+@pytest.fixture
+def bare_scan(tmp_path: Path) -> Path:
+    """No RGB session, no masks, no poses, no points, no clips."""
+    return make_scan(tmp_path / "bare", None, posed=False, masks=False, points=False)
+
+
+def _data(root: Path) -> dict:
+    text = (root / "report" / "data.js").read_text()
+    assert text.startswith("window.HOICAP_REPORT = ") and text.rstrip().endswith(";")
+    return json.loads(text[len("window.HOICAP_REPORT = "):].rstrip().rstrip(";"))
+
+
+def test_full_report_files_and_contents(full_scan: Path) -> None:
+    out = write_report(full_scan, viewer_frames=2, viewer_points=100)
+    assert out == full_scan / "report.html"
+    page = out.read_text()
+    for asset in ("data.js", "points_per_frame.png", "confidence.png", "sheet_scan.jpg", "sheet_clip_000.jpg"):
+        assert (full_scan / "report" / asset).is_file(), asset
+        assert f"report/{asset}" in page
+    # offline: nothing from the network, no fetch() (Chromium blocks it on file://)
+    js = (full_scan / "report" / "data.js").read_text()
+    assert not re.search(r"(src|href)=['\"]?(https?:)?//", page) and "fetch(" not in page + js
+    scan = Scan.read(full_scan)
+    for name in ("frames", "poses", "masks", "points"):
+        assert f"<td><b>{name}</b></td>" in page
+    assert f"{N_FRAMES - 1} of {N_FRAMES}" in page  # posed frames
+    assert "ground truth" in page  # the pose source's "why"
+    # every PLY link resolves to the frame's points
+    links = re.findall(r"href='(report/ply/[^']+)'", page)
+    assert len(links) == N_FRAMES
+    import open3d as o3d
+
+    pc = o3d.io.read_point_cloud(str(full_scan / links[1]))
+    np.testing.assert_array_equal(np.asarray(pc.points, np.float32), scan.points(1).xyz)
+    # clip section: its files linked, the sheet drawn at the clip's size
+    assert "conditions/clip_000.npz" in page and "conditions/clip_000_tracking.mp4" in page
+    assert "pour the mug" in page
+    # the viewer's data decode to the scan's points (subsampled, seeded)
+    data = _data(full_scan)
+    assert len(data["frames"]) == 2
+    f0 = data["frames"][0]
+    xyz = np.frombuffer(base64.b64decode(f0["xyz"]), "<f4").reshape(-1, 3)
+    p = scan.points(f0["index"])
+    assert f0["n"] == len(xyz) == 100 and f0["total"] == len(p)
+    assert {tuple(r) for r in xyz} <= {tuple(r) for r in p.xyz}
+    assert f0["cam_from_world"] == scan.cam_from_world[f0["index"]].tolist()
+
+
+def test_report_of_a_bare_scan_says_what_is_missing(bare_scan: Path) -> None:
+    page = write_report(bare_scan).read_text()
+    assert "No condition clips yet" in page
+    assert "no masks" in page and "unavailable" in page and "0 of 4" in page
+    assert "No frame has points" in page
+    assert _data(bare_scan)["frames"] == []
+    assert not (bare_scan / "report" / "ply").exists() or not any((bare_scan / "report" / "ply").iterdir())
+
+
+def test_rewriting_replaces_the_report(full_scan: Path) -> None:
+    write_report(full_scan)
+    (full_scan / "report" / "stale.txt").write_text("old")
+    write_report(full_scan, ply=False)
+    assert not (full_scan / "report" / "stale.txt").exists()
+    assert "report/ply/" not in (full_scan / "report.html").read_text()
+    assert not list(full_scan.glob(".report.*"))
+
+
+@pytest.mark.skipif(find_chromium() is None, reason="needs Chromium (apt-get install -y chromium)")
+@pytest.mark.parametrize("which", ["full_scan", "bare_scan"])
+def test_page_scripts_run_in_headless_chromium(which: str, request: pytest.FixtureRequest) -> None:
+    root = request.getfixturevalue(which)
+    dom = chromium_render(write_report(root, viewer_frames=2), window=(1280, 1600))
+    errors = re.search(r'<div id="js-errors">(.*?)</div>', dom, re.S)
+    assert errors is not None and errors.group(1).strip() == ""
+    assert 'data-report-ready="1"' in dom and f"<title>{READY_TITLE}</title>" in dom
+    drawn = re.search(r'data-drawn="(\d+)"', dom)
+    if which == "full_scan":
+        # frame 0's camera is the viewer's start: all its points project inside the image, nearly all are drawn
+        assert drawn is not None and int(drawn.group(1)) > 0.9 * 300
+    else:
+        assert drawn is None and "no frame has points" in dom
