@@ -109,6 +109,8 @@ def _mount_stages() -> None:
     """Mount the stage commands (each stage module imports its heavy dependencies only when a command runs)."""
     from hoicap.capture.cli import app as capture_app
     from hoicap.capture.cli_sources import calibrate_app, register, session_app
+    from hoicap.condition.cli import condition_command, scan_command
+    from hoicap.condition.export_cli import export_command
     from hoicap.evaluate.cli import evaluate_command
     from hoicap.reconstruct.cli import reconstruct_command
     from hoicap.reconstruct.masks.cli import masks_command
@@ -119,6 +121,9 @@ def _mount_stages() -> None:
     app.add_typer(calibrate_app, name="calibrate")
     app.command("reconstruct")(reconstruct_command)
     app.command("masks")(masks_command)
+    app.command("scan")(scan_command)
+    app.command("condition")(condition_command)
+    app.command("export")(export_command)
     app.command("evaluate")(evaluate_command)
 
 
