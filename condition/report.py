@@ -40,15 +40,14 @@ REPORT_FILE = "report.html"
 REPORT_DIR = "report"
 READY_TITLE = "hoicap scan report (ready)"
 
-#: label colours (RGB uint8) used by the sheets, the plots and the viewer: 1 left hand, 2 right hand, 3.. objects
-_HAND_COLORS = {0: (150, 150, 150), 1: (255, 140, 0), 2: (30, 144, 255)}
-_OBJECT_COLORS = [(50, 205, 50), (220, 20, 60), (186, 85, 211), (255, 215, 0), (0, 206, 209), (244, 164, 96),
-                  (255, 105, 180), (154, 205, 50)]
+BACKGROUND_COLOR = (150, 150, 150)  # label 0 in the report (the segmentation maps draw it black)
 
 
 def label_color(label: int) -> tuple[int, int, int]:
-    """The report's colour of a label."""
-    return _HAND_COLORS.get(label) or _OBJECT_COLORS[(label - 3) % len(_OBJECT_COLORS)]
+    """The report's colour of a label: the segmentation maps' colours (hoicap.condition.maps), grey for 0."""
+    from hoicap.condition.maps import label_color as map_color
+
+    return BACKGROUND_COLOR if label == 0 else map_color(label)
 
 
 def _palette() -> np.ndarray:
@@ -246,38 +245,60 @@ def _clip_sheet(scan: Scan, images: Any, entry: dict[str, Any], columns: int, pa
 
     clip = ConditionClip.read(scan.root / "conditions" / entry["file"])
     W, H = clip.image_size
-    video = None
-    if clip.video is not None and clip.video.is_file():
-        video = read_video(clip.video)
-        if video.shape[1:3] != (H, W):
-            video = None
+
+    def clip_video(path: Path | None) -> np.ndarray | None:
+        if path is None or not path.is_file():
+            return None
+        v = read_video(path)
+        return v if v.shape[1:3] == (H, W) else None
+
+    video = clip_video(clip.video)
+    # the clip's own segmentation map (same crop/resize as its RGB); else the scan's masks, when the scan frame
+    # maps onto the clip frame by a plain resize (same aspect ratio; a cropped clip would not line up)
+    seg = clip_video(scan.root / "conditions" / f"{entry['name']}_segmentation.mp4")
+    same_aspect = abs(W / H - scan.image_size[0] / scan.image_size[1]) < 0.01
     scan_frames = entry.get("scan_frames") or []
     picks = _even(clip.num_frames, columns)
     ts = _tile_size((W, H), len(picks))
     world = clip.world_points()
     rgb_row, mask_row, pts_row = [], [], []
     for t in picks:
-        sf = int(scan_frames[t]) if t < len(scan_frames) else None
+        sf = int(scan_frames[t]) if t < len(scan_frames) and 0 <= int(scan_frames[t]) < len(scan) else None
         rgb = video[t] if video is not None and t < len(video) else None
-        if rgb is None and sf is not None and 0 <= sf < len(scan):
+        if rgb is None and sf is not None and same_aspect:
             r = images.rgb(sf)
             rgb = _resize(r, (W, H)) if r is not None else None
-        m = scan.masks(sf) if sf is not None and 0 <= sf < len(scan) else None
         rgb_row.append(_resize(rgb, ts) if rgb is not None else _placeholder(ts, "no RGB"))
-        mask_row.append(_resize(_mask_overlay(_resize(rgb, scan.image_size) if rgb is not None else None, m), ts,
-                                nearest=True) if m is not None else _placeholder(ts, "no mask"))
+        m = scan.masks(sf) if sf is not None and same_aspect else None
+        if seg is not None and t < len(seg):
+            s_t = _resize(seg[t], ts)
+            base = rgb_row[-1].astype(np.float32) if rgb is not None else np.zeros_like(s_t, np.float32)
+            ink = (s_t.astype(int).sum(axis=2) > 60)[..., None]
+            mask_row.append(np.where(ink, 0.45 * base + 0.55 * s_t, 0.35 * base).astype(np.uint8))
+        elif m is not None:
+            mask_row.append(_resize(_mask_overlay(_resize(rgb, scan.image_size) if rgb is not None else None, m), ts,
+                                    nearest=True))
+        else:
+            mask_row.append(_placeholder(ts, "no mask"))
         keep = clip.labels[t] != 0
         pts_row.append(_points_overlay(rgb_row[-1] if rgb is not None else None, ts, _scale_K(clip.K, (W, H), ts),
                                        clip.cam_from_world[t], world[t][keep], clip.labels[t][keep],
                                        clip.colors[t][keep]))
-    _compose_sheet([("RGB", rgb_row), ("masks", mask_row), ("points", pts_row)],
+    rows = [("RGB", rgb_row), ("masks", mask_row), ("points", pts_row)]
+    maps = []
+    for kind in ("normals", "skeleton", "tracking"):  # the 2D condition maps the builder wrote beside the clip
+        v = clip_video(scan.root / "conditions" / f"{entry['name']}_{kind}.mp4")
+        if v is not None:
+            rows.append((kind, [_resize(v[t], ts) if t < len(v) else _placeholder(ts, "missing") for t in picks]))
+            maps.append(kind)
+    _compose_sheet(rows,
                    [f"t={t}" + (f" ({scan.frame_names[int(scan_frames[t])]})" if t < len(scan_frames) else "")
                     for t in picks], path)
     return {"name": entry["name"], "frames": clip.num_frames, "fps": clip.fps, "size": list(clip.image_size),
             "prompt": clip.prompt, "n_real": [int(clip.n_real.min()), int(np.median(clip.n_real)),
                                                int(clip.n_real.max())],
             "flags": entry.get("flags") or clip.flags, "reference": clip.reference_name,
-            "video_found": video is not None}
+            "video_found": video is not None, "segmentation_found": seg is not None, "maps": maps}
 
 
 # -- the 3D viewer's data -------------------------------------------------------------------------------------
@@ -639,7 +660,9 @@ def _build(scan: Scan, tmp: Path, *, columns: int, viewer_frames: int, viewer_po
             f"</td></tr><tr><td>files</td><td><a href='conditions/{_e(n)}.npz'>{_e(n)}.npz</a> "
             + (f"<a href='conditions/{_e(c['reference'])}'>reference</a> " if c["reference"] else "")
             + " ".join(videos) + "</td></tr></table>"
-            + f"<img class='sheet' src='{REPORT_DIR}/sheet_{_e(n)}.jpg' alt='contact sheet {_e(n)}'>")
+            + "<p class='note'>RGB (the clip's video), masks (its segmentation map, else the scan's masks), its "
+            "8,192 points projected with the clip's K and poses" + "".join(f", {m}" for m in c["maps"])
+            + ".</p>" + f"<img class='sheet' src='{REPORT_DIR}/sheet_{_e(n)}.jpg' alt='contact sheet {_e(n)}'>")
     for n, err in clip_errors:
         parts.append(f"<h3>{_e(n)}</h3><p><b>cannot be read</b>: {_e(err)}</p>")
     parts.append(
