@@ -58,6 +58,7 @@ def backends_status() -> list[dict[str, Any]]:
         has_tf and w is not None, str(w or ""), ("" if has_tf else "pip install transformers; ") + da_enable())
     has_vggt = importlib.util.find_spec("vggt") is not None
     w = find_weights("vggt")
-    add("learned: VGGT", "reconstruct --depth learned (learned.model=vggt)", False, str(w or ""),
-        ("vggt is installed; " if has_vggt else "") + vggt_enable() + "; hoicap's VGGT runner is not implemented yet")
+    add("learned: VGGT", "reconstruct --depth learned (learned.model=vggt)", has_vggt and w is not None,
+        (f"vggt installed, weights {w}" if has_vggt and w else "vggt installed" if has_vggt else str(w or "")),
+        ("vggt is installed; weights missing: " if has_vggt else "") + vggt_enable())
     return out

@@ -140,8 +140,24 @@ class SweepConfig:
     consistency: float = 0.01
     #: 'cpu', 'cuda' or 'auto' (cuda when present)
     device: str = "auto"
+    #: refinement after the sweep: 'patchmatch' (slanted windows; needed across wide baselines) or 'none'
+    refine: str = "patchmatch"
+    #: PatchMatch: rounds, window half-size (pixels; sampled every 2nd pixel), the cost at which confidence is 0.5
+    pm_iterations: int = 4
+    pm_half: int = 4
+    pm_cost_half: float = 0.08
+    #: PatchMatch: propagation from the neighbours this many pixels away (4 directions each)
+    pm_distances: tuple[int, ...] = (1, 3, 7)
+    #: PatchMatch: bilateral window weights exp(-|colour difference|_1 / sigma) (colours in [0, 1]; 0 = off)
+    pm_color_sigma: float = 0.15
+    #: rig-mvs: source views are the cameras whose optical axis is within this angle of the reference's (the
+    #: nearest one when none is)
+    max_view_angle_deg: float = 70.0
 
     def __post_init__(self) -> None:
+        _check_choice("sweep.refine", self.refine, ("patchmatch", "none"))
+        if self.pm_iterations < 0 or self.pm_half < 1 or self.pm_cost_half <= 0:
+            raise InputError("sweep.pm_iterations must be >= 0, pm_half >= 1 and pm_cost_half > 0")
         if not 0 < self.min_depth < self.max_depth:
             raise InputError(f"sweep depth range must satisfy 0 < min < max, got {self.min_depth}..{self.max_depth}")
         if self.planes < 4:
@@ -161,10 +177,21 @@ class LearnedConfig:
     weights: str = ""
     #: scale alignment: 'sfm' (SfM points), 'hand' (hand size), 'none' (relative depth)
     align: str = "sfm"
+    #: VGGT confidence (1 + exp(x), >= 1) onto [0, 1]: 'map' (1 - 1/conf = sigmoid(x); 0.5 at conf 2, 0.8 at
+    #: VGGT's COLMAP-export threshold 5) or 'percentile' (the pixel's rank among the frame's confidences)
+    confidence: str = "map"
+    #: VGGT: frames per forward pass (VGGT reconstructs them jointly; memory grows with it)
+    chunk: int = 16
+    #: 'cpu', 'cuda' or 'auto'
+    device: str = "auto"
 
     def __post_init__(self) -> None:
         _check_choice("learned.model", self.model, ("depth-anything", "vggt"))
         _check_choice("learned.align", self.align, ("sfm", "hand", "none"))
+        _check_choice("learned.confidence", self.confidence, ("map", "percentile"))
+        _check_choice("learned.device", self.device, ("auto", "cpu", "cuda"))
+        if self.chunk < 1:
+            raise InputError(f"learned.chunk must be >= 1, got {self.chunk}")
 
 
 @dataclass(frozen=True)
@@ -190,6 +217,16 @@ class PointsConfig:
     #: Open3D statistical outlier removal: neighbours and std ratio; 0 neighbours = off
     outlier_neighbors: int = 16
     outlier_std: float = 2.0
+    #: multi-view consistency check: 'auto' ('frames' for video-mvs, 'views' for sensor depth on a rig whose
+    #: other cameras have depth, else 'off'), 'views' (the rig's other cameras at the same time, sensor
+    #: depth), 'frames' (the scan's neighbouring frames; a static part agrees, a moving one does not), 'off'
+    consistency: str = "auto"
+    #: relative depth tolerance of the check (0.01 = 1 % of the depth)
+    consistency_tol: float = 0.01
+    #: 'frames': this many neighbouring frames on each side
+    consistency_neighbours: int = 2
+    #: a point passes when this many of the views that see it agree ('frames': it must be seen and agree)
+    consistency_min_agree: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -197,6 +234,10 @@ class PointsConfig:
             raise InputError(f"min_confidence must be in [0, 1], got {self.min_confidence}")
         if self.max_points < 1:
             raise InputError(f"max_points must be >= 1, got {self.max_points}")
+        _check_choice("points.consistency", self.consistency, ("auto", "off", "views", "frames"))
+        if self.consistency_tol <= 0 or self.consistency_neighbours < 1 or self.consistency_min_agree < 1:
+            raise InputError("points.consistency_tol must be > 0, consistency_neighbours and consistency_min_agree "
+                             ">= 1")
 
 
 @dataclass(frozen=True)

@@ -101,7 +101,9 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
                    rerun, depth)
 
     def points() -> tuple[dict, dict]:
-        return {"masks": labels.description}, _run_points(cfg, session, camera, sel, w, labels)
+        mode, why = _consistency_mode(cfg, session, camera, depth_src, pose_src)
+        return ({"masks": labels.description, "consistency": mode, "consistency_why": why},
+                _run_points(cfg, session, camera, sel, w, labels, mode))
     _stage(w, "points", as_dict(cfg.points), rerun, points)
     return out
 
@@ -279,9 +281,52 @@ def _sfm_depth_ranges(model: Path, cam_from_world: np.ndarray) -> list[tuple[flo
     return out
 
 
+def _consistency_mode(cfg: ReconstructConfig, session: Session, camera: str, depth_src: str, pose_src: str
+                      ) -> tuple[str, str]:
+    """The points stage's multi-view check ('off', 'views', 'frames') and why."""
+    req = cfg.points.consistency
+    others = [c for c in session.cameras if c.name != camera and c.has_depth and c.cam_from_rig is not None]
+    if req == "views" and not others:
+        raise InputError("points.consistency=views needs other calibrated cameras with depth in the session")
+    if req != "auto":
+        return req, "requested"
+    if depth_src == "video-mvs":
+        return "frames", "video-mvs: a point must agree with a neighbouring frame's depth (moving parts do not)"
+    if depth_src == "sensor" and others and session.camera(camera).cam_from_rig is not None:
+        return "views", f"sensor depth on a rig: checked against {len(others)} other camera(s) at the same time"
+    return "off", (f"{depth_src}: checked inside the depth source" if depth_src == "rig-mvs"
+                   else f"{depth_src}: no other view of the same time, and neighbouring frames of this input do "
+                        "not agree for moving hands")
+
+
+def _other_views(session: Session, camera: str, sel: list[int], cam_from_world: np.ndarray
+                 ) -> Any:
+    """Per scan frame k: the rig's other depth cameras at the same time as (depth, confidence, cam_from_world, K)."""
+    from hoicap.capture.sync import match_frames
+    from hoicap.geometry import invert_pose
+
+    ref = session.camera(camera)
+    others = [c for c in session.cameras if c.name != camera and c.has_depth and c.cam_from_rig is not None]
+    ts = {camera: session.timestamps_ns(camera), **{c.name: session.timestamps_ns(c.name) for c in others}}
+    matches = {m[camera]: m for m in match_frames(ts)}
+
+    def views(k: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        m = matches.get(sel[k])
+        if m is None:
+            return []
+        out = []
+        for c in others:
+            d = session.depth(c.name, m[c.name])
+            conf = session.confidence(c.name, m[c.name])
+            conf = np.isfinite(d).astype(np.float32) if conf is None else conf
+            out.append((d, conf, c.rig_pose @ invert_pose(ref.rig_pose) @ cam_from_world[k], c.intrinsics))
+        return out
+    return views
+
+
 def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], w: ScanWriter,
-                labels: LabelSource) -> dict[str, Any]:
-    from hoicap.reconstruct.points import frame_points
+                labels: LabelSource, consistency: str = "off") -> dict[str, Any]:
+    from hoicap.reconstruct.points import consistent_pixels, frame_points
 
     scan = Scan.read(w.root)
     K = scan.K
@@ -291,7 +336,8 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
     if labels.label_names:
         w.set_label_names({**w.label_names, **labels.label_names})
     rng = np.random.default_rng(cfg.points.seed)
-    counts, dropped = [], 0
+    counts, dropped, rejected = [], 0, 0
+    views = _other_views(session, camera, sel, scan.cam_from_world) if consistency == "views" else None
     for k, i in enumerate(progress(sel, "points", total=len(sel))):
         T = scan.cam_from_world[k]
         dc = scan.depth(k)
@@ -301,7 +347,18 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
             counts.append(0)
             continue
         lab = labels.labels_for_frame(k)
-        cloud, info = frame_points(session.rgb(camera, i), dc[0], dc[1], lab, K, T, cfg.points, dist, rng=rng)
+        keep = None
+        if consistency != "off":
+            if views is not None:
+                others = views(k)
+            else:
+                n = cfg.points.consistency_neighbours
+                others = [(*dj, scan.cam_from_world[j], K) for j in range(max(0, k - n), min(len(sel), k + n + 1))
+                          if j != k and (dj := scan.depth(j)) is not None]
+            keep = consistent_pixels(dc[0], dc[1], T, K, others, cfg.points, require_seen=views is None)
+            rejected += int((~keep & (dc[1] >= cfg.points.min_confidence) & np.isfinite(dc[0])).sum())
+        cloud, info = frame_points(session.rgb(camera, i), dc[0], dc[1], lab, K, T, cfg.points, dist, keep=keep,
+                                   rng=rng)
         dropped += info["outliers_removed"]
         if len(cloud.xyz) == 0:
             w.flag(k, "no points")
@@ -309,5 +366,5 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
         counts.append(len(cloud.xyz))
     w.save()
     return {"points_per_frame_median": int(np.median(counts)) if counts else 0,
-            "points_total": int(np.sum(counts)), "outliers_removed": dropped,
+            "points_total": int(np.sum(counts)), "outliers_removed": dropped, "inconsistent_removed": rejected,
             "frames_without_points": int(np.sum(np.asarray(counts) == 0))}

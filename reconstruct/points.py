@@ -26,16 +26,18 @@ class Cloud:
 
 def consistency(depth: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray,
                 others: list[tuple[np.ndarray, np.ndarray, np.ndarray]], tol: float,
-                require_seen: bool = False) -> np.ndarray:
+                require_seen: bool = False, min_agree: int = 1) -> np.ndarray:
     """Multi-view check of a depth map [H, W] (m) against other views' (depth, cam_from_world, K).
 
-    A pixel is rejected (False) when some other view sees its 3D point (in the image, with depth) and every
-    such view measures a depth differing by more than ``tol`` x depth there; pixels seen by no other view pass
-    (``require_seen=False``) or fail (``require_seen=True``: only confirmed pixels pass).
+    A view *sees* a pixel's 3D point when the point projects into it where it has depth and is not hidden
+    behind a nearer surface there; it *agrees* when its depth differs by at most ``tol`` x depth. A pixel
+    passes when at least ``min_agree`` views agree (fewer when fewer see it); pixels seen by no other view
+    pass (``require_seen=False``: e.g. occluded from the others) or fail (``require_seen=True``: only
+    confirmed pixels pass).
     """
     H, W = depth.shape
-    ok_any = np.zeros((H, W), bool)
-    seen_any = np.zeros((H, W), bool)
+    n_agree = np.zeros((H, W), np.int32)
+    n_seen = np.zeros((H, W), np.int32)
     rays = pixel_rays(K, (W, H))
     pc = np.concatenate([rays * depth[..., None], depth[..., None]], axis=-1).reshape(-1, 3)
     valid = np.isfinite(pc).all(axis=1)
@@ -58,9 +60,24 @@ def consistency(depth: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray,
         a = np.zeros(H * W, bool)
         s[np.flatnonzero(valid)] = seen & ~occluded
         a[np.flatnonzero(valid)] = agree
-        seen_any |= s.reshape(H, W)
-        ok_any |= a.reshape(H, W)
-    return ok_any if require_seen else ~seen_any | ok_any
+        n_seen += s.reshape(H, W)
+        n_agree += a.reshape(H, W)
+    if require_seen:
+        return n_agree >= max(1, min_agree)
+    return (n_seen == 0) | (n_agree >= np.minimum(max(1, min_agree), n_seen))
+
+
+def consistent_pixels(depth: np.ndarray, confidence: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray,
+                      others: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], cfg: PointsConfig,
+                      require_seen: bool) -> np.ndarray:
+    """The points stage's multi-view check: keep-mask [H, W] of ``depth`` against ``others``' (depth,
+    confidence, cam_from_world, K), whose pixels below ``cfg.min_confidence`` count as no depth."""
+    views = [(np.where(c >= cfg.min_confidence, d, np.nan), T, Kj) for d, c, T, Kj in others
+             if np.isfinite(T).all()]
+    if not views:
+        return np.zeros(depth.shape, bool) if require_seen else np.ones(depth.shape, bool)
+    d = np.where(confidence >= cfg.min_confidence, depth, np.nan)
+    return consistency(d, cam_from_world, K, views, cfg.consistency_tol, require_seen, cfg.consistency_min_agree)
 
 
 def remove_outliers(xyz: np.ndarray, neighbors: int, std_ratio: float) -> np.ndarray:

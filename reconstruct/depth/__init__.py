@@ -13,10 +13,15 @@ from hoicap.formats.session import Session
 MEANINGS = {
     "sensor": "the session's own confidence stream (its 'meaning' is recorded); 1 where depth, 0 where none "
               "when the session has no confidence",
-    "rig-mvs": "exp(-NCC cost / cost_scale) x (1 - best/second-best cost ratio) of the plane-sweep cost volume",
-    "video-mvs": "as rig-mvs over temporal neighbours; moving parts match no neighbour and get low confidence",
+    "rig-mvs": "exp(-ln2 x c / pm_cost_half) of the slanted-window (PatchMatch) 1 - NCC cost c, best view(s); 0 "
+               "where the nearest camera's depth disagrees (sweep.consistency) or no view saw texture "
+               "(refine='none': exp(-c / cost_scale) x sqrt(1 - best/second-best cost) of the plane sweep)",
+    "video-mvs": "as rig-mvs with the cost averaged over all temporal neighbours: moving parts match no neighbour "
+                 "and get low confidence",
     "hand-lift": "MediaPipe landmark presence x hand-surface fit; only hand pixels",
-    "learned": "backend confidence mapped to [0, 1] (VGGT: 1 - 1/conf; Depth Anything: 1 inside the image)",
+    "learned": "Depth Anything: exp(-median relative error of the per-frame scale fit / 5 %), the same on every "
+               "pixel; VGGT: its depth_conf 1 + exp(x) mapped to 1 - 1/conf = sigmoid(x) (learned.confidence="
+               "'map'), or its per-frame percentile rank ('percentile')",
 }
 
 

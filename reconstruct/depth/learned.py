@@ -5,7 +5,11 @@ Depth Anything V2 (relative) predicts affine-invariant inverse depth: it is alig
 SfM depth samples (``align='sfm'``: the SfM points; the session's depth when it has one) by a robust
 least-squares fit ``1/z = a * pred + b``. Confidence: ``exp(-|fit residual| / 5 %)`` of the frame's samples'
 median relative error, on every pixel of the frame (a frame-level trust, not a per-pixel one).
-VGGT's confidence ``1 + exp(x)`` (>= 1) maps to ``1 - 1 / conf`` in [0, 1).
+VGGT (``vggt.models.vggt.VGGT``, run on chunks of frames jointly, images resized as its
+``load_and_preprocess_images``: width 518, height a multiple of 14, centre-cropped to 518) predicts depth up
+to one scale per chunk: it is aligned to the sensor depth / SfM points by a robust median ratio. Its
+confidence ``1 + exp(x)`` (>= 1) maps to ``1 - 1 / conf = sigmoid(x)`` in [0, 1) (``learned.confidence='map'``),
+or to its percentile rank within the frame (``'percentile'``, as VGGT's own GLB export filters).
 """
 
 from __future__ import annotations
@@ -32,11 +36,15 @@ def da_enable() -> str:
             f"{hf_cache_dir()} (or pass learned.weights=FOLDER)")
 
 
+VGGT_INSTALL = "pip install git+https://github.com/facebookresearch/vggt"
+
+
 def vggt_enable() -> str:
     from hoicap.env import hf_cache_dir
 
-    return (f"pip install vggt (github.com/facebookresearch/vggt) and put {VGGT_REPO} into {hf_cache_dir()} "
-            "(or pass learned.weights=FOLDER)")
+    return (f"{VGGT_INSTALL} (no PyPI release: `pip download vggt` finds none), then put {VGGT_REPO} into "
+            f"{hf_cache_dir()} (`huggingface-cli download {VGGT_REPO}` on a machine with hub access) or pass "
+            "learned.weights=FOLDER")
 
 
 def find_weights(model: str, weights: str = "") -> Path | None:
@@ -112,37 +120,176 @@ def vggt_confidence(conf: np.ndarray) -> np.ndarray:
     return (1.0 - 1.0 / np.maximum(c, 1.0)).astype(np.float32)
 
 
-def learned_depth(session: Session, camera: str, frames: list[int], cfg: LearnedConfig, writer: Any,
-                  model: Any = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """Per frame: aligned learned depth and confidence (Depth Anything V2; VGGT when its package is here)."""
+def vggt_confidence_percentile(conf: np.ndarray) -> np.ndarray:
+    """VGGT's confidence [H, W] -> its rank within the frame in [0, 1] (0.5 = the frame's median)."""
+    c = np.asarray(conf, dtype=np.float64)
+    flat = c.ravel()
+    order = np.argsort(flat, kind="stable")
+    rank = np.empty(len(flat))
+    rank[order] = np.arange(len(flat))
+    return (rank / max(len(flat) - 1, 1)).reshape(c.shape).astype(np.float32)
+
+
+def load_vggt(weights: str = "", device: str = "auto") -> Any:
+    """``vggt.models.vggt.VGGT`` from a local folder or the Hugging Face cache (``config.json`` +
+    ``model.safetensors`` as ``from_pretrained`` reads, or a bare ``model.pt`` state dict)."""
+    try:
+        from vggt.models.vggt import VGGT
+    except ImportError:
+        raise MissingDependencyError("VGGT (the vggt package)", vggt_enable()) from None
+    path = find_weights("vggt", weights)
+    if path is None:
+        raise MissingDependencyError("VGGT weights", vggt_enable())
+    if (path / "model.pt").is_file() and not (path / "config.json").is_file():
+        import torch
+
+        model = VGGT()
+        model.load_state_dict(torch.load(path / "model.pt", map_location="cpu"))
+    else:
+        model = VGGT.from_pretrained(str(path), local_files_only=True)
+    return model.eval().to(_torch_device(device))
+
+
+def _torch_device(name: str) -> Any:
+    import torch
+
+    if name == "cuda" and not torch.cuda.is_available():
+        raise InputError("learned.device=cuda: torch sees no CUDA device here")
+    return torch.device("cuda" if name in ("auto", "cuda") and torch.cuda.is_available() else "cpu")
+
+
+def vggt_geometry(H: int, W: int, size: int = 518) -> tuple[int, int, int]:
+    """(h, w, top): VGGT's input size for an [H, W] image (``load_and_preprocess_images``, mode 'crop': width
+    ``size``, height scaled and rounded to a multiple of 14, centre-cropped to ``size``) and the crop's top row."""
+    h = round(H * (size / W) / 14) * 14
+    top = max(0, (h - size) // 2)
+    return h, size, top
+
+
+def vggt_preprocess(frames: list[np.ndarray], size: int = 518) -> Any:
+    """RGB uint8 frames (one size) -> float tensor [S, 3, h, w] in [0, 1] as VGGT's loader makes them."""
+    import cv2
+    import torch
+
+    H, W = frames[0].shape[:2]
+    h, w, top = vggt_geometry(H, W, size)
+    ims = [cv2.resize(f, (w, h), interpolation=cv2.INTER_CUBIC)[top:top + min(h, size)] for f in frames]
+    return torch.from_numpy(np.stack(ims).astype(np.float32) / 255.0).permute(0, 3, 1, 2).contiguous()
+
+
+def vggt_run(model: Any, frames: list[np.ndarray], device: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (VGGT's units) and raw confidence (1 + exp(x)) [S, H, W] of RGB frames at their own size: VGGT's
+    ``depth`` [1, S, h, w, 1] and ``depth_conf`` [1, S, h, w] mapped back through the resize and crop (NaN /
+    1 outside the crop)."""
+    import cv2
+    import torch
+
+    H, W = frames[0].shape[:2]
+    h, w, top = vggt_geometry(H, W)
+    x = vggt_preprocess(frames)
+    dev = device or next(iter(model.parameters())).device
+    with torch.no_grad():
+        if dev.type == "cuda":
+            dtype = torch.bfloat16 if torch.cuda.get_device_capability(dev)[0] >= 8 else torch.float16
+            with torch.autocast("cuda", dtype=dtype):
+                pred = model(x.to(dev))
+        else:
+            pred = model(x.to(dev))
+    depth = pred["depth"].float().cpu().numpy()[0, ..., 0]
+    conf = pred["depth_conf"].float().cpu().numpy()[0]
+    if depth.shape[1:] != (min(h, 518), w):
+        raise InputError(f"VGGT returned depth of shape {depth.shape}, expected [S, {min(h, 518)}, {w}]")
+    full_d = np.full((len(frames), h, w), np.nan, np.float32)
+    full_c = np.ones((len(frames), h, w), np.float32)
+    full_d[:, top:top + depth.shape[1]] = depth
+    full_c[:, top:top + depth.shape[1]] = conf
+    # nearest for the depth (no mixing across edges), linear for the confidence
+    d = np.stack([cv2.resize(f, (W, H), interpolation=cv2.INTER_NEAREST) for f in full_d])
+    c = np.stack([cv2.resize(f, (W, H), interpolation=cv2.INTER_LINEAR) for f in full_c])
+    return d, np.maximum(c, 1.0)
+
+
+def align_scale(pred: np.ndarray, z: np.ndarray) -> tuple[float, float]:
+    """Scale ``s`` with ``z ~ s * pred`` for samples of a prediction and reference depths [N] (median of
+    ratios, then the mean of those within 3 MADs) and the samples' median relative error after it."""
+    p, z = np.asarray(pred, np.float64), np.asarray(z, np.float64)
+    ok = np.isfinite(p) & (p > 0) & np.isfinite(z) & (z > 0)
+    if ok.sum() < 10:
+        raise InputError(f"learned depth: {int(ok.sum())} reference depth samples, need >= 10 to align the scale")
+    r = z[ok] / p[ok]
+    med = np.median(r)
+    mad = np.median(np.abs(r - med)) + 1e-12
+    s = float(np.mean(r[np.abs(r - med) <= 3 * mad]))
+    return s, float(np.median(np.abs(s * p[ok] - z[ok]) / z[ok]))
+
+
+def _reference_samples(session: Session, camera: str, i: int, k: int, writer: Any, pts: np.ndarray | None,
+                       cfg: LearnedConfig, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Metric (sensor) or SfM depth samples (pixels uv [N, 2], depth z [N]) of scan frame k to align to."""
     from hoicap.geometry import project_points
 
-    if cfg.model == "vggt":
-        raise MissingDependencyError("VGGT", vggt_enable())  # loading code lands with a testable install
-    model = model or load_depth_anything(cfg.weights)
-    K = np.asarray(writer.doc.K)
-    pts = None
+    if session.camera(camera).has_depth:
+        d = session.depth(camera, i)
+        vv, uu = np.nonzero(np.isfinite(d))
+        return np.stack([uu, vv], 1).astype(float), d[vv, uu].astype(float)
+    if pts is not None and np.isfinite(writer.cam_from_world[k]).all():
+        uv, z = project_points(np.asarray(writer.doc.K), writer.cam_from_world[k], pts)
+        ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < shape[1]) & (uv[:, 1] < shape[0])
+        return uv[ok], z[ok]
+    raise InputError(f"learned depth with align={cfg.align!r} needs SfM points or sensor depth for frame {i}; "
+                     "use --poses sfm, or learned.align='none' for relative depth")
+
+
+def vggt_depth(session: Session, camera: str, frames: list[int], cfg: LearnedConfig, writer: Any,
+               model: Any = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per frame: VGGT depth (chunks of ``cfg.chunk`` frames run jointly), scale-aligned per chunk to the
+    sensor depth / SfM points of its frames, and its confidence mapped to [0, 1] (``cfg.confidence``)."""
+    model = model or load_vggt(cfg.weights, cfg.device)
+    pts = _sfm_points(writer, cfg)
+    for c0 in range(0, len(frames), cfg.chunk):
+        ks = list(range(c0, min(len(frames), c0 + cfg.chunk)))
+        rgbs = [session.rgb(camera, frames[k]) for k in ks]
+        depth, conf = vggt_run(model, rgbs)
+        if cfg.align == "none":
+            s = np.nan  # relative depth only: no metric points
+        else:
+            p, z = [], []
+            for j, k in enumerate(ks):
+                uv, zk = _reference_samples(session, camera, frames[k], k, writer, pts, cfg, rgbs[0].shape[:2])
+                u = np.clip(np.rint(uv[:, 0]).astype(int), 0, depth.shape[2] - 1)
+                v = np.clip(np.rint(uv[:, 1]).astype(int), 0, depth.shape[1] - 1)
+                p.append(depth[j][v, u])
+                z.append(zk)
+            s, _ = align_scale(np.concatenate(p), np.concatenate(z))
+        for j in range(len(ks)):
+            c01 = vggt_confidence(conf[j]) if cfg.confidence == "map" else vggt_confidence_percentile(conf[j])
+            d = (depth[j] * s).astype(np.float32)
+            yield d, np.where(np.isfinite(d), c01, 0.0).astype(np.float32)
+
+
+def _sfm_points(writer: Any, cfg: LearnedConfig) -> np.ndarray | None:
     model_dir = writer.root / "sfm" / "model"
     if cfg.align == "sfm" and (model_dir / "points3D.bin").is_file():
         import pycolmap
 
-        pts = np.array([p.xyz for p in pycolmap.Reconstruction(str(model_dir)).points3D.values()])
+        return np.array([p.xyz for p in pycolmap.Reconstruction(str(model_dir)).points3D.values()])
+    return None
+
+
+def learned_depth(session: Session, camera: str, frames: list[int], cfg: LearnedConfig, writer: Any,
+                  model: Any = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per frame: aligned learned depth and confidence (Depth Anything V2, or VGGT through its package)."""
+    if cfg.model == "vggt":
+        yield from vggt_depth(session, camera, frames, cfg, writer, model)
+        return
+    model = model or load_depth_anything(cfg.weights)
+    pts = _sfm_points(writer, cfg)
     for k, i in enumerate(frames):
         rgb = session.rgb(camera, i)
         pred = relative_inverse_depth(model, rgb)
         if cfg.align == "none":
             yield np.full(pred.shape, np.nan, np.float32), np.zeros(pred.shape, np.float32)
             continue
-        if session.camera(camera).has_depth:
-            d = session.depth(camera, i)
-            vv, uu = np.nonzero(np.isfinite(d))
-            uv, z = np.stack([uu, vv], 1).astype(float), d[vv, uu].astype(float)
-        elif pts is not None and np.isfinite(writer.cam_from_world[k]).all():
-            uv, z = project_points(K, writer.cam_from_world[k], pts)
-            ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < rgb.shape[1]) & (uv[:, 1] < rgb.shape[0])
-            uv, z = uv[ok], z[ok]
-        else:
-            raise InputError(f"learned depth with align={cfg.align!r} needs SfM points or sensor depth for frame {i}; "
-                             "use --poses sfm, or learned.align='none' for relative depth")
+        uv, z = _reference_samples(session, camera, i, k, writer, pts, cfg, rgb.shape[:2])
         depth, err = align_inverse_depth(pred, uv, z)
         yield depth, np.full(pred.shape, np.exp(-err / 0.05), np.float32)

@@ -9,6 +9,14 @@ in [0, 2]; the cost of a depth hypothesis is the mean over the best half of the 
 ``exp(-c_best / cost_scale) * clip(1 - c_best / c_second, 0, 1) ** 0.5`` with ``c_second`` the best cost
 farther than 2 planes from the winner (a flat or repetitive cost curve gives low confidence); 0 where the
 coarse winner is the first or last plane (the surface lies outside the swept range).
+
+With ``refine='patchmatch'`` (the default) the sweep's depth seeds a PatchMatch refinement with slanted
+windows (per-pixel depth and normal, Bleyer et al. 2011 / Gipuma-style propagation from neighbours at 1, 3
+and 7 pixels plus random perturbation, run on whole images at once). Fronto-parallel windows fail across the
+wide baselines of a workstation rig (adjacent cameras 43-130 degrees apart): a slanted table or a curved mug
+looks sheared between the views, and 1 - NCC of the right depth stays high. With the window following the
+surface plane, the cost of the right depth drops to ~0.05 (measured on the synthetic rig), and the confidence
+is ``exp(-ln 2 * c / pm_cost_half)`` (0.5 at ``c = pm_cost_half``) of that slanted-window cost.
 """
 
 from __future__ import annotations
@@ -203,6 +211,147 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
         return depth.cpu().numpy().astype(np.float32), conf.cpu().numpy().astype(np.float32)
 
 
+def _shift(x: Any, dy: int, dx: int) -> Any:
+    """``y[..., p] = x[..., p + (dy, dx)]`` for x [..., H, W], edges replicated."""
+    import torch.nn.functional as F
+
+    H, W = x.shape[-2:]
+    p = max(abs(dy), abs(dx))
+    xp = F.pad(x.reshape(-1, 1, H, W), (p, p, p, p), mode="replicate")
+    return xp[..., p + dy:p + dy + H, p + dx:p + dx + W].reshape(*x.shape[:-2], H, W)
+
+
+def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+               depth0: np.ndarray, cfg: SweepConfig, depth_range: tuple[float, float] | None = None,
+               best_of: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Slanted-window PatchMatch refinement of a depth map ``depth0`` [H, W] (m, NaN = unknown: random start).
+
+    Per pixel a plane (depth, normal in the reference camera frame). The cost of a plane is 1 - NCC of a
+    (2 * ``cfg.pm_half`` + 1)^2 window sampled every 2nd pixel and warped into each source by the plane's
+    homography; views aggregate as the mean of the ``best_of`` lowest. ``cfg.pm_iterations`` rounds of
+    propagation (the neighbours' planes at 1, 3 and 7 pixels in 4 directions) and random perturbation (depth
+    +-10 %, normal, shrinking by half each round). Returns depth [H, W], cost [H, W] (2.5 = no textured view),
+    normals [H, W, 3].
+    """
+    import torch
+    import torch.nn.functional as F
+
+    dev = _device(cfg.device)
+    lo, hi = depth_range or (cfg.min_depth, cfg.max_depth)
+    H, W = ref_rgb.shape[:2]
+    gen = torch.Generator(device="cpu").manual_seed(0)
+
+    def rand(*shape: int) -> Any:
+        return torch.rand(shape, generator=gen).to(dev)
+
+    def randn(*shape: int) -> Any:
+        return torch.randn(shape, generator=gen).to(dev)
+
+    with torch.no_grad():
+        ref = _gray(ref_rgb, dev)[0, 0]
+        rays = _rays(K, H, W, dev).permute(2, 0, 1)  # [3, H, W]
+        half, stride = cfg.pm_half, 2
+        offs = [(oy, ox) for oy in range(-half, half + 1, stride) for ox in range(-half, half + 1, stride)]
+        S = len(offs)
+        refp = torch.stack([_shift(ref, oy, ox) for oy, ox in offs])  # [S, H, W]
+        # bilateral weights (colour similarity to the centre pixel): a window straddling a hand's edge matches
+        # the hand, not the table texture behind it
+        col = torch.from_numpy(ref_rgb.astype(np.float32) / 255.0).to(dev).permute(2, 0, 1)
+        wts = torch.stack([torch.exp(-(_shift(col, oy, ox) - col).abs().sum(0) / cfg.pm_color_sigma)
+                           for oy, ox in offs]) if cfg.pm_color_sigma > 0 else torch.ones_like(refp)
+        wts = wts / wts.sum(0, keepdim=True)
+        refp = refp - (wts * refp).sum(0)
+        rn = (wts * refp * refp).sum(0).sqrt()
+        refp = refp / rn.clamp(min=1e-6)
+        textured = rn > 0.004
+        rq = rays[None] + torch.tensor([[ox / K[0, 0], oy / K[1, 1], 0.0] for oy, ox in offs], dtype=torch.float32,
+                                       device=dev)[:, :, None, None]  # [S, 3, H, W] rays of the window pixels
+        views = [(_gray(rgb, dev), torch.as_tensor(Ks, dtype=torch.float32, device=dev),
+                  torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev),
+                  torch.as_tensor(T[:3, 3], dtype=torch.float32, device=dev)) for rgb, Ks, T in sources]
+
+        def cost(D: Any, N: Any) -> Any:
+            nr = (N * rays).sum(0)
+            z = D[None] * nr[None] / (N[None] * rq).sum(1).clamp(max=-1e-4)  # depth of the plane on each ray
+            X = rq * z[:, None]
+            cs = []
+            for gray, Ks, R, t in views:
+                Xs = torch.einsum("ij,sjhw->sihw", R, X) + t[None, :, None, None]
+                zs = Xs[:, 2].clamp(min=1e-6)
+                Hs, Ws = gray.shape[-2:]
+                gu = (Xs[:, 0] / zs * Ks[0, 0] + Ks[0, 2]) / (Ws - 1) * 2 - 1
+                gv = (Xs[:, 1] / zs * Ks[1, 1] + Ks[1, 2]) / (Hs - 1) * 2 - 1
+                grid = torch.stack([gu, gv], -1)
+                smp = F.grid_sample(gray, grid.reshape(1, S * H, W, 2), mode="bilinear", padding_mode="zeros",
+                                    align_corners=True).reshape(S, H, W)
+                bad = ((grid.abs() > 1).any(-1) | (Xs[:, 2] <= 0)).any(0)
+                smp = smp - (wts * smp).sum(0)
+                sn = (wts * smp * smp).sum(0).sqrt()
+                c = 1 - ((wts * smp * refp).sum(0) / sn.clamp(min=1e-6)).clamp(-1, 1)
+                cs.append(c.masked_fill(bad | (sn < 0.004) | ~textured, 2.5))
+            c = torch.stack(cs)
+            k = max(1, min(best_of, c.shape[0]))
+            return torch.topk(c, k, dim=0, largest=False).values.mean(0)
+
+        def face(N: Any) -> Any:  # unit normals pointing at the camera
+            N = N / N.norm(dim=0, keepdim=True).clamp(min=1e-9)
+            return N * torch.where((N * rays).sum(0) > 0, -1.0, 1.0)
+
+        rnd = 1.0 / (1.0 / hi + rand(H, W) * (1.0 / lo - 1.0 / hi))
+        d0 = torch.as_tensor(depth0, dtype=torch.float32, device=dev)
+        D = torch.where(torch.isfinite(d0) & (d0 > 0), d0, rnd)
+        N = face(-rays)
+        C = cost(D, N)
+
+        def consider(D2: Any, N2: Any) -> None:
+            nonlocal D, N, C
+            C2 = cost(D2, N2)
+            b = C2 < C
+            D, N, C = torch.where(b, D2, D), torch.where(b[None], N2, N), torch.where(b, C2, C)
+
+        consider(rnd, face(-rays + 0.5 * randn(3, H, W)))
+        for it in range(cfg.pm_iterations):
+            for dist in cfg.pm_distances:
+                for dy, dx in ((dist, 0), (-dist, 0), (0, dist), (0, -dist)):
+                    Dq, Nq, rq_ = _shift(D, dy, dx), _shift(N, dy, dx), _shift(rays, dy, dx)
+                    Dp = Dq * (Nq * rq_).sum(0) / (Nq * rays).sum(0).clamp(max=-1e-4)  # q's plane on p's ray
+                    consider(torch.where((Dp > 0.8 * lo) & (Dp < 1.25 * hi), Dp, D), Nq)
+            sc = 0.5 ** it
+            dd = torch.exp((rand(H, W) * 2 - 1) * 0.1 * sc)
+            consider(D * dd, N)
+            consider(D, face(N + 0.6 * sc * randn(3, H, W)))
+            consider(D * dd, face(N + 0.6 * sc * randn(3, H, W)))
+        return (D.cpu().numpy().astype(np.float32), C.cpu().numpy().astype(np.float32),
+                N.permute(1, 2, 0).cpu().numpy().astype(np.float32))
+
+
+def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+              cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Depth and confidence [0, 1]: the coarse-to-fine sweep, refined by PatchMatch when ``cfg.refine`` says so."""
+    d, c = sweep_depth(ref_rgb, K, sources, cfg, depth_range, best_of)
+    if cfg.refine != "patchmatch":
+        return d, c
+    bo = best_of or max(1, len(sources) // 2)
+    d2, cost, _ = patchmatch(ref_rgb, K, sources, d, cfg, depth_range, bo)
+    conf = np.exp(-np.log(2.0) * cost / cfg.pm_cost_half).astype(np.float32)
+    conf[cost >= 2.4] = 0.0
+    d2 = np.where(cost >= 2.4, np.nan, d2).astype(np.float32)
+    return d2, conf
+
+
+def select_views(target: Any, cams: list[Any], max_angle_deg: float) -> list[Any]:
+    """The cameras (not ``target``) whose optical axis is within ``max_angle_deg`` of the target's; at least
+    the nearest one (by angle)."""
+    def axis(c: Any) -> np.ndarray:
+        return c.rig_pose[2, :3]  # the optical axis in rig coordinates (row 3 of R_cam_from_rig)
+
+    others = [c for c in cams if c.name != target.name]
+    ang = {c.name: float(np.degrees(np.arccos(np.clip(axis(c) @ axis(target), -1, 1)))) for c in others}
+    near = [c for c in others if ang[c.name] <= max_angle_deg]
+    return near or [min(others, key=lambda c: ang[c.name])]
+
+
 def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig
             ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Per timestep of the reference camera: plane sweep against the other calibrated cameras' matching frames.
@@ -239,8 +388,8 @@ def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig
 
         def sweep_for(target: Any, rgb: dict[str, np.ndarray] = rgb) -> tuple[np.ndarray, np.ndarray]:
             srcs = [(rgb[c.name], c.intrinsics, c.rig_pose @ invert_pose(target.rig_pose))
-                    for c in [ref, *others] if c.name != target.name]
-            return sweep_depth(rgb[target.name], target.intrinsics, srcs, cfg)
+                    for c in select_views(target, [ref, *others], cfg.max_view_angle_deg)]
+            return mvs_depth(rgb[target.name], target.intrinsics, srcs, cfg)
 
         d, c = sweep_for(ref)
         if cfg.consistency > 0:
@@ -267,4 +416,4 @@ def video_mvs(session: Session, camera: str, frames: list[int], cam_from_world: 
             continue
         srcs = [(session.rgb(camera, frames[j]), K, cam_from_world[j] @ invert_pose(cam_from_world[k])) for j in nb]
         rng = depth_ranges[k] if depth_ranges else None
-        yield sweep_depth(session.rgb(camera, frames[k]), K, srcs, cfg, rng, best_of=len(srcs))
+        yield mvs_depth(session.rgb(camera, frames[k]), K, srcs, cfg, rng, best_of=len(srcs))

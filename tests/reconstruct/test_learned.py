@@ -76,3 +76,78 @@ def test_missing_weights_are_reported_with_the_enabling_command(tmp_path, monkey
         assert b["available"] or b["enable"]
     assert status["sfm"]["available"] and status["plane-sweep"]["available"]
     assert not status["learned: Depth Anything V2"]["available"]
+
+
+class _FakeVGGT:
+    """Stands in for ``vggt.models.vggt.VGGT`` (not installable here): its forward contract, images
+    [S, 3, h, w] in [0, 1] -> {"depth": [1, S, h, w, 1], "depth_conf": [1, S, h, w]}. The depth it returns
+    is the ground truth resized to its input, divided by 4 (VGGT's depth is up to scale); the confidence is
+    1 + exp(x) with x running from -3 to 3 across the image width."""
+
+    def __init__(self, gt: list[np.ndarray]) -> None:
+        import torch
+
+        self.gt, self.calls, self.torch = gt, [], torch
+
+    def parameters(self):
+        yield self.torch.zeros(1)
+
+    def __call__(self, x):
+        import cv2
+
+        S, _, h, w = x.shape
+        self.calls.append(tuple(x.shape))
+        assert float(x.min()) >= 0 and float(x.max()) <= 1
+        gt = self.gt[:S]
+        self.gt = self.gt[S:]
+        d = np.stack([cv2.resize(np.nan_to_num(g, nan=9.0), (w, h), interpolation=cv2.INTER_NEAREST) for g in gt])
+        xs = np.broadcast_to(np.linspace(-3, 3, w, dtype=np.float32), (S, h, w))
+        return {"depth": self.torch.from_numpy(d / 4.0)[None, ..., None],
+                "depth_conf": self.torch.from_numpy(1 + np.exp(xs))[None]}
+
+
+def test_vggt_input_geometry_follows_its_loader():
+    # load_and_preprocess_images(mode='crop'): width 518, height rounded to a multiple of 14, centre crop to 518
+    assert learned.vggt_geometry(240, 320) == (392, 518, 0)
+    assert learned.vggt_geometry(320, 240) == (686, 518, 84)
+    x = learned.vggt_preprocess([np.zeros((320, 240, 3), np.uint8)] * 2)
+    assert tuple(x.shape) == (2, 3, 518, 518)
+
+
+@pytest.mark.parametrize("mode", ["map", "percentile"])
+def test_vggt_runner_aligns_scale_and_maps_confidence(tmp_path, mode):
+    from types import SimpleNamespace
+
+    from hoicap.formats.session import Session
+    from hoicap.reconstruct.config import LearnedConfig
+
+    cap = synthetic(scene="pour", cameras=1, frames=3, width=160, height=120, depth=True, seed=1)
+    s = Session.read(cap)
+    gt = [s.gt.depth("cam0", i) for i in range(3)]
+    fake = _FakeVGGT(list(gt))
+    writer = SimpleNamespace(root=tmp_path)  # no SfM model: the sensor depth gives the scale
+    out = list(learned.learned_depth(s, "cam0", [0, 1, 2], LearnedConfig(model="vggt", chunk=2, confidence=mode),
+                                     writer, model=fake))
+    assert fake.calls == [(2, 3, 392, 518), (1, 3, 392, 518)]  # chunks of 2 frames, VGGT's input size
+    for (d, c), g in zip(out, gt, strict=True):
+        ok = np.isfinite(g)
+        rel = np.abs(d[ok] - g[ok]) / g[ok]
+        assert np.median(rel) < 0.005 and np.mean(rel < 0.02) > 0.95  # scale x4 recovered, pixels in place
+        assert np.all((c >= 0) & (c <= 1))
+        if mode == "map":  # 1 - 1 / (1 + exp(x)) = sigmoid(x), x = -3 .. 3 over the width
+            assert abs(c[60, 0] - 1 / (1 + np.exp(3))) < 0.01 and abs(c[60, -1] - 1 / (1 + np.exp(-3))) < 0.01
+            assert abs(c[60, 80] - 0.5) < 0.05
+        else:
+            assert abs(np.mean(c >= 0.5) - 0.5) < 0.02
+
+
+def test_vggt_unavailable_is_reported_with_the_enabling_command(tmp_path):
+    import importlib.util
+
+    if importlib.util.find_spec("vggt") is not None:
+        pytest.skip("vggt is installed here")
+    cap = synthetic(scene="pour", cameras=1, frames=2, width=160, height=120, depth=True, seed=1)
+    with pytest.raises(MissingDependencyError, match="pip install git\\+https://github.com/facebookresearch/vggt"):
+        run(cap, tmp_path / "scan", {"depth": {"source": "learned", "learned": {"model": "vggt"}}})
+    b = {b["name"]: b for b in backends_status()}["learned: VGGT"]
+    assert not b["available"] and "facebookresearch/vggt" in b["enable"]
