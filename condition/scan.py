@@ -134,6 +134,13 @@ def _run(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts: S
     t = time.perf_counter()
     log.info("[1/4] input: %s", input)
     session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=overwrite)
+    if intrinsics is not None and "session" in input_rec:
+        K0 = session.camera(rcfg.camera).K if rcfg.camera else session.cameras[0].K
+        if K0 is None or not np.allclose(np.asarray(K0, dtype=np.float64), intrinsics):
+            log.warning("--intrinsics differ from those of the session recorded earlier in %s: re-recording it "
+                        "and redoing every stage", out / "session")
+            _clear(out)
+            session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=True)
     camera = rcfg.camera or session.camera_names[0]
     cam = session.camera(camera)
     seconds["input"] = time.perf_counter() - t

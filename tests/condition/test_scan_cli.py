@@ -110,3 +110,37 @@ def test_scan_bad_input_is_one_clear_line(tmp_path, case):
         assert not out.exists()  # nothing left behind
     if case == "no_masks":
         assert not list((out / "conditions").glob("*.npz"))
+
+
+def _readme_main_job() -> list[str]:
+    import re
+    import shlex
+
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    m = re.search(r"bash install\.sh && \.venv/bin/hoicap (scan [^\n]+)", text)
+    assert m, "the README's main-job command is not `bash install.sh && .venv/bin/hoicap scan ...`"
+    return shlex.split(m.group(1))
+
+
+@pytest.mark.slow
+def test_readme_main_job_runs_and_its_prompts_fit_the_demo(tmp_path):
+    args = _readme_main_job()
+    assert args[:2] == ["scan", "fixtures/demo"]
+    gt = hoicap.load(FIXTURES / "demo").gt
+    m = gt.masks("cam0", 0)
+    names = {v: k for k, v in gt.label_names.items()}
+    prompts = [args[i + 1] for i, a in enumerate(args) if a == "--object"]
+    assert {p.split(":")[0] for p in prompts} == set(gt.label_names.values())
+    for p in prompts:
+        name, box = p.split(":")
+        x0, y0, x1, y1 = (int(v) for v in box.split("@")[0].split(","))
+        ys, xs = np.nonzero(m == names[name])
+        assert max(abs(xs.min() - x0), abs(ys.min() - y0), abs(xs.max() - x1), abs(ys.max() - y1)) <= 2, name
+    out = args.index("-o")
+    args[out + 1] = str(tmp_path / "demo_scan")
+    args[1] = str(FIXTURES / "demo")
+    proc = hoicap_cli(*args, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    clip = ConditionClip.read(tmp_path / "demo_scan" / "conditions" / "clip_000.npz")
+    assert clip.points.shape == (49, 8192, 3) and clip.image_size == (720, 480)
+    assert (tmp_path / "demo_scan" / "report.html").is_file()
