@@ -81,6 +81,7 @@ def _plots(scan: Scan, stats: list[dict[str, Any]], folder: Path) -> list[str]:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import matplotlib.ticker
     except ImportError:
         log.warning("report: plots skipped; they need `pip install matplotlib`")
         return []
@@ -101,6 +102,7 @@ def _plots(scan: Scan, stats: list[dict[str, Any]], folder: Path) -> list[str]:
             ax.axvspan(r["index"] - 0.5, r["index"] + 0.5, color="0.85", lw=0)
         if r["flags"]:
             ax.axvline(r["index"], color="red", lw=0.8, ls=":")
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     ax.set_xlabel("frame")
     ax.set_ylabel("points")
     ax.set_yscale("symlog", linthresh=10)
@@ -120,6 +122,7 @@ def _plots(scan: Scan, stats: list[dict[str, Any]], folder: Path) -> list[str]:
     a1.set_title("confidence of the kept points", fontsize=10)
     a2.plot(x, [r["conf_median"] if r["conf_median"] is not None else np.nan for r in have], color="#4a7")
     a2.set_ylim(0, 1.02)
+    a2.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     a2.set_xlabel("frame")
     a2.set_ylabel("median confidence")
     a2.set_title("per-frame median point confidence", fontsize=10)
@@ -203,7 +206,7 @@ def _compose_sheet(rows: list[tuple[str, list[np.ndarray]]], captions: list[str]
 
 
 def _tile_size(image_size: tuple[int, int], columns: int, width: int = 1180) -> tuple[int, int]:
-    tw = max(64, min(image_size[0], (width - 86) // columns - 2))
+    tw = max(64, min(4 * image_size[0], (width - 86) // columns - 2))  # small images are enlarged to be seen
     return tw, max(1, round(tw * image_size[1] / image_size[0]))
 
 

@@ -289,3 +289,19 @@ def test_export_command(scan: Path, tmp_path: Path) -> None:
     assert res.exit_code != 0 and isinstance(res.exception, InputError)
 
 
+
+
+def test_a_distorted_camera_exports_its_distortion(tmp_path: Path, synthetic_session: Callable[..., Path]) -> None:
+    import pycolmap
+
+    sess = synthetic_session(frames=N_FRAMES, size="64x48", distortion="mild")
+    dist = hoicap.load(sess).cameras[0].dist
+    assert any(dist)
+    root = make_scan(tmp_path / "scan", sess, masks=False, n_points=50)
+    rec = pycolmap.Reconstruction(str(export_scan(root, tmp_path / "c", "colmap", images=False) / "sparse" / "0"))
+    model, params = _colmap_camera_params(Scan.read(root).K, dist)
+    assert rec.cameras[1].model.name == model and model in ("OPENCV", "FULL_OPENCV")
+    np.testing.assert_allclose(rec.cameras[1].params, params, atol=1e-12)
+    doc = json.loads((export_scan(root, tmp_path / "n", "nerfstudio") / "transforms.json").read_text())
+    padded = list(dist) + [0.0] * (5 - len(dist))
+    assert [doc[k] for k in ("k1", "k2", "p1", "p2", "k3")] == pytest.approx(padded[:5])

@@ -113,3 +113,9 @@ def test_page_scripts_run_in_headless_chromium(which: str, request: pytest.Fixtu
         assert drawn is not None and int(drawn.group(1)) > 0.9 * 300
     else:
         assert drawn is None and "no frame has points" in dom
+
+
+def test_an_unreadable_clip_is_reported_not_fatal(full_scan: Path) -> None:
+    (full_scan / "conditions" / "clip_000.npz").write_bytes(b"truncated")
+    page = write_report(full_scan, ply=False).read_text()
+    assert "<h3>clip_000</h3><p><b>cannot be read</b>" in page and "truncated or corrupt" in page
