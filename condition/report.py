@@ -106,6 +106,7 @@ def _plots(scan: Scan, stats: list[dict[str, Any]], folder: Path) -> list[str]:
     ax.set_xlabel("frame")
     ax.set_ylabel("points")
     ax.set_yscale("symlog", linthresh=10)
+    ax.set_ylim(bottom=0)  # counts: no negative decades
     ax.set_xlim(-0.5, len(scan) - 0.5)
     ax.set_title("points per frame by label (grey: unposed frame, red dotted: flagged frame)", fontsize=10)
     ax.legend(fontsize=8, ncol=min(len(labels) + 1, 6), loc="lower right")
