@@ -76,6 +76,17 @@ def test_scan_end_to_end_resume_and_overwrite(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert (out / "masks" / "000000.png").stat().st_mtime_ns != masks_mtime
     assert (out / "conditions" / "clip_001.npz").is_file()
+    # the condition stage alone, an export and inspect, through the same CLI
+    proc = hoicap_cli("condition", str(out), "--clip-frames", "6", "--size", "96x64", "--no-maps")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == [str(out / "conditions" / f"clip_00{k}.npz") for k in (0, 1)]
+    proc = hoicap_cli("export", str(out), "--to", "colmap", "-o", str(tmp_path / "colmap"))
+    assert proc.returncode == 0, proc.stderr
+    import pycolmap
+
+    assert len(pycolmap.Reconstruction(str(tmp_path / "colmap" / "sparse" / "0")).images) == 12
+    proc = hoicap_cli("inspect", str(out / "conditions" / "clip_000.npz"), "--json")
+    assert proc.returncode == 0 and '"points_per_frame": 8192' in proc.stdout
 
 
 @pytest.mark.parametrize("case", ["missing", "not_video", "empty_dir", "black", "no_masks", "size"])
