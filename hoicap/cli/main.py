@@ -158,6 +158,12 @@ def _print_summary(summary: dict[str, Any], indent: int = 0) -> None:
 
 
 def _one_line(e: BaseException) -> str:
+    import errno
+
+    if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+        where = f" writing {e.filename}" if e.filename else ""
+        return (f"the disk is full{where} ({e.strerror}); free some space and rerun the same command: finished "
+                "work is kept (writes are atomic) and the run resumes")
     text = str(e).strip() or type(e).__name__
     first = text.splitlines()[0]
     return first if isinstance(e, HoicapError) else f"{type(e).__name__}: {first}"

@@ -74,3 +74,14 @@ def test_verbose_adds_traceback(tmp_path):
 def test_usage_error_exit_code():
     proc = run("inspect", check_rc=2)
     assert "Missing argument" in proc.stderr
+
+
+def test_disk_full_is_one_line_that_says_what_to_do():
+    import errno
+
+    from hoicap.cli.main import _one_line
+
+    msg = _one_line(OSError(errno.ENOSPC, "No space left on device", "/data/scan/points/000012.npz"))
+    assert "disk is full writing /data/scan/points/000012.npz" in msg and "rerun" in msg
+    assert "\n" not in msg
+    assert _one_line(OSError(errno.EACCES, "Permission denied")).startswith("PermissionError")
