@@ -237,14 +237,20 @@ def _hist(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
 _BINS = 16
 
 
-def colour_hist(rgb: np.ndarray, mask: np.ndarray, prior: float = 0.5) -> np.ndarray:
-    """Normalised RGB histogram [16**3] (float64) of the pixels of ``mask``, ``prior`` added to every bin."""
+def colour_hist(rgb: np.ndarray, mask: np.ndarray, floor: float = 0.05) -> np.ndarray:
+    """Normalised RGB histogram [16**3] (float64) of the pixels of ``mask``.
+
+    ``floor`` of the probability mass is spread evenly over all bins, the same for every model, so a colour
+    that no model has seen scores the same under all of them (the spatial term decides), instead of going to
+    the model learnt from the fewest pixels.
+    """
     q = (rgb[mask] // (256 // _BINS)).astype(np.int64)
-    idx = (q[:, 0] * _BINS + q[:, 1]) * _BINS + q[:, 2]
-    h = np.bincount(idx, minlength=_BINS**3).astype(np.float64) + prior
-    if h.sum() == 0:
+    if not len(q):
         return np.full(_BINS**3, 1.0 / _BINS**3)
-    return h / h.sum()
+    idx = (q[:, 0] * _BINS + q[:, 1]) * _BINS + q[:, 2]
+    h = np.bincount(idx, minlength=_BINS**3).astype(np.float64)
+    h /= h.sum()
+    return (1.0 - floor) * h + floor / _BINS**3
 
 
 def _bin_index(rgb: np.ndarray) -> np.ndarray:
@@ -354,6 +360,15 @@ def _grow_in_depth_blobs(rgb: np.ndarray, masks: dict[int, np.ndarray], models: 
         free &= ~add
 
 
+def _holes(mask: np.ndarray) -> np.ndarray:
+    """Pixels outside a bool mask [h, w] that it encloses (not connected to the image border around it)."""
+    n, cc = cv2.connectedComponents((~mask).astype(np.uint8), connectivity=4)
+    if n <= 1:
+        return np.zeros(mask.shape, bool)
+    border = np.unique(np.concatenate([cc[0], cc[-1], cc[:, 0], cc[:, -1]]))
+    return ~mask & ~np.isin(cc, border)
+
+
 def _main_parts(mask: np.ndarray, frac: float = 0.2) -> np.ndarray:
     """The largest connected component of ``mask`` and those at least ``frac`` of its size (drops slivers that
     leaked onto the background, keeps a hand split in two by an occluder)."""
@@ -431,7 +446,7 @@ class ClassicalTracker:
         l2, l3, sc, hand_info = self.detect_hands(frames)
         self._support(frames, depth, K)
         has_depth = any(a is not None for a in self.above)
-        self.refine = cfg.refine if cfg.refine != "auto" else ("colour" if has_depth else "grabcut")
+        self.refine = cfg.refine if cfg.refine != "auto" else "colour"
         names: dict[int, str] = {}
         instances: list[_Instance] = []
         # hands: landmark anchors, plus prompts naming a hand
@@ -500,9 +515,11 @@ class ClassicalTracker:
             above, bg, plane = _above_table(d, K, frames, oc.plane_distance, oc.min_height, plane)
             if above is None:
                 continue
-            # pixels without depth count as background unless they lie next to something on the table
+            # pixels without depth count as background unless they lie next to something on the table; what
+            # the on-table regions enclose (a bowl's inside, the coffee in a mug, table seen through a handle)
+            # is left to the colour models
             near = _within(above, max(3, self.cfg.band // 2))
-            self.above[i], self.background[i] = above, bg | ~near
+            self.above[i], self.background[i] = above, (bg | ~near) & ~_holes(above)
         self.plane = plane
 
     def _forbid(self, i: int, base: np.ndarray | None, frames: Frames | None = None) -> np.ndarray:
@@ -583,6 +600,8 @@ class ClassicalTracker:
                         priors[x.label] = (warped, None, "warp")
                 rgb = frames.rgb(i)
                 bg = self._forbid(i, base)
+                above_i = self.above[i] if hasattr(self, "above") else None
+                leashed = {x.label: x.leash for x in active}
                 cores = {k: cv2.erode(p[0].astype(np.uint8), _disc(2)).astype(bool) for k, p in priors.items()}
                 results: dict[int, np.ndarray] = {}
                 joint: dict[int, np.ndarray] = {}
@@ -590,6 +609,9 @@ class ClassicalTracker:
                     todo = {k: p[0] & ~bg for k, p in priors.items()
                             if p[2] == "warp" or (p[2] == "anchor" and p[1] is not None)}
                     todo = {k: v for k, v in todo.items() if k in models}
+                    if above_i is None:  # hands drawn from landmarks, without depth: GrabCut, whose colour
+                        # models are fitted anew on every frame, follows real skin under changing light
+                        todo = {k: v for k, v in todo.items() if leashed.get(k) is None}
                     if todo:
                         joint = refine_joint(rgb, todo, models, self.cfg.band,
                                              self.background[i] if hasattr(self, "background") else None,
@@ -606,7 +628,7 @@ class ClassicalTracker:
                     if kind == "lost":
                         m = None
                         if x.redetect:
-                            m = self._redetect_colour(rgb, models.get(x.label), st, forbid)
+                            m = self._redetect_colour(rgb, models.get(x.label), st, forbid, above_i)
                             if m is None:
                                 m = self._redetect(rgb, st["ref"], forbid)
                         if m is None:
@@ -633,7 +655,7 @@ class ClassicalTracker:
                         m = prior & ~forbid  # the refinement spilled onto the surroundings: keep the warped mask
                     if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"] and x.redetect:
                         # mostly hidden or lost: look for it again, keep the remainder meanwhile
-                        found = self._redetect_colour(rgb, models.get(x.label), st, forbid)
+                        found = self._redetect_colour(rgb, models.get(x.label), st, forbid, above_i)
                         if found is not None and found.sum() > m.sum():
                             m = found
                     if m.sum() < 8:
@@ -673,16 +695,20 @@ class ClassicalTracker:
         return True
 
     def _redetect_colour(self, rgb: np.ndarray, model: np.ndarray | None, st: dict[str, Any],
-                         forbid: np.ndarray) -> np.ndarray | None:
+                         forbid: np.ndarray, above: np.ndarray | None = None) -> np.ndarray | None:
         """Find a lost instance by its colour model: unclaimed pixels that it explains much better than the rest
-        of the frame does, as a component of at least 30% of its reference area near where it was last seen."""
+        of the frame does (with depth: unclaimed pixels standing on the table that it explains better than the
+        whole frame does), as a component of at least 30% of its reference area near where it was last seen."""
         ref = st.get("ref") or {}
         if model is None or not ref:
             return None
         idx = _bin_index(rgb)
-        bg_model = colour_hist(rgb, ~forbid)
-        ratio = np.log(model[idx]) - np.log(bg_model[idx])
-        cand = (ratio > 1.5) & ~forbid
+        if above is not None:
+            ratio = np.log(model[idx]) - np.log(colour_hist(rgb, np.ones(forbid.shape, bool))[idx])
+            cand = (ratio > 0.5) & above & ~forbid
+        else:
+            ratio = np.log(model[idx]) - np.log(colour_hist(rgb, ~forbid)[idx])
+            cand = (ratio > 1.5) & ~forbid
         cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(1))
         n, cc, stats, cents = cv2.connectedComponentsWithStats(cand, connectivity=8)
         h, w = forbid.shape

@@ -64,7 +64,7 @@ class ObjectConfig:
     #: minimal object area as a fraction of the image
     min_area: float = 0.0015
     #: an object is lost when its area drops below this fraction of its reference area
-    lost_ratio: float = 0.15
+    lost_ratio: float = 0.4
     #: frames after which a lost object is searched for again (re-detection)
     redetect_every: int = 1
     #: colour-histogram similarity (Bhattacharyya, lower = closer) accepted for a re-detection
