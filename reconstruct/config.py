@@ -59,6 +59,9 @@ class SfmConfig:
     overlap: int = 10
     #: a vocabulary-tree file for loop detection in sequential matching ('' = none: none ships offline)
     vocab_tree: str = ""
+    #: loop detection without a vocabulary file (sequential matching): per keyframe, match this many of the
+    #: most similar keyframes farther apart in time (bag of words learnt on the clip's own SIFT); 0 = off
+    loop_pairs: int = 3
     #: SIFT features per image
     max_features: int = 8192
     #: 'known' (the session's K, refined by BA), 'shared' (one unknown camera), 'fixed' (K held constant)

@@ -264,31 +264,37 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
         rn = (wts * refp * refp).sum(0).sqrt()
         refp = refp / rn.clamp(min=1e-6)
         textured = rn > 0.004
-        rq = rays[None] + torch.tensor([[ox / K[0, 0], oy / K[1, 1], 0.0] for oy, ox in offs], dtype=torch.float32,
-                                       device=dev)[:, :, None, None]  # [S, 3, H, W] rays of the window pixels
-        views = [(_gray(rgb, dev), torch.as_tensor(Ks, dtype=torch.float32, device=dev),
-                  torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev),
-                  torch.as_tensor(T[:3, 3], dtype=torch.float32, device=dev)) for rgb, Ks, T in sources]
+        # the window pixels' rays are the centre ray plus a constant offset (ox / fx, oy / fy, 0)
+        ax = torch.tensor([ox / K[0, 0] for _, ox in offs], dtype=torch.float32, device=dev)[:, None, None]
+        ay = torch.tensor([oy / K[1, 1] for oy, _ in offs], dtype=torch.float32, device=dev)[:, None, None]
+        views = []
+        for rgb, Ks, T in sources:
+            R = torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev)
+            Rr = torch.einsum("ij,jhw->ihw", R, rays)  # R @ ray, [3, H, W]
+            views.append((_gray(rgb, dev), [float(v) for v in (Ks[0, 0], Ks[1, 1], Ks[0, 2], Ks[1, 2])], Rr,
+                          [(float(R[i, 0]), float(R[i, 1])) for i in range(3)], [float(v) for v in T[:3, 3]]))
 
         def cost(D: Any, N: Any) -> Any:
             nr = (N * rays).sum(0)
-            z = D[None] * nr[None] / (N[None] * rq).sum(1).clamp(max=-1e-4)  # depth of the plane on each ray
-            X = rq * z[:, None]
+            nrq = (nr[None] + N[0][None] * ax + N[1][None] * ay).clamp(max=-1e-4)
+            z = (D * nr)[None] / nrq  # depth of the plane on each window ray, [S, H, W]
             cs = []
-            for gray, Ks, R, t in views:
-                Xs = torch.einsum("ij,sjhw->sihw", R, X) + t[None, :, None, None]
-                zs = Xs[:, 2].clamp(min=1e-6)
+            for gray, (fx, fy, cx, cy), Rr, Rd, t in views:
+                Xs = [z * (Rr[i][None] + Rd[i][0] * ax + Rd[i][1] * ay) + t[i] for i in range(3)]
+                zs = Xs[2].clamp(min=1e-6)
                 Hs, Ws = gray.shape[-2:]
-                gu = (Xs[:, 0] / zs * Ks[0, 0] + Ks[0, 2]) / (Ws - 1) * 2 - 1
-                gv = (Xs[:, 1] / zs * Ks[1, 1] + Ks[1, 2]) / (Hs - 1) * 2 - 1
+                gu = (Xs[0] / zs * fx + cx) * (2.0 / (Ws - 1)) - 1
+                gv = (Xs[1] / zs * fy + cy) * (2.0 / (Hs - 1)) - 1
+                bad = ((gu.abs() > 1) | (gv.abs() > 1) | (Xs[2] <= 0)).any(0)
                 grid = torch.stack([gu, gv], -1)
                 smp = F.grid_sample(gray, grid.reshape(1, S * H, W, 2), mode="bilinear", padding_mode="zeros",
                                     align_corners=True).reshape(S, H, W)
-                bad = ((grid.abs() > 1).any(-1) | (Xs[:, 2] <= 0)).any(0)
                 smp = smp - (wts * smp).sum(0)
                 sn = (wts * smp * smp).sum(0).sqrt()
                 c = 1 - ((wts * smp * refp).sum(0) / sn.clamp(min=1e-6)).clamp(-1, 1)
                 cs.append(c.masked_fill(bad | (sn < 0.004) | ~textured, 2.5))
+            if len(cs) == 1:
+                return cs[0]
             c = torch.stack(cs)
             k = max(1, min(best_of, c.shape[0]))
             return torch.topk(c, k, dim=0, largest=False).values.mean(0)

@@ -99,6 +99,66 @@ def _camera_params(K: np.ndarray, dist: list[float], s: float) -> tuple[str, str
     return "PINHOLE", ",".join(f"{v:.10g}" for v in (fx, fy, cx, cy))
 
 
+def loop_candidates(db_path: Path, overlap: int, per_image: int, seed: int = 0, words: int = 256
+                    ) -> list[tuple[str, str]]:
+    """Loop-closure candidates for sequential matching without a vocabulary file: a bag of visual words
+    learnt on the clip's own SIFT descriptors (k-means, ``words`` words, TF-IDF, cosine similarity); per
+    keyframe the ``per_image`` most similar keyframes more than ``2 * overlap`` keyframes away (sequential
+    matching covers the nearer ones). Returns image-name pairs (each once); geometric verification rejects
+    the wrong ones."""
+    import cv2
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        ims = sorted(db.read_all_images(), key=lambda im: im.name)
+        desc = [np.asarray(db.read_descriptors(im.image_id).data, np.float32) for im in ims]
+    finally:
+        db.close()
+    n = len(ims)
+    if n <= 2 * overlap + 1 or any(len(d) == 0 for d in desc):
+        return []
+    rng = np.random.default_rng(seed)
+    pool = np.concatenate([d[rng.choice(len(d), min(len(d), 400), replace=False)] for d in desc])
+    k = min(words, len(pool) // 4)
+    cv2.setRNGSeed(seed)
+    _, _, centres = cv2.kmeans(pool, k, None, (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 20, 1e-3), 1,
+                               cv2.KMEANS_PP_CENTERS)
+    c2 = (centres ** 2).sum(1)
+    hist = np.zeros((n, k))
+    for i, d in enumerate(desc):
+        w = np.argmin(c2[None] - 2 * d @ centres.T, axis=1)
+        hist[i] = np.bincount(w, minlength=k)
+    idf = np.log(n / np.maximum((hist > 0).sum(0), 1))
+    v = hist / np.maximum(hist.sum(1, keepdims=True), 1) * idf
+    v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+    sim = v @ v.T
+    idx = np.arange(n)
+    sim[np.abs(idx[:, None] - idx[None]) <= 2 * overlap] = -1
+    pairs: set[tuple[int, int]] = set()
+    for i in range(n):
+        for j in np.argsort(-sim[i])[:per_image]:
+            if sim[i, j] > 0:
+                pairs.add((min(i, int(j)), max(i, int(j))))
+    return [(ims[a].name, ims[b].name) for a, b in sorted(pairs)]
+
+
+def _verified(db_path: Path, pairs: list[tuple[str, str]], min_inliers: int = 15) -> int:
+    """How many of the image-name ``pairs`` have a verified two-view geometry with >= ``min_inliers``."""
+    import pycolmap
+
+    if not pairs:
+        return 0
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        ids = {im.name: im.image_id for im in db.read_all_images()}
+        pair_ids, inliers = db.read_two_view_geometry_num_inliers()
+        n_in = dict(zip(pair_ids, inliers, strict=True))
+        return sum(n_in.get(pycolmap.image_pair_to_pair_id(ids[a], ids[b]), 0) >= min_inliers for a, b in pairs)
+    finally:
+        db.close()
+
+
 def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, cfg: SfmConfig,
               fcfg: FramesConfig, labels: LabelSource | None = None) -> PoseResult:
     """Poses of the scan's ``frames`` (session indices) by SfM; raises :class:`PoseRefusal` when impossible."""
@@ -145,6 +205,7 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
     extraction.num_threads = os.cpu_count() or 2
     matching = cfg.matching if cfg.matching != "auto" else ("exhaustive" if len(keys) <= cfg.exhaustive_max
                                                             else "sequential")
+    loop_info: dict[str, int] | None = None
     pycolmap.set_random_seed(cfg.seed)
     log_path = workdir / "colmap.log"
     with redirect_native_log(log_path):
@@ -160,6 +221,14 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
                 pairing.loop_detection = True
                 pairing.vocab_tree_path = cfg.vocab_tree
             pycolmap.match_sequential(db, pairing_options=pairing, device=pycolmap.Device.cpu)
+            if not cfg.vocab_tree and cfg.loop_pairs > 0:
+                loops = loop_candidates(db, cfg.overlap, cfg.loop_pairs, cfg.seed)
+                if loops:
+                    pairs = workdir / "loop_pairs.txt"
+                    pairs.write_text("".join(f"{a} {b}\n" for a, b in loops))
+                    pycolmap.match_image_pairs(db, pairing_options=pycolmap.ImportedPairingOptions(
+                        match_list_path=str(pairs)), device=pycolmap.Device.cpu)
+                loop_info = {"candidates": len(loops), "verified": _verified(db, loops)}
         opts = pycolmap.IncrementalPipelineOptions()
         opts.random_seed = cfg.seed
         opts.min_model_size = 3
@@ -181,7 +250,9 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         "mean_track_length": round(float(rec.compute_mean_track_length()), 3),
         "points3D": int(rec.num_points3D()), "matching": matching, "match_scale": round(s, 4),
         "log": str(log_path), "model": str(workdir / "model"), "blurry_frames": kinfo["blurry"],
-        "loop_detection": bool(cfg.vocab_tree) if matching == "sequential" else None,
+        "loop_detection": (None if matching != "sequential" else "vocab tree" if cfg.vocab_tree else
+                           f"clip bag of words ({cfg.loop_pairs} per keyframe)" if cfg.loop_pairs else "off"),
+        "loop_pairs": loop_info,
     }
     if frac < 0.4 or frac < cfg.min_registered_fraction:
         log.warning("SfM registered only %d of %d keyframes (%.0f%%)", len(registered), len(keys), 100 * frac)

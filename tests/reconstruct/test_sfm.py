@@ -67,3 +67,32 @@ def test_sfm_fox_against_reference_poses(tmp_path):
     radius = float(np.linalg.norm(c - c.mean(0), axis=1).max())
     assert a["rotation_max_deg"] < 1.0, a
     assert a["max_m"] < 0.01 * radius, (a["max_m"], radius)
+
+
+def test_loop_candidates_find_revisits_without_a_vocabulary_file(tmp_path):
+    """A camera that goes out along its arc and comes back (other frames of the same path): the clip's own
+    bag of words pairs frames far apart in time that are near in space (ground-truth camera centres)."""
+    import pycolmap
+
+    from hoicap import io as hio
+    from hoicap.reconstruct.poses.sfm import loop_candidates
+
+    N = 32
+    s = Session.read(synthetic(scene="pour", camera_path="handheld", frames=N, width=320, height=240, seed=11))
+    order = list(range(0, N, 2)) + list(range(N - 1, 0, -2))
+    for k, i in enumerate(order):
+        hio.write_rgb(tmp_path / "images" / f"{k:06d}.png", s.rgb("cam0", i))
+    db = tmp_path / "db.db"
+    opts = pycolmap.FeatureExtractionOptions()
+    opts.sift.max_num_features = 2000
+    pycolmap.extract_features(db, tmp_path / "images", extraction_options=opts, device=pycolmap.Device.cpu)
+    pairs = [(int(a[:6]), int(b[:6])) for a, b in loop_candidates(db, overlap=2, per_image=3)]
+    assert len(pairs) >= len(order)  # most keyframes get candidates (each pair listed once)
+    assert all(abs(a - b) > 4 for a, b in pairs)  # beyond what sequential matching covers
+    c = camera_centres(s.gt.cam_from_world("cam0")[order])
+    d = np.linalg.norm(c[:, None] - c[None], axis=-1)
+    idx = np.arange(len(order))
+    far = np.abs(idx[:, None] - idx[None]) > 4
+    cand = np.array([d[a, b] for a, b in pairs])
+    assert np.mean(cand <= np.quantile(d[far], 0.25)) > 0.6
+    assert np.median(cand) < 0.5 * np.median(d[far])
