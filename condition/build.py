@@ -117,8 +117,8 @@ def _keep_labels(cfg: ConditionConfig, label_names: dict[int, str]) -> set[int] 
 
 
 # -- one clip --------------------------------------------------------------------------------------
-def make_clip(src: FrameSource, window: Window, cfg: ConditionConfig, rng_seed: int = 0
-              ) -> tuple[ConditionClip, dict[str, Any]] | None:
+def make_clip(src: FrameSource, window: Window, cfg: ConditionConfig, rng_seed: int = 0,
+              counts: dict[str, int] | None = None) -> tuple[ConditionClip, dict[str, Any]] | None:
     """The ConditionClip of one window (not written), and per-frame details; None if no frame has points.
 
     Frames are sampled with ``rng = default_rng([seed, source frame])``, so a frame samples the same way in
@@ -136,6 +136,14 @@ def make_clip(src: FrameSource, window: Window, cfg: ConditionConfig, rng_seed: 
         [p.confidence[(p.labels > 0) if keep_labels is None else np.isin(p.labels, sorted(keep_labels))]
          for p in raw.values() if p is not None], cfg.confidence_mode, cfg.min_confidence,
         cfg.confidence_percentile)
+    if counts is not None:  # what was there, for a precise error when nothing survives
+        for p in raw.values():
+            if p is None:
+                continue
+            inside = (p.labels > 0) if keep_labels is None else np.isin(p.labels, sorted(keep_labels))
+            counts["points"] = counts.get("points", 0) + len(p.labels)
+            counts["labelled"] = counts.get("labelled", 0) + int(inside.sum())
+            counts["kept"] = counts.get("kept", 0) + int((inside & (p.confidence >= cutoff)).sum())
     sel = {}
     t0 = time.perf_counter()
     for f, p in raw.items():
@@ -259,6 +267,7 @@ def write_clips(src: FrameSource, out: str | Path, cfg: ConditionConfig | dict[s
                     len(wins[0].frames), cfg.fps, cfg.frames)
     entries: list[dict[str, Any]] = []
     skipped = []
+    counts: dict[str, int] = {}
     for k, win in enumerate(progress(wins, "condition clips", total=len(wins))):
         name = f"clip_{k:03d}"
         path = out / f"{name}.npz"
@@ -267,7 +276,7 @@ def write_clips(src: FrameSource, out: str | Path, cfg: ConditionConfig | dict[s
             clip = ConditionClip.read(path)
             log.info("%s: written before with the same parameters; kept", name)
         else:
-            made = make_clip(src, win, cfg)
+            made = make_clip(src, win, cfg, counts=counts)
             if made is None:
                 skipped.append(name)
                 log.warning("%s (source frames %d..%d): no hand or object point in any frame; no clip written",
@@ -279,9 +288,17 @@ def write_clips(src: FrameSource, out: str | Path, cfg: ConditionConfig | dict[s
                         "frames": clip.num_frames, "n_real_min": int(clip.n_real.min()),
                         "n_real_median": int(np.median(clip.n_real)), "flags": clip.flags})
     if not entries:
-        raise InputError("no clip has a single hand or object point above the confidence cutoff: the masks are "
-                         "empty everywhere (or every point is below it); check the mask stage (hoicap masks "
-                         "--preview), give prompts (--object), or lower --min-confidence")
+        n, lab = counts.get("points", 0), counts.get("labelled", 0)
+        if n == 0:
+            why = ("the scan holds no points at all (see the depth and points stages in manifest.json: a depth "
+                   "source whose confidence is below the points stage's cutoff keeps none)")
+        elif lab == 0:
+            why = (f"none of the scan's {n:,} points lies inside a hand or object mask: the masks are empty "
+                   "everywhere; check the mask stage (hoicap masks --preview) or give prompts (--object)")
+        else:
+            why = (f"all {lab:,} hand/object points have confidence below the cutoff; lower --min-confidence or "
+                   "use --confidence-mode percentile")
+        raise InputError(f"no condition clip can be made: {why}")
     hio.atomic_write_json(out / INDEX_FILE, {"format": INDEX_FORMAT, "schema_version": 1, "params": as_dict(cfg),
                                              "clips": entries, "skipped": skipped})
     return entries

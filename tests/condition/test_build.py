@@ -173,3 +173,14 @@ def test_config_rejects_bad_values():
         ConditionConfig(resize="stretch")
     with pytest.raises(InputError, match="unknown"):
         ConditionConfig.from_dict({"frame": 49})
+
+
+def test_points_all_below_the_cutoff_is_told_apart_from_empty_masks(gt_scan, tmp_path):
+    scan = _copy(gt_scan, tmp_path / "s")
+    with pytest.raises(InputError, match="hand/object points have confidence below the cutoff"):
+        build_clips(scan, {**SMALL, "maps": False, "min_confidence": 1.0})
+    (path,) = build_clips(scan, {**SMALL, "maps": False, "confidence_mode": "percentile",
+                                 "confidence_percentile": 90.0})
+    clip = ConditionClip.read(path)
+    assert 0.5 < clip.params["confidence_cutoff"] < 1.0  # the resolved cutoff is recorded
+    assert clip.n_real.max() < 8192
