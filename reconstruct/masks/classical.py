@@ -649,7 +649,10 @@ class ClassicalTracker:
                                 0.5 * models[x.label] + 0.5 * colour_hist(rgb, m)
                     else:
                         st["since"] += 1
-                        if m.any() and x.label in models:
+                        # an object shows new faces as it turns: its model follows slowly; skin looks the same in
+                        # every pose, and a hand's model that followed its mask would learn its shadow and the
+                        # surfaces it touches, and creep onto them
+                        if m.any() and x.label in models and x.label not in HAND_LABELS:
                             models[x.label] = 0.9 * models[x.label] + 0.1 * colour_hist(rgb, m)
                     if kind == "warp" and st["ref"] and m.sum() > self.cfg.objects.max_growth * st["ref"]["area"]:
                         m = prior & ~forbid  # the refinement spilled onto the surroundings: keep the warped mask
