@@ -1,0 +1,175 @@
+"""Benchmark of the bundled generator on held-out synthetic clips: the numbers in docs/generate.md.
+
+    python bench/bench_generate.py --data /tmp/gen/eval [--weights DIR] [--steps 20] [--json out.json]
+
+``--data`` holds condition clips made by ``python -m hoicap.generate.prepare`` (seeds never used in training
+and the whole ``handover`` preset). For every clip the bench generates the video conditioned and with
+``--no-condition`` (same seed) and scores frames 1..48 (frame 0 is the given reference) at the model's
+96x64 against the ground-truth video area-resized to 96x64, with hoicap.evaluate's metrics:
+
+* full frame: PSNR, SSIM (per frame and channel, averaged);
+* masked region: pixels outside the GROUND-TRUTH hand/object mask (the synthetic session's gt/masks, resized
+  nearest) zeroed in both videos, PSNR over the masked pixels (docs/evaluate.md's policy).
+
+Motion swap: clip A's reference with clip B's condition (B of the same preset, another seed). Hand positions
+in the generated frames come from a documented proxy, because the mask stage's hand detector does not run
+on 96x64 frames: the centroid of the pixels whose colour is within 40 (RGB, 0-255) of the hand colour, the
+mean colour of A's reference frame under A's GROUND-TRUTH hand mask. The proxy is checked on the ground-truth
+videos (its error against the GT hand-point projections is reported). Per frame the distance from that
+centroid to the centroid of B's projected hand points (the condition) and to A's (the original motion) is
+measured in pixels of 96x64; the condition controls the motion when the first is the smaller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+SKIN_TOL = 40.0
+
+
+def gt_masks(clip_path: Path, size: tuple[int, int], frames: int) -> np.ndarray:
+    """GT label maps of the clip's synthetic session, resized nearest to ``size``: uint8 [T, h, w]."""
+    import cv2
+
+    from hoicap.formats.condition import ConditionClip
+    from hoicap.formats.gt import GroundTruth
+
+    clip = ConditionClip.read(clip_path)
+    gt = GroundTruth.read(Path(clip.provenance["input"]) / "gt")
+    cam = gt.camera_names[0]
+    return np.stack([cv2.resize(gt.masks(cam, i), size, interpolation=cv2.INTER_NEAREST) for i in range(frames)])
+
+
+def hand_centroids_from_points(uv: np.ndarray, labels: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Per frame centroid (pixels of ``size``) of projected hand points (labels 1, 2); NaN when none: [T, 2]."""
+    w, h = size
+    out = np.full((uv.shape[0], 2), np.nan)
+    for t in range(uv.shape[0]):
+        m = np.isin(labels[t], (1, 2)) & (uv[t, :, 0] >= 0) & (uv[t, :, 0] < 1) & (uv[t, :, 1] >= 0) & \
+            (uv[t, :, 1] < 1)
+        if m.any():
+            out[t] = uv[t, m].mean(0) * (w, h) - 0.5
+    return out
+
+
+def skin_centroids(video: np.ndarray, colour: np.ndarray) -> np.ndarray:
+    """Proxy hand detector: centroid of pixels within SKIN_TOL of ``colour`` per frame; NaN when none: [T, 2]."""
+    d = np.linalg.norm(video.astype(np.float64) - colour, axis=-1)
+    out = np.full((len(video), 2), np.nan)
+    for t in range(len(video)):
+        ys, xs = np.nonzero(d[t] < SKIN_TOL)
+        if len(xs) >= 3:
+            out[t] = (xs.mean(), ys.mean())
+    return out
+
+
+def frame_scores(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> dict[str, float]:
+    from hoicap.evaluate.metrics.pixel import psnr, ssim
+
+    p = torch.from_numpy(pred).permute(0, 3, 1, 2).double()
+    g = torch.from_numpy(gt).permute(0, 3, 1, 2).double()
+    m = torch.from_numpy(mask > 0)[:, None]
+    keep = m.flatten(1).any(1)
+    masked = psnr(p * m, g * m, m)[keep]
+    return {"psnr": float(psnr(p, g).mean()), "ssim": float(ssim(p.float(), g.float()).mean()),
+            "psnr_masked": float(masked.mean()) if len(masked) else float("nan")}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    from hoicap.generate.data import load_clip_tensors
+    from hoicap.generate.sample import generate_frames, load_bundled
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, required=True, help="folder of held-out condition clips")
+    ap.add_argument("--weights", type=Path, default=None, help="model folder (default: the bundled weights)")
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--guidance", type=float, default=1.0)
+    ap.add_argument("--limit", type=int, default=None, help="at most this many clips")
+    ap.add_argument("--swaps", type=int, default=8, help="motion-swap pairs")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    model = load_bundled(a.weights)
+    cfg = model.cfg
+    size = (cfg.width, cfg.height)
+    paths = sorted(a.data.glob("*.npz"))[:a.limit]
+    rows, seconds = [], []
+    tensors = {}
+    for p in paths:
+        c = load_clip_tensors(p, size, cfg.frames, points=8192)
+        tensors[p] = c
+        masks = gt_masks(p, size, cfg.frames)
+        row = {"clip": p.stem, "preset": p.stem.split("_")[0]}
+        for mode in ("cond", "none"):
+            t0 = time.monotonic()
+            frames = generate_frames(model, c.video[0], c if mode == "cond" else None, steps=a.steps, seed=a.seed,
+                                     guidance=a.guidance, show_progress=False)
+            seconds.append(time.monotonic() - t0) if mode == "cond" else None
+            for k, v in frame_scores(frames[1:], c.video[1:], masks[1:]).items():
+                row[f"{k}_{mode}"] = v
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+
+    def mean(key: str, sel=lambda r: True) -> float:
+        vals = [r[key] for r in rows if sel(r) and np.isfinite(r[key])]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    summary: dict = {"clips": len(rows), "steps": a.steps, "guidance": a.guidance, "size": list(size),
+                     "seconds_per_clip": float(np.mean(seconds)) if seconds else None}
+    for name, sel in (("all", lambda r: True), ("held_out_seeds", lambda r: r["preset"] != "handover"),
+                      ("handover", lambda r: r["preset"] == "handover")):
+        summary[name] = {k: mean(k, sel) for k in ("psnr_cond", "psnr_none", "ssim_cond", "ssim_none",
+                                                   "psnr_masked_cond", "psnr_masked_none")}
+        summary[name]["masked_psnr_gain_db"] = summary[name]["psnr_masked_cond"] - summary[name]["psnr_masked_none"]
+
+    # motion swap: A's reference, B's condition (same preset, next clip of it)
+    by_preset: dict[str, list[Path]] = {}
+    for p in paths:
+        by_preset.setdefault(p.stem.split("_")[0], []).append(p)
+    pairs = [(g[i], g[(i + 1) % len(g)]) for g in by_preset.values() if len(g) > 1 for i in range(len(g))]
+    swap_rows = []
+    for pa, pb in pairs[:a.swaps]:
+        A, B = tensors[pa], tensors[pb]
+        ma = gt_masks(pa, size, 1)[0]
+        hand = np.isin(ma, (1, 2))
+        if not hand.any():
+            continue
+        colour = A.video[0][hand].reshape(-1, 3).mean(0)
+        frames = generate_frames(model, A.video[0], B, steps=a.steps, seed=a.seed, guidance=a.guidance,
+                                 show_progress=False)
+        gen = skin_centroids(frames, colour)
+        ca = hand_centroids_from_points(A.uv, A.labels, size)
+        cb = hand_centroids_from_points(B.uv, B.labels, size)
+        proxy = skin_centroids(A.video, colour)
+        sel = slice(8, None)  # after the first tubelet: the reference's own hands have had time to move
+        d_b = np.linalg.norm(gen[sel] - cb[sel], axis=1)
+        d_a = np.linalg.norm(gen[sel] - ca[sel], axis=1)
+        d_ab = np.linalg.norm(ca[sel] - cb[sel], axis=1)
+        d_proxy = np.linalg.norm(proxy[sel] - ca[sel], axis=1)
+        r = {"ref": pa.stem, "condition": pb.stem, "to_condition_px": float(np.nanmean(d_b)),
+             "to_original_px": float(np.nanmean(d_a)), "condition_vs_original_px": float(np.nanmean(d_ab)),
+             "proxy_error_on_gt_px": float(np.nanmean(d_proxy))}
+        swap_rows.append(r)
+        print(json.dumps(r), flush=True)
+    if swap_rows:
+        summary["motion_swap"] = {k: float(np.nanmean([r[k] for r in swap_rows])) for k in swap_rows[0]
+                                  if k.endswith("_px")}
+        summary["motion_swap"]["pairs"] = len(swap_rows)
+        summary["motion_swap"]["closer_to_condition"] = int(sum(r["to_condition_px"] < r["to_original_px"]
+                                                                for r in swap_rows))
+    print(json.dumps(summary, indent=2))
+    if a.json:
+        a.json.write_text(json.dumps({"summary": summary, "clips": rows, "swaps": swap_rows}, indent=2))
+    return summary
+
+
+if __name__ == "__main__":
+    main()

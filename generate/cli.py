@@ -1,0 +1,73 @@
+"""``hoicap generate`` and ``hoicap train generator`` (the lead mounts ``generate_command`` and
+``train_generator_command``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def generate_command(
+    ref: Annotated[Path, typer.Option("--ref", help="Reference (first) frame, PNG/JPEG. Beside a condition clip "
+                                                    "(SCAN/conditions/clip_000.png next to clip_000.npz) it "
+                                                    "finds the clip itself.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Video to write (.mp4, H.264), at the "
+                                                                 "reference's size.")],
+    condition: Annotated[Path | None, typer.Option("--condition", help="Condition clip (.npz); default: the .npz "
+                                                                       "beside --ref with the same name.")] = None,
+    steps: Annotated[int, typer.Option(help="Flow-matching Euler steps.")] = 20,
+    seed: Annotated[int, typer.Option(help="Noise seed (same seed, same video).")] = 0,
+    guidance: Annotated[float, typer.Option(help="Condition guidance: v = v_base + G * (v_controlled - v_base); "
+                                                 "1 = the ControlNet as trained (one pass per step), > 1 "
+                                                 "strengthens the condition (two passes).")] = 1.0,
+    no_condition: Annotated[bool, typer.Option("--no-condition", help="Run the base model alone (the baseline "
+                                                                       "of every comparison).")] = False,
+    weights: Annotated[Path | None, typer.Option(help="A folder with model.safetensors + config.json (default: "
+                                                      "the bundled weights).")] = None,
+    fps: Annotated[float | None, typer.Option(help="Frame rate of the output (default: the clip's, else "
+                                                   "20).")] = None,
+    threads: Annotated[int, typer.Option(help="Torch CPU threads, 0 = torch's default.")] = 0,
+) -> None:
+    """Generate a 49-frame video from a reference frame and a point-cloud condition clip.
+
+    The bundled model works at 96x64 (3:2) and the video is resized to the reference's size on save. A
+    reference whose aspect is not 3:2 is centre-cropped to 3:2 before generation and the video has the crop's
+    size; the condition's projections follow the same crop (see docs/generate.md).
+    """
+    from hoicap.generate.sample import generate_video
+
+    out = generate_video(ref, output, condition=condition, steps=steps, seed=seed, guidance=guidance,
+                         use_condition=not no_condition, weights=weights, fps=fps, threads=threads)
+    typer.echo(str(out))
+
+
+def train_generator_command(
+    data: Annotated[Path, typer.Option("--data", help="Folder of condition clips (.npz with .mp4 and .png beside, "
+                                                      "searched recursively), e.g. from `hoicap scan` or "
+                                                      "`python -m hoicap.generate.prepare`.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Training folder: checkpoints, state, loss "
+                                                                 "curves (resumed when it holds a stage).")],
+    stage: Annotated[str, typer.Option(help="base (the I2V model), control (ControlNet + point encoder, base "
+                                            "frozen), or both (base then control, the minutes split "
+                                            "evenly).")] = "both",
+    minutes: Annotated[float, typer.Option(help="Wall-clock budget of this run in minutes.")] = 30.0,
+    steps: Annotated[int, typer.Option(help="Optimiser steps at most (per stage, counted across "
+                                            "resumes).")] = 100_000,
+    batch: Annotated[int, typer.Option(help="Clips per step.")] = 4,
+    lr: Annotated[float, typer.Option(help="AdamW learning rate.")] = 3e-4,
+    points: Annotated[int, typer.Option(help="Points per frame per step (random subset).")] = 1024,
+    threads: Annotated[int, typer.Option(help="Torch CPU threads (1 is fastest on a shared 2-core machine), "
+                                              "0 = torch's default.")] = 1,
+    seed: Annotated[int, typer.Option(help="Seed of batches and noise.")] = 0,
+    max_clips: Annotated[int | None, typer.Option("--max-clips", help="Use at most this many clips.")] = None,
+    export: Annotated[Path | None, typer.Option(help="After the control stage, write model.safetensors + "
+                                                     "config.json here (generate/weights ships them).")] = None,
+) -> None:
+    """Train the bundled generator; `hoicap train generator --help` shows the recipe of the shipped weights."""
+    from hoicap.generate.sample import train_bundled
+
+    state = train_bundled(data, output, stage=stage, minutes=minutes, steps=steps, batch=batch, lr=lr,
+                          points=points, threads=threads, seed=seed, max_clips=max_clips, export=export)
+    typer.echo(str(state))

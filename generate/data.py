@@ -1,0 +1,211 @@
+"""Training data for the generator: condition clips from synthetic sessions, and the in-memory clip tensors.
+
+:func:`clip_from_synthetic` turns a synthetic session's GROUND-TRUTH surface points into a
+:class:`~hoicap.formats.condition.ConditionClip` (with its reference PNG and RGB mp4 beside it), the way
+``hoicap scan`` packages scanned points: every frame resampled to exactly 8,192 points (all real points, then
+repeats drawn with replacement; farthest-point sampling when there are more), one normalisation per clip.
+Point colours are the RGB pixel each point projects to (no visibility test: a hidden point takes the colour
+of whatever covers it; the bundled model does not read colours).
+
+:func:`load_clip_tensors` reads a clip for training and evaluation at the model's resolution: the video
+resized with area averaging, a fixed random subset of the points, their projections into the image and the
+hand/object mask made by splatting the projected condition points (the loss weight ``1 + mask``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hoicap.conventions import CONDITION_POINTS
+from hoicap.errors import InputError, NotFoundError
+from hoicap.formats.condition import ConditionClip
+from hoicap.log import get_logger, progress
+
+log = get_logger("generate")
+
+TRAIN_PRESETS = ("lift", "pour", "slide", "bimanual")
+HELD_OUT_PRESET = "handover"
+
+
+def resample_points(xyz: np.ndarray, labels: np.ndarray, n: int, rng: np.random.Generator
+                    ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Exactly ``n`` points from ``xyz`` [N, 3]: all real ones plus repeats (N < n) or farthest-point (N > n)."""
+    N = len(xyz)
+    if N == 0:
+        return np.zeros((n, 3), np.float64), np.zeros(n, np.uint8), 0
+    if N >= n:
+        import fpsample
+
+        idx = np.asarray(fpsample.bucket_fps_kdline_sampling(np.ascontiguousarray(xyz, np.float32), n, h=5),
+                         dtype=np.int64)
+    else:
+        idx = np.concatenate([rng.permutation(N), rng.integers(0, N, n - N)])
+    return xyz[idx], labels[idx], N
+
+
+def clip_from_synthetic(session_dir: str | Path, out_npz: str | Path, *, seed: int = 0) -> Path:
+    """Write ``out_npz`` (+ ``.png`` reference and ``.mp4`` video) from a synthetic session's ground truth."""
+    from hoicap import io as hio
+    from hoicap.formats.session import Session
+    from hoicap.geometry import project_points
+    from hoicap.video import write_video
+
+    session = Session.read(session_dir)
+    gt = session.gt
+    cam = session.camera()
+    if gt is None:
+        raise InputError(f"{session_dir} has no gt/ folder; training clips need a synthetic session")
+    rng = np.random.default_rng(seed)
+    T = session.num_frames()
+    K = gt.K(cam.name)
+    cfw = gt.cam_from_world(cam.name)
+    frames = np.stack([session.rgb(cam.name, i) for i in range(T)])
+    H, W = frames.shape[1:3]
+    pts, labs, cols, n_real = [], [], [], []
+    for i in range(T):
+        xyz, lab = gt.points(i)
+        p, lb, n = resample_points(np.asarray(xyz, np.float64), np.asarray(lab, np.uint8), CONDITION_POINTS, rng)
+        uv, _ = project_points(K, cfw[i], p)
+        u = np.clip(np.rint(uv[:, 0]), 0, W - 1).astype(int)
+        v = np.clip(np.rint(uv[:, 1]), 0, H - 1).astype(int)
+        pts.append(p)
+        labs.append(lb)
+        cols.append(frames[i][v, u])
+        n_real.append(n)
+    out_npz = Path(out_npz)
+    names = {int(k): v for k, v in gt.label_names.items()}
+    clip = ConditionClip.from_world(
+        np.stack(pts), labels=np.stack(labs), colors=np.stack(cols).astype(np.uint8),
+        n_real=np.asarray(n_real, np.int32), K=K, cam_from_world=cfw, image_size=(W, H),
+        fps=float(cam.fps or 20.0), timestamps_ns=session.timestamps_ns(cam.name), prompt=session.take.task,
+        label_names=names, params={"points": "ground truth", "resample": "repeat / bucket fps", "seed": seed},
+        provenance={"input": str(session_dir), "stage": "hoicap.generate.data.clip_from_synthetic"},
+        reference_name=out_npz.with_suffix(".png").name, video_name=out_npz.with_suffix(".mp4").name)
+    hio.write_rgb(out_npz.with_suffix(".png"), frames[0])
+    write_video(out_npz.with_suffix(".mp4"), frames, clip.fps)
+    clip.write(out_npz)  # last: a clip that reads has its reference and video
+    return out_npz
+
+
+def prepare_synthetic(out_dir: str | Path, presets: tuple[str, ...], seeds: range | list[int], *,
+                      frames: int = 49, size: str = "144x96", cache_dir: str | Path | None = None) -> list[Path]:
+    """Render (cached) synthetic sessions for every preset and seed and write one clip each into ``out_dir``."""
+    from hoicap.capture.synthetic.cache import cached_capture
+
+    out_dir = Path(out_dir)
+    out: list[Path] = []
+    jobs = [(p, s) for p in presets for s in seeds]
+    for preset, seed in progress(jobs, "synthetic clips"):
+        target = out_dir / f"{preset}_{seed:05d}.npz"
+        if not target.is_file():
+            session = cached_capture(preset, cache_dir=cache_dir, frames=frames, size=size, seed=seed)
+            clip_from_synthetic(session, target, seed=seed)
+        out.append(target)
+    return out
+
+
+@dataclass
+class ClipTensors:
+    """One clip at model resolution.
+
+    video uint8 [T, h, w, 3]; points float32 [T, P, 3] (normalised); labels int64 [T, P];
+    uv float32 [T, P, 2] projected pixel coordinates as fractions of the image (outside [0, 1) = off-image);
+    mask float32 [T, h, w] in {0, 1} (projected hand/object points, dilated one pixel).
+    """
+
+    name: str
+    video: np.ndarray
+    points: np.ndarray
+    labels: np.ndarray
+    uv: np.ndarray
+    mask: np.ndarray
+    image_size: tuple[int, int]
+    fps: float
+    prompt: str
+
+
+def project_clip(clip: ConditionClip) -> np.ndarray:
+    """Projected pixel coordinates of every condition point as fractions of the image, float32 [T, P, 2]."""
+    from hoicap.geometry import project_points
+
+    W, H = clip.image_size
+    world = clip.world_points()
+    out = np.empty(clip.points.shape[:2] + (2,), np.float32)
+    for t in range(clip.num_frames):
+        uv, z = project_points(clip.K, clip.cam_from_world[t], world[t])
+        uv = (uv + 0.5) / np.array([W, H])  # pixel centres at integers: the image spans [-0.5, W - 0.5)
+        uv[~(z > 1e-6)] = -1.0
+        out[t] = uv
+    return out
+
+
+def splat_mask(uv: np.ndarray, labels: np.ndarray, size: tuple[int, int], dilate: int = 1) -> np.ndarray:
+    """Hand/object mask float32 [T, h, w] from projected points (uv fractions, labels > 0), dilated."""
+    import cv2
+
+    w, h = size
+    T = uv.shape[0]
+    mask = np.zeros((T, h, w), np.uint8)
+    for t in range(T):
+        keep = (labels[t] > 0) & (uv[t, :, 0] >= 0) & (uv[t, :, 0] < 1) & (uv[t, :, 1] >= 0) & (uv[t, :, 1] < 1)
+        x = (uv[t, keep, 0] * w).astype(int)
+        y = (uv[t, keep, 1] * h).astype(int)
+        mask[t, y, x] = 1
+        if dilate:
+            mask[t] = cv2.dilate(mask[t], np.ones((2 * dilate + 1, 2 * dilate + 1), np.uint8))
+    return mask.astype(np.float32)
+
+
+def resize_video(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Resize RGB uint8 frames [T, H, W, 3] to ``size = (w, h)`` with area averaging (bilinear when growing)."""
+    import cv2
+
+    w, h = size
+    if frames.shape[1:3] == (h, w):
+        return frames
+    interp = cv2.INTER_AREA if w <= frames.shape[2] else cv2.INTER_LINEAR
+    return np.stack([cv2.resize(f, (w, h), interpolation=interp) for f in frames])
+
+
+def load_clip_tensors(path: str | Path, size: tuple[int, int], frames: int, points: int = 2048,
+                      seed: int = 0, with_video: bool = True) -> ClipTensors:
+    """Read a clip (and its video) at model resolution ``size = (w, h)``; keep ``points`` points per frame."""
+    from hoicap.video import read_video
+
+    clip = ConditionClip.read(path)
+    if clip.num_frames < frames:
+        raise InputError(f"{path}: has {clip.num_frames} frames, the generator needs {frames}; "
+                         "make clips of 49 frames (hoicap scan --clip-frames 49)")
+    uv_all = project_clip(clip)[:frames]
+    labels_all = clip.labels[:frames]
+    mask = splat_mask(uv_all, labels_all, size)
+    rng = np.random.default_rng(seed)
+    P = clip.points.shape[1]
+    idx = np.sort(rng.choice(P, size=min(points, P), replace=False))
+    video = np.zeros((frames, size[1], size[0], 3), np.uint8)
+    if with_video:
+        if clip.video is None or not clip.video.is_file():
+            raise NotFoundError(clip.video or Path(path).with_suffix(".mp4"), "clip video",
+                                "training needs the RGB mp4 beside the clip")
+        v = read_video(clip.video)
+        if len(v) < frames:
+            raise InputError(f"{clip.video}: has {len(v)} frames, the clip needs {frames}")
+        video = resize_video(v[:frames], size)
+    return ClipTensors(name=Path(path).stem, video=video, points=clip.points[:frames, idx].astype(np.float32),
+                       labels=labels_all[:, idx].astype(np.int64), uv=uv_all[:, idx], mask=mask,
+                       image_size=clip.image_size, fps=clip.fps, prompt=clip.prompt)
+
+
+def list_clips(data: str | Path) -> list[Path]:
+    """Every ``*.npz`` condition clip under ``data`` (recursively), sorted."""
+    data = Path(data)
+    if not data.is_dir():
+        raise NotFoundError(data, "training data folder", "give a folder of condition clips (.npz + .mp4)")
+    clips = sorted(p for p in data.rglob("*.npz") if p.with_suffix(".mp4").is_file())
+    if not clips:
+        raise InputError(f"{data} holds no condition clips with their .mp4 beside them; make them with "
+                         "`hoicap scan` or `python -m hoicap.generate.prepare`")
+    return clips

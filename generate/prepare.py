@@ -1,0 +1,36 @@
+"""``python -m hoicap.generate.prepare OUT``: the synthetic condition clips the bundled weights were trained on.
+
+Training: presets lift, pour, slide, bimanual with seeds 0..N-1. Evaluation: seeds 9000.. of the same presets
+(never seen in training) and the whole ``handover`` preset (left out of training entirely).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hoicap.generate.data import HELD_OUT_PRESET, TRAIN_PRESETS, prepare_synthetic
+
+EVAL_SEED0 = 9000
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("out", type=Path, help="folder; train/ and eval/ are made in it")
+    ap.add_argument("--train-seeds", type=int, default=60, help="seeds per training preset")
+    ap.add_argument("--eval-seeds", type=int, default=3, help="held-out seeds per preset (and of handover)")
+    ap.add_argument("--size", default="144x96", help="render size WxH (3:2)")
+    ap.add_argument("--cache", type=Path, default=None, help="synthetic capture cache folder")
+    ap.add_argument("--only", choices=("train", "eval", "both"), default="both")
+    a = ap.parse_args(argv)
+    if a.only in ("eval", "both"):
+        seeds = list(range(EVAL_SEED0, EVAL_SEED0 + a.eval_seeds))
+        prepare_synthetic(a.out / "eval", TRAIN_PRESETS, seeds, size=a.size, cache_dir=a.cache)
+        prepare_synthetic(a.out / "eval", (HELD_OUT_PRESET,), list(range(EVAL_SEED0, EVAL_SEED0 + 2 * a.eval_seeds)),
+                          size=a.size, cache_dir=a.cache)
+    if a.only in ("train", "both"):
+        prepare_synthetic(a.out / "train", TRAIN_PRESETS, range(a.train_seeds), size=a.size, cache_dir=a.cache)
+
+
+if __name__ == "__main__":
+    main()

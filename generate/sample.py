@@ -1,0 +1,263 @@
+"""Sampling (rectified-flow Euler), the bundled weights, the size/aspect policy and the train driver.
+
+Sampling: start from Gaussian noise at ``t = 1`` and take ``steps`` Euler steps of ``dx/dt = v`` on a uniform
+grid down to ``t = 0`` (deterministic given ``seed``). With a condition, ``v = v_base + G (v_controlled -
+v_base)``; ``G = 1`` is one controlled pass per step.
+
+Size and aspect policy: the bundled model works at 96x64 (3:2). The reference and the condition's
+``image_size`` must have the same aspect ratio (1 % tolerance): a different aspect means another camera or
+crop, and the condition's projected points would land in the wrong place, so it is refused with the sizes in
+the message. Both are then centre-cropped to 3:2 (the condition's projections move with the crop), the
+reference is resized to 96x64 with area averaging, and the generated video is resized back to the crop at the
+reference's resolution (bicubic). A 3:2 reference (720x480, 144x96, ...) is not cropped at all.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hoicap.errors import FormatError, InputError, NotFoundError
+from hoicap.generate.backend import Backend, BundledBackend, collate
+from hoicap.generate.data import ClipTensors, list_clips, load_clip_tensors, project_clip
+from hoicap.generate.model import ControlledDiT, ModelConfig
+from hoicap.log import get_logger, progress
+
+log = get_logger("generate")
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+ASPECT_TOLERANCE = 0.01
+
+
+def bundled_weights_path() -> Path:
+    return WEIGHTS_DIR / "model.safetensors"
+
+
+def load_bundled(weights: str | Path | None = None) -> ControlledDiT:
+    """The bundled generator (or the one in ``weights``: a folder with model.safetensors + config.json)."""
+    from hoicap import io as hio
+    from hoicap.config import from_dict
+    from hoicap.generate.train import load_weights
+
+    folder = Path(weights) if weights is not None else WEIGHTS_DIR
+    cfg_file, w_file = folder / "config.json", folder / "model.safetensors"
+    for f in (cfg_file, w_file):
+        if not f.is_file():
+            raise NotFoundError(f, "generator weights", "train them with `hoicap train generator --export DIR` "
+                                "or reinstall hoicap (the wheel ships generate/weights)")
+    doc = hio.read_json(cfg_file)
+    if doc.get("format") != "hoicap.generator":
+        raise FormatError(cfg_file, f"expected format 'hoicap.generator', got {doc.get('format')!r}", "format")
+    model = ControlledDiT(from_dict(ModelConfig, doc["model"], "model."))
+    load_weights(model, w_file)
+    return model.eval()
+
+
+@torch.no_grad()
+def sample(backend: Backend, ctx: torch.Tensor, shape: tuple[int, ...], cond: torch.Tensor | None = None,
+           steps: int = 20, guidance: float = 1.0, seed: int = 0, show_progress: bool = True) -> torch.Tensor:
+    """Euler integration of the flow from noise (t = 1) to data (t = 0); returns ``x0`` of ``shape``."""
+    if steps < 1:
+        raise InputError(f"--steps must be at least 1, got {steps}")
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.randn(shape, generator=gen)
+    ts = torch.linspace(1.0, 0.0, steps + 1)
+    B = shape[0]
+    it = range(steps)
+    for i in progress(it, "sampling", total=steps) if show_progress else it:
+        t = ts[i].expand(B)
+        if cond is None:
+            v = backend.velocity(x, t, ctx)
+        elif guidance == 1.0:
+            v = backend.velocity(x, t, ctx, cond)
+        else:
+            vb = backend.velocity(x, t, ctx)
+            v = vb + guidance * (backend.velocity(x, t, ctx, cond) - vb)
+        x = x + (ts[i + 1] - ts[i]) * v
+    return x
+
+
+def _aspect(size: tuple[int, int]) -> float:
+    return size[0] / size[1]
+
+
+def crop_box(size: tuple[int, int], aspect: float) -> tuple[int, int, int, int]:
+    """Centred crop (x0, y0, w, h) of an image ``size = (W, H)`` to ``aspect`` (w / h)."""
+    W, H = size
+    if abs(_aspect(size) / aspect - 1) <= ASPECT_TOLERANCE:
+        return 0, 0, W, H
+    if W / H > aspect:
+        w = int(round(H * aspect))
+        return (W - w) // 2, 0, w, H
+    h = int(round(W / aspect))
+    return 0, (H - h) // 2, W, h
+
+
+@dataclass
+class Prepared:
+    """A reference and its condition at model resolution, and what to undo on save."""
+
+    clip: ClipTensors | None
+    ref: np.ndarray  #: uint8 [h, w, 3] at model size
+    out_size: tuple[int, int]  #: (w, h) of the saved video
+    fps: float
+
+
+def prepare_inputs(ref_path: Path, condition: Path | None, cfg: ModelConfig, use_condition: bool = True
+                   ) -> Prepared:
+    """Apply the size/aspect policy (module docstring) to a reference image and its condition clip."""
+    import cv2
+
+    from hoicap import io as hio
+    from hoicap.formats.condition import ConditionClip
+
+    if not ref_path.is_file():
+        raise NotFoundError(ref_path, "reference frame")
+    ref = hio.read_rgb(ref_path)
+    H, W = ref.shape[:2]
+    model_aspect = cfg.width / cfg.height
+    clip_t: ClipTensors | None = None
+    fps = 20.0
+    if use_condition:
+        if condition is None:
+            condition = ref_path.with_suffix(".npz")
+            if not condition.is_file():
+                raise InputError(f"no --condition given and no {condition.name} beside {ref_path}; give "
+                                 "--condition CLIP.npz, or --no-condition for the base model alone")
+        clip = ConditionClip.read(condition)
+        csize = tuple(int(v) for v in clip.image_size)
+        if abs(_aspect((W, H)) / _aspect(csize) - 1) > ASPECT_TOLERANCE:
+            raise InputError(f"the reference is {W}x{H} but the condition was made for {csize[0]}x{csize[1]} "
+                             "(another aspect ratio, so its points would land in the wrong place); give the "
+                             "clip's own reference frame or one of the same aspect")
+        fps = clip.fps
+        x0, y0, cw, ch = crop_box(csize, model_aspect)
+        uv = project_clip(clip)[:cfg.frames]
+        uv[..., 0] = (uv[..., 0] * csize[0] - x0) / cw
+        uv[..., 1] = (uv[..., 1] * csize[1] - y0) / ch
+        pts = clip.points[:cfg.frames]
+        if len(pts) < cfg.frames:
+            raise InputError(f"{condition}: has {len(pts)} frames, the generator needs {cfg.frames}")
+        clip_t = ClipTensors(name=condition.stem, video=np.zeros((cfg.frames, cfg.height, cfg.width, 3), np.uint8),
+                             points=pts.astype(np.float32), labels=clip.labels[:cfg.frames].astype(np.int64),
+                             uv=uv.astype(np.float32), mask=np.zeros((cfg.frames, cfg.height, cfg.width), np.float32),
+                             image_size=csize, fps=clip.fps, prompt=clip.prompt)
+    x0, y0, cw, ch = crop_box((W, H), model_aspect)
+    if (cw, ch) != (W, H):
+        log.info("reference %dx%d is not 3:2: centre-cropped to %dx%d", W, H, cw, ch)
+    crop = ref[y0:y0 + ch, x0:x0 + cw]
+    small = cv2.resize(crop, (cfg.width, cfg.height), interpolation=cv2.INTER_AREA if cw >= cfg.width
+                       else cv2.INTER_LINEAR)
+    return Prepared(clip=clip_t, ref=small, out_size=(cw, ch), fps=fps)
+
+
+def generate_frames(model: ControlledDiT, ref: np.ndarray, clip: ClipTensors | None, steps: int = 20,
+                    seed: int = 0, guidance: float = 1.0, show_progress: bool = True) -> np.ndarray:
+    """Frames uint8 [T, h, w, 3] at model size from a model-size reference and (optional) condition."""
+    cfg = model.cfg
+    backend = BundledBackend(model)
+    video = np.zeros((cfg.frames, cfg.height, cfg.width, 3), np.uint8)
+    video[0] = ref
+    dummy = ClipTensors(name="ref", video=video, points=np.zeros((cfg.frames, 1, 3), np.float32),
+                        labels=np.zeros((cfg.frames, 1), np.int64), uv=np.zeros((cfg.frames, 1, 2), np.float32),
+                        mask=np.zeros((cfg.frames, cfg.height, cfg.width), np.float32), image_size=(cfg.width,
+                        cfg.height), fps=20.0, prompt="")
+    batch = collate([dummy])
+    x0_like, ctx, _ = backend.targets(batch)
+    cond = None
+    if clip is not None:
+        cond = backend.condition(collate([clip]))
+    x0 = sample(backend, ctx, tuple(x0_like.shape), cond, steps=steps, guidance=guidance, seed=seed,
+                show_progress=show_progress)
+    frames = backend.decode(x0, ctx)[0]
+    return ((frames.permute(0, 2, 3, 1).numpy() + 1) * 127.5).round().clip(0, 255).astype(np.uint8)
+
+
+def generate_video(ref: str | Path, output: str | Path, condition: str | Path | None = None, steps: int = 20,
+                   seed: int = 0, guidance: float = 1.0, use_condition: bool = True,
+                   weights: str | Path | None = None, fps: float | None = None, threads: int = 0,
+                   model: ControlledDiT | None = None) -> Path:
+    """``hoicap generate``: write the generated video at the reference's (cropped) size; returns its path."""
+    import cv2
+
+    from hoicap.video import write_video
+
+    output = Path(output)
+    if output.suffix.lower() != ".mp4":
+        raise InputError(f"-o must name an .mp4 file, got {output.name}")
+    if threads:
+        torch.set_num_threads(threads)
+    model = model or load_bundled(weights)
+    prep = prepare_inputs(Path(ref), Path(condition) if condition else None, model.cfg, use_condition)
+    t0 = time.monotonic()
+    frames = generate_frames(model, prep.ref, prep.clip, steps=steps, seed=seed, guidance=guidance)
+    log.info("generated %d frames in %.1f s (%s)", len(frames), time.monotonic() - t0,
+             "conditioned" if prep.clip is not None else "base alone")
+    w, h = prep.out_size
+    if (w, h) != (model.cfg.width, model.cfg.height):
+        frames = np.stack([cv2.resize(f, (w, h), interpolation=cv2.INTER_CUBIC) for f in frames])
+    write_video(output, frames, fps or prep.fps)
+    return output
+
+
+def generator_status() -> dict[str, Any]:
+    """What ``hoicap env`` shows: which generator backends can run here."""
+    import importlib.util
+
+    from hoicap.generate.cogvideox import find_cogvideox
+
+    w = bundled_weights_path()
+    bundled: dict[str, Any] = {"available": w.is_file() and (WEIGHTS_DIR / "config.json").is_file(),
+                               "path": str(w)}
+    if bundled["available"]:
+        bundled["size_mb"] = round(w.stat().st_size / 1e6, 2)
+    else:
+        bundled["enable"] = "hoicap train generator --data DIR -o RUN --export " + str(WEIGHTS_DIR)
+    has_diffusers = importlib.util.find_spec("diffusers") is not None
+    folder = find_cogvideox()
+    cog: dict[str, Any] = {"diffusers": has_diffusers, "weights": str(folder) if folder else None,
+                           "available": bool(has_diffusers and folder)}
+    if not has_diffusers:
+        cog["enable"] = "pip install diffusers"
+    elif folder is None:
+        cog["enable"] = ("put THUDM/CogVideoX-5b-I2V (diffusers layout) in the Hugging Face cache or pass "
+                         "--cogvideox PATH (huggingface-cli download THUDM/CogVideoX-5b-I2V)")
+    return {"bundled": bundled, "cogvideox": cog}
+
+
+def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", minutes: float = 30.0,
+                  steps: int = 100_000, batch: int = 4, lr: float = 3e-4, points: int = 1024, threads: int = 1,
+                  seed: int = 0, max_clips: int | None = None, export: str | Path | None = None,
+                  model_cfg: ModelConfig | None = None) -> dict[str, Any]:
+    """``hoicap train generator``: load the clips, run the stage(s), optionally export the weights."""
+    from hoicap.generate.train import TrainConfig, export_weights, state_summary, train
+
+    if stage not in ("base", "control", "both"):
+        raise InputError(f"--stage must be base, control or both, got {stage!r}")
+    if threads:
+        torch.set_num_threads(threads)
+    output = Path(output)
+    cfg = model_cfg or ModelConfig()
+    paths = list_clips(data)[:max_clips]
+    clips = [load_clip_tensors(p, (cfg.width, cfg.height), cfg.frames, points=max(points, 2048), seed=i)
+             for i, p in enumerate(progress(paths, "loading clips"))]
+    log.info("training on %d clips from %s", len(clips), data)
+    torch.manual_seed(seed)
+    model = ControlledDiT(cfg)
+    backend = BundledBackend(model)
+    stages = ("base", "control") if stage == "both" else (stage,)
+    for s in stages:
+        tc = TrainConfig(stage=s, steps=steps, minutes=minutes / len(stages), batch=batch, lr=lr, points=points,
+                         seed=seed)
+        train(backend, clips, tc, output)
+    summary = state_summary(output)
+    if export is not None:
+        if "control" not in summary:
+            raise InputError("--export needs a trained control stage in the training folder")
+        export_weights(model, cfg, export, {"data": str(data), "clips": len(clips), "stages": summary})
+    return summary

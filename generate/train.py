@@ -1,0 +1,235 @@
+"""Training: stage ``base`` (the I2V model alone) then stage ``control`` (ControlNet + point encoder, base frozen).
+
+Objective (rectified flow): ``x_t = (1 - t) x0 + t eps`` with ``t`` logit-normal, target velocity ``eps - x0``.
+A backend with ``x0_loss = True`` (the bundled x-predicting model) is scored in x0 space: the velocity error
+times ``min(t, 0.05..)``, i.e. the error of ``x_t - t v``; CogVideoX (v-prediction) in velocity space. The
+squared error is weighted per element by ``1 + mask`` in stage ``control`` (mask = projected hand/object
+condition points) and by 1 in stage ``base``. AdamW, constant learning rate after a short warm-up, gradient
+clipping at 1.
+
+Checkpoints (resumable, in ``OUT``): ``{stage}.safetensors`` (all model weights), ``{stage}_optim.pt`` (the
+optimiser state, read back with ``torch.load(weights_only=True)``), ``{stage}_state.json`` (step, loss
+history, config) and ``loss_{stage}.png``. Training stops at ``steps`` or when ``minutes`` run out, whichever
+comes first, and saves.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hoicap import io as hio
+from hoicap.config import as_dict
+from hoicap.errors import InputError
+from hoicap.generate.backend import Backend, collate
+from hoicap.generate.data import ClipTensors
+from hoicap.log import get_logger
+
+log = get_logger("generate")
+
+STAGES = ("base", "control")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training stage."""
+
+    stage: str = "base"  #: base or control
+    steps: int = 100_000  #: optimiser steps at most
+    minutes: float = 30.0  #: wall-clock budget of this run (a resumed run gets its own)
+    batch: int = 4
+    lr: float = 3e-4
+    warmup: int = 50
+    weight_decay: float = 0.0
+    points: int = 1024  #: points per frame per training step (a random subset; sampling uses all 8192)
+    save_every_s: float = 120.0
+    seed: int = 0
+    threads: int = 0  #: torch threads, 0 = torch's default
+
+    def __post_init__(self) -> None:
+        if self.stage not in STAGES:
+            raise InputError(f"--stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
+        if self.batch < 1 or self.steps < 1 or self.lr <= 0 or self.minutes <= 0:
+            raise InputError("--batch, --steps, --lr and --minutes must be positive")
+
+
+def flow_loss(backend: Backend, batch: dict[str, torch.Tensor], stage: str, gen: torch.Generator
+              ) -> torch.Tensor:
+    """The weighted flow-matching loss of one batch."""
+    x0, ctx, weight = backend.targets(batch)
+    B = x0.shape[0]
+    t = torch.sigmoid(torch.randn(B, generator=gen))
+    eps = torch.randn(x0.shape, generator=gen)
+    tt = t.reshape(B, *([1] * (x0.dim() - 1)))
+    xt = (1 - tt) * x0 + tt * eps
+    cond = backend.condition(batch) if stage == "control" else None
+    v = backend.velocity(xt, t, ctx, cond)
+    w = weight if stage == "control" else torch.ones_like(weight)
+    err = (v - (eps - x0)) ** 2
+    if getattr(backend, "x0_loss", False):
+        from hoicap.generate.model import T_MIN
+
+        err = err * tt.clamp(min=T_MIN) ** 2
+    return (err * w).sum() / w.sum()
+
+
+def _trainable(backend: Backend, stage: str) -> list[torch.nn.Parameter]:
+    for p in backend.model.parameters():
+        p.requires_grad_(False)
+    params = list(backend.base_parameters() if stage == "base" else backend.control_parameters())
+    for p in params:
+        p.requires_grad_(True)
+    return params
+
+
+def plot_losses(path: Path, losses: list[float], title: str) -> None:
+    """Loss curve (raw and a running mean) as PNG, written atomically."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    y = np.asarray(losses)
+    ax.plot(y, lw=0.5, alpha=0.4, label="batch")
+    if len(y) >= 10:
+        k = max(5, len(y) // 30)
+        ax.plot(np.arange(k - 1, len(y)), np.convolve(y, np.ones(k) / k, mode="valid"), lw=1.5, label=f"mean {k}")
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("flow loss")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    hio.atomic_write_bytes(path, buf.getvalue())
+
+
+def save_checkpoint(out: Path, stage: str, backend: Backend, opt: torch.optim.Optimizer, state: dict[str, Any]
+                    ) -> None:
+    from safetensors.torch import save_file
+
+    out.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous() for k, v in backend.model.state_dict().items()}
+    tmp = out / f".{stage}.safetensors.tmp"
+    save_file(tensors, str(tmp))
+    tmp.replace(out / f"{stage}.safetensors")
+    tmp = out / f".{stage}_optim.pt.tmp"
+    torch.save(opt.state_dict(), tmp)
+    tmp.replace(out / f"{stage}_optim.pt")
+    hio.atomic_write_json(out / f"{stage}_state.json", state)
+    plot_losses(out / f"loss_{stage}.png", state["losses"], f"stage {stage}: {state['step']} steps")
+
+
+def load_weights(model: torch.nn.Module, path: Path, strict: bool = True) -> None:
+    """Load safetensors weights into ``model`` (never unpickles)."""
+    from safetensors.torch import load_file
+
+    from hoicap.errors import FormatError
+
+    try:
+        sd = load_file(str(path))
+    except Exception as e:  # SafetensorError, OSError
+        raise FormatError(path, f"cannot be read as safetensors ({e})") from None
+    missing, unexpected = model.load_state_dict(sd, strict=False)
+    if strict and (missing or unexpected):
+        raise FormatError(path, f"does not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
+
+
+def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str | Path,
+          on_step: Callable[[int, float], None] | None = None) -> dict[str, Any]:
+    """Run (or resume) one stage on ``clips``; returns the final state (step, losses, seconds)."""
+    out = Path(out)
+    if not clips:
+        raise InputError("no training clips")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    stage = cfg.stage
+    state: dict[str, Any] = {"stage": stage, "step": 0, "losses": [], "seconds": 0.0, "config": as_dict(cfg)}
+    ckpt = out / f"{stage}.safetensors"
+    if stage == "control" and not ckpt.is_file():
+        base_ckpt = out / "base.safetensors"
+        if base_ckpt.is_file():
+            load_weights(backend.model, base_ckpt)
+            log.info("stage control starts from %s (ControlNet re-copied from the trained base)", base_ckpt)
+            if hasattr(backend.model, "reset_control"):
+                backend.model.reset_control()
+    params = _trainable(backend, stage)
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.99))
+    if ckpt.is_file():
+        load_weights(backend.model, ckpt)
+        params = _trainable(backend, stage)
+        opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.99))
+        opt.load_state_dict(torch.load(out / f"{stage}_optim.pt", weights_only=True))
+        state = hio.read_json(out / f"{stage}_state.json")
+        log.info("resuming stage %s at step %d", stage, state["step"])
+    rng = np.random.default_rng(cfg.seed + state["step"])
+    gen = torch.Generator().manual_seed(cfg.seed * 7919 + state["step"])
+    backend.model.train()
+    start = last_save = time.monotonic()
+    seconds0, step0 = state["seconds"], state["step"]
+    while state["step"] < cfg.steps and time.monotonic() - start < cfg.minutes * 60:
+        step = state["step"]
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * min(1.0, (step + 1) / cfg.warmup)
+        pick = rng.choice(len(clips), size=cfg.batch, replace=len(clips) < cfg.batch)
+        batch = collate([clips[i] for i in pick], cfg.points, rng)
+        loss = flow_loss(backend, batch, stage, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        state["step"] = step + 1
+        state["losses"].append(float(loss.detach()))
+        state["seconds"] = seconds0 + time.monotonic() - start
+        if on_step:
+            on_step(state["step"], state["losses"][-1])
+        if step % 25 == 0:
+            log.info("stage %s step %d loss %.4f (%.1f s/step)", stage, step, state["losses"][-1],
+                     (time.monotonic() - start) / max(1, state["step"] - step0))
+        if time.monotonic() - last_save > cfg.save_every_s:
+            save_checkpoint(out, stage, backend, opt, state)
+            last_save = time.monotonic()
+    save_checkpoint(out, stage, backend, opt, state)
+    backend.model.eval()
+    log.info("stage %s: %d steps, %.0f s, last-50 mean loss %.4f", stage, state["step"], state["seconds"],
+             float(np.mean(state["losses"][-50:])))
+    return state
+
+
+def export_weights(model: torch.nn.Module, cfg: Any, out_dir: str | Path, meta: dict[str, Any]) -> Path:
+    """Write ``model.safetensors`` (float32) + ``config.json`` (model config and training record) into ``out_dir``."""
+    from safetensors.torch import save_file
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().float().contiguous() for k, v in model.state_dict().items()}
+    tmp = out_dir / ".model.safetensors.tmp"
+    save_file(tensors, str(tmp))
+    tmp.replace(out_dir / "model.safetensors")
+    hio.atomic_write_json(out_dir / "config.json", {"format": "hoicap.generator", "schema_version": 1,
+                                                    "model": as_dict(cfg), "training": meta})
+    return out_dir / "model.safetensors"
+
+
+def state_summary(out: Path) -> dict[str, Any]:
+    """Steps, seconds and final mean loss of each finished stage in a training folder."""
+    summary = {}
+    for stage in STAGES:
+        f = out / f"{stage}_state.json"
+        if f.is_file():
+            s = json.loads(f.read_text())
+            summary[stage] = {"steps": s["step"], "seconds": round(s["seconds"], 1),
+                              "loss_last50": round(float(np.mean(s["losses"][-50:])), 5)}
+    return summary

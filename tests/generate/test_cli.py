@@ -1,0 +1,141 @@
+"""`hoicap generate` and `hoicap train generator` through a local typer app (tiny weights, no GPU)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import typer
+from typer.testing import CliRunner
+
+from hoicap import io as hio
+from hoicap.errors import InputError, NotFoundError
+from hoicap.generate.cli import generate_command, train_generator_command
+from hoicap.generate.model import ControlledDiT
+from hoicap.generate.sample import crop_box, generator_status, load_bundled
+from hoicap.generate.train import export_weights
+from hoicap.video import read_video
+
+from .conftest import make_clip
+from .test_model import TINY
+
+app = typer.Typer(pretty_exceptions_enable=False)
+app.command("generate")(generate_command)
+app.command("train")(train_generator_command)
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def tiny_weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    model = ControlledDiT(TINY)
+    with torch.no_grad():  # non-zero projections, so the condition changes the output
+        for p in [model.base.out.weight, model.control.cond_in.weight, *[o.weight for o in model.control.outs]]:
+            p.normal_(std=0.05)
+    d = tmp_path_factory.mktemp("weights")
+    export_weights(model, TINY, d, {"test": True})
+    return d
+
+
+def run(*args: str):
+    return runner.invoke(app, [str(a) for a in args], catch_exceptions=True)
+
+
+def test_weights_round_trip_bit_exactly(tiny_weights: Path, tmp_path: Path) -> None:
+    a = load_bundled(tiny_weights)
+    export_weights(a, a.cfg, tmp_path, {})
+    b = load_bundled(tmp_path)
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_generate_conditioned_unconditioned_and_beside(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> None:
+    ref = clip_dir / "a_000.png"
+    out1, out2, out3 = tmp_path / "c.mp4", tmp_path / "n.mp4", tmp_path / "beside.mp4"
+    r = run("generate", "--ref", ref, "--condition", clip_dir / "a_000.npz", "-o", out1, "--steps", 2,
+            "--weights", tiny_weights)
+    assert r.exit_code == 0, r.output
+    v1 = read_video(out1)
+    assert v1.shape == (TINY.frames, 96, 144, 3)  # the reference's size, not the model's 48x32
+    r = run("generate", "--ref", ref, "--no-condition", "-o", out2, "--steps", 2, "--weights", tiny_weights)
+    assert r.exit_code == 0, r.output
+    r = run("generate", "--ref", ref, "-o", out3, "--steps", 2, "--weights", tiny_weights)  # finds a_000.npz
+    assert r.exit_code == 0, r.output
+    v2, v3 = read_video(out2), read_video(out3)
+    assert np.abs(v1.astype(int) - v2).mean() > 0.5  # the condition matters
+    assert np.array_equal(v1, v3)  # same clip, same seed, same video
+
+
+def test_guidance_and_seed(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> None:
+    from hoicap.generate.sample import generate_video
+
+    model = load_bundled(tiny_weights)
+    ref, cond = clip_dir / "a_000.png", clip_dir / "a_000.npz"
+    a = read_video(generate_video(ref, tmp_path / "a.mp4", cond, steps=2, seed=1, model=model))
+    b = read_video(generate_video(ref, tmp_path / "b.mp4", cond, steps=2, seed=2, model=model))
+    g = read_video(generate_video(ref, tmp_path / "g.mp4", cond, steps=2, seed=1, guidance=3.0, model=model))
+    assert not np.array_equal(a, b) and not np.array_equal(a, g)
+
+
+def test_size_policy(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> None:
+    assert crop_box((720, 480), 1.5) == (0, 0, 720, 480)
+    assert crop_box((120, 90), 1.5) == (0, 5, 120, 80)
+    assert crop_box((200, 100), 1.5) == (25, 0, 150, 100)
+    # a 4:3 reference with its own 4:3 condition: centre-cropped to 3:2, the video has the crop's size
+    d = tmp_path / "four3"
+    d.mkdir()
+    make_clip(d / "c.npz", size=(120, 90))
+    r = run("generate", "--ref", d / "c.png", "-o", tmp_path / "c.mp4", "--steps", 1, "--weights", tiny_weights)
+    assert r.exit_code == 0, r.output
+    assert read_video(tmp_path / "c.mp4").shape[1:3] == (80, 120)
+    # a reference of another aspect than its condition is refused, with the sizes
+    other = tmp_path / "wide.png"
+    hio.write_rgb(other, np.zeros((90, 200, 3), np.uint8))
+    r = run("generate", "--ref", other, "--condition", clip_dir / "a_000.npz", "-o", tmp_path / "x.mp4",
+            "--weights", tiny_weights)
+    assert isinstance(r.exception, InputError) and "200x90" in str(r.exception) and "144x96" in str(r.exception)
+
+
+def test_generate_errors(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> None:
+    lone = tmp_path / "lone.png"
+    shutil.copy(clip_dir / "a_000.png", lone)
+    r = run("generate", "--ref", lone, "-o", tmp_path / "o.mp4", "--weights", tiny_weights)
+    assert isinstance(r.exception, InputError) and "--no-condition" in str(r.exception)
+    r = run("generate", "--ref", tmp_path / "missing.png", "-o", tmp_path / "o.mp4", "--weights", tiny_weights)
+    assert isinstance(r.exception, NotFoundError)
+    r = run("generate", "--ref", lone, "--no-condition", "-o", tmp_path / "o.mp4", "--weights", tmp_path)
+    assert isinstance(r.exception, NotFoundError) and "train generator" in str(r.exception)
+    r = run("generate", "--ref", lone, "--no-condition", "-o", tmp_path / "o.avi", "--weights", tiny_weights)
+    assert isinstance(r.exception, InputError)
+
+
+def test_train_cli_resumes_and_exports(clip_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import hoicap.generate.sample as sample
+
+    real = sample.train_bundled
+    monkeypatch.setattr(sample, "train_bundled", lambda *a, **k: real(*a, model_cfg=TINY, **k))
+    out = tmp_path / "run"
+    r = run("train", "--data", clip_dir, "-o", out, "--stage", "both", "--steps", 2, "--batch", 1, "--points", 64)
+    assert r.exit_code == 0, r.output
+    for f in ("base.safetensors", "control.safetensors", "base_optim.pt", "loss_base.png", "loss_control.png"):
+        assert (out / f).is_file(), f
+    assert hio.read_json(out / "base_state.json")["step"] == 2
+    r = run("train", "--data", clip_dir, "-o", out, "--stage", "control", "--steps", 3, "--batch", 1,
+            "--points", 64, "--export", tmp_path / "w")
+    assert r.exit_code == 0, r.output
+    assert hio.read_json(out / "control_state.json")["step"] == 3
+    model = load_bundled(tmp_path / "w")
+    assert model.cfg == TINY
+    r = run("train", "--data", tmp_path / "nothing", "-o", out)
+    assert isinstance(r.exception, NotFoundError)
+
+
+def test_generator_status() -> None:
+    s = generator_status()
+    assert set(s) == {"bundled", "cogvideox"}
+    assert isinstance(s["bundled"]["available"], bool) and isinstance(s["cogvideox"]["diffusers"], bool)
+    if not s["cogvideox"]["available"]:
+        assert s["cogvideox"]["enable"]

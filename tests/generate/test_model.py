@@ -1,0 +1,122 @@
+"""The bundled model on a tiny config: layout, zero-init ControlNet, what trains, weights round-trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hoicap.errors import InputError
+from hoicap.generate.backend import BundledBackend, collate
+from hoicap.generate.data import load_clip_tensors
+from hoicap.generate.model import (
+    ControlledDiT,
+    ModelConfig,
+    patchify,
+    patchify_ref,
+    splat_to_grid,
+    tubelet_frames,
+    unpatchify,
+)
+from hoicap.generate.train import TrainConfig, flow_loss, train
+
+TINY = ModelConfig(width=48, height=32, frames=9, patch=8, tpatch=4, dim=32, depth=2, heads=2, control_blocks=1,
+                   point_dim=16, point_queries=4, point_fourier=2)
+
+
+def tiny_batch(clip_dir, cfg: ModelConfig = TINY, points: int = 256) -> dict[str, torch.Tensor]:
+    clips = [load_clip_tensors(p, (cfg.width, cfg.height), cfg.frames, points=points)
+             for p in sorted(clip_dir.glob("*.npz"))]
+    return collate(clips)
+
+
+def test_patchify_round_trip_and_layout() -> None:
+    v = torch.randn(2, TINY.frames, 3, TINY.height, TINY.width)
+    tok = patchify(v, TINY)
+    f, h, w = TINY.grid
+    assert tok.shape == (2, f * h * w, TINY.token_dim)
+    assert torch.equal(unpatchify(tok, TINY), v[:, 1:])
+    # token (frame 1, row 0, col 2) holds frames 5..8, pixels rows 0..7, cols 16..23
+    assert torch.equal(tok[0, (1 * h + 0) * w + 2].reshape(4, 3, 8, 8), v[0, 5:9, :, 0:8, 16:24])
+    assert patchify_ref(v[:, 0], TINY).shape == (2, h * w, TINY.ref_dim)
+
+
+def test_tubelet_frames() -> None:
+    assert tubelet_frames(9, 4, False).tolist() == [[1, 2, 3, 4], [5, 6, 7, 8]]
+    assert tubelet_frames(9, 4, True).tolist() == [[0, 0, 0, 0], [1, 2, 3, 4], [5, 6, 7, 8]]
+
+
+def test_splat_to_grid_hand_computed() -> None:
+    grid = (1, 2, 2)  # one latent frame of 2x2 cells, fed by frames 0 and 1
+    idx = torch.tensor([[0, 1]])
+    values = torch.tensor([[[[1.0], [3.0]], [[5.0], [7.0]], [[100.0], [100.0]]]])  # [1, T=3, P=2, 1]
+    uv = torch.tensor([[[[0.1, 0.1], [0.9, 0.9]], [[0.2, 0.2], [1.5, 0.5]], [[0.1, 0.1], [0.1, 0.1]]]])
+    valid = torch.ones(1, 3, 2, dtype=torch.bool)
+    mean, counts = splat_to_grid(values, uv, valid, grid, idx)
+    # cell (0, 0): values 1 (frame 0) and 5 (frame 1); cell (1, 1): 3; the off-image point and frame 2 nowhere
+    assert counts[0].tolist() == [2, 0, 0, 1]
+    assert mean[0, :, 0].tolist() == [3.0, 0.0, 0.0, 3.0]
+
+
+def test_config_checks() -> None:
+    with pytest.raises(InputError, match="divide"):
+        ModelConfig(frames=10)
+
+
+def test_control_at_init_is_exactly_the_base(clip_dir) -> None:
+    torch.manual_seed(0)
+    model = ControlledDiT(TINY).eval()
+    be = BundledBackend(model)
+    batch = tiny_batch(clip_dir)
+    x0, ctx, weight = be.targets(batch)
+    assert weight.min() == 1 and weight.max() == 2  # 1 + mask
+    x = torch.randn_like(x0)
+    t = torch.tensor([0.3, 0.9])
+    with torch.no_grad():
+        cond = be.condition(batch)
+        assert cond.abs().sum() > 0
+        assert torch.equal(be.velocity(x, t, ctx, cond), be.velocity(x, t, ctx))
+        # x-prediction: at init the base predicts x0 = 0, the reference itself
+        assert torch.equal(be.velocity(x, t, ctx), x / t.reshape(-1, 1, 1))
+        frames = be.decode(torch.zeros_like(x0), ctx)
+    assert torch.allclose(frames, batch["video"][:, :1].expand_as(frames).clamp(-1, 1), atol=1e-6)
+
+
+def test_control_step_changes_only_control(clip_dir, tmp_path) -> None:
+    torch.manual_seed(0)
+    model = ControlledDiT(TINY)
+    with torch.no_grad():  # a 'trained' base: its zero-initialised output layer would pass no gradient back
+        model.base.out.weight.normal_(std=0.1)
+    model.reset_control()
+    be = BundledBackend(model)
+    base_before = {k: v.clone() for k, v in model.base.state_dict().items()}
+    ctrl_before = {k: v.clone() for k, v in model.control.state_dict().items()}
+    clips = [load_clip_tensors(p, (TINY.width, TINY.height), TINY.frames, points=256)
+             for p in sorted(clip_dir.glob("*.npz"))]
+    # zero-init chain: step 1 moves the output projections, step 2 the input projection, step 3 the encoder
+    state = train(be, clips, TrainConfig(stage="control", steps=3, batch=2, points=128, warmup=1, lr=1e-2),
+                  tmp_path)
+    assert state["step"] == 3 and len(state["losses"]) == 3
+    assert all(torch.equal(base_before[k], v) for k, v in model.base.state_dict().items())
+    changed = [k for k, v in model.control.state_dict().items() if not torch.equal(ctrl_before[k], v)]
+    assert any(k.startswith("points.") for k in changed) and any(k.startswith("outs.") for k in changed)
+    assert (tmp_path / "loss_control.png").stat().st_size > 1000
+    # resume: the step count continues, the weights are the checkpoint's
+    model2 = ControlledDiT(TINY)
+    state2 = train(BundledBackend(model2), clips, TrainConfig(stage="control", steps=4, batch=2, points=128,
+                                                              warmup=1, lr=1e-2), tmp_path)
+    assert state2["step"] == 4 and state2["losses"][:3] == state["losses"]
+
+
+def test_base_loss_ignores_mask_control_loss_weights_it(clip_dir) -> None:
+    torch.manual_seed(0)
+    be = BundledBackend(ControlledDiT(TINY))
+    batch = tiny_batch(clip_dir)
+    zero = dict(batch, mask=torch.zeros_like(batch["mask"]))
+    with torch.no_grad():
+        a = flow_loss(be, batch, "base", torch.Generator().manual_seed(3))
+        b = flow_loss(be, zero, "base", torch.Generator().manual_seed(3))
+        c = flow_loss(be, batch, "control", torch.Generator().manual_seed(3))
+    assert float(a) == float(b)
+    assert float(c) != float(a)
+    assert np.isfinite(float(c))
