@@ -328,7 +328,7 @@ def _refine_joint_crop(rgb: np.ndarray, priors: dict[int, np.ndarray], models: d
     for n, k in enumerate(labels, start=1):
         m = np.zeros((h, w), bool)
         m[sub] = arg == n
-        out[k] = _main_parts(_keep_overlapping(m, priors[k]) if priors[k].any() else m)
+        out[k] = _main_parts(_keep_overlapping(m, priors[k]) if priors[k].any() else m, reach=2 * band)
     if above is not None:
         _grow_in_depth_blobs(rgb, out, models, bg_model, above, 3 * band)
     return out
@@ -369,14 +369,18 @@ def _holes(mask: np.ndarray) -> np.ndarray:
     return ~mask & ~np.isin(cc, border)
 
 
-def _main_parts(mask: np.ndarray, frac: float = 0.2) -> np.ndarray:
-    """The largest connected component of ``mask`` and those at least ``frac`` of its size (drops slivers that
-    leaked onto the background, keeps a hand split in two by an occluder)."""
+def _main_parts(mask: np.ndarray, frac: float = 0.2, reach: float | None = None) -> np.ndarray:
+    """The largest connected component of ``mask`` and those at least ``frac`` of its size within ``reach`` px
+    of it (drops slivers that leaked onto the background and pieces left behind on a same-coloured surface far
+    away, keeps a hand split in two by an occluder)."""
     n, cc, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     if n <= 2:
         return mask
     areas = stats[1:, cv2.CC_STAT_AREA]
     keep = np.concatenate([[False], areas >= frac * areas.max()])
+    if reach is not None and keep.sum() > 1:
+        near = np.unique(cc[_within(cc == 1 + int(np.argmax(areas)), reach)])
+        keep &= np.isin(np.arange(n), near)
     return keep[cc]
 
 
