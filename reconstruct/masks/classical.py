@@ -606,6 +606,7 @@ class ClassicalTracker:
                 bg = self._forbid(i, base)
                 above_i = self.above[i] if hasattr(self, "above") else None
                 leashed = {x.label: x.leash for x in active}
+                motion = functools.partial(self._motion, flows, i, i - direction)
                 cores = {k: cv2.erode(p[0].astype(np.uint8), _disc(2)).astype(bool) for k, p in priors.items()}
                 results: dict[int, np.ndarray] = {}
                 joint: dict[int, np.ndarray] = {}
@@ -632,7 +633,7 @@ class ClassicalTracker:
                     if kind == "lost":
                         m = None
                         if x.redetect:
-                            m = self._redetect_colour(rgb, models.get(x.label), st, forbid, above_i)
+                            m = self._redetect_colour(rgb, models.get(x.label), st, forbid, above_i, motion)
                             if m is None:
                                 m = self._redetect(rgb, st["ref"], forbid)
                         if m is None:
@@ -662,7 +663,7 @@ class ClassicalTracker:
                         m = prior & ~forbid  # the refinement spilled onto the surroundings: keep the warped mask
                     if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"] and x.redetect:
                         # mostly hidden or lost: look for it again, keep the remainder meanwhile
-                        found = self._redetect_colour(rgb, models.get(x.label), st, forbid, above_i)
+                        found = self._redetect_colour(rgb, models.get(x.label), st, forbid, above_i, motion)
                         if found is not None and found.sum() > m.sum():
                             m = found
                     if m.sum() < 8:
@@ -687,6 +688,15 @@ class ClassicalTracker:
         return out
 
     @staticmethod
+    def _motion(flows: FlowCache, i: int, j: int) -> np.ndarray:
+        """How far (px [h, w]) each pixel of frame ``i`` moves towards frame ``j`` against the background (the
+        median flow), or zeros outside the clip."""
+        if not 0 <= j < flows.frames.n:
+            return np.zeros((flows.frames.h, flows.frames.w), np.float32)
+        f = flows.flow(i, j)
+        return np.linalg.norm(f - np.median(f.reshape(-1, 2), axis=0), axis=2)
+
+    @staticmethod
     def _moves_on(frames: Frames, flows: FlowCache, comp: np.ndarray, i: int, steps: int, speed: float) -> bool:
         """Whether the region ``comp`` of frame ``i`` keeps moving (relative to the background) over the next
         two frames: most of it, carried by the flow, still moves faster than ``speed``."""
@@ -702,10 +712,13 @@ class ClassicalTracker:
         return True
 
     def _redetect_colour(self, rgb: np.ndarray, model: np.ndarray | None, st: dict[str, Any],
-                         forbid: np.ndarray, above: np.ndarray | None = None) -> np.ndarray | None:
+                         forbid: np.ndarray, above: np.ndarray | None = None,
+                         motion: Callable[[], np.ndarray] | None = None) -> np.ndarray | None:
         """Find a lost instance by its colour model: unclaimed pixels that it explains much better than the rest
         of the frame does (with depth: unclaimed pixels standing on the table that it explains better than the
-        whole frame does), as a component of at least 30% of its reference area near where it was last seen."""
+        whole frame does), as a component of at least 30% of its reference area near where it was last seen.
+        Without depth the component must also move against the background (``motion()``: px [h, w]) or lie
+        where the instance was last seen: a still, skin-coloured patch of wall is not a hand coming back."""
         ref = st.get("ref") or {}
         if model is None or not ref:
             return None
@@ -721,7 +734,7 @@ class ClassicalTracker:
         h, w = forbid.shape
         centre = st.get("centre")
         reach = 0.35 * max(h, w)
-        best = None
+        best, moving = None, None
         for k in range(1, n):
             area = stats[k, cv2.CC_STAT_AREA]
             if not 0.3 * ref["area"] <= area <= 3.0 * ref["area"]:
@@ -729,6 +742,10 @@ class ClassicalTracker:
             dist = 0.0 if centre is None else float(np.hypot(*(cents[k] - np.asarray(centre))))
             if dist > reach:
                 continue
+            if above is None and motion is not None and dist > 2 * self.cfg.band:
+                moving = motion() if moving is None else moving
+                if float(np.median(moving[cc == k])) < 0.5:
+                    continue
             score = area / ref["area"] - dist / reach
             if best is None or score > best[0]:
                 best = (score, k)
