@@ -28,7 +28,7 @@ def test_prompted_tracking_matches_ground_truth(pour) -> None:
     assert set(t.label_names.values()) == set(pour.gt.label_names.values())
     scores = score_track(t, pour)
     for name, s in scores.items():
-        floor = 0.6 if name.endswith("hand") else 0.7  # 160x120 is coarse for fingers; bench/ runs 320x240
+        floor = 0.8 if name.endswith("hand") else 0.85  # measured: hand 0.90, objects 0.95 / 0.98
         assert s["J"] >= floor, (name, s)
         assert s["F"] >= floor - 0.1, (name, s)
     assert t.info["backend"] == "classical" and t.info["inputs"]["depth"] is True
@@ -39,8 +39,17 @@ def test_tracking_without_depth(pour) -> None:
     t = track_clip(clip, PROMPT_ONLY, gt_prompts(pour, hands=False))
     scores = score_track(t, pour)
     objects = [s["J"] for n, s in scores.items() if not n.endswith("hand")]
-    # without depth the tracker is weaker (bench: objects J 0.69 on average over all presets)
-    assert np.mean(objects) >= 0.6 and min(objects) >= 0.5, scores
+    # measured: mug 0.86, kettle 0.79 (the objects target is 0.80)
+    assert np.mean(objects) >= 0.78 and min(objects) >= 0.7, scores
+
+
+def test_prompted_hand_without_depth(pour) -> None:
+    # the hand grasps and lifts the kettle: without depth only its colour model (the prompt's) and the flow
+    # keep the hand off the kettle, its shadow and the table
+    clip = clip_from_session(pour, use_depth=False)
+    t = track_clip(clip, PROMPT_ONLY, gt_prompts(pour, hands=True))
+    s = score_track(t, pour)["right_hand"]
+    assert s["J"] >= 0.72 and s["F"] >= 0.72, s  # measured J 0.81, F 0.84
 
 
 def test_propagates_backwards_from_a_later_prompt(pour) -> None:
