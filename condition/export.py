@@ -24,9 +24,7 @@ interrupted export never leaves a folder that looks finished. ``OUT`` must not e
 
 from __future__ import annotations
 
-import os
 import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -183,24 +181,9 @@ def _check_out(out: Path, overwrite: bool) -> None:
 def _build(out: Path, overwrite: bool, make: Callable[[Path], None]) -> Path:
     """Run ``make(tmp)`` in a temporary folder beside ``out``, then move it into place."""
     _check_out(out, overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    try:
+    with hio.atomic_directory(out) as tmp:
         make(tmp)
-        os.chmod(tmp, 0o777 & ~_umask())
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _write_images(scan: Scan, images: ScanImages, frames: list[int], folder: Path) -> dict[int, str]:

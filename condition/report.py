@@ -22,7 +22,6 @@ import base64
 import datetime as _dt
 import html
 import json
-import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -563,19 +562,10 @@ def write_report(scan_root: str | Path, *, columns: int = 8, viewer_frames: int 
 
     scan = open_scan(scan_root)
     root = scan.root
-    tmp = Path(tempfile.mkdtemp(prefix=f".{REPORT_DIR}.", suffix=".partial", dir=root))
-    try:
+    with hio.atomic_directory(root / REPORT_DIR) as tmp:
         body = _build(scan, tmp, columns=columns, viewer_frames=viewer_frames, viewer_points=viewer_points,
                       ply=ply, seed=seed, images=ScanImages(scan), clips=read_condition_index(root),
                       export_ply=export_ply_frames)
-        os.chmod(tmp, 0o755)
-        final = root / REPORT_DIR
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     out = root / REPORT_FILE
     hio.atomic_write_bytes(out, body.encode("utf-8"))
     log.info("report: %s", out)
