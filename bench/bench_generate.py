@@ -4,14 +4,16 @@
 
 ``--data`` holds condition clips made by ``python -m hoicap.generate.prepare`` (seeds never used in training
 and the whole ``handover`` preset). For every clip the bench generates the video conditioned and with
-``--no-condition`` (same seed) and scores frames 1..48 (frame 0 is the given reference) at the model's
-96x64 against the ground-truth video area-resized to 96x64, with hoicap.evaluate's metrics:
+``--no-condition`` (same seed), plus the trivial baseline "the reference frozen for 48 frames", and scores
+frames 1..48 (frame 0 is the given reference) at the model's 96x64 against the ground-truth video
+area-resized to 96x64, with hoicap.evaluate's metrics:
 
 * full frame: PSNR, SSIM (per frame and channel, averaged);
 * masked region: pixels outside the GROUND-TRUTH hand/object mask (the synthetic session's gt/masks, resized
   nearest) zeroed in both videos, PSNR over the masked pixels (docs/evaluate.md's policy).
 
-Motion swap: clip A's reference with clip B's condition (B of the same preset, another seed). Hand positions
+Motion swap: clip A's reference with clip B's condition (B: the held-out clip whose hand trajectory is
+farthest from A's; clips of one preset and other seeds move their hands almost alike). Hand positions
 in the generated frames come from a documented proxy, because the mask stage's hand detector does not run
 on 96x64 frames: the centroid of the pixels whose colour is within 40 (RGB, 0-255) of the hand colour, the
 mean colour of A's reference frame under A's GROUND-TRUTH hand mask. The proxy is checked on the ground-truth
@@ -95,6 +97,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--swaps", type=int, default=8, help="motion-swap pairs")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--strips", type=Path, default=None, help="folder for PNG strips (GT / conditioned / none)")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     model = load_bundled(a.weights)
@@ -108,6 +111,7 @@ def main(argv: list[str] | None = None) -> dict:
         tensors[p] = c
         masks = gt_masks(p, size, cfg.frames)
         row = {"clip": p.stem, "preset": p.stem.split("_")[0]}
+        strip_rows = [c.video[::12]]
         for mode in ("cond", "none"):
             t0 = time.monotonic()
             frames = generate_frames(model, c.video[0], c if mode == "cond" else None, steps=a.steps, seed=a.seed,
@@ -115,8 +119,16 @@ def main(argv: list[str] | None = None) -> dict:
             seconds.append(time.monotonic() - t0) if mode == "cond" else None
             for k, v in frame_scores(frames[1:], c.video[1:], masks[1:]).items():
                 row[f"{k}_{mode}"] = v
+            strip_rows.append(frames[::12])
+        copy = np.repeat(c.video[:1], cfg.frames - 1, axis=0)  # trivial baseline: the reference, frozen
+        for k, v in frame_scores(copy, c.video[1:], masks[1:]).items():
+            row[f"{k}_refcopy"] = v
         rows.append(row)
         print(json.dumps(row), flush=True)
+        if a.strips:
+            from hoicap import io as hio
+
+            hio.write_rgb(a.strips / f"{p.stem}.png", np.concatenate([np.concatenate(list(r), 1) for r in strip_rows]))
 
     def mean(key: str, sel=lambda r: True) -> float:
         vals = [r[key] for r in rows if sel(r) and np.isfinite(r[key])]
@@ -126,17 +138,20 @@ def main(argv: list[str] | None = None) -> dict:
                      "seconds_per_clip": float(np.mean(seconds)) if seconds else None}
     for name, sel in (("all", lambda r: True), ("held_out_seeds", lambda r: r["preset"] != "handover"),
                       ("handover", lambda r: r["preset"] == "handover")):
-        summary[name] = {k: mean(k, sel) for k in ("psnr_cond", "psnr_none", "ssim_cond", "ssim_none",
-                                                   "psnr_masked_cond", "psnr_masked_none")}
+        summary[name] = {f"{m}_{mode}": mean(f"{m}_{mode}", sel) for m in ("psnr", "ssim", "psnr_masked")
+                         for mode in ("cond", "none", "refcopy")}
         summary[name]["masked_psnr_gain_db"] = summary[name]["psnr_masked_cond"] - summary[name]["psnr_masked_none"]
 
-    # motion swap: A's reference, B's condition (same preset, next clip of it)
-    by_preset: dict[str, list[Path]] = {}
-    for p in paths:
-        by_preset.setdefault(p.stem.split("_")[0], []).append(p)
-    pairs = [(g[i], g[(i + 1) % len(g)]) for g in by_preset.values() if len(g) > 1 for i in range(len(g))]
+    # motion swap: A's reference with the condition of the clip B whose hands move most differently from A's
+    cents = {p: hand_centroids_from_points(tensors[p].uv, tensors[p].labels, size) for p in paths}
+
+    def apart(pa: Path, pb: Path) -> float:
+        d = np.linalg.norm(cents[pa][8:] - cents[pb][8:], axis=1)
+        return float(np.nanmean(d)) if np.isfinite(d).any() else -1.0
+
+    pairs = [(pa, max((pb for pb in paths if pb != pa), key=lambda pb: apart(pa, pb))) for pa in paths]
     swap_rows = []
-    for pa, pb in pairs[:a.swaps]:
+    for pa, pb in pairs[::max(1, len(pairs) // max(1, a.swaps))][:a.swaps]:
         A, B = tensors[pa], tensors[pb]
         ma = gt_masks(pa, size, 1)[0]
         hand = np.isin(ma, (1, 2))
@@ -146,8 +161,7 @@ def main(argv: list[str] | None = None) -> dict:
         frames = generate_frames(model, A.video[0], B, steps=a.steps, seed=a.seed, guidance=a.guidance,
                                  show_progress=False)
         gen = skin_centroids(frames, colour)
-        ca = hand_centroids_from_points(A.uv, A.labels, size)
-        cb = hand_centroids_from_points(B.uv, B.labels, size)
+        ca, cb = cents[pa], cents[pb]
         proxy = skin_centroids(A.video, colour)
         sel = slice(8, None)  # after the first tubelet: the reference's own hands have had time to move
         d_b = np.linalg.norm(gen[sel] - cb[sel], axis=1)
