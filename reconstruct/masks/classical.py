@@ -630,10 +630,19 @@ class ClassicalTracker:
                     for k, c in cores.items():
                         if k != x.label:
                             forbid |= c
+                    # a re-detection takes nothing another instance holds or is about to hold (a hidden hand
+                    # would otherwise come back as the fingers of the other hand), unless that instance has grown
+                    # well beyond its reference area (it took this one's pixels when they touched)
+                    taken = forbid.copy()
+                    for k, p in priors.items():
+                        held = joint.get(k, p[0]) | results.get(k, p[0])
+                        ref_area = state[k]["ref"].get("area", 0)
+                        if k != x.label and held.sum() <= 1.25 * ref_area:
+                            taken |= p[0] | held
                     if kind == "lost":
                         m = None
                         if x.redetect:
-                            m = self._redetect_colour(rgb, models.get(x.label), st, forbid, above_i, motion)
+                            m = self._redetect_colour(rgb, models.get(x.label), st, taken, above_i, motion)
                             if m is None:
                                 m = self._redetect(rgb, st["ref"], forbid)
                         if m is None:
@@ -663,7 +672,7 @@ class ClassicalTracker:
                         m = prior & ~forbid  # the refinement spilled onto the surroundings: keep the warped mask
                     if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"] and x.redetect:
                         # mostly hidden or lost: look for it again, keep the remainder meanwhile
-                        found = self._redetect_colour(rgb, models.get(x.label), st, forbid, above_i, motion)
+                        found = self._redetect_colour(rgb, models.get(x.label), st, taken, above_i, motion)
                         if found is not None and found.sum() > m.sum():
                             m = found
                     if m.sum() < 8:
