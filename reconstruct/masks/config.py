@@ -63,7 +63,8 @@ class ObjectConfig:
     max_auto: int = 3
     #: minimal object area as a fraction of the image
     min_area: float = 0.0015
-    #: an object is lost when its area drops below this fraction of its reference area
+    #: an object is searched for again (re-detection) when its area drops below this fraction of its
+    #: reference area; what is found replaces the mask only when it is larger
     lost_ratio: float = 0.4
     #: frames after which a lost object is searched for again (re-detection)
     redetect_every: int = 1
@@ -101,8 +102,9 @@ class MaskConfig:
     #: DIS optical flow preset: "ultrafast", "fast" or "medium"
     flow: str = "fast"
     #: how a warped mask is snapped to the frame: "grabcut" (per instance), "colour" (all instances at once,
-    #: each with the colour model of its anchor frame; better when instances touch), "auto" (colour when the
-    #: clip has depth, which keeps it off the table, else grabcut)
+    #: each with the colour model of its anchors; better when instances touch), "auto" (colour; hands drawn
+    #: from MediaPipe landmarks in a clip without depth get GrabCut, which follows real skin under changing
+    #: light)
     refine: str = "auto"
     #: GrabCut iterations per refinement (0 = flow warping only)
     grabcut_iters: int = 2
