@@ -53,12 +53,51 @@ def bench_pipeline(name: str, capture: dict[str, Any], config: dict[str, Any], t
             "poses": scan.stages["poses"].inputs.get("source"), "depth": scan.stages["depth"].inputs.get("source"),
             "chamfer_mean_mm": {k: round(v * 1000, 2) for k, v in res["chamfer_mean_m"].items()},
             "chamfer_worst_frame_mm": {k: round(v * 1000, 2) for k, v in res["chamfer_max_frame_m"].items()},
+            "chamfer_static_frames_mm": {k: round(v * 1000, 2) for k, v in res["chamfer_static_mean_m"].items()},
+            "chamfer_moving_frames_mm": {k: round(v * 1000, 2) for k, v in res["chamfer_moving_mean_m"].items()},
+            "points_per_label_static_frames": res["points_static"],
+            "points_per_label_moving_frames": res["points_moving"],
+            "inconsistent_removed": scan.stages["points"].info.get("inconsistent_removed"),
             "depth_abs_rel": round(res["depth_abs_rel"], 5),
             "ate": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in res.get("ate", {}).items()},
             "points_per_frame_median": scan.stages["points"].info["points_per_frame_median"]}
 
 
-def bench_odometry(frames: int) -> dict[str, Any]:
+def bench_loops(frames: int = 32) -> dict[str, Any]:
+    """Sequential SfM with and without the offline loop pairs on a camera that goes out along its arc and
+    comes back (the capture's even frames out, its odd frames back)."""
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.formats.session import Session, SessionWriter
+    from hoicap.reconstruct.config import FramesConfig, SfmConfig
+    from hoicap.reconstruct.metrics import ate
+    from hoicap.reconstruct.poses.sfm import sfm_poses
+
+    s = Session.read(cached_capture(scene="pour", camera_path="handheld", frames=frames, width=320, height=240,
+                                    seed=11))
+    order = list(range(0, frames, 2)) + list(range(frames - 1, 0, -2))
+    tmp = Path(tempfile.mkdtemp())
+    cam = SessionWriter.camera("cam0", 320, 240, s.camera("cam0").intrinsics)
+    with SessionWriter(tmp / "s", [cam], source={"kind": "bench"}) as w:
+        for k, i in enumerate(order):
+            w.add_frame("cam0", k * 50_000_000, s.rgb("cam0", i))
+    ss = Session.read(tmp / "s")
+    gt = s.gt.cam_from_world("cam0")[order]
+    out = {}
+    for lp in (0, 3):
+        cfg = SfmConfig(matching="sequential", overlap=2, loop_pairs=lp)
+        res, dt = _timed(lambda cfg=cfg: sfm_poses(ss, "cam0", list(range(len(order))), tmp / "sfm", cfg,
+                                                   FramesConfig()))
+        a = ate(res.cam_from_world, gt)
+        out[f"loop_pairs={lp}"] = {"frames": len(order), "seconds": round(dt, 1),
+                                   "registered_fraction": res.info["registered_fraction"],
+                                   "ate_fraction_of_length": round(a["rmse_fraction_of_length"], 5),
+                                   "rotation_mean_deg": round(a["rotation_mean_deg"], 3),
+                                   "loop_pairs": res.info["loop_pairs"]}
+    shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def bench_odometry(frames: int, repeats: int = 1) -> dict[str, Any]:
     from hoicap.capture.record import record
     from hoicap.capture.sources.files import FileSource
     from hoicap.formats.session import Session
@@ -78,11 +117,16 @@ def bench_odometry(frames: int) -> dict[str, Any]:
                        ("keyframes, no loops", OdometryConfig(loop_max=0)),
                        ("frame-to-frame only", OdometryConfig(loop_max=0, keyframe_translation=1e-9,
                                                               keyframe_rotation_deg=1e-9))):
-        res, dt = _timed(lambda cfg=cfg: odometry_poses(s, "cam0", list(range(n)), cfg))
-        a = ate(res.cam_from_world, s.poses("cam0"), with_scale=False)
+        runs = []
+        for _ in range(repeats if label.startswith("keyframes+loops") else 1):
+            res, dt = _timed(lambda cfg=cfg: odometry_poses(s, "cam0", list(range(n)), cfg))
+            runs.append((ate(res.cam_from_world, s.poses("cam0"), with_scale=False), dt, res))
+        a, dt, res = runs[0]
         out[label] = {"frames": n, "ate_rmse_m": round(a["rmse_m"], 4), "ate_max_m": round(a["max_m"], 4),
                       "trajectory_m": round(a["trajectory_length_m"], 3), "seconds_per_frame": round(dt / n, 3),
                       "edges": res.info["edges"]}
+        if len(runs) > 1:  # Open3D's odometry is not bit-reproducible: the spread over repeated runs
+            out[label]["ate_rmse_m_runs"] = [round(r[0]["rmse_m"], 4) for r in runs]
     shutil.rmtree(tmp, ignore_errors=True)
     return out
 
@@ -185,15 +229,28 @@ def main() -> None:
                                        "cuda": torch.cuda.is_available()}}
     rgbd = dict(scene="pour", cameras=1, frames=8 if q else 20, width=320, height=240, depth=True, seed=1)
     hand = dict(scene="pour", camera_path="handheld", frames=20, width=320, height=240, depth=True, seed=3)
-    rig = dict(scene="pour", cameras=4, frames=2 if q else 4, width=320, height=240, seed=5)
+    rigs = {c: dict(scene="pour", cameras=c, frames=2 if q else 4, width=320, height=240, seed=5) for c in (2, 3, 4)}
+    rgbd_rig = dict(scene="pour", cameras=3, frames=4, width=320, height=240, seed=5, depth=True)
     mono = dict(scene="pour", camera_path="handheld", frames=16, width=320, height=240, seed=6)
     res["sensor + rig poses"] = bench_pipeline("sensor", rgbd, {"masks": "gt"}, tmp)
     res["sensor + sfm poses"] = bench_pipeline("sfm", hand, {"masks": "gt", "poses": {"source": "sfm"},
                                                              "depth": {"source": "sensor"}}, tmp)
     res["sensor + rgbd-odometry"] = bench_pipeline("odo", hand, {"masks": "gt"}, tmp)
-    res["rig-mvs (4 cameras)"] = bench_pipeline("rig", rig, {"masks": "gt"}, tmp)
+    res["sensor rig (3 cameras), consistency off"] = bench_pipeline(
+        "srig0", rgbd_rig, {"masks": "gt", "points": {"consistency": "off"}}, tmp)
+    res["sensor rig (3 cameras), consistency views"] = bench_pipeline("srig1", rgbd_rig, {"masks": "gt"}, tmp)
+    for c, rig in rigs.items():
+        if c == 4 or not q:
+            res[f"rig-mvs ({c} cameras)"] = bench_pipeline(f"rig{c}", rig, {"masks": "gt"}, tmp)
+    if not q:
+        res["rig-mvs (4 cameras), plane sweep only"] = bench_pipeline(
+            "rig4n", rigs[4], {"masks": "gt", "depth": {"sweep": {"refine": "none"}}}, tmp)
+        res["sfm + video-mvs, plane sweep only, no consistency"] = bench_pipeline(
+            "vmvs0", mono, {"masks": "gt", "depth": {"sweep": {"refine": "none"}}, "points": {"consistency": "off"}},
+            tmp)
     res["sfm + video-mvs"] = bench_pipeline("vmvs", mono, {"masks": "gt"}, tmp)
-    res["rgbd-odometry 7-Scenes"] = bench_odometry(30 if q else 100)
+    res["sfm loop pairs (out and back)"] = bench_loops(24 if q else 32)
+    res["rgbd-odometry 7-Scenes"] = bench_odometry(30 if q else 100, repeats=1 if q else 3)
     if not q:
         res["sfm fox"] = bench_fox()
     res["sfm 49 frames vs pycolmap defaults"] = bench_sfm_vs_defaults(20 if q else 49)

@@ -149,6 +149,8 @@ class SweepConfig:
     pm_iterations: int = 4
     pm_half: int = 4
     pm_cost_half: float = 0.08
+    #: PatchMatch uniqueness: compare with the plane moved by this many pixels of parallax
+    pm_ambiguity_px: float = 1.5
     #: PatchMatch: propagation from the neighbours this many pixels away (4 directions each)
     pm_distances: tuple[int, ...] = (1, 3, 7)
     #: PatchMatch: bilateral window weights exp(-|colour difference|_1 / sigma) (colours in [0, 1]; 0 = off)

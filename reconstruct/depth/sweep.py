@@ -230,8 +230,9 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
     (2 * ``cfg.pm_half`` + 1)^2 window sampled every 2nd pixel and warped into each source by the plane's
     homography; views aggregate as the mean of the ``best_of`` lowest. ``cfg.pm_iterations`` rounds of
     propagation (the neighbours' planes at 1, 3 and 7 pixels in 4 directions) and random perturbation (depth
-    +-10 %, normal, shrinking by half each round). Returns depth [H, W], cost [H, W] (2.5 = no textured view),
-    normals [H, W, 3].
+    +-10 %, normal, shrinking by half each round). Returns depth [H, W], cost [H, W] (2.5 = no textured view)
+    and the cost of the same plane moved by ``cfg.pm_ambiguity_px`` pixels of parallax (nearer or farther,
+    the lower) [H, W].
     """
     import torch
     import torch.nn.functional as F
@@ -327,8 +328,21 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
             consider(D * dd, N)
             consider(D, face(N + 0.6 * sc * randn(3, H, W)))
             consider(D * dd, face(N + 0.6 * sc * randn(3, H, W)))
+        # ambiguity: the cost of the same plane moved along the rays by ~cfg.pm_ambiguity_px pixels of
+        # parallax in the first source view; a flat cost (stripes along the epipolar lines, no texture) is
+        # not a match however low it is
+        _, (fx, fy, cx, cy), Rr, _, t = views[0]
+        tt = torch.tensor(t, dtype=torch.float32, device=dev)[:, None, None]
+
+        def uv(Z: Any) -> Any:
+            Xs = Z[None] * Rr + tt
+            return torch.stack([Xs[0] / Xs[2].clamp(min=1e-6) * fx, Xs[1] / Xs[2].clamp(min=1e-6) * fy])
+
+        shift = (uv(D * 1.01) - uv(D)).norm(dim=0) / 0.01  # pixels per unit relative depth change
+        delta = (cfg.pm_ambiguity_px / shift.clamp(min=1e-6)).clamp(0.002, 0.2)
+        C_alt = torch.minimum(cost(D * (1 + delta), N), cost(D * (1 - delta), N))
         return (D.cpu().numpy().astype(np.float32), C.cpu().numpy().astype(np.float32),
-                N.permute(1, 2, 0).cpu().numpy().astype(np.float32))
+                C_alt.cpu().numpy().astype(np.float32))
 
 
 def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
@@ -339,8 +353,9 @@ def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray
     if cfg.refine != "patchmatch":
         return d, c
     bo = best_of or max(1, len(sources) // 2)
-    d2, cost, _ = patchmatch(ref_rgb, K, sources, d, cfg, depth_range, bo)
-    conf = np.exp(-np.log(2.0) * cost / cfg.pm_cost_half).astype(np.float32)
+    d2, cost, alt = patchmatch(ref_rgb, K, sources, d, cfg, depth_range, bo)
+    unique = np.sqrt(np.clip(1.0 - (cost + 0.02) / (alt + 0.02), 0.0, 1.0))  # + 0.02: equal costs near 0 are flat
+    conf = (np.exp(-np.log(2.0) * cost / cfg.pm_cost_half) * unique).astype(np.float32)
     conf[cost >= 2.4] = 0.0
     d2 = np.where(cost >= 2.4, np.nan, d2).astype(np.float32)
     return d2, conf

@@ -98,3 +98,83 @@ def test_video_mvs_pipeline_with_sfm_poses(tmp_path):
     assert res["ate"]["rmse_fraction_of_length"] < 0.01
     assert res["depth_abs_rel"] < 0.03
     assert min(len(scan.points(i)) for i in range(len(scan))) > 500
+
+
+def _render_plane(K: np.ndarray, cam_from_world: np.ndarray, size: tuple[int, int], texture: np.ndarray,
+                  n: np.ndarray, d: float, extent: float) -> np.ndarray:
+    """The image of the plane n.X = d (world) textured with ``texture`` [h, w] over [-extent, extent]^2 of
+    its (u, v) axes, by ray casting (hand-computed geometry, bilinear texture lookup)."""
+    import cv2
+
+    W, H = size
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    rays_c = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    c = -R.T @ t
+    rays_w = rays_c @ R  # R^T applied to each ray
+    lam = (d - n @ c) / (rays_w @ n)
+    X = c + lam[..., None] * rays_w
+    a = np.cross(n, [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    p0 = n * d
+    tu = ((X - p0) @ a + extent) / (2 * extent) * (texture.shape[1] - 1)
+    tv = ((X - p0) @ b + extent) / (2 * extent) * (texture.shape[0] - 1)
+    img = cv2.remap(texture.astype(np.float32), tu.astype(np.float32), tv.astype(np.float32), cv2.INTER_LINEAR)
+    return np.repeat(np.clip(img, 0, 255).astype(np.uint8)[..., None], 3, axis=2), (X @ R.T + t)[..., 2]
+
+
+def _slanted_pair(texture: np.ndarray, angle_deg: float = 40.0, tilt_deg: float = 40.0):
+    """A plane 0.8 m away tilted ``tilt_deg`` about the vertical axis (towards the second camera), seen by a
+    reference camera and by a second camera ``angle_deg`` along an arc around the plane's centre (a
+    workstation-rig baseline): the two views see it sheared against each other."""
+    from hoicap.geometry import look_at
+
+    W, H, f = 128, 96, 110.0
+    K = np.array([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]])
+    centre = np.array([0.0, 0.0, 0.8])
+    tilt = np.radians(tilt_deg)
+    n = np.array([-np.sin(tilt), 0.0, -np.cos(tilt)])
+    d = float(n @ centre)
+    T_ref = np.eye(4)
+    a = np.radians(angle_deg)
+    eye = centre + 0.8 * np.array([-np.sin(a), 0.0, -np.cos(a)])
+    T_src = look_at(eye, centre, up=np.array([0.0, -1.0, 0.0]))
+    ref, z_ref = _render_plane(K, T_ref, (W, H), texture, n, d, 1.2)
+    src, _ = _render_plane(K, T_src, (W, H), texture, n, d, 1.2)
+    return ref, src, K, T_src @ invert_pose(T_ref), z_ref
+
+
+def test_patchmatch_recovers_a_slanted_plane_across_a_wide_baseline():
+    """Fronto-parallel windows fail on a 50-degree slant seen 50 degrees apart; PatchMatch's slanted windows
+    find the plane (depth from ray casting, hand-computed)."""
+    import cv2
+
+    from hoicap.reconstruct.depth.sweep import mvs_depth
+
+    rng = np.random.default_rng(3)
+    tex = cv2.resize(rng.integers(0, 255, (96, 96)).astype(np.float32), (768, 768), interpolation=cv2.INTER_CUBIC)
+    ref, src, K, T, z = _slanted_pair(tex, angle_deg=50.0, tilt_deg=50.0)
+    cfg = SweepConfig(min_depth=0.4, max_depth=3.0, planes=48)
+    d_sw, c_sw = sweep_depth(ref, K, [(src, K, T)], cfg)
+    d_pm, c_pm = mvs_depth(ref, K, [(src, K, T)], cfg)
+    core = (slice(12, -12), slice(20, -20))
+    rel_pm = np.abs(d_pm - z) / z
+    rel_sw = np.abs(d_sw - z) / z
+    good_pm = (c_pm >= 0.5) & (rel_pm < 0.01)
+    good_sw = (c_sw >= 0.5) & (rel_sw < 0.01)
+    assert good_pm[core].mean() > 0.6
+    assert good_pm[core].mean() > 3 * good_sw[core].mean()
+    assert np.mean(rel_pm[core][c_pm[core] >= 0.5] > 0.02) < 0.03  # confident pixels are right
+    assert np.all((c_pm >= 0) & (c_pm <= 1))
+
+
+def test_patchmatch_gives_stripes_along_the_baseline_low_confidence():
+    """Stripes parallel to the baseline (the epipolar lines): every depth matches, so none is confident."""
+    left, right, K, T = _plane_pair(z=0.8)
+    stripes = np.repeat((127 + 100 * np.sin(np.arange(left.shape[0]) / 1.5))[:, None], left.shape[1], 1)
+    img = np.repeat(stripes[..., None], 3, axis=2).astype(np.uint8)
+    from hoicap.reconstruct.depth.sweep import mvs_depth
+
+    d, c = mvs_depth(img, K, [(img.copy(), K, T)], SweepConfig(min_depth=0.4, max_depth=2.0, planes=48))
+    assert np.mean(c[10:-10, 20:-20] >= 0.5) < 0.05
