@@ -260,7 +260,7 @@ def _bin_index(rgb: np.ndarray) -> np.ndarray:
 
 def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[int, np.ndarray], band: int,
                  background: np.ndarray | None = None, above: np.ndarray | None = None,
-                 spatial: float = 2.5) -> dict[int, np.ndarray]:
+                 spatial: float = 4.0) -> dict[int, np.ndarray]:
     """Assign the pixels near the priors (bool [h, w] per label) to one label or background at once.
 
     Score of label k at a pixel: log p_k(colour) - ``spatial`` * distance to prior k / band; the background
