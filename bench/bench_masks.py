@@ -14,6 +14,9 @@
 3. Real clips (../shared/data/real): hands found vs MediaPipe alone (static mode, full resolution, per frame),
    left/right swaps, contact sheets.
 
+The default seeds 0-2 are the evaluation seeds: the tracker's parameters were tuned on seeds 3-6, so report
+0-2 and use others to tune.
+
 Usage: ``python bench/bench_masks.py [--seeds 0,1,2] [--out /tmp/hoicap-bench-masks] [--skip-real]``
 """
 
