@@ -60,7 +60,7 @@ def test_propagates_backwards_from_a_later_prompt(pour) -> None:
     g = pour.gt.masks("cam0", 0)
     inv = {v: k for k, v in pour.gt.label_names.items()}
     js = [region_similarity(t.labels(0) == by[p.name], g == inv[p.name]) for p in prompts]
-    assert min(js) >= 0.6, js
+    assert min(js) >= 0.85, js  # measured 0.95, 0.98
 
 
 def test_automatic_objects_with_depth(synthetic_session) -> None:
