@@ -112,6 +112,7 @@ def _mount_stages() -> None:
     from hoicap.condition.cli import condition_command, scan_command
     from hoicap.condition.export_cli import export_command
     from hoicap.evaluate.cli import evaluate_command
+    from hoicap.generate.cli import generate_command, train_generator_command
     from hoicap.reconstruct.cli import reconstruct_command
     from hoicap.reconstruct.masks.cli import masks_command
 
@@ -124,6 +125,10 @@ def _mount_stages() -> None:
     app.command("scan")(scan_command)
     app.command("condition")(condition_command)
     app.command("export")(export_command)
+    app.command("generate")(generate_command)
+    train_app = typer.Typer(help="Train hoicap's models (the bundled generator).", no_args_is_help=True)
+    train_app.command("generator")(train_generator_command)
+    app.add_typer(train_app, name="train")
     app.command("evaluate")(evaluate_command)
 
 
