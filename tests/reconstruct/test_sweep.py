@@ -90,14 +90,20 @@ def test_video_mvs_moving_parts_get_low_confidence_not_wrong_depth():
 @pytest.mark.slow
 def test_video_mvs_pipeline_with_sfm_poses(tmp_path):
     cap = synthetic(scene="pour", camera_path="handheld", frames=16, width=320, height=240, seed=6)
-    scan = Scan.read(run(cap, tmp_path / "scan", {"frames": {"fps": 10.0},
-                                                  "depth": {"sweep": {"planes": 48, "neighbours": 1}}}))
+    scan = Scan.read(run(cap, tmp_path / "scan", {"frames": {"fps": 10.0}, "masks": "gt",
+                                                  "depth": {"sweep": {"planes": 48, "neighbours": 1,
+                                                                      "pm_iterations": 2}}}))
     assert scan.stages["poses"].inputs["source"] == "sfm"
     assert scan.stages["depth"].inputs["source"] == "video-mvs"
     res = evaluate_scan(scan, Session.read(cap), min_confidence=0.5)
     assert res["ate"]["rmse_fraction_of_length"] < 0.01
     assert res["depth_abs_rel"] < 0.03
     assert min(len(scan.points(i)) for i in range(len(scan))) > 500
+    assert scan.stages["points"].inputs["consistency"] == "frames"
+    # the hand and the held bottle move: (almost) no confident points while they move; static parts are right
+    assert sum(res["points_moving"].values()) < 0.02 * sum(res["points_static"].values())
+    for name, d in res["chamfer_static_mean_m"].items():
+        assert d <= 0.006, (name, d)
 
 
 def _render_plane(K: np.ndarray, cam_from_world: np.ndarray, size: tuple[int, int], texture: np.ndarray,
