@@ -18,7 +18,7 @@ MEANINGS = {
                "(refine='none': exp(-c / cost_scale) x sqrt(1 - best/second-best cost) of the plane sweep)",
     "video-mvs": "as rig-mvs with the cost averaged over all temporal neighbours: moving parts match no neighbour "
                  "and get low confidence",
-    "hand-lift": "MediaPipe landmark presence x hand-surface fit; only hand pixels",
+    "hand-lift": "exp(-(PnP reprojection RMSE / hand pixel size) / 0.1) x MediaPipe landmark score; only hand pixels",
     "learned": "Depth Anything: exp(-median relative error of the per-frame scale fit / 5 %), the same on every "
                "pixel; VGGT: its depth_conf 1 + exp(x) mapped to 1 - 1/conf = sigmoid(x) (learned.confidence="
                "'map'), or its per-frame percentile rank ('percentile')",

@@ -5,7 +5,9 @@
 3. densify onto a hand surface: capsules around the 20 bones (radii from :data:`BONE_RADIUS_M`), ray-cast
    for every pixel, so each hand pixel gets the depth of the first capsule its ray hits.
 
-Confidence: ``exp(-reprojection RMSE / 3 px) x landmark score`` on the hand's pixels, 0 elsewhere.
+Confidence: ``exp(-(reprojection RMSE / hand size) / 0.1) x landmark score`` on the hand's pixels, 0 elsewhere
+(hand size: the landmarks' larger pixel extent, so the confidence does not depend on the image resolution;
+0.5 at an RMSE of about 7 % of the hand).
 The landmark detector is pluggable (:class:`HandDetector`); MediaPipe is the default when it runs here.
 """
 
@@ -77,6 +79,16 @@ def lift(hand: Hand, K: np.ndarray) -> tuple[np.ndarray, float]:
     return X, float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=1))))
 
 
+#: relative reprojection RMSE (of the hand's pixel size) at which the confidence falls to 1/e
+REL_RMSE_SCALE = 0.1
+
+
+def lift_confidence(rmse_px: float, hand: Hand) -> float:
+    """Confidence in [0, 1] of a lifted hand: ``exp(-(rmse / hand size px) / 0.1) x score`` (resolution-free)."""
+    size = float(np.ptp(np.asarray(hand.uv, np.float64), axis=0).max())
+    return float(np.exp(-(rmse_px / max(size, 1.0)) / REL_RMSE_SCALE) * hand.score)
+
+
 def capsule_depth(joints: np.ndarray, K: np.ndarray, size: tuple[int, int], step_m: float = 0.002) -> np.ndarray:
     """z-depth [H, W] (m, NaN = miss) of the capsule hand surface around camera-frame joints [21, 3].
 
@@ -128,7 +140,7 @@ def hand_depth(rgb: np.ndarray, K: np.ndarray, hands: list[Hand]) -> tuple[np.nd
     for hand in hands:
         X, rmse = lift(hand, K)
         d = capsule_depth(X, K, (W, H))
-        c = float(np.exp(-rmse / 3.0) * hand.score)
+        c = lift_confidence(rmse, hand)
         nearer = np.isfinite(d) & ~(np.nan_to_num(depth, nan=np.inf) < d)
         depth[nearer] = d[nearer]
         conf[nearer] = c

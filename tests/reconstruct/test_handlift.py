@@ -98,3 +98,20 @@ def test_mediapipe_hand_lift_on_a_real_photo():
     assert all(h["reprojection_rmse_px"] < 10 for h in info["hands"])
     assert 0.2 < np.nanmedian(d) < 3.0 and np.isfinite(d).mean() > 0.01
     assert c[np.isfinite(d)].min() > 0 and c[~np.isfinite(d)].max() == 0
+
+
+def test_lift_confidence_does_not_depend_on_the_resolution(static_rgb):
+    s = Session.read(static_rgb)
+    K = s.camera("cam0").intrinsics
+    (hand, *_) = _gt_detector(s, noise_px=1.5)(s.rgb("cam0", 0))
+    S = np.diag([2.0, 2.0, 1.0])  # the same view at twice the resolution: pixels and K scale by 2
+    K2 = S @ K
+    K2[:2, 2] += 0.5  # pixel centres: x' = 2 (x + 0.5) - 0.5
+    big = handlift.Hand(hand.handedness, hand.uv * 2 + 0.5, hand.local_xyz)
+    (_, r1), (_, r2) = handlift.lift(hand, K), handlift.lift(big, K2)
+    assert r2 == pytest.approx(2 * r1, rel=1e-3)  # the RMSE in pixels doubles ...
+    c1, c2 = handlift.lift_confidence(r1, hand), handlift.lift_confidence(r2, big)
+    assert c1 == pytest.approx(c2, rel=1e-3) and 0.5 < c1 < 1  # ... the confidence does not
+    # 7 % of the hand's size is the 0.5 point
+    size = float(np.ptp(hand.uv, axis=0).max())
+    assert handlift.lift_confidence(0.07 * size, hand) == pytest.approx(0.5, abs=0.01)
