@@ -2,7 +2,7 @@
 
     python bench/bench_scan.py [--frames 49] [--size 320x240] [--repeats 3] [--only rgbd,rig,handheld,fps]
 
-Inputs are synthetic captures (rendered once into the cache): ``rgbd`` one static RGB-D camera; ``rig`` three
+Inputs are synthetic captures (rendered once into the cache): ``rgbd`` one static RGB-D camera; ``rig`` four
 static calibrated RGB cameras (rig-mvs depth); ``handheld`` one moving RGB camera (SfM poses, video-mvs
 depth). Masks come from first-frame box prompts drawn from the ground truth (what a user would draw),
 hands prompted too (MediaPipe does not fire on rendered hands). Prints seconds per frame for every stage
@@ -47,7 +47,7 @@ def bench_scan(kind: str, frames: int, size: str, work: Path) -> dict:
     from hoicap.formats.scan import Scan
 
     opts = {"rgbd": dict(scene="pour", cameras=1, depth=True),
-            "rig": dict(scene="lift", cameras=3, depth=False),
+            "rig": dict(scene="pour", cameras=4, depth=False),
             "handheld": dict(scene="pour", cameras=1, camera_path="handheld", depth=False)}[kind]
     session = cached_capture(frames=frames, size=size, seed=11, **opts)
     out = work / kind
