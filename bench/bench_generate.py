@@ -13,13 +13,16 @@ area-resized to 96x64, with hoicap.evaluate's metrics:
   nearest) zeroed in both videos, PSNR over the masked pixels (docs/evaluate.md's policy).
 
 Motion swap: clip A's reference with clip B's condition (B: the held-out clip whose hand trajectory is
-farthest from A's; clips of one preset and other seeds move their hands almost alike). Hand positions
-in the generated frames come from a documented proxy, because the mask stage's hand detector does not run
-on 96x64 frames: the centroid of the pixels whose colour is within 40 (RGB, 0-255) of the hand colour, the
-mean colour of A's reference frame under A's GROUND-TRUTH hand mask. The proxy is checked on the ground-truth
-videos (its error against the GT hand-point projections is reported). Per frame the distance from that
+farthest from A's; clips of one preset and other seeds move their hands almost alike). Hand positions in the
+generated frames come from a documented proxy, not from the mask stage (its MediaPipe hand detector was not
+tried on 96x64 frames, where a hand is about 10 pixels; colour and template proxies were tried and failed on
+the textured synthetic scenes, whose boxes have skin-like colours): the centroid of the pixels that changed
+from the reference by more than 30 (RGB distance, 0-255). The proxy is checked on the ground-truth videos
+(its error against the GT hand-point projections is reported). Per frame (8..48) the distance from that
 centroid to the centroid of B's projected hand points (the condition) and to A's (the original motion) is
-measured in pixels of 96x64; the condition controls the motion when the first is the smaller.
+measured in pixels of 96x64; the condition controls the motion when the first is the smaller. A second,
+detector-free measure: the mean change from the reference inside B's projected hand region (minus A's)
+against inside A's (minus B's), for the generated video and, as the check, for A's ground truth.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-SKIN_TOL = 40.0
+CHANGE_THR = 30.0
 
 
 def gt_masks(clip_path: Path, size: tuple[int, int], frames: int) -> np.ndarray:
@@ -60,15 +63,31 @@ def hand_centroids_from_points(uv: np.ndarray, labels: np.ndarray, size: tuple[i
     return out
 
 
-def skin_centroids(video: np.ndarray, colour: np.ndarray) -> np.ndarray:
-    """Proxy hand detector: centroid of pixels within SKIN_TOL of ``colour`` per frame; NaN when none: [T, 2]."""
-    d = np.linalg.norm(video.astype(np.float64) - colour, axis=-1)
+def change_centroids(video: np.ndarray, thr: float = CHANGE_THR) -> np.ndarray:
+    """Proxy hand detector: per frame the centroid of the pixels that differ from frame 0 by more than ``thr``
+    (RGB distance, 0-255); NaN when fewer than 3 pixels: [T, 2]."""
+    d = np.linalg.norm(video.astype(np.float64) - video[:1].astype(np.float64), axis=-1)
     out = np.full((len(video), 2), np.nan)
     for t in range(len(video)):
-        ys, xs = np.nonzero(d[t] < SKIN_TOL)
+        ys, xs = np.nonzero(d[t] > thr)
         if len(xs) >= 3:
             out[t] = (xs.mean(), ys.mean())
     return out
+
+
+def hand_masks(c, size: tuple[int, int]) -> np.ndarray:
+    """Projected hand points (labels 1, 2) of a clip splatted into [T, h, w] bool, dilated 2 pixels."""
+    from hoicap.generate.data import splat_mask
+
+    labels = np.where(np.isin(c.labels, (1, 2)), c.labels, 0)
+    return splat_mask(c.uv, labels, size, dilate=2) > 0
+
+
+def change_energy(video: np.ndarray, inside: np.ndarray, outside: np.ndarray) -> float:
+    """Mean change from frame 0 (RGB distance) over the pixels in ``inside`` and not in ``outside``."""
+    d = np.linalg.norm(video.astype(np.float64) - video[:1].astype(np.float64), axis=-1)
+    m = inside & ~outside
+    return float(d[m].mean()) if m.any() else float("nan")
 
 
 def frame_scores(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> dict[str, float]:
@@ -153,29 +172,29 @@ def main(argv: list[str] | None = None) -> dict:
     swap_rows = []
     for pa, pb in pairs[::max(1, len(pairs) // max(1, a.swaps))][:a.swaps]:
         A, B = tensors[pa], tensors[pb]
-        ma = gt_masks(pa, size, 1)[0]
-        hand = np.isin(ma, (1, 2))
-        if not hand.any():
-            continue
-        colour = A.video[0][hand].reshape(-1, 3).mean(0)
         frames = generate_frames(model, A.video[0], B, steps=a.steps, seed=a.seed, guidance=a.guidance,
                                  show_progress=False)
-        gen = skin_centroids(frames, colour)
+        gen = change_centroids(frames)
         ca, cb = cents[pa], cents[pb]
-        proxy = skin_centroids(A.video, colour)
+        proxy = change_centroids(A.video)
         sel = slice(8, None)  # after the first tubelet: the reference's own hands have had time to move
         d_b = np.linalg.norm(gen[sel] - cb[sel], axis=1)
         d_a = np.linalg.norm(gen[sel] - ca[sel], axis=1)
         d_ab = np.linalg.norm(ca[sel] - cb[sel], axis=1)
         d_proxy = np.linalg.norm(proxy[sel] - ca[sel], axis=1)
+        ha, hb = hand_masks(A, size)[sel], hand_masks(B, size)[sel]
         r = {"ref": pa.stem, "condition": pb.stem, "to_condition_px": float(np.nanmean(d_b)),
              "to_original_px": float(np.nanmean(d_a)), "condition_vs_original_px": float(np.nanmean(d_ab)),
-             "proxy_error_on_gt_px": float(np.nanmean(d_proxy))}
+             "proxy_error_on_gt_px": float(np.nanmean(d_proxy)),
+             "energy_in_condition_hands": change_energy(frames[sel], hb, ha),
+             "energy_in_original_hands": change_energy(frames[sel], ha, hb),
+             "gt_energy_in_condition_hands": change_energy(A.video[sel], hb, ha),
+             "gt_energy_in_original_hands": change_energy(A.video[sel], ha, hb)}
         swap_rows.append(r)
         print(json.dumps(r), flush=True)
     if swap_rows:
         summary["motion_swap"] = {k: float(np.nanmean([r[k] for r in swap_rows])) for k in swap_rows[0]
-                                  if k.endswith("_px")}
+                                  if k not in ("ref", "condition")}
         summary["motion_swap"]["pairs"] = len(swap_rows)
         summary["motion_swap"]["closer_to_condition"] = int(sum(r["to_condition_px"] < r["to_original_px"]
                                                                 for r in swap_rows))

@@ -225,8 +225,8 @@ def generator_status() -> dict[str, Any]:
     if not has_diffusers:
         cog["enable"] = "pip install diffusers"
     elif folder is None:
-        cog["enable"] = ("put THUDM/CogVideoX-5b-I2V (diffusers layout) in the Hugging Face cache or pass "
-                         "--cogvideox PATH (huggingface-cli download THUDM/CogVideoX-5b-I2V)")
+        cog["enable"] = ("huggingface-cli download THUDM/CogVideoX-5b-I2V (into the Hugging Face cache), or set "
+                         "HOICAP_COGVIDEOX to a local diffusers folder")
     return {"bundled": bundled, "cogvideox": cog}
 
 

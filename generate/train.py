@@ -217,6 +217,7 @@ def export_weights(model: torch.nn.Module, cfg: Any, out_dir: str | Path, meta: 
     tensors = {k: v.detach().float().contiguous() for k, v in model.state_dict().items()}
     tmp = out_dir / ".model.safetensors.tmp"
     save_file(tensors, str(tmp))
+    tmp.chmod(0o644)  # an ordinary, readable file (it ships in the wheel)
     tmp.replace(out_dir / "model.safetensors")
     hio.atomic_write_json(out_dir / "config.json", {"format": "hoicap.generator", "schema_version": 1,
                                                     "model": as_dict(cfg), "training": meta})

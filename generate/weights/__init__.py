@@ -1,0 +1,1 @@
+"""The bundled generator weights: model.safetensors + config.json (docs/generate.md has the recipe)."""
