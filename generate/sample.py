@@ -230,6 +230,18 @@ def generator_status() -> dict[str, Any]:
     return {"bundled": bundled, "cogvideox": cog}
 
 
+def backends_status() -> list[dict[str, Any]]:
+    """:func:`generator_status` as ``hoicap env`` lists backends: name, used_by, available, where, enable."""
+    st = generator_status()
+    b, c = st["bundled"], st["cogvideox"]
+    return [
+        {"name": "bundled generator weights", "used_by": "generate", "available": b["available"],
+         "where": b["path"] + (f" ({b['size_mb']} MB)" if "size_mb" in b else ""), "enable": b.get("enable", "")},
+        {"name": "CogVideoX-5B-I2V (diffusers)", "used_by": "generate (adapter)", "available": c["available"],
+         "where": c["weights"] or ("diffusers installed" if c["diffusers"] else ""), "enable": c.get("enable", "")},
+    ]
+
+
 def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", minutes: float = 30.0,
                   steps: int = 100_000, batch: int = 4, lr: float = 3e-4, points: int = 1024, threads: int = 1,
                   seed: int = 0, max_clips: int | None = None, export: str | Path | None = None,

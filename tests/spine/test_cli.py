@@ -38,6 +38,7 @@ def test_env_json_reports_packages_and_backends():
     assert isinstance(rep["devices"]["torch_cuda"], bool)
     names = [b["name"] for b in rep["backends"]]
     assert any("MediaPipe" in n for n in names) and any("SAM2" in n for n in names)
+    assert any("generator" in n for n in names) and any("CogVideoX" in n for n in names)
     for b in rep["backends"]:
         assert b["available"] or b["enable"], f"{b['name']} is missing but says nothing about how to enable it"
 
