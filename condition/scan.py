@@ -58,15 +58,18 @@ class ScanSummary:
     root: Path
     frames: int
     posed: int
+    #: median over the frames that have points (None when none has)
     points_per_frame: int | None
     clips: list[Path]
     warnings: list[str]
     seconds: dict[str, float]
+    frames_with_points: int = 0
 
     def lines(self) -> list[str]:
         ppf = "-" if self.points_per_frame is None else f"{self.points_per_frame:,}"
         out = [f"scan: {self.root}",
-               f"  frames {self.frames}, posed {self.posed}, median points per frame {ppf}",
+               f"  frames {self.frames}, posed {self.posed}, with points {self.frames_with_points}, median points "
+               f"per frame with points {ppf}",
                f"  condition clips {len(self.clips)}: " + (", ".join(p.name for p in self.clips) or "none"),
                "  seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in self.seconds.items())]
         if (self.root / "report.html").is_file():
@@ -240,7 +243,9 @@ def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanS
     counts = []
     for i, n in enumerate(scan.frame_names):
         if (root / "points" / f"{n}.npz").is_file():
-            counts.append(len(scan.points(i)))
+            k = len(scan.points(i))
+            if k:
+                counts.append(k)
     warnings = []
     if posed < len(scan):
         warnings.append(f"{len(scan) - posed} of {len(scan)} frames have no camera pose")
@@ -249,8 +254,10 @@ def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanS
     rec = scan.stages.get("condition")
     for name, flags in (rec.info.get("flagged_clips", {}) if rec else {}).items():
         warnings.append(f"{name}: {', '.join(sorted(flags))}")
+    if len(counts) < len(scan):
+        warnings.append(f"{len(scan) - len(counts)} of {len(scan)} frames have no points")
     return ScanSummary(root, len(scan), posed, int(np.median(counts)) if counts else None, clips, warnings,
-                       {k: round(v, 2) for k, v in seconds.items()})
+                       {k: round(v, 2) for k, v in seconds.items()}, len(counts))
 
 
 def reconstruct_overrides(**kw: Any) -> dict[str, Any]:

@@ -47,7 +47,7 @@ def test_scan_end_to_end_resume_and_overwrite(tmp_path):
     proc = hoicap_cli(*args, "--no-report")
     assert proc.returncode == 0, proc.stderr
     assert "condition clips 2: clip_000.npz, clip_001.npz" in proc.stdout
-    assert "posed 12" in proc.stdout
+    assert "posed 12, with points 12" in proc.stdout
     scan = Scan.read(out)
     assert [scan.stages[s].status for s in ("masks", "frames", "poses", "depth", "points", "condition")] == \
         ["done"] * 6
