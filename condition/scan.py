@@ -127,7 +127,7 @@ def _run(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts: S
          intrinsics: np.ndarray | None, input_fps: float | None, overwrite: bool) -> ScanSummary:
     from hoicap.reconstruct.frames import resample
     from hoicap.reconstruct.inputs import check_session, open_input, provisional_K
-    from hoicap.reconstruct.pipeline import _check_frames
+    from hoicap.reconstruct.pipeline import check_frames
     from hoicap.reconstruct.pipeline import run as reconstruct_run
 
     if overwrite:
@@ -157,7 +157,7 @@ def _run(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts: S
         sel = resample(session.timestamps_ns(camera), rcfg.frames.fps, rcfg.frames.max_frames)
         # refuse what reconstruct would refuse before spending time on masks
         check_session(session, camera, sfm_can_calibrate=cam.K is None and len(session.cameras) == 1)
-        _check_frames(session, camera, sel)
+        check_frames(session, camera, sel)
         names = [f"{i:06d}" for i in sel]
         ts = session.timestamps_ns(camera)[sel]
         w = _writer(out, names, ts, cam, input_rec, provisional_K)

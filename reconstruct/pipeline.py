@@ -51,7 +51,7 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
     sel = resample(session.timestamps_ns(camera), cfg.frames.fps, cfg.frames.max_frames)
     names = [f"{i:06d}" for i in sel]
     ts = session.timestamps_ns(camera)[sel]
-    _check_frames(session, camera, sel)
+    check_frames(session, camera, sel)
 
     w = _open_writer(out, names, ts, cam, input_rec, overwrite)
     rerun = overwrite
@@ -113,7 +113,7 @@ def _fps(ts: np.ndarray) -> float | None:
     return round((len(ts) - 1) / ((ts[-1] - ts[0]) / 1e9), 4) if len(ts) > 1 and ts[-1] > ts[0] else None
 
 
-def _check_frames(session: Session, camera: str, sel: list[int]) -> None:
+def check_frames(session: Session, camera: str, sel: list[int]) -> None:
     """Refuse black frames and frames whose size differs from the camera's."""
     cam = session.camera(camera)
     black = 0
