@@ -77,6 +77,7 @@ def bench_scan(kind: str, frames: int, size: str, work: Path) -> dict:
 def bench_fps(repeats: int) -> dict:
     import open3d as o3d
 
+    from hoicap.condition.build import ConditionConfig
     from hoicap.condition.sampling import farthest_points
 
     rng = np.random.default_rng(0)
@@ -87,7 +88,7 @@ def bench_fps(repeats: int) -> dict:
     ours, theirs = [], []
     for _ in range(repeats):
         t = time.perf_counter()
-        idx = farthest_points(pts, 8192, height=7, start=0)
+        idx = farthest_points(pts, 8192, height=ConditionConfig().fps_height, start=0)
         ours.append(time.perf_counter() - t)
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
         t = time.perf_counter()

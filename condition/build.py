@@ -65,7 +65,7 @@ class ConditionConfig:
     #: points per frame in the clip, exactly (farthest point sampling)
     points: int = CONDITION_POINTS
     #: fpsample KD-tree height (bucket size 2**h)
-    fps_height: int = 7
+    fps_height: int = 6
     #: which points: "all" (hands and objects), "hands", "objects"
     labels: str = "all"
     #: clip frame rate (Hz), frames per clip, and the window stride (frames)

@@ -51,7 +51,7 @@ def cap(n_points: int, max_points: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.choice(n_points, max_points, replace=False))
 
 
-def farthest_points(xyz: np.ndarray, n: int, height: int = 7, start: int = 0) -> np.ndarray:
+def farthest_points(xyz: np.ndarray, n: int, height: int = 6, start: int = 0) -> np.ndarray:
     """Indices [n] of ``n`` farthest-point samples of ``xyz`` [N, 3] (N >= n), deterministic from ``start``.
 
     fpsample's ``bucket_fps_kdline_sampling`` (QuickFPS): ``height`` is the KD-tree height (bucket size
@@ -69,7 +69,7 @@ def farthest_points(xyz: np.ndarray, n: int, height: int = 7, start: int = 0) ->
 
 
 def select_frame(xyz: np.ndarray, colors: np.ndarray, labels: np.ndarray, confidence: np.ndarray, *,
-                 cutoff: float, max_points: int, n: int, rng: np.random.Generator, fps_height: int = 7,
+                 cutoff: float, max_points: int, n: int, rng: np.random.Generator, fps_height: int = 6,
                  keep_labels: set[int] | None = None) -> Selected | None:
     """Filter, cap and sample one frame's world points to exactly ``n``; None when no point survives.
 
