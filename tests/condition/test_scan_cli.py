@@ -89,7 +89,8 @@ def test_scan_end_to_end_resume_and_overwrite(tmp_path):
     assert proc.returncode == 0 and '"points_per_frame": 8192' in proc.stdout
 
 
-@pytest.mark.parametrize("case", ["missing", "not_video", "empty_dir", "black", "no_masks", "size"])
+@pytest.mark.parametrize("case", ["missing", "not_video", "truncated", "audio_only", "empty_dir", "black",
+                                  "no_masks", "size"])
 def test_scan_bad_input_is_one_clear_line(tmp_path, case):
     from hoicap.video import write_video
 
@@ -100,6 +101,21 @@ def test_scan_bad_input_is_one_clear_line(tmp_path, case):
     elif case == "not_video":
         inp, want = tmp_path / "x.mp4", "cannot be opened as a video"
         inp.write_text("not a video")
+    elif case == "truncated":
+        inp, want = tmp_path / "cut.mp4", "cannot be opened as a video"
+        ok = tmp_path / "ok.mp4"
+        write_video(ok, np.random.default_rng(0).integers(0, 255, (20, 48, 64, 3), dtype=np.uint8), 10)
+        inp.write_bytes(ok.read_bytes()[: ok.stat().st_size // 3])  # the moov atom (at the end) is lost
+    elif case == "audio_only":
+        import av
+
+        inp, want = tmp_path / "sound.mp4", "has no video stream"
+        with av.open(str(inp), "w") as c:
+            stream = c.add_stream("aac", rate=16000)
+            frame = av.AudioFrame.from_ndarray(np.zeros((1, 1024), np.float32), format="fltp", layout="mono")
+            frame.sample_rate = 16000
+            for packet in [*stream.encode(frame), *stream.encode()]:
+                c.mux(packet)
     elif case == "empty_dir":
         inp, want = tmp_path / "frames", "holds no video, images"
         inp.mkdir()
@@ -117,7 +133,7 @@ def test_scan_bad_input_is_one_clear_line(tmp_path, case):
     lines = [ln for ln in proc.stderr.strip().splitlines() if ln.startswith("hoicap: error:")]
     assert len(lines) == 1 and want in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr
-    if case in ("missing", "not_video", "empty_dir"):
+    if case in ("missing", "not_video", "truncated", "audio_only", "empty_dir"):
         assert not out.exists()  # nothing left behind
     if case == "no_masks":
         assert not list((out / "conditions").glob("*.npz"))
