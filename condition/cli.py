@@ -22,11 +22,11 @@ def _size(text: str) -> tuple[int, int]:
 
 def _condition_config(clip_fps: float, clip_frames: int, stride: int | None, size: str, resize: str,
                       min_confidence: float, confidence_mode: str, percentile: float, max_points: int, seed: int,
-                      maps: bool, prompt: str | None, labels: str, config: Path | None) -> Any:
+                      maps: bool, prompt: str | None, labels: str, config: Path | None, ctx: Any = None) -> Any:
     import json
 
     from hoicap.condition.build import ConditionConfig
-    from hoicap.config import replace
+    from hoicap.config import cli_overrides, replace
     from hoicap.errors import InputError
 
     cfg = ConditionConfig()
@@ -36,10 +36,21 @@ def _condition_config(clip_fps: float, clip_frames: int, stride: int | None, siz
         except (InputError, json.JSONDecodeError) as e:
             raise InputError(f"{config}: {e}") from None
     w, h = _size(size)
-    return replace(cfg, fps=clip_fps, frames=clip_frames, stride=stride or clip_frames, width=w, height=h,
-                   resize=resize, min_confidence=min_confidence, confidence_mode=confidence_mode,
-                   confidence_percentile=percentile, max_points=max_points, seed=seed, maps=maps,
-                   prompt=prompt if prompt is not None else cfg.prompt, labels=labels)
+    changes = cli_overrides({
+        "clip_fps": ("fps", clip_fps), "clip_frames": ("frames", clip_frames), "size": ("width", w),
+        "resize": ("resize", resize), "min_confidence": ("min_confidence", min_confidence),
+        "confidence_mode": ("confidence_mode", confidence_mode), "percentile": ("confidence_percentile", percentile),
+        "max_points": ("max_points", max_points), "seed": ("seed", seed), "maps": ("maps", maps),
+        "labels": ("labels", labels)}, ctx, from_file=config is not None)
+    if "width" in changes:
+        changes["height"] = h
+    if prompt is not None:
+        changes["prompt"] = prompt
+    if stride is not None:
+        changes["stride"] = stride
+    elif config is None or "frames" in changes:
+        changes["stride"] = changes.get("frames", cfg.frames)  # default: no overlap
+    return replace(cfg, **changes)
 
 
 # options shared by both commands
@@ -61,11 +72,12 @@ Maps = Annotated[bool, typer.Option("--maps/--no-maps", help="Write the 2D condi
                                     "segmentation, skeleton) and the tracking video beside each clip.")]
 Prompt = Annotated[str | None, typer.Option(help="Text prompt of the clips (default: the session's task).")]
 Labels = Annotated[str, typer.Option(help="Which points: all (hands and objects), hands, objects.")]
-Config = Annotated[Path | None, typer.Option(help="JSON file with a full ConditionConfig (unknown keys are an "
-                                             "error); options given here override it.")]
+Config = Annotated[Path | None, typer.Option(help="JSON file with a ConditionConfig (unknown keys are an "
+                                             "error); options typed on the command line override it.")]
 
 
 def scan_command(
+    ctx: typer.Context,
     input: Annotated[Path, typer.Argument(help="A video file, an image folder, an RGB-D folder (TUM, 7-Scenes, "
                                                "TACO egocentric) or a session folder.")],
     output: Annotated[Path | None, typer.Option("--output", "-o", help="Scan folder (default ./<input name>_scan); "
@@ -121,7 +133,7 @@ def scan_command(
     from hoicap.condition.scan import ScanOptions, reconstruct_overrides, run_scan
 
     ccfg = _condition_config(clip_fps, clip_frames, stride, size, resize, min_confidence, confidence_mode,
-                             percentile, max_points, seed, maps, prompt, labels, config)
+                             percentile, max_points, seed, maps, prompt, labels, config, ctx)
     # the points stage keeps what the condition stage may want: in percentile mode it must not cut at 0.5
     rmin = 0.0 if confidence_mode == "percentile" else min_confidence
     overrides = reconstruct_overrides(depth=depth, poses=poses, fps=fps, max_frames=max_frames, camera=camera,
@@ -134,6 +146,7 @@ def scan_command(
 
 
 def condition_command(
+    ctx: typer.Context,
     scan: Annotated[Path, typer.Argument(help="A scan folder whose points stage finished (hoicap reconstruct).")],
     clip_fps: ClipFps = 20.0,
     clip_frames: ClipFrames = 49,
@@ -155,6 +168,6 @@ def condition_command(
     from hoicap.condition.build import build_clips
 
     ccfg = _condition_config(clip_fps, clip_frames, stride, size, resize, min_confidence, confidence_mode,
-                             percentile, max_points, seed, maps, prompt, labels, config)
+                             percentile, max_points, seed, maps, prompt, labels, config, ctx)
     for p in build_clips(scan, ccfg, overwrite=overwrite):
         typer.echo(str(p))

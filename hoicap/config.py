@@ -62,3 +62,18 @@ def replace(cfg: C, **changes: Any) -> C:
     for head, sub in nested.items():
         top[head] = replace(getattr(cfg, head), **sub)
     return dataclasses.replace(cfg, **top)  # type: ignore[type-var]
+
+
+def cli_overrides(options: dict[str, tuple[str, Any]], ctx: Any = None, from_file: bool = False) -> dict[str, Any]:
+    """Dotted config overrides from CLI options ``{param name: (config key, value)}``.
+
+    Without a config file every option applies (its default included). With one (``from_file``), only the
+    options typed on the command line (or set through the environment) override the file; the others keep
+    the file's values instead of resetting them to the CLI's defaults. ``ctx``: the command's
+    ``typer.Context`` (None, e.g. from Python: every option applies).
+    """
+    if not from_file or ctx is None:
+        return {key: value for key, value in options.values()}
+    typed = ("COMMANDLINE", "ENVIRONMENT", "PROMPT")
+    return {key: value for name, (key, value) in options.items()
+            if getattr(ctx.get_parameter_source(name), "name", None) in typed}

@@ -9,6 +9,7 @@ import typer
 
 
 def reconstruct_command(
+    ctx: typer.Context,
     input: Annotated[Path, typer.Argument(help="A session folder, a video, an image folder, or an RGB-D folder "
                                                "(TUM, 7-Scenes, TACO egocentric). Non-sessions are recorded into "
                                                "SCAN/session first.")],
@@ -39,8 +40,8 @@ def reconstruct_command(
                           ] = 50_000,
     device: Annotated[str, typer.Option(help="Plane-sweep device: auto (CUDA when present), cpu, cuda.")] = "auto",
     config: Annotated[Path | None, typer.Option(help="A JSON file with a full ReconstructConfig (nested keys; "
-                                                     "unknown keys are an error); options given here override "
-                                                     "it.")] = None,
+                                                     "unknown keys are an error); options typed on the command "
+                                                     "line override it.")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Rerun every sub-stage (and re-record the "
                                                                  "session of a bare video).")] = False,
 ) -> None:
@@ -53,6 +54,7 @@ def reconstruct_command(
     import json
 
     from hoicap.capture.sources.files import parse_intrinsics
+    from hoicap.config import cli_overrides
     from hoicap.errors import InputError
     from hoicap.reconstruct.config import ReconstructConfig, from_dict, replace
     from hoicap.reconstruct.pipeline import run
@@ -63,8 +65,10 @@ def reconstruct_command(
             cfg = from_dict(ReconstructConfig, json.loads(config.read_text()))
         except InputError as e:
             raise InputError(f"{config}: {e}") from None
-    cfg = replace(cfg, **{"depth.source": depth, "poses.source": poses, "masks": masks, "frames.fps": fps,
-                          "frames.max_frames": max_frames, "camera": camera, "points.min_confidence": min_confidence,
-                          "points.max_points": max_points, "depth.sweep.device": device})
+    cfg = replace(cfg, **cli_overrides({
+        "depth": ("depth.source", depth), "poses": ("poses.source", poses), "masks": ("masks", masks),
+        "fps": ("frames.fps", fps), "max_frames": ("frames.max_frames", max_frames), "camera": ("camera", camera),
+        "min_confidence": ("points.min_confidence", min_confidence), "max_points": ("points.max_points", max_points),
+        "device": ("depth.sweep.device", device)}, ctx, from_file=config is not None))
     out = run(input, output, cfg, overwrite=overwrite, intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps)
     typer.echo(str(out))

@@ -171,3 +171,18 @@ def test_readme_main_job_runs_and_its_prompts_fit_the_demo(tmp_path):
     clip = ConditionClip.read(tmp_path / "demo_scan" / "conditions" / "clip_000.npz")
     assert clip.points.shape == (49, 8192, 3) and clip.image_size == (720, 480)
     assert (tmp_path / "demo_scan" / "report.html").is_file()
+
+
+def test_condition_config_file_is_not_reset_by_cli_defaults(tmp_path):
+    from hoicap.reconstruct.pipeline import run
+
+    scan = tmp_path / "scan"
+    run(FIXTURES / "pour_rgbd_1cam", scan, {"masks": "gt"})
+    cfg = tmp_path / "cond.json"
+    cfg.write_text('{"frames": 6, "stride": 3, "width": 96, "height": 64, "maps": false, "fps": 10.0}')
+    proc = hoicap_cli("condition", str(scan), "--config", str(cfg), "--seed", "3")
+    assert proc.returncode == 0, proc.stderr
+    clip = ConditionClip.read(scan / "conditions" / "clip_000.npz")
+    p = clip.params
+    assert (p["frames"], p["stride"], p["width"], p["height"], p["fps"], p["maps"], p["seed"]) == \
+        (6, 3, 96, 64, 10.0, False, 3)
