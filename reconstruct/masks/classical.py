@@ -291,12 +291,11 @@ def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[in
 def _refine_joint_crop(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[int, np.ndarray], band: int,
                        background: np.ndarray | None, above: np.ndarray | None,
                        spatial: float) -> dict[int, np.ndarray]:
+    """:func:`_refine_joint` inside its window; the priors' union is not empty (the caller checked)."""
     h, w = rgb.shape[:2]
     union = np.zeros((h, w), bool)
     for m in priors.values():
         union |= m
-    if not union.any():
-        return {k: m.copy() for k, m in priors.items()}
     d_union = _distance(union)
     zone = d_union <= band
     ring = (d_union <= 2 * band) & (d_union > max(2, band // 2))
