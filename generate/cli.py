@@ -61,6 +61,9 @@ def train_generator_command(
     threads: Annotated[int, typer.Option(help="Torch CPU threads (1 is fastest on a shared 2-core machine), "
                                               "0 = torch's default.")] = 1,
     seed: Annotated[int, typer.Option(help="Seed of batches and noise.")] = 0,
+    t_uniform: Annotated[float, typer.Option("--t-uniform", help="Fraction of each batch with the flow time "
+                                                                 "uniform on [0, 1] (the rest logit-normal); "
+                                                                 "the shipped control stage used 0.5.")] = 0.0,
     max_clips: Annotated[int | None, typer.Option("--max-clips", help="Use at most this many clips.")] = None,
     export: Annotated[Path | None, typer.Option(help="After the control stage, write model.safetensors + "
                                                      "config.json here (generate/weights ships them).")] = None,
@@ -69,5 +72,6 @@ def train_generator_command(
     from hoicap.generate.sample import train_bundled
 
     state = train_bundled(data, output, stage=stage, minutes=minutes, steps=steps, batch=batch, lr=lr,
-                          points=points, threads=threads, seed=seed, max_clips=max_clips, export=export)
+                          points=points, threads=threads, seed=seed, max_clips=max_clips, export=export,
+                          t_uniform=t_uniform)
     typer.echo(str(state))

@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from hoicap.errors import FormatError, MissingDependencyError, NotFoundError
-from hoicap.generate.model import GridResampler, PointEncoder, tubelet_frames
+from hoicap.generate.model import DenseLayout, GridResampler, PointEncoder, tubelet_frames
 
 HF_REPO = "THUDM/CogVideoX-5b-I2V"
 
@@ -72,6 +72,8 @@ class CogControlConfig:
     max_labels: int = 16
     frames: int = 49  #: video frames (the latent grid has (frames - 1) / 4 + 1 frames)
     temporal_compression: int = 4
+    dense_sub: int = 2  #: dense layout sub-cells per latent token side (0 = off), as the bundled model's
+    dense_dim: int = 8  #: learned per-point channels of the dense layout
 
 
 def _block_io(base: nn.Module) -> tuple[int, int]:
@@ -103,7 +105,8 @@ class CogVideoXControlNet(nn.Module):
         self.points = PointEncoder(cfg)  # type: ignore[arg-type]
         self.resample = GridResampler(cfg.point_dim, self.grid,
                                       tubelet_frames(cfg.frames, cfg.temporal_compression, True))
-        self.cond_in = nn.Linear(cfg.point_dim, inner)
+        self.dense = DenseLayout(cfg.point_dim, cfg.dense_dim, cfg.dense_sub, cfg.temporal_compression)
+        self.cond_in = nn.Linear(cfg.point_dim + self.dense.out_dim, inner)
         self.outs = nn.ModuleList(nn.Linear(inner, inner) for _ in range(n))
         for m in [self.cond_in, *self.outs]:
             nn.init.zeros_(m.weight)
@@ -113,7 +116,9 @@ class CogVideoXControlNet(nn.Module):
 
     def condition_tokens(self, xyz: torch.Tensor, labels: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
         emb, tokens = self.points(xyz, labels)
-        return self.resample(emb, tokens, uv, labels > 0)
+        valid = labels > 0
+        grid = self.resample(emb, tokens, uv, valid)
+        return torch.cat([grid, self.dense(emb, uv, valid, self.grid, self.resample.frame_index)], dim=-1)
 
     def forward(self, hidden_states: torch.Tensor, encoder_hidden_states: torch.Tensor, timestep: torch.Tensor,
                 cond: torch.Tensor, ofs: torch.Tensor | None = None,

@@ -2,14 +2,14 @@
 
 Video space (no autoencoder, a fixed patchification):
     49 RGB frames at 96x64 in [-1, 1]. Frame 0 is the reference. The diffused signal is the *difference*
-    of frames 1..48 from the reference, cut into tubelets of 4 frames x 8x8 pixels: a latent grid of
-    12 x 8 x 12 tokens with 768 values each (4 * 8 * 8 * 3). CogVideoX's VAE also keeps its first frame
-    apart and compresses time by 4, so the grids of the two scales have the same layout.
+    of frames 1..48 from the reference, cut into tubelets of 8 frames x 8x8 pixels (``tpatch``, ``patch``): a
+    latent grid of 6 x 8 x 12 tokens with 1,536 values each (8 * 8 * 8 * 3). CogVideoX's VAE also keeps its
+    first frame apart (and compresses time by 4), so the grids of the two scales have the same layout.
 
 Base (:class:`VideoDiT`): tokens = Linear([noisy tubelet, reference patch]) + learned space/time position;
 ``depth`` blocks of factorised attention (spatial within a latent frame, temporal along each grid cell) and an
 MLP, all modulated by the flow-matching time (adaLN-zero); a zero-initialised output layer predicts the clean
-tubelets ``x0`` (x-prediction: a 768-value tubelet cannot pass a 128-wide model as noise, but its clean
+tubelets ``x0`` (x-prediction: a 1,536-value tubelet cannot pass a 128-wide model as noise, but its clean
 content can, as in Li & He 2025, "Back to Basics: Let Denoising Generative Models Denoise"); the flow velocity
 is ``(x_t - x0) / max(t, 0.05)``. At initialisation ``x0 = 0``: every frame is the reference.
 
@@ -17,7 +17,9 @@ Point encoder (:class:`PointEncoder`, 3DShape2VecSet style): per point Fourier f
 embedding; ``queries`` learnable latents cross-attend to the frame's points, then self-attention: tokens per
 frame [T, Q, C]. :func:`grid_resample` puts them onto the latent grid: each grid cell starts from the mean
 embedding of the points that project into it (using the clip's K and cam_from_world) plus its position, and
-cross-attends to the point tokens of the frames its tubelet spans.
+cross-attends to the point tokens of the frames its tubelet spans. :func:`dense_layout` adds where the points
+are inside each cell: a ``dense_sub`` x ``dense_sub`` map per source frame (and for the reference) of learned
+per-point channels and occupancy, so a token knows which of its pixels a hand covers in each of its frames.
 
 ControlNet (:class:`ControlNet`): trainable copies of the base's input layer and first ``control_blocks``
 blocks; the resampled point tokens enter through a zero-initialised linear; after copy ``i`` a zero-initialised
@@ -57,9 +59,14 @@ class ModelConfig:
     point_fourier: int = 6  #: Fourier octaves per coordinate
     point_layers: int = 1  #: self-attention layers after the cross-attention
     max_labels: int = 16  #: label ids 0..max_labels-1 (higher ids are clipped)
+    dense_sub: int = 4  #: dense layout: sub-cells per token side (0 = off), each patch/dense_sub pixels
+    dense_dim: int = 8  #: dense layout: learned per-point channels splatted into the sub-cells
 
     def __post_init__(self) -> None:
         from hoicap.errors import InputError
+
+        if self.dense_sub and self.patch % self.dense_sub:
+            raise InputError(f"patch {self.patch} must divide by dense_sub {self.dense_sub}")
 
         if (self.frames - 1) % self.tpatch or self.width % self.patch or self.height % self.patch:
             raise InputError(f"frames-1 must divide by tpatch and the size by patch, got {self.frames} frames "
@@ -342,10 +349,59 @@ class GridResampler(nn.Module):
         return q.reshape(B, f * h * w, C)
 
 
+def dense_layout(values: torch.Tensor, uv: torch.Tensor, valid: torch.Tensor, grid: tuple[int, int, int],
+                 frame_index: torch.Tensor, sub: int) -> torch.Tensor:
+    """Where the points are, at sub-token resolution: per latent cell, for each source frame of its tubelet and
+    for the reference (frame 0), a ``sub`` x ``sub`` map of the mean of ``values`` [B, T, P, C] over the points
+    projecting (``uv`` [B, T, P, 2], fractions of the image) into each sub-cell, plus an occupancy flag.
+
+    Returns [B, f*h*w, (tpatch + 1) * sub * sub * (C + 1)], laid out (frame, sub-row, sub-column, channel).
+    The mean and the flag do not depend on how many points a frame has (training keeps 1,024 of 8,192).
+    """
+    B, T, P, C = values.shape
+    f, h, w = grid
+    H, W = h * sub, w * sub
+    ok = valid & (uv[..., 0] >= 0) & (uv[..., 0] < 1) & (uv[..., 1] >= 0) & (uv[..., 1] < 1)
+    col = (uv[..., 0] * W).long().clamp(0, W - 1)
+    row = (uv[..., 1] * H).long().clamp(0, H - 1)
+    frame = torch.arange(T, device=values.device)[None, :, None]
+    cell = (frame * H + row) * W + col
+    cell = torch.where(ok, cell, torch.full_like(cell, T * H * W))
+    cell = (cell + torch.arange(B, device=values.device)[:, None, None] * (T * H * W + 1)).reshape(-1)
+    sums = torch.zeros(B * (T * H * W + 1), C, device=values.device, dtype=values.dtype)
+    sums.index_add_(0, cell, values.reshape(-1, C))
+    counts = torch.zeros(B * (T * H * W + 1), device=values.device, dtype=values.dtype)
+    counts.index_add_(0, cell, torch.ones_like(cell, dtype=values.dtype))
+    sums = sums.reshape(B, T * H * W + 1, C)[:, :-1]
+    counts = counts.reshape(B, T * H * W + 1)[:, :-1, None]
+    dense = torch.cat([sums / counts.clamp(min=1), (counts > 0).to(values.dtype)], dim=-1)
+    dense = dense.reshape(B, T, h, sub, w, sub, C + 1)
+    ref = torch.zeros(f, 1, dtype=torch.long, device=frame_index.device)
+    src = torch.cat([frame_index, ref], dim=1).to(values.device)  # [f, tpatch + 1]
+    x = dense[:, src.reshape(-1)].reshape(B, f, src.shape[1], h, sub, w, sub, C + 1)
+    return x.permute(0, 1, 3, 5, 2, 4, 6, 7).reshape(B, f * h * w, -1)
+
+
 def grid_resample(resampler: GridResampler, point_emb: torch.Tensor, tokens: torch.Tensor, uv: torch.Tensor,
                   valid: torch.Tensor) -> torch.Tensor:
     """Functional alias of :class:`GridResampler` (the grid is the resampler's)."""
     return resampler(point_emb, tokens, uv, valid)
+
+
+class DenseLayout(nn.Module):
+    """Learned per-point channels (a linear map of the point embeddings) laid out by :func:`dense_layout`."""
+
+    def __init__(self, point_dim: int, channels: int, sub: int, tpatch: int) -> None:
+        super().__init__()
+        self.sub = sub
+        self.feat = nn.Linear(point_dim, channels) if sub else None
+        self.out_dim = (tpatch + 1) * sub * sub * (channels + 1) if sub else 0
+
+    def forward(self, point_emb: torch.Tensor, uv: torch.Tensor, valid: torch.Tensor, grid: tuple[int, int, int],
+                frame_index: torch.Tensor) -> torch.Tensor:
+        if self.feat is None:
+            return point_emb.new_zeros(point_emb.shape[0], grid[0] * grid[1] * grid[2], 0)
+        return dense_layout(self.feat(point_emb), uv, valid, grid, frame_index, self.sub)
 
 
 class ControlNet(nn.Module):
@@ -358,16 +414,20 @@ class ControlNet(nn.Module):
         self.blocks = nn.ModuleList(copy.deepcopy(base.blocks[i]) for i in range(cfg.control_blocks))
         self.points = PointEncoder(cfg)
         self.resample = GridResampler(cfg.point_dim, cfg.grid, tubelet_frames(cfg.frames, cfg.tpatch, False))
-        self.cond_in = nn.Linear(cfg.point_dim, cfg.dim)
+        self.dense = DenseLayout(cfg.point_dim, cfg.dense_dim, cfg.dense_sub, cfg.tpatch)
+        self.cond_in = nn.Linear(cfg.point_dim + self.dense.out_dim, cfg.dim)
         self.outs = nn.ModuleList(nn.Linear(cfg.dim, cfg.dim) for _ in range(cfg.control_blocks))
         for m in [self.cond_in, *self.outs]:
             nn.init.zeros_(m.weight)
             nn.init.zeros_(m.bias)
 
     def condition_tokens(self, xyz: torch.Tensor, labels: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-        """Points [B, T, P, 3], labels [B, T, P], projections [B, T, P, 2] -> grid tokens [B, N, point_dim]."""
+        """Points [B, T, P, 3], labels [B, T, P], projections [B, T, P, 2] -> grid tokens
+        [B, N, point_dim + dense out_dim]: the resampled point tokens and the dense layout."""
         emb, tokens = self.points(xyz, labels)
-        return self.resample(emb, tokens, uv, labels > 0)
+        valid = labels > 0
+        grid = self.resample(emb, tokens, uv, valid)
+        return torch.cat([grid, self.dense(emb, uv, valid, self.cfg.grid, self.resample.frame_index)], dim=-1)
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, ref: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
         h, c = self.embed(x, t, ref)

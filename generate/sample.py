@@ -53,7 +53,9 @@ def load_bundled(weights: str | Path | None = None) -> ControlledDiT:
     doc = hio.read_json(cfg_file)
     if doc.get("format") != "hoicap.generator":
         raise FormatError(cfg_file, f"expected format 'hoicap.generator', got {doc.get('format')!r}", "format")
-    model = ControlledDiT(from_dict(ModelConfig, doc["model"], "model."))
+    model_doc = dict(doc["model"])
+    model_doc.setdefault("dense_sub", 0)  # weights from before the dense layout existed
+    model = ControlledDiT(from_dict(ModelConfig, model_doc, "model."))
     load_weights(model, w_file)
     return model.eval()
 
@@ -245,7 +247,7 @@ def backends_status() -> list[dict[str, Any]]:
 def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", minutes: float = 30.0,
                   steps: int = 100_000, batch: int = 4, lr: float = 3e-4, points: int = 1024, threads: int = 1,
                   seed: int = 0, max_clips: int | None = None, export: str | Path | None = None,
-                  model_cfg: ModelConfig | None = None) -> dict[str, Any]:
+                  model_cfg: ModelConfig | None = None, t_uniform: float = 0.0) -> dict[str, Any]:
     """``hoicap train generator``: load the clips, run the stage(s), optionally export the weights."""
     from hoicap.generate.train import TrainConfig, export_weights, state_summary, train
 
@@ -265,7 +267,7 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     stages = ("base", "control") if stage == "both" else (stage,)
     for s in stages:
         tc = TrainConfig(stage=s, steps=steps, minutes=minutes / len(stages), batch=batch, lr=lr, points=points,
-                         seed=seed)
+                         seed=seed, t_uniform=t_uniform)
         train(backend, clips, tc, output)
     summary = state_summary(output)
     if export is not None:

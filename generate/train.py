@@ -1,6 +1,7 @@
 """Training: stage ``base`` (the I2V model alone) then stage ``control`` (ControlNet + point encoder, base frozen).
 
-Objective (rectified flow): ``x_t = (1 - t) x0 + t eps`` with ``t`` logit-normal, target velocity ``eps - x0``.
+Objective (rectified flow): ``x_t = (1 - t) x0 + t eps`` with ``t`` logit-normal (a ``t_uniform`` fraction of
+each batch uniform on [0, 1]), target velocity ``eps - x0``.
 A backend with ``x0_loss = True`` (the bundled x-predicting model) is scored in x0 space: the velocity error
 times ``min(t, 0.05..)``, i.e. the error of ``x_t - t v``; CogVideoX (v-prediction) in velocity space. The
 squared error is weighted per element by ``1 + mask`` in stage ``control`` (mask = projected hand/object
@@ -49,6 +50,7 @@ class TrainConfig:
     warmup: int = 50
     weight_decay: float = 0.0
     points: int = 1024  #: points per frame per training step (a random subset; sampling uses all 8192)
+    t_uniform: float = 0.0  #: fraction of each batch whose flow time is uniform on [0, 1], the rest logit-normal
     save_every_s: float = 120.0
     seed: int = 0
     threads: int = 0  #: torch threads, 0 = torch's default
@@ -58,14 +60,20 @@ class TrainConfig:
             raise InputError(f"--stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
         if self.batch < 1 or self.steps < 1 or self.lr <= 0 or self.minutes <= 0:
             raise InputError("--batch, --steps, --lr and --minutes must be positive")
+        if not 0.0 <= self.t_uniform <= 1.0:
+            raise InputError(f"--t-uniform must be in [0, 1], got {self.t_uniform}")
 
 
-def flow_loss(backend: Backend, batch: dict[str, torch.Tensor], stage: str, gen: torch.Generator
-              ) -> torch.Tensor:
-    """The weighted flow-matching loss of one batch."""
+def flow_loss(backend: Backend, batch: dict[str, torch.Tensor], stage: str, gen: torch.Generator,
+              t_uniform: float = 0.0) -> torch.Tensor:
+    """The weighted flow-matching loss of one batch; a ``t_uniform`` fraction of it has t ~ U(0, 1) (the
+    high-noise end, where sampling lays out the video, is rare under the logit-normal)."""
     x0, ctx, weight = backend.targets(batch)
     B = x0.shape[0]
     t = torch.sigmoid(torch.randn(B, generator=gen))
+    if t_uniform > 0:
+        u = torch.rand(B, generator=gen)
+        t = torch.where(torch.rand(B, generator=gen) < t_uniform, u, t)
     eps = torch.randn(x0.shape, generator=gen)
     tt = t.reshape(B, *([1] * (x0.dim() - 1)))
     xt = (1 - tt) * x0 + tt * eps
@@ -132,8 +140,9 @@ def save_checkpoint(out: Path, stage: str, backend: Backend, opt: torch.optim.Op
     plot_losses(out / f"loss_{stage}.png", state["losses"], f"stage {stage}: {state['step']} steps")
 
 
-def load_weights(model: torch.nn.Module, path: Path, strict: bool = True) -> None:
-    """Load safetensors weights into ``model`` (never unpickles)."""
+def load_weights(model: torch.nn.Module, path: Path, strict: bool = True, prefix: str | None = None) -> None:
+    """Load safetensors weights into ``model`` (never unpickles); ``prefix`` loads only the keys under it
+    (``"base."``: a trained base into a model whose ControlNet has another shape)."""
     from safetensors.torch import load_file
 
     from hoicap.errors import FormatError
@@ -142,6 +151,14 @@ def load_weights(model: torch.nn.Module, path: Path, strict: bool = True) -> Non
         sd = load_file(str(path))
     except Exception as e:  # SafetensorError, OSError
         raise FormatError(path, f"cannot be read as safetensors ({e})") from None
+    if prefix is not None:
+        sd = {k: v for k, v in sd.items() if k.startswith(prefix)}
+        sub = model.get_submodule(prefix.rstrip("."))
+        missing, unexpected = sub.load_state_dict({k[len(prefix):]: v for k, v in sd.items()}, strict=False)
+        if strict and (missing or unexpected):
+            raise FormatError(path, f"does not fit the model's {prefix.rstrip('.')}: missing {missing[:3]}, "
+                                    f"unexpected {unexpected[:3]}")
+        return
     missing, unexpected = model.load_state_dict(sd, strict=False)
     if strict and (missing or unexpected):
         raise FormatError(path, f"does not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
@@ -161,7 +178,7 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
     if stage == "control" and not ckpt.is_file():
         base_ckpt = out / "base.safetensors"
         if base_ckpt.is_file():
-            load_weights(backend.model, base_ckpt)
+            load_weights(backend.model, base_ckpt, prefix="base.")
             log.info("stage control starts from %s (ControlNet re-copied from the trained base)", base_ckpt)
             if hasattr(backend.model, "reset_control"):
                 backend.model.reset_control()
@@ -185,7 +202,7 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
             g["lr"] = cfg.lr * min(1.0, (step + 1) / cfg.warmup)
         pick = rng.choice(len(clips), size=cfg.batch, replace=len(clips) < cfg.batch)
         batch = collate([clips[i] for i in pick], cfg.points, rng)
-        loss = flow_loss(backend, batch, stage, gen)
+        loss = flow_loss(backend, batch, stage, gen, cfg.t_uniform)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)

@@ -76,7 +76,8 @@ def test_init_leaves_base_output_exactly_unchanged(num_blocks: int | None) -> No
     t = torch.tensor([0.3, 0.8])
     with torch.no_grad():
         cond = be.condition(b)
-        assert cond.shape == (2, 3 * 4 * 6, 16)
+        # point_dim 16 + the dense layout: (4 frames + reference) x 2 x 2 sub-cells x (8 channels + occupancy)
+        assert cond.shape == (2, 3 * 4 * 6, 16 + 5 * 2 * 2 * 9)
         assert cond.abs().sum() > 0  # the condition is not empty; only the zero projections hide it
         assert torch.equal(be.velocity(x0, t, ctx, cond), be.velocity(x0, t, ctx))
 

@@ -12,6 +12,7 @@ from hoicap.generate.data import load_clip_tensors
 from hoicap.generate.model import (
     ControlledDiT,
     ModelConfig,
+    dense_layout,
     patchify,
     patchify_ref,
     splat_to_grid,
@@ -56,6 +57,27 @@ def test_splat_to_grid_hand_computed() -> None:
     # cell (0, 0): values 1 (frame 0) and 5 (frame 1); cell (1, 1): 3; the off-image point and frame 2 nowhere
     assert counts[0].tolist() == [2, 0, 0, 1]
     assert mean[0, :, 0].tolist() == [3.0, 0.0, 0.0, 3.0]
+
+
+def test_dense_layout_hand_computed() -> None:
+    grid = (1, 1, 2)  # one latent frame of 1x2 cells, fed by frames 1 and 2; frame 0 is the reference
+    idx = torch.tensor([[1, 2]])
+    values = torch.tensor([[[[1.0], [9.0]], [[2.0], [4.0]], [[6.0], [8.0]]]])  # [1, T=3, P=2, C=1]
+    uv = torch.tensor([[[[0.1, 0.2], [0.9, 0.9]],     # frame 0: cell 0 sub (0, 0); cell 1 sub (1, 1)
+                        [[0.1, 0.1], [0.2, 0.1]],     # frame 1: both in cell 0 sub (0, 0): mean 3
+                        [[0.3, 0.8], [0.9, -0.1]]]])  # frame 2: cell 0 sub (1, 1); the other off-image
+    valid = torch.ones(1, 3, 2, dtype=torch.bool)
+    out = dense_layout(values, uv, valid, grid, idx, sub=2)
+    assert out.shape == (1, 2, 3 * 2 * 2 * 2)
+    x = out.reshape(2, 3, 2, 2, 2)  # [cell, frame (1, 2, reference), sub-row, sub-col, (mean, occupied)]
+    assert x[0, 0, 0, 0].tolist() == [3.0, 1.0] and x[0, 0].sum() == 4.0
+    assert x[0, 1, 1, 1].tolist() == [6.0, 1.0] and x[0, 1].sum() == 7.0
+    assert x[0, 2, 0, 0].tolist() == [1.0, 1.0] and x[0, 2].sum() == 2.0
+    assert x[1, 2, 1, 1].tolist() == [9.0, 1.0] and x[1, 2].sum() == 10.0
+    assert x[1, :2].abs().sum() == 0
+    valid[0, 1, 0] = False  # a label-0 point counts nowhere
+    x = dense_layout(values, uv, valid, grid, idx, sub=2).reshape(2, 3, 2, 2, 2)
+    assert x[0, 0, 0, 0].tolist() == [4.0, 1.0]
 
 
 def test_config_checks() -> None:
