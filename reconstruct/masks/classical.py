@@ -148,6 +148,7 @@ def grabcut_refine(rgb: np.ndarray, prior: np.ndarray, band: int, iters: int, su
         gc_small = cv2.resize(gc, small, interpolation=cv2.INTER_NEAREST)
     else:
         gc_small = gc
+    cv2.setRNGSeed(0)  # GrabCut seeds its colour models with k-means: the same input gives the same mask
     try:
         cv2.grabCut(img, gc_small, None, bgd, fgd, iters, cv2.GC_INIT_WITH_MASK)
     except cv2.error:
@@ -178,6 +179,7 @@ def _grabcut(rgb: np.ndarray, gc: np.ndarray, iters: int, forbid: np.ndarray | N
     if forbid is not None:
         gc[forbid] = cv2.GC_BGD
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.setRNGSeed(0)  # k-means inside GrabCut: the result depends on its input only, not on earlier calls
     try:
         cv2.grabCut(np.ascontiguousarray(rgb), gc, None, bgd, fgd, max(1, iters), cv2.GC_INIT_WITH_MASK)
     except cv2.error:
