@@ -152,14 +152,13 @@ def load_weights(model: torch.nn.Module, path: Path, strict: bool = True, prefix
     except Exception as e:  # SafetensorError, OSError
         raise FormatError(path, f"cannot be read as safetensors ({e})") from None
     if prefix is not None:
-        sd = {k: v for k, v in sd.items() if k.startswith(prefix)}
-        sub = model.get_submodule(prefix.rstrip("."))
-        missing, unexpected = sub.load_state_dict({k[len(prefix):]: v for k, v in sd.items()}, strict=False)
-        if strict and (missing or unexpected):
-            raise FormatError(path, f"does not fit the model's {prefix.rstrip('.')}: missing {missing[:3]}, "
-                                    f"unexpected {unexpected[:3]}")
-        return
-    missing, unexpected = model.load_state_dict(sd, strict=False)
+        model = model.get_submodule(prefix.rstrip("."))
+        sd = {k[len(prefix):]: v for k, v in sd.items() if k.startswith(prefix)}
+    try:
+        missing, unexpected = model.load_state_dict(sd, strict=False)
+    except RuntimeError as e:  # a tensor of another shape
+        first = str(e).split("\n\t")[1] if "\n\t" in str(e) else str(e)
+        raise FormatError(path, f"does not fit the model ({first.strip()})") from None
     if strict and (missing or unexpected):
         raise FormatError(path, f"does not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
 

@@ -142,3 +142,53 @@ def test_base_loss_ignores_mask_control_loss_weights_it(clip_dir) -> None:
     assert float(a) == float(b)
     assert float(c) != float(a)
     assert np.isfinite(float(c))
+
+
+def test_dense_layout_changes_the_condition_and_is_off_at_zero(clip_dir) -> None:
+    torch.manual_seed(0)
+    batch = tiny_batch(clip_dir)
+    model = ControlledDiT(TINY)
+    cond = model.control.condition_tokens(batch["points"], batch["labels"], batch["uv"])
+    dense = cond[..., TINY.point_dim:]
+    assert dense.shape[-1] == model.control.dense.out_dim == (TINY.tpatch + 1) * 4 * 4 * (TINY.dense_dim + 1)
+    occupied = dense.reshape(*dense.shape[:2], -1, TINY.dense_dim + 1)[..., -1]
+    assert 0 < float(occupied.detach().mean()) < 1  # some sub-cells hold condition points, most do not
+    moved = dict(batch, uv=batch["uv"] + torch.tensor([0.25, 0.0]))  # the same points, a quarter image right
+    cond2 = model.control.condition_tokens(moved["points"], moved["labels"], moved["uv"])
+    assert not torch.equal(cond2[..., TINY.point_dim:], dense)
+    off = ControlledDiT(ModelConfig(**{**TINY.__dict__, "dense_sub": 0}))
+    assert off.control.condition_tokens(batch["points"], batch["labels"], batch["uv"]).shape[-1] == TINY.point_dim
+
+
+def test_flow_time_mixture_and_its_checks(clip_dir) -> None:
+    torch.manual_seed(0)
+    model = ControlledDiT(TINY)
+    with torch.no_grad():  # at initialisation x0 = 0 and the x0-space loss does not depend on t at all
+        model.base.out.weight.normal_(std=0.1)
+    be = BundledBackend(model)
+    batch = tiny_batch(clip_dir)
+    with torch.no_grad():
+        a = flow_loss(be, batch, "base", torch.Generator().manual_seed(3), 0.0)
+        b = flow_loss(be, batch, "base", torch.Generator().manual_seed(3), 1.0)
+    assert float(a) != float(b) and np.isfinite(float(b))
+    with pytest.raises(InputError, match="t-uniform"):
+        TrainConfig(t_uniform=1.5)
+
+
+def test_trained_base_loads_into_a_controlnet_of_another_shape(clip_dir, tmp_path) -> None:
+    from hoicap.errors import FormatError
+    from hoicap.generate.train import load_weights, save_checkpoint
+
+    torch.manual_seed(0)
+    old_cfg = ModelConfig(**{**TINY.__dict__, "dense_sub": 0})
+    old = ControlledDiT(old_cfg)
+    with torch.no_grad():
+        old.base.out.weight.normal_(std=0.1)
+    opt = torch.optim.AdamW(old.parameters())
+    save_checkpoint(tmp_path, "base", BundledBackend(old), opt, {"step": 1, "losses": [1.0]})
+    new = ControlledDiT(TINY)
+    with pytest.raises(FormatError):
+        load_weights(new, tmp_path / "base.safetensors")  # the ControlNet's input layer has another shape
+    load_weights(new, tmp_path / "base.safetensors", prefix="base.")
+    assert all(torch.equal(a, b) for a, b in zip(old.base.state_dict().values(), new.base.state_dict().values(),
+                                                  strict=True))
