@@ -318,9 +318,8 @@ def build_clips(scan_root: str | Path, cfg: ConditionConfig | dict[str, Any] | N
     out = root / "conditions"
     config = as_dict(cfg)
     rec = w.doc.stages.get(STAGE)
-    if not overwrite and rec is not None and rec.status == "done" and rec.config == config \
-            and (out / INDEX_FILE).is_file():
-        log.info("condition: done before with the same configuration; skipped")
+    if not overwrite and w.stage_current(STAGE, config) and (out / INDEX_FILE).is_file():
+        log.info("condition: done before with the same configuration and hoicap version; skipped")
         index = hio.read_json(out / INDEX_FILE)
         return [out / e["file"] for e in index["clips"]]
     if "points" not in w.doc.stages or w.doc.stages["points"].status != "done":
@@ -330,7 +329,10 @@ def build_clips(scan_root: str | Path, cfg: ConditionConfig | dict[str, Any] | N
 
     scan = Scan.read(root)
     src = ScanFrames(scan)
-    resume = not overwrite and rec is not None and rec.config == config  # a killed run of the same config
+    from hoicap import __version__
+
+    # a killed run of the same config and version resumes its clips
+    resume = not overwrite and rec is not None and rec.config == config and rec.version == __version__
     if not resume and out.is_dir():
         shutil.rmtree(out)  # clips of another configuration (or --overwrite): derived outputs, redone
     w.start_stage(STAGE, config, {"scan": str(root.resolve()), "session": str(src.session.root)})

@@ -219,9 +219,8 @@ def _masks_stage(w: ScanWriter, session: Any, camera: str, sel: list[int], names
 
     cfg = MaskConfig.from_dict(config)
     rec = w.doc.stages.get("masks")
-    if (rec is not None and rec.status == "done" and rec.config == to_dict(cfg)
-            and rec.inputs.get("prompts_given") == list(prompts)):
-        log.info("masks: done before with the same configuration and prompts; skipped")
+    if w.stage_current("masks", to_dict(cfg)) and rec is not None and rec.inputs.get("prompts_given") == list(prompts):
+        log.info("masks: done before with the same configuration, prompts and hoicap version; skipped")
         return
     cam = session.camera(camera)
     depth = (lambda k: session.depth(camera, sel[k])) if cam.has_depth else None

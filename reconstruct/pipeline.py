@@ -154,9 +154,8 @@ def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_re
 
 def _stage(w: ScanWriter, name: str, config: dict[str, Any], rerun: bool, fn: Any) -> bool:
     """Run sub-stage ``name`` unless it finished with the same config; returns whether later stages must rerun."""
-    rec = w.doc.stages.get(name)
-    if not rerun and rec is not None and rec.status == "done" and rec.config == _jsonable(config):
-        log.info("%s: done before with the same configuration; skipped", name)
+    if not rerun and w.stage_current(name, _jsonable(config)):
+        log.info("%s: done before with the same configuration and hoicap version; skipped", name)
         return False
     log.info("%s: %s", name, config)
     w.start_stage(name, _jsonable(config))

@@ -55,6 +55,8 @@ class StageRecord(Strict):
     info: dict[str, Any] = Field(default_factory=dict)
     started: str = ""
     finished: str = ""
+    #: the hoicap version that ran it ("" before 0.1.0 recorded it): another version reruns the stage
+    version: str = ""
 
 
 class ScanDoc(Strict):
@@ -328,8 +330,18 @@ class ScanWriter:
         rec = self.doc.stages.get(name)
         return rec is not None and rec.status == "done"
 
+    def stage_current(self, name: str, config: dict[str, Any]) -> bool:
+        """Whether stage ``name`` finished with exactly ``config`` under this hoicap version (a rerun skips it)."""
+        from hoicap import __version__
+
+        rec = self.doc.stages.get(name)
+        return rec is not None and rec.status == "done" and rec.config == config and rec.version == __version__
+
     def start_stage(self, name: str, config: dict[str, Any], inputs: dict[str, Any] | None = None) -> None:
-        self.doc.stages[name] = StageRecord(status="running", config=config, inputs=inputs or {}, started=_now())
+        from hoicap import __version__
+
+        self.doc.stages[name] = StageRecord(status="running", config=config, inputs=inputs or {}, started=_now(),
+                                            version=__version__)
         self.save()
 
     def finish_stage(self, name: str, info: dict[str, Any] | None = None, failed: bool = False) -> None:

@@ -68,6 +68,23 @@ def test_resume_skips_finished_stages_and_reruns_changed(tmp_path, rgbd_static):
     assert Scan.read(out).stages["poses"].started != first["poses"].started
 
 
+def test_stages_of_another_hoicap_version_rerun(tmp_path, rgbd_static, monkeypatch):
+    import time
+
+    import hoicap
+
+    out = tmp_path / "scan"
+    run(rgbd_static, out, {"masks": "gt"})
+    first = Scan.read(out).stages
+    assert {r.version for r in first.values()} == {hoicap.__version__}
+    time.sleep(1.1)  # stage timestamps have 1 s resolution
+    monkeypatch.setattr(hoicap, "__version__", hoicap.__version__ + ".post1")
+    run(rgbd_static, out, {"masks": "gt"})
+    again = Scan.read(out).stages
+    assert all(again[k].started != first[k].started for k in first)
+    assert {r.version for r in again.values()} == {hoicap.__version__}
+
+
 def test_no_masks_still_reconstructs(tmp_path, rgbd_static):
     scan = Scan.read(run(rgbd_static, tmp_path / "scan"))
     assert "masks" not in scan.stages
