@@ -23,32 +23,157 @@ centroid to the centroid of B's projected hand points (the condition) and to A's
 measured in pixels of 96x64; the condition controls the motion when the first is the smaller. A second,
 detector-free measure: the mean change from the reference inside B's projected hand region (minus A's)
 against inside A's (minus B's), for the generated video and, as the check, for A's ground truth.
+
+Mask-stage measure (issue 8; ``--mask-stage``, the default; ``--no-mask-stage`` skips it): hand positions from
+hoicap's classical mask tracker (``hoicap.reconstruct.masks.track_clip``, prompt path: ``hands.detector =
+prompt``, ``objects.mode = prompt``, default refinement; MediaPipe does not fire on the rendered hands). Each
+video is upscaled x3 (bicubic, 96x64 -> 288x192; x2 and x4 were within 1 px on the GT check, GrabCut
+refinement instead of the joint colour refinement was worse), its frame 0 set to the reference itself (the
+decoded frame 0 is close to it, not equal), and tracked from box prompts on frame 0 around every instance of
+the reference's ground-truth mask (hands, labels 1 and 2, and the objects: an object the tracker knows keeps
+its pixels from the hands; hands only was ~1.4 px worse on the GT check). The reference is A's frame 0, so
+the prompts are A's, for the swap too. At this size the tracker's own segmentation of a box prompt
+(GrabCut in the box) mostly comes back empty or a sliver (IoU < 0.3 for most hands of the held-out clips),
+and then the hand is never tracked; so by default (``--mask-prompt mask``) the frame-0 segmentation of each
+prompt is replaced by the ground-truth mask it was drawn around (a patch of
+``ClassicalTracker._prompt_mask`` for the call; propagation, refinement and re-detection are the tracker's
+own), ``--mask-prompt box`` leaves it to GrabCut. Per frame the centroid of all tracked hand pixels
+(labels 1 and 2 together, in pixels of 96x64; NaN when no hand pixel) is compared with the centroid of the
+projected hand points of both hands together (``hand_centroids_from_points``), like the proxy, over frames
+8..48; per hand matching was not used, since a generated hand that follows the other hand's condition would
+count as wrong. Reported: per swap pair the mean and median (over frames) distance of the tracked hands to
+B's points and to A's, the fraction of frames closer to B, and over the pairs the means, the medians and the
+number of pairs closer to B. Its error floor: the same tracker on A's ground-truth video at 96x64 (upscaled
+the same way) against A's points (``mask_error_on_gt_px``; part of it is not the tracker's: the centroid of
+the visible hand pixels is not that of all the hand's surface points, ``gt_mask_vs_points_px`` gives that
+part, from the ground-truth masks). And per clip, without a swap: tracked hands of the conditioned and the
+``--no-condition`` generated videos against the clip's own projected hand points (``mask_cond_px`` vs
+``mask_none_px``; the GT floor is ``mask_gt_px``): the condition controls the hands when the first is
+smaller. ``mask_motion_*_px``: how far the tracked hands move from their frame-0 position (mean over frames
+8..48; for the swap, ``condition_points_motion_px`` is that of B's projected hand points), which tells a generated
+video whose hands stay where the reference has them from one whose hands move. About 1 s of tracking per
+video.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import torch
 
 CHANGE_THR = 30.0
+MASK_SCALE = 3  # the mask stage tracks the 96x64 videos upscaled this many times (bicubic)
+MASK_MIN_PIXELS = 4  # an instance smaller than this on frame 0 (upscaled pixels) gets no prompt
+
+
+def clip_gt(clip_path: Path):
+    """The GroundTruth of the clip's synthetic session (its provenance's input)."""
+    from hoicap.formats.condition import ConditionClip
+    from hoicap.formats.gt import GroundTruth
+
+    clip = ConditionClip.read(clip_path)
+    return GroundTruth.read(Path(clip.provenance["input"]) / "gt")
 
 
 def gt_masks(clip_path: Path, size: tuple[int, int], frames: int) -> np.ndarray:
     """GT label maps of the clip's synthetic session, resized nearest to ``size``: uint8 [T, h, w]."""
     import cv2
 
-    from hoicap.formats.condition import ConditionClip
-    from hoicap.formats.gt import GroundTruth
-
-    clip = ConditionClip.read(clip_path)
-    gt = GroundTruth.read(Path(clip.provenance["input"]) / "gt")
+    gt = clip_gt(clip_path)
     cam = gt.camera_names[0]
     return np.stack([cv2.resize(gt.masks(cam, i), size, interpolation=cv2.INTER_NEAREST) for i in range(frames)])
+
+
+def reference_prompts(clip_path: Path, size: tuple[int, int], scale: int = MASK_SCALE) -> tuple[list, dict]:
+    """Box prompts on frame 0 around every ground-truth instance (hands and objects) of the clip's frame 0, in
+    pixels of ``size`` x ``scale``, and {prompt name: the GT mask [h, w] bool it was drawn around}."""
+    from hoicap.reconstruct.masks.prompts import prompt_from_mask
+
+    w, h = size
+    g0 = gt_masks(clip_path, (w * scale, h * scale), 1)[0]
+    prompts, masks = [], {}
+    for k, name in sorted(clip_gt(clip_path).label_names.items()):
+        m = g0 == k
+        if k > 0 and m.sum() >= MASK_MIN_PIXELS:
+            prompts.append(prompt_from_mask(name, m, 0))
+            masks[name] = m
+    return prompts, masks
+
+
+@contextmanager
+def gt_anchors(masks: dict[str, np.ndarray] | None):
+    """While active, the classical tracker's segmentation of a frame-0 prompt named in ``masks`` is that mask
+    (instead of GrabCut in the box, which fails on the upscaled 96x64 frames); ``None``: no change."""
+    from hoicap.reconstruct.masks.classical import ClassicalTracker
+
+    if masks is None:
+        yield
+        return
+    orig = ClassicalTracker._prompt_mask
+
+    def prompt_mask(self, frames, p, forbid):
+        m = masks.get(p.name)
+        if p.frame == 0 and m is not None and m.shape == (frames.h, frames.w):
+            return m.copy()
+        return orig(self, frames, p, forbid)
+
+    ClassicalTracker._prompt_mask = prompt_mask
+    try:
+        yield
+    finally:
+        ClassicalTracker._prompt_mask = orig
+
+
+def tracked_hand_centroids(video: np.ndarray, ref: np.ndarray, prompts: list, anchors: dict | None,
+                           scale: int = MASK_SCALE) -> np.ndarray:
+    """Mask-stage hand positions: ``video`` (uint8 [T, h, w, 3], its frame 0 replaced by ``ref``) upscaled
+    ``scale`` x (bicubic), tracked by the classical mask tracker from ``prompts``, per frame the centroid of the
+    pixels of both hand labels in pixels of the original size; NaN when no hand pixel (or no hand prompt): [T, 2]."""
+    import cv2
+
+    from hoicap.reconstruct.masks import MaskConfig
+    from hoicap.reconstruct.masks.api import track_clip
+    from hoicap.reconstruct.masks.backends.base import Clip
+
+    out = np.full((len(video), 2), np.nan)
+    if not any(p.is_hand for p in prompts):
+        return out
+    h, w = video.shape[1:3]
+    frames = [cv2.resize(ref if i == 0 else f, (w * scale, h * scale), interpolation=cv2.INTER_CUBIC)
+              for i, f in enumerate(video)]
+    cfg = MaskConfig.from_dict({"objects": {"mode": "prompt"}, "hands": {"detector": "prompt"}})
+    with gt_anchors(anchors):
+        track = track_clip(Clip(lambda i: frames[i], len(frames), w * scale, h * scale, source="bench"), cfg, prompts)
+    for t in range(len(video)):
+        ys, xs = np.nonzero(np.isin(track.labels(t), (1, 2)))
+        if len(xs):
+            out[t] = ((xs.mean() + 0.5) / scale - 0.5, (ys.mean() + 0.5) / scale - 0.5)
+    return out
+
+
+def mask_centroids(masks: np.ndarray) -> np.ndarray:
+    """Per frame centroid of the hand labels (1, 2) of label maps [T, h, w]; NaN when none: [T, 2]."""
+    out = np.full((len(masks), 2), np.nan)
+    for t, m in enumerate(masks):
+        ys, xs = np.nonzero(np.isin(m, (1, 2)))
+        if len(xs):
+            out[t] = (xs.mean(), ys.mean())
+    return out
+
+
+def _nanstat(f, d: np.ndarray) -> float:
+    return float(f(d)) if np.isfinite(d).any() else float("nan")
+
+
+def hand_motion(cents: np.ndarray, sel: slice) -> float:
+    """Mean distance (frames ``sel``) of the hand centroid from its frame-0 position: how far the hands move."""
+    return _nanstat(np.nanmean, np.linalg.norm(cents[sel] - cents[:1], axis=1))
 
 
 def hand_centroids_from_points(uv: np.ndarray, labels: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -117,19 +242,47 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--strips", type=Path, default=None, help="folder for PNG strips (GT / conditioned / none)")
+    ap.add_argument("--mask-stage", action=argparse.BooleanOptionalAction, default=True,
+                    help="also measure hand positions with the classical mask tracker (see above)")
+    ap.add_argument("--mask-prompt", choices=("mask", "box"), default="mask",
+                    help="frame-0 segmentation of the prompts: the GT mask (default) or the tracker's GrabCut")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
+    if a.mask_stage:
+        from hoicap.log import get_logger
+
+        get_logger("masks").setLevel(logging.WARNING)
     model = load_bundled(a.weights)
     cfg = model.cfg
     size = (cfg.width, cfg.height)
     paths = sorted(a.data.glob("*.npz"))[:a.limit]
-    rows, seconds = [], []
+    rows, seconds, mask_seconds = [], [], []
     tensors = {}
+    prompts: dict[Path, tuple[list, dict | None]] = {}
+    sel = slice(8, None)  # after the first tubelet: the reference's own hands have had time to move
+    mask_gt: dict[Path, np.ndarray] = {}  # per clip: tracked hands on its GT video, distance to its points [41]
+
+    def track(video: np.ndarray, p: Path) -> np.ndarray:
+        t0 = time.monotonic()
+        out = tracked_hand_centroids(video, tensors[p].video[0], *prompts[p])
+        mask_seconds.append(time.monotonic() - t0)
+        return out
+
     for p in paths:
         c = load_clip_tensors(p, size, cfg.frames, points=8192)
         tensors[p] = c
         masks = gt_masks(p, size, cfg.frames)
         row = {"clip": p.stem, "preset": p.stem.split("_")[0]}
+        own = hand_centroids_from_points(c.uv, c.labels, size)
+        if a.mask_stage:
+            ps, anchors = reference_prompts(p, size)
+            prompts[p] = (ps, anchors if a.mask_prompt == "mask" else None)
+            tracked = track(c.video, p)
+            mask_gt[p] = np.linalg.norm(tracked[sel] - own[sel], axis=1)
+            row["mask_gt_px"] = _nanstat(np.nanmean, mask_gt[p])
+            row["mask_motion_gt_px"] = hand_motion(tracked, sel)
+            row["gt_mask_vs_points_px"] = _nanstat(np.nanmean, np.linalg.norm(mask_centroids(masks)[sel] - own[sel],
+                                                                              axis=1))
         strip_rows = [c.video[::12]]
         for mode in ("cond", "none"):
             t0 = time.monotonic()
@@ -138,6 +291,10 @@ def main(argv: list[str] | None = None) -> dict:
             seconds.append(time.monotonic() - t0) if mode == "cond" else None
             for k, v in frame_scores(frames[1:], c.video[1:], masks[1:]).items():
                 row[f"{k}_{mode}"] = v
+            if a.mask_stage:
+                tracked = track(frames, p)
+                row[f"mask_{mode}_px"] = _nanstat(np.nanmean, np.linalg.norm(tracked[sel] - own[sel], axis=1))
+                row[f"mask_motion_{mode}_px"] = hand_motion(tracked, sel)
             strip_rows.append(frames[::12])
         copy = np.repeat(c.video[:1], cfg.frames - 1, axis=0)  # trivial baseline: the reference, frozen
         for k, v in frame_scores(copy, c.video[1:], masks[1:]).items():
@@ -155,11 +312,17 @@ def main(argv: list[str] | None = None) -> dict:
 
     summary: dict = {"clips": len(rows), "steps": a.steps, "guidance": a.guidance, "size": list(size),
                      "seconds_per_clip": float(np.mean(seconds)) if seconds else None}
-    for name, sel in (("all", lambda r: True), ("held_out_seeds", lambda r: r["preset"] != "handover"),
-                      ("handover", lambda r: r["preset"] == "handover")):
-        summary[name] = {f"{m}_{mode}": mean(f"{m}_{mode}", sel) for m in ("psnr", "ssim", "psnr_masked")
+    for name, pick in (("all", lambda r: True), ("held_out_seeds", lambda r: r["preset"] != "handover"),
+                       ("handover", lambda r: r["preset"] == "handover")):
+        summary[name] = {f"{m}_{mode}": mean(f"{m}_{mode}", pick) for m in ("psnr", "ssim", "psnr_masked")
                          for mode in ("cond", "none", "refcopy")}
         summary[name]["masked_psnr_gain_db"] = summary[name]["psnr_masked_cond"] - summary[name]["psnr_masked_none"]
+        if a.mask_stage:  # tracked hands vs the clip's own projected hand points (px of 96x64, frames 8..48)
+            for k in ("mask_cond_px", "mask_none_px", "mask_gt_px", "gt_mask_vs_points_px", "mask_motion_cond_px",
+                      "mask_motion_none_px", "mask_motion_gt_px"):
+                summary[name][k] = mean(k, pick)
+            summary[name]["mask_cond_closer_than_none"] = int(sum(r["mask_cond_px"] < r["mask_none_px"]
+                                                                  for r in rows if pick(r)))
 
     # motion swap: A's reference with the condition of the clip B whose hands move most differently from A's
     cents = {p: hand_centroids_from_points(tensors[p].uv, tensors[p].labels, size) for p in paths}
@@ -177,7 +340,6 @@ def main(argv: list[str] | None = None) -> dict:
         gen = change_centroids(frames)
         ca, cb = cents[pa], cents[pb]
         proxy = change_centroids(A.video)
-        sel = slice(8, None)  # after the first tubelet: the reference's own hands have had time to move
         d_b = np.linalg.norm(gen[sel] - cb[sel], axis=1)
         d_a = np.linalg.norm(gen[sel] - ca[sel], axis=1)
         d_ab = np.linalg.norm(ca[sel] - cb[sel], axis=1)
@@ -190,6 +352,21 @@ def main(argv: list[str] | None = None) -> dict:
              "energy_in_original_hands": change_energy(frames[sel], ha, hb),
              "gt_energy_in_condition_hands": change_energy(A.video[sel], hb, ha),
              "gt_energy_in_original_hands": change_energy(A.video[sel], ha, hb)}
+        if a.mask_stage:
+            tracked = track(frames, pa)
+            m_b = np.linalg.norm(tracked[sel] - cb[sel], axis=1)
+            m_a = np.linalg.norm(tracked[sel] - ca[sel], axis=1)
+            both = np.isfinite(m_b) & np.isfinite(m_a)
+            r.update({"mask_to_condition_px": _nanstat(np.nanmean, m_b),
+                      "mask_to_original_px": _nanstat(np.nanmean, m_a),
+                      "mask_to_condition_median_px": _nanstat(np.nanmedian, m_b),
+                      "mask_to_original_median_px": _nanstat(np.nanmedian, m_a),
+                      "mask_frames_closer_to_condition": float((m_b[both] < m_a[both]).mean()) if both.any()
+                      else float("nan"),
+                      "mask_frames_tracked": float(np.isfinite(tracked[sel, 0]).mean()),
+                      "mask_motion_px": hand_motion(tracked, sel),
+                      "condition_points_motion_px": hand_motion(cb, sel),
+                      "mask_error_on_gt_px": _nanstat(np.nanmean, mask_gt[pa])})
         swap_rows.append(r)
         print(json.dumps(r), flush=True)
     if swap_rows:
@@ -198,7 +375,34 @@ def main(argv: list[str] | None = None) -> dict:
         summary["motion_swap"]["pairs"] = len(swap_rows)
         summary["motion_swap"]["closer_to_condition"] = int(sum(r["to_condition_px"] < r["to_original_px"]
                                                                 for r in swap_rows))
+        if a.mask_stage:
+            ms = summary["motion_swap"]
+            for k in ("mask_to_condition_px", "mask_to_original_px"):
+                ms[f"{k}_median_over_pairs"] = _nanstat(np.nanmedian, np.array([r[k] for r in swap_rows]))
+            ms["mask_closer_to_condition"] = int(sum(r["mask_to_condition_px"] < r["mask_to_original_px"]
+                                                     for r in swap_rows))
+    if a.mask_stage:
+        summary["mask_stage"] = {"scale": MASK_SCALE, "prompt": a.mask_prompt,
+                                 "seconds_per_video": float(np.mean(mask_seconds)) if mask_seconds else None}
     print(json.dumps(summary, indent=2))
+    if a.mask_stage and rows:
+        al = summary["all"]
+        print(f"mask stage, own hands (px of {size[0]}x{size[1]}, frames 8..48): conditioned {al['mask_cond_px']:.2f}, "
+              f"no condition {al['mask_none_px']:.2f}, GT floor {al['mask_gt_px']:.2f} "
+              f"(GT mask vs points {al['gt_mask_vs_points_px']:.2f}); conditioned closer in "
+              f"{al['mask_cond_closer_than_none']}/{len(rows)} clips; tracked hands move from frame 0 by "
+              f"{al['mask_motion_cond_px']:.2f} (conditioned), {al['mask_motion_none_px']:.2f} (no condition), "
+              f"{al['mask_motion_gt_px']:.2f} (GT)")
+        if swap_rows:
+            ms = summary["motion_swap"]
+            print(f"mask stage, motion swap: to condition B {ms['mask_to_condition_px']:.2f} px (median over pairs "
+                  f"{ms['mask_to_condition_px_median_over_pairs']:.2f}), to original A {ms['mask_to_original_px']:.2f} "
+                  f"({ms['mask_to_original_px_median_over_pairs']:.2f}); closer to B in "
+                  f"{ms['mask_closer_to_condition']}/{ms['pairs']} pairs, "
+                  f"{ms['mask_frames_closer_to_condition']:.0%} of frames; "
+                  f"GT floor {ms['mask_error_on_gt_px']:.2f} px; "
+                  f"proxy: {ms['to_condition_px']:.2f} vs {ms['to_original_px']:.2f}, "
+                  f"{ms['closer_to_condition']}/{ms['pairs']}")
     if a.json:
         a.json.write_text(json.dumps({"summary": summary, "clips": rows, "swaps": swap_rows}, indent=2))
     return summary
