@@ -262,12 +262,17 @@ def _bin_index(rgb: np.ndarray) -> np.ndarray:
 
 def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[int, np.ndarray], band: int,
                  background: np.ndarray | None = None, above: np.ndarray | None = None,
-                 spatial: float = 4.0) -> dict[int, np.ndarray]:
+                 spatial: float = 4.0, limits: dict[int, tuple[float, float]] | None = None,
+                 veto: dict[int, np.ndarray] | None = None) -> dict[int, np.ndarray]:
     """Assign the pixels near the priors (bool [h, w] per label) to one label or background at once.
 
     Score of label k at a pixel: log p_k(colour) - ``spatial`` * distance to prior k / band; the background
     competes with a colour model from the ring around all priors. With depth, table/wall pixels
-    (``background``) are background and pixels standing on the table (``above``) are not.
+    (``background``) are background and pixels standing on the table (``above``) are not. ``limits`` {label:
+    (min, max) area in px}: a label over its max gives up the pixels it wins by the least margin (to the next
+    best label), one under its min takes the pixels it loses by the least, but never by more than
+    ``_AREA_GAP`` (a hand cannot double in a frame, nor let the other hand take half of it). ``veto`` {label:
+    bool [h, w]}: pixels that label may not take (e.g. the empty background plate of a static camera).
     Works inside the priors' bounding box grown by 3 bands. Returns {label: bool [h, w]}.
     """
     h, w = rgb.shape[:2]
@@ -281,7 +286,7 @@ def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[in
     win = (slice(max(0, rows[0] - g), min(h, rows[-1] + g + 1)), slice(max(0, cols[0] - g), min(w, cols[-1] + g + 1)))
     crop = _refine_joint_crop(np.ascontiguousarray(rgb[win]), {k: m[win] for k, m in priors.items()}, models, band,
                               None if background is None else background[win], None if above is None else above[win],
-                              spatial)
+                              spatial, limits, None if veto is None else {k: v[win] for k, v in veto.items()})
     out = {}
     for k, m in crop.items():
         full = np.zeros((h, w), bool)
@@ -292,7 +297,8 @@ def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[in
 
 def _refine_joint_crop(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[int, np.ndarray], band: int,
                        background: np.ndarray | None, above: np.ndarray | None,
-                       spatial: float) -> dict[int, np.ndarray]:
+                       spatial: float, limits: dict[int, tuple[float, float]] | None = None,
+                       veto: dict[int, np.ndarray] | None = None) -> dict[int, np.ndarray]:
     """:func:`_refine_joint` inside its window; the priors' union is not empty (the caller checked)."""
     h, w = rgb.shape[:2]
     union = np.zeros((h, w), bool)
@@ -320,10 +326,16 @@ def _refine_joint_crop(rgb: np.ndarray, priors: dict[int, np.ndarray], models: d
         scores[n] = np.log(models[k][idx]) - spatial * d / band
     if background is not None:
         scores[1:, background[sub]] = -np.inf
+    for n, k in enumerate(labels, start=1):
+        if veto is not None and k in veto:
+            scores[n][veto[k][sub]] = -np.inf
     if above is not None:
         scores[0][above[sub]] -= 1.0
+    scores[:, ~zone[sub]] = -np.inf
+    scores[0, ~zone[sub]] = 0.0
+    if limits:
+        _area_limits(scores, [limits.get(k) for k in labels])
     arg = np.argmax(scores, axis=0).astype(np.uint8)
-    arg[~zone[sub]] = 0
     arg = cv2.medianBlur(arg, 3)
     out = {}
     for n, k in enumerate(labels, start=1):
@@ -333,6 +345,61 @@ def _refine_joint_crop(rgb: np.ndarray, priors: dict[int, np.ndarray], models: d
     if above is not None:
         _grow_in_depth_blobs(rgb, out, models, bg_model, above, 3 * band)
     return out
+
+
+#: nats by which a label under its minimal area may lose a pixel and still take it (same-coloured hands)
+_AREA_GAP = 2.0
+#: a tracked hand's area from one frame to the next, at least / at most this factor of the previous one
+_HAND_SHRINK, _HAND_GROWTH = 0.8, 1.2
+
+
+def _area_limits(scores: np.ndarray, limits: list[tuple[float, float] | None]) -> None:
+    """Shift the scores [1 + K, h, w] of labels 1..K (in place) so each label's argmax area falls within its
+    limits (min, max px) where the margins allow: see :func:`refine_joint`."""
+    for n, lim in enumerate(limits, start=1):
+        if lim is None:
+            continue
+        lo, hi = lim
+        others = np.delete(scores, n, axis=0).max(axis=0)
+        margin = scores[n] - others  # > 0 where label n wins
+        win = margin > 0
+        count = int(win.sum())
+        if count > hi:
+            drop = count - int(hi)
+            cut = np.partition(margin[win], drop - 1)[drop - 1]
+            scores[n] -= cut + 1e-4
+        elif count < lo:
+            gap = -margin[~win & np.isfinite(margin)]
+            need = min(int(lo) - count, len(gap))
+            if need > 0:
+                t = min(float(np.partition(gap, need - 1)[need - 1]), _AREA_GAP)
+                scores[n] += t + 1e-4
+
+
+#: a pixel matches the background plate when no colour channel differs from it by more than this
+_PLATE_TOL = 16
+#: a static camera: at least this fraction of the sampled pixels match the plate
+_PLATE_STATIC = 0.7
+#: an instance whose first mask matches the plate in fewer than this fraction of its pixels is not part of it
+_PLATE_OWN = 0.3
+
+
+def background_plate(frames: Frames, samples: int = 25) -> np.ndarray | None:
+    """The clip's empty background (RGB [h, w, 3] at work size): the per-pixel median over up to ``samples``
+    frames spread over the clip, when the camera is static (most pixels of most frames match it); None for
+    a moving camera or a clip too short to tell (fewer than 5 frames)."""
+    if frames.n < 5:
+        return None
+    idx = np.unique(np.linspace(0, frames.n - 1, min(samples, frames.n)).round().astype(int))
+    stack = np.stack([frames.rgb(int(i)) for i in idx])
+    plate = np.median(stack, axis=0).astype(np.uint8)
+    match = np.mean([np.mean(_on_plate(im, plate)) for im in stack])
+    return plate if match >= _PLATE_STATIC else None
+
+
+def _on_plate(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
+    """Pixels (bool [h, w]) of a frame that look like the background plate."""
+    return cv2.absdiff(rgb, plate).max(axis=2) <= _PLATE_TOL
 
 
 def _grow_in_depth_blobs(rgb: np.ndarray, masks: dict[int, np.ndarray], models: dict[int, np.ndarray],
@@ -451,6 +518,7 @@ class ClassicalTracker:
         l2, l3, sc, hand_info = self.detect_hands(frames)
         self._support(frames, depth, K)
         has_depth = any(a is not None for a in self.above)
+        self.plate = background_plate(frames) if not has_depth else None
         self.refine = cfg.refine if cfg.refine != "auto" else "colour"
         names: dict[int, str] = {}
         instances: list[_Instance] = []
@@ -575,6 +643,16 @@ class ClassicalTracker:
         state: dict[int, dict[str, Any]] = {x.label: {"prev": None, "since": 0, "lost": False, "ref": {}}
                                             for x in insts}
         models: dict[int, np.ndarray] = {}
+        # static camera without depth: a hand that is not part of the background plate where it was first seen
+        # (it moves) never takes pixels that look like the plate (its shadow, the table, a wall it passed)
+        plate = getattr(self, "plate", None)
+        off_plate: set[int] = set()
+        if plate is not None:
+            for x in insts:
+                first = x.anchors[firsts[x.label]][0]
+                if x.label in HAND_LABELS and first.any() and \
+                        np.mean(_on_plate(frames.rgb(firsts[x.label]), plate)[first]) < _PLATE_OWN:
+                    off_plate.add(x.label)
         for direction, order in ((1, range(frames.n)), (-1, range(frames.n - 1, -1, -1))):
             for st in state.values():
                 st.update(prev=None, since=0, lost=False)
@@ -605,6 +683,8 @@ class ClassicalTracker:
                         priors[x.label] = (warped, None, "warp")
                 rgb = frames.rgb(i)
                 bg = self._forbid(i, base)
+                on_plate = _on_plate(rgb, plate) if off_plate and off_plate & set(priors) else None
+                veto = {k: on_plate for k in off_plate & set(priors)} if on_plate is not None else None
                 above_i = self.above[i] if hasattr(self, "above") else None
                 leashed = {x.label: x.leash for x in active}
                 motion = functools.partial(self._motion, flows, i, i - direction)
@@ -618,10 +698,16 @@ class ClassicalTracker:
                     if above_i is None:  # hands drawn from landmarks, without depth: GrabCut, whose colour
                         # models are fitted anew on every frame, follows real skin under changing light
                         todo = {k: v for k, v in todo.items() if leashed.get(k) is None}
+                    # a hand keeps near its last area: it cannot double in one frame (spill onto its shadow or a
+                    # skin-coloured surface), nor lose most of itself to the other, same-coloured hand
+                    limits = {k: (_HAND_SHRINK * a, _HAND_GROWTH * a + 16) for k in todo
+                              if k in HAND_LABELS and priors[k][2] == "warp"
+                              and (a := float(state[k]["prev"].sum())) > 0}
                     if todo:
                         joint = refine_joint(rgb, todo, models, self.cfg.band,
                                              self.background[i] if hasattr(self, "background") else None,
-                                             self.above[i] if hasattr(self, "above") else None)
+                                             self.above[i] if hasattr(self, "above") else None, limits=limits,
+                                             veto=veto)
                 for x in active:
                     if x.label not in priors:
                         continue
@@ -635,6 +721,11 @@ class ClassicalTracker:
                     # would otherwise come back as the fingers of the other hand), unless that instance has grown
                     # well beyond its reference area (it took this one's pixels when they touched)
                     taken = forbid.copy()
+                    # where it may be found again: with depth what stands on the table, with a background plate
+                    # what is not the plate
+                    fg = above_i
+                    if fg is None and veto is not None and x.label in veto:
+                        fg = ~veto[x.label]
                     for k, p in priors.items():
                         held = joint.get(k, p[0]) | results.get(k, p[0])
                         ref_area = state[k]["ref"].get("area", 0)
@@ -643,7 +734,7 @@ class ClassicalTracker:
                     if kind == "lost":
                         m = None
                         if x.redetect:
-                            m = self._redetect_colour(rgb, models.get(x.label), st, taken, above_i, motion)
+                            m = self._redetect_colour(rgb, models.get(x.label), st, taken, fg, motion)
                             if m is None:
                                 m = self._redetect(rgb, st["ref"], forbid)
                         if m is None:
@@ -673,7 +764,7 @@ class ClassicalTracker:
                         m = prior & ~forbid  # the refinement spilled onto the surroundings: keep the warped mask
                     if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"] and x.redetect:
                         # mostly hidden or lost: look for it again, keep the remainder meanwhile
-                        found = self._redetect_colour(rgb, models.get(x.label), st, taken, above_i, motion)
+                        found = self._redetect_colour(rgb, models.get(x.label), st, taken, fg, motion)
                         if found is not None and found.sum() > m.sum():
                             m = found
                     if m.sum() < 8:
@@ -725,9 +816,10 @@ class ClassicalTracker:
                          forbid: np.ndarray, above: np.ndarray | None = None,
                          motion: Callable[[], np.ndarray] | None = None) -> np.ndarray | None:
         """Find a lost instance by its colour model: unclaimed pixels that it explains much better than the rest
-        of the frame does (with depth: unclaimed pixels standing on the table that it explains better than the
-        whole frame does), as a component of at least 30% of its reference area near where it was last seen.
-        Without depth the component must also move against the background (``motion()``: px [h, w]) or lie
+        of the frame does (with ``above``, from depth what stands on the table or from a background plate what
+        is not the plate: unclaimed pixels of it that it explains better than the whole frame does), as a
+        component of at least 30% of its reference area near where it was last seen.
+        Without ``above`` the component must also move against the background (``motion()``: px [h, w]) or lie
         where the instance was last seen: a still, skin-coloured patch of wall is not a hand coming back."""
         ref = st.get("ref") or {}
         if model is None or not ref:
