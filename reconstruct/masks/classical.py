@@ -622,7 +622,17 @@ class ClassicalTracker:
                 out = forbid | ~inside if forbid is not None else ~inside
                 m = grabcut_refine(rgb, _largest(cand & ~out), max(3, self.cfg.band // 2), 5, sure, out)
             else:
-                m = grabcut_box(rgb, box, 5, forbid)
+                plate = getattr(self, "plate", None)
+                off = None if plate is None else ~_on_plate(rgb, plate) & inside
+                if off is not None and p.is_hand and off.sum() > _PLATE_OWN * inside.sum():
+                    # a static camera's plate: what looks like the empty background inside the box is background
+                    # (GrabCut alone splits a hand into its lit and shaded halves)
+                    m = grabcut_box(rgb, box, 5, forbid)
+                    alt = grabcut_box(rgb, box, 5, forbid | (inside & ~off) if forbid is not None else inside & ~off)
+                    if (alt & m).sum() > 0.5 * m.sum():  # the same hand, not its shadow next to it
+                        m |= alt
+                else:
+                    m = grabcut_box(rgb, box, 5, forbid)
         else:
             m = grabcut_points(rgb, np.asarray(p.points) * s, 5, forbid)
         return m
