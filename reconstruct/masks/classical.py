@@ -351,6 +351,9 @@ def _refine_joint_crop(rgb: np.ndarray, priors: dict[int, np.ndarray], models: d
 _AREA_GAP = 2.0
 #: a tracked hand's area from one frame to the next, at least / at most this factor of the previous one
 _HAND_SHRINK, _HAND_GROWTH = 0.8, 1.2
+#: frames of area history: an instance that grew past 1.25x its largest area over them (or its reference
+#: area) took another's pixels, which a re-detection of that other may take back
+_AREA_MEMORY = 15
 
 
 def _area_limits(scores: np.ndarray, limits: list[tuple[float, float] | None]) -> None:
@@ -378,6 +381,8 @@ def _area_limits(scores: np.ndarray, limits: list[tuple[float, float] | None]) -
 
 #: a pixel matches the background plate when no colour channel differs from it by more than this
 _PLATE_TOL = 16
+#: a shadow: the plate's texture, darker (1 = shadows are not the plate)
+_SHADOW_NCC = 0.8
 #: a static camera: at least this fraction of the sampled pixels match the plate
 _PLATE_STATIC = 0.7
 #: an instance whose first mask matches the plate in fewer than this fraction of its pixels is not part of it
@@ -398,8 +403,21 @@ def background_plate(frames: Frames, samples: int = 25) -> np.ndarray | None:
 
 
 def _on_plate(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
-    """Pixels (bool [h, w]) of a frame that look like the background plate."""
-    return cv2.absdiff(rgb, plate).max(axis=2) <= _PLATE_TOL
+    """Pixels (bool [h, w]) of a frame that look like the background plate: the same colours, or the plate's
+    texture darkened (a shadow keeps the texture it falls on; a hand in front of it hides it): normalised
+    cross-correlation of the gray levels over 7x7 px above ``_SHADOW_NCC`` where the plate is textured."""
+    on = cv2.absdiff(rgb, plate).max(axis=2) <= _PLATE_TOL
+    if _SHADOW_NCC < 1.0:
+        g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        q = cv2.cvtColor(plate, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        k = (7, 7)
+        mg, mq = cv2.blur(g, k), cv2.blur(q, k)
+        vg = cv2.blur(g * g, k) - mg * mg
+        vq = cv2.blur(q * q, k) - mq * mq
+        cov = cv2.blur(g * q, k) - mg * mq
+        ncc = cov / np.sqrt(np.maximum(vg * vq, 1e-6))
+        on |= (ncc > _SHADOW_NCC) & (vq > 8.0**2) & (mg < 1.05 * mq + 2)
+    return on
 
 
 def _grow_in_depth_blobs(rgb: np.ndarray, masks: dict[int, np.ndarray], models: dict[int, np.ndarray],
@@ -650,8 +668,8 @@ class ClassicalTracker:
         if not insts:
             return out
         firsts = {x.label: min(x.anchors) for x in insts}
-        state: dict[int, dict[str, Any]] = {x.label: {"prev": None, "since": 0, "lost": False, "ref": {}}
-                                            for x in insts}
+        state: dict[int, dict[str, Any]] = {x.label: {"prev": None, "since": 0, "lost": False, "ref": {},
+                                                      "areas": ()} for x in insts}
         models: dict[int, np.ndarray] = {}
         # static camera without depth: a hand that is not part of the background plate where it was first seen
         # (it moves) never takes pixels that look like the plate (its shadow, the table, a wall it passed)
@@ -665,7 +683,7 @@ class ClassicalTracker:
                     off_plate.add(x.label)
         for direction, order in ((1, range(frames.n)), (-1, range(frames.n - 1, -1, -1))):
             for st in state.values():
-                st.update(prev=None, since=0, lost=False)
+                st.update(prev=None, since=0, lost=False, areas=())
             for i in order:
                 active = [x for x in insts if (i >= firsts[x.label]) == (direction == 1)
                           or (direction == -1 and i == firsts[x.label])]
@@ -718,6 +736,8 @@ class ClassicalTracker:
                                              self.background[i] if hasattr(self, "background") else None,
                                              self.above[i] if hasattr(self, "above") else None, limits=limits,
                                              veto=veto)
+                # each instance's largest area: its reference area or, recently, more
+                largest = {k: max((state[k]["ref"].get("area", 0), *state[k]["areas"])) for k in priors}
                 for x in active:
                     if x.label not in priors:
                         continue
@@ -729,7 +749,7 @@ class ClassicalTracker:
                             forbid |= c
                     # a re-detection takes nothing another instance holds or is about to hold (a hidden hand
                     # would otherwise come back as the fingers of the other hand), unless that instance has grown
-                    # well beyond its reference area (it took this one's pixels when they touched)
+                    # well beyond its largest area (it took this one's pixels when they touched)
                     taken = forbid.copy()
                     # where it may be found again: with depth what stands on the table, with a background plate
                     # what is not the plate
@@ -738,8 +758,7 @@ class ClassicalTracker:
                         fg = ~veto[x.label]
                     for k, p in priors.items():
                         held = joint.get(k, p[0]) | results.get(k, p[0])
-                        ref_area = state[k]["ref"].get("area", 0)
-                        if k != x.label and held.sum() <= 1.25 * ref_area:
+                        if k != x.label and held.sum() <= 1.25 * largest[k]:
                             taken |= p[0] | held
                     if kind == "lost":
                         m = None
@@ -787,6 +806,7 @@ class ClassicalTracker:
                         m &= _within(prior, x.leash)
                     results[x.label] = m
                     st["prev"] = m
+                    st["areas"] = (st.get("areas", ()) + (int(m.sum()),))[-_AREA_MEMORY:]
                 # paint: a pixel claimed twice goes to the instance whose prior holds it
                 for k, m in results.items():
                     free = out[i] == 0
