@@ -398,15 +398,37 @@ def background_plate(frames: Frames, samples: int = 25) -> np.ndarray | None:
     idx = np.unique(np.linspace(0, frames.n - 1, min(samples, frames.n)).round().astype(int))
     stack = np.stack([frames.rgb(int(i)) for i in idx])
     plate = np.median(stack, axis=0).astype(np.uint8)
-    match = np.mean([np.mean(_on_plate(im, plate)) for im in stack])
+    match = np.mean([np.mean(_same_colour(im[::4, ::4], plate[::4, ::4])) for im in stack])
     return plate if match >= _PLATE_STATIC else None
+
+
+def _same_colour(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
+    """Pixels where no colour channel differs from the plate's by more than ``_PLATE_TOL``."""
+    d = cv2.absdiff(rgb, plate)
+    return cv2.max(cv2.max(d[..., 0], d[..., 1]), d[..., 2]) <= _PLATE_TOL
+
+
+def _window(masks: list[np.ndarray], grow: int) -> tuple[slice, slice] | None:
+    """The bounding box of the union of bool masks [h, w], grown by ``grow`` px (None when all are empty)."""
+    rows = np.zeros(masks[0].shape[0], bool) if masks else None
+    if rows is None:
+        return None
+    cols = np.zeros(masks[0].shape[1], bool)
+    for m in masks:
+        rows |= m.any(axis=1)
+        cols |= m.any(axis=0)
+    if not rows.any():
+        return None
+    r, c = np.nonzero(rows)[0], np.nonzero(cols)[0]
+    h, w = masks[0].shape
+    return (slice(max(0, r[0] - grow), min(h, r[-1] + grow + 1)), slice(max(0, c[0] - grow), min(w, c[-1] + grow + 1)))
 
 
 def _on_plate(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
     """Pixels (bool [h, w]) of a frame that look like the background plate: the same colours, or the plate's
     texture darkened (a shadow keeps the texture it falls on; a hand in front of it hides it): normalised
     cross-correlation of the gray levels over 7x7 px above ``_SHADOW_NCC`` where the plate is textured."""
-    on = cv2.absdiff(rgb, plate).max(axis=2) <= _PLATE_TOL
+    on = _same_colour(rgb, plate)
     if _SHADOW_NCC < 1.0:
         g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
         q = cv2.cvtColor(plate, cv2.COLOR_RGB2GRAY).astype(np.float32)
@@ -646,9 +668,13 @@ class ClassicalTracker:
                     # a static camera's plate: what looks like the empty background inside the box is background
                     # (GrabCut alone splits a hand into its lit and shaded halves)
                     m = grabcut_box(rgb, box, 5, forbid)
-                    alt = grabcut_box(rgb, box, 5, forbid | (inside & ~off) if forbid is not None else inside & ~off)
-                    if (alt & m).sum() > 0.5 * m.sum():  # the same hand, not its shadow next to it
-                        m |= alt
+                    if forbid is not None:
+                        off &= ~forbid
+                    n, cc, stats, _ = cv2.connectedComponentsWithStats(off.astype(np.uint8), connectivity=8)
+                    overlap = np.bincount(cc[m & off], minlength=n)
+                    keep = overlap >= 0.1 * stats[:, cv2.CC_STAT_AREA]
+                    keep[0] = False
+                    m |= keep[cc]  # the off-plate pieces GrabCut's mask lies on
                 else:
                     m = grabcut_box(rgb, box, 5, forbid)
         else:
@@ -711,8 +737,15 @@ class ClassicalTracker:
                         priors[x.label] = (warped, None, "warp")
                 rgb = frames.rgb(i)
                 bg = self._forbid(i, base)
-                on_plate = _on_plate(rgb, plate) if off_plate and off_plate & set(priors) else None
-                veto = {k: on_plate for k in off_plate & set(priors)} if on_plate is not None else None
+                veto = None
+                if off_plate & set(priors):  # the plate test where the refinement looks (the whole frame below,
+                    # only for a re-detection)
+                    win = _window([p[0] for p in priors.values()], 3 * self.cfg.band + 2)
+                    on_plate = np.zeros(rgb.shape[:2], bool)
+                    if win is not None:
+                        on_plate[win] = _on_plate(rgb[win], plate[win])
+                    veto = {k: on_plate for k in off_plate & set(priors)}
+                plate_full: list[np.ndarray] = []
                 above_i = self.above[i] if hasattr(self, "above") else None
                 leashed = {x.label: x.leash for x in active}
                 motion = functools.partial(self._motion, flows, i, i - direction)
@@ -754,8 +787,11 @@ class ClassicalTracker:
                     # where it may be found again: with depth what stands on the table, with a background plate
                     # what is not the plate
                     fg = above_i
-                    if fg is None and veto is not None and x.label in veto:
-                        fg = ~veto[x.label]
+                    if fg is None and veto is not None and x.label in veto and (
+                            kind == "lost" or x.redetect and st["ref"]):
+                        if not plate_full:
+                            plate_full.append(~_on_plate(rgb, plate))
+                        fg = plate_full[0]
                     for k, p in priors.items():
                         held = joint.get(k, p[0]) | results.get(k, p[0])
                         if k != x.label and held.sum() <= 1.25 * largest[k]:
