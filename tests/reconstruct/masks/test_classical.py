@@ -116,3 +116,65 @@ def test_landmark_mask_covers_the_hand(synthetic_session) -> None:
     hand = 1 if not np.isnan(j2[0]).any() else 2
     m = landmark_mask(j2[hand - 1], g.shape, HandConfig().finger_width).astype(bool)
     assert region_similarity(m, g == hand) >= 0.4  # the skeleton drawing, before any refinement
+
+
+def _frames(images: list[np.ndarray]):
+    from hoicap.reconstruct.masks.classical import Frames
+
+    h, w = images[0].shape[:2]
+    return Frames(lambda i: images[i], len(images), (w, h), 640)
+
+
+def test_background_plate_static_and_moving_camera() -> None:
+    from hoicap.reconstruct.masks.classical import _on_plate, background_plate
+
+    rng = np.random.default_rng(0)
+    scene = rng.integers(0, 256, (60, 120, 3), dtype=np.uint8)
+    static = []
+    for i in range(12):  # a hand-coloured square crossing a textured, still background
+        im = scene.copy()
+        im[20:40, 5 + 8 * i:25 + 8 * i] = (200, 150, 120)
+        static.append(im)
+    plate = background_plate(_frames(static))
+    assert plate is not None
+    assert np.mean(np.abs(plate.astype(int) - scene)) < 2  # the square never stays: the plate is the background
+    on = _on_plate(static[5], plate)
+    assert on[22:38, 47:63].mean() < 0.02 and on[45:, :].mean() > 0.95
+    # a shadow (the background darkened, its texture kept) counts as the plate
+    shaded = static[5].copy()
+    shaded[45:, :60] = (shaded[45:, :60] * 0.6).astype(np.uint8)
+    assert _on_plate(shaded, plate)[48:57, 3:57].mean() > 0.9
+    # a panning camera has no plate
+    moving = [np.roll(scene, 6 * i, axis=1) for i in range(12)]
+    assert background_plate(_frames(moving)) is None
+
+
+def test_joint_refinement_area_limits() -> None:
+    from hoicap.reconstruct.masks.classical import colour_hist, refine_joint
+
+    rgb = np.zeros((80, 120, 3), np.uint8)
+    rgb[20:60, 10:110] = (200, 150, 120)  # one skin-coloured bar: two same-coloured hands touching
+    a = np.zeros((80, 120), bool)
+    a[20:60, 10:70] = True  # the left prior covers most of the bar
+    b = np.zeros((80, 120), bool)
+    b[20:60, 90:110] = True
+    model = colour_hist(rgb, a | b)
+    free = refine_joint(rgb, {1: a, 2: b}, {1: model, 2: model}, 12)
+    capped = refine_joint(rgb, {1: a, 2: b}, {1: model, 2: model}, 12,
+                          limits={1: (0.0, 1.05 * a.sum()), 2: (0.8 * 40 * 35, 1e9)})
+    assert free[1].sum() > 1.1 * a.sum()  # without limits the big prior takes the gap between the two
+    assert capped[1].sum() <= 1.05 * a.sum() + 40  # its area limit (the median filter may move a few pixels)
+    assert capped[2].sum() >= 0.8 * 40 * 35 - 40  # the other takes what it gave up, up to its minimal area
+    assert not (capped[1] & capped[2]).any()
+
+
+def test_tracking_is_deterministic(pour) -> None:
+    import cv2
+
+    clip = clip_from_session(pour, use_depth=False)
+    first = track_clip(clip, PROMPT_ONLY, gt_prompts(pour, hands=True))
+    cv2.setRNGSeed(12345)  # GrabCut's k-means draws from OpenCV's RNG: another state must not change the masks
+    cv2.randu(np.zeros((100, 100), np.float32), 0, 1)
+    second = track_clip(clip, PROMPT_ONLY, gt_prompts(pour, hands=True))
+    for i in range(len(first)):
+        assert np.array_equal(first.labels(i), second.labels(i)), i
