@@ -14,10 +14,11 @@
 3. Real clips (../shared/data/real): hands found vs MediaPipe alone (static mode, full resolution, per frame),
    left/right swaps, contact sheets.
 
-The default seeds 0-2 are the evaluation seeds: the tracker's parameters were tuned on seeds 3-6, so report
+The default seeds 0-2 are the evaluation seeds: the tracker's parameters were tuned on seeds 3-9, so report
 0-2 and use others to tune.
 
-Usage: ``python bench/bench_masks.py [--seeds 0,1,2] [--out /tmp/hoicap-bench-masks] [--skip-real]``
+Usage: ``python bench/bench_masks.py [--seeds 0,1,2] [--presets lift,pour] [--paths prompt,prompt-rgb]
+[--out /tmp/hoicap-bench-masks] [--skip-real] [--skip-accuracy]``
 """
 
 from __future__ import annotations
@@ -71,7 +72,8 @@ def _moved_objects(session: Any) -> set[str]:
     return {o["name"] for o, t in zip(gt.doc.objects, travel, strict=True) if t > 0.01}
 
 
-def accuracy(seeds: list[int]) -> list[dict[str, Any]]:
+def accuracy(seeds: list[int], presets: tuple[str, ...] = PRESETS,
+             paths: tuple[str, ...] = ("prompt", "prompt-rgb", "auto")) -> list[dict[str, Any]]:
     import hoicap
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.reconstruct.masks import MaskConfig
@@ -79,10 +81,10 @@ def accuracy(seeds: list[int]) -> list[dict[str, Any]]:
     from hoicap.reconstruct.masks.evaluation import gt_prompts, score_track
 
     rows = []
-    for scene in PRESETS:
+    for scene in presets:
         for seed in seeds:
             s = hoicap.load(cached_capture(scene, frames=49, width=320, height=240, depth=True, seed=seed))
-            for path in ("prompt", "prompt-rgb", "auto"):
+            for path in paths:
                 cfg = MaskConfig.from_dict({"objects": {"mode": "auto" if path == "auto" else "prompt"},
                                             "hands": {"detector": "prompt"}})
                 prompts = gt_prompts(s, hands=True)
@@ -196,6 +198,8 @@ def _table(rows: list[dict[str, Any]]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--presets", default=",".join(PRESETS), help="comma-separated synthetic presets")
+    ap.add_argument("--paths", default="prompt,prompt-rgb,auto", help="comma-separated: prompt, prompt-rgb, auto")
     ap.add_argument("--out", default="/tmp/hoicap-bench-masks")
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
@@ -204,7 +208,12 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {}
     if not args.skip_accuracy:
-        result["accuracy"] = accuracy([int(s) for s in args.seeds.split(",")])
+        presets = tuple(p for p in args.presets.split(",") if p)
+        paths = tuple(p for p in args.paths.split(",") if p)
+        unknown = sorted(set(presets) - set(PRESETS)) + sorted(set(paths) - {"prompt", "prompt-rgb", "auto"})
+        if unknown:
+            ap.error(f"unknown preset or path: {', '.join(unknown)}")
+        result["accuracy"] = accuracy([int(s) for s in args.seeds.split(",")], presets, paths)
         (out / "accuracy.md").write_text(_table(result["accuracy"]) + "\n")
         print(_table(result["accuracy"]))
     result["speed_fps"] = speed()
