@@ -410,10 +410,9 @@ def _same_colour(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
 
 def _window(masks: list[np.ndarray], grow: int) -> tuple[slice, slice] | None:
     """The bounding box of the union of bool masks [h, w], grown by ``grow`` px (None when all are empty)."""
-    rows = np.zeros(masks[0].shape[0], bool) if masks else None
-    if rows is None:
+    if not masks:
         return None
-    cols = np.zeros(masks[0].shape[1], bool)
+    rows, cols = np.zeros(masks[0].shape[0], bool), np.zeros(masks[0].shape[1], bool)
     for m in masks:
         rows |= m.any(axis=1)
         cols |= m.any(axis=0)
@@ -422,6 +421,17 @@ def _window(masks: list[np.ndarray], grow: int) -> tuple[slice, slice] | None:
     r, c = np.nonzero(rows)[0], np.nonzero(cols)[0]
     h, w = masks[0].shape
     return (slice(max(0, r[0] - grow), min(h, r[-1] + grow + 1)), slice(max(0, c[0] - grow), min(w, c[-1] + grow + 1)))
+
+
+def _search_region(above: np.ndarray | None, plated: bool, rgb: np.ndarray, plate: np.ndarray | None,
+                   cache: list[np.ndarray]) -> np.ndarray | None:
+    """Where a lost instance may be found again: with depth what stands on the table (``above``), for a hand
+    kept off the background plate what is not the plate (computed once per frame into ``cache``), else None."""
+    if above is not None or not plated or plate is None:
+        return above
+    if not cache:
+        cache.append(~_on_plate(rgb, plate))
+    return cache[0]
 
 
 def _on_plate(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
@@ -786,12 +796,7 @@ class ClassicalTracker:
                     taken = forbid.copy()
                     # where it may be found again: with depth what stands on the table, with a background plate
                     # what is not the plate
-                    fg = above_i
-                    if fg is None and veto is not None and x.label in veto and (
-                            kind == "lost" or x.redetect and st["ref"]):
-                        if not plate_full:
-                            plate_full.append(~_on_plate(rgb, plate))
-                        fg = plate_full[0]
+                    fg = functools.partial(_search_region, above_i, x.label in (veto or {}), rgb, plate, plate_full)
                     for k, p in priors.items():
                         held = joint.get(k, p[0]) | results.get(k, p[0])
                         if k != x.label and held.sum() <= 1.25 * largest[k]:
@@ -799,7 +804,7 @@ class ClassicalTracker:
                     if kind == "lost":
                         m = None
                         if x.redetect:
-                            m = self._redetect_colour(rgb, models.get(x.label), st, taken, fg, motion)
+                            m = self._redetect_colour(rgb, models.get(x.label), st, taken, fg(), motion)
                             if m is None:
                                 m = self._redetect(rgb, st["ref"], forbid)
                         if m is None:
@@ -829,7 +834,7 @@ class ClassicalTracker:
                         m = prior & ~forbid  # the refinement spilled onto the surroundings: keep the warped mask
                     if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"] and x.redetect:
                         # mostly hidden or lost: look for it again, keep the remainder meanwhile
-                        found = self._redetect_colour(rgb, models.get(x.label), st, taken, fg, motion)
+                        found = self._redetect_colour(rgb, models.get(x.label), st, taken, fg(), motion)
                         if found is not None and found.sum() > m.sum():
                             m = found
                     if m.sum() < 8:
