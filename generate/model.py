@@ -305,15 +305,22 @@ def splat_to_grid(values: torch.Tensor, uv: torch.Tensor, valid: torch.Tensor, g
     row = (uv[..., 1] * h).long().clamp(0, h - 1)
     frame = torch.arange(f, device=values.device).repeat_interleave(frame_index.shape[1])[None, :, None]
     cell = (frame * h + row) * w + col  # [B, f*tp, P]
-    cell = torch.where(ok, cell, torch.full_like(cell, f * h * w))  # a dump cell for invalid points
-    cell = cell + torch.arange(B, device=values.device)[:, None, None] * (f * h * w + 1)
-    flat = cell.reshape(-1)
-    sums = torch.zeros(B * (f * h * w + 1), C, device=values.device, dtype=values.dtype)
-    sums.index_add_(0, flat, v.reshape(-1, C))
-    counts = torch.zeros(B * (f * h * w + 1), device=values.device, dtype=values.dtype)
+    return _scatter_mean(v, cell, ok, f * h * w)
+
+
+def _scatter_mean(values: torch.Tensor, cell: torch.Tensor, ok: torch.Tensor, n: int
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean of ``values`` [B, ..., C] over the cells ``cell`` [B, ...] (0..n-1) of the entries where ``ok``;
+    returns means [B, n, C] (0 where empty) and counts [B, n]."""
+    B, C = values.shape[0], values.shape[-1]
+    cell = torch.where(ok, cell, torch.full_like(cell, n))  # a dump cell for the others
+    flat = (cell + torch.arange(B, device=values.device).reshape(B, *[1] * (cell.dim() - 1)) * (n + 1)).reshape(-1)
+    sums = torch.zeros(B * (n + 1), C, device=values.device, dtype=values.dtype)
+    sums.index_add_(0, flat, values.reshape(-1, C))
+    counts = torch.zeros(B * (n + 1), device=values.device, dtype=values.dtype)
     counts.index_add_(0, flat, torch.ones_like(flat, dtype=values.dtype))
-    sums = sums.reshape(B, f * h * w + 1, C)[:, :-1]
-    counts = counts.reshape(B, f * h * w + 1)[:, :-1]
+    sums = sums.reshape(B, n + 1, C)[:, :-1]
+    counts = counts.reshape(B, n + 1)[:, :-1]
     return sums / counts.clamp(min=1)[..., None], counts
 
 
@@ -365,16 +372,8 @@ def dense_layout(values: torch.Tensor, uv: torch.Tensor, valid: torch.Tensor, gr
     col = (uv[..., 0] * W).long().clamp(0, W - 1)
     row = (uv[..., 1] * H).long().clamp(0, H - 1)
     frame = torch.arange(T, device=values.device)[None, :, None]
-    cell = (frame * H + row) * W + col
-    cell = torch.where(ok, cell, torch.full_like(cell, T * H * W))
-    cell = (cell + torch.arange(B, device=values.device)[:, None, None] * (T * H * W + 1)).reshape(-1)
-    sums = torch.zeros(B * (T * H * W + 1), C, device=values.device, dtype=values.dtype)
-    sums.index_add_(0, cell, values.reshape(-1, C))
-    counts = torch.zeros(B * (T * H * W + 1), device=values.device, dtype=values.dtype)
-    counts.index_add_(0, cell, torch.ones_like(cell, dtype=values.dtype))
-    sums = sums.reshape(B, T * H * W + 1, C)[:, :-1]
-    counts = counts.reshape(B, T * H * W + 1)[:, :-1, None]
-    dense = torch.cat([sums / counts.clamp(min=1), (counts > 0).to(values.dtype)], dim=-1)
+    mean, counts = _scatter_mean(values, (frame * H + row) * W + col, ok, T * H * W)
+    dense = torch.cat([mean, (counts[..., None] > 0).to(values.dtype)], dim=-1)
     dense = dense.reshape(B, T, h, sub, w, sub, C + 1)
     ref = torch.zeros(f, 1, dtype=torch.long, device=frame_index.device)
     src = torch.cat([frame_index, ref], dim=1).to(values.device)  # [f, tpatch + 1]
