@@ -226,7 +226,12 @@ def _masks_stage(w: ScanWriter, session: Any, camera: str, sel: list[int], names
     depth = (lambda k: session.depth(camera, sel[k])) if cam.has_depth else None
     clip = Clip(lambda k: session.rgb(camera, sel[k]), len(sel), cam.width, cam.height, depth, cam.intrinsics,
                 f"{session.root}:{camera}")
-    track = track_clip(clip, cfg, prompts)
+    w.start_stage("masks", to_dict(cfg), {"prompts_given": list(prompts)})  # its time includes the tracking
+    try:
+        track = track_clip(clip, cfg, prompts)
+    except Exception as e:
+        w.finish_stage("masks", {"error": str(e)}, failed=True)
+        raise
     track.frame_names = list(names)
     track.info.setdefault("inputs", {})["prompts_given"] = list(prompts)
     # SCAN/masks/ doubles as a `hoicap masks` folder: label maps, landmarks.npz (the skeleton maps) and quality

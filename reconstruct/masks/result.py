@@ -134,7 +134,8 @@ class MaskTrack:
         """Write the label maps, label names and flags into a :class:`~hoicap.formats.scan.ScanWriter`.
 
         The scan's frames must be this track's frames (same count and image size). With ``stage``, the
-        stage's record (config, flagged frames) is written too.
+        stage's record (config, flagged frames, tracking seconds) is written too; a stage the caller started
+        before tracking (status ``running``) keeps its start time.
         """
         names = writer.doc.frame_names
         if len(names) != len(self):
@@ -144,7 +145,11 @@ class MaskTrack:
             raise InputError(f"the scan's images are {writer.doc.image_size[0]}x{writer.doc.image_size[1]}, the "
                              f"masks {self.size[0]}x{self.size[1]}")
         if stage:
-            writer.start_stage(stage, self.info.get("config", {}), self.info.get("inputs", {}))
+            rec = writer.doc.stages.get(stage)
+            if rec is not None and rec.status == "running":  # the caller started it before tracking: keep the start
+                rec.config, rec.inputs = self.info.get("config", {}), self.info.get("inputs", {})
+            else:
+                writer.start_stage(stage, self.info.get("config", {}), self.info.get("inputs", {}))
         writer.set_label_names(self.label_names)
         for i in range(len(self)):
             writer.write_mask(i, self.label_maps[i])
@@ -153,7 +158,8 @@ class MaskTrack:
             for r in reasons:
                 writer.flag(i, f"masks: {r}")
         if stage:
-            writer.finish_stage(stage, {"flagged_frames": len(flagged), **self.summary()})
+            seconds = {"seconds": self.info["seconds"]} if "seconds" in self.info else {}
+            writer.finish_stage(stage, {"flagged_frames": len(flagged), **seconds, **self.summary()})
         else:
             writer.save()
 

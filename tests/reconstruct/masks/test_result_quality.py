@@ -68,6 +68,14 @@ def test_write_to_scan(tmp_path) -> None:
     assert s.label_names == {1: "left_hand", 3: "mug"}
     assert s.doc.flags == {"000002": ["masks: mug: empty"]}
     assert s.stages["masks"].status == "done"
+    # a stage the caller started before tracking keeps its start time; the tracking seconds are recorded
+    w.start_stage("masks", {"backend": "classical"})
+    w.doc.stages["masks"].started = "2026-01-01T00:00:00+00:00"
+    t.info.update({"seconds": 12.5, "config": {"backend": "classical", "x": 1}})
+    t.write_to_scan(w)
+    rec = Scan.read(tmp_path / "scan").stages["masks"]
+    assert rec.started == "2026-01-01T00:00:00+00:00" and rec.finished > rec.started
+    assert rec.status == "done" and rec.info["seconds"] == 12.5 and rec.config == {"backend": "classical", "x": 1}
     other = ScanWriter.create(tmp_path / "scan2", K=np.eye(3), image_size=(32, 24), frame_names=["a"],
                               timestamps_ns=np.zeros(1, np.int64), input={})
     with pytest.raises(InputError, match="the scan has 1 frames"):
