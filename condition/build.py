@@ -317,7 +317,6 @@ def build_clips(scan_root: str | Path, cfg: ConditionConfig | dict[str, Any] | N
     w = ScanWriter.open(root)
     out = root / "conditions"
     config = as_dict(cfg)
-    rec = w.doc.stages.get(STAGE)
     if not overwrite and w.stage_current(STAGE, config) and (out / INDEX_FILE).is_file():
         log.info("condition: done before with the same configuration and hoicap version; skipped")
         index = hio.read_json(out / INDEX_FILE)
@@ -329,10 +328,7 @@ def build_clips(scan_root: str | Path, cfg: ConditionConfig | dict[str, Any] | N
 
     scan = Scan.read(root)
     src = ScanFrames(scan)
-    from hoicap import __version__
-
-    # a killed run of the same config and version resumes its clips
-    resume = not overwrite and rec is not None and rec.config == config and rec.version == __version__
+    resume = not overwrite and w.stage_current(STAGE, config, finished=False)  # a killed run resumes its clips
     if not resume and out.is_dir():
         shutil.rmtree(out)  # clips of another configuration (or --overwrite): derived outputs, redone
     w.start_stage(STAGE, config, {"scan": str(root.resolve()), "session": str(src.session.root)})

@@ -218,8 +218,7 @@ def _masks_stage(w: ScanWriter, session: Any, camera: str, sel: list[int], names
     from hoicap.reconstruct.masks.config import MaskConfig, to_dict
 
     cfg = MaskConfig.from_dict(config)
-    rec = w.doc.stages.get("masks")
-    if w.stage_current("masks", to_dict(cfg)) and rec is not None and rec.inputs.get("prompts_given") == list(prompts):
+    if w.stage_current("masks", to_dict(cfg)) and w.doc.stages["masks"].inputs.get("prompts_given") == list(prompts):
         log.info("masks: done before with the same configuration, prompts and hoicap version; skipped")
         return
     cam = session.camera(camera)

@@ -330,12 +330,14 @@ class ScanWriter:
         rec = self.doc.stages.get(name)
         return rec is not None and rec.status == "done"
 
-    def stage_current(self, name: str, config: dict[str, Any]) -> bool:
-        """Whether stage ``name`` finished with exactly ``config`` under this hoicap version (a rerun skips it)."""
+    def stage_current(self, name: str, config: dict[str, Any], finished: bool = True) -> bool:
+        """Whether stage ``name`` ran with exactly ``config`` under this hoicap version and (``finished``) is done:
+        a rerun skips it; with ``finished=False`` a killed run of it may resume."""
         from hoicap import __version__
 
         rec = self.doc.stages.get(name)
-        return rec is not None and rec.status == "done" and rec.config == config and rec.version == __version__
+        return (rec is not None and (rec.status == "done" or not finished) and rec.config == config
+                and rec.version == __version__)
 
     def start_stage(self, name: str, config: dict[str, Any], inputs: dict[str, Any] | None = None) -> None:
         from hoicap import __version__

@@ -521,6 +521,7 @@ class ClassicalTracker:
 
     def __init__(self, cfg: MaskConfig) -> None:
         self.cfg = cfg
+        self.plate: np.ndarray | None = None  #: the background plate of the clip being tracked (run sets it)
 
     # -- hands ------------------------------------------------------------------------------------
     def detect_hands(self, frames: Frames) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -672,7 +673,7 @@ class ClassicalTracker:
                 out = forbid | ~inside if forbid is not None else ~inside
                 m = grabcut_refine(rgb, _largest(cand & ~out), max(3, self.cfg.band // 2), 5, sure, out)
             else:
-                plate = getattr(self, "plate", None)
+                plate = self.plate
                 off = None if plate is None else ~_on_plate(rgb, plate) & inside
                 if off is not None and p.is_hand and off.sum() > _PLATE_OWN * inside.sum():
                     # a static camera's plate: what looks like the empty background inside the box is background
@@ -709,7 +710,7 @@ class ClassicalTracker:
         models: dict[int, np.ndarray] = {}
         # static camera without depth: a hand that is not part of the background plate where it was first seen
         # (it moves) never takes pixels that look like the plate (its shadow, the table, a wall it passed)
-        plate = getattr(self, "plate", None)
+        plate = self.plate
         off_plate: set[int] = set()
         if plate is not None:
             for x in insts:
@@ -847,7 +848,7 @@ class ClassicalTracker:
                         m &= _within(prior, x.leash)
                     results[x.label] = m
                     st["prev"] = m
-                    st["areas"] = (st.get("areas", ()) + (int(m.sum()),))[-_AREA_MEMORY:]
+                    st["areas"] = (st["areas"] + (int(m.sum()),))[-_AREA_MEMORY:]
                 # paint: a pixel claimed twice goes to the instance whose prior holds it
                 for k, m in results.items():
                     free = out[i] == 0
