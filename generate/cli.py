@@ -64,6 +64,10 @@ def train_generator_command(
     t_uniform: Annotated[float, typer.Option("--t-uniform", help="Fraction of each batch with the flow time "
                                                                  "uniform on [0, 1] (the rest logit-normal); "
                                                                  "the shipped control stage used 0.5.")] = 0.0,
+    ref_shift: Annotated[float, typer.Option("--ref-shift", help="Stage control: fraction of each batch whose "
+                                                                 "reference is a random later frame of the clip "
+                                                                 "(teaches following a condition that disagrees "
+                                                                 "with the reference).")] = 0.0,
     max_clips: Annotated[int | None, typer.Option("--max-clips", help="Use at most this many clips.")] = None,
     export: Annotated[Path | None, typer.Option(help="After the control stage, write model.safetensors + "
                                                      "config.json here (generate/weights ships them).")] = None,
@@ -73,5 +77,5 @@ def train_generator_command(
 
     state = train_bundled(data, output, stage=stage, minutes=minutes, steps=steps, batch=batch, lr=lr,
                           points=points, threads=threads, seed=seed, max_clips=max_clips, export=export,
-                          t_uniform=t_uniform)
+                          t_uniform=t_uniform, ref_shift=ref_shift)
     typer.echo(str(state))

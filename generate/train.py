@@ -1,7 +1,8 @@
 """Training: stage ``base`` (the I2V model alone) then stage ``control`` (ControlNet + point encoder, base frozen).
 
 Objective (rectified flow): ``x_t = (1 - t) x0 + t eps`` with ``t`` logit-normal (a ``t_uniform`` fraction of
-each batch uniform on [0, 1]), target velocity ``eps - x0``.
+each batch uniform on [0, 1]), target velocity ``eps - x0``. In stage ``control`` a ``ref_shift`` fraction of the
+clips gets a reference from a later frame of the clip (:func:`shift_reference`).
 A backend with ``x0_loss = True`` (the bundled x-predicting model) is scored in x0 space: the velocity error
 times ``min(t, 0.05..)``, i.e. the error of ``x_t - t v``; CogVideoX (v-prediction) in velocity space. The
 squared error is weighted per element by ``1 + mask`` in stage ``control`` (mask = projected hand/object
@@ -51,6 +52,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     points: int = 1024  #: points per frame per training step (a random subset; sampling uses all 8192)
     t_uniform: float = 0.0  #: fraction of each batch whose flow time is uniform on [0, 1], the rest logit-normal
+    ref_shift: float = 0.0  #: stage control: fraction of each batch whose reference is another frame of the clip
     save_every_s: float = 120.0
     seed: int = 0
     threads: int = 0  #: torch threads, 0 = torch's default
@@ -62,6 +64,27 @@ class TrainConfig:
             raise InputError("--batch, --steps, --lr and --minutes must be positive")
         if not 0.0 <= self.t_uniform <= 1.0:
             raise InputError(f"--t-uniform must be in [0, 1], got {self.t_uniform}")
+        if not 0.0 <= self.ref_shift <= 1.0:
+            raise InputError(f"--ref-shift must be in [0, 1], got {self.ref_shift}")
+
+
+def shift_reference(batch: dict[str, torch.Tensor], frac: float, rng: np.random.Generator
+                    ) -> dict[str, torch.Tensor]:
+    """Give a ``frac`` fraction of the batch's clips a reference that disagrees with their condition.
+
+    The reference (frame 0 of ``video`` [B, T, 3, H, W]) of each picked clip is replaced by a random later frame
+    of the same clip (static camera: same scene, hands and objects elsewhere); frames 1.., the targets, and the
+    condition stay. Without it every training reference shows the hands where the condition's frame 0 puts
+    them, and the ControlNet learns to keep the reference's hands; with it the hands must go where the points
+    say (the motion-swap measure in docs/generate.md). Returns a new batch; the input is not changed.
+    """
+    if frac <= 0:
+        return batch
+    video = batch["video"].clone()
+    B, T = video.shape[:2]
+    for b in np.flatnonzero(rng.random(B) < frac):
+        video[b, 0] = video[b, int(rng.integers(1, T))]
+    return dict(batch, video=video)
 
 
 def flow_loss(backend: Backend, batch: dict[str, torch.Tensor], stage: str, gen: torch.Generator,
@@ -201,6 +224,8 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
             g["lr"] = cfg.lr * min(1.0, (step + 1) / cfg.warmup)
         pick = rng.choice(len(clips), size=cfg.batch, replace=len(clips) < cfg.batch)
         batch = collate([clips[i] for i in pick], cfg.points, rng)
+        if stage == "control":
+            batch = shift_reference(batch, cfg.ref_shift, rng)
         loss = flow_loss(backend, batch, stage, gen, cfg.t_uniform)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -19,7 +19,7 @@ from hoicap.generate.model import (
     tubelet_frames,
     unpatchify,
 )
-from hoicap.generate.train import TrainConfig, flow_loss, train
+from hoicap.generate.train import TrainConfig, flow_loss, shift_reference, train
 
 TINY = ModelConfig(width=48, height=32, frames=9, patch=8, tpatch=4, dim=32, depth=2, heads=2, control_blocks=1,
                    point_dim=16, point_queries=4, point_fourier=2)
@@ -173,6 +173,24 @@ def test_flow_time_mixture_and_its_checks(clip_dir) -> None:
     assert float(a) != float(b) and np.isfinite(float(b))
     with pytest.raises(InputError, match="t-uniform"):
         TrainConfig(t_uniform=1.5)
+
+
+def test_shifted_reference_is_a_later_frame_of_the_same_clip(clip_dir) -> None:
+    batch = tiny_batch(clip_dir)
+    video = batch["video"]
+    assert shift_reference(batch, 0.0, np.random.default_rng(0)) is batch
+    out = shift_reference(batch, 1.0, np.random.default_rng(0))
+    assert torch.equal(batch["video"], video)  # the input batch is not changed
+    assert torch.equal(out["video"][:, 1:], video[:, 1:])  # the targets stay
+    for name in ("points", "labels", "uv", "mask"):
+        assert out[name] is batch[name]  # and so does the condition
+    for b in range(video.shape[0]):  # every reference is now one of its own clip's later frames
+        match = [t for t in range(1, video.shape[1]) if torch.equal(out["video"][b, 0], video[b, t])]
+        assert match and not torch.equal(out["video"][b, 0], video[b, 0])
+    x0, ctx, _ = BundledBackend(ControlledDiT(TINY)).targets(out)
+    assert not torch.equal(ctx, BundledBackend(ControlledDiT(TINY)).targets(batch)[1])
+    with pytest.raises(InputError, match="ref-shift"):
+        TrainConfig(ref_shift=-0.1)
 
 
 def test_trained_base_loads_into_a_controlnet_of_another_shape(clip_dir, tmp_path) -> None:
