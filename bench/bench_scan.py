@@ -26,17 +26,9 @@ import numpy as np
 
 def prompts_from_gt(session_root: Path) -> list[str]:
     import hoicap
+    from hoicap.condition.gt_eval import gt_box_prompts
 
-    gt = hoicap.load(session_root).gt
-    cam = gt.camera_names[0]
-    m = gt.masks(cam, 0)
-    out = []
-    for k in np.unique(m):
-        if k == 0:
-            continue
-        ys, xs = np.nonzero(m == k)
-        out.append(f"{gt.label_names[int(k)]}:{xs.min()},{ys.min()},{xs.max()},{ys.max()}@0")
-    return out
+    return gt_box_prompts(hoicap.load(session_root))
 
 
 def bench_scan(kind: str, frames: int, size: str, work: Path) -> dict:

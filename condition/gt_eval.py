@@ -11,6 +11,22 @@ from hoicap.formats.condition import ConditionClip
 from hoicap.geometry import transform_points
 
 
+def gt_box_prompts(session: Any, frame: int = 0) -> list[str]:
+    """Mask-stage prompts ``name:x0,y0,x1,y1@F`` (pixels) around every GT instance of a synthetic session's
+    first camera on ``frame``: the boxes a user would draw."""
+    gt = session.gt
+    if gt is None:
+        raise InputError(f"{session.root} has no ground truth (gt/); prompts from GT need a synthetic capture")
+    m = gt.masks(gt.camera_names[0], frame)
+    out = []
+    for k in np.unique(m):
+        if k == 0:
+            continue
+        ys, xs = np.nonzero(m == k)
+        out.append(f"{gt.label_names[int(k)]}:{xs.min()},{ys.min()},{xs.max()},{ys.max()}@{frame}")
+    return out
+
+
 def evaluate_clip(clip: ConditionClip, session: Any, scan_to_gt: np.ndarray | None = None) -> dict[str, Any]:
     """Per label: mean over frames of the mean distance (m) from the clip's real points to the GT surface.
 

@@ -107,6 +107,52 @@ def prepare_synthetic(out_dir: str | Path, presets: tuple[str, ...], seeds: rang
     return out
 
 
+def prepare_scans(out_dir: str | Path, presets: tuple[str, ...], seeds: range | list[int], *,
+                  frames: int = 49, size: str = "288x192", clip_size: tuple[int, int] = (144, 96),
+                  cache_dir: str | Path | None = None, work_dir: str | Path | None = None) -> list[Path]:
+    """Clips made by ``hoicap scan`` itself: for every preset and seed a static RGB-D synthetic capture
+    (``size``) is scanned (sensor depth, the classical mask tracker from first-frame GT box prompts, hands
+    prompted) and its clip, reference and video are copied to ``out_dir/scan_<preset>_<seed>/``.
+
+    These carry what real scans carry and ground-truth clips do not: depth noise and holes, mask errors
+    (points of the table on a hand, a hand's points missing), the confidence filter. Done scans are skipped.
+    """
+    import shutil
+    import tempfile
+
+    import hoicap
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.condition.gt_eval import gt_box_prompts
+    from hoicap.condition.scan import ScanOptions, run_scan
+
+    out_dir = Path(out_dir)
+    work = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="hoicap-scans-"))
+    out: list[Path] = []
+    for preset, seed in progress([(p, s) for p in presets for s in seeds], "scanned clips"):
+        target = out_dir / f"scan_{preset}_{seed:05d}"
+        done = sorted(target.glob("clip_*.npz"))
+        if not done:
+            session = cached_capture(preset, cache_dir=cache_dir, frames=frames, size=size, seed=seed, depth=True)
+            scan = work / f"{preset}_{seed:05d}"
+            run_scan(session, scan, overwrite=True,
+                     condition={"frames": frames, "stride": frames, "width": clip_size[0], "height": clip_size[1],
+                                "maps": False},
+                     options=ScanOptions(prompts=tuple(gt_box_prompts(hoicap.load(session))), hands="prompt",
+                                         objects="prompt", report=False))
+            tmp = target.with_name(target.name + ".part")
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir(parents=True)
+            for f in (scan / "conditions").glob("clip_*"):
+                shutil.copy2(f, tmp / f.name)
+            tmp.rename(target)  # atomic: a folder that exists is complete
+            shutil.rmtree(scan, ignore_errors=True)
+            done = sorted(target.glob("clip_*.npz"))
+        out.extend(done)
+    if work_dir is None:
+        shutil.rmtree(work, ignore_errors=True)
+    return out
+
+
 @dataclass
 class ClipTensors:
     """One clip at model resolution.

@@ -1,7 +1,9 @@
 """``python -m hoicap.generate.prepare OUT``: the synthetic condition clips the bundled weights were trained on.
 
-Training: presets lift, pour, slide, bimanual with seeds 0..N-1. Evaluation: seeds 9000.. of the same presets
-(never seen in training) and the whole ``handover`` preset (left out of training entirely).
+Training: presets lift, pour, slide, bimanual with seeds 0..N-1 (ground-truth points), plus ``--scan-seeds``
+clips of the same presets (seeds 1000..) made by ``hoicap scan`` from RGB-D captures (``train/scan_*``).
+Evaluation: seeds 9000.. of the same presets (never seen in training) and the whole ``handover`` preset
+(left out of training entirely).
 """
 
 from __future__ import annotations
@@ -9,9 +11,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hoicap.generate.data import HELD_OUT_PRESET, TRAIN_PRESETS, prepare_synthetic
+from hoicap.generate.data import HELD_OUT_PRESET, TRAIN_PRESETS, prepare_scans, prepare_synthetic
 
 EVAL_SEED0 = 9000
+SCAN_SEED0 = 1000
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -19,6 +22,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("out", type=Path, help="folder; train/ and eval/ are made in it")
     ap.add_argument("--train-seeds", type=int, default=60, help="seeds per training preset")
     ap.add_argument("--eval-seeds", type=int, default=3, help="held-out seeds per preset (and of handover)")
+    ap.add_argument("--scan-seeds", type=int, default=10, help="scanned training clips per training preset")
     ap.add_argument("--size", default="144x96", help="render size WxH (3:2)")
     ap.add_argument("--cache", type=Path, default=None, help="synthetic capture cache folder")
     ap.add_argument("--only", choices=("train", "eval", "both"), default="both")
@@ -30,6 +34,8 @@ def main(argv: list[str] | None = None) -> None:
                           size=a.size, cache_dir=a.cache)
     if a.only in ("train", "both"):
         prepare_synthetic(a.out / "train", TRAIN_PRESETS, range(a.train_seeds), size=a.size, cache_dir=a.cache)
+        prepare_scans(a.out / "train", TRAIN_PRESETS, range(SCAN_SEED0, SCAN_SEED0 + a.scan_seeds),
+                      cache_dir=a.cache)
 
 
 if __name__ == "__main__":
