@@ -356,6 +356,13 @@ _HAND_SHRINK, _HAND_GROWTH = 0.8, 1.2
 _AREA_MEMORY = 15
 
 
+def _hand_area_limits(prev: float, largest: float | None = None) -> tuple[float, float]:
+    """A tracked hand's (min, max) area (px) in the joint assignment from its previous area: it neither doubles
+    nor halves in one frame; ``largest`` given (with depth), it may always grow back to that area."""
+    lo, hi = _HAND_SHRINK * prev, _HAND_GROWTH * prev + 16
+    return lo, hi if largest is None else max(hi, float(largest))
+
+
 def _area_limits(scores: np.ndarray, limits: list[tuple[float, float] | None]) -> None:
     """Shift the scores [1 + K, h, w] of labels 1..K (in place) so each label's argmax area falls within its
     limits (min, max px) where the margins allow: see :func:`refine_joint`."""
@@ -706,7 +713,7 @@ class ClassicalTracker:
             return out
         firsts = {x.label: min(x.anchors) for x in insts}
         state: dict[int, dict[str, Any]] = {x.label: {"prev": None, "since": 0, "lost": False, "ref": {},
-                                                      "areas": ()} for x in insts}
+                                                      "areas": (), "peak": 0} for x in insts}
         models: dict[int, np.ndarray] = {}
         # static camera without depth: a hand that is not part of the background plate where it was first seen
         # (it moves) never takes pixels that look like the plate (its shadow, the table, a wall it passed)
@@ -772,8 +779,11 @@ class ClassicalTracker:
                         todo = {k: v for k, v in todo.items() if leashed.get(k) is None}
                     # a hand keeps near its last area: it cannot double in one frame (spill onto its shadow or a
                     # skin-coloured surface), nor lose most of itself to the other, same-coloured hand
-                    limits = {k: (_HAND_SHRINK * a, _HAND_GROWTH * a + 16) for k in todo
-                              if k in HAND_LABELS and priors[k][2] == "warp"
+                    # (with depth, table and walls are background already: a hand that comes out from behind the
+                    # object it holds may grow back to its largest area in the clip at once)
+                    limits = {k: _hand_area_limits(a, max(state[k]["ref"].get("area", 0), state[k]["peak"])
+                                                   if above_i is not None else None)
+                              for k in todo if k in HAND_LABELS and priors[k][2] == "warp"
                               and (a := float(state[k]["prev"].sum())) > 0}
                     if todo:
                         joint = refine_joint(rgb, todo, models, self.cfg.band,
@@ -849,6 +859,7 @@ class ClassicalTracker:
                     results[x.label] = m
                     st["prev"] = m
                     st["areas"] = (st["areas"] + (int(m.sum()),))[-_AREA_MEMORY:]
+                    st["peak"] = max(st["peak"], int(m.sum()))
                 # paint: a pixel claimed twice goes to the instance whose prior holds it
                 for k, m in results.items():
                     free = out[i] == 0

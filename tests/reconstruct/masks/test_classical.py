@@ -178,3 +178,41 @@ def test_tracking_is_deterministic(pour) -> None:
     second = track_clip(clip, PROMPT_ONLY, gt_prompts(pour, hands=True))
     for i in range(len(first)):
         assert np.array_equal(first.labels(i), second.labels(i)), i
+
+
+def test_hand_grows_back_to_its_largest_area_with_depth() -> None:
+    from hoicap.reconstruct.masks.classical import _hand_area_limits, colour_hist, refine_joint
+
+    assert _hand_area_limits(100.0) == (80.0, 136.0)  # without depth: no doubling in one frame
+    assert _hand_area_limits(100.0, 900.0) == (80.0, 900.0)  # with depth: back to its largest area at once
+    assert _hand_area_limits(1000.0, 900.0)[1] == 1216.0
+    # a hand coming out from behind a box: its prior is the fingertips that showed, the image the whole hand
+    rgb = np.zeros((80, 120, 3), np.uint8)
+    rgb[20:50, 30:50] = (200, 150, 120)  # 600 px
+    tips = np.zeros((80, 120), bool)
+    tips[20:50, 30:36] = True
+    model = colour_hist(rgb, tips)
+    capped = refine_joint(rgb, {1: tips}, {1: model}, 12, limits={1: _hand_area_limits(tips.sum())})[1]
+    grown = refine_joint(rgb, {1: tips}, {1: model}, 12, limits={1: _hand_area_limits(tips.sum(), 600.0)})[1]
+    assert capped.sum() <= 1.2 * tips.sum() + 16 + 30  # the median filter may move a few pixels
+    free = refine_joint(rgb, {1: tips}, {1: model}, 12)[1]
+    assert free.sum() > 1.5 * capped.sum()  # the limit binds without the largest area...
+    assert np.array_equal(grown, free)  # ...and not with it
+    assert (grown & ~(rgb[..., 0] > 0)).sum() < 30
+
+
+def test_tracker_lets_hands_grow_back_only_with_depth(pour, monkeypatch) -> None:
+    import hoicap.reconstruct.masks.classical as classical
+
+    calls = []
+    real = classical._hand_area_limits
+    monkeypatch.setattr(classical, "_hand_area_limits", lambda prev, largest=None: calls.append(largest)
+                        or real(prev, largest))
+    for depth in (True, False):
+        calls.clear()
+        track_clip(clip_from_session(pour, use_depth=depth), PROMPT_ONLY, gt_prompts(pour, hands=True))
+        assert calls, depth
+        if depth:  # the largest area so far (at least the prompt's) goes with every frame's limits
+            assert all(c is not None and c > 0 for c in calls)
+        else:
+            assert all(c is None for c in calls)
