@@ -354,6 +354,20 @@ _HAND_SHRINK, _HAND_GROWTH = 0.8, 1.2
 #: frames of area history: an instance that grew past 1.25x its largest area over them (or its reference
 #: area) took another's pixels, which a re-detection of that other may take back
 _AREA_MEMORY = 15
+#: with depth, a re-detection may take the pixels of an instance that grew past this factor of its largest area
+_TAKE_BACK = 1.25
+
+
+def _taken(forbid: np.ndarray, priors: dict[int, np.ndarray], held: dict[int, np.ndarray],
+           largest: dict[int, float], label: int, with_depth: bool) -> np.ndarray:
+    """What a re-detection of ``label`` may not take (bool [h, w]): ``forbid`` and every other instance's prior
+    and the pixels it holds (``held``), except, with depth, those of an instance that has grown past
+    ``_TAKE_BACK`` times its ``largest`` area."""
+    taken = forbid.copy()
+    for k, p in priors.items():
+        if k != label and (not with_depth or held[k].sum() <= _TAKE_BACK * largest[k]):
+            taken |= p | held[k]
+    return taken
 
 
 def _hand_area_limits(prev: float, largest: float | None = None) -> tuple[float, float]:
@@ -802,16 +816,16 @@ class ClassicalTracker:
                         if k != x.label:
                             forbid |= c
                     # a re-detection takes nothing another instance holds or is about to hold (a hidden hand
-                    # would otherwise come back as the fingers of the other hand), unless that instance has grown
-                    # well beyond its largest area (it took this one's pixels when they touched)
-                    taken = forbid.copy()
+                    # would otherwise come back as the fingers of the other hand), unless, with depth, that
+                    # instance has grown well beyond its largest area (it took this one's pixels when they
+                    # touched; without depth the same-coloured pixels a re-detection would take back from the
+                    # other hand are as often that hand's own)
+                    held = {k: joint.get(k, p[0]) | results.get(k, p[0]) for k, p in priors.items()}
+                    taken = _taken(forbid, {k: p[0] for k, p in priors.items()}, held, largest, x.label,
+                                   above_i is not None)
                     # where it may be found again: with depth what stands on the table, with a background plate
                     # what is not the plate
                     fg = functools.partial(_search_region, above_i, x.label in (veto or {}), rgb, plate, plate_full)
-                    for k, p in priors.items():
-                        held = joint.get(k, p[0]) | results.get(k, p[0])
-                        if k != x.label and held.sum() <= 1.25 * largest[k]:
-                            taken |= p[0] | held
                     if kind == "lost":
                         m = None
                         if x.redetect:

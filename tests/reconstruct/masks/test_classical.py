@@ -201,18 +201,41 @@ def test_hand_grows_back_to_its_largest_area_with_depth() -> None:
     assert (grown & ~(rgb[..., 0] > 0)).sum() < 30
 
 
-def test_tracker_lets_hands_grow_back_only_with_depth(pour, monkeypatch) -> None:
+def test_tracker_applies_the_depth_only_rules_only_with_depth(pour, monkeypatch) -> None:
     import hoicap.reconstruct.masks.classical as classical
 
-    calls = []
-    real = classical._hand_area_limits
+    calls, taken = [], []
+    limits, take = classical._hand_area_limits, classical._taken
     monkeypatch.setattr(classical, "_hand_area_limits", lambda prev, largest=None: calls.append(largest)
-                        or real(prev, largest))
+                        or limits(prev, largest))
+    monkeypatch.setattr(classical, "_taken", lambda *a: taken.append(a[-1]) or take(*a))
     for depth in (True, False):
         calls.clear()
+        taken.clear()
         track_clip(clip_from_session(pour, use_depth=depth), PROMPT_ONLY, gt_prompts(pour, hands=True))
-        assert calls, depth
+        assert calls and taken, depth
+        assert set(taken) == {depth}  # a re-detection takes back from a grown instance only with depth
         if depth:  # the largest area so far (at least the prompt's) goes with every frame's limits
             assert all(c is not None and c > 0 for c in calls)
         else:
             assert all(c is None for c in calls)
+
+
+def test_redetection_takes_back_a_grown_instance_only_with_depth() -> None:
+    from hoicap.reconstruct.masks.classical import _taken
+
+    forbid = np.zeros((40, 60), bool)
+    forbid[0, :] = True
+    prior_a, prior_b = np.zeros((40, 60), bool), np.zeros((40, 60), bool)
+    prior_a[10:20, 5:15] = True
+    prior_b[10:30, 30:50] = True  # b (400 px) grew to twice its largest area (200 px): it took a's pixels
+    held = {1: prior_a, 2: prior_b}
+    largest = {1: 100.0, 2: 200.0}
+    with_depth = _taken(forbid, {1: prior_a, 2: prior_b}, held, largest, 1, True)
+    without = _taken(forbid, {1: prior_a, 2: prior_b}, held, largest, 1, False)
+    assert with_depth[0].all() and without[0].all()  # forbid stays forbidden
+    assert not with_depth[prior_b].any()  # with depth a's re-detection may take back what b holds
+    assert without[prior_b].all()  # without depth never (same-coloured hands: as often b's own pixels)
+    assert not with_depth[prior_a].any()  # its own pixels are never taken
+    same = _taken(forbid, {1: prior_a, 2: prior_b}, held, {1: 100.0, 2: 400.0}, 1, True)
+    assert same[prior_b].all()  # b did not grow: its pixels stay its own, with depth too
