@@ -239,6 +239,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--guidance", type=float, default=1.0)
     ap.add_argument("--limit", type=int, default=None, help="at most this many clips")
     ap.add_argument("--swaps", type=int, default=8, help="motion-swap pairs")
+    ap.add_argument("--swap-start-px", type=float, default=6.0,
+                    help="motion swap: B's frame-0 hands at most this far from A's (px of 96x64)")
+    ap.add_argument("--clips", action=argparse.BooleanOptionalAction, default=True,
+                    help="generate and score every clip (--no-clips: the motion swaps only)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--strips", type=Path, default=None, help="folder for PNG strips (GT / conditioned / none)")
@@ -283,6 +287,8 @@ def main(argv: list[str] | None = None) -> dict:
             row["mask_motion_gt_px"] = hand_motion(tracked, sel)
             row["gt_mask_vs_points_px"] = _nanstat(np.nanmean, np.linalg.norm(mask_centroids(masks)[sel] - own[sel],
                                                                               axis=1))
+        if not a.clips:
+            continue
         strip_rows = [c.video[::12]]
         for mode in ("cond", "none"):
             t0 = time.monotonic()
@@ -324,16 +330,18 @@ def main(argv: list[str] | None = None) -> dict:
             summary[name]["mask_cond_closer_than_none"] = int(sum(r["mask_cond_px"] < r["mask_none_px"]
                                                                   for r in rows if pick(r)))
 
-    # motion swap: A's reference with the condition of the clip B whose hands move most differently from A's
+    # motion swap: A's reference with the condition of another clip B whose hands move differently from A's
     cents = {p: hand_centroids_from_points(tensors[p].uv, tensors[p].labels, size) for p in paths}
 
     def apart(pa: Path, pb: Path) -> float:
         d = np.linalg.norm(cents[pa][8:] - cents[pb][8:], axis=1)
         return float(np.nanmean(d)) if np.isfinite(d).any() else -1.0
 
-    pairs = [(pa, max((pb for pb in paths if pb != pa), key=lambda pb: apart(pa, pb))) for pa in paths]
-    swap_rows = []
-    for pa, pb in pairs[::max(1, len(pairs) // max(1, a.swaps))][:a.swaps]:
+    def start_gap(pa: Path, pb: Path) -> float:
+        d = np.linalg.norm(np.nanmean(cents[pa][:2], axis=0) - np.nanmean(cents[pb][:2], axis=0))
+        return float(d) if np.isfinite(d) else np.inf
+
+    def swap(pa: Path, pb: Path) -> dict:
         A, B = tensors[pa], tensors[pb]
         frames = generate_frames(model, A.video[0], B, steps=a.steps, seed=a.seed, guidance=a.guidance,
                                  show_progress=False)
@@ -345,7 +353,8 @@ def main(argv: list[str] | None = None) -> dict:
         d_ab = np.linalg.norm(ca[sel] - cb[sel], axis=1)
         d_proxy = np.linalg.norm(proxy[sel] - ca[sel], axis=1)
         ha, hb = hand_masks(A, size)[sel], hand_masks(B, size)[sel]
-        r = {"ref": pa.stem, "condition": pb.stem, "to_condition_px": float(np.nanmean(d_b)),
+        r = {"ref": pa.stem, "condition": pb.stem, "start_gap_px": start_gap(pa, pb),
+             "to_condition_px": float(np.nanmean(d_b)),
              "to_original_px": float(np.nanmean(d_a)), "condition_vs_original_px": float(np.nanmean(d_ab)),
              "proxy_error_on_gt_px": float(np.nanmean(d_proxy)),
              "energy_in_condition_hands": change_energy(frames[sel], hb, ha),
@@ -367,20 +376,35 @@ def main(argv: list[str] | None = None) -> dict:
                       "mask_motion_px": hand_motion(tracked, sel),
                       "condition_points_motion_px": hand_motion(cb, sel),
                       "mask_error_on_gt_px": _nanstat(np.nanmean, mask_gt[pa])})
-        swap_rows.append(r)
         print(json.dumps(r), flush=True)
-    if swap_rows:
-        summary["motion_swap"] = {k: float(np.nanmean([r[k] for r in swap_rows])) for k in swap_rows[0]
-                                  if k not in ("ref", "condition")}
-        summary["motion_swap"]["pairs"] = len(swap_rows)
-        summary["motion_swap"]["closer_to_condition"] = int(sum(r["to_condition_px"] < r["to_original_px"]
-                                                                for r in swap_rows))
+        return r
+
+    def summarise(swap_rows: list[dict]) -> dict:
+        ms = {k: float(np.nanmean([r[k] for r in swap_rows])) for k in swap_rows[0] if k not in ("ref", "condition")}
+        ms["pairs"] = len(swap_rows)
+        ms["closer_to_condition"] = int(sum(r["to_condition_px"] < r["to_original_px"] for r in swap_rows))
         if a.mask_stage:
-            ms = summary["motion_swap"]
             for k in ("mask_to_condition_px", "mask_to_original_px"):
                 ms[f"{k}_median_over_pairs"] = _nanstat(np.nanmedian, np.array([r[k] for r in swap_rows]))
             ms["mask_closer_to_condition"] = int(sum(r["mask_to_condition_px"] < r["mask_to_original_px"]
                                                      for r in swap_rows))
+        return ms
+
+    # "transfer": B's hands start where A's do (frame-0 hand centroids within --swap-start-px) and then go
+    # elsewhere, the farthest such B; "far": the farthest B whatever its start (the hands must jump at frame 1)
+    pair_sets = {
+        "motion_swap": [(pa, max(near, key=lambda pb: apart(pa, pb))) for pa in paths
+                        if (near := [pb for pb in paths if pb != pa and start_gap(pa, pb) <= a.swap_start_px])],
+        "motion_swap_far": [(pa, max((pb for pb in paths if pb != pa), key=lambda pb: apart(pa, pb)))
+                            for pa in paths],
+    }
+    swaps: dict[str, list[dict]] = {}
+    for key, pairs in pair_sets.items():
+        pairs = sorted(pairs, key=lambda ab: -apart(*ab)) if key == "motion_swap" else pairs
+        picked = pairs[:a.swaps] if key == "motion_swap" else pairs[::max(1, len(pairs) // max(1, a.swaps))][:a.swaps]
+        swaps[key] = [swap(pa, pb) for pa, pb in picked]
+        if swaps[key]:
+            summary[key] = summarise(swaps[key])
     if a.mask_stage:
         summary["mask_stage"] = {"scale": MASK_SCALE, "prompt": a.mask_prompt,
                                  "seconds_per_video": float(np.mean(mask_seconds)) if mask_seconds else None}
@@ -393,9 +417,9 @@ def main(argv: list[str] | None = None) -> dict:
               f"{al['mask_cond_closer_than_none']}/{len(rows)} clips; tracked hands move from frame 0 by "
               f"{al['mask_motion_cond_px']:.2f} (conditioned), {al['mask_motion_none_px']:.2f} (no condition), "
               f"{al['mask_motion_gt_px']:.2f} (GT)")
-        if swap_rows:
-            ms = summary["motion_swap"]
-            print(f"mask stage, motion swap: to condition B {ms['mask_to_condition_px']:.2f} px (median over pairs "
+        for key in (k for k in ("motion_swap", "motion_swap_far") if swaps.get(k)):
+            ms = summary[key]
+            print(f"mask stage, {key}: to condition B {ms['mask_to_condition_px']:.2f} px (median over pairs "
                   f"{ms['mask_to_condition_px_median_over_pairs']:.2f}), to original A {ms['mask_to_original_px']:.2f} "
                   f"({ms['mask_to_original_px_median_over_pairs']:.2f}); closer to B in "
                   f"{ms['mask_closer_to_condition']}/{ms['pairs']} pairs, "
@@ -404,7 +428,7 @@ def main(argv: list[str] | None = None) -> dict:
                   f"proxy: {ms['to_condition_px']:.2f} vs {ms['to_original_px']:.2f}, "
                   f"{ms['closer_to_condition']}/{ms['pairs']}")
     if a.json:
-        a.json.write_text(json.dumps({"summary": summary, "clips": rows, "swaps": swap_rows}, indent=2))
+        a.json.write_text(json.dumps({"summary": summary, "clips": rows, **swaps}, indent=2))
     return summary
 
 
