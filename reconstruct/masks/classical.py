@@ -356,6 +356,9 @@ _HAND_SHRINK, _HAND_GROWTH = 0.8, 1.2
 _AREA_MEMORY = 15
 #: with depth, a re-detection may take the pixels of an instance that grew past this factor of its largest area
 _TAKE_BACK = 1.25
+#: a colour re-detection keeps a piece of at least this fraction of the instance's reference area: a hand coming
+#: back from behind an object or the other hand shows its fingertips first, an object most of itself
+_FOUND_HAND, _FOUND_OBJECT = 0.1, 0.3
 
 
 def _taken(forbid: np.ndarray, priors: dict[int, np.ndarray], held: dict[int, np.ndarray],
@@ -826,10 +829,12 @@ class ClassicalTracker:
                     # where it may be found again: with depth what stands on the table, with a background plate
                     # what is not the plate
                     fg = functools.partial(_search_region, above_i, x.label in (veto or {}), rgb, plate, plate_full)
+                    found_frac = _FOUND_HAND if x.label in HAND_LABELS else _FOUND_OBJECT
                     if kind == "lost":
                         m = None
                         if x.redetect:
-                            m = self._redetect_colour(rgb, models.get(x.label), st, taken, fg(), motion)
+                            m = self._redetect_colour(rgb, models.get(x.label), st, taken, fg(), motion,
+                                                      found_frac)
                             if m is None:
                                 m = self._redetect(rgb, st["ref"], forbid)
                         if m is None:
@@ -859,7 +864,8 @@ class ClassicalTracker:
                         m = prior & ~forbid  # the refinement spilled onto the surroundings: keep the warped mask
                     if st["ref"] and m.sum() < self.cfg.objects.lost_ratio * st["ref"]["area"] and x.redetect:
                         # mostly hidden or lost: look for it again, keep the remainder meanwhile
-                        found = self._redetect_colour(rgb, models.get(x.label), st, taken, fg(), motion)
+                        found = self._redetect_colour(rgb, models.get(x.label), st, taken, fg(), motion,
+                                                      found_frac)
                         if found is not None and found.sum() > m.sum():
                             m = found
                     if m.sum() < 8:
@@ -911,11 +917,12 @@ class ClassicalTracker:
 
     def _redetect_colour(self, rgb: np.ndarray, model: np.ndarray | None, st: dict[str, Any],
                          forbid: np.ndarray, above: np.ndarray | None = None,
-                         motion: Callable[[], np.ndarray] | None = None) -> np.ndarray | None:
+                         motion: Callable[[], np.ndarray] | None = None, min_frac: float = _FOUND_OBJECT
+                         ) -> np.ndarray | None:
         """Find a lost instance by its colour model: unclaimed pixels that it explains much better than the rest
         of the frame does (with ``above``, from depth what stands on the table or from a background plate what
         is not the plate: unclaimed pixels of it that it explains better than the whole frame does), as a
-        component of at least 30% of its reference area near where it was last seen.
+        component of at least ``min_frac`` of its reference area near where it was last seen.
         Without ``above`` the component must also move against the background (``motion()``: px [h, w]) or lie
         where the instance was last seen: a still, skin-coloured patch of wall is not a hand coming back."""
         ref = st.get("ref") or {}
@@ -936,7 +943,7 @@ class ClassicalTracker:
         best, moving = None, None
         for k in range(1, n):
             area = stats[k, cv2.CC_STAT_AREA]
-            if not 0.3 * ref["area"] <= area <= 3.0 * ref["area"]:
+            if not min_frac * ref["area"] <= area <= 3.0 * ref["area"]:
                 continue
             dist = 0.0 if centre is None else float(np.hypot(*(cents[k] - np.asarray(centre))))
             if dist > reach:

@@ -239,3 +239,31 @@ def test_redetection_takes_back_a_grown_instance_only_with_depth() -> None:
     assert not with_depth[prior_a].any()  # its own pixels are never taken
     same = _taken(forbid, {1: prior_a, 2: prior_b}, held, {1: 100.0, 2: 400.0}, 1, True)
     assert same[prior_b].all()  # b did not grow: its pixels stay its own, with depth too
+
+
+def test_a_hand_is_found_again_from_its_fingertips(pour, monkeypatch) -> None:
+    import hoicap.reconstruct.masks.classical as classical
+    from hoicap.reconstruct.masks.classical import ClassicalTracker, colour_hist
+
+    rgb = np.full((120, 160, 3), 90, np.uint8)
+    rgb[::2, ::2] = (40, 120, 200)
+    rgb[50:60, 70:85] = (200, 150, 120)  # 150 px of skin: the fingertips of a hand of 1000 px
+    skin = np.zeros((120, 160), bool)
+    skin[50:60, 70:85] = True
+    st = {"ref": {"area": 1000}, "centre": (77.0, 55.0)}
+    tracker = ClassicalTracker(classical.MaskConfig())
+    args = (rgb, colour_hist(rgb, skin), st, np.zeros((120, 160), bool), np.ones((120, 160), bool))
+    found = tracker._redetect_colour(*args, min_frac=classical._FOUND_HAND)
+    assert found is not None and (found & skin).sum() >= 0.9 * skin.sum()
+    assert tracker._redetect_colour(*args, min_frac=classical._FOUND_OBJECT) is None  # an object: too small a piece
+    assert tracker._redetect_colour(*args) is None  # the default is the objects' fraction
+    # the tracker asks for the hands' fraction for hands and the objects' for objects
+    seen = []
+    real = ClassicalTracker._redetect_colour
+    monkeypatch.setattr(ClassicalTracker, "_redetect_colour", lambda self, rgb, model, st, forbid, above=None,
+                        motion=None, min_frac=classical._FOUND_OBJECT: seen.append((st["ref"]["area"], min_frac))
+                        or real(self, rgb, model, st, forbid, above, motion, min_frac))
+    monkeypatch.setattr(classical, "_FOUND_HAND", 0.123)
+    cfg = {"objects": {"mode": "prompt", "lost_ratio": 2.0}, "hands": {"detector": "prompt"}}  # search every frame
+    track_clip(clip_from_session(pour, use_depth=False), cfg, gt_prompts(pour, hands=True))
+    assert {f for _, f in seen} == {0.123, 0.3}
