@@ -362,11 +362,13 @@ _FOUND_HAND, _FOUND_OBJECT = 0.1, 0.3
 
 
 def _taken(forbid: np.ndarray, priors: dict[int, np.ndarray], held: dict[int, np.ndarray],
-           largest: dict[int, float], label: int, with_depth: bool) -> np.ndarray:
-    """What a re-detection of ``label`` may not take (bool [h, w]): ``forbid`` and every other instance's prior
-    and the pixels it holds (``held``), except, with depth, those of an instance that has grown past
-    ``_TAKE_BACK`` times its ``largest`` area."""
-    taken = forbid.copy()
+           largest: dict[int, float], label: int, with_depth: bool, painted: np.ndarray | None = None
+           ) -> np.ndarray:
+    """What a re-detection of ``label`` may not take (bool [h, w]): ``forbid``, the pixels of other labels in
+    ``painted`` (the frame's label map so far: instances tracked there already, e.g. in the forward sweep
+    when this one is carried backward) and every other instance's prior and the pixels it holds (``held``),
+    except, with depth, those of an instance that has grown past ``_TAKE_BACK`` times its ``largest`` area."""
+    taken = forbid.copy() if painted is None else forbid | ((painted > 0) & (painted != label))
     for k, p in priors.items():
         if k != label and (not with_depth or held[k].sum() <= _TAKE_BACK * largest[k]):
             taken |= p | held[k]
@@ -818,14 +820,15 @@ class ClassicalTracker:
                     for k, c in cores.items():
                         if k != x.label:
                             forbid |= c
-                    # a re-detection takes nothing another instance holds or is about to hold (a hidden hand
-                    # would otherwise come back as the fingers of the other hand), unless, with depth, that
+                    # a re-detection takes nothing another instance holds, is about to hold or was given on this
+                    # frame by the forward sweep (a hidden hand would otherwise come back as the fingers of the
+                    # other hand, a hand carried backward as the other hand or the bottle), unless, with depth, that
                     # instance has grown well beyond its largest area (it took this one's pixels when they
                     # touched; without depth the same-coloured pixels a re-detection would take back from the
                     # other hand are as often that hand's own)
                     held = {k: joint.get(k, p[0]) | results.get(k, p[0]) for k, p in priors.items()}
                     taken = _taken(forbid, {k: p[0] for k, p in priors.items()}, held, largest, x.label,
-                                   above_i is not None)
+                                   above_i is not None, out[i])
                     # where it may be found again: with depth what stands on the table, with a background plate
                     # what is not the plate
                     fg = functools.partial(_search_region, above_i, x.label in (veto or {}), rgb, plate, plate_full)

@@ -208,7 +208,7 @@ def test_tracker_applies_the_depth_only_rules_only_with_depth(pour, monkeypatch)
     limits, take = classical._hand_area_limits, classical._taken
     monkeypatch.setattr(classical, "_hand_area_limits", lambda prev, largest=None: calls.append(largest)
                         or limits(prev, largest))
-    monkeypatch.setattr(classical, "_taken", lambda *a: taken.append(a[-1]) or take(*a))
+    monkeypatch.setattr(classical, "_taken", lambda *a: taken.append(a[5]) or take(*a))
     for depth in (True, False):
         calls.clear()
         taken.clear()
@@ -239,6 +239,28 @@ def test_redetection_takes_back_a_grown_instance_only_with_depth() -> None:
     assert not with_depth[prior_a].any()  # its own pixels are never taken
     same = _taken(forbid, {1: prior_a, 2: prior_b}, held, {1: 100.0, 2: 400.0}, 1, True)
     assert same[prior_b].all()  # b did not grow: its pixels stay its own, with depth too
+    # what the frame's label map already gives another label (the forward sweep, when a is carried backward)
+    painted = np.zeros((40, 60), np.uint8)
+    painted[30:40, 0:20] = 3
+    painted[10:20, 5:15] = 1
+    back = _taken(forbid, {1: prior_a}, {1: prior_a}, {1: 100.0}, 1, True, painted)
+    assert back[30:40, 0:20].all() and not back[10:20, 5:15].any()
+
+
+def test_backward_redetection_keeps_off_what_the_forward_sweep_tracked(pour, monkeypatch) -> None:
+    import hoicap.reconstruct.masks.classical as classical
+
+    seen = []
+    take = classical._taken
+    monkeypatch.setattr(classical, "_taken", lambda *a: seen.append((a[4], a[6])) or take(*a))
+    prompts = gt_prompts(pour, hands=True)
+    last = pour.num_frames() - 1
+    late = [p for p in gt_prompts(pour, frame=last, hands=False)][:1]  # one object prompted on the last frame
+    track_clip(clip_from_session(pour, use_depth=False), PROMPT_ONLY,
+               [p for p in prompts if p.name != late[0].name] + late)
+    # carried backward from the last frame, that object's re-detection is given the frame's label map, which
+    # holds the other instances the forward sweep tracked there
+    assert any(painted is not None and ((painted > 0) & (painted != label)).any() for label, painted in seen)
 
 
 def test_a_hand_is_found_again_from_its_fingertips(pour, monkeypatch) -> None:
