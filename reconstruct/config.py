@@ -96,6 +96,9 @@ class OdometryConfig:
     loop_max: int = 3
     #: a loop closure may move the odometry's estimate by at most this (m; and 3 degrees): larger is a false match
     loop_max_correction: float = 0.05
+    #: a frame-to-keyframe edge may move the chained estimate by at most this (m; and 3 degrees): larger is a
+    #: wrong basin (at full resolution the coarsest pyramid level is small and keyframe baselines are long)
+    keyframe_max_correction: float = 0.05
     #: depth beyond this is ignored (m); correspondences whose depth differs more than depth_diff_max (m) too
     max_depth: float = 4.0
     depth_diff_max: float = 0.07

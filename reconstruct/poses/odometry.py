@@ -63,12 +63,16 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
             o3d.geometry.Image(np.ascontiguousarray(rgb)), o3d.geometry.Image(d), depth_scale=1.0,
             depth_trunc=cfg.max_depth, convert_rgb_to_intensity=True)
 
-    def odo(a: Any, b: Any, init: np.ndarray) -> tuple[bool, np.ndarray, np.ndarray]:
+    def far(T: np.ndarray) -> bool:
+        return bool(np.linalg.norm(T[:3, 3]) > cfg.max_jump or _angle_deg(T) > 30.0)
+
+    def odo(a: Any, b: Any, init: np.ndarray, sequential: bool = False) -> tuple[bool, np.ndarray, np.ndarray]:
         ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(a, b, intr, init, jac, option)
         T = np.asarray(T)
-        # a 'success' that moves far from its initialisation diverged (e.g. into a wrong basin)
-        step = invert_pose(np.asarray(init)) @ T
-        if np.linalg.norm(step[:3, 3]) > cfg.max_jump or _angle_deg(step) > 30.0:
+        # a 'success' that moves far from its initialisation diverged (e.g. into a wrong basin); between
+        # consecutive frames the motion itself is bounded too, else a wrong step feeds the constant-velocity
+        # guess of the next pair, which may then go max_jump further, and the chain runs away
+        if far(invert_pose(np.asarray(init)) @ T) or (sequential and far(T)):
             ok = False
         return bool(ok), T, np.asarray(info)
 
@@ -78,13 +82,13 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
     world_from_cam = [np.eye(4)]
     graph.nodes.append(o3d.pipelines.registration.PoseGraphNode(np.eye(4)))
     keyframes = [0]
-    edges = {"sequential": 0, "keyframe": 0, "loop": 0, "failed": 0}
+    edges = {"sequential": 0, "keyframe": 0, "keyframe_rejected": 0, "loop": 0, "failed": 0}
     velocity = np.eye(4)
     for i in progress(range(1, n), "odometry", total=n - 1):
         # frame-to-frame, initialised with constant velocity (trans maps frame i's points into frame i-1's)
-        ok, T, info = odo(images[i], images[i - 1], invert_pose(velocity))
+        ok, T, info = odo(images[i], images[i - 1], invert_pose(velocity), sequential=True)
         if not ok:
-            ok, T, info = odo(images[i], images[i - 1], np.eye(4))
+            ok, T, info = odo(images[i], images[i - 1], np.eye(4), sequential=True)
         if not ok:
             edges["failed"] += 1
             T, info = invert_pose(velocity), np.eye(6) * 1e-3
@@ -92,7 +96,12 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
         velocity = invert_pose(T)
         kf = keyframes[-1]
         if kf != i - 1:  # frame to keyframe: a longer baseline, less drift
-            ok_k, T_k, info_k = odo(images[i], images[kf], invert_pose(world_from_cam[kf]) @ pose)
+            init_k = invert_pose(world_from_cam[kf]) @ pose
+            ok_k, T_k, info_k = odo(images[i], images[kf], init_k)
+            corr = invert_pose(init_k) @ T_k  # it refines the chain's drift: a large change is a wrong basin
+            if ok_k and (np.linalg.norm(corr[:3, 3]) > cfg.keyframe_max_correction or _angle_deg(corr) > 3.0):
+                ok_k = False
+                edges["keyframe_rejected"] += 1
             if ok_k:
                 pose = world_from_cam[kf] @ T_k
                 graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(i, kf, T_k, info_k, uncertain=False))

@@ -41,3 +41,19 @@ def test_seven_scenes_ate_under_5cm(tmp_path):
     a = ate(res.cam_from_world, session.poses("cam0"), with_scale=False)
     assert a["trajectory_length_m"] > 1.0
     assert a["rmse_m"] < 0.05, a["rmse_m"]
+
+
+@pytest.mark.realdata
+@pytest.mark.slow
+@pytest.mark.skipif(not SEVEN.is_dir(), reason="../shared/data/real/rgbd/7scenes is absent")
+def test_seven_scenes_full_resolution_does_not_run_away(tmp_path):
+    """At odometry.scale 1.0 frame-to-keyframe edges fell into wrong basins from frame ~70 on and each pulled
+    the chain 0.1-0.15 m (ATE 5.5 m over 100 frames); they are now rejected when they move the estimate more
+    than ``keyframe_max_correction``."""
+    root = tmp_path / "session"
+    record(FileSource(SEVEN), root, max_frames=80, handle_signals=False)
+    session = Session.read(root)
+    res = odometry_poses(session, "cam0", list(range(80)), OdometryConfig(scale=1.0))
+    a = ate(res.cam_from_world, session.poses("cam0"), with_scale=False)
+    assert a["rmse_m"] < 0.05, a["rmse_m"]
+    assert res.info["edges"]["keyframe_rejected"] > 0
