@@ -12,8 +12,12 @@ area-resized to 96x64, with hoicap.evaluate's metrics:
 * masked region: pixels outside the GROUND-TRUTH hand/object mask (the synthetic session's gt/masks, resized
   nearest) zeroed in both videos, PSNR over the masked pixels (docs/evaluate.md's policy).
 
-Motion swap: clip A's reference with clip B's condition (B: the held-out clip whose hand trajectory is
-farthest from A's; clips of one preset and other seeds move their hands almost alike). Hand positions in the
+Motion swap: clip A's reference with clip B's condition, on two sets of pairs. ``motion_swap`` (motion
+transfer): B's hands start where A's do (frame-0 hand centroids at most ``--swap-start-px``, 6 px of 96x64,
+apart; such pairs exist across presets, e.g. handover / pour, lift / slide) and B is the farthest such clip
+over frames 8..48; the ``--swaps`` pairs farthest apart are used. ``motion_swap_far``: B is the held-out clip
+whose hand trajectory is farthest from A's whatever its start (the hands must jump from the reference's
+place at frame 1; clips of one preset and other seeds move their hands almost alike). Hand positions in the
 generated frames come from a documented proxy, not from the mask stage (its MediaPipe hand detector was not
 tried on 96x64 frames, where a hand is about 10 pixels; colour and template proxies were tried and failed on
 the textured synthetic scenes, whose boxes have skin-like colours): the centroid of the pixels that changed
@@ -417,6 +421,7 @@ def main(argv: list[str] | None = None) -> dict:
               f"{al['mask_cond_closer_than_none']}/{len(rows)} clips; tracked hands move from frame 0 by "
               f"{al['mask_motion_cond_px']:.2f} (conditioned), {al['mask_motion_none_px']:.2f} (no condition), "
               f"{al['mask_motion_gt_px']:.2f} (GT)")
+    if a.mask_stage:
         for key in (k for k in ("motion_swap", "motion_swap_far") if swaps.get(k)):
             ms = summary[key]
             print(f"mask stage, {key}: to condition B {ms['mask_to_condition_px']:.2f} px (median over pairs "
