@@ -1080,13 +1080,39 @@ def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     return v, u
 
 
+def ransac_plane(pts: np.ndarray, dist: float, iters: int = 200, seed: int = 0) -> np.ndarray:
+    """The dominant plane [4] (unit normal n, offset d: n . x + d = 0) of points [N, 3] (m): RANSAC over
+    ``iters`` triples drawn with a fixed ``seed`` (the same points give the same plane, run after run; Open3D's
+    multi-threaded RANSAC does not, even seeded), the triple with the most points within ``dist``, refitted to
+    those inliers by least squares."""
+    pts = np.asarray(pts, np.float64)
+    rng = np.random.default_rng(seed)
+    tri = pts[rng.integers(0, len(pts), size=(iters, 3))]  # [iters, 3, 3]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-12
+    normals[ok] /= norms[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, tri[:, 0])
+    counts = np.zeros(iters, np.int64)
+    p32 = pts.astype(np.float32)
+    for s in range(0, iters, 50):  # [N, 50] distances at a time
+        e = slice(s, min(iters, s + 50))
+        counts[e] = (np.abs(p32 @ normals[e].T.astype(np.float32) + offsets[e].astype(np.float32)) < dist).sum(0)
+    counts[~ok] = -1
+    b = int(np.argmax(counts))
+    inliers = pts[np.abs(pts @ normals[b] + offsets[b]) < dist]
+    if len(inliers) < 3:
+        return np.array([*normals[b], offsets[b]])
+    c = inliers.mean(axis=0)
+    n = np.linalg.svd(inliers - c, full_matrices=False)[2][-1]
+    return np.array([*n, -float(n @ c)])
+
+
 def _above_table(depth_m: np.ndarray, K: np.ndarray, frames: Frames, dist: float, min_height: float,
                  plane: np.ndarray | None, max_height: float = 0.35
                  ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
     """Pixels (work size, bool) between ``min_height`` and ``max_height`` above the dominant plane (Open3D
     RANSAC, fitted once), pixels with depth that are not (table, walls), and the plane [4]."""
-    import open3d as o3d
-
     d = cv2.resize(depth_m, (frames.w, frames.h), interpolation=cv2.INTER_NEAREST)
     Ks = K.copy()
     Ks[:2] *= frames.scale
@@ -1105,9 +1131,7 @@ def _above_table(depth_m: np.ndarray, K: np.ndarray, frames: Frames, dist: float
         return above, background, plane
     pts = np.stack([(u[ok] - Ks[0, 2]) * z / Ks[0, 0], (v[ok] - Ks[1, 2]) * z / Ks[1, 1], z], 1)
     if plane is None:
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[:: max(1, len(pts) // 20000)]))
-        model, inliers = pc.segment_plane(dist, 3, 200)
-        plane = np.asarray(model, np.float64)
+        plane = ransac_plane(pts[:: max(1, len(pts) // 20000)], dist, 200)
         if plane[2] > 0:  # normal towards the camera (camera looks along +z)
             plane = -plane
     h = pts @ plane[:3] + plane[3]

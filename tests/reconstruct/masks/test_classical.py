@@ -289,3 +289,17 @@ def test_a_hand_is_found_again_from_its_fingertips(pour, monkeypatch) -> None:
     cfg = {"objects": {"mode": "prompt", "lost_ratio": 2.0}, "hands": {"detector": "prompt"}}  # search every frame
     track_clip(clip_from_session(pour, use_depth=False), cfg, gt_prompts(pour, hands=True))
     assert {f for _, f in seen} == {0.123, 0.3}
+
+
+def test_table_plane_is_deterministic() -> None:
+    from hoicap.reconstruct.masks.classical import ransac_plane
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, size=(20000, 3))
+    pts[:, 2] = 0.3 * pts[:, 0] + 1.0 + 0.003 * rng.standard_normal(20000)  # a tilted, noisy table
+    pts[:4000, 2] -= rng.uniform(0.05, 0.3, 4000)  # things standing on it
+    planes = [ransac_plane(pts, 0.01) for _ in range(3)]
+    assert all(np.array_equal(planes[0], p) for p in planes[1:])  # the same plane, run after run
+    n = planes[0][:3] * np.sign(planes[0][2])
+    assert np.allclose(n, np.array([-0.3, 0.0, 1.0]) / np.hypot(0.3, 1.0), atol=0.01)
+    assert abs(planes[0][3] * np.sign(planes[0][2]) + 1.0 / np.hypot(0.3, 1.0)) < 0.01
