@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from hoicap.errors import InputError
 from hoicap.generate.data import ClipTensors
 from hoicap.generate.model import ControlledDiT, ModelConfig, patchify, patchify_ref, unpatchify
 
@@ -43,6 +44,27 @@ class Backend(Protocol):
     def base_parameters(self) -> Iterator[nn.Parameter]: ...
 
     def control_parameters(self) -> Iterator[nn.Parameter]: ...
+
+
+def resolve_device(name: str = "auto") -> torch.device:
+    """``--device``: ``auto`` (CUDA when torch sees a GPU, else the CPU), ``cpu``, ``cuda`` or ``cuda:N``."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cpu":
+        return torch.device("cpu")
+    if name == "cuda" or (name.startswith("cuda:") and name[5:].isdigit()):
+        if not torch.cuda.is_available():
+            raise InputError(f"--device {name}: torch sees no CUDA GPU here (a CPU build of torch, or no driver); "
+                             "use --device cpu")
+        if name != "cuda" and int(name[5:]) >= torch.cuda.device_count():
+            raise InputError(f"--device {name}: torch sees {torch.cuda.device_count()} CUDA GPU(s)")
+        return torch.device(name)
+    raise InputError(f"--device must be auto, cpu, cuda or cuda:N, got {name!r}")
+
+
+def to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    """Every tensor of a batch on ``device`` (no copy when it is already there)."""
+    return {k: v.to(device) for k, v in batch.items()}
 
 
 def collate(clips: list[ClipTensors], points: int | None = None, rng: np.random.Generator | None = None

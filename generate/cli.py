@@ -29,6 +29,9 @@ def generate_command(
     fps: Annotated[float | None, typer.Option(help="Frame rate of the output (default: the clip's, else "
                                                    "20).")] = None,
     threads: Annotated[int, typer.Option(help="Torch CPU threads, 0 = torch's default.")] = 0,
+    device: Annotated[str, typer.Option(help="auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N; the "
+                                             "noise is drawn on the CPU, so a seed gives the same start "
+                                             "anywhere.")] = "auto",
 ) -> None:
     """Generate a 49-frame video from a reference frame and a point-cloud condition clip.
 
@@ -39,7 +42,8 @@ def generate_command(
     from hoicap.generate.sample import generate_video
 
     out = generate_video(ref, output, condition=condition, steps=steps, seed=seed, guidance=guidance,
-                         use_condition=not no_condition, weights=weights, fps=fps, threads=threads)
+                         use_condition=not no_condition, weights=weights, fps=fps, threads=threads,
+                         device=device)
     typer.echo(str(out))
 
 
@@ -68,6 +72,8 @@ def train_generator_command(
                                                                  "reference is a random later frame of the clip "
                                                                  "(teaches following a condition that disagrees "
                                                                  "with the reference).")] = 0.0,
+    device: Annotated[str, typer.Option(help="auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N; "
+                                             "batches and noise are drawn on the CPU from --seed.")] = "auto",
     max_clips: Annotated[int | None, typer.Option("--max-clips", help="Use at most this many clips.")] = None,
     export: Annotated[Path | None, typer.Option(help="After the control stage, write model.safetensors + "
                                                      "config.json here (generate/weights ships them).")] = None,
@@ -77,5 +83,5 @@ def train_generator_command(
 
     state = train_bundled(data, output, stage=stage, minutes=minutes, steps=steps, batch=batch, lr=lr,
                           points=points, threads=threads, seed=seed, max_clips=max_clips, export=export,
-                          t_uniform=t_uniform, ref_shift=ref_shift)
+                          t_uniform=t_uniform, ref_shift=ref_shift, device=device)
     typer.echo(str(state))

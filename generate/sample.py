@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from hoicap.errors import FormatError, InputError, NotFoundError
-from hoicap.generate.backend import Backend, BundledBackend, collate
+from hoicap.generate.backend import Backend, BundledBackend, collate, resolve_device, to_device
 from hoicap.generate.data import ClipTensors, list_clips, load_clip_tensors, project_clip
 from hoicap.generate.model import ControlledDiT, ModelConfig
 from hoicap.log import get_logger, progress
@@ -67,8 +67,9 @@ def sample(backend: Backend, ctx: torch.Tensor, shape: tuple[int, ...], cond: to
     if steps < 1:
         raise InputError(f"--steps must be at least 1, got {steps}")
     gen = torch.Generator().manual_seed(seed)
-    x = torch.randn(shape, generator=gen)
-    ts = torch.linspace(1.0, 0.0, steps + 1)
+    device = next(backend.model.parameters()).device
+    x = torch.randn(shape, generator=gen).to(device)  # drawn on the CPU: one seed, one noise, any device
+    ts = torch.linspace(1.0, 0.0, steps + 1).to(device)
     B = shape[0]
     it = range(steps)
     for i in progress(it, "sampling", total=steps) if show_progress else it:
@@ -169,21 +170,22 @@ def generate_frames(model: ControlledDiT, ref: np.ndarray, clip: ClipTensors | N
                         labels=np.zeros((cfg.frames, 1), np.int64), uv=np.zeros((cfg.frames, 1, 2), np.float32),
                         mask=np.zeros((cfg.frames, cfg.height, cfg.width), np.float32), image_size=(cfg.width,
                         cfg.height), fps=20.0, prompt="")
-    batch = collate([dummy])
+    device = next(model.parameters()).device
+    batch = to_device(collate([dummy]), device)
     x0_like, ctx, _ = backend.targets(batch)
     cond = None
     if clip is not None:
-        cond = backend.condition(collate([clip]))
+        cond = backend.condition(to_device(collate([clip]), device))
     x0 = sample(backend, ctx, tuple(x0_like.shape), cond, steps=steps, guidance=guidance, seed=seed,
                 show_progress=show_progress)
-    frames = backend.decode(x0, ctx)[0]
+    frames = backend.decode(x0, ctx)[0].cpu()
     return ((frames.permute(0, 2, 3, 1).numpy() + 1) * 127.5).round().clip(0, 255).astype(np.uint8)
 
 
 def generate_video(ref: str | Path, output: str | Path, condition: str | Path | None = None, steps: int = 20,
                    seed: int = 0, guidance: float = 1.0, use_condition: bool = True,
                    weights: str | Path | None = None, fps: float | None = None, threads: int = 0,
-                   model: ControlledDiT | None = None) -> Path:
+                   model: ControlledDiT | None = None, device: str = "cpu") -> Path:
     """``hoicap generate``: write the generated video at the reference's (cropped) size; returns its path."""
     import cv2
 
@@ -194,12 +196,13 @@ def generate_video(ref: str | Path, output: str | Path, condition: str | Path | 
         raise InputError(f"-o must name an .mp4 file, got {output.name}")
     if threads:
         torch.set_num_threads(threads)
-    model = model or load_bundled(weights)
+    dev = resolve_device(device)  # a bad --device fails before the weights load
+    model = (model or load_bundled(weights)).to(dev)
     prep = prepare_inputs(Path(ref), Path(condition) if condition else None, model.cfg, use_condition)
     t0 = time.monotonic()
     frames = generate_frames(model, prep.ref, prep.clip, steps=steps, seed=seed, guidance=guidance)
-    log.info("generated %d frames in %.1f s (%s)", len(frames), time.monotonic() - t0,
-             "conditioned" if prep.clip is not None else "base alone")
+    log.info("generated %d frames in %.1f s (%s, %s)", len(frames), time.monotonic() - t0,
+             "conditioned" if prep.clip is not None else "base alone", dev)
     w, h = prep.out_size
     if (w, h) != (model.cfg.width, model.cfg.height):
         frames = np.stack([cv2.resize(f, (w, h), interpolation=cv2.INTER_CUBIC) for f in frames])
@@ -248,12 +251,13 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
                   steps: int = 100_000, batch: int = 4, lr: float = 3e-4, points: int = 1024, threads: int = 1,
                   seed: int = 0, max_clips: int | None = None, export: str | Path | None = None,
                   model_cfg: ModelConfig | None = None, t_uniform: float = 0.0,
-                  ref_shift: float = 0.0) -> dict[str, Any]:
+                  ref_shift: float = 0.0, device: str = "cpu") -> dict[str, Any]:
     """``hoicap train generator``: load the clips, run the stage(s), optionally export the weights."""
     from hoicap.generate.train import TrainConfig, export_weights, state_summary, train
 
     if stage not in ("base", "control", "both"):
         raise InputError(f"--stage must be base, control or both, got {stage!r}")
+    resolve_device(device)  # a bad --device fails before the clips load
     if threads:
         torch.set_num_threads(threads)
     output = Path(output)
@@ -268,7 +272,7 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     stages = ("base", "control") if stage == "both" else (stage,)
     for s in stages:
         tc = TrainConfig(stage=s, steps=steps, minutes=minutes / len(stages), batch=batch, lr=lr, points=points,
-                         seed=seed, t_uniform=t_uniform, ref_shift=ref_shift)
+                         seed=seed, t_uniform=t_uniform, ref_shift=ref_shift, device=device)
         train(backend, clips, tc, output)
     summary = state_summary(output)
     if export is not None:

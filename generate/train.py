@@ -30,7 +30,7 @@ import torch
 from hoicap import io as hio
 from hoicap.config import as_dict
 from hoicap.errors import InputError
-from hoicap.generate.backend import Backend, collate
+from hoicap.generate.backend import Backend, collate, resolve_device, to_device
 from hoicap.generate.data import ClipTensors
 from hoicap.log import get_logger
 
@@ -56,6 +56,7 @@ class TrainConfig:
     save_every_s: float = 120.0
     seed: int = 0
     threads: int = 0  #: torch threads, 0 = torch's default
+    device: str = "cpu"  #: auto, cpu, cuda or cuda:N (noise and batches are drawn on the CPU, so a seed means the same)
 
     def __post_init__(self) -> None:
         if self.stage not in STAGES:
@@ -97,7 +98,8 @@ def flow_loss(backend: Backend, batch: dict[str, torch.Tensor], stage: str, gen:
     if t_uniform > 0:
         u = torch.rand(B, generator=gen)
         t = torch.where(torch.rand(B, generator=gen) < t_uniform, u, t)
-    eps = torch.randn(x0.shape, generator=gen)
+    eps = torch.randn(x0.shape, generator=gen).to(x0.device)  # drawn on the CPU: one seed, one noise, any device
+    t = t.to(x0.device)
     tt = t.reshape(B, *([1] * (x0.dim() - 1)))
     xt = (1 - tt) * x0 + tt * eps
     cond = backend.condition(batch) if stage == "control" else None
@@ -152,7 +154,7 @@ def save_checkpoint(out: Path, stage: str, backend: Backend, opt: torch.optim.Op
     from safetensors.torch import save_file
 
     out.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().contiguous() for k, v in backend.model.state_dict().items()}
+    tensors = {k: v.detach().cpu().contiguous() for k, v in backend.model.state_dict().items()}
     tmp = out / f".{stage}.safetensors.tmp"
     save_file(tensors, str(tmp))
     tmp.replace(out / f"{stage}.safetensors")
@@ -204,13 +206,15 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
             log.info("stage control starts from %s (ControlNet re-copied from the trained base)", base_ckpt)
             if hasattr(backend.model, "reset_control"):
                 backend.model.reset_control()
+    device = resolve_device(cfg.device)
+    backend.model.to(device)
     params = _trainable(backend, stage)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.99))
     if ckpt.is_file():
         load_weights(backend.model, ckpt)
         params = _trainable(backend, stage)
         opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.99))
-        opt.load_state_dict(torch.load(out / f"{stage}_optim.pt", weights_only=True))
+        opt.load_state_dict(torch.load(out / f"{stage}_optim.pt", weights_only=True, map_location=device))
         state = hio.read_json(out / f"{stage}_state.json")
         log.info("resuming stage %s at step %d", stage, state["step"])
     rng = np.random.default_rng(cfg.seed + state["step"])
@@ -226,6 +230,7 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
         batch = collate([clips[i] for i in pick], cfg.points, rng)
         if stage == "control":
             batch = shift_reference(batch, cfg.ref_shift, rng)
+        batch = to_device(batch, device)
         loss = flow_loss(backend, batch, stage, gen, cfg.t_uniform)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -255,7 +260,7 @@ def export_weights(model: torch.nn.Module, cfg: Any, out_dir: str | Path, meta: 
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().float().contiguous() for k, v in model.state_dict().items()}
+    tensors = {k: v.detach().float().cpu().contiguous() for k, v in model.state_dict().items()}
     tmp = out_dir / ".model.safetensors.tmp"
     save_file(tensors, str(tmp))
     tmp.chmod(0o644)  # an ordinary, readable file (it ships in the wheel)

@@ -210,3 +210,63 @@ def test_trained_base_loads_into_a_controlnet_of_another_shape(clip_dir, tmp_pat
     load_weights(new, tmp_path / "base.safetensors", prefix="base.")
     assert all(torch.equal(a, b) for a, b in zip(old.base.state_dict().values(), new.base.state_dict().values(),
                                                   strict=True))
+
+
+def test_device_names_resolve_or_fail_with_one_line() -> None:
+    from hoicap.generate.backend import resolve_device
+
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(InputError, match="--device must be"):
+        resolve_device("tpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match="no CUDA GPU"):
+            resolve_device("cuda")
+    from hoicap.generate.sample import train_bundled
+
+    with pytest.raises(InputError, match="--device"):  # before any clip is read
+        train_bundled("/nonexistent", "/nonexistent-out", device="tpu")
+
+
+def test_every_tensor_of_a_training_step_follows_the_model_device(clip_dir) -> None:
+    """The model on the meta device (no memory, no compute): any tensor made on the CPU inside the forward,
+    the condition or the loss would meet a meta tensor and raise, as it would meet a CUDA one."""
+    from hoicap.generate.backend import to_device
+
+    torch.manual_seed(0)
+    be = BundledBackend(ControlledDiT(TINY).to("meta"))
+    batch = to_device(tiny_batch(clip_dir), torch.device("meta"))
+    loss = flow_loss(be, batch, "control", torch.Generator().manual_seed(0), 0.5)
+    assert loss.device.type == "meta" and loss.dim() == 0
+    x0, ctx, _ = be.targets(batch)
+    from hoicap.generate.sample import sample
+
+    out = sample(be, ctx, tuple(x0.shape), be.condition(batch), steps=2, guidance=2.0, show_progress=False)
+    assert out.device.type == "meta" and out.shape == x0.shape
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU")
+def test_cuda_step_and_sample_match_the_cpu(clip_dir, tmp_path) -> None:
+    from hoicap.generate.sample import generate_frames
+
+    torch.manual_seed(0)
+    model = ControlledDiT(TINY)
+    with torch.no_grad():
+        model.base.out.weight.normal_(std=0.1)
+    batch = tiny_batch(clip_dir)
+    cpu = float(flow_loss(BundledBackend(model), batch, "control", torch.Generator().manual_seed(1), 0.5))
+    from hoicap.generate.backend import to_device
+
+    gpu_model = ControlledDiT(TINY)
+    gpu_model.load_state_dict(model.state_dict())
+    gpu_model.cuda()
+    gpu = float(flow_loss(BundledBackend(gpu_model), to_device(batch, torch.device("cuda")), "control",
+                          torch.Generator().manual_seed(1), 0.5))
+    assert abs(cpu - gpu) < 1e-3 * max(1.0, abs(cpu))
+    clip = load_clip_tensors(sorted(clip_dir.glob("*.npz"))[0], (TINY.width, TINY.height), TINY.frames, points=256)
+    a = generate_frames(model.eval(), clip.video[0], clip, steps=3, show_progress=False)
+    b = generate_frames(gpu_model.eval(), clip.video[0], clip, steps=3, show_progress=False)
+    assert np.abs(a.astype(int) - b.astype(int)).max() <= 2
+    state = train(BundledBackend(gpu_model), [clip], TrainConfig(stage="control", steps=2, batch=1, points=64,
+                                                                  device="cuda"), tmp_path)
+    assert state["step"] == 2 and (tmp_path / "control.safetensors").is_file()
