@@ -1111,8 +1111,8 @@ def ransac_plane(pts: np.ndarray, dist: float, iters: int = 200, seed: int = 0) 
 def _above_table(depth_m: np.ndarray, K: np.ndarray, frames: Frames, dist: float, min_height: float,
                  plane: np.ndarray | None, max_height: float = 0.35
                  ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
-    """Pixels (work size, bool) between ``min_height`` and ``max_height`` above the dominant plane (Open3D
-    RANSAC, fitted once), pixels with depth that are not (table, walls), and the plane [4]."""
+    """Pixels (work size, bool) between ``min_height`` and ``max_height`` above the dominant plane
+    (:func:`ransac_plane`, fitted once), pixels with depth that are not (table, walls), and the plane [4]."""
     d = cv2.resize(depth_m, (frames.w, frames.h), interpolation=cv2.INTER_NEAREST)
     Ks = K.copy()
     Ks[:2] *= frames.scale
