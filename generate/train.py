@@ -77,7 +77,8 @@ def shift_reference(batch: dict[str, torch.Tensor], frac: float, rng: np.random.
     of the same clip (static camera: same scene, hands and objects elsewhere); frames 1.., the targets, and the
     condition stay. Without it every training reference shows the hands where the condition's frame 0 puts
     them, and the ControlNet learns to keep the reference's hands; with it the hands must go where the points
-    say (the motion-swap measure in docs/generate.md). Returns a new batch; the input is not changed.
+    say (the motion-swap measure in docs/generate.md; 774 steps at 0.5 cost 2.6 dB of masked gain and did not
+    help the swaps, so the shipped recipe leaves it at 0). Returns a new batch; the input is not changed.
     """
     if frac <= 0:
         return batch
