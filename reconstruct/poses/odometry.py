@@ -23,6 +23,11 @@ def _angle_deg(T: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1))))
 
 
+def _moves_more(T: np.ndarray, metres: float, degrees: float) -> bool:
+    """Whether the rigid motion ``T`` (4x4) translates more than ``metres`` or rotates more than ``degrees``."""
+    return bool(np.linalg.norm(T[:3, 3]) > metres or _angle_deg(T) > degrees)
+
+
 def odometry_poses(session: Session, camera: str, frames: list[int], cfg: OdometryConfig,
                    labels: LabelSource | None = None) -> PoseResult:
     """``cam_from_world`` of ``frames`` (session indices); the world is the first frame's camera.
@@ -63,16 +68,14 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
             o3d.geometry.Image(np.ascontiguousarray(rgb)), o3d.geometry.Image(d), depth_scale=1.0,
             depth_trunc=cfg.max_depth, convert_rgb_to_intensity=True)
 
-    def far(T: np.ndarray) -> bool:
-        return bool(np.linalg.norm(T[:3, 3]) > cfg.max_jump or _angle_deg(T) > 30.0)
-
     def odo(a: Any, b: Any, init: np.ndarray, sequential: bool = False) -> tuple[bool, np.ndarray, np.ndarray]:
         ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(a, b, intr, init, jac, option)
         T = np.asarray(T)
         # a 'success' that moves far from its initialisation diverged (e.g. into a wrong basin); between
         # consecutive frames the motion itself is bounded too, else a wrong step feeds the constant-velocity
         # guess of the next pair, which may then go max_jump further, and the chain runs away
-        if far(invert_pose(np.asarray(init)) @ T) or (sequential and far(T)):
+        if _moves_more(invert_pose(np.asarray(init)) @ T, cfg.max_jump, 30.0) or (
+                sequential and _moves_more(T, cfg.max_jump, 30.0)):
             ok = False
         return bool(ok), T, np.asarray(info)
 
@@ -99,7 +102,7 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
             init_k = invert_pose(world_from_cam[kf]) @ pose
             ok_k, T_k, info_k = odo(images[i], images[kf], init_k)
             corr = invert_pose(init_k) @ T_k  # it refines the chain's drift: a large change is a wrong basin
-            if ok_k and (np.linalg.norm(corr[:3, 3]) > cfg.keyframe_max_correction or _angle_deg(corr) > 3.0):
+            if ok_k and _moves_more(corr, cfg.keyframe_max_correction, 3.0):
                 ok_k = False
                 edges["keyframe_rejected"] += 1
             if ok_k:
@@ -122,7 +125,7 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
             for _, j, rel_j in sorted(cands, key=lambda c: c[0])[:cfg.loop_max]:
                 ok_l, T_l, info_l = odo(images[i], images[j], rel_j)
                 corr = invert_pose(rel_j) @ T_l  # how far the loop moves the odometry's estimate
-                small = np.linalg.norm(corr[:3, 3]) <= cfg.loop_max_correction and _angle_deg(corr) <= 3.0
+                small = not _moves_more(corr, cfg.loop_max_correction, 3.0)
                 if ok_l and small and _fitness(info_l, W * H) >= cfg.min_fitness:
                     graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(i, j, T_l, info_l, uncertain=True))
                     edges["loop"] += 1

@@ -177,7 +177,7 @@ def test_flow_time_mixture_and_its_checks(clip_dir) -> None:
 
 def test_shifted_reference_is_a_later_frame_of_the_same_clip(clip_dir) -> None:
     batch = tiny_batch(clip_dir)
-    video = batch["video"]
+    video = batch["video"].clone()
     assert shift_reference(batch, 0.0, np.random.default_rng(0)) is batch
     out = shift_reference(batch, 1.0, np.random.default_rng(0))
     assert torch.equal(batch["video"], video)  # the input batch is not changed
@@ -187,8 +187,8 @@ def test_shifted_reference_is_a_later_frame_of_the_same_clip(clip_dir) -> None:
     for b in range(video.shape[0]):  # every reference is now one of its own clip's later frames
         match = [t for t in range(1, video.shape[1]) if torch.equal(out["video"][b, 0], video[b, t])]
         assert match and not torch.equal(out["video"][b, 0], video[b, 0])
-    x0, ctx, _ = BundledBackend(ControlledDiT(TINY)).targets(out)
-    assert not torch.equal(ctx, BundledBackend(ControlledDiT(TINY)).targets(batch)[1])
+    be = BundledBackend(ControlledDiT(TINY))
+    assert not torch.equal(be.targets(out)[1], be.targets(batch)[1])  # the model's context is the new reference
     with pytest.raises(InputError, match="ref-shift"):
         TrainConfig(ref_shift=-0.1)
 
