@@ -57,6 +57,17 @@ smaller. ``mask_motion_*_px``: how far the tracked hands move from their frame-0
 8..48; for the swap, ``condition_points_motion_px`` is that of B's projected hand points), which tells a generated
 video whose hands stay where the reference has them from one whose hands move. About 1 s of tracking per
 video.
+
+Time-warped condition (``motion_warp``; ``--no-warps`` skips it): a foreign motion WITH a ground-truth video.
+Every clip is replayed on a fixed time line (:data:`BENCH_WARPS`: ``hold_then_fast`` holds frame 0 for 12
+frames, then plays at double speed and holds the last frame; ``back_and_forth`` plays to frame 24 and back to
+frame 0), video and condition alike (``hoicap.generate.train.time_warp``), so the reference is the clip's own
+and only the condition says the hands wait, hurry or return. The warped condition is generated from and scored
+against the warped GT video (full-frame PSNR/SSIM, masked PSNR over the warped GT masks), beside the video
+generated from the clip's original condition scored against the same warped GT (``*_orig``: what a model that
+ignores the condition's timing gets). Mask stage: tracked hands of the warped-condition video against the
+warped condition's projected hand points and against the original's (frames 8..48; closer to the warped ones =
+the timing is followed).
 """
 
 from __future__ import annotations
@@ -74,6 +85,29 @@ import torch
 CHANGE_THR = 30.0
 MASK_SCALE = 3  # the mask stage tracks the 96x64 videos upscaled this many times (bicubic)
 MASK_MIN_PIXELS = 4  # an instance smaller than this on frame 0 (upscaled pixels) gets no prompt
+
+
+def _warp_hold_then_fast(frames: int) -> np.ndarray:
+    i = np.arange(frames)
+    return np.clip(2 * (i - 12), 0, frames - 1)
+
+
+def _warp_back_and_forth(frames: int) -> np.ndarray:
+    i = np.arange(frames)
+    half = (frames - 1) // 2
+    return np.where(i <= half, i, 2 * half - i).clip(0, frames - 1)
+
+
+#: fixed time lines of the ``motion_warp`` measure: source frame per output frame, frame 0 -> 0
+BENCH_WARPS = {"hold_then_fast": _warp_hold_then_fast, "back_and_forth": _warp_back_and_forth}
+
+
+def warp_tensors(c, warp: np.ndarray):
+    """A ClipTensors replayed on ``warp`` (source frame indices [T]): video, points, labels, uv and mask alike."""
+    from dataclasses import replace
+
+    return replace(c, name=f"{c.name}@warp", video=c.video[warp], points=c.points[warp], labels=c.labels[warp],
+                   uv=c.uv[warp], mask=c.mask[warp])
 
 
 def clip_gt(clip_path: Path):
@@ -247,6 +281,8 @@ def main(argv: list[str] | None = None) -> dict:
                     help="motion swap: B's frame-0 hands at most this far from A's (px of 96x64)")
     ap.add_argument("--clips", action=argparse.BooleanOptionalAction, default=True,
                     help="generate and score every clip (--no-clips: the motion swaps only)")
+    ap.add_argument("--warps", action=argparse.BooleanOptionalAction, default=True,
+                    help="the time-warped condition measure (motion_warp, see above)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--strips", type=Path, default=None, help="folder for PNG strips (GT / conditioned / none)")
@@ -409,6 +445,52 @@ def main(argv: list[str] | None = None) -> dict:
         swaps[key] = [swap(pa, pb) for pa, pb in picked]
         if swaps[key]:
             summary[key] = summarise(swaps[key])
+    if a.warps:
+        warp_rows = []
+        for p in paths:
+            c, masks = tensors[p], gt_masks(p, size, cfg.frames)
+            orig = generate_frames(model, c.video[0], c, steps=a.steps, seed=a.seed, guidance=a.guidance,
+                                   show_progress=False)
+            own = hand_centroids_from_points(c.uv, c.labels, size)
+            for wname, fn in BENCH_WARPS.items():
+                w = fn(cfg.frames)
+                cw = warp_tensors(c, w)
+                frames = generate_frames(model, c.video[0], cw, steps=a.steps, seed=a.seed, guidance=a.guidance,
+                                         show_progress=False)
+                r = {"clip": p.stem, "warp": wname, "preset": p.stem.split("_")[0]}
+                for mode, video in (("warped", frames), ("orig", orig)):
+                    for k, v in frame_scores(video[1:], cw.video[1:], masks[w][1:]).items():
+                        r[f"{k}_{mode}"] = v
+                if a.mask_stage:
+                    tracked = track(frames, p)
+                    target = hand_centroids_from_points(cw.uv, cw.labels, size)
+                    m_w = np.linalg.norm(tracked[sel] - target[sel], axis=1)
+                    m_o = np.linalg.norm(tracked[sel] - own[sel], axis=1)
+                    both = np.isfinite(m_w) & np.isfinite(m_o)
+                    r.update({"mask_to_warped_px": _nanstat(np.nanmean, m_w),
+                              "mask_to_original_px": _nanstat(np.nanmean, m_o),
+                              "mask_frames_closer_to_warped": float((m_w[both] < m_o[both]).mean()) if both.any()
+                              else float("nan"),
+                              "warped_vs_original_points_px": _nanstat(
+                                  np.nanmean, np.linalg.norm(target[sel] - own[sel], axis=1))})
+                warp_rows.append(r)
+                print(json.dumps(r), flush=True)
+        swaps["motion_warp"] = warp_rows
+        mw: dict = {"pairs": len(warp_rows)}
+        for k in warp_rows[0]:
+            if k not in ("clip", "warp", "preset"):
+                mw[k] = float(np.nanmean([r[k] for r in warp_rows]))
+        mw["masked_psnr_gain_over_orig_db"] = mw["psnr_masked_warped"] - mw["psnr_masked_orig"]
+        mw["psnr_masked_better_than_orig"] = int(sum(r["psnr_masked_warped"] > r["psnr_masked_orig"]
+                                                     for r in warp_rows))
+        if a.mask_stage:
+            mw["mask_closer_to_warped"] = int(sum(r["mask_to_warped_px"] < r["mask_to_original_px"]
+                                                  for r in warp_rows))
+        for wname in BENCH_WARPS:
+            sub = [r for r in warp_rows if r["warp"] == wname]
+            mw[wname] = {k: float(np.nanmean([r[k] for r in sub])) for k in sub[0]
+                         if k not in ("clip", "warp", "preset")}
+        summary["motion_warp"] = mw
     if a.mask_stage:
         summary["mask_stage"] = {"scale": MASK_SCALE, "prompt": a.mask_prompt,
                                  "seconds_per_video": float(np.mean(mask_seconds)) if mask_seconds else None}
@@ -432,6 +514,17 @@ def main(argv: list[str] | None = None) -> dict:
                   f"GT floor {ms['mask_error_on_gt_px']:.2f} px; "
                   f"proxy: {ms['to_condition_px']:.2f} vs {ms['to_original_px']:.2f}, "
                   f"{ms['closer_to_condition']}/{ms['pairs']}")
+    if "motion_warp" in summary:
+        mw = summary["motion_warp"]
+        line = (f"motion_warp ({mw['pairs']} clip x warp): masked PSNR vs the warped GT "
+                f"{mw['psnr_masked_warped']:.2f} dB from the warped condition, "
+                f"{mw['psnr_masked_orig']:.2f} from the original "
+                f"({mw['psnr_masked_better_than_orig']}/{mw['pairs']} better)")
+        if a.mask_stage:
+            line += (f"; tracked hands to the warped points {mw['mask_to_warped_px']:.2f} px, to the original "
+                     f"{mw['mask_to_original_px']:.2f} (closer to warped in "
+                     f"{mw['mask_closer_to_warped']}/{mw['pairs']})")
+        print(line)
     if a.json:
         a.json.write_text(json.dumps({"summary": summary, "clips": rows, **swaps}, indent=2))
     return summary

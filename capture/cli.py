@@ -39,6 +39,9 @@ def synthetic(
     shadows: Annotated[bool, typer.Option("--shadows/--no-shadows", help="Cast shadows from the point light.")] = True,
     seed: Annotated[int, typer.Option(help="Seed of every random choice; the same seed gives byte-identical "
                                            "output.")] = 0,
+    motion: Annotated[int, typer.Option(
+        help="Motion variant: 0 = the preset's own motion; k >= 1 keeps the scene and frame 0 and redraws where "
+             "the held object goes.")] = 0,
     gt_points: Annotated[int, typer.Option(
         "--gt-points", help="Ground-truth surface samples per labelled instance and frame.")] = 2000,
     rgb_format: Annotated[str, typer.Option("--rgb-format", help="RGB image files: png (lossless) or jpg.")] = "png",
@@ -60,6 +63,6 @@ def synthetic(
     w, h = parse_size(size)
     cfg = SyntheticConfig(scene=scene, cameras=cameras, camera_path=camera_path, frames=frames, fps=fps, width=w,
                           height=h, depth=depth, distortion=parse_distortion(distortion), hfov_deg=fov,
-                          shadows=shadows, seed=seed, gt_points=gt_points, rgb_format=rgb_format)
+                          shadows=shadows, seed=seed, motion=motion, gt_points=gt_points, rgb_format=rgb_format)
     out = record(cfg, output, overwrite=overwrite, preview=preview, workers=workers)
     typer.echo(str(out))

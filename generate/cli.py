@@ -72,6 +72,10 @@ def train_generator_command(
                                                                  "reference is a random later frame of the clip "
                                                                  "(teaches following a condition that disagrees "
                                                                  "with the reference).")] = 0.0,
+    time_warp: Annotated[float, typer.Option("--time-warp", help="Stage control: fraction of each batch "
+                                                                 "replayed on a random time line (holds, faster, "
+                                                                 "backwards), video and condition alike: only "
+                                                                 "the condition tells the motion.")] = 0.0,
     device: Annotated[str, typer.Option(help="auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N; "
                                              "batches and noise are drawn on the CPU from --seed.")] = "auto",
     max_clips: Annotated[int | None, typer.Option("--max-clips", help="Use at most this many clips.")] = None,
@@ -83,5 +87,5 @@ def train_generator_command(
 
     state = train_bundled(data, output, stage=stage, minutes=minutes, steps=steps, batch=batch, lr=lr,
                           points=points, threads=threads, seed=seed, max_clips=max_clips, export=export,
-                          t_uniform=t_uniform, ref_shift=ref_shift, device=device)
+                          t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp, device=device)
     typer.echo(str(state))

@@ -91,17 +91,21 @@ def clip_from_synthetic(session_dir: str | Path, out_npz: str | Path, *, seed: i
 
 
 def prepare_synthetic(out_dir: str | Path, presets: tuple[str, ...], seeds: range | list[int], *,
-                      frames: int = 49, size: str = "144x96", cache_dir: str | Path | None = None) -> list[Path]:
-    """Render (cached) synthetic sessions for every preset and seed and write one clip each into ``out_dir``."""
+                      frames: int = 49, size: str = "144x96", cache_dir: str | Path | None = None,
+                      motions: tuple[int, ...] = (0,)) -> list[Path]:
+    """Render (cached) synthetic sessions for every preset, seed and motion variant and write one clip each into
+    ``out_dir``: ``<preset>_<seed>.npz`` (motion 0, the preset's script) and ``<preset>_<seed>_m<k>.npz``
+    (variant k: the same scene and frame 0, the held object taken elsewhere; see
+    :mod:`hoicap.capture.synthetic.presets`)."""
     from hoicap.capture.synthetic.cache import cached_capture
 
     out_dir = Path(out_dir)
     out: list[Path] = []
-    jobs = [(p, s) for p in presets for s in seeds]
-    for preset, seed in progress(jobs, "synthetic clips"):
-        target = out_dir / f"{preset}_{seed:05d}.npz"
+    jobs = [(p, s, m) for p in presets for s in seeds for m in motions]
+    for preset, seed, motion in progress(jobs, "synthetic clips"):
+        target = out_dir / (f"{preset}_{seed:05d}.npz" if motion == 0 else f"{preset}_{seed:05d}_m{motion}.npz")
         if not target.is_file():
-            session = cached_capture(preset, cache_dir=cache_dir, frames=frames, size=size, seed=seed)
+            session = cached_capture(preset, cache_dir=cache_dir, frames=frames, size=size, seed=seed, motion=motion)
             clip_from_synthetic(session, target, seed=seed)
         out.append(target)
     return out

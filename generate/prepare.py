@@ -1,7 +1,9 @@
 """``python -m hoicap.generate.prepare OUT``: the synthetic condition clips the bundled weights were trained on.
 
 Training: presets lift, pour, slide, bimanual with seeds 0..N-1 (ground-truth points), plus ``--scan-seeds``
-clips of the same presets (seeds 1000..) made by ``hoicap scan`` from RGB-D captures (``train/scan_*``).
+clips of the same presets (seeds 1000..) made by ``hoicap scan`` from RGB-D captures (``train/scan_*``), plus
+``--motion-variants K`` more clips of each of the first ``--motion-seeds`` seeds: the same scene and frame 0,
+the held object taken elsewhere (``<preset>_<seed>_m<k>.npz``), so that a reference does not tell the motion.
 Evaluation: seeds 9000.. of the same presets (never seen in training) and the whole ``handover`` preset
 (left out of training entirely).
 """
@@ -23,6 +25,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--train-seeds", type=int, default=60, help="seeds per training preset")
     ap.add_argument("--eval-seeds", type=int, default=3, help="held-out seeds per preset (and of handover)")
     ap.add_argument("--scan-seeds", type=int, default=10, help="scanned training clips per training preset")
+    ap.add_argument("--motion-variants", type=int, default=2, help="motion variants (k = 1..K) per varied seed")
+    ap.add_argument("--motion-seeds", type=int, default=30, help="training seeds (0..N-1) that get motion variants")
     ap.add_argument("--size", default="144x96", help="render size WxH (3:2)")
     ap.add_argument("--cache", type=Path, default=None, help="synthetic capture cache folder")
     ap.add_argument("--only", choices=("train", "eval", "both"), default="both")
@@ -34,6 +38,9 @@ def main(argv: list[str] | None = None) -> None:
                           size=a.size, cache_dir=a.cache)
     if a.only in ("train", "both"):
         prepare_synthetic(a.out / "train", TRAIN_PRESETS, range(a.train_seeds), size=a.size, cache_dir=a.cache)
+        if a.motion_variants > 0 and a.motion_seeds > 0:
+            prepare_synthetic(a.out / "train", TRAIN_PRESETS, range(min(a.motion_seeds, a.train_seeds)), size=a.size,
+                              cache_dir=a.cache, motions=tuple(range(1, a.motion_variants + 1)))
         prepare_scans(a.out / "train", TRAIN_PRESETS, range(SCAN_SEED0, SCAN_SEED0 + a.scan_seeds),
                       cache_dir=a.cache)
 

@@ -251,7 +251,7 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
                   steps: int = 100_000, batch: int = 4, lr: float = 3e-4, points: int = 1024, threads: int = 1,
                   seed: int = 0, max_clips: int | None = None, export: str | Path | None = None,
                   model_cfg: ModelConfig | None = None, t_uniform: float = 0.0,
-                  ref_shift: float = 0.0, device: str = "cpu") -> dict[str, Any]:
+                  ref_shift: float = 0.0, time_warp: float = 0.0, device: str = "cpu") -> dict[str, Any]:
     """``hoicap train generator``: load the clips, run the stage(s), optionally export the weights."""
     from hoicap.generate.train import TrainConfig, export_weights, state_summary, train
 
@@ -272,7 +272,8 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     stages = ("base", "control") if stage == "both" else (stage,)
     for s in stages:
         tc = TrainConfig(stage=s, steps=steps, minutes=minutes / len(stages), batch=batch, lr=lr, points=points,
-                         seed=seed, t_uniform=t_uniform, ref_shift=ref_shift, device=device)
+                         seed=seed, t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp,
+                         device=device)
         train(backend, clips, tc, output)
     summary = state_summary(output)
     if export is not None:

@@ -1,8 +1,9 @@
 """Training: stage ``base`` (the I2V model alone) then stage ``control`` (ControlNet + point encoder, base frozen).
 
 Objective (rectified flow): ``x_t = (1 - t) x0 + t eps`` with ``t`` logit-normal (a ``t_uniform`` fraction of
-each batch uniform on [0, 1]), target velocity ``eps - x0``. In stage ``control`` a ``ref_shift`` fraction of the
-clips gets a reference from a later frame of the clip (:func:`shift_reference`).
+each batch uniform on [0, 1]), target velocity ``eps - x0``. In stage ``control`` a ``time_warp`` fraction of the
+clips is replayed on another time line, video and condition alike (:func:`time_warp`), and a ``ref_shift``
+fraction gets a reference from a later frame of the clip (:func:`shift_reference`).
 A backend with ``x0_loss = True`` (the bundled x-predicting model) is scored in x0 space: the velocity error
 times ``min(t, 0.05..)``, i.e. the error of ``x_t - t v``; CogVideoX (v-prediction) in velocity space. The
 squared error is weighted per element by ``1 + mask`` in stage ``control`` (mask = projected hand/object
@@ -53,6 +54,7 @@ class TrainConfig:
     points: int = 1024  #: points per frame per training step (a random subset; sampling uses all 8192)
     t_uniform: float = 0.0  #: fraction of each batch whose flow time is uniform on [0, 1], the rest logit-normal
     ref_shift: float = 0.0  #: stage control: fraction of each batch whose reference is another frame of the clip
+    time_warp: float = 0.0  #: stage control: fraction of each batch replayed on a random time line (same frame 0)
     save_every_s: float = 120.0
     seed: int = 0
     threads: int = 0  #: torch threads, 0 = torch's default
@@ -67,6 +69,8 @@ class TrainConfig:
             raise InputError(f"--t-uniform must be in [0, 1], got {self.t_uniform}")
         if not 0.0 <= self.ref_shift <= 1.0:
             raise InputError(f"--ref-shift must be in [0, 1], got {self.ref_shift}")
+        if not 0.0 <= self.time_warp <= 1.0:
+            raise InputError(f"--time-warp must be in [0, 1], got {self.time_warp}")
 
 
 def shift_reference(batch: dict[str, torch.Tensor], frac: float, rng: np.random.Generator
@@ -87,6 +91,56 @@ def shift_reference(batch: dict[str, torch.Tensor], frac: float, rng: np.random.
     for b in np.flatnonzero(rng.random(B) < frac):
         video[b, 0] = video[b, int(rng.integers(1, T))]
     return dict(batch, video=video)
+
+
+WARP_SPEEDS = (0.0, 0.5, 1.0, 1.5, 2.0, -1.0)  #: frames of the clip per output frame, one per segment
+WARP_SEGMENTS = 4
+
+
+def random_time_warp(frames: int, rng: np.random.Generator, segments: int = WARP_SEGMENTS) -> np.ndarray:
+    """A random time line through a clip of ``frames`` frames: source frame indices long [frames], index 0 = 0.
+
+    The output frames are cut into ``segments`` equal runs; each plays the clip at a speed drawn from
+    :data:`WARP_SPEEDS` (0 holds, 2 skips every other frame, -1 plays backwards), clipped to the clip's ends.
+    """
+    n = frames - 1
+    seg = np.minimum(np.arange(n) * segments // max(n, 1), segments - 1)
+    speed = rng.choice(WARP_SPEEDS, size=segments)[seg]
+    pos = np.zeros(frames)
+    for i in range(n):
+        pos[i + 1] = np.clip(pos[i] + speed[i], 0, n)
+    return np.floor(pos + 1e-9).astype(np.int64)
+
+
+def time_warp(batch: dict[str, torch.Tensor], frac: float, rng: np.random.Generator,
+              warps: list[np.ndarray] | None = None) -> dict[str, torch.Tensor]:
+    """Replay a ``frac`` fraction of the batch's clips on a random time line (:func:`random_time_warp`): every
+    per-frame tensor (``video``, ``points``, ``labels``, ``uv``, ``mask``, all [B, T, ...]) is re-indexed by the
+    same source frames, so the targets stay exact and frame 0, the reference, is unchanged.
+
+    Why: every synthetic clip of a preset plays the same script (phase times jittered by 2.5 %), so the
+    reference alone says what the hands do when, and the ControlNet can lower the loss without reading the
+    condition's motion. A warped clip starts from the same reference and moves on another time line (holds,
+    faster, backwards) that only the condition tells. ``warps`` (one index array or None per clip) overrides
+    the draw. Returns a new batch; the input is not changed.
+    """
+    B, T = batch["video"].shape[:2]
+    if warps is None:
+        if frac <= 0:
+            return batch
+        warps = [random_time_warp(T, rng) if rng.random() < frac else None for _ in range(B)]
+    if all(w is None for w in warps):
+        return batch
+    out = {k: v.clone() for k, v in batch.items()}
+    for b, w in enumerate(warps):
+        if w is None:
+            continue
+        idx = torch.as_tensor(w, dtype=torch.long)
+        if idx.shape != (T,) or int(idx[0]) != 0 or int(idx.min()) < 0 or int(idx.max()) >= T:
+            raise ValueError(f"a time warp needs {T} source frames in 0..{T - 1}, starting at 0")
+        for k in ("video", "points", "labels", "uv", "mask"):
+            out[k][b] = batch[k][b, idx.to(batch[k].device)]
+    return out
 
 
 def flow_loss(backend: Backend, batch: dict[str, torch.Tensor], stage: str, gen: torch.Generator,
@@ -230,6 +284,7 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
         pick = rng.choice(len(clips), size=cfg.batch, replace=len(clips) < cfg.batch)
         batch = collate([clips[i] for i in pick], cfg.points, rng)
         if stage == "control":
+            batch = time_warp(batch, cfg.time_warp, rng)
             batch = shift_reference(batch, cfg.ref_shift, rng)
         batch = to_device(batch, device)
         loss = flow_loss(backend, batch, stage, gen, cfg.t_uniform)

@@ -30,7 +30,10 @@ def cache_root() -> Path:
 
 def cache_key(cfg: Any) -> str:
     """A short hash of every option of ``cfg`` (a :class:`SyntheticConfig`) and the generator version."""
-    blob = json.dumps({"cfg": asdict(cfg), "version": __version__, "cache": CACHE_VERSION}, sort_keys=True)
+    opts = asdict(cfg)
+    if opts.get("motion") == 0:  # motion variant 0 is the capture made before variants existed: same key
+        del opts["motion"]
+    blob = json.dumps({"cfg": opts, "version": __version__, "cache": CACHE_VERSION}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

@@ -52,6 +52,7 @@ class SyntheticConfig:
     hfov_deg: float = 62.0
     shadows: bool = True
     seed: int = 0
+    motion: int = 0  #: motion variant: 0 = the preset's script; k >= 1 = same scene and frame 0, other destinations
     gt_points: int = 2000
     rgb_format: str = "png"
 
@@ -78,6 +79,8 @@ class SyntheticConfig:
             raise InputError(f"--rgb-format must be png or jpg, got {self.rgb_format!r}")
         if self.seed < 0:
             raise InputError(f"--seed must be >= 0, got {self.seed}")
+        if self.motion < 0:
+            raise InputError(f"--motion must be >= 0 (0: the preset's own motion), got {self.motion}")
 
     def as_source(self) -> dict[str, Any]:
         """Every parameter, for the session's ``source`` record (kind ``synthetic``)."""

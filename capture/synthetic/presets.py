@@ -5,6 +5,13 @@ World frame: origin at the centre of the table top, z up (table top at z = 0),
 operator's side (-y). A grasped object follows its hand rigidly: while
 attached, ``world_from_hand = world_from_object @ object_from_hand`` with a
 constant grasp transform.
+
+Motion variants (``SyntheticConfig.motion``): variant 0 is the preset's script. Variant k >= 1 keeps the scene
+and everything up to the grasp (so frame 0 is identical) and redraws where the held object goes (lift height
+and put-down place, slide destination, pour approach and put-down place, hand-over put-down place,
+bimanual carry) from its own stream
+``(seed, 9, k)``; the scene's own draws are made in the same order, so they do not change. A clip's reference
+then no longer tells where its hands go; only the motion does (the generator's training data).
 """
 
 from __future__ import annotations
@@ -54,8 +61,9 @@ class _Attach:
 class _Builder:
     """Collects object tracks and hand tracks with attachments, then samples them at the frame times."""
 
-    def __init__(self, rng: np.random.Generator) -> None:
+    def __init__(self, rng: np.random.Generator, motion_rng: np.random.Generator | None = None) -> None:
         self.rng = rng
+        self.motion_rng = motion_rng
         self.objects: list[SceneObject] = []
         self.tracks: list[Track] = []
         self.hand_tracks: dict[str, Track] = {}
@@ -129,6 +137,12 @@ class _Builder:
             self.add_object(make_object(kind, kind, self.rng, scale=0.9), slots[int(i)],
                             float(self.rng.uniform(0, 360)))
 
+    def vary(self, default: list[float], low: list[float], high: list[float]) -> np.ndarray:
+        """``default`` for motion variant 0, else a uniform draw in [low, high] from the variant's stream."""
+        if self.motion_rng is None:
+            return np.asarray(default, dtype=np.float64)
+        return self.motion_rng.uniform(low, high)
+
     def jitter(self, keys: list[float], amount: float = 0.025) -> list[float]:
         """Randomised timing: each phase time moved by up to ``amount``, order and gaps kept."""
         k = np.asarray(keys) + self.rng.uniform(-amount, amount, len(keys))
@@ -177,8 +191,10 @@ def lift(b: _Builder) -> str:
     b.distractors(int(b.rng.integers(0, 3)), [(-0.2, 0.18), (0.0, 0.26), (-0.25, -0.06)], ("mug", "box", "cylinder"))
     t = b.jitter([0.12, 0.25, 0.33, 0.36, 0.55, 0.62, 0.74, 0.76, 0.84])
     T0 = b.obj_pose(k, 0)
-    b.tracks[k].add(t[3], T0).add(t[4], offset(T0, [-0.02, -0.04, 0.15])).add(t[5], offset(T0, [-0.02, -0.04, 0.15]))
-    b.tracks[k].add(t[6], T0)
+    up = b.vary([-0.02, -0.04, 0.15], [-0.12, -0.08, 0.06], [0.10, 0.08, 0.20])
+    down = b.vary([0.0, 0.0], [-0.12, -0.08], [0.08, 0.10])
+    b.tracks[k].add(t[3], T0).add(t[4], offset(T0, up)).add(t[5], offset(T0, up))
+    b.tracks[k].add(t[6], offset(T0, [down[0], down[1], 0.0]))
     obj = b.objects[k]
     _reach_grasp_release(b, "right", k, [t[0], t[1], t[2], t[7], t[8], 1.0], 0.45 * obj.height,
                          float(b.rng.uniform(-25, 5)) * np.pi / 180)
@@ -198,11 +214,13 @@ def pour(b: _Builder) -> str:
         spout, tilt = np.array([0, 0, obj.height]), b.rng.uniform(80, 100)
     R_yaw = T0[:3, :3]
     R_tilt = rot("y", -tilt) @ R_yaw
-    lifted = pose(R_yaw, mug_top + [0.06, 0, 0.05] - R_yaw @ spout)
+    approach = b.vary([0.06, 0.0, 0.05], [0.02, -0.08, 0.03], [0.14, 0.08, 0.14])
+    down = b.vary([0.0, 0.0], [-0.02, -0.10], [0.10, 0.10])
+    lifted = pose(R_yaw, mug_top + approach - R_yaw @ spout)
     tilted = pose(R_tilt, mug_top - R_tilt @ spout)
     t = b.jitter([0.12, 0.22, 0.30, 0.45, 0.57, 0.68, 0.77, 0.88, 0.90, 0.95])
     b.tracks[k].add(t[2], T0).add(t[3], lifted).add(t[4], tilted).add(t[5], tilted).add(t[6], lifted)
-    b.tracks[k].add(t[7], T0)
+    b.tracks[k].add(t[7], offset(T0, [down[0], down[1], 0.0]))
     z = (0.55 if kind == "kettle" else 0.4) * obj.height
     _reach_grasp_release(b, "right", k, [t[0], t[1], t[2], t[8], t[9], 1.0], z,
                          float(b.rng.uniform(-20, 0)) * np.pi / 180)
@@ -214,7 +232,9 @@ def slide(b: _Builder) -> str:
     b.distractors(int(b.rng.integers(0, 2)), [(0.2, 0.2), (-0.3, -0.05)], ("mug", "cylinder", "bottle"))
     obj, T0 = b.objects[k], b.obj_pose(k, 0)
     t = b.jitter([0.12, 0.25, 0.33, 0.36, 0.74, 0.78, 0.86])
-    end = pose(rot("z", float(b.rng.uniform(15, 35))) @ T0[:3, :3], [-0.12, 0.10, 0.0])
+    turn = float(b.rng.uniform(15, 35))
+    dest = b.vary([-0.12, 0.10, turn], [-0.22, -0.10, -35.0], [0.10, 0.16, 45.0])
+    end = pose(rot("z", float(dest[2])) @ T0[:3, :3], [dest[0], dest[1], 0.0])
     b.tracks[k].add(t[3], T0).add(t[4], end)
     L = b.hand("right").length
     yaw_obj = float(np.arctan2(T0[1, 0], T0[0, 0]))
@@ -233,8 +253,9 @@ def handover(b: _Builder) -> str:
     b.distractors(int(b.rng.integers(0, 2)), [(0.0, 0.25), (-0.22, 0.22)], ("mug", "bowl"))
     obj, T0 = b.objects[k], b.obj_pose(k, 0)
     t = b.jitter([0.08, 0.16, 0.22, 0.24, 0.42, 0.44, 0.5, 0.56, 0.6, 0.64, 0.8, 0.82, 0.88])
-    mid = offset(pose(T0[:3, :3], [0.0, 0.0, 0.0]), [0, 0, 0.13])
-    end = pose(T0[:3, :3], [-0.17, 0.02, 0.0])
+    e = b.vary([-0.17, 0.02], [-0.25, -0.06], [-0.10, 0.12])  # the hand-over place stays: the left hand's
+    mid = offset(pose(T0[:3, :3], [0.0, 0.0, 0.0]), [0, 0, 0.13])  # rest pose at frame 0 is set by it
+    end = pose(T0[:3, :3], [e[0], e[1], 0.0])
     b.tracks[k].add(t[3], T0).add(t[4], mid).add(t[8], mid).add(t[10], end)
     z = 0.5 * obj.height
     b.hand("right")
@@ -249,8 +270,11 @@ def bimanual(b: _Builder) -> str:
     b.distractors(int(b.rng.integers(0, 2)), [(0.0, 0.3), (-0.3, 0.2)], ("mug", "cylinder"))
     obj, T0 = b.objects[k], b.obj_pose(k, 0)
     t = b.jitter([0.12, 0.22, 0.30, 0.32, 0.52, 0.60, 0.78, 0.82, 0.9])
-    up = pose(rot("z", float(b.rng.uniform(10, 20))) @ T0[:3, :3], [0.0, -0.08, 0.14])
-    end = pose(up[:3, :3], [-0.02, 0.08, 0.0])
+    turn = float(b.rng.uniform(10, 20))
+    u_ = b.vary([0.0, -0.08, 0.14, turn], [-0.10, -0.10, 0.08, -25.0], [0.10, 0.02, 0.20, 25.0])
+    e = b.vary([-0.02, 0.08], [-0.14, -0.02], [0.14, 0.12])
+    up = pose(rot("z", float(u_[3])) @ T0[:3, :3], [u_[0], u_[1], u_[2]])
+    end = pose(up[:3, :3], [e[0], e[1], 0.0])
     b.tracks[k].add(t[3], T0).add(t[4], up).add(t[5], up).add(t[6], end)
     for side, ang in (("right", 0.0), ("left", np.pi)):
         b.hand(side)
@@ -280,11 +304,13 @@ def charuco(b: _Builder, view_dirs: np.ndarray) -> str:
     return "move the ChArUco calibration board in front of the cameras"
 
 
-def run_preset(scene: str, rng: np.random.Generator, u: np.ndarray, view_dirs: np.ndarray) -> Script:
+def run_preset(scene: str, rng: np.random.Generator, u: np.ndarray, view_dirs: np.ndarray,
+               motion_rng: np.random.Generator | None = None) -> Script:
     """The script of ``scene`` sampled at normalised times ``u`` [F] in [0, 1]; ``view_dirs`` [C, 3] are unit
-    vectors from the table centre towards each camera (at the first frame)."""
+    vectors from the table centre towards each camera (at the first frame); ``motion_rng`` (a motion variant's
+    stream, None = variant 0) redraws where the held objects go."""
     fns: dict[str, Callable[[_Builder], str]] = {"lift": lift, "pour": pour, "slide": slide,
                                                 "handover": handover, "bimanual": bimanual}
-    b = _Builder(rng)
+    b = _Builder(rng, motion_rng)
     task = charuco(b, np.asarray(view_dirs, dtype=np.float64)) if scene == "charuco" else fns[scene](b)
     return b.build(task, u)

@@ -116,7 +116,8 @@ class RenderContext:
         self.names = [f"cam{i}" for i in range(len(self.cfw))]
         dirs = np.stack([invert_pose(c[0])[:3, 3] for c in self.cfw]) - TARGET
         self.script = run_preset(cfg.scene, np.random.default_rng([cfg.seed, 2]), self.u,
-                                 dirs / np.linalg.norm(dirs, axis=1, keepdims=True))
+                                 dirs / np.linalg.norm(dirs, axis=1, keepdims=True),
+                                 np.random.default_rng([cfg.seed, 9, cfg.motion]) if cfg.motion else None)
         lrng = np.random.default_rng([cfg.seed, 4])
         a = lrng.uniform(0, 2 * np.pi)
         self.light = Light(np.array([0.6 * np.cos(a), 0.6 * np.sin(a) - 0.2, lrng.uniform(1.3, 1.8)]),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +96,46 @@ def test_hand_size_and_skin_are_randomised_per_seed(synthetic_session):
     assert len(lengths) == 3 and len(skins) >= 2
 
 
+@pytest.mark.parametrize("scene", ["lift", "pour", "slide", "handover", "bimanual"])
+def test_motion_variants_keep_the_scene_and_frame_0_and_take_the_object_elsewhere(scene):
+    from hoicap.capture.synthetic.presets import run_preset
+
+    u, dirs = np.arange(49) / 48, np.array([[0.0, -0.6, 0.8]])
+    moved = []
+    for seed in range(4):
+        base = run_preset(scene, np.random.default_rng([seed, 2]), u, dirs)
+        for k in (1, 2):
+            var = run_preset(scene, np.random.default_rng([seed, 2]), u, dirs, np.random.default_rng([seed, 9, k]))
+            assert var.task == base.task and [o.name for o in var.objects] == [o.name for o in base.objects]
+            assert np.array_equal(var.object_poses[:2], base.object_poses[:2])
+            for side in base.hand_poses:
+                assert np.array_equal(var.hand_poses[side][:2], base.hand_poses[side][:2])
+            moved.append(max(np.abs(var.hand_poses[s][:, :3, 3] - base.hand_poses[s][:, :3, 3]).max()
+                             for s in base.hand_poses))
+    assert min(moved) > 0.01 and np.median(moved) > 0.03  # metres: the hands go elsewhere
+
+
+def test_motion_variant_renders_frame_0_byte_identical_and_keeps_variant_0_cache_keys(tmp_path):
+    from dataclasses import asdict
+
+    from hoicap.capture.synthetic import cache
+
+    cfg = SyntheticConfig(scene="slide", frames=9, width=64, height=48, seed=3, gt_points=32)
+    a = render_into(cfg, tmp_path / "a")
+    b = render_into(SyntheticConfig(**{**cfg.__dict__, "motion": 1}), tmp_path / "b")
+    da, db = _digest(a), _digest(b)
+    assert da["cam0/rgb/000000.png"] == db["cam0/rgb/000000.png"]
+    assert da["cam0/rgb/000008.png"] != db["cam0/rgb/000008.png"]
+    ga, gb = hoicap.load(a).gt, hoicap.load(b).gt
+    assert np.array_equal(ga.points(0)[0], gb.points(0)[0]) and not np.allclose(ga.points(8)[0], gb.points(8)[0])
+    # variant 0 hashes as before the option existed, so old caches stay valid
+    opts = asdict(cfg)
+    del opts["motion"]
+    blob = json.dumps({"cfg": opts, "version": hoicap.__version__, "cache": cache.CACHE_VERSION}, sort_keys=True)
+    assert cache.cache_key(cfg) == hashlib.sha256(blob.encode()).hexdigest()[:16]
+    assert cache.cache_key(SyntheticConfig(**{**cfg.__dict__, "motion": 1})) != cache.cache_key(cfg)
+
+
 def test_cache_renders_once_and_leaves_no_temporary_folders(tmp_path):
     from hoicap.capture.synthetic.cache import cached_capture
 
@@ -158,6 +199,7 @@ def test_cli_writes_a_session_with_the_documented_options(tmp_path, capsys):
     (["--cameras", "0"], "--cameras must be 1..16"),
     (["--camera-path", "handheld", "--cameras", "2"], "use --cameras 1"),
     (["--distortion", "1,2"], "--distortion needs 4 or 5"),
+    (["--motion", "-1"], "--motion must be >= 0"),
 ])
 def test_cli_bad_inputs_fail_with_one_clear_line(tmp_path, capsys, args, message):
     code, err = _cli(capsys, *args, "-o", str(tmp_path / "s"))

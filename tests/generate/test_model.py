@@ -19,7 +19,15 @@ from hoicap.generate.model import (
     tubelet_frames,
     unpatchify,
 )
-from hoicap.generate.train import TrainConfig, flow_loss, shift_reference, train
+from hoicap.generate.train import (
+    WARP_SPEEDS,
+    TrainConfig,
+    flow_loss,
+    random_time_warp,
+    shift_reference,
+    time_warp,
+    train,
+)
 
 TINY = ModelConfig(width=48, height=32, frames=9, patch=8, tpatch=4, dim=32, depth=2, heads=2, control_blocks=1,
                    point_dim=16, point_queries=4, point_fourier=2)
@@ -191,6 +199,61 @@ def test_shifted_reference_is_a_later_frame_of_the_same_clip(clip_dir) -> None:
     assert not torch.equal(be.targets(out)[1], be.targets(batch)[1])  # the model's context is the new reference
     with pytest.raises(InputError, match="ref-shift"):
         TrainConfig(ref_shift=-0.1)
+
+
+def test_random_time_warps_start_at_the_reference_and_play_at_the_listed_speeds() -> None:
+    rng = np.random.default_rng(0)
+    seen: set[int] = set()
+    for _ in range(300):
+        w = random_time_warp(49, rng)
+        assert w.shape == (49,) and w.dtype == np.int64 and w[0] == 0 and w.min() >= 0 and w.max() <= 48
+        seen |= set(np.diff(w).tolist())
+    # holds, slow and fast forward (1.5 and 0.5 alternate 1/2 and 0/1 frames) and backwards all occur
+    assert seen <= {-1, 0, 1, 2} and seen == {-1, 0, 1, 2}
+    assert -1.0 in WARP_SPEEDS and 0.0 in WARP_SPEEDS
+    # one segment: one speed s for the whole clip, frame i shows floor(clip(i * s, 0, 8))
+    speeds = set()
+    for seed in range(40):
+        s = float(np.random.default_rng(seed).choice(WARP_SPEEDS, size=1)[0])
+        speeds.add(s)
+        expected = np.floor(np.clip(np.arange(9) * s, 0, 8) + 1e-9)
+        assert np.array_equal(random_time_warp(9, np.random.default_rng(seed), segments=1), expected), s
+    assert speeds == set(WARP_SPEEDS)
+
+
+def test_time_warp_replays_video_and_condition_on_one_time_line(clip_dir) -> None:
+    batch = tiny_batch(clip_dir)
+    before = {k: v.clone() for k, v in batch.items()}
+    assert time_warp(batch, 0.0, np.random.default_rng(0)) is batch
+    warp = np.array([0, 0, 0, 2, 4, 6, 8, 7, 6])
+    out = time_warp(batch, 1.0, np.random.default_rng(0), warps=[warp, None])
+    assert all(torch.equal(batch[k], before[k]) for k in batch)  # the input batch is not changed
+    for k in ("video", "points", "labels", "uv", "mask"):
+        assert torch.equal(out[k][0], before[k][0][torch.as_tensor(warp)])  # clip 0: every tensor alike
+        assert torch.equal(out[k][1], before[k][1])  # clip 1 (no warp) untouched
+    assert torch.equal(out["video"][:, 0], before["video"][:, 0])  # the reference stays
+    drawn = time_warp(batch, 1.0, np.random.default_rng(3))
+    assert torch.equal(drawn["video"][:, 0], before["video"][:, 0]) and not torch.equal(drawn["video"], before["video"])
+    with pytest.raises(ValueError, match="starting at 0"):
+        time_warp(batch, 1.0, np.random.default_rng(0), warps=[np.arange(1, 10) % 9, None])
+    with pytest.raises(InputError, match="time-warp"):
+        TrainConfig(time_warp=1.5)
+
+
+def test_training_applies_the_time_warp(clip_dir, tmp_path) -> None:
+    clips = [load_clip_tensors(p, (TINY.width, TINY.height), TINY.frames, points=256)
+             for p in sorted(clip_dir.glob("*.npz"))]
+    losses = []
+    for i, frac in enumerate((0.0, 1.0)):
+        torch.manual_seed(0)
+        model = ControlledDiT(TINY)
+        with torch.no_grad():
+            model.base.out.weight.normal_(std=0.1)
+        model.reset_control()
+        st = train(BundledBackend(model), clips, TrainConfig(stage="control", steps=1, batch=2, points=128,
+                                                             warmup=1, time_warp=frac), tmp_path / str(i))
+        losses.append(st["losses"][0])
+    assert losses[0] != losses[1]  # same model, batch picks and noise: only the warped clips differ
 
 
 def test_trained_base_loads_into_a_controlnet_of_another_shape(clip_dir, tmp_path) -> None:
