@@ -54,3 +54,17 @@ def test_scanned_training_clips_are_real_scans_and_resume(synthetic_session, syn
     assert prepare_scans(train, ("lift",), [3], frames=9, size="144x96", clip_size=(48, 32),
                          cache_dir=synthetic_cache_dir) == out
     assert out[0].stat().st_mtime_ns == stamp  # a finished scan is not redone
+
+
+def test_motion_variant_clips_share_the_reference_and_move_elsewhere(synthetic_cache_dir, tmp_path) -> None:
+    from hoicap.generate.data import prepare_synthetic
+
+    out = prepare_synthetic(tmp_path, ("slide",), [2], frames=9, size="48x32", cache_dir=synthetic_cache_dir,
+                            motions=(0, 1))
+    assert [p.name for p in out] == ["slide_00002.npz", "slide_00002_m1.npz"] and list_clips(tmp_path) == out
+    a, b = (load_clip_tensors(p, (48, 32), 9) for p in out)
+    pa, pb = (hoicap.io.read_rgb(p.with_suffix(".png")) for p in out)
+    assert np.array_equal(pa, pb)  # one reference (the mp4s differ by their encoding only)
+    first, last = (np.abs(a.video[i].astype(int) - b.video[i]).mean() for i in (0, -1))
+    assert first < 0.5 * last
+    assert np.allclose(a.uv[0], b.uv[0], atol=1e-4) and not np.allclose(a.uv[-1], b.uv[-1], atol=1e-2)  # two motions
