@@ -66,6 +66,10 @@ class SfmConfig:
     max_features: int = 8192
     #: 'known' (the session's K, refined by BA), 'shared' (one unknown camera), 'fixed' (K held constant)
     intrinsics: str = "known"
+    #: intrinsics 'known': a focal length refined by more than this fraction of the given one is suspect (a nearly
+    #: planar scene lets bundle adjustment trade focal length for depth); mapping runs again with K fixed and the
+    #: model with the lower reprojection error (and no fewer registered keyframes) is kept
+    max_focal_change: float = 0.1
     #: exclude hand/object pixels from feature extraction (the label maps, or a cheap skin/motion mask)
     mask_dynamic: bool = True
     #: refuse when fewer than this fraction of the keyframes registered
@@ -77,6 +81,8 @@ class SfmConfig:
     def __post_init__(self) -> None:
         _check_choice("sfm.matching", self.matching, ("auto", "sequential", "exhaustive"))
         _check_choice("sfm.intrinsics", self.intrinsics, ("known", "shared", "fixed"))
+        if self.max_focal_change <= 0:
+            raise InputError(f"sfm.max_focal_change must be > 0, got {self.max_focal_change}")
         if not 0 < self.min_registered_fraction <= 1:
             raise InputError(f"sfm.min_registered_fraction must be in (0, 1], got {self.min_registered_fraction}")
 

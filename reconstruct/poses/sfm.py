@@ -229,18 +229,40 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
                     pycolmap.match_image_pairs(db, pairing_options=pycolmap.ImportedPairingOptions(
                         match_list_path=str(pairs)), device=pycolmap.Device.cpu)
                 loop_info = {"candidates": len(loops), "verified": _verified(db, loops)}
-        opts = pycolmap.IncrementalPipelineOptions()
-        opts.random_seed = cfg.seed
-        opts.min_model_size = 3
-        opts.multiple_models = False
-        opts.ba_refine_focal_length = cfg.intrinsics != "fixed"
-        opts.ba_refine_extra_params = cfg.intrinsics != "fixed"
-        opts.ba_refine_principal_point = False
-        models = pycolmap.incremental_mapping(db, img_dir, workdir / "model", opts)
-    if not models:
+
+        def mapping(refine: bool, model_dir: Path) -> Any:
+            opts = pycolmap.IncrementalPipelineOptions()
+            opts.random_seed = cfg.seed
+            opts.min_model_size = 3
+            opts.multiple_models = False
+            opts.ba_refine_focal_length = refine
+            opts.ba_refine_extra_params = refine
+            opts.ba_refine_principal_point = False
+            models = pycolmap.incremental_mapping(db, img_dir, model_dir, opts)
+            return max(models.values(), key=lambda r: r.num_reg_images()) if models else None
+
+        rec = mapping(cfg.intrinsics != "fixed", workdir / "model")
+        refit = None
+        if rec is not None and cfg.intrinsics == "known":
+            focal = float(next(iter(rec.cameras.values())).calibration_matrix()[0, 0]) / s
+            change = abs(focal / float(K[0, 0]) - 1.0)
+            if change > cfg.max_focal_change:
+                # a nearly planar scene lets BA trade focal length for depth: map again with K held
+                fixed = mapping(False, workdir / "model_fixed_k")
+                refit = {"refined_focal_px": round(focal, 2), "given_focal_px": round(float(K[0, 0]), 2),
+                         "refined_reprojection_px": round(float(rec.compute_mean_reprojection_error()), 4),
+                         "refined_registered": int(rec.num_reg_images()), "kept": "refined"}
+                if fixed is not None:
+                    refit["fixed_reprojection_px"] = round(float(fixed.compute_mean_reprojection_error()), 4)
+                    refit["fixed_registered"] = int(fixed.num_reg_images())
+                    if (fixed.num_reg_images() >= rec.num_reg_images()
+                            and refit["fixed_reprojection_px"] <= refit["refined_reprojection_px"]):
+                        rec, refit["kept"] = fixed, "fixed"
+                log.warning("SfM refined the focal length by %.0f%% (%.1f -> %.1f px); mapped again with K fixed, "
+                            "kept the %s model", 100 * change, K[0, 0], focal, refit["kept"])
+    if rec is None:
         raise PoseRefusal(f"SfM registered no model from {len(keys)} keyframes (too little texture, overlap or "
                           f"parallax; see {log_path}); " + FEW + ALTERNATIVES)
-    rec = max(models.values(), key=lambda r: r.num_reg_images())
     rec.write(workdir / "model")
     registered = {im.name: im for im in rec.images.values() if im.has_pose}
     frac = len(registered) / len(keys)
@@ -253,6 +275,7 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         "loop_detection": (None if matching != "sequential" else "vocab tree" if cfg.vocab_tree else
                            f"clip bag of words ({cfg.loop_pairs} per keyframe)" if cfg.loop_pairs else "off"),
         "loop_pairs": loop_info,
+        "focal_refit": refit,
     }
     if frac < 0.4 or frac < cfg.min_registered_fraction:
         log.warning("SfM registered only %d of %d keyframes (%.0f%%)", len(registered), len(keys), 100 * frac)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hoicap.errors import InputError
 from hoicap.formats.scan import Scan
 from hoicap.formats.session import Session
 from hoicap.reconstruct.config import FramesConfig, SfmConfig
@@ -39,6 +40,32 @@ def test_sfm_handheld_ate_within_1_percent_and_metric_points(tmp_path, handheld)
     assert 0.97 < res["ate"]["scale"] < 1.03  # metric from the sensor depth
     for name, d in res["chamfer_max_frame_m"].items():
         assert d <= 0.005, (name, d)
+
+
+def test_sfm_maps_again_with_k_fixed_when_the_refined_focal_drifts(tmp_path):
+    """A nearly planar scene lets BA trade focal length for depth (the handheld pour capture with tracked masks
+    drifted from 266 to 137 px, 45 degrees of rotation error); a drift past ``max_focal_change`` maps again with
+    K held and keeps the model with the lower reprojection error. A tiny threshold forces the refit here."""
+    from hoicap.reconstruct.labels import open_labels
+
+    s = Session.read(synthetic(scene="pour", camera_path="handheld", frames=12, width=320, height=240, seed=11))
+    sel = list(range(12))
+    labels = open_labels("gt", s, "cam0", sel, [f"{i:06d}" for i in sel], (320, 240))
+    res = sfm_poses(s, "cam0", sel, tmp_path / "sfm", SfmConfig(max_focal_change=1e-9), FramesConfig(), labels)
+    refit = res.info["focal_refit"]
+    assert refit is not None and refit["given_focal_px"] == pytest.approx(s.camera("cam0").intrinsics[0, 0], abs=0.01)
+    assert (tmp_path / "sfm" / "model_fixed_k").is_dir()
+    kept = refit["kept"]
+    fixed_wins = (refit["fixed_registered"] >= refit["refined_registered"]
+                  and refit["fixed_reprojection_px"] <= refit["refined_reprojection_px"])
+    assert kept == ("fixed" if fixed_wins else "refined")
+    assert res.info["mean_reprojection_error_px"] == pytest.approx(refit[f"{kept}_reprojection_px"], abs=1e-3)
+    if kept == "fixed":
+        assert res.K[0, 0] == pytest.approx(refit["given_focal_px"], abs=0.01)
+    a = ate(res.cam_from_world, s.gt.cam_from_world("cam0"))
+    assert a["rotation_max_deg"] < 1.0, a
+    with pytest.raises(InputError, match="max_focal_change"):
+        SfmConfig(max_focal_change=0)
 
 
 def test_sfm_refuses_a_static_camera(tmp_path):
