@@ -58,16 +58,19 @@ smaller. ``mask_motion_*_px``: how far the tracked hands move from their frame-0
 video whose hands stay where the reference has them from one whose hands move. About 1 s of tracking per
 video.
 
-Time-warped condition (``motion_warp``; ``--no-warps`` skips it): a foreign motion WITH a ground-truth video.
-Every clip is replayed on a fixed time line (:data:`BENCH_WARPS`: ``hold_then_fast`` holds frame 0 for 12
-frames, then plays at double speed and holds the last frame; ``back_and_forth`` plays to frame 24 and back to
-frame 0), video and condition alike (``hoicap.generate.train.time_warp``), so the reference is the clip's own
-and only the condition says the hands wait, hurry or return. The warped condition is generated from and scored
-against the warped GT video (full-frame PSNR/SSIM, masked PSNR over the warped GT masks), beside the video
-generated from the clip's original condition scored against the same warped GT (``*_orig``: what a model that
-ignores the condition's timing gets). Mask stage: tracked hands of the warped-condition video against the
-warped condition's projected hand points and against the original's (frames 8..48; closer to the warped ones =
-the timing is followed).
+Foreign motions with a ground-truth video: the clip's own reference A, another motion's condition, scored
+against that motion's video. ``motion_warp`` (``--no-warps`` skips it): A replayed on a fixed time line
+(:data:`BENCH_WARPS`: ``hold_then_fast`` holds frame 0 for 12 frames, then plays at double speed and holds the
+last frame; ``back_and_forth`` plays to frame 24 and back to frame 0), video and condition alike
+(:func:`warp_tensors`): only the condition says the hands wait, hurry or return. ``motion_variant``
+(``--variants DIR``): for every ``<clip>_m<k>.npz`` in DIR whose ``<clip>`` is in ``--data``, the synthetic
+motion variant k of A's capture (``SyntheticConfig.motion``: the same scene and frame 0, the held object taken
+elsewhere; ``python -m hoicap.generate.prepare`` writes them to ``eval_variants/``). The other
+motion's condition is generated from A's reference and scored against the other motion's GT video (full-frame
+PSNR/SSIM, masked PSNR over its GT masks), beside the video generated from A's own condition scored against the
+same GT (``*_own``: what a model that ignores the condition's motion gets). Mask stage: tracked hands of the
+other-condition video against the other motion's projected hand points and against A's (frames 8..48; closer to
+the other's = the condition's motion is followed).
 """
 
 from __future__ import annotations
@@ -283,6 +286,8 @@ def main(argv: list[str] | None = None) -> dict:
                     help="generate and score every clip (--no-clips: the motion swaps only)")
     ap.add_argument("--warps", action=argparse.BooleanOptionalAction, default=True,
                     help="the time-warped condition measure (motion_warp, see above)")
+    ap.add_argument("--variants", type=Path, default=None,
+                    help="folder of motion-variant clips (<clip>_m<k>.npz) of clips in --data (motion_variant)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--strips", type=Path, default=None, help="folder for PNG strips (GT / conditioned / none)")
@@ -445,52 +450,71 @@ def main(argv: list[str] | None = None) -> dict:
         swaps[key] = [swap(pa, pb) for pa, pb in picked]
         if swaps[key]:
             summary[key] = summarise(swaps[key])
+    # foreign motions WITH a ground-truth video: the clip's own reference, another motion's condition
+    cases: dict[str, list[tuple[Path, str, object, np.ndarray]]] = {"motion_warp": [], "motion_variant": []}
     if a.warps:
-        warp_rows = []
         for p in paths:
-            c, masks = tensors[p], gt_masks(p, size, cfg.frames)
-            orig = generate_frames(model, c.video[0], c, steps=a.steps, seed=a.seed, guidance=a.guidance,
-                                   show_progress=False)
-            own = hand_centroids_from_points(c.uv, c.labels, size)
+            masks = gt_masks(p, size, cfg.frames)
             for wname, fn in BENCH_WARPS.items():
                 w = fn(cfg.frames)
-                cw = warp_tensors(c, w)
-                frames = generate_frames(model, c.video[0], cw, steps=a.steps, seed=a.seed, guidance=a.guidance,
-                                         show_progress=False)
-                r = {"clip": p.stem, "warp": wname, "preset": p.stem.split("_")[0]}
-                for mode, video in (("warped", frames), ("orig", orig)):
-                    for k, v in frame_scores(video[1:], cw.video[1:], masks[w][1:]).items():
-                        r[f"{k}_{mode}"] = v
-                if a.mask_stage:
-                    tracked = track(frames, p)
-                    target = hand_centroids_from_points(cw.uv, cw.labels, size)
-                    m_w = np.linalg.norm(tracked[sel] - target[sel], axis=1)
-                    m_o = np.linalg.norm(tracked[sel] - own[sel], axis=1)
-                    both = np.isfinite(m_w) & np.isfinite(m_o)
-                    r.update({"mask_to_warped_px": _nanstat(np.nanmean, m_w),
-                              "mask_to_original_px": _nanstat(np.nanmean, m_o),
-                              "mask_frames_closer_to_warped": float((m_w[both] < m_o[both]).mean()) if both.any()
-                              else float("nan"),
-                              "warped_vs_original_points_px": _nanstat(
-                                  np.nanmean, np.linalg.norm(target[sel] - own[sel], axis=1))})
-                warp_rows.append(r)
-                print(json.dumps(r), flush=True)
-        swaps["motion_warp"] = warp_rows
-        mw: dict = {"pairs": len(warp_rows)}
-        for k in warp_rows[0]:
-            if k not in ("clip", "warp", "preset"):
-                mw[k] = float(np.nanmean([r[k] for r in warp_rows]))
-        mw["masked_psnr_gain_over_orig_db"] = mw["psnr_masked_warped"] - mw["psnr_masked_orig"]
-        mw["psnr_masked_better_than_orig"] = int(sum(r["psnr_masked_warped"] > r["psnr_masked_orig"]
-                                                     for r in warp_rows))
+                cases["motion_warp"].append((p, wname, warp_tensors(tensors[p], w), masks[w]))
+    if a.variants is not None:
+        by_stem = {p.stem: p for p in paths}
+        for vp in sorted(a.variants.glob("*_m*.npz")):
+            base = by_stem.get(vp.stem.rsplit("_m", 1)[0])
+            if base is not None:
+                cases["motion_variant"].append((base, vp.stem, load_clip_tensors(vp, size, cfg.frames, points=8192),
+                                                gt_masks(vp, size, cfg.frames)))
+    own_frames: dict[Path, np.ndarray] = {}
+    for key, todo in ((k, v) for k, v in cases.items() if v):
+        follow_rows = []
+        for p, other, cw, wmasks in todo:
+            c = tensors[p]
+            if p not in own_frames:  # the clip's own condition: what ignoring the other motion would give
+                own_frames[p] = generate_frames(model, c.video[0], c, steps=a.steps, seed=a.seed,
+                                                guidance=a.guidance, show_progress=False)
+            frames = generate_frames(model, c.video[0], cw, steps=a.steps, seed=a.seed, guidance=a.guidance,
+                                     show_progress=False)
+            r = {"clip": p.stem, "other": other, "preset": p.stem.split("_")[0]}
+            for mode, video in (("other", frames), ("own", own_frames[p])):
+                for k, v in frame_scores(video[1:], cw.video[1:], wmasks[1:]).items():
+                    r[f"{k}_{mode}"] = v
+            if a.mask_stage:
+                tracked = track(frames, p)
+                own = hand_centroids_from_points(c.uv, c.labels, size)
+                target = hand_centroids_from_points(cw.uv, cw.labels, size)
+                m_w = np.linalg.norm(tracked[sel] - target[sel], axis=1)
+                m_o = np.linalg.norm(tracked[sel] - own[sel], axis=1)
+                both = np.isfinite(m_w) & np.isfinite(m_o)
+                r.update({"mask_to_other_px": _nanstat(np.nanmean, m_w),
+                          "mask_to_own_px": _nanstat(np.nanmean, m_o),
+                          "mask_frames_closer_to_other": float((m_w[both] < m_o[both]).mean()) if both.any()
+                          else float("nan"),
+                          "other_vs_own_points_px": _nanstat(np.nanmean, np.linalg.norm(target[sel] - own[sel],
+                                                                                        axis=1))})
+            follow_rows.append(r)
+            print(json.dumps(r), flush=True)
+        swaps[key] = follow_rows
+        mw: dict = {"pairs": len(follow_rows)}
+        for k in follow_rows[0]:
+            if k not in ("clip", "other", "preset"):
+                mw[k] = float(np.nanmean([r[k] for r in follow_rows]))
+        mw["masked_psnr_gain_over_own_db"] = mw["psnr_masked_other"] - mw["psnr_masked_own"]
+        mw["psnr_masked_better_than_own"] = int(sum(r["psnr_masked_other"] > r["psnr_masked_own"]
+                                                    for r in follow_rows))
         if a.mask_stage:
-            mw["mask_closer_to_warped"] = int(sum(r["mask_to_warped_px"] < r["mask_to_original_px"]
-                                                  for r in warp_rows))
-        for wname in BENCH_WARPS:
-            sub = [r for r in warp_rows if r["warp"] == wname]
-            mw[wname] = {k: float(np.nanmean([r[k] for r in sub])) for k in sub[0]
-                         if k not in ("clip", "warp", "preset")}
-        summary["motion_warp"] = mw
+            mw["mask_closer_to_other"] = int(sum(r["mask_to_other_px"] < r["mask_to_own_px"] for r in follow_rows))
+        groups = BENCH_WARPS if key == "motion_warp" else ("handover", "training presets")
+        for g in groups:
+            sub = [r for r in follow_rows if (r["other"] == g if key == "motion_warp" else
+                                              (r["preset"] == "handover") == (g == "handover"))]
+            if sub:
+                mw[g] = {k: float(np.nanmean([r[k] for r in sub])) for k in sub[0]
+                         if k not in ("clip", "other", "preset")}
+                mw[g]["pairs"] = len(sub)
+                if a.mask_stage:
+                    mw[g]["mask_closer_to_other"] = int(sum(r["mask_to_other_px"] < r["mask_to_own_px"] for r in sub))
+        summary[key] = mw
     if a.mask_stage:
         summary["mask_stage"] = {"scale": MASK_SCALE, "prompt": a.mask_prompt,
                                  "seconds_per_video": float(np.mean(mask_seconds)) if mask_seconds else None}
@@ -514,16 +538,14 @@ def main(argv: list[str] | None = None) -> dict:
                   f"GT floor {ms['mask_error_on_gt_px']:.2f} px; "
                   f"proxy: {ms['to_condition_px']:.2f} vs {ms['to_original_px']:.2f}, "
                   f"{ms['closer_to_condition']}/{ms['pairs']}")
-    if "motion_warp" in summary:
-        mw = summary["motion_warp"]
-        line = (f"motion_warp ({mw['pairs']} clip x warp): masked PSNR vs the warped GT "
-                f"{mw['psnr_masked_warped']:.2f} dB from the warped condition, "
-                f"{mw['psnr_masked_orig']:.2f} from the original "
-                f"({mw['psnr_masked_better_than_orig']}/{mw['pairs']} better)")
+    for key in (k for k in ("motion_warp", "motion_variant") if k in summary):
+        mw = summary[key]
+        line = (f"{key} ({mw['pairs']} cases): masked PSNR vs the other motion's GT {mw['psnr_masked_other']:.2f} dB "
+                f"from its condition, {mw['psnr_masked_own']:.2f} from the clip's own "
+                f"({mw['psnr_masked_better_than_own']}/{mw['pairs']} better)")
         if a.mask_stage:
-            line += (f"; tracked hands to the warped points {mw['mask_to_warped_px']:.2f} px, to the original "
-                     f"{mw['mask_to_original_px']:.2f} (closer to warped in "
-                     f"{mw['mask_closer_to_warped']}/{mw['pairs']})")
+            line += (f"; tracked hands to the other motion's points {mw['mask_to_other_px']:.2f} px, to the own "
+                     f"{mw['mask_to_own_px']:.2f} (closer to the other in {mw['mask_closer_to_other']}/{mw['pairs']})")
         print(line)
     if a.json:
         a.json.write_text(json.dumps({"summary": summary, "clips": rows, **swaps}, indent=2))

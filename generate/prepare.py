@@ -5,7 +5,8 @@ clips of the same presets (seeds 1000..) made by ``hoicap scan`` from RGB-D capt
 ``--motion-variants K`` more clips of each of the first ``--motion-seeds`` seeds: the same scene and frame 0,
 the held object taken elsewhere (``<preset>_<seed>_m<k>.npz``), so that a reference does not tell the motion.
 Evaluation: seeds 9000.. of the same presets (never seen in training) and the whole ``handover`` preset
-(left out of training entirely).
+(left out of training entirely); ``eval_variants/`` holds their motion variants 1..K (``--motion-variants``) for
+``bench/bench_generate.py --variants``.
 """
 
 from __future__ import annotations
@@ -34,8 +35,14 @@ def main(argv: list[str] | None = None) -> None:
     if a.only in ("eval", "both"):
         seeds = list(range(EVAL_SEED0, EVAL_SEED0 + a.eval_seeds))
         prepare_synthetic(a.out / "eval", TRAIN_PRESETS, seeds, size=a.size, cache_dir=a.cache)
-        prepare_synthetic(a.out / "eval", (HELD_OUT_PRESET,), list(range(EVAL_SEED0, EVAL_SEED0 + 2 * a.eval_seeds)),
-                          size=a.size, cache_dir=a.cache)
+        handover_seeds = list(range(EVAL_SEED0, EVAL_SEED0 + 2 * a.eval_seeds))
+        prepare_synthetic(a.out / "eval", (HELD_OUT_PRESET,), handover_seeds, size=a.size, cache_dir=a.cache)
+        if a.motion_variants > 0:
+            motions = tuple(range(1, a.motion_variants + 1))
+            prepare_synthetic(a.out / "eval_variants", TRAIN_PRESETS, seeds, size=a.size, cache_dir=a.cache,
+                              motions=motions)
+            prepare_synthetic(a.out / "eval_variants", (HELD_OUT_PRESET,), handover_seeds, size=a.size,
+                              cache_dir=a.cache, motions=motions)
     if a.only in ("train", "both"):
         prepare_synthetic(a.out / "train", TRAIN_PRESETS, range(a.train_seeds), size=a.size, cache_dir=a.cache)
         if a.motion_variants > 0 and a.motion_seeds > 0:

@@ -20,6 +20,7 @@ from typing import Any
 from hoicap import __version__
 
 CACHE_VERSION = 1
+MOTION_VERSION = 2  #: the ranges of the motion variants (presets.py); bumped when they change
 
 
 def cache_root() -> Path:
@@ -33,6 +34,8 @@ def cache_key(cfg: Any) -> str:
     opts = asdict(cfg)
     if opts.get("motion") == 0:  # motion variant 0 is the capture made before variants existed: same key
         del opts["motion"]
+    else:
+        opts["motion_version"] = MOTION_VERSION
     blob = json.dumps({"cfg": opts, "version": __version__, "cache": CACHE_VERSION}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

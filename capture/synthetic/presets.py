@@ -191,8 +191,8 @@ def lift(b: _Builder) -> str:
     b.distractors(int(b.rng.integers(0, 3)), [(-0.2, 0.18), (0.0, 0.26), (-0.25, -0.06)], ("mug", "box", "cylinder"))
     t = b.jitter([0.12, 0.25, 0.33, 0.36, 0.55, 0.62, 0.74, 0.76, 0.84])
     T0 = b.obj_pose(k, 0)
-    up = b.vary([-0.02, -0.04, 0.15], [-0.12, -0.08, 0.06], [0.10, 0.08, 0.20])
-    down = b.vary([0.0, 0.0], [-0.12, -0.08], [0.08, 0.10])
+    up = b.vary([-0.02, -0.04, 0.15], [-0.20, -0.12, 0.05], [0.14, 0.12, 0.25])
+    down = b.vary([0.0, 0.0], [-0.20, -0.10], [0.12, 0.14])
     b.tracks[k].add(t[3], T0).add(t[4], offset(T0, up)).add(t[5], offset(T0, up))
     b.tracks[k].add(t[6], offset(T0, [down[0], down[1], 0.0]))
     obj = b.objects[k]
@@ -214,8 +214,8 @@ def pour(b: _Builder) -> str:
         spout, tilt = np.array([0, 0, obj.height]), b.rng.uniform(80, 100)
     R_yaw = T0[:3, :3]
     R_tilt = rot("y", -tilt) @ R_yaw
-    approach = b.vary([0.06, 0.0, 0.05], [0.02, -0.08, 0.03], [0.14, 0.08, 0.14])
-    down = b.vary([0.0, 0.0], [-0.02, -0.10], [0.10, 0.10])
+    approach = b.vary([0.06, 0.0, 0.05], [0.0, -0.12, 0.03], [0.20, 0.12, 0.20])
+    down = b.vary([0.0, 0.0], [-0.10, -0.15], [0.15, 0.15])
     lifted = pose(R_yaw, mug_top + approach - R_yaw @ spout)
     tilted = pose(R_tilt, mug_top - R_tilt @ spout)
     t = b.jitter([0.12, 0.22, 0.30, 0.45, 0.57, 0.68, 0.77, 0.88, 0.90, 0.95])
@@ -233,7 +233,7 @@ def slide(b: _Builder) -> str:
     obj, T0 = b.objects[k], b.obj_pose(k, 0)
     t = b.jitter([0.12, 0.25, 0.33, 0.36, 0.74, 0.78, 0.86])
     turn = float(b.rng.uniform(15, 35))
-    dest = b.vary([-0.12, 0.10, turn], [-0.22, -0.10, -35.0], [0.10, 0.16, 45.0])
+    dest = b.vary([-0.12, 0.10, turn], [-0.30, -0.15, -45.0], [0.15, 0.20, 45.0])
     end = pose(rot("z", float(dest[2])) @ T0[:3, :3], [dest[0], dest[1], 0.0])
     b.tracks[k].add(t[3], T0).add(t[4], end)
     L = b.hand("right").length
@@ -253,7 +253,7 @@ def handover(b: _Builder) -> str:
     b.distractors(int(b.rng.integers(0, 2)), [(0.0, 0.25), (-0.22, 0.22)], ("mug", "bowl"))
     obj, T0 = b.objects[k], b.obj_pose(k, 0)
     t = b.jitter([0.08, 0.16, 0.22, 0.24, 0.42, 0.44, 0.5, 0.56, 0.6, 0.64, 0.8, 0.82, 0.88])
-    e = b.vary([-0.17, 0.02], [-0.25, -0.06], [-0.10, 0.12])  # the hand-over place stays: the left hand's
+    e = b.vary([-0.17, 0.02], [-0.30, -0.10], [-0.05, 0.16])  # the hand-over place stays: the left hand's
     mid = offset(pose(T0[:3, :3], [0.0, 0.0, 0.0]), [0, 0, 0.13])  # rest pose at frame 0 is set by it
     end = pose(T0[:3, :3], [e[0], e[1], 0.0])
     b.tracks[k].add(t[3], T0).add(t[4], mid).add(t[8], mid).add(t[10], end)
@@ -271,8 +271,8 @@ def bimanual(b: _Builder) -> str:
     obj, T0 = b.objects[k], b.obj_pose(k, 0)
     t = b.jitter([0.12, 0.22, 0.30, 0.32, 0.52, 0.60, 0.78, 0.82, 0.9])
     turn = float(b.rng.uniform(10, 20))
-    u_ = b.vary([0.0, -0.08, 0.14, turn], [-0.10, -0.10, 0.08, -25.0], [0.10, 0.02, 0.20, 25.0])
-    e = b.vary([-0.02, 0.08], [-0.14, -0.02], [0.14, 0.12])
+    u_ = b.vary([0.0, -0.08, 0.14, turn], [-0.15, -0.12, 0.06, -35.0], [0.15, 0.06, 0.25, 35.0])
+    e = b.vary([-0.02, 0.08], [-0.20, -0.06], [0.20, 0.16])
     up = pose(rot("z", float(u_[3])) @ T0[:3, :3], [u_[0], u_[1], u_[2]])
     end = pose(up[:3, :3], [e[0], e[1], 0.0])
     b.tracks[k].add(t[3], T0).add(t[4], up).add(t[5], up).add(t[6], end)
