@@ -65,7 +65,7 @@ last frame; ``back_and_forth`` plays to frame 24 and back to frame 0), video and
 (:func:`warp_tensors`): only the condition says the hands wait, hurry or return. ``motion_variant``
 (``--variants DIR``): for every ``<clip>_m<k>.npz`` in DIR whose ``<clip>`` is in ``--data``, the synthetic
 motion variant k of A's capture (``SyntheticConfig.motion``: the same scene and frame 0, the held object taken
-elsewhere; ``python -m hoicap.generate.prepare`` writes them to ``eval_variants/``). The other
+elsewhere; ``python -m hoicap.generate.prepare --motion-variants K`` writes them to ``eval_variants/``). The other
 motion's condition is generated from A's reference and scored against the other motion's GT video (full-frame
 PSNR/SSIM, masked PSNR over its GT masks), beside the video generated from A's own condition scored against the
 same GT (``*_own``: what a model that ignores the condition's motion gets). Mask stage: tracked hands of the

@@ -26,7 +26,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--train-seeds", type=int, default=60, help="seeds per training preset")
     ap.add_argument("--eval-seeds", type=int, default=3, help="held-out seeds per preset (and of handover)")
     ap.add_argument("--scan-seeds", type=int, default=10, help="scanned training clips per training preset")
-    ap.add_argument("--motion-variants", type=int, default=2, help="motion variants (k = 1..K) per varied seed")
+    ap.add_argument("--motion-variants", type=int, default=0,
+                    help="motion variants (k = 1..K) per varied seed, in train/ and eval_variants/ (the shipped "
+                         "weights: 0; the variant experiment of docs/generate.md: 2)")
     ap.add_argument("--motion-seeds", type=int, default=30, help="training seeds (0..N-1) that get motion variants")
     ap.add_argument("--size", default="144x96", help="render size WxH (3:2)")
     ap.add_argument("--cache", type=Path, default=None, help="synthetic capture cache folder")
