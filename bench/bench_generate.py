@@ -109,8 +109,9 @@ def warp_tensors(c, warp: np.ndarray):
     """A ClipTensors replayed on ``warp`` (source frame indices [T]): video, points, labels, uv and mask alike."""
     from dataclasses import replace
 
-    return replace(c, name=f"{c.name}@warp", video=c.video[warp], points=c.points[warp], labels=c.labels[warp],
-                   uv=c.uv[warp], mask=c.mask[warp])
+    from hoicap.generate.data import PER_FRAME
+
+    return replace(c, name=f"{c.name}@warp", **{k: getattr(c, k)[warp] for k in PER_FRAME})
 
 
 def clip_gt(clip_path: Path):
@@ -212,6 +213,15 @@ def _nanstat(f, d: np.ndarray) -> float:
     return float(f(d)) if np.isfinite(d).any() else float("nan")
 
 
+def distances_to(tracked: np.ndarray, to: np.ndarray, away: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Per-frame distances of ``tracked`` centroids [T, 2] to ``to`` and to ``away`` (NaN where either is NaN),
+    and the fraction of the frames with both where ``tracked`` is closer to ``to`` (NaN when none)."""
+    d_to = np.linalg.norm(tracked - to, axis=1)
+    d_away = np.linalg.norm(tracked - away, axis=1)
+    both = np.isfinite(d_to) & np.isfinite(d_away)
+    return d_to, d_away, float((d_to[both] < d_away[both]).mean()) if both.any() else float("nan")
+
+
 def hand_motion(cents: np.ndarray, sel: slice) -> float:
     """Mean distance (frames ``sel``) of the hand centroid from its frame-0 position: how far the hands move."""
     return _nanstat(np.nanmean, np.linalg.norm(cents[sel] - cents[:1], axis=1))
@@ -307,6 +317,7 @@ def main(argv: list[str] | None = None) -> dict:
     paths = sorted(a.data.glob("*.npz"))[:a.limit]
     rows, seconds, mask_seconds = [], [], []
     tensors = {}
+    gt_label_maps: dict[Path, np.ndarray] = {}  # per clip: GT label maps at model size [T, h, w]
     prompts: dict[Path, tuple[list, dict | None]] = {}
     sel = slice(8, None)  # after the first tubelet: the reference's own hands have had time to move
     mask_gt: dict[Path, np.ndarray] = {}  # per clip: tracked hands on its GT video, distance to its points [41]
@@ -320,7 +331,7 @@ def main(argv: list[str] | None = None) -> dict:
     for p in paths:
         c = load_clip_tensors(p, size, cfg.frames, points=8192)
         tensors[p] = c
-        masks = gt_masks(p, size, cfg.frames)
+        masks = gt_label_maps[p] = gt_masks(p, size, cfg.frames)
         row = {"clip": p.stem, "preset": p.stem.split("_")[0]}
         own = hand_centroids_from_points(c.uv, c.labels, size)
         if a.mask_stage:
@@ -408,15 +419,12 @@ def main(argv: list[str] | None = None) -> dict:
              "gt_energy_in_original_hands": change_energy(A.video[sel], ha, hb)}
         if a.mask_stage:
             tracked = track(frames, pa)
-            m_b = np.linalg.norm(tracked[sel] - cb[sel], axis=1)
-            m_a = np.linalg.norm(tracked[sel] - ca[sel], axis=1)
-            both = np.isfinite(m_b) & np.isfinite(m_a)
+            m_b, m_a, closer = distances_to(tracked[sel], cb[sel], ca[sel])
             r.update({"mask_to_condition_px": _nanstat(np.nanmean, m_b),
                       "mask_to_original_px": _nanstat(np.nanmean, m_a),
                       "mask_to_condition_median_px": _nanstat(np.nanmedian, m_b),
                       "mask_to_original_median_px": _nanstat(np.nanmedian, m_a),
-                      "mask_frames_closer_to_condition": float((m_b[both] < m_a[both]).mean()) if both.any()
-                      else float("nan"),
+                      "mask_frames_closer_to_condition": closer,
                       "mask_frames_tracked": float(np.isfinite(tracked[sel, 0]).mean()),
                       "mask_motion_px": hand_motion(tracked, sel),
                       "condition_points_motion_px": hand_motion(cb, sel),
@@ -454,10 +462,9 @@ def main(argv: list[str] | None = None) -> dict:
     cases: dict[str, list[tuple[Path, str, object, np.ndarray]]] = {"motion_warp": [], "motion_variant": []}
     if a.warps:
         for p in paths:
-            masks = gt_masks(p, size, cfg.frames)
             for wname, fn in BENCH_WARPS.items():
                 w = fn(cfg.frames)
-                cases["motion_warp"].append((p, wname, warp_tensors(tensors[p], w), masks[w]))
+                cases["motion_warp"].append((p, wname, warp_tensors(tensors[p], w), gt_label_maps[p][w]))
     if a.variants is not None:
         by_stem = {p.stem: p for p in paths}
         for vp in sorted(a.variants.glob("*_m*.npz")):
@@ -480,17 +487,11 @@ def main(argv: list[str] | None = None) -> dict:
                 for k, v in frame_scores(video[1:], cw.video[1:], wmasks[1:]).items():
                     r[f"{k}_{mode}"] = v
             if a.mask_stage:
-                tracked = track(frames, p)
-                own = hand_centroids_from_points(c.uv, c.labels, size)
                 target = hand_centroids_from_points(cw.uv, cw.labels, size)
-                m_w = np.linalg.norm(tracked[sel] - target[sel], axis=1)
-                m_o = np.linalg.norm(tracked[sel] - own[sel], axis=1)
-                both = np.isfinite(m_w) & np.isfinite(m_o)
-                r.update({"mask_to_other_px": _nanstat(np.nanmean, m_w),
-                          "mask_to_own_px": _nanstat(np.nanmean, m_o),
-                          "mask_frames_closer_to_other": float((m_w[both] < m_o[both]).mean()) if both.any()
-                          else float("nan"),
-                          "other_vs_own_points_px": _nanstat(np.nanmean, np.linalg.norm(target[sel] - own[sel],
+                m_w, m_o, closer = distances_to(track(frames, p)[sel], target[sel], cents[p][sel])
+                r.update({"mask_to_other_px": _nanstat(np.nanmean, m_w), "mask_to_own_px": _nanstat(np.nanmean, m_o),
+                          "mask_frames_closer_to_other": closer,
+                          "other_vs_own_points_px": _nanstat(np.nanmean, np.linalg.norm(target[sel] - cents[p][sel],
                                                                                         axis=1))})
             follow_rows.append(r)
             print(json.dumps(r), flush=True)

@@ -157,6 +157,10 @@ def prepare_scans(out_dir: str | Path, presets: tuple[str, ...], seeds: range | 
     return out
 
 
+#: the per-frame fields of :class:`ClipTensors` (and of a training batch), first axis = frame
+PER_FRAME = ("video", "points", "labels", "uv", "mask")
+
+
 @dataclass
 class ClipTensors:
     """One clip at model resolution.

@@ -32,7 +32,7 @@ from hoicap import io as hio
 from hoicap.config import as_dict
 from hoicap.errors import InputError
 from hoicap.generate.backend import Backend, collate, resolve_device, to_device
-from hoicap.generate.data import ClipTensors
+from hoicap.generate.data import PER_FRAME, ClipTensors
 from hoicap.log import get_logger
 
 log = get_logger("generate")
@@ -138,7 +138,7 @@ def time_warp(batch: dict[str, torch.Tensor], frac: float, rng: np.random.Genera
         idx = torch.as_tensor(w, dtype=torch.long)
         if idx.shape != (T,) or int(idx[0]) != 0 or int(idx.min()) < 0 or int(idx.max()) >= T:
             raise ValueError(f"a time warp needs {T} source frames in 0..{T - 1}, starting at 0")
-        for k in ("video", "points", "labels", "uv", "mask"):
+        for k in PER_FRAME:
             out[k][b] = batch[k][b, idx.to(batch[k].device)]
     return out
 

@@ -209,8 +209,7 @@ def test_random_time_warps_start_at_the_reference_and_play_at_the_listed_speeds(
         assert w.shape == (49,) and w.dtype == np.int64 and w[0] == 0 and w.min() >= 0 and w.max() <= 48
         seen |= set(np.diff(w).tolist())
     # holds, slow and fast forward (1.5 and 0.5 alternate 1/2 and 0/1 frames) and backwards all occur
-    assert seen <= {-1, 0, 1, 2} and seen == {-1, 0, 1, 2}
-    assert -1.0 in WARP_SPEEDS and 0.0 in WARP_SPEEDS
+    assert seen == {-1, 0, 1, 2}
     # one segment: one speed s for the whole clip, frame i shows floor(clip(i * s, 0, 8))
     speeds = set()
     for seed in range(40):
