@@ -64,8 +64,10 @@ against that motion's video. ``motion_warp`` (``--no-warps`` skips it): A replay
 last frame; ``back_and_forth`` plays to frame 24 and back to frame 0), video and condition alike
 (:func:`warp_tensors`): only the condition says the hands wait, hurry or return. ``motion_variant``
 (``--variants DIR``): for every ``<clip>_m<k>.npz`` in DIR whose ``<clip>`` is in ``--data``, the synthetic
-motion variant k of A's capture (``SyntheticConfig.motion``: the same scene and frame 0, the held object taken
-elsewhere; ``python -m hoicap.generate.prepare --motion-variants K`` writes them to ``eval_variants/``). The other
+motion variant k of A's capture (``SyntheticConfig.motion``: the same scene and frame 0; odd k takes the held
+object elsewhere, even k grasps nothing and wanders the hands over the table; ``python -m
+hoicap.generate.prepare --motion-variants K`` writes them to ``eval_variants/``; reported per preset group and
+per kind, ``destination`` and ``wander``). The other
 motion's condition is generated from A's reference and scored against the other motion's GT video (full-frame
 PSNR/SSIM, masked PSNR over its GT masks), beside the video generated from A's own condition scored against the
 same GT (``*_own``: what a model that ignores the condition's motion gets). Mask stage: tracked hands of the
@@ -505,10 +507,17 @@ def main(argv: list[str] | None = None) -> dict:
                                                     for r in follow_rows))
         if a.mask_stage:
             mw["mask_closer_to_other"] = int(sum(r["mask_to_other_px"] < r["mask_to_own_px"] for r in follow_rows))
-        groups = BENCH_WARPS if key == "motion_warp" else ("handover", "training presets")
-        for g in groups:
-            sub = [r for r in follow_rows if (r["other"] == g if key == "motion_warp" else
-                                              (r["preset"] == "handover") == (g == "handover"))]
+        if key == "motion_warp":
+            groups = {w: (lambda r, w=w: r["other"] == w) for w in BENCH_WARPS}
+        else:  # by preset, and by the kind of variant (odd k: other destinations, even k: wandering hands)
+            from hoicap.capture.synthetic.presets import wanders
+
+            groups = {"handover": lambda r: r["preset"] == "handover",
+                      "training presets": lambda r: r["preset"] != "handover",
+                      "destination": lambda r: not wanders(int(r["other"].rsplit("_m", 1)[1])),
+                      "wander": lambda r: wanders(int(r["other"].rsplit("_m", 1)[1]))}
+        for g, pick in groups.items():
+            sub = [r for r in follow_rows if pick(r)]
             if sub:
                 mw[g] = {k: float(np.nanmean([r[k] for r in sub])) for k in sub[0]
                          if k not in ("clip", "other", "preset")}

@@ -40,8 +40,8 @@ def synthetic(
     seed: Annotated[int, typer.Option(help="Seed of every random choice; the same seed gives byte-identical "
                                            "output.")] = 0,
     motion: Annotated[int, typer.Option(
-        help="Motion variant: 0 = the preset's own motion; k >= 1 keeps the scene and frame 0 and redraws where "
-             "the held object goes.")] = 0,
+        help="Motion variant: 0 = the preset's own motion; k >= 1 keeps the scene and frame 0: odd k redraws "
+             "where the held object goes, even k grasps nothing and moves the hands over the table.")] = 0,
     gt_points: Annotated[int, typer.Option(
         "--gt-points", help="Ground-truth surface samples per labelled instance and frame.")] = 2000,
     rgb_format: Annotated[str, typer.Option("--rgb-format", help="RGB image files: png (lossless) or jpg.")] = "png",

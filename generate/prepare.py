@@ -3,7 +3,8 @@
 Training: presets lift, pour, slide, bimanual with seeds 0..N-1 (ground-truth points), plus ``--scan-seeds``
 clips of the same presets (seeds 1000..) made by ``hoicap scan`` from RGB-D captures (``train/scan_*``), plus
 ``--motion-variants K`` more clips of each of the first ``--motion-seeds`` seeds: the same scene and frame 0,
-the held object taken elsewhere (``<preset>_<seed>_m<k>.npz``), so that a reference does not tell the motion.
+for odd k the held object taken elsewhere, for even k no grasp and the hands wandering over the table
+(``<preset>_<seed>_m<k>.npz``), so that a reference does not tell the motion.
 Evaluation: seeds 9000.. of the same presets (never seen in training) and the whole ``handover`` preset
 (left out of training entirely); ``eval_variants/`` holds their motion variants 1..K (``--motion-variants``) for
 ``bench/bench_generate.py --variants``.

@@ -20,7 +20,7 @@ from typing import Any
 from hoicap import __version__
 
 CACHE_VERSION = 1
-MOTION_VERSION = 2  #: the ranges of the motion variants (presets.py); bumped when they change
+MOTION_VERSION = 3  #: the motion variants of presets.py (3: even variants wander); bumped when they change
 
 
 def cache_root() -> Path:

@@ -52,7 +52,8 @@ class SyntheticConfig:
     hfov_deg: float = 62.0
     shadows: bool = True
     seed: int = 0
-    motion: int = 0  #: motion variant: 0 = the preset's script; k >= 1 = same scene and frame 0, other destinations
+    motion: int = 0  #: motion variant: 0 = the preset's script; k >= 1 = same scene and frame 0, odd k: other
+    #: destinations of the held object, even k: no grasp, the hands wander over the table
     gt_points: int = 2000
     rgb_format: str = "png"
 

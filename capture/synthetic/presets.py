@@ -10,8 +10,11 @@ Motion variants (``SyntheticConfig.motion``): variant 0 is the preset's script. 
 and everything up to the grasp (so frame 0 is identical) and redraws where the held object goes (lift height
 and put-down place, slide destination, pour approach and put-down place, hand-over put-down place,
 bimanual carry) from its own stream
-``(seed, 9, k)``; the scene's own draws are made in the same order, so they do not change. A clip's reference
-then no longer tells where its hands go; only the motion does (the generator's training data).
+``(seed, 9, k)``; the scene's own draws are made in the same order, so they do not change. Even variants
+(k = 2, 4, ..) are *wander* variants instead: no grasp, the objects stay where they are, and each hand leaves
+its frame-0 pose for random waypoints over the table (:func:`wander`), so its path has nothing to do with
+where the objects are. A clip's reference then no longer tells where its hands go; only the motion does (the
+generator's training data).
 """
 
 from __future__ import annotations
@@ -304,13 +307,50 @@ def charuco(b: _Builder, view_dirs: np.ndarray) -> str:
     return "move the ChArUco calibration board in front of the cameras"
 
 
+WANDER_REACH = ((-0.22, 0.22), (0.02, 0.34), (-0.02, 0.09))  #: waypoint offsets from the rest pose, x y z (m)
+WANDER_TURN_DEG = 35.0  #: waypoint yaw about the world z axis, at most (degrees)
+
+
+def wanders(motion: int) -> bool:
+    """Whether motion variant ``motion`` is a wander variant (even k >= 2) rather than other destinations."""
+    return motion > 0 and motion % 2 == 0
+
+
+def wander(b: _Builder) -> str:
+    """Turn the built script into a wander variant, drawing from ``b.motion_rng``: objects keep their frame-0
+    pose, no hand grasps, and each hand holds its frame-0 pose until a start in [0.05, 0.2], then moves through
+    2-4 waypoints (offsets from that pose in :data:`WANDER_REACH`, turned by up to :data:`WANDER_TURN_DEG`, the
+    fingers half open to closed) at jittered, increasing times, the last at 0.85-1.0."""
+    r = b.motion_rng
+    assert r is not None
+    for k, tr in enumerate(b.tracks):
+        b.tracks[k] = Track().add(0.0, tr.at(0.0)[0])
+    lo, hi = np.array(WANDER_REACH).T
+    for side in sorted(b.hand_tracks):
+        T0, g0 = b.hand_tracks[side].at(0.0)
+        b.attach[side] = []
+        n = int(r.integers(2, 5))
+        start, end = r.uniform(0.05, 0.2), r.uniform(0.85, 1.0)
+        gaps = np.cumsum(r.uniform(0.5, 1.5, n))
+        tr = Track().add(start, T0, g0)
+        for ti in gaps:
+            d = r.uniform(lo, hi) * ([1.0, 1.0, 1.0] if side == "right" else [-1.0, 1.0, 1.0])  # x mirrored
+            R = rot("z", float(r.uniform(-WANDER_TURN_DEG, WANDER_TURN_DEG))) @ T0[:3, :3]
+            tr.add(float(start + (end - start) * ti / gaps[-1]), pose(R, T0[:3, 3] + d), float(r.uniform(0.1, 0.6)))
+        b.hand_tracks[side] = tr
+    return "move the hands over the table"
+
+
 def run_preset(scene: str, rng: np.random.Generator, u: np.ndarray, view_dirs: np.ndarray,
-               motion_rng: np.random.Generator | None = None) -> Script:
+               motion_rng: np.random.Generator | None = None, wander_variant: bool = False) -> Script:
     """The script of ``scene`` sampled at normalised times ``u`` [F] in [0, 1]; ``view_dirs`` [C, 3] are unit
     vectors from the table centre towards each camera (at the first frame); ``motion_rng`` (a motion variant's
-    stream, None = variant 0) redraws where the held objects go."""
+    stream, None = variant 0) redraws where the held objects go, or with ``wander_variant`` where the free hands
+    go (:func:`wander`)."""
     fns: dict[str, Callable[[_Builder], str]] = {"lift": lift, "pour": pour, "slide": slide,
                                                 "handover": handover, "bimanual": bimanual}
     b = _Builder(rng, motion_rng)
     task = charuco(b, np.asarray(view_dirs, dtype=np.float64)) if scene == "charuco" else fns[scene](b)
+    if wander_variant and motion_rng is not None and scene != "charuco":
+        task = wander(b)
     return b.build(task, u)

@@ -16,7 +16,7 @@ from hoicap.capture.synthetic.camera import TARGET, CameraModel, handheld_poses,
 from hoicap.capture.synthetic.config import SyntheticConfig
 from hoicap.capture.synthetic.hand import hand_world, skin_albedo
 from hoicap.capture.synthetic.mesh import eval_samples, surface_samples
-from hoicap.capture.synthetic.presets import Script, run_preset
+from hoicap.capture.synthetic.presets import Script, run_preset, wanders
 from hoicap.capture.synthetic.renderer import FrameScene, Instance, Light, environment
 from hoicap.capture.synthetic.sensor import MEANING, sense
 from hoicap.capture.synthetic.textures import Noise3D
@@ -117,7 +117,8 @@ class RenderContext:
         dirs = np.stack([invert_pose(c[0])[:3, 3] for c in self.cfw]) - TARGET
         self.script = run_preset(cfg.scene, np.random.default_rng([cfg.seed, 2]), self.u,
                                  dirs / np.linalg.norm(dirs, axis=1, keepdims=True),
-                                 np.random.default_rng([cfg.seed, 9, cfg.motion]) if cfg.motion else None)
+                                 np.random.default_rng([cfg.seed, 9, cfg.motion]) if cfg.motion else None,
+                                 wander_variant=wanders(cfg.motion))
         lrng = np.random.default_rng([cfg.seed, 4])
         a = lrng.uniform(0, 2 * np.pi)
         self.light = Light(np.array([0.6 * np.cos(a), 0.6 * np.sin(a) - 0.2, lrng.uniform(1.3, 1.8)]),

@@ -115,6 +115,28 @@ def test_motion_variants_keep_the_scene_and_frame_0_and_take_the_object_elsewher
     assert min(moved) > 0.01 and np.median(moved) > 0.03  # metres: the hands go elsewhere
 
 
+@pytest.mark.parametrize("scene", ["lift", "pour", "slide", "handover", "bimanual"])
+def test_wander_variants_keep_frame_0_and_the_objects_and_move_the_free_hands_over_the_table(scene):
+    from hoicap.capture.synthetic.presets import WANDER_REACH, run_preset, wanders
+
+    assert [k for k in range(5) if wanders(k)] == [2, 4]
+    u, dirs = np.arange(49) / 48, np.array([[0.0, -0.6, 0.8]])
+    moved = []
+    for seed in range(4):
+        base = run_preset(scene, np.random.default_rng([seed, 2]), u, dirs)
+        var = run_preset(scene, np.random.default_rng([seed, 2]), u, dirs, np.random.default_rng([seed, 9, 2]),
+                         wander_variant=True)
+        assert var.task != base.task and [o.name for o in var.objects] == [o.name for o in base.objects]
+        assert np.array_equal(var.object_poses, np.repeat(base.object_poses[:1], 49, axis=0))  # nothing is moved
+        assert sorted(var.hand_poses) == sorted(base.hand_poses)
+        for side, poses in var.hand_poses.items():
+            assert np.array_equal(poses[:2], base.hand_poses[side][:2]) and np.isnan(var.wraps[side]).all()
+            d = poses[:, :3, 3] - poses[0, :3, 3]
+            assert np.all(d[:, 2] >= WANDER_REACH[2][0] - 1e-9) and np.all(d[:, 2] <= WANDER_REACH[2][1] + 1e-9)
+            moved.append(np.linalg.norm(d[:, :2], axis=1).max())
+    assert min(moved) > 0.02 and np.median(moved) > 0.12  # metres over the table, away from the preset's path
+
+
 def test_motion_variant_renders_frame_0_byte_identical_and_keeps_variant_0_cache_keys(tmp_path):
     from dataclasses import asdict
 
@@ -134,6 +156,12 @@ def test_motion_variant_renders_frame_0_byte_identical_and_keeps_variant_0_cache
     blob = json.dumps({"cfg": opts, "version": hoicap.__version__, "cache": cache.CACHE_VERSION}, sort_keys=True)
     assert cache.cache_key(cfg) == hashlib.sha256(blob.encode()).hexdigest()[:16]
     assert cache.cache_key(SyntheticConfig(**{**cfg.__dict__, "motion": 1})) != cache.cache_key(cfg)
+    # an even variant wanders: the render's objects stay put, its frame 0 is still the same
+    c = render_into(SyntheticConfig(**{**cfg.__dict__, "motion": 2}), tmp_path / "c")
+    assert _digest(c)["cam0/rgb/000000.png"] == da["cam0/rgb/000000.png"]
+    gc = hoicap.load(c).gt
+    assert np.array_equal(gc.object_poses(8), gc.object_poses(0)) and not np.allclose(ga.object_poses(8),
+                                                                                      ga.object_poses(0))
 
 
 def test_cache_renders_once_and_leaves_no_temporary_folders(tmp_path):
