@@ -77,9 +77,14 @@ class SfmConfig:
     #: refuse when the median baseline / median scene depth is below this (no parallax: a static camera)
     min_parallax: float = 0.02
     seed: int = 0
+    #: CPU threads of feature extraction, matching and mapping; 0 = all cores. pycolmap's multi-threaded mapping
+    #: is not repeatable run to run even with the seed; 1 thread is (same input, same poses), and slower
+    threads: int = 0
 
     def __post_init__(self) -> None:
         _check_choice("sfm.matching", self.matching, ("auto", "sequential", "exhaustive"))
+        if self.threads < 0:
+            raise InputError(f"sfm.threads must be >= 0 (0 = all cores), got {self.threads}")
         _check_choice("sfm.intrinsics", self.intrinsics, ("known", "shared", "fixed"))
         if self.max_focal_change <= 0:
             raise InputError(f"sfm.max_focal_change must be > 0, got {self.max_focal_change}")

@@ -202,7 +202,10 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         reader.mask_path = str(mask_dir)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.sift.max_num_features = cfg.max_features
-    extraction.num_threads = os.cpu_count() or 2
+    threads = cfg.threads or os.cpu_count() or 2
+    extraction.num_threads = threads
+    match_opts = pycolmap.FeatureMatchingOptions()
+    match_opts.num_threads = threads
     matching = cfg.matching if cfg.matching != "auto" else ("exhaustive" if len(keys) <= cfg.exhaustive_max
                                                             else "sequential")
     loop_info: dict[str, int] | None = None
@@ -213,26 +216,29 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
                                   reader_options=reader, extraction_options=extraction,
                                   device=pycolmap.Device.cpu)
         if matching == "exhaustive":
-            pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+            pycolmap.match_exhaustive(db, matching_options=match_opts, device=pycolmap.Device.cpu)
         else:
             pairing = pycolmap.SequentialPairingOptions()
             pairing.overlap = cfg.overlap
             if cfg.vocab_tree:
                 pairing.loop_detection = True
                 pairing.vocab_tree_path = cfg.vocab_tree
-            pycolmap.match_sequential(db, pairing_options=pairing, device=pycolmap.Device.cpu)
+            pycolmap.match_sequential(db, matching_options=match_opts, pairing_options=pairing,
+                                      device=pycolmap.Device.cpu)
             if not cfg.vocab_tree and cfg.loop_pairs > 0:
                 loops = loop_candidates(db, cfg.overlap, cfg.loop_pairs, cfg.seed)
                 if loops:
                     pairs = workdir / "loop_pairs.txt"
                     pairs.write_text("".join(f"{a} {b}\n" for a, b in loops))
-                    pycolmap.match_image_pairs(db, pairing_options=pycolmap.ImportedPairingOptions(
-                        match_list_path=str(pairs)), device=pycolmap.Device.cpu)
+                    imported = pycolmap.ImportedPairingOptions(match_list_path=str(pairs))
+                    pycolmap.match_image_pairs(db, matching_options=match_opts, pairing_options=imported,
+                                               device=pycolmap.Device.cpu)
                 loop_info = {"candidates": len(loops), "verified": _verified(db, loops)}
 
         def mapping(refine: bool, model_dir: Path) -> Any:
             opts = pycolmap.IncrementalPipelineOptions()
             opts.random_seed = cfg.seed
+            opts.num_threads = threads
             opts.min_model_size = 3
             opts.multiple_models = False
             opts.ba_refine_focal_length = refine

@@ -68,6 +68,18 @@ def test_sfm_maps_again_with_k_fixed_when_the_refined_focal_drifts(tmp_path):
         SfmConfig(max_focal_change=0)
 
 
+def test_sfm_with_one_thread_repeats_bit_for_bit(tmp_path):
+    """pycolmap's multi-threaded extraction, matching and mapping differ run to run (up to 0.4 in a pose entry
+    on this capture with 2 threads); ``sfm.threads = 1`` gives the same poses and intrinsics every time."""
+    s = Session.read(synthetic(scene="pour", camera_path="handheld", frames=8, width=320, height=240, seed=11))
+    sel = list(range(8))
+    runs = [sfm_poses(s, "cam0", sel, tmp_path / f"sfm{i}", SfmConfig(threads=1), FramesConfig()) for i in range(2)]
+    assert np.isfinite(runs[0].cam_from_world).all()
+    assert np.array_equal(runs[0].cam_from_world, runs[1].cam_from_world) and np.array_equal(runs[0].K, runs[1].K)
+    with pytest.raises(InputError, match="sfm.threads"):
+        SfmConfig(threads=-1)
+
+
 def test_sfm_refuses_a_static_camera(tmp_path):
     static = synthetic(scene="pour", cameras=1, frames=6, width=160, height=120, seed=4)
     with pytest.raises(PoseRefusal, match="does not move.*--poses rig"):
