@@ -6,8 +6,8 @@ clips of the same presets (seeds 1000..) made by ``hoicap scan`` from RGB-D capt
 for odd k the held object taken elsewhere, for even k no grasp and the hands wandering over the table
 (``<preset>_<seed>_m<k>.npz``), so that a reference does not tell the motion.
 Evaluation: seeds 9000.. of the same presets (never seen in training) and the whole ``handover`` preset
-(left out of training entirely); ``eval_variants/`` holds their motion variants 1..K (``--motion-variants``) for
-``bench/bench_generate.py --variants``.
+(left out of training entirely); ``eval_variants/`` holds their motion variants 1..K (``--eval-motion-variants``,
+by default ``--motion-variants``) for ``bench/bench_generate.py --variants``.
 """
 
 from __future__ import annotations
@@ -31,6 +31,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="motion variants (k = 1..K) per varied seed, in train/ and eval_variants/ (the shipped "
                          "weights: 0; the variant experiment of docs/generate.md: 2)")
     ap.add_argument("--motion-seeds", type=int, default=30, help="training seeds (0..N-1) that get motion variants")
+    ap.add_argument("--eval-motion-variants", type=int, default=None,
+                    help="motion variants 1..K of every held-out clip in eval_variants/ (default: --motion-variants)")
     ap.add_argument("--size", default="144x96", help="render size WxH (3:2)")
     ap.add_argument("--cache", type=Path, default=None, help="synthetic capture cache folder")
     ap.add_argument("--only", choices=("train", "eval", "both"), default="both")
@@ -40,8 +42,9 @@ def main(argv: list[str] | None = None) -> None:
         prepare_synthetic(a.out / "eval", TRAIN_PRESETS, seeds, size=a.size, cache_dir=a.cache)
         handover_seeds = list(range(EVAL_SEED0, EVAL_SEED0 + 2 * a.eval_seeds))
         prepare_synthetic(a.out / "eval", (HELD_OUT_PRESET,), handover_seeds, size=a.size, cache_dir=a.cache)
-        if a.motion_variants > 0:
-            motions = tuple(range(1, a.motion_variants + 1))
+        k_eval = a.motion_variants if a.eval_motion_variants is None else a.eval_motion_variants
+        if k_eval > 0:
+            motions = tuple(range(1, k_eval + 1))
             prepare_synthetic(a.out / "eval_variants", TRAIN_PRESETS, seeds, size=a.size, cache_dir=a.cache,
                               motions=motions)
             prepare_synthetic(a.out / "eval_variants", (HELD_OUT_PRESET,), handover_seeds, size=a.size,
