@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import copy
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -227,14 +227,21 @@ class CogVideoXBackend:
 
     ``batch`` must hold ``latents`` [B, F, C, h, w] (the VAE's, scaled) and ``image_latents`` (the reference's,
     padded with zeros to F frames, as the pipeline makes them) or ``video`` with ``vae`` given; ``text``
-    [B, L, D] T5 embeddings of the prompt; and the point fields of the bundled batch.
+    [B, L, D] T5 embeddings of the prompt (or ``encode_text`` given: :meth:`extend_batch` adds them from the
+    clips' prompts); and the point fields of the bundled batch. Only the ControlNet is checkpointed by
+    :func:`hoicap.generate.train.train` (``checkpoint_prefix``): the frozen base stays in its diffusers folder.
     """
 
+    checkpoint_prefix = "control."
+
     def __init__(self, base: nn.Module, control: CogVideoXControlNet, vae: Any = None,
-                 scheduler_config: dict[str, Any] | None = None) -> None:
+                 scheduler_config: dict[str, Any] | None = None,
+                 encode_text: Callable[[str], torch.Tensor] | None = None) -> None:
         self.base = base.eval()
         self.control = control
         self.vae = vae
+        self.encode_text = encode_text
+        self._text: dict[str, torch.Tensor] = {}
         self.model = nn.ModuleDict({"base": base, "control": control})
         self.map = FlowToVPrediction(ddpm_alphas_cumprod(scheduler_config))
         for p in self.base.parameters():
@@ -258,6 +265,20 @@ class CogVideoXBackend:
         ctx = {"image_latents": img, "text": batch["text"], "ofs": batch.get("ofs"),
                "rotary": rotary_embedding(self.base, tuple(latent_hw), latent_frames)}
         return x0, ctx, weight
+
+    def extend_batch(self, batch: dict[str, torch.Tensor], clips: list[Any]) -> dict[str, torch.Tensor]:
+        """Add ``text`` [B, L, D], the prompt embeddings of the batch's clips (each prompt encoded once)."""
+        if "text" in batch:
+            return batch
+        if self.encode_text is None:
+            raise MissingDependencyError("training CogVideoX on condition clips (their prompts need T5)",
+                                         "CogVideoXBackend(..., encode_text=...), e.g. encode_prompt with "
+                                         "load_cogvideox(folder)'s tokenizer and text encoder")
+        for c in clips:
+            if c.prompt not in self._text:
+                self._text[c.prompt] = self.encode_text(c.prompt).reshape(-1, self.base.config.text_embed_dim)
+        device = batch["points"].device
+        return dict(batch, text=torch.stack([self._text[c.prompt] for c in clips]).to(device))
 
     def _encode(self, video: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         vae = self.vae

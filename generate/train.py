@@ -10,7 +10,8 @@ squared error is weighted per element by ``1 + mask`` in stage ``control`` (mask
 condition points) and by 1 in stage ``base``. AdamW, constant learning rate after a short warm-up, gradient
 clipping at 1.
 
-Checkpoints (resumable, in ``OUT``): ``{stage}.safetensors`` (all model weights), ``{stage}_optim.pt`` (the
+Checkpoints (resumable, in ``OUT``): ``{stage}.safetensors`` (all model weights; a backend with a
+``checkpoint_prefix``, CogVideoX: only the weights under it, the ControlNet), ``{stage}_optim.pt`` (the
 optimiser state, read back with ``torch.load(weights_only=True)``), ``{stage}_state.json`` (step, loss
 history, config) and ``loss_{stage}.png``. Training stops at ``steps`` or when ``minutes`` run out, whichever
 comes first, and saves.
@@ -209,7 +210,9 @@ def save_checkpoint(out: Path, stage: str, backend: Backend, opt: torch.optim.Op
     from safetensors.torch import save_file
 
     out.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().cpu().contiguous() for k, v in backend.model.state_dict().items()}
+    prefix = getattr(backend, "checkpoint_prefix", None)  # a frozen multi-GB base is not saved every 2 minutes
+    tensors = {k: v.detach().cpu().contiguous() for k, v in backend.model.state_dict().items()
+               if prefix is None or k.startswith(prefix)}
     tmp = out / f".{stage}.safetensors.tmp"
     save_file(tensors, str(tmp))
     tmp.replace(out / f"{stage}.safetensors")
@@ -266,7 +269,7 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
     params = _trainable(backend, stage)
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.99))
     if ckpt.is_file():
-        load_weights(backend.model, ckpt)
+        load_weights(backend.model, ckpt, prefix=getattr(backend, "checkpoint_prefix", None))
         params = _trainable(backend, stage)
         opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.99))
         opt.load_state_dict(torch.load(out / f"{stage}_optim.pt", weights_only=True, map_location=device))
@@ -287,6 +290,8 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
             batch = time_warp(batch, cfg.time_warp, rng)
             batch = shift_reference(batch, cfg.ref_shift, rng)
         batch = to_device(batch, device)
+        if hasattr(backend, "extend_batch"):  # what the backend needs beyond the clips' tensors (CogVideoX: T5 text)
+            batch = backend.extend_batch(batch, [clips[i] for i in pick])
         loss = flow_loss(backend, batch, stage, gen, cfg.t_uniform)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -151,3 +152,51 @@ def test_crop_region_matches_pipeline() -> None:
 
     for src in [(30, 45), (4, 6), (10, 30), (40, 20)]:
         assert _crop_region(src, 45, 30) == pipe.get_resize_crop_region_for_grid(src, 45, 30)
+
+
+def test_the_trainer_trains_it_on_condition_clips_and_checkpoints_only_the_controlnet(tmp_path) -> None:
+    """``generate.train.train`` on ClipTensors: the video through a (tiny, random) CogVideoX VAE, the prompts
+    through ``encode_text``; the checkpoint holds the ControlNet alone and resumes."""
+    from diffusers import AutoencoderKLCogVideoX
+
+    from hoicap.errors import MissingDependencyError
+    from hoicap.generate.data import load_clip_tensors
+    from hoicap.generate.train import TrainConfig, train
+
+    from .conftest import make_clip
+
+    make_clip(tmp_path / "clips" / "a_000.npz", frames=FRAMES, size=(96, 64), seed=0)
+    clips = [load_clip_tensors(tmp_path / "clips" / "a_000.npz", (96, 64), FRAMES, points=64)]
+    torch.manual_seed(0)
+    vae = AutoencoderKLCogVideoX(in_channels=3, out_channels=3, latent_channels=C, block_out_channels=(32,) * 4,
+                                 layers_per_block=1, norm_num_groups=8, temporal_compression_ratio=4,
+                                 sample_height=64, sample_width=96).eval()
+    prompts: list[str] = []
+
+    def encode_text(prompt: str) -> torch.Tensor:
+        prompts.append(prompt)
+        return torch.full((1, 5, 12), float(len(prompt)) / 100)
+
+    def backend() -> CogVideoXBackend:
+        be = make()
+        return CogVideoXBackend(be.base, be.control, vae=vae, encode_text=encode_text)
+
+    be = backend()
+    base_before = {k: v.clone() for k, v in be.base.state_dict().items()}
+    cfg = dict(stage="control", batch=1, points=32, warmup=1, lr=1e-2, save_every_s=1e9)
+    state = train(be, clips, TrainConfig(steps=2, **cfg), tmp_path / "run")
+    assert state["step"] == 2 and all(np.isfinite(state["losses"]))
+    assert prompts == [clips[0].prompt]  # encoded once, reused
+    assert all(torch.equal(base_before[k], v) for k, v in be.base.state_dict().items())
+    from safetensors.torch import load_file
+
+    saved = load_file(str(tmp_path / "run" / "control.safetensors"))
+    assert saved and all(k.startswith("control.") for k in saved)
+    assert all(torch.equal(saved[k], v.cpu()) for k, v in be.model.state_dict().items() if k in saved)
+    be2 = backend()  # a fresh ControlNet (zero projections) takes the checkpoint's weights back
+    assert train(be2, clips, TrainConfig(steps=2, **cfg), tmp_path / "run")["step"] == 2
+    assert all(torch.equal(saved[k], v) for k, v in be2.model.state_dict().items() if k in saved)
+    state2 = train(be2, clips, TrainConfig(steps=3, **cfg), tmp_path / "run")
+    assert state2["step"] == 3 and state2["losses"][:2] == state["losses"]
+    with pytest.raises(MissingDependencyError, match="encode_text"):
+        CogVideoXBackend(be.base, be.control, vae=vae).extend_batch({"points": torch.zeros(1)}, clips)
