@@ -28,8 +28,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--eval-seeds", type=int, default=3, help="held-out seeds per preset (and of handover)")
     ap.add_argument("--scan-seeds", type=int, default=10, help="scanned training clips per training preset")
     ap.add_argument("--motion-variants", type=int, default=0,
-                    help="motion variants (k = 1..K) per varied seed, in train/ and eval_variants/ (the shipped "
-                         "weights: 0; the variant experiment of docs/generate.md: 2)")
+                    help="motion variants (k = 1..K) per varied seed, in train/ and eval_variants/ (0: the data of "
+                         "the shipped weights' first 6,610 control steps; their last phase: 2 with --motion-seeds 48)")
     ap.add_argument("--motion-seeds", type=int, default=30, help="training seeds (0..N-1) that get motion variants")
     ap.add_argument("--eval-motion-variants", type=int, default=None,
                     help="motion variants 1..K of every held-out clip in eval_variants/ (default: --motion-variants)")
