@@ -32,6 +32,18 @@ def generate_command(
     device: Annotated[str, typer.Option(help="auto (a CUDA GPU when torch sees one), cpu, cuda or cuda:N; the "
                                              "noise is drawn on the CPU, so a seed gives the same start "
                                              "anywhere.")] = "auto",
+    backend: Annotated[str, typer.Option(help="bundled (the model shipped in hoicap, 96x64) or cogvideox "
+                                              "(CogVideoX-5B-I2V + a ControlNet trained with `hoicap train "
+                                              "generator --backend cogvideox`, 720x480; a GPU).")] = "bundled",
+    cogvideox: Annotated[Path | None, typer.Option(help="--backend cogvideox: the CogVideoX-5b-I2V diffusers "
+                                                        "folder (default: $HOICAP_COGVIDEOX, else the Hugging "
+                                                        "Face cache).")] = None,
+    controlnet: Annotated[Path | None, typer.Option(help="--backend cogvideox: the ControlNet folder "
+                                                         "(controlnet.safetensors + controlnet.json).")] = None,
+    dtype: Annotated[str, typer.Option(help="--backend cogvideox: auto (bfloat16 on a GPU, float32 on the "
+                                            "CPU), float32 or bfloat16.")] = "auto",
+    prompt: Annotated[str | None, typer.Option(help="--backend cogvideox: the text prompt (default: the "
+                                                    "condition clip's; the bundled model has none).")] = None,
 ) -> None:
     """Generate a 49-frame video from a reference frame and a point-cloud condition clip.
 
@@ -41,9 +53,12 @@ def generate_command(
     """
     from hoicap.generate.sample import generate_video
 
+    if backend == "bundled" and (prompt is not None or dtype != "auto"):
+        raise typer.BadParameter("--prompt and --dtype are options of --backend cogvideox")
     out = generate_video(ref, output, condition=condition, steps=steps, seed=seed, guidance=guidance,
                          use_condition=not no_condition, weights=weights, fps=fps, threads=threads,
-                         device=device)
+                         device=device, backend=backend, cogvideox=cogvideox, controlnet=controlnet, dtype=dtype,
+                         prompt=prompt)
     typer.echo(str(out))
 
 
@@ -59,8 +74,10 @@ def train_generator_command(
     minutes: Annotated[float, typer.Option(help="Wall-clock budget of this run in minutes.")] = 30.0,
     steps: Annotated[int, typer.Option(help="Optimiser steps at most (per stage, counted across "
                                             "resumes).")] = 100_000,
-    batch: Annotated[int, typer.Option(help="Clips per step.")] = 4,
-    lr: Annotated[float, typer.Option(help="AdamW learning rate.")] = 3e-4,
+    batch: Annotated[int | None, typer.Option(help="Clips per step (default 4; 1 with --backend "
+                                                   "cogvideox).")] = None,
+    lr: Annotated[float | None, typer.Option(help="AdamW learning rate (default 3e-4; 1e-5 with --backend "
+                                                  "cogvideox).")] = None,
     points: Annotated[int, typer.Option(help="Points per frame per step (random subset).")] = 1024,
     threads: Annotated[int, typer.Option(help="Torch CPU threads (1 is fastest on a shared 2-core machine), "
                                               "0 = torch's default.")] = 1,
@@ -80,12 +97,32 @@ def train_generator_command(
                                              "batches and noise are drawn on the CPU from --seed.")] = "auto",
     max_clips: Annotated[int | None, typer.Option("--max-clips", help="Use at most this many clips.")] = None,
     export: Annotated[Path | None, typer.Option(help="After the control stage, write model.safetensors + "
-                                                     "config.json here (generate/weights ships them).")] = None,
+                                                     "config.json here (generate/weights ships them); with "
+                                                     "--backend cogvideox controlnet.safetensors + "
+                                                     "controlnet.json.")] = None,
+    backend: Annotated[str, typer.Option(help="bundled, or cogvideox: a ControlNet around the frozen "
+                                              "CogVideoX-5B-I2V (stage control only; a GPU).")] = "bundled",
+    cogvideox: Annotated[Path | None, typer.Option(help="--backend cogvideox: the CogVideoX-5b-I2V diffusers "
+                                                        "folder (default: $HOICAP_COGVIDEOX, else the Hugging "
+                                                        "Face cache).")] = None,
+    blocks: Annotated[int, typer.Option(help="--backend cogvideox: base blocks the ControlNet copies (18 as "
+                                             "DaS; 0 = all).")] = 18,
+    dtype: Annotated[str, typer.Option(help="--backend cogvideox: auto (bfloat16 on a GPU, float32 on the "
+                                            "CPU), float32 or bfloat16 (the new layers stay float32).")] = "auto",
 ) -> None:
     """Train the bundled generator; `hoicap train generator --help` shows the recipe of the shipped weights."""
-    from hoicap.generate.sample import train_bundled
+    from hoicap.generate.sample import BACKENDS, train_bundled, train_cogvideox
 
-    state = train_bundled(data, output, stage=stage, minutes=minutes, steps=steps, batch=batch, lr=lr,
-                          points=points, threads=threads, seed=seed, max_clips=max_clips, export=export,
-                          t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp, device=device)
+    if backend not in BACKENDS:
+        raise typer.BadParameter(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    common = dict(minutes=minutes, steps=steps, points=points, threads=threads, seed=seed, max_clips=max_clips,
+                  export=export, t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp, device=device)
+    if backend == "cogvideox":
+        state = train_cogvideox(data, output, cogvideox=cogvideox, blocks=blocks or None, stage=stage,
+                                batch=batch or 1, lr=lr or 1e-5, dtype=dtype, **common)  # type: ignore[arg-type]
+    else:
+        if cogvideox is not None or dtype != "auto" or blocks != 18:
+            raise typer.BadParameter("--cogvideox, --blocks and --dtype are options of --backend cogvideox")
+        state = train_bundled(data, output, stage=stage, batch=batch or 4, lr=lr or 3e-4,
+                              **common)  # type: ignore[arg-type]
     typer.echo(str(state))

@@ -15,7 +15,7 @@ predicted ``v`` converts to the flow velocity ``eps - x0 = (sigma x + alpha v) -
 prompt reaches the model as T5 embeddings (``encoder_hidden_states``; :func:`encode_prompt` with the folder's
 text encoder).
 
-diffusers is imported only when the adapter is used (``pip install diffusers``).
+diffusers is imported only when the adapter is used (``pip install 'hoicap[cogvideox]'``).
 """
 
 from __future__ import annotations
@@ -41,7 +41,8 @@ def _diffusers() -> Any:
     try:
         import diffusers
     except ImportError:
-        raise MissingDependencyError("the CogVideoX adapter (diffusers)", "pip install diffusers") from None
+        raise MissingDependencyError("the CogVideoX adapter (diffusers)", "pip install 'hoicap[cogvideox]' "
+                                     "(diffusers, transformers, accelerate, sentencepiece)") from None
     return diffusers
 
 
@@ -127,11 +128,12 @@ class CogVideoXControlNet(nn.Module):
         h = self.patch_embed(encoder_hidden_states, hidden_states)
         L = encoder_hidden_states.shape[1]
         enc, h = h[:, :L], h[:, L:]
-        h = h + self.cond_in(cond.to(h.dtype))
+        # the new layers (point encoder, cond_in, outs) stay float32 when the copied blocks are bfloat16
+        h = h + self.cond_in(cond.to(self.cond_in.weight.dtype)).to(h.dtype)
         out = []
         for block, proj in zip(self.blocks, self.outs, strict=True):
             h, enc = block(hidden_states=h, encoder_hidden_states=enc, temb=emb, image_rotary_emb=image_rotary_emb)
-            out.append(proj(h))
+            out.append(proj(h.to(proj.weight.dtype)).to(h.dtype))
         return out
 
 
@@ -242,7 +244,10 @@ class CogVideoXBackend:
         self.vae = vae
         self.encode_text = encode_text
         self._text: dict[str, torch.Tensor] = {}
-        self.model = nn.ModuleDict({"base": base, "control": control})
+        modules: dict[str, nn.Module] = {"base": base, "control": control}
+        if isinstance(vae, nn.Module):
+            modules["vae"] = vae  # moves with the model (train's --device); not checkpointed (checkpoint_prefix)
+        self.model = nn.ModuleDict(modules)
         self.map = FlowToVPrediction(ddpm_alphas_cumprod(scheduler_config))
         for p in self.base.parameters():
             p.requires_grad_(False)
@@ -280,15 +285,34 @@ class CogVideoXBackend:
         device = batch["points"].device
         return dict(batch, text=torch.stack([self._text[c.prompt] for c in clips]).to(device))
 
-    def _encode(self, video: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _vae_encode(self, video: torch.Tensor, mode: bool = False) -> torch.Tensor:
+        """Scaled latents [B, F', C, h, w] (float32, on ``video``'s device) of ``video`` [B, F, 3, H, W] in [-1, 1];
+        ``mode``: the posterior's mode (deterministic) instead of a sample (what training draws)."""
         vae = self.vae
-        sf = vae.config.scaling_factor
+        if vae is None:
+            raise MissingDependencyError("encoding videos for CogVideoX", "a VAE (load_cogvideox(folder))")
+        p = next(vae.parameters())
         with torch.no_grad():
-            lat = vae.encode(video.permute(0, 2, 1, 3, 4)).latent_dist.sample() * sf  # [B, C, F, h, w]
-            img = vae.encode(video[:, :1].permute(0, 2, 1, 3, 4)).latent_dist.sample() * sf
-        lat, img = lat.permute(0, 2, 1, 3, 4), img.permute(0, 2, 1, 3, 4)
+            dist = vae.encode(video.permute(0, 2, 1, 3, 4).to(p.device, p.dtype)).latent_dist
+            lat = (dist.mode() if mode else dist.sample()) * vae.config.scaling_factor  # [B, C, F', h, w]
+        return lat.permute(0, 2, 1, 3, 4).to(video.device, torch.float32)
+
+    def _encode(self, video: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        lat = self._vae_encode(video)
+        img = self._vae_encode(video[:, :1])
         pad = torch.zeros_like(lat[:, 1:])
         return lat, torch.cat([img, pad], dim=1)
+
+    def context(self, ref: torch.Tensor, text: torch.Tensor) -> tuple[dict[str, Any], tuple[int, ...]]:
+        """What sampling needs from a reference ``ref`` [B, 3, H, W] in [-1, 1] and prompt embeddings ``text``
+        [B, L, D]: the context of :meth:`velocity` (the reference's latent, its posterior mode, padded with zeros as
+        the pipeline does) and the latent shape [B, F', C, h, w] to sample."""
+        img = self._vae_encode(ref[:, None], mode=True)
+        f = self.control.grid[0]
+        image_latents = torch.cat([img, torch.zeros(img.shape[0], f - 1, *img.shape[2:], device=img.device)], dim=1)
+        ctx = {"image_latents": image_latents, "text": text.to(ref.device), "ofs": None,
+               "rotary": rotary_embedding(self.base, tuple(img.shape[-2:]), f)}
+        return ctx, tuple(image_latents.shape)
 
     def condition(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return self.control.condition_tokens(batch["points"], batch["labels"], batch["uv"])
@@ -297,23 +321,27 @@ class CogVideoXBackend:
                  control_scale: float = 1.0) -> torch.Tensor:
         scale, alpha, sigma = (c.reshape(-1, 1, 1, 1, 1).to(x.dtype) for c in self.map.coefficients(t))
         xd = scale * x
-        inp = torch.cat([xd, ctx["image_latents"].to(x.dtype)], dim=2)
+        dt = next(self.base.parameters()).dtype  # a bfloat16 model computes in bfloat16; the flow stays float32
+        inp = torch.cat([xd, ctx["image_latents"].to(x.dtype)], dim=2).to(dt)
+        text = ctx["text"].to(dt)
         tau = self.map.timestep(t)
         ofs = ctx.get("ofs")
         if ofs is None and self.base.ofs_embedding is not None:
             ofs = x.new_full((x.shape[0],), 2.0)
         res = None
         if cond is not None:
-            res = [r * control_scale for r in self.control(inp, ctx["text"], tau, cond, ofs, ctx["rotary"])]
-        v = base_forward(self.base, inp, ctx["text"], tau, ofs, ctx["rotary"], res)
+            res = [r * control_scale for r in self.control(inp, text, tau, cond, ofs, ctx["rotary"])]
+        v = base_forward(self.base, inp, text, tau, ofs, ctx["rotary"], res).to(x.dtype)
         return (sigma * xd + alpha * v) - (alpha * xd - sigma * v)
 
     def decode(self, x0: torch.Tensor, ctx: dict[str, Any]) -> torch.Tensor:
         if self.vae is None:
             raise MissingDependencyError("decoding CogVideoX latents", "a VAE (load_cogvideox(folder))")
+        p = next(self.vae.parameters())
         with torch.no_grad():
-            frames = self.vae.decode(x0.permute(0, 2, 1, 3, 4) / self.vae.config.scaling_factor).sample
-        return frames.permute(0, 2, 1, 3, 4).clamp(-1, 1)
+            z = (x0.permute(0, 2, 1, 3, 4) / self.vae.config.scaling_factor).to(p.device, p.dtype)
+            frames = self.vae.decode(z).sample
+        return frames.permute(0, 2, 1, 3, 4).to(x0.device, torch.float32).clamp(-1, 1)
 
     def base_parameters(self) -> Iterator[nn.Parameter]:
         return self.base.parameters()
@@ -333,7 +361,7 @@ def save_control(control: CogVideoXControlNet, folder: str | Path) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     tmp = folder / ".controlnet.safetensors.tmp"
-    save_file({k: v.detach().contiguous() for k, v in control.state_dict().items()}, str(tmp))
+    save_file({k: v.detach().cpu().contiguous() for k, v in control.state_dict().items()}, str(tmp))
     tmp.replace(folder / "controlnet.safetensors")
     f, h, w = control.grid
     p = int(control.patch_embed.patch_size)
@@ -358,7 +386,12 @@ def load_control(base: nn.Module, folder: str | Path) -> CogVideoXControlNet:
         raise FormatError(meta_file, f"expected 'hoicap.cogvideox-controlnet', got {meta.get('format')!r}", "format")
     control = CogVideoXControlNet(base, from_dict(CogControlConfig, meta["config"], "config."),
                                   tuple(meta["latent_hw"]))
-    missing, unexpected = control.load_state_dict(load_file(str(folder / "controlnet.safetensors")), strict=False)
+    try:
+        missing, unexpected = control.load_state_dict(load_file(str(folder / "controlnet.safetensors")),
+                                                      strict=False)
+    except RuntimeError as e:  # shapes that do not fit: another base or latent grid
+        detail = str(e).splitlines()[1].strip() if len(str(e).splitlines()) > 1 else str(e)
+        raise FormatError(folder / "controlnet.safetensors", f"does not fit this CogVideoX base: {detail}") from None
     if missing or unexpected:
         raise FormatError(folder / "controlnet.safetensors", f"does not fit: missing {missing[:3]}, "
                           f"unexpected {unexpected[:3]}")
@@ -391,3 +424,70 @@ def encode_prompt(tokenizer: Any, text_encoder: Any, prompt: str, max_length: in
                     add_special_tokens=True, return_tensors="pt").input_ids
     with torch.no_grad():
         return text_encoder(ids.to(text_encoder.device))[0]
+
+
+@dataclass(frozen=True)
+class CogGeometry:
+    """What a CogVideoX folder generates: ``width`` x ``height`` pixels (720x480 for CogVideoX-5b-I2V), ``frames``
+    frames (49), from ``latent_hw`` latents (60x90) ``temporal_compression`` frames per latent frame (4)."""
+
+    width: int
+    height: int
+    frames: int
+    latent_hw: tuple[int, int]
+    temporal_compression: int
+
+
+def geometry(base: nn.Module, vae: Any) -> CogGeometry:
+    """The pixel and frame size of ``base`` (its ``sample_*`` config) through ``vae``'s spatial compression."""
+    c = base.config
+    s = 2 ** (len(vae.config.block_out_channels) - 1)
+    return CogGeometry(int(c.sample_width * s), int(c.sample_height * s), int(c.sample_frames),
+                       (int(c.sample_height), int(c.sample_width)), int(vae.config.temporal_compression_ratio))
+
+
+DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
+
+def resolve_dtype(name: str, device: torch.device) -> torch.dtype:
+    """``--dtype``: ``auto`` (bfloat16 on a GPU, float32 on the CPU), ``float32`` or ``bfloat16``."""
+    from hoicap.errors import InputError
+
+    if name == "auto":
+        return torch.bfloat16 if device.type == "cuda" else torch.float32
+    if name not in DTYPES:
+        raise InputError(f"--dtype must be auto, float32 or bfloat16, got {name!r}")
+    return DTYPES[name]
+
+
+def build_backend(folder: str | Path | None = None, controlnet: str | Path | None = None, *,
+                  num_blocks: int | None = 18, dtype: torch.dtype = torch.float32
+                  ) -> tuple[CogVideoXBackend, CogGeometry]:
+    """A :class:`CogVideoXBackend` from a local diffusers folder (``None``: :func:`find_cogvideox`) with the
+    ControlNet saved in ``controlnet`` (:func:`save_control`) or, without one, a new zero-initialised one copying
+    the first ``num_blocks`` blocks. The frozen base, its VAE and T5 are in ``dtype``; the ControlNet's new layers
+    (point encoder, resampler, zero projections) stay float32. Prompts are encoded by the folder's T5 at the
+    base's ``max_text_seq_length`` (226)."""
+    m = load_cogvideox(folder, dtype)
+    base, vae = m["transformer"], m["vae"]
+    geo = geometry(base, vae)
+    if controlnet is not None:
+        control = load_control(base, controlnet)
+        if control.grid[0] != (geo.frames - 1) // geo.temporal_compression + 1 or \
+                tuple(g * base.config.patch_size for g in control.grid[1:]) != geo.latent_hw:
+            raise FormatError(Path(controlnet) / "controlnet.json", f"was trained for another latent grid "
+                              f"{control.grid} than this CogVideoX folder's ({geo.frames} frames, "
+                              f"{geo.latent_hw[1]}x{geo.latent_hw[0]} latents)", "latent_hw")
+    else:
+        control = CogVideoXControlNet(base, CogControlConfig(num_blocks=num_blocks, frames=geo.frames,
+                                                             temporal_compression=geo.temporal_compression),
+                                      geo.latent_hw)
+    tok, te = m["tokenizer"], m["text_encoder"]
+    length = int(base.config.max_text_seq_length)
+
+    def encode_text(prompt: str) -> torch.Tensor:
+        return encode_prompt(tok, te, prompt, max_length=length).float()
+
+    backend = CogVideoXBackend(base, control, vae=vae, scheduler_config=m["scheduler_config"],
+                               encode_text=encode_text)
+    return backend, geo

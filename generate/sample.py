@@ -31,6 +31,7 @@ from hoicap.log import get_logger, progress
 log = get_logger("generate")
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+BACKENDS = ("bundled", "cogvideox")  #: ``--backend`` of ``hoicap generate`` and ``hoicap train generator``
 ASPECT_TOLERANCE = 0.01
 
 
@@ -111,9 +112,10 @@ class Prepared:
     fps: float
 
 
-def prepare_inputs(ref_path: Path, condition: Path | None, cfg: ModelConfig, use_condition: bool = True
+def prepare_inputs(ref_path: Path, condition: Path | None, cfg: Any, use_condition: bool = True
                    ) -> Prepared:
-    """Apply the size/aspect policy (module docstring) to a reference image and its condition clip."""
+    """Apply the size/aspect policy (module docstring) to a reference image and its condition clip; ``cfg``
+    gives the model's ``width``, ``height`` and ``frames`` (a :class:`ModelConfig` or a CogVideoX geometry)."""
     import cv2
 
     from hoicap import io as hio
@@ -182,11 +184,32 @@ def generate_frames(model: ControlledDiT, ref: np.ndarray, clip: ClipTensors | N
     return ((frames.permute(0, 2, 3, 1).numpy() + 1) * 127.5).round().clip(0, 255).astype(np.uint8)
 
 
+def generate_frames_cogvideox(backend: Any, ref: np.ndarray, clip: ClipTensors | None, prompt: str,
+                              steps: int = 20, seed: int = 0, guidance: float = 1.0, show_progress: bool = True
+                              ) -> np.ndarray:
+    """Frames uint8 [T, H, W, 3] from a :class:`~hoicap.generate.cogvideox.CogVideoXBackend`, a reference at its
+    size and an optional condition, with the same sampler as the bundled model (the first frame is decoded too)."""
+    device = next(backend.model.parameters()).device
+    r = torch.from_numpy(np.ascontiguousarray(ref)).permute(2, 0, 1)[None].float().to(device) / 127.5 - 1.0
+    ctx, shape = backend.context(r, backend.encode_text(prompt))
+    cond = backend.condition(to_device(collate([clip]), device)) if clip is not None else None
+    x0 = sample(backend, ctx, shape, cond, steps=steps, guidance=guidance, seed=seed, show_progress=show_progress)
+    frames = backend.decode(x0, ctx)[0].cpu()
+    return ((frames.permute(0, 2, 3, 1).numpy() + 1) * 127.5).round().clip(0, 255).astype(np.uint8)
+
+
 def generate_video(ref: str | Path, output: str | Path, condition: str | Path | None = None, steps: int = 20,
                    seed: int = 0, guidance: float = 1.0, use_condition: bool = True,
                    weights: str | Path | None = None, fps: float | None = None, threads: int = 0,
-                   model: ControlledDiT | None = None, device: str = "cpu") -> Path:
-    """``hoicap generate``: write the generated video at the reference's (cropped) size; returns its path."""
+                   model: ControlledDiT | None = None, device: str = "cpu", backend: str = "bundled",
+                   cogvideox: str | Path | None = None, controlnet: str | Path | None = None,
+                   dtype: str = "auto", prompt: str | None = None) -> Path:
+    """``hoicap generate``: write the generated video at the reference's (cropped) size; returns its path.
+
+    ``backend="cogvideox"`` runs CogVideoX-5B-I2V from the diffusers folder ``cogvideox`` (default: found by
+    :func:`~hoicap.generate.cogvideox.find_cogvideox`) with the ControlNet in ``controlnet`` (a folder written by
+    ``hoicap train generator --backend cogvideox --export``), in ``dtype``, prompted with ``prompt`` (default:
+    the condition clip's); ``weights`` and ``model`` are the bundled model's."""
     import cv2
 
     from hoicap.video import write_video
@@ -194,17 +217,42 @@ def generate_video(ref: str | Path, output: str | Path, condition: str | Path | 
     output = Path(output)
     if output.suffix.lower() != ".mp4":
         raise InputError(f"-o must name an .mp4 file, got {output.name}")
+    if backend not in BACKENDS:
+        raise InputError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if threads:
         torch.set_num_threads(threads)
     dev = resolve_device(device)  # a bad --device fails before the weights load
-    model = (model or load_bundled(weights)).to(dev)
-    prep = prepare_inputs(Path(ref), Path(condition) if condition else None, model.cfg, use_condition)
+    ref, condition = Path(ref), Path(condition) if condition else None
     t0 = time.monotonic()
-    frames = generate_frames(model, prep.ref, prep.clip, steps=steps, seed=seed, guidance=guidance)
-    log.info("generated %d frames in %.1f s (%s, %s)", len(frames), time.monotonic() - t0,
+    if backend == "bundled":
+        if controlnet is not None or cogvideox is not None:
+            raise InputError("--controlnet and --cogvideox are options of --backend cogvideox")
+        model = (model or load_bundled(weights)).to(dev)
+        prep = prepare_inputs(ref, condition, model.cfg, use_condition)
+        size = (model.cfg.width, model.cfg.height)
+        t0 = time.monotonic()
+        frames = generate_frames(model, prep.ref, prep.clip, steps=steps, seed=seed, guidance=guidance)
+    else:
+        from hoicap.generate.cogvideox import build_backend, resolve_dtype
+
+        if weights is not None:
+            raise InputError("--weights names bundled-model weights; --backend cogvideox takes --controlnet")
+        if use_condition and controlnet is None:
+            raise InputError("--backend cogvideox needs --controlnet DIR (written by `hoicap train generator "
+                             "--backend cogvideox --export DIR`), or --no-condition for CogVideoX alone")
+        be, geo = build_backend(cogvideox, controlnet if use_condition else None, num_blocks=1,  # 1: unused
+                                dtype=resolve_dtype(dtype, dev))
+        be.model.to(dev)
+        prep = prepare_inputs(ref, condition, geo, use_condition)
+        size = (geo.width, geo.height)
+        text = prompt if prompt is not None else (prep.clip.prompt if prep.clip is not None else "")
+        t0 = time.monotonic()
+        frames = generate_frames_cogvideox(be, prep.ref, prep.clip, text, steps=steps, seed=seed,
+                                           guidance=guidance)
+    log.info("generated %d frames in %.1f s (%s, %s, %s)", len(frames), time.monotonic() - t0, backend,
              "conditioned" if prep.clip is not None else "base alone", dev)
     w, h = prep.out_size
-    if (w, h) != (model.cfg.width, model.cfg.height):
+    if (w, h) != size:
         frames = np.stack([cv2.resize(f, (w, h), interpolation=cv2.INTER_CUBIC) for f in frames])
     write_video(output, frames, fps or prep.fps)
     return output
@@ -228,7 +276,7 @@ def generator_status() -> dict[str, Any]:
     cog: dict[str, Any] = {"diffusers": has_diffusers, "weights": str(folder) if folder else None,
                            "available": bool(has_diffusers and folder)}
     if not has_diffusers:
-        cog["enable"] = "pip install diffusers"
+        cog["enable"] = "pip install 'hoicap[cogvideox]'"
     elif folder is None:
         cog["enable"] = ("huggingface-cli download THUDM/CogVideoX-5b-I2V (into the Hugging Face cache), or set "
                          "HOICAP_COGVIDEOX to a local diffusers folder")
@@ -281,3 +329,39 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
             raise InputError("--export needs a trained control stage in the training folder")
         export_weights(model, cfg, export, {"data": str(data), "clips": len(clips), "stages": summary})
     return summary
+
+
+def train_cogvideox(data: str | Path, output: str | Path, *, cogvideox: str | Path | None = None,
+                    blocks: int | None = 18, stage: str = "control", minutes: float = 30.0, steps: int = 100_000,
+                    batch: int = 1, lr: float = 1e-5, points: int = 1024, threads: int = 1, seed: int = 0,
+                    max_clips: int | None = None, export: str | Path | None = None, t_uniform: float = 0.0,
+                    ref_shift: float = 0.0, time_warp: float = 0.0, device: str = "auto", dtype: str = "auto"
+                    ) -> dict[str, Any]:
+    """``hoicap train generator --backend cogvideox``: train (or resume) a ControlNet of ``blocks`` copied blocks
+    around the frozen CogVideoX-5B-I2V in the diffusers folder ``cogvideox`` on the condition clips in ``data``
+    (loaded at the model's 720x480, 49 frames), with the bundled model's trainer; ``export`` gets
+    ``controlnet.safetensors`` + ``controlnet.json`` for ``hoicap generate --backend cogvideox --controlnet``."""
+    from hoicap.generate.cogvideox import build_backend, resolve_dtype, save_control
+    from hoicap.generate.train import TrainConfig, state_summary, train
+
+    if stage == "base":
+        raise InputError("--backend cogvideox trains the ControlNet only (--stage control): CogVideoX's base is "
+                         "pretrained and stays frozen")
+    if stage not in ("control", "both"):
+        raise InputError(f"--stage must be control (or both) with --backend cogvideox, got {stage!r}")
+    dev = resolve_device(device)
+    if threads:
+        torch.set_num_threads(threads)
+    paths = list_clips(data)[:max_clips]
+    torch.manual_seed(seed)
+    backend, geo = build_backend(cogvideox, None, num_blocks=blocks, dtype=resolve_dtype(dtype, dev))
+    clips = [load_clip_tensors(p, (geo.width, geo.height), geo.frames, points=max(points, 2048), seed=i)
+             for i, p in enumerate(progress(paths, "loading clips"))]
+    log.info("training a CogVideoX ControlNet (%s blocks) on %d clips from %s at %dx%d", blocks or "all",
+             len(clips), data, geo.width, geo.height)
+    tc = TrainConfig(stage="control", steps=steps, minutes=minutes, batch=batch, lr=lr, points=points, seed=seed,
+                     t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp, device=str(dev))
+    train(backend, clips, tc, output)
+    if export is not None:
+        save_control(backend.control, export)
+    return state_summary(Path(output))

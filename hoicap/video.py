@@ -148,6 +148,7 @@ def write_video(path: str | Path, frames: np.ndarray | list[np.ndarray], fps: fl
             for f in frames:
                 if W % 2 or H % 2:
                     f = np.pad(f, ((0, H % 2), (0, W % 2), (0, 0)), mode="edge")
+                f = np.ascontiguousarray(f)  # from_ndarray gets C order, not a strided view (torch's permute)
                 for packet in stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
                     c.mux(packet)
             for packet in stream.encode():
