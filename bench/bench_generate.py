@@ -58,6 +58,15 @@ smaller. ``mask_motion_*_px``: how far the tracked hands move from their frame-0
 video whose hands stay where the reference has them from one whose hands move. About 1 s of tracking per
 video.
 
+Swaps scored against a ground-truth video (``--follow-gt DIR``): for each swap pair the *follow* clip of A
+and B (:func:`hoicap.generate.data.prepare_follow`, rendered on demand at A's clip size into DIR: A's
+scene, A's hands where B's are in the image with B's grasps, A's objects still, frame 0 A's own) is what the
+swap should produce. The swap's video, the video from A's own condition, from no condition and the reference
+frozen are scored against it over frames 1..48: full-frame PSNR/SSIM and ``follow_psnr_hands_*``, the PSNR over
+the pixels that are hand in the follow GT or in A's GT (where the hands should be and where they should have
+left); the swap follows B's hands when it beats A's own condition there. B's object points have no GT (B's
+objects are not in A's scene); the follow GT keeps A's objects where they are.
+
 Foreign motions with a ground-truth video: the clip's own reference A, another motion's condition, scored
 against that motion's video. ``motion_warp`` (``--no-warps`` skips it): A replayed on a fixed time line
 (:data:`BENCH_WARPS`: ``hold_then_fast`` holds frame 0 for 12 frames, then plays at double speed and holds the
@@ -300,6 +309,10 @@ def main(argv: list[str] | None = None) -> dict:
                     help="the time-warped condition measure (motion_warp, see above)")
     ap.add_argument("--variants", type=Path, default=None,
                     help="folder of motion-variant clips (<clip>_m<k>.npz) of clips in --data (motion_variant)")
+    ap.add_argument("--follow-gt", type=Path, default=None,
+                    help="folder for the follow clips of the swap pairs (rendered on demand, see above): "
+                         "scores each swap against A's scene with B's hand motion")
+    ap.add_argument("--cache", type=Path, default=None, help="synthetic capture cache for --follow-gt")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--strips", type=Path, default=None, help="folder for PNG strips (GT / conditioned / none)")
@@ -399,6 +412,36 @@ def main(argv: list[str] | None = None) -> dict:
         d = np.linalg.norm(np.nanmean(cents[pa][:2], axis=0) - np.nanmean(cents[pb][:2], axis=0))
         return float(d) if np.isfinite(d) else np.inf
 
+    own_frames: dict[Path, np.ndarray] = {}  # per clip: the video from its own condition
+    none_frames: dict[Path, np.ndarray] = {}  # per clip: from no condition
+
+    def follow_scores(pa: Path, pb: Path, frames: np.ndarray) -> dict:
+        """The swap's video, A's own-condition video and the no-condition video against the follow clip's GT
+        (A's scene with B's hand motion), full frame and over the hands of either (see the module docstring)."""
+        from hoicap.generate.data import prepare_follow
+
+        def key(q: Path) -> tuple[str, int]:
+            preset, seed = q.stem.rsplit("_", 1)
+            return preset, int(seed)
+
+        w, h = tensors[pa].image_size  # rendered as A's clip was
+        fp = prepare_follow(a.follow_gt, [(key(pa), key(pb))], size=f"{w}x{h}", cache_dir=a.cache)[0]
+        fc = load_clip_tensors(fp, size, cfg.frames, points=8192)
+        region = np.isin(gt_masks(fp, size, cfg.frames), (1, 2)) | np.isin(gt_label_maps[pa], (1, 2))
+        A = tensors[pa]
+        if pa not in own_frames:
+            own_frames[pa] = generate_frames(model, A.video[0], A, steps=a.steps, seed=a.seed,
+                                             guidance=a.guidance, show_progress=False)
+        if pa not in none_frames:
+            none_frames[pa] = generate_frames(model, A.video[0], None, steps=a.steps, seed=a.seed,
+                                              guidance=a.guidance, show_progress=False)
+        r = {}
+        for mode, video in (("swap", frames), ("own", own_frames[pa]), ("none", none_frames[pa]),
+                            ("refcopy", np.repeat(A.video[:1], cfg.frames, axis=0))):
+            for k, v in frame_scores(video[1:], fc.video[1:], region[1:]).items():
+                r[f"follow_{k.replace('masked', 'hands')}_{mode}"] = v
+        return r
+
     def swap(pa: Path, pb: Path) -> dict:
         A, B = tensors[pa], tensors[pb]
         frames = generate_frames(model, A.video[0], B, steps=a.steps, seed=a.seed, guidance=a.guidance,
@@ -431,6 +474,8 @@ def main(argv: list[str] | None = None) -> dict:
                       "mask_motion_px": hand_motion(tracked, sel),
                       "condition_points_motion_px": hand_motion(cb, sel),
                       "mask_error_on_gt_px": _nanstat(np.nanmean, mask_gt[pa])})
+        if a.follow_gt is not None:
+            r.update(follow_scores(pa, pb, frames))
         print(json.dumps(r), flush=True)
         return r
 
@@ -443,6 +488,10 @@ def main(argv: list[str] | None = None) -> dict:
                 ms[f"{k}_median_over_pairs"] = _nanstat(np.nanmedian, np.array([r[k] for r in swap_rows]))
             ms["mask_closer_to_condition"] = int(sum(r["mask_to_condition_px"] < r["mask_to_original_px"]
                                                      for r in swap_rows))
+        if a.follow_gt is not None:
+            for other in ("own", "none", "refcopy"):
+                ms[f"follow_hands_better_than_{other}"] = int(sum(r["follow_psnr_hands_swap"] >
+                                                                  r[f"follow_psnr_hands_{other}"] for r in swap_rows))
         return ms
 
     # "transfer": B's hands start where A's do (frame-0 hand centroids within --swap-start-px) and then go
@@ -474,7 +523,6 @@ def main(argv: list[str] | None = None) -> dict:
             if base is not None:
                 cases["motion_variant"].append((base, vp.stem, load_clip_tensors(vp, size, cfg.frames, points=8192),
                                                 gt_masks(vp, size, cfg.frames)))
-    own_frames: dict[Path, np.ndarray] = {}
     for key, todo in ((k, v) for k, v in cases.items() if v):
         follow_rows = []
         for p, other, cw, wmasks in todo:
@@ -548,6 +596,14 @@ def main(argv: list[str] | None = None) -> dict:
                   f"GT floor {ms['mask_error_on_gt_px']:.2f} px; "
                   f"proxy: {ms['to_condition_px']:.2f} vs {ms['to_original_px']:.2f}, "
                   f"{ms['closer_to_condition']}/{ms['pairs']}")
+    for key in (k for k in ("motion_swap", "motion_swap_far") if swaps.get(k) and a.follow_gt is not None):
+        ms = summary[key]
+        print(f"{key} vs the follow GT (A's scene, B's hands), PSNR over the hands: swap "
+              f"{ms['follow_psnr_hands_swap']:.2f} dB, A's own condition {ms['follow_psnr_hands_own']:.2f}, none "
+              f"{ms['follow_psnr_hands_none']:.2f}, reference frozen {ms['follow_psnr_hands_refcopy']:.2f}; swap "
+              f"better than own in {ms['follow_hands_better_than_own']}/{ms['pairs']}, than none in "
+              f"{ms['follow_hands_better_than_none']}/{ms['pairs']}, than frozen in "
+              f"{ms['follow_hands_better_than_refcopy']}/{ms['pairs']}")
     for key in (k for k in ("motion_warp", "motion_variant") if k in summary):
         mw = summary[key]
         line = (f"{key} ({mw['pairs']} cases): masked PSNR vs the other motion's GT {mw['psnr_masked_other']:.2f} dB "

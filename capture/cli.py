@@ -42,6 +42,9 @@ def synthetic(
     motion: Annotated[int, typer.Option(
         help="Motion variant: 0 = the preset's own motion; k >= 1 keeps the scene and frame 0: odd k redraws "
              "where the held object goes, even k grasps nothing and moves the hands over the table.")] = 0,
+    follow: Annotated[str, typer.Option(
+        help="SCENE:SEED: the hands move as that capture's hands do, at the same image positions from camera 0, "
+             "with its grasps; the objects stay where they are (e.g. --follow lift:9001).")] = "",
     gt_points: Annotated[int, typer.Option(
         "--gt-points", help="Ground-truth surface samples per labelled instance and frame.")] = 2000,
     rgb_format: Annotated[str, typer.Option("--rgb-format", help="RGB image files: png (lossless) or jpg.")] = "png",
@@ -63,6 +66,7 @@ def synthetic(
     w, h = parse_size(size)
     cfg = SyntheticConfig(scene=scene, cameras=cameras, camera_path=camera_path, frames=frames, fps=fps, width=w,
                           height=h, depth=depth, distortion=parse_distortion(distortion), hfov_deg=fov,
-                          shadows=shadows, seed=seed, motion=motion, gt_points=gt_points, rgb_format=rgb_format)
+                          shadows=shadows, seed=seed, motion=motion, follow=follow, gt_points=gt_points,
+                          rgb_format=rgb_format)
     out = record(cfg, output, overwrite=overwrite, preview=preview, workers=workers)
     typer.echo(str(out))

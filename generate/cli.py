@@ -100,6 +100,9 @@ def train_generator_command(
                                                      "config.json here (generate/weights ships them); with "
                                                      "--backend cogvideox controlnet.safetensors + "
                                                      "controlnet.json.")] = None,
+    init: Annotated[Path | None, typer.Option(help="Start from these weights (model.safetensors + config.json, "
+                                                   "e.g. generate/weights) when -o holds no checkpoint yet: "
+                                                   "a fine-tune of their ControlNet (--stage control).")] = None,
     backend: Annotated[str, typer.Option(help="bundled, or cogvideox: a ControlNet around the frozen "
                                               "CogVideoX-5B-I2V (stage control only; a GPU).")] = "bundled",
     cogvideox: Annotated[Path | None, typer.Option(help="--backend cogvideox: the CogVideoX-5b-I2V diffusers "
@@ -118,11 +121,13 @@ def train_generator_command(
     common = dict(minutes=minutes, steps=steps, points=points, threads=threads, seed=seed, max_clips=max_clips,
                   export=export, t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp, device=device)
     if backend == "cogvideox":
+        if init is not None:
+            raise typer.BadParameter("--init names bundled-model weights; a CogVideoX run resumes from -o")
         state = train_cogvideox(data, output, cogvideox=cogvideox, blocks=blocks or None, stage=stage,
                                 batch=batch or 1, lr=lr or 1e-5, dtype=dtype, **common)  # type: ignore[arg-type]
     else:
         if cogvideox is not None or dtype != "auto" or blocks != 18:
             raise typer.BadParameter("--cogvideox, --blocks and --dtype are options of --backend cogvideox")
-        state = train_bundled(data, output, stage=stage, batch=batch or 4, lr=lr or 3e-4,
+        state = train_bundled(data, output, stage=stage, batch=batch or 4, lr=lr or 3e-4, init=init,
                               **common)  # type: ignore[arg-type]
     typer.echo(str(state))

@@ -46,8 +46,10 @@ def resample_points(xyz: np.ndarray, labels: np.ndarray, n: int, rng: np.random.
     return xyz[idx], labels[idx], N
 
 
-def clip_from_synthetic(session_dir: str | Path, out_npz: str | Path, *, seed: int = 0) -> Path:
-    """Write ``out_npz`` (+ ``.png`` reference and ``.mp4`` video) from a synthetic session's ground truth."""
+def clip_from_synthetic(session_dir: str | Path, out_npz: str | Path, *, seed: int = 0,
+                        reference: np.ndarray | None = None) -> Path:
+    """Write ``out_npz`` (+ ``.png`` reference and ``.mp4`` video) from a synthetic session's ground truth;
+    ``reference`` (uint8 [H, W, 3]) replaces frame 0 of the video and the reference (the points keep theirs)."""
     from hoicap import io as hio
     from hoicap.formats.session import Session
     from hoicap.geometry import project_points
@@ -84,6 +86,10 @@ def clip_from_synthetic(session_dir: str | Path, out_npz: str | Path, *, seed: i
         label_names=names, params={"points": "ground truth", "resample": "repeat / bucket fps", "seed": seed},
         provenance={"input": str(session_dir), "stage": "hoicap.generate.data.clip_from_synthetic"},
         reference_name=out_npz.with_suffix(".png").name, video_name=out_npz.with_suffix(".mp4").name)
+    if reference is not None:
+        if reference.shape != frames[0].shape:
+            raise InputError(f"the reference is {reference.shape}, the session's frames {frames[0].shape}")
+        frames[0] = reference
     hio.write_rgb(out_npz.with_suffix(".png"), frames[0])
     write_video(out_npz.with_suffix(".mp4"), frames, clip.fps)
     clip.write(out_npz)  # last: a clip that reads has its reference and video
@@ -107,6 +113,36 @@ def prepare_synthetic(out_dir: str | Path, presets: tuple[str, ...], seeds: rang
         if not target.is_file():
             session = cached_capture(preset, cache_dir=cache_dir, frames=frames, size=size, seed=seed, motion=motion)
             clip_from_synthetic(session, target, seed=seed)
+        out.append(target)
+    return out
+
+
+def follow_name(a: tuple[str, int], b: tuple[str, int]) -> str:
+    """``<presetA>_<seedA>_f<presetB>_<seedB>``: clip A's scene with clip B's hand motion."""
+    return f"{a[0]}_{a[1]:05d}_f{b[0]}_{b[1]:05d}"
+
+
+def prepare_follow(out_dir: str | Path, pairs: list[tuple[tuple[str, int], tuple[str, int]]], *,
+                   frames: int = 49, size: str = "144x96", cache_dir: str | Path | None = None) -> list[Path]:
+    """One clip per pair ``(A, B)`` of (preset, seed): A's scene rendered with B's hand motion (the synthetic
+    ``follow`` variant: A's hands where B's are in the image, B's grasps, A's objects still), its condition
+    those ground-truth points, and its reference and frame 0 **A's own frame 0** (hands where A has them).
+
+    So the clip is what "A's reference given another clip's condition" should produce: the hands leave the
+    reference's place for the condition's at frame 1 (at once when B's hands start elsewhere). Written as
+    :func:`follow_name`; done clips are skipped."""
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.formats.session import Session
+
+    out_dir = Path(out_dir)
+    out: list[Path] = []
+    for a, b in progress(pairs, "follow clips"):
+        target = out_dir / f"{follow_name(a, b)}.npz"
+        if not target.is_file():
+            own = Session.read(cached_capture(a[0], cache_dir=cache_dir, frames=frames, size=size, seed=a[1]))
+            session = cached_capture(a[0], cache_dir=cache_dir, frames=frames, size=size, seed=a[1],
+                                     follow=f"{b[0]}:{b[1]}")
+            clip_from_synthetic(session, target, seed=a[1], reference=own.rgb(own.camera().name, 0))
         out.append(target)
     return out
 

@@ -4,7 +4,9 @@ Training: presets lift, pour, slide, bimanual with seeds 0..N-1 (ground-truth po
 clips of the same presets (seeds 1000..) made by ``hoicap scan`` from RGB-D captures (``train/scan_*``), plus
 ``--motion-variants K`` more clips of each of the first ``--motion-seeds`` seeds: the same scene and frame 0,
 for odd k the held object taken elsewhere, for even k no grasp and the hands wandering over the table
-(``<preset>_<seed>_m<k>.npz``), so that a reference does not tell the motion.
+(``<preset>_<seed>_m<k>.npz``), so that a reference does not tell the motion, plus ``--follow-seeds N`` clips
+per preset of the scene moving its hands as a clip of another preset does, from the scene's own frame 0
+(``<preset>_<seed>_f<other>_<seed>.npz``: what another clip's condition should do to a reference).
 Evaluation: seeds 9000.. of the same presets (never seen in training) and the whole ``handover`` preset
 (left out of training entirely); ``eval_variants/`` holds their motion variants 1..K (``--eval-motion-variants``,
 by default ``--motion-variants``) for ``bench/bench_generate.py --variants``.
@@ -15,10 +17,24 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hoicap.generate.data import HELD_OUT_PRESET, TRAIN_PRESETS, prepare_scans, prepare_synthetic
+import numpy as np
+
+from hoicap.generate.data import HELD_OUT_PRESET, TRAIN_PRESETS, prepare_follow, prepare_scans, prepare_synthetic
 
 EVAL_SEED0 = 9000
 SCAN_SEED0 = 1000
+
+
+def follow_pairs(presets: tuple[str, ...], seeds: int, pool: int, seed: int = 0
+                 ) -> list[tuple[tuple[str, int], tuple[str, int]]]:
+    """For seeds 0..N-1 of each preset, a partner: a random clip (preset, seed < ``pool``) of another preset."""
+    rng = np.random.default_rng(seed)
+    pairs = []
+    for p in presets:
+        others = [q for q in presets if q != p]
+        for s in range(seeds):
+            pairs.append(((p, s), (others[int(rng.integers(len(others)))], int(rng.integers(pool)))))
+    return pairs
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -33,6 +49,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--motion-seeds", type=int, default=30, help="training seeds (0..N-1) that get motion variants")
     ap.add_argument("--eval-motion-variants", type=int, default=None,
                     help="motion variants 1..K of every held-out clip in eval_variants/ (default: --motion-variants)")
+    ap.add_argument("--follow-seeds", type=int, default=0,
+                    help="training seeds (0..N-1) of each preset that also get a follow clip: the scene with the "
+                         "hand motion of a random clip of another training preset, its reference the scene's own "
+                         "frame 0 (<preset>_<seed>_f<other>_<seed>.npz)")
     ap.add_argument("--size", default="144x96", help="render size WxH (3:2)")
     ap.add_argument("--cache", type=Path, default=None, help="synthetic capture cache folder")
     ap.add_argument("--only", choices=("train", "eval", "both"), default="both")
@@ -54,6 +74,9 @@ def main(argv: list[str] | None = None) -> None:
         if a.motion_variants > 0 and a.motion_seeds > 0:
             prepare_synthetic(a.out / "train", TRAIN_PRESETS, range(min(a.motion_seeds, a.train_seeds)), size=a.size,
                               cache_dir=a.cache, motions=tuple(range(1, a.motion_variants + 1)))
+        if a.follow_seeds > 0:
+            prepare_follow(a.out / "train", follow_pairs(TRAIN_PRESETS, min(a.follow_seeds, a.train_seeds),
+                                                         a.train_seeds), size=a.size, cache_dir=a.cache)
         prepare_scans(a.out / "train", TRAIN_PRESETS, range(SCAN_SEED0, SCAN_SEED0 + a.scan_seeds),
                       cache_dir=a.cache)
 

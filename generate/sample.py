@@ -299,8 +299,13 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
                   steps: int = 100_000, batch: int = 4, lr: float = 3e-4, points: int = 1024, threads: int = 1,
                   seed: int = 0, max_clips: int | None = None, export: str | Path | None = None,
                   model_cfg: ModelConfig | None = None, t_uniform: float = 0.0,
-                  ref_shift: float = 0.0, time_warp: float = 0.0, device: str = "cpu") -> dict[str, Any]:
-    """``hoicap train generator``: load the clips, run the stage(s), optionally export the weights."""
+                  ref_shift: float = 0.0, time_warp: float = 0.0, device: str = "cpu",
+                  init: str | Path | None = None) -> dict[str, Any]:
+    """``hoicap train generator``: load the clips, run the stage(s), optionally export the weights.
+
+    ``init``: a weights folder (model.safetensors + config.json, e.g. the bundled ``generate/weights``) the model
+    starts from, with its config, when the training folder holds no checkpoint of the stage yet (a fine-tune; a
+    folder that holds one resumes it)."""
     from hoicap.generate.train import TrainConfig, export_weights, state_summary, train
 
     if stage not in ("base", "control", "both"):
@@ -309,15 +314,20 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     if threads:
         torch.set_num_threads(threads)
     output = Path(output)
-    cfg = model_cfg or ModelConfig()
+    start = load_bundled(init) if init is not None else None
+    if start is not None and model_cfg is not None and model_cfg != start.cfg:
+        raise InputError(f"--init {init} holds a model of another config than the one asked for")
+    cfg = start.cfg if start is not None else (model_cfg or ModelConfig())
     paths = list_clips(data)[:max_clips]
     clips = [load_clip_tensors(p, (cfg.width, cfg.height), cfg.frames, points=max(points, 2048), seed=i)
              for i, p in enumerate(progress(paths, "loading clips"))]
     log.info("training on %d clips from %s", len(clips), data)
     torch.manual_seed(seed)
-    model = ControlledDiT(cfg)
+    model = start.train() if start is not None else ControlledDiT(cfg)
     backend = BundledBackend(model)
     stages = ("base", "control") if stage == "both" else (stage,)
+    if start is not None and "base" in stages:
+        raise InputError("--init fine-tunes a trained model's ControlNet: use --stage control")
     for s in stages:
         tc = TrainConfig(stage=s, steps=steps, minutes=minutes / len(stages), batch=batch, lr=lr, points=points,
                          seed=seed, t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp,
@@ -327,7 +337,8 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     if export is not None:
         if "control" not in summary:
             raise InputError("--export needs a trained control stage in the training folder")
-        export_weights(model, cfg, export, {"data": str(data), "clips": len(clips), "stages": summary})
+        export_weights(model, cfg, export, {"data": str(data), "clips": len(clips), "stages": summary,
+                                            **({"init": str(init)} if init is not None else {})})
     return summary
 
 

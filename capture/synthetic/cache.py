@@ -32,6 +32,8 @@ def cache_root() -> Path:
 def cache_key(cfg: Any) -> str:
     """A short hash of every option of ``cfg`` (a :class:`SyntheticConfig`) and the generator version."""
     opts = asdict(cfg)
+    if not opts.get("follow"):  # captures made before --follow existed keep their key
+        opts.pop("follow", None)
     if opts.get("motion") == 0:  # motion variant 0 is the capture made before variants existed: same key
         del opts["motion"]
     else:

@@ -54,6 +54,8 @@ class SyntheticConfig:
     seed: int = 0
     motion: int = 0  #: motion variant: 0 = the preset's script; k >= 1 = same scene and frame 0, odd k: other
     #: destinations of the held object, even k: no grasp, the hands wander over the table
+    follow: str = ""  #: "SCENE:SEED": this scene's hands move as that capture's hands do, seen from camera 0
+    #: (same image positions and grasps; objects keep their frame-0 pose); "" = off
     gt_points: int = 2000
     rgb_format: str = "png"
 
@@ -82,6 +84,20 @@ class SyntheticConfig:
             raise InputError(f"--seed must be >= 0, got {self.seed}")
         if self.motion < 0:
             raise InputError(f"--motion must be >= 0 (0: the preset's own motion), got {self.motion}")
+        if self.follow:
+            self.follow_source()  # validates
+            if self.motion:
+                raise InputError("--follow and --motion are exclusive: --follow replaces the hands' motion")
+
+    def follow_source(self) -> tuple[str, int]:
+        """``follow`` as (scene, seed); one clear error when it is not ``SCENE:SEED``."""
+        scene, _, seed = self.follow.partition(":")
+        if scene not in PRESETS or scene == "charuco" or not seed.isdigit():
+            raise InputError(f"--follow must be SCENE:SEED with a hand scene "
+                             f"({', '.join(p for p in PRESETS if p != 'charuco')}), got {self.follow!r}")
+        if self.scene == "charuco":
+            raise InputError("--follow needs a scene with hands; charuco has none")
+        return scene, int(seed)
 
     def as_source(self) -> dict[str, Any]:
         """Every parameter, for the session's ``source`` record (kind ``synthetic``)."""

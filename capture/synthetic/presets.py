@@ -341,6 +341,29 @@ def wander(b: _Builder) -> str:
     return "move the hands over the table"
 
 
+def follow(script: Script, other: Script, cam_from_world: np.ndarray, other_cam_from_world: np.ndarray,
+           name: str) -> Script:
+    """``script``'s scene with ``other``'s hand motion (a *follow* variant, ``--follow``): every hand of
+    ``script`` that ``other`` also has takes, per frame, ``other``'s pose relative to ``other``'s camera 0
+    (``cam_from_world`` [F, 4, 4] each), so it lands where ``other``'s hand is in ``other``'s image, with
+    ``other``'s grasp values and no wrap around an object; a hand ``other`` lacks holds its frame-0 pose; the
+    objects keep their frame-0 pose (nothing is carried). What a clip's reference should become under another
+    clip's condition."""
+    F = len(script.object_poses)
+    out = Script(f"move the hands as in {name}: {other.task}", script.objects, script.hands)
+    for side in script.hands:
+        if side in other.hand_poses:
+            out.hand_poses[side] = np.stack([invert_pose(cam_from_world[f]) @ other_cam_from_world[f] @
+                                             other.hand_poses[side][f] for f in range(F)])
+            out.grasps[side] = other.grasps[side].copy()
+        else:
+            out.hand_poses[side] = np.repeat(script.hand_poses[side][:1], F, axis=0)
+            out.grasps[side] = np.repeat(script.grasps[side][:1], F)
+        out.wraps[side] = np.full((F, 3), np.nan)
+    out.object_poses = np.repeat(script.object_poses[:1], F, axis=0)
+    return out
+
+
 def run_preset(scene: str, rng: np.random.Generator, u: np.ndarray, view_dirs: np.ndarray,
                motion_rng: np.random.Generator | None = None, wander_variant: bool = False) -> Script:
     """The script of ``scene`` sampled at normalised times ``u`` [F] in [0, 1]; ``view_dirs`` [C, 3] are unit

@@ -6,6 +6,7 @@ import datetime as _dt
 import os
 import shutil
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ from hoicap.capture.synthetic.camera import TARGET, CameraModel, handheld_poses,
 from hoicap.capture.synthetic.config import SyntheticConfig
 from hoicap.capture.synthetic.hand import hand_world, skin_albedo
 from hoicap.capture.synthetic.mesh import eval_samples, surface_samples
-from hoicap.capture.synthetic.presets import Script, run_preset, wanders
+from hoicap.capture.synthetic.presets import Script, follow, run_preset, wanders
 from hoicap.capture.synthetic.renderer import FrameScene, Instance, Light, environment
 from hoicap.capture.synthetic.sensor import MEANING, sense
 from hoicap.capture.synthetic.textures import Noise3D
@@ -82,6 +83,15 @@ def _camera_poses(cfg: SyntheticConfig, u: np.ndarray) -> list[np.ndarray]:
     return [np.repeat(T[None], len(u), axis=0) for T in rig_poses(cfg.cameras)]
 
 
+def _script(cfg: SyntheticConfig, u: np.ndarray, cfw: list[np.ndarray]) -> Script:
+    """The preset's script for ``cfg`` (its motion variant included) at times ``u``, cameras ``cfw``."""
+    dirs = np.stack([invert_pose(c[0])[:3, 3] for c in cfw]) - TARGET
+    return run_preset(cfg.scene, np.random.default_rng([cfg.seed, 2]), u, dirs / np.linalg.norm(dirs, axis=1,
+                                                                                                  keepdims=True),
+                      np.random.default_rng([cfg.seed, 9, cfg.motion]) if cfg.motion else None,
+                      wander_variant=wanders(cfg.motion))
+
+
 def _instances(script: Script, f: int, skin_noise: Noise3D) -> tuple[list[Instance], np.ndarray]:
     """Dynamic instances at frame ``f`` (hands then objects, each with its label) and joints [2, 21, 3]."""
     joints = np.full((2, 21, 3), np.nan)
@@ -114,11 +124,13 @@ class RenderContext:
         self.rays = self.model.rays_cam().astype(np.float32)
         self.cfw = _camera_poses(cfg, self.u)
         self.names = [f"cam{i}" for i in range(len(self.cfw))]
-        dirs = np.stack([invert_pose(c[0])[:3, 3] for c in self.cfw]) - TARGET
-        self.script = run_preset(cfg.scene, np.random.default_rng([cfg.seed, 2]), self.u,
-                                 dirs / np.linalg.norm(dirs, axis=1, keepdims=True),
-                                 np.random.default_rng([cfg.seed, 9, cfg.motion]) if cfg.motion else None,
-                                 wander_variant=wanders(cfg.motion))
+        self.script = _script(cfg, self.u, self.cfw)
+        if cfg.follow:
+            scene, seed = cfg.follow_source()
+            other = replace(cfg, scene=scene, seed=seed, follow="")
+            other_cfw = _camera_poses(other, self.u)
+            self.script = follow(self.script, _script(other, self.u, other_cfw), self.cfw[0], other_cfw[0],
+                                 f"{scene}:{seed}")
         lrng = np.random.default_rng([cfg.seed, 4])
         a = lrng.uniform(0, 2 * np.pi)
         self.light = Light(np.array([0.6 * np.cos(a), 0.6 * np.sin(a) - 0.2, lrng.uniform(1.3, 1.8)]),

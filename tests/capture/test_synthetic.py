@@ -152,7 +152,7 @@ def test_motion_variant_renders_frame_0_byte_identical_and_keeps_variant_0_cache
     assert np.array_equal(ga.points(0)[0], gb.points(0)[0]) and not np.allclose(ga.points(8)[0], gb.points(8)[0])
     # variant 0 hashes as before the option existed, so old caches stay valid
     opts = asdict(cfg)
-    del opts["motion"]
+    del opts["motion"], opts["follow"]
     blob = json.dumps({"cfg": opts, "version": hoicap.__version__, "cache": cache.CACHE_VERSION}, sort_keys=True)
     assert cache.cache_key(cfg) == hashlib.sha256(blob.encode()).hexdigest()[:16]
     assert cache.cache_key(SyntheticConfig(**{**cfg.__dict__, "motion": 1})) != cache.cache_key(cfg)
@@ -162,6 +162,32 @@ def test_motion_variant_renders_frame_0_byte_identical_and_keeps_variant_0_cache
     gc = hoicap.load(c).gt
     assert np.array_equal(gc.object_poses(8), gc.object_poses(0)) and not np.allclose(ga.object_poses(8),
                                                                                       ga.object_poses(0))
+
+
+def test_follow_variant_puts_the_hands_where_the_other_captures_are_and_keeps_the_objects(tmp_path):
+    """--follow SCENE:SEED: the wrists land on the other capture's wrists in the image (every frame, camera 0),
+    the objects keep frame 0's pose, the scene (frame 0's objects) is this capture's; bad values are one error."""
+    from hoicap.capture.synthetic import cache
+    from hoicap.errors import InputError
+
+    cfg = SyntheticConfig(scene="slide", frames=9, width=64, height=48, seed=3, gt_points=32)
+    a = hoicap.load(render_into(cfg, tmp_path / "a")).gt
+    b = hoicap.load(render_into(SyntheticConfig(**{**cfg.__dict__, "scene": "bimanual", "seed": 5}),
+                                tmp_path / "b")).gt
+    fcfg = SyntheticConfig(**{**cfg.__dict__, "follow": "bimanual:5"})
+    f = hoicap.load(render_into(fcfg, tmp_path / "f")).gt
+    for i in range(9):
+        jb, jf = b.joints_2d("cam0", i), f.joints_2d("cam0", i)
+        present = np.isfinite(jf[:, 0, 0]) & np.isfinite(jb[:, 0, 0])
+        assert present.any() and np.allclose(jf[present, 0], jb[present, 0], atol=1e-6)  # wrists, px
+        assert np.array_equal(f.object_poses(i), a.object_poses(0))
+    assert not np.allclose(f.joints_2d("cam0", 0)[1, 0], a.joints_2d("cam0", 0)[1, 0], atol=1.0)
+    assert cache.cache_key(fcfg) != cache.cache_key(cfg)
+    for bad in ("bimanual", "charuco:1", "nope:2", "lift:-1"):
+        with pytest.raises(InputError, match="--follow"):
+            SyntheticConfig(scene="slide", follow=bad)
+    with pytest.raises(InputError, match="exclusive"):
+        SyntheticConfig(scene="slide", follow="lift:1", motion=2)
 
 
 def test_cache_renders_once_and_leaves_no_temporary_folders(tmp_path):

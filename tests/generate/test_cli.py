@@ -133,6 +133,27 @@ def test_train_cli_resumes_and_exports(clip_dir: Path, tmp_path: Path, monkeypat
     assert isinstance(r.exception, NotFoundError)
 
 
+def test_train_cli_init_fine_tunes_given_weights(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> None:
+    """--init starts the control stage from a weights folder (its config too): the frozen base comes out bit for
+    bit as it went in, the ControlNet moves off the init's by a step of the learning rate."""
+    from safetensors.torch import load_file
+
+    r = run("train", "--data", clip_dir, "-o", tmp_path / "run", "--stage", "control", "--steps", 1, "--batch", 1,
+            "--points", 64, "--lr", "1e-6", "--init", tiny_weights, "--export", tmp_path / "w")
+    assert r.exit_code == 0, r.output
+    before, after = load_file(str(tiny_weights / "model.safetensors")), load_file(str(tmp_path / "w" /
+                                                                                    "model.safetensors"))
+    assert before.keys() == after.keys()
+    assert all(torch.equal(before[k], after[k]) for k in before if k.startswith("base."))
+    control = [k for k in before if k.startswith("control.")]
+    assert max(float((before[k] - after[k]).abs().max()) for k in control) < 1e-5  # one AdamW step of 1e-6
+    assert any(not torch.equal(before[k], after[k]) for k in control)
+    assert load_bundled(tmp_path / "w").cfg == TINY
+    assert hio.read_json(tmp_path / "w" / "config.json")["training"]["init"] == str(tiny_weights)
+    r = run("train", "--data", clip_dir, "-o", tmp_path / "run2", "--stage", "both", "--init", tiny_weights)
+    assert isinstance(r.exception, InputError) and "--stage control" in str(r.exception)
+
+
 def test_generator_status() -> None:
     s = generator_status()
     assert set(s) == {"bundled", "cogvideox"}

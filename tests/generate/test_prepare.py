@@ -68,3 +68,33 @@ def test_motion_variant_clips_share_the_reference_and_move_elsewhere(synthetic_c
     first, last = (np.abs(a.video[i].astype(int) - b.video[i]).mean() for i in (0, -1))
     assert first < 0.5 * last
     assert np.allclose(a.uv[0], b.uv[0], atol=1e-4) and not np.allclose(a.uv[-1], b.uv[-1], atol=1e-2)  # two motions
+
+
+def test_follow_clips_start_from_the_scenes_own_frame_0_and_carry_the_other_clips_hands(synthetic_cache_dir,
+                                                                                     tmp_path) -> None:
+    """prepare_follow: reference and frame 0 are A's own, frames 1.. and the condition are A's scene with B's hand
+    motion (B's hand points' projections), A's objects still; pairs from follow_pairs cross presets."""
+    from hoicap import io as hio
+    from hoicap.generate.data import follow_name, prepare_follow, prepare_synthetic
+    from hoicap.generate.prepare import follow_pairs
+
+    kw = dict(frames=9, size="48x32", cache_dir=synthetic_cache_dir)
+    a, b = prepare_synthetic(tmp_path / "own", ("slide",), [3], **kw)[0], \
+        prepare_synthetic(tmp_path / "own", ("bimanual",), [5], **kw)[0]
+    out = prepare_follow(tmp_path / "f", [(("slide", 3), ("bimanual", 5))], **kw)
+    assert out == [tmp_path / "f" / f"{follow_name(('slide', 3), ('bimanual', 5))}.npz"]
+    ta, tb, tf = (load_clip_tensors(p, (48, 32), 9) for p in (a, b, out[0]))
+    assert np.array_equal(hio.read_rgb(out[0].with_suffix(".png")), hio.read_rgb(a.with_suffix(".png")))
+    d0, d8 = (np.abs(tf.video[t].astype(int) - ta.video[t]).mean() for t in (0, 8))
+    assert d0 < 3.0 and d8 > 2 * d0, (d0, d8)  # frame 0 is A's (two H.264 encodes apart), frame 8 is not
+    right = 2
+    for t in (4, 8):  # the follow clip's right hand is where B's is in the image (hand shapes differ a little)
+        cf = tf.uv[t][tf.labels[t] == right].mean(0) * [48, 32]
+        cb = tb.uv[t][tb.labels[t] == right].mean(0) * [48, 32]
+        assert np.linalg.norm(cf - cb) < 1.5, (cf, cb)
+    still = [tf.uv[t][tf.labels[t] >= 3].mean(0) for t in (0, 8)]  # the objects' points stay (resampled each frame)
+    assert np.linalg.norm((still[1] - still[0]) * [48, 32]) < 0.3
+    assert ConditionClip.read(out[0]).prompt.startswith("move the hands as in bimanual:5")
+    pairs = follow_pairs(("lift", "pour", "slide"), 4, 10)
+    assert len(pairs) == 12 and all(pa[0] != pb[0] and pb[1] < 10 for pa, pb in pairs)
+    assert pairs == follow_pairs(("lift", "pour", "slide"), 4, 10)  # seeded
