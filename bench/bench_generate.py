@@ -64,7 +64,9 @@ scene, A's hands where B's are in the image with B's grasps, A's objects still, 
 swap should produce. The swap's video, the video from A's own condition, from no condition and the reference
 frozen are scored against it over frames 1..48: full-frame PSNR/SSIM and ``follow_psnr_hands_*``, the PSNR over
 the pixels that are hand in the follow GT or in A's GT (where the hands should be and where they should have
-left); the swap follows B's hands when it beats A's own condition there. B's object points have no GT (B's
+left); the swap follows B's hands when it beats A's own condition there. The mask stage run on the follow GT
+itself (``follow_gt_mask_*``, prompts from A's frame 0 as for the swap) says how often the tracker can tell the
+right answer at all. B's object points have no GT (B's
 objects are not in A's scene); the follow GT keeps A's objects where they are.
 
 Foreign motions with a ground-truth video: the clip's own reference A, another motion's condition, scored
@@ -436,6 +438,10 @@ def main(argv: list[str] | None = None) -> dict:
             none_frames[pa] = generate_frames(model, A.video[0], None, steps=a.steps, seed=a.seed,
                                               guidance=a.guidance, show_progress=False)
         r = {}
+        if a.mask_stage:  # the tracker on the ideal answer: can it tell that the hands went to B's places?
+            m_b, m_a, closer = distances_to(track(fc.video, pa)[sel], cents[pb][sel], cents[pa][sel])
+            r.update({"follow_gt_mask_to_condition_px": _nanstat(np.nanmean, m_b),
+                      "follow_gt_mask_to_original_px": _nanstat(np.nanmean, m_a)})
         for mode, video in (("swap", frames), ("own", own_frames[pa]), ("none", none_frames[pa]),
                             ("refcopy", np.repeat(A.video[:1], cfg.frames, axis=0))):
             for k, v in frame_scores(video[1:], fc.video[1:], region[1:]).items():
@@ -489,6 +495,10 @@ def main(argv: list[str] | None = None) -> dict:
             ms["mask_closer_to_condition"] = int(sum(r["mask_to_condition_px"] < r["mask_to_original_px"]
                                                      for r in swap_rows))
         if a.follow_gt is not None:
+            if a.mask_stage:
+                ms["follow_gt_mask_closer_to_condition"] = int(sum(r["follow_gt_mask_to_condition_px"] <
+                                                                   r["follow_gt_mask_to_original_px"]
+                                                                   for r in swap_rows))
             for other in ("own", "none", "refcopy"):
                 ms[f"follow_hands_better_than_{other}"] = int(sum(r["follow_psnr_hands_swap"] >
                                                                   r[f"follow_psnr_hands_{other}"] for r in swap_rows))
@@ -603,7 +613,9 @@ def main(argv: list[str] | None = None) -> dict:
               f"{ms['follow_psnr_hands_none']:.2f}, reference frozen {ms['follow_psnr_hands_refcopy']:.2f}; swap "
               f"better than own in {ms['follow_hands_better_than_own']}/{ms['pairs']}, than none in "
               f"{ms['follow_hands_better_than_none']}/{ms['pairs']}, than frozen in "
-              f"{ms['follow_hands_better_than_refcopy']}/{ms['pairs']}")
+              f"{ms['follow_hands_better_than_refcopy']}/{ms['pairs']}"
+              + (f"; the mask stage on the follow GT itself: closer to B in "
+                 f"{ms['follow_gt_mask_closer_to_condition']}/{ms['pairs']}" if a.mask_stage else ""))
     for key in (k for k in ("motion_warp", "motion_variant") if k in summary):
         mw = summary[key]
         line = (f"{key} ({mw['pairs']} cases): masked PSNR vs the other motion's GT {mw['psnr_masked_other']:.2f} dB "
