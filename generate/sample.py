@@ -223,7 +223,6 @@ def generate_video(ref: str | Path, output: str | Path, condition: str | Path | 
         torch.set_num_threads(threads)
     dev = resolve_device(device)  # a bad --device fails before the weights load
     ref, condition = Path(ref), Path(condition) if condition else None
-    t0 = time.monotonic()
     if backend == "bundled":
         if controlnet is not None or cogvideox is not None:
             raise InputError("--controlnet and --cogvideox are options of --backend cogvideox")
@@ -313,6 +312,8 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     resolve_device(device)  # a bad --device fails before the clips load
     if threads:
         torch.set_num_threads(threads)
+    if init is not None and stage != "control":
+        raise InputError("--init fine-tunes a trained model's ControlNet: use --stage control")
     output = Path(output)
     start = load_bundled(init) if init is not None else None
     if start is not None and model_cfg is not None and model_cfg != start.cfg:
@@ -326,8 +327,6 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     model = start.train() if start is not None else ControlledDiT(cfg)
     backend = BundledBackend(model)
     stages = ("base", "control") if stage == "both" else (stage,)
-    if start is not None and "base" in stages:
-        raise InputError("--init fine-tunes a trained model's ControlNet: use --stage control")
     for s in stages:
         tc = TrainConfig(stage=s, steps=steps, minutes=minutes / len(stages), batch=batch, lr=lr, points=points,
                          seed=seed, t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp,
