@@ -333,6 +333,8 @@ def main(argv: list[str] | None = None) -> dict:
     size = (cfg.width, cfg.height)
     paths = sorted(a.data.glob("*.npz"))[:a.limit]
     rows, seconds, mask_seconds = [], [], []
+    own_frames: dict[Path, np.ndarray] = {}  # per clip: the video from its own condition (generated once)
+    none_frames: dict[Path, np.ndarray] = {}  # per clip: from no condition
     tensors = {}
     gt_label_maps: dict[Path, np.ndarray] = {}  # per clip: GT label maps at model size [T, h, w]
     prompts: dict[Path, tuple[list, dict | None]] = {}
@@ -368,6 +370,7 @@ def main(argv: list[str] | None = None) -> dict:
             frames = generate_frames(model, c.video[0], c if mode == "cond" else None, steps=a.steps, seed=a.seed,
                                      guidance=a.guidance, show_progress=False)
             seconds.append(time.monotonic() - t0) if mode == "cond" else None
+            (own_frames if mode == "cond" else none_frames)[p] = frames  # reused by the swaps and variants
             for k, v in frame_scores(frames[1:], c.video[1:], masks[1:]).items():
                 row[f"{k}_{mode}"] = v
             if a.mask_stage:
@@ -413,9 +416,6 @@ def main(argv: list[str] | None = None) -> dict:
     def start_gap(pa: Path, pb: Path) -> float:
         d = np.linalg.norm(np.nanmean(cents[pa][:2], axis=0) - np.nanmean(cents[pb][:2], axis=0))
         return float(d) if np.isfinite(d) else np.inf
-
-    own_frames: dict[Path, np.ndarray] = {}  # per clip: the video from its own condition
-    none_frames: dict[Path, np.ndarray] = {}  # per clip: from no condition
 
     def follow_scores(pa: Path, pb: Path, frames: np.ndarray) -> dict:
         """The swap's video, A's own-condition video and the no-condition video against the follow clip's GT

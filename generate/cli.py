@@ -53,8 +53,6 @@ def generate_command(
     """
     from hoicap.generate.sample import generate_video
 
-    if backend == "bundled" and (prompt is not None or dtype != "auto"):
-        raise typer.BadParameter("--prompt and --dtype are options of --backend cogvideox")
     out = generate_video(ref, output, condition=condition, steps=steps, seed=seed, guidance=guidance,
                          use_condition=not no_condition, weights=weights, fps=fps, threads=threads,
                          device=device, backend=backend, cogvideox=cogvideox, controlnet=controlnet, dtype=dtype,
@@ -124,10 +122,12 @@ def train_generator_command(
         if init is not None:
             raise typer.BadParameter("--init names bundled-model weights; a CogVideoX run resumes from -o")
         state = train_cogvideox(data, output, cogvideox=cogvideox, blocks=blocks or None, stage=stage,
-                                batch=batch or 1, lr=lr or 1e-5, dtype=dtype, **common)  # type: ignore[arg-type]
+                                batch=1 if batch is None else batch, lr=1e-5 if lr is None else lr, dtype=dtype,
+                                **common)  # type: ignore[arg-type]
     else:
         if cogvideox is not None or dtype != "auto" or blocks != 18:
             raise typer.BadParameter("--cogvideox, --blocks and --dtype are options of --backend cogvideox")
-        state = train_bundled(data, output, stage=stage, batch=batch or 4, lr=lr or 3e-4, init=init,
+        state = train_bundled(data, output, stage=stage, batch=4 if batch is None else batch,
+                              lr=3e-4 if lr is None else lr, init=init,
                               **common)  # type: ignore[arg-type]
     typer.echo(str(state))

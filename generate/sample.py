@@ -224,8 +224,8 @@ def generate_video(ref: str | Path, output: str | Path, condition: str | Path | 
     dev = resolve_device(device)  # a bad --device fails before the weights load
     ref, condition = Path(ref), Path(condition) if condition else None
     if backend == "bundled":
-        if controlnet is not None or cogvideox is not None:
-            raise InputError("--controlnet and --cogvideox are options of --backend cogvideox")
+        if controlnet is not None or cogvideox is not None or prompt is not None or dtype != "auto":
+            raise InputError("--controlnet, --cogvideox, --prompt and --dtype are options of --backend cogvideox")
         model = (model or load_bundled(weights)).to(dev)
         prep = prepare_inputs(ref, condition, model.cfg, use_condition)
         size = (model.cfg.width, model.cfg.height)

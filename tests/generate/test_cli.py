@@ -152,6 +152,10 @@ def test_train_cli_init_fine_tunes_given_weights(clip_dir: Path, tiny_weights: P
     assert hio.read_json(tmp_path / "w" / "config.json")["training"]["init"] == str(tiny_weights)
     r = run("train", "--data", clip_dir, "-o", tmp_path / "run2", "--stage", "both", "--init", tiny_weights)
     assert isinstance(r.exception, InputError) and "--stage control" in str(r.exception)
+    for opt in ("--batch", "--lr"):  # an explicit 0 is an error, not the default
+        r = run("train", "--data", clip_dir, "-o", tmp_path / "run3", "--stage", "control", "--init", tiny_weights,
+                opt, 0)
+        assert isinstance(r.exception, InputError) and "positive" in str(r.exception)
 
 
 def test_generator_status() -> None:

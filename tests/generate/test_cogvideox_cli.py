@@ -129,6 +129,8 @@ def test_cogvideox_backend_errors_are_clear(cog: dict[str, Path], tmp_path: Path
     r = runner.invoke(app, ["generate", "--ref", ref, "-o", str(tmp_path / "x.mp4"), "--controlnet",
                             str(cog["controlnet"])])
     assert isinstance(r.exception, InputError) and "--backend cogvideox" in str(r.exception)
+    r = runner.invoke(app, ["generate", "--ref", ref, "-o", str(tmp_path / "x.mp4"), "--prompt", "a mug"])
+    assert isinstance(r.exception, InputError) and "--prompt" in str(r.exception)
     r = runner.invoke(app, ["train", "--backend", "cogvideox", "--cogvideox", str(cog["folder"]), "--data",
                             str(cog["clip"].parent), "-o", str(tmp_path / "r"), "--stage", "base"])
     assert isinstance(r.exception, InputError) and "frozen" in str(r.exception)
