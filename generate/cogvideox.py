@@ -21,6 +21,7 @@ diffusers is imported only when the adapter is used (``pip install 'hoicap[cogvi
 from __future__ import annotations
 
 import copy
+import importlib.util
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -409,9 +410,12 @@ def load_cogvideox(folder: str | Path | None = None, dtype: torch.dtype = torch.
 
     from hoicap import io as hio
 
+    # without accelerate diffusers loads the plain way anyway; saying so spares a warning on every load
+    lean = {"low_cpu_mem_usage": importlib.util.find_spec("accelerate") is not None}
     return {
-        "transformer": diffusers.CogVideoXTransformer3DModel.from_pretrained(folder / "transformer", torch_dtype=dtype),
-        "vae": diffusers.AutoencoderKLCogVideoX.from_pretrained(folder / "vae", torch_dtype=dtype),
+        "transformer": diffusers.CogVideoXTransformer3DModel.from_pretrained(folder / "transformer", torch_dtype=dtype,
+                                                                              **lean),
+        "vae": diffusers.AutoencoderKLCogVideoX.from_pretrained(folder / "vae", torch_dtype=dtype, **lean),
         "tokenizer": AutoTokenizer.from_pretrained(folder / "tokenizer"),
         "text_encoder": T5EncoderModel.from_pretrained(folder / "text_encoder", torch_dtype=dtype),
         "scheduler_config": hio.read_json(folder / "scheduler" / "scheduler_config.json"),

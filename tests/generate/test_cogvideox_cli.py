@@ -144,3 +144,18 @@ def test_cogvideox_backend_errors_are_clear(cog: dict[str, Path], tmp_path: Path
     (bad / "controlnet.safetensors").write_bytes((cog["controlnet"] / "controlnet.safetensors").read_bytes())
     r = runner.invoke(app, [*base, "--controlnet", str(bad)])
     assert isinstance(r.exception, FormatError)
+
+
+def test_loading_without_accelerate_warns_nothing(cog: dict[str, Path]) -> None:
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec("accelerate") is not None:
+        pytest.skip("accelerate is installed: diffusers loads with low_cpu_mem_usage and has nothing to warn")
+    code = ("import sys, torch; from hoicap.generate.cogvideox import load_cogvideox; "
+            "parts = load_cogvideox(sys.argv[1], dtype=torch.float32); print(sorted(parts))")
+    r = subprocess.run([sys.executable, "-c", code, str(cog["folder"])], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "text_encoder" in r.stdout and "transformer" in r.stdout
+    assert "accelerate" not in r.stderr, r.stderr  # a fresh process: diffusers warns once per process
