@@ -301,6 +301,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--guidance", type=float, default=1.0)
+    ap.add_argument("--control-scale", type=float, default=1.0, help="ControlNet injection scale (1: as trained)")
+    ap.add_argument("--eta", type=float, default=0.0, help="sampler stochasticity in [0, 1] (0: Euler)")
     ap.add_argument("--limit", type=int, default=None, help="at most this many clips")
     ap.add_argument("--swaps", type=int, default=8, help="motion-swap pairs")
     ap.add_argument("--swap-start-px", type=float, default=6.0,
@@ -324,6 +326,7 @@ def main(argv: list[str] | None = None) -> dict:
                     help="frame-0 segmentation of the prompts: the GT mask (default) or the tracker's GrabCut")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
+    knobs = {"guidance": a.guidance, "control_scale": a.control_scale, "eta": a.eta}  # the sampler's, every video
     if a.mask_stage:
         from hoicap.log import get_logger
 
@@ -368,7 +371,7 @@ def main(argv: list[str] | None = None) -> dict:
         for mode in ("cond", "none"):
             t0 = time.monotonic()
             frames = generate_frames(model, c.video[0], c if mode == "cond" else None, steps=a.steps, seed=a.seed,
-                                     guidance=a.guidance, show_progress=False)
+                                     **knobs, show_progress=False)
             seconds.append(time.monotonic() - t0) if mode == "cond" else None
             (own_frames if mode == "cond" else none_frames)[p] = frames  # reused by the swaps and variants
             for k, v in frame_scores(frames[1:], c.video[1:], masks[1:]).items():
@@ -392,7 +395,8 @@ def main(argv: list[str] | None = None) -> dict:
         vals = [r[key] for r in rows if sel(r) and np.isfinite(r[key])]
         return float(np.mean(vals)) if vals else float("nan")
 
-    summary: dict = {"clips": len(rows), "steps": a.steps, "guidance": a.guidance, "size": list(size),
+    summary: dict = {"clips": len(rows), "steps": a.steps, "guidance": a.guidance, "control_scale": a.control_scale,
+                     "eta": a.eta, "size": list(size),
                      "seconds_per_clip": float(np.mean(seconds)) if seconds else None}
     for name, pick in (("all", lambda r: True), ("held_out_seeds", lambda r: r["preset"] != "handover"),
                        ("handover", lambda r: r["preset"] == "handover")):
@@ -433,10 +437,10 @@ def main(argv: list[str] | None = None) -> dict:
         A = tensors[pa]
         if pa not in own_frames:
             own_frames[pa] = generate_frames(model, A.video[0], A, steps=a.steps, seed=a.seed,
-                                             guidance=a.guidance, show_progress=False)
+                                             **knobs, show_progress=False)
         if pa not in none_frames:
             none_frames[pa] = generate_frames(model, A.video[0], None, steps=a.steps, seed=a.seed,
-                                              guidance=a.guidance, show_progress=False)
+                                              **knobs, show_progress=False)
         r = {}
         if a.mask_stage:  # the tracker on the ideal answer: can it tell that the hands went to B's places?
             m_b, m_a, closer = distances_to(track(fc.video, pa)[sel], cents[pb][sel], cents[pa][sel])
@@ -450,7 +454,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     def swap(pa: Path, pb: Path) -> dict:
         A, B = tensors[pa], tensors[pb]
-        frames = generate_frames(model, A.video[0], B, steps=a.steps, seed=a.seed, guidance=a.guidance,
+        frames = generate_frames(model, A.video[0], B, steps=a.steps, seed=a.seed, **knobs,
                                  show_progress=False)
         gen = change_centroids(frames)
         ca, cb = cents[pa], cents[pb]
@@ -539,8 +543,8 @@ def main(argv: list[str] | None = None) -> dict:
             c = tensors[p]
             if p not in own_frames:  # the clip's own condition: what ignoring the other motion would give
                 own_frames[p] = generate_frames(model, c.video[0], c, steps=a.steps, seed=a.seed,
-                                                guidance=a.guidance, show_progress=False)
-            frames = generate_frames(model, c.video[0], cw, steps=a.steps, seed=a.seed, guidance=a.guidance,
+                                                **knobs, show_progress=False)
+            frames = generate_frames(model, c.video[0], cw, steps=a.steps, seed=a.seed, **knobs,
                                      show_progress=False)
             r = {"clip": p.stem, "other": other, "preset": p.stem.split("_")[0]}
             for mode, video in (("other", frames), ("own", own_frames[p])):

@@ -26,7 +26,7 @@ from torch import nn
 
 from hoicap.errors import InputError
 from hoicap.generate.data import ClipTensors
-from hoicap.generate.model import ControlledDiT, ModelConfig, patchify, patchify_ref, unpatchify
+from hoicap.generate.model import T_MIN, ControlledDiT, ModelConfig, patchify, patchify_ref, unpatchify
 
 
 class Backend(Protocol):
@@ -91,6 +91,7 @@ class BundledBackend:
     """The bundled :class:`ControlledDiT` in pixel-tubelet space (see :mod:`hoicap.generate.model`)."""
 
     x0_loss = True  #: the model predicts x0; the trainer scores it in x0 space
+    t_min = T_MIN  #: velocity = (x_t - x0) / max(t, t_min), so x0 = x_t - max(t, t_min) * velocity
 
     def __init__(self, model: ControlledDiT) -> None:
         self.model = model

@@ -14,6 +14,7 @@ reference's resolution (bicubic). A 3:2 reference (720x480, 144x96, ...) is not 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,14 +64,26 @@ def load_bundled(weights: str | Path | None = None) -> ControlledDiT:
 
 @torch.no_grad()
 def sample(backend: Backend, ctx: torch.Tensor, shape: tuple[int, ...], cond: torch.Tensor | None = None,
-           steps: int = 20, guidance: float = 1.0, seed: int = 0, show_progress: bool = True) -> torch.Tensor:
-    """Euler integration of the flow from noise (t = 1) to data (t = 0); returns ``x0`` of ``shape``."""
+           steps: int = 20, guidance: float = 1.0, seed: int = 0, show_progress: bool = True,
+           control_scale: float = 1.0, eta: float = 0.0) -> torch.Tensor:
+    """Integration of the flow from noise (t = 1) to data (t = 0); returns ``x0`` of ``shape``.
+
+    ``eta = 0``: Euler steps of the velocity (below the backend's ``t_min``, where the bundled model's velocity
+    is ``(x - x0) / t_min``, from its clean estimate instead, so that the last step lands on it). ``eta > 0``:
+    each step goes to ``t'`` as
+    ``(1 - t') x0_hat + t' (sqrt(1 - eta^2) eps_hat + eta z)`` with fresh noise ``z`` (DDIM's eta for the flow;
+    ``eta = 1`` re-noises the current clean estimate entirely). ``control_scale`` multiplies the ControlNet's
+    injections (1: as trained)."""
     if steps < 1:
         raise InputError(f"--steps must be at least 1, got {steps}")
+    if not 0.0 <= eta <= 1.0:
+        raise InputError(f"--eta must be in [0, 1], got {eta}")
     gen = torch.Generator().manual_seed(seed)
     device = next(backend.model.parameters()).device
     x = torch.randn(shape, generator=gen).to(device)  # drawn on the CPU: one seed, one noise, any device
-    ts = torch.linspace(1.0, 0.0, steps + 1).to(device)
+    grid = torch.linspace(1.0, 0.0, steps + 1)
+    ts, tf = grid.to(device), grid.tolist()
+    t_min = float(getattr(backend, "t_min", 0.0))  # the backend's floor on t in x0 = x - t v
     B = shape[0]
     it = range(steps)
     for i in progress(it, "sampling", total=steps) if show_progress else it:
@@ -78,11 +91,22 @@ def sample(backend: Backend, ctx: torch.Tensor, shape: tuple[int, ...], cond: to
         if cond is None:
             v = backend.velocity(x, t, ctx)
         elif guidance == 1.0:
-            v = backend.velocity(x, t, ctx, cond)
+            v = backend.velocity(x, t, ctx, cond, control_scale)
         else:
             vb = backend.velocity(x, t, ctx)
-            v = vb + guidance * (backend.velocity(x, t, ctx, cond) - vb)
-        x = x + (ts[i + 1] - ts[i]) * v
+            v = vb + guidance * (backend.velocity(x, t, ctx, cond, control_scale) - vb)
+        tc, tn = tf[i], tf[i + 1]
+        if eta == 0.0 and tc >= t_min * (1 - 1e-6):  # Euler: exact for this step (t_min: float32 grid)
+            x = x + (ts[i + 1] - ts[i]) * v
+            continue
+        x0 = x - max(tc, t_min) * v  # below t_min an Euler step would stop short of x0: step from x0 instead
+        if tn == 0.0:
+            x = x0
+            continue
+        eps = (x - (1.0 - tc) * x0) / tc
+        if eta > 0.0:
+            eps = math.sqrt(1.0 - eta * eta) * eps + eta * torch.randn(shape, generator=gen).to(device)
+        x = (1.0 - tn) * x0 + tn * eps
     return x
 
 
@@ -162,7 +186,8 @@ def prepare_inputs(ref_path: Path, condition: Path | None, cfg: Any, use_conditi
 
 
 def generate_frames(model: ControlledDiT, ref: np.ndarray, clip: ClipTensors | None, steps: int = 20,
-                    seed: int = 0, guidance: float = 1.0, show_progress: bool = True) -> np.ndarray:
+                    seed: int = 0, guidance: float = 1.0, show_progress: bool = True, control_scale: float = 1.0,
+                    eta: float = 0.0) -> np.ndarray:
     """Frames uint8 [T, h, w, 3] at model size from a model-size reference and (optional) condition."""
     cfg = model.cfg
     backend = BundledBackend(model)
@@ -179,7 +204,7 @@ def generate_frames(model: ControlledDiT, ref: np.ndarray, clip: ClipTensors | N
     if clip is not None:
         cond = backend.condition(to_device(collate([clip]), device))
     x0 = sample(backend, ctx, tuple(x0_like.shape), cond, steps=steps, guidance=guidance, seed=seed,
-                show_progress=show_progress)
+                show_progress=show_progress, control_scale=control_scale, eta=eta)
     frames = backend.decode(x0, ctx)[0].cpu()
     return ((frames.permute(0, 2, 3, 1).numpy() + 1) * 127.5).round().clip(0, 255).astype(np.uint8)
 

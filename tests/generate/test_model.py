@@ -332,3 +332,62 @@ def test_cuda_step_and_sample_match_the_cpu(clip_dir, tmp_path) -> None:
     state = train(BundledBackend(gpu_model), [clip], TrainConfig(stage="control", steps=2, batch=1, points=64,
                                                                   device="cuda"), tmp_path)
     assert state["step"] == 2 and (tmp_path / "control.safetensors").is_file()
+
+
+class _KnownFlow:
+    """A backend whose flow is exact for one clean signal ``x0``: velocity = (x - x0) / max(t, t_min)."""
+
+    t_min = 0.05
+
+    def __init__(self, x0: torch.Tensor) -> None:
+        self.x0 = x0
+        self.model = torch.nn.Linear(1, 1)  # the sampler reads the device from it
+
+    def velocity(self, x, t, ctx, cond=None, control_scale=1.0):
+        return (x - self.x0) / t.clamp(min=self.t_min).reshape(-1, 1, 1)
+
+
+@pytest.mark.parametrize("steps", [5, 20, 40])  # 40: the last steps run below t_min
+@pytest.mark.parametrize("eta", [0.0, 0.5, 1.0])
+def test_sampler_lands_on_the_clean_signal_of_an_exact_flow(steps: int, eta: float) -> None:
+    from hoicap.generate.sample import sample
+
+    x0 = torch.randn(2, 6, 5, generator=torch.Generator().manual_seed(3))
+    out = sample(_KnownFlow(x0), None, tuple(x0.shape), steps=steps, eta=eta, seed=1, show_progress=False)
+    assert torch.allclose(out, x0, atol=1e-5)
+
+
+def test_stochastic_sampling_is_seeded_and_differs_from_euler(clip_dir) -> None:
+    from hoicap.generate.sample import sample
+
+    torch.manual_seed(0)
+    model = ControlledDiT(TINY).eval()
+    with torch.no_grad():
+        for p in model.base.parameters():  # a base that predicts something other than x0 = 0
+            p.add_(0.05 * torch.randn_like(p))
+    be = BundledBackend(model)
+    x0, ctx, _ = be.targets(tiny_batch(clip_dir))
+    run = {e: sample(be, ctx, tuple(x0.shape), steps=4, eta=e, seed=2, show_progress=False) for e in (0.0, 0.7)}
+    again = sample(be, ctx, tuple(x0.shape), steps=4, eta=0.7, seed=2, show_progress=False)
+    assert torch.equal(run[0.7], again)
+    assert not torch.allclose(run[0.7], run[0.0], atol=1e-3)
+    with pytest.raises(InputError, match="eta"):
+        sample(be, ctx, tuple(x0.shape), steps=4, eta=1.5, show_progress=False)
+
+
+def test_control_scale_zero_is_the_base_and_scales_the_injection(clip_dir) -> None:
+    torch.manual_seed(0)
+    model = ControlledDiT(TINY).eval()
+    with torch.no_grad():
+        for p in model.parameters():  # leave the zero initialisations (the base's output layer too)
+            p.add_(0.05 * torch.randn_like(p))
+    be = BundledBackend(model)
+    batch = tiny_batch(clip_dir)
+    x0, ctx, _ = be.targets(batch)
+    x, t = torch.randn_like(x0), torch.tensor([0.4, 0.8])
+    with torch.no_grad():
+        cond = be.condition(batch)
+        base = be.velocity(x, t, ctx)
+        assert torch.equal(be.velocity(x, t, ctx, cond, 0.0), base)
+        assert not torch.allclose(be.velocity(x, t, ctx, cond, 1.0), base, atol=1e-4)
+        assert not torch.allclose(be.velocity(x, t, ctx, cond, 2.0), be.velocity(x, t, ctx, cond, 1.0), atol=1e-4)
