@@ -442,12 +442,22 @@ def main(argv: list[str] | None = None) -> dict:
             none_frames[pa] = generate_frames(model, A.video[0], None, steps=a.steps, seed=a.seed,
                                               **knobs, show_progress=False)
         r = {}
+        # the follow clip's own condition (A's hands and objects, B's hand motion): the swap's motion in a
+        # condition that describes A's scene
+        fcond = generate_frames(model, A.video[0], fc, steps=a.steps, seed=a.seed, **knobs, show_progress=False)
+        fcents = hand_centroids_from_points(fc.uv, fc.labels, size)
         if a.mask_stage:  # the tracker on the ideal answer: can it tell that the hands went to B's places?
             m_b, m_a, closer = distances_to(track(fc.video, pa)[sel], cents[pb][sel], cents[pa][sel])
             r.update({"follow_gt_mask_to_condition_px": _nanstat(np.nanmean, m_b),
                       "follow_gt_mask_to_original_px": _nanstat(np.nanmean, m_a)})
+            tracked = track(fcond, pa)
+            m_b, m_a, closer = distances_to(tracked[sel], fcents[sel], cents[pa][sel])
+            r.update({"follow_cond_mask_to_condition_px": _nanstat(np.nanmean, m_b),
+                      "follow_cond_mask_to_original_px": _nanstat(np.nanmean, m_a),
+                      "follow_cond_mask_motion_px": hand_motion(tracked, sel),
+                      "follow_cond_points_motion_px": hand_motion(fcents, sel)})
         for mode, video in (("swap", frames), ("own", own_frames[pa]), ("none", none_frames[pa]),
-                            ("refcopy", np.repeat(A.video[:1], cfg.frames, axis=0))):
+                            ("followcond", fcond), ("refcopy", np.repeat(A.video[:1], cfg.frames, axis=0))):
             for k, v in frame_scores(video[1:], fc.video[1:], region[1:]).items():
                 r[f"follow_{k.replace('masked', 'hands')}_{mode}"] = v
         return r
@@ -503,6 +513,9 @@ def main(argv: list[str] | None = None) -> dict:
                 ms["follow_gt_mask_closer_to_condition"] = int(sum(r["follow_gt_mask_to_condition_px"] <
                                                                    r["follow_gt_mask_to_original_px"]
                                                                    for r in swap_rows))
+                ms["follow_cond_mask_closer_to_condition"] = int(sum(r["follow_cond_mask_to_condition_px"] <
+                                                                     r["follow_cond_mask_to_original_px"]
+                                                                     for r in swap_rows))
             for other in ("own", "none", "refcopy"):
                 ms[f"follow_hands_better_than_{other}"] = int(sum(r["follow_psnr_hands_swap"] >
                                                                   r[f"follow_psnr_hands_{other}"] for r in swap_rows))
@@ -620,6 +633,13 @@ def main(argv: list[str] | None = None) -> dict:
               f"{ms['follow_hands_better_than_refcopy']}/{ms['pairs']}"
               + (f"; the mask stage on the follow GT itself: closer to B in "
                  f"{ms['follow_gt_mask_closer_to_condition']}/{ms['pairs']}" if a.mask_stage else ""))
+        print(f"{key}, the follow clip's own condition (A's hands and objects on B's hand path): PSNR over the hands "
+              f"{ms['follow_psnr_hands_followcond']:.2f} dB"
+              + (f"; mask stage {ms['follow_cond_mask_to_condition_px']:.2f} px to its hand points vs "
+                 f"{ms['follow_cond_mask_to_original_px']:.2f} to A's, closer in "
+                 f"{ms['follow_cond_mask_closer_to_condition']}/{ms['pairs']}; tracked motion "
+                 f"{ms['follow_cond_mask_motion_px']:.1f} px (its points {ms['follow_cond_points_motion_px']:.1f})"
+                 if a.mask_stage else ""))
     for key in (k for k in ("motion_warp", "motion_variant") if k in summary):
         mw = summary[key]
         line = (f"{key} ({mw['pairs']} cases): masked PSNR vs the other motion's GT {mw['psnr_masked_other']:.2f} dB "

@@ -147,6 +147,46 @@ def prepare_follow(out_dir: str | Path, pairs: list[tuple[tuple[str, int], tuple
     return out
 
 
+def swap_name(a: tuple[str, int], b: tuple[str, int]) -> str:
+    """``<presetA>_<seedA>_s<presetB>_<seedB>``: clip B's condition with the video of A's follow clip of B."""
+    return f"{a[0]}_{a[1]:05d}_s{b[0]}_{b[1]:05d}"
+
+
+def prepare_swaps(out_dir: str | Path, pairs: list[tuple[tuple[str, int], tuple[str, int]]]) -> list[Path]:
+    """One training pair per ``(A, B)`` as the motion swap poses it, with its answer: **B's condition** (B's
+    points, K and poses as B's clip has them, B's objects included), and as reference and video those of A's
+    follow clip of B (A's frame 0, then A's hands on B's path, A's objects still; :func:`prepare_follow` first).
+    B's clip (``<presetB>_<seedB>.npz``) and the follow clip must be in ``out_dir``; written as
+    :func:`swap_name` (+ a copy of the follow clip's ``.png`` and ``.mp4``); done pairs are skipped."""
+    import dataclasses
+    import shutil
+
+    out_dir = Path(out_dir)
+    out: list[Path] = []
+    for a, b in pairs:
+        target = out_dir / f"{swap_name(a, b)}.npz"
+        if not target.is_file():
+            follow = out_dir / f"{follow_name(a, b)}.npz"
+            cond = out_dir / f"{b[0]}_{b[1]:05d}.npz"
+            for f in (follow, cond, follow.with_suffix(".png"), follow.with_suffix(".mp4")):
+                if not f.is_file():
+                    raise NotFoundError(f, "clip of the swap pair", "make the follow clips and B's clip first "
+                                        "(python -m hoicap.generate.prepare ... --follow-seeds N)")
+            clip = ConditionClip.read(cond)
+            if clip.image_size != ConditionClip.read(follow).image_size:
+                raise InputError(f"{cond} and {follow} have different image sizes")
+            for suf in (".png", ".mp4"):
+                tmp = target.with_suffix(suf + ".tmp")
+                shutil.copyfile(follow.with_suffix(suf), tmp)
+                tmp.replace(target.with_suffix(suf))
+            provenance = {**clip.provenance, "swap": {"condition": cond.name, "video": follow.name}}
+            dataclasses.replace(clip, reference_name=target.with_suffix(".png").name,
+                                video_name=target.with_suffix(".mp4").name, provenance=provenance,
+                                path=None).write(target)  # last: a pair that reads has its video
+        out.append(target)
+    return out
+
+
 def prepare_scans(out_dir: str | Path, presets: tuple[str, ...], seeds: range | list[int], *,
                   frames: int = 49, size: str = "288x192", clip_size: tuple[int, int] = (144, 96),
                   cache_dir: str | Path | None = None, work_dir: str | Path | None = None) -> list[Path]:

@@ -6,7 +6,8 @@ clips of the same presets (seeds 1000..) made by ``hoicap scan`` from RGB-D capt
 for odd k the held object taken elsewhere, for even k no grasp and the hands wandering over the table
 (``<preset>_<seed>_m<k>.npz``), so that a reference does not tell the motion, plus ``--follow-seeds N`` clips
 per preset of the scene moving its hands as a clip of another preset does, from the scene's own frame 0
-(``<preset>_<seed>_f<other>_<seed>.npz``: what another clip's condition should do to a reference).
+(``<preset>_<seed>_f<other>_<seed>.npz``: what another clip's condition should do to a reference), and
+with ``--follow-swaps`` the same pairs with the other clip's own condition (``_s``: the swap with its answer).
 Evaluation: seeds 9000.. of the same presets (never seen in training) and the whole ``handover`` preset
 (left out of training entirely); ``eval_variants/`` holds their motion variants 1..K (``--eval-motion-variants``,
 by default ``--motion-variants``) for ``bench/bench_generate.py --variants``.
@@ -19,7 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hoicap.generate.data import HELD_OUT_PRESET, TRAIN_PRESETS, prepare_follow, prepare_scans, prepare_synthetic
+from hoicap.generate.data import (
+    HELD_OUT_PRESET,
+    TRAIN_PRESETS,
+    prepare_follow,
+    prepare_scans,
+    prepare_swaps,
+    prepare_synthetic,
+)
 
 EVAL_SEED0 = 9000
 SCAN_SEED0 = 1000
@@ -53,6 +61,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="training seeds (0..N-1) of each preset that also get a follow clip: the scene with the "
                          "hand motion of a random clip of another training preset, its reference the scene's own "
                          "frame 0 (<preset>_<seed>_f<other>_<seed>.npz)")
+    ap.add_argument("--follow-swaps", action="store_true",
+                    help="with --follow-seeds: also each pair as the motion swap poses it, B's own condition with "
+                         "the follow clip's reference and video (<preset>_<seed>_s<other>_<seed>.npz)")
     ap.add_argument("--size", default="144x96", help="render size WxH (3:2)")
     ap.add_argument("--cache", type=Path, default=None, help="synthetic capture cache folder")
     ap.add_argument("--only", choices=("train", "eval", "both"), default="both")
@@ -75,8 +86,10 @@ def main(argv: list[str] | None = None) -> None:
             prepare_synthetic(a.out / "train", TRAIN_PRESETS, range(min(a.motion_seeds, a.train_seeds)), size=a.size,
                               cache_dir=a.cache, motions=tuple(range(1, a.motion_variants + 1)))
         if a.follow_seeds > 0:
-            prepare_follow(a.out / "train", follow_pairs(TRAIN_PRESETS, min(a.follow_seeds, a.train_seeds),
-                                                         a.train_seeds), size=a.size, cache_dir=a.cache)
+            pairs = follow_pairs(TRAIN_PRESETS, min(a.follow_seeds, a.train_seeds), a.train_seeds)
+            prepare_follow(a.out / "train", pairs, size=a.size, cache_dir=a.cache)
+            if a.follow_swaps:
+                prepare_swaps(a.out / "train", pairs)
         prepare_scans(a.out / "train", TRAIN_PRESETS, range(SCAN_SEED0, SCAN_SEED0 + a.scan_seeds),
                       cache_dir=a.cache)
 

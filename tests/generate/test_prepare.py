@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import shutil
+
 import cv2
 import numpy as np
+import pytest
 
 import hoicap
 from hoicap.condition.gt_eval import gt_box_prompts
@@ -98,3 +101,21 @@ def test_follow_clips_start_from_the_scenes_own_frame_0_and_carry_the_other_clip
     pairs = follow_pairs(("lift", "pour", "slide"), 4, 10)
     assert len(pairs) == 12 and all(pa[0] != pb[0] and pb[1] < 10 for pa, pb in pairs)
     assert pairs == follow_pairs(("lift", "pour", "slide"), 4, 10)  # seeded
+    # the same pair as the swap poses it: B's own condition, the follow clip's reference and video
+    from hoicap.errors import NotFoundError
+    from hoicap.generate.data import prepare_swaps, swap_name
+
+    pair = [(("slide", 3), ("bimanual", 5))]
+    with pytest.raises(NotFoundError, match="bimanual_00005"):
+        prepare_swaps(tmp_path / "f", pair)  # B's clip is not there yet
+    for suf in (".npz", ".png", ".mp4"):
+        shutil.copyfile(b.with_suffix(suf), tmp_path / "f" / b.with_suffix(suf).name)
+    sw = prepare_swaps(tmp_path / "f", pair)
+    assert sw == [tmp_path / "f" / f"{swap_name(*pair[0])}.npz"]
+    ts = load_clip_tensors(sw[0], (48, 32), 9)
+    assert np.array_equal(ts.points, tb.points) and np.array_equal(ts.uv, tb.uv)  # B's condition, B's camera
+    assert np.array_equal(ts.video, tf.video)  # the follow clip's video: A's frame 0, A's hands on B's path
+    assert np.array_equal(hio.read_rgb(sw[0].with_suffix(".png")), hio.read_rgb(a.with_suffix(".png")))
+    assert ConditionClip.read(sw[0]).provenance["swap"]["video"] == out[0].name
+    mtime = sw[0].stat().st_mtime_ns
+    assert prepare_swaps(tmp_path / "f", pair) == sw and sw[0].stat().st_mtime_ns == mtime  # done: skipped
