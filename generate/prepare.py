@@ -68,6 +68,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cache", type=Path, default=None, help="synthetic capture cache folder")
     ap.add_argument("--only", choices=("train", "eval", "both"), default="both")
     a = ap.parse_args(argv)
+    if a.follow_swaps and a.follow_seeds <= 0:
+        ap.error("--follow-swaps pairs the follow clips with their other clip's condition: give --follow-seeds N")
     if a.only in ("eval", "both"):
         seeds = list(range(EVAL_SEED0, EVAL_SEED0 + a.eval_seeds))
         prepare_synthetic(a.out / "eval", TRAIN_PRESETS, seeds, size=a.size, cache_dir=a.cache)

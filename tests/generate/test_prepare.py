@@ -119,3 +119,12 @@ def test_follow_clips_start_from_the_scenes_own_frame_0_and_carry_the_other_clip
     assert ConditionClip.read(sw[0]).provenance["swap"]["video"] == out[0].name
     mtime = sw[0].stat().st_mtime_ns
     assert prepare_swaps(tmp_path / "f", pair) == sw and sw[0].stat().st_mtime_ns == mtime  # done: skipped
+
+
+def test_follow_swaps_need_follow_seeds(tmp_path, capsys) -> None:
+    from hoicap.generate.prepare import main
+
+    with pytest.raises(SystemExit) as e:
+        main([str(tmp_path / "out"), "--follow-swaps"])
+    assert e.value.code == 2 and "--follow-seeds" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # refused before anything is written
