@@ -110,6 +110,11 @@ def train_generator_command(
                                              "DaS; 0 = all).")] = 18,
     dtype: Annotated[str, typer.Option(help="--backend cogvideox: auto (bfloat16 on a GPU, float32 on the "
                                             "CPU), float32 or bfloat16 (the new layers stay float32).")] = "auto",
+    cache_latents: Annotated[bool | None, typer.Option("--cache-latents/--no-cache-latents",
+                                                       help="--backend cogvideox: encode each clip's video once "
+                                                            "into -o/latents/ and keep only its latents in memory "
+                                                            "(default on; off for --time-warp / --ref-shift).")
+                             ] = None,
 ) -> None:
     """Train the bundled generator; `hoicap train generator --help` shows the recipe of the shipped weights."""
     from hoicap.generate.sample import BACKENDS, train_bundled, train_cogvideox
@@ -123,10 +128,11 @@ def train_generator_command(
             raise typer.BadParameter("--init names bundled-model weights; a CogVideoX run resumes from -o")
         state = train_cogvideox(data, output, cogvideox=cogvideox, blocks=blocks or None, stage=stage,
                                 batch=1 if batch is None else batch, lr=1e-5 if lr is None else lr, dtype=dtype,
-                                **common)  # type: ignore[arg-type]
+                                cache_latents=cache_latents is not False, **common)  # type: ignore[arg-type]
     else:
-        if cogvideox is not None or dtype != "auto" or blocks != 18:
-            raise typer.BadParameter("--cogvideox, --blocks and --dtype are options of --backend cogvideox")
+        if cogvideox is not None or dtype != "auto" or blocks != 18 or cache_latents is not None:
+            raise typer.BadParameter("--cogvideox, --blocks, --dtype and --cache-latents are options of "
+                                     "--backend cogvideox")
         state = train_bundled(data, output, stage=stage, batch=4 if batch is None else batch,
                               lr=3e-4 if lr is None else lr, init=init,
                               **common)  # type: ignore[arg-type]

@@ -34,6 +34,9 @@ from torch import nn
 
 from hoicap.errors import FormatError, MissingDependencyError, NotFoundError
 from hoicap.generate.model import DenseLayout, GridResampler, PointEncoder, tubelet_frames
+from hoicap.log import get_logger, progress
+
+log = get_logger("generate")
 
 HF_REPO = "THUDM/CogVideoX-5b-I2V"
 
@@ -273,7 +276,8 @@ class CogVideoXBackend:
         return x0, ctx, weight
 
     def extend_batch(self, batch: dict[str, torch.Tensor], clips: list[Any]) -> dict[str, torch.Tensor]:
-        """Add ``text`` [B, L, D], the prompt embeddings of the batch's clips (each prompt encoded once)."""
+        """Add ``text`` [B, L, D], the prompt embeddings of the batch's clips (each prompt encoded once), and
+        ``latents`` / ``image_latents`` when every clip carries cached ones (:func:`load_clips_latent_cached`)."""
         if "text" in batch:
             return batch
         if self.encode_text is None:
@@ -284,23 +288,31 @@ class CogVideoXBackend:
             if c.prompt not in self._text:
                 self._text[c.prompt] = self.encode_text(c.prompt).reshape(-1, self.base.config.text_embed_dim)
         device = batch["points"].device
-        return dict(batch, text=torch.stack([self._text[c.prompt] for c in clips]).to(device))
+        out = dict(batch, text=torch.stack([self._text[c.prompt] for c in clips]).to(device))
+        if "latents" not in batch and clips and all(c.latents is not None for c in clips):  # the latent cache
+            out["latents"] = torch.stack([c.latents[0] for c in clips]).to(device, torch.float32)
+            out["image_latents"] = torch.stack([c.latents[1] for c in clips]).to(device, torch.float32)
+        return out
 
-    def _vae_encode(self, video: torch.Tensor, mode: bool = False) -> torch.Tensor:
+    def _vae_encode(self, video: torch.Tensor, mode: bool = False, generator: torch.Generator | None = None
+                    ) -> torch.Tensor:
         """Scaled latents [B, F', C, h, w] (float32, on ``video``'s device) of ``video`` [B, F, 3, H, W] in [-1, 1];
-        ``mode``: the posterior's mode (deterministic) instead of a sample (what training draws)."""
+        ``mode``: the posterior's mode (deterministic) instead of a sample (what training draws, from
+        ``generator`` when given)."""
         vae = self.vae
         if vae is None:
             raise MissingDependencyError("encoding videos for CogVideoX", "a VAE (load_cogvideox(folder))")
         p = next(vae.parameters())
         with torch.no_grad():
             dist = vae.encode(video.permute(0, 2, 1, 3, 4).to(p.device, p.dtype)).latent_dist
-            lat = (dist.mode() if mode else dist.sample()) * vae.config.scaling_factor  # [B, C, F', h, w]
-        return lat.permute(0, 2, 1, 3, 4).to(video.device, torch.float32)
+            lat = (dist.mode() if mode else dist.sample(generator=generator)) * vae.config.scaling_factor
+        return lat.permute(0, 2, 1, 3, 4).to(video.device, torch.float32)  # [B, F', C, h, w]
 
-    def _encode(self, video: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        lat = self._vae_encode(video)
-        img = self._vae_encode(video[:, :1])
+    def _encode(self, video: torch.Tensor, generator: torch.Generator | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The video's latents and the image latents (the reference's, padded with zeros), [B, F', C, h, w]."""
+        lat = self._vae_encode(video, generator=generator)
+        img = self._vae_encode(video[:, :1], generator=generator)
         pad = torch.zeros_like(lat[:, 1:])
         return lat, torch.cat([img, pad], dim=1)
 
@@ -495,3 +507,73 @@ def build_backend(folder: str | Path | None = None, controlnet: str | Path | Non
     backend = CogVideoXBackend(base, control, vae=vae, scheduler_config=m["scheduler_config"],
                                encode_text=encode_text)
     return backend, geo
+
+
+LATENT_CACHE_VERSION = 1  #: bump when the cached encoding changes
+
+
+def _latent_key(path: Path, geo: CogGeometry, vae: Any, seed: int) -> str:
+    """What a cached encoding of ``path`` depends on (the clip's and its video's size and mtime, the geometry,
+    the VAE's config, the sample's seed), as one JSON string."""
+    import hashlib
+    import json
+
+    from hoicap.formats.condition import ConditionClip
+
+    video = ConditionClip.read(path).video
+    files = [f for f in (path, video) if f is not None and f.is_file()]
+    vae_cfg = json.dumps(dict(vae.config), sort_keys=True, default=str)
+    return json.dumps({"version": LATENT_CACHE_VERSION, "clip": str(path.resolve()),
+                       "files": [[f.name, f.stat().st_size, f.stat().st_mtime_ns] for f in files],
+                       "geometry": [geo.width, geo.height, geo.frames, *geo.latent_hw],
+                       "vae": hashlib.sha256(vae_cfg.encode()).hexdigest()[:16], "seed": seed}, sort_keys=True)
+
+
+def load_clips_latent_cached(backend: CogVideoXBackend, paths: list[Path], geo: CogGeometry,
+                             cache_dir: str | Path | None, points: int = 2048, seed: int = 0) -> list[Any]:
+    """Training clips for CogVideoX whose videos are VAE-encoded **once** (the latent cache).
+
+    Each clip's video (at ``geo``'s size) is encoded into its latents and the reference's image latents (one
+    posterior sample, seeded by ``seed`` + the clip's index, as CogVideoX fine-tuning scripts precompute them),
+    written to ``cache_dir/NNNNN_<stem>.safetensors`` (atomically, with the key of :func:`_latent_key`; a clip
+    whose key still matches is read back instead of encoded) and kept as ``ClipTensors.latents``; the video
+    becomes a placeholder [T, 1, 1, 3] and the mask is max-pooled to the latent grid (the loss weight is
+    unchanged: :meth:`CogVideoXBackend.targets` pools it the same way). About 6 MB per clip instead of ~120 MB
+    at 720x480. Time warps and shifted references need the video: train those with the cache off."""
+    import dataclasses
+
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from hoicap.generate.data import load_clip_tensors
+
+    cache = Path(cache_dir) if cache_dir is not None else None
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+    out, encoded = [], 0
+    for i, p in enumerate(progress(paths, "latent cache")):
+        key = _latent_key(p, geo, backend.vae, seed + i)
+        f = cache / f"{i:05d}_{p.stem}.safetensors" if cache is not None else None
+        lat = None
+        if f is not None and f.is_file():
+            try:
+                with safe_open(str(f), framework="pt") as fh:
+                    if (fh.metadata() or {}).get("key") == key:
+                        lat = {k: fh.get_tensor(k) for k in ("latents", "image_latents")}
+            except Exception:  # noqa: BLE001 - a broken cache file is encoded again
+                lat = None
+        c = load_clip_tensors(p, (geo.width, geo.height), geo.frames, points=points, seed=i, with_video=lat is None)
+        if lat is None:
+            video = torch.from_numpy(c.video).permute(0, 3, 1, 2).float()[None] / 127.5 - 1.0
+            x0, img = backend._encode(video, generator=torch.Generator().manual_seed(seed + i))
+            lat = {"latents": x0[0].contiguous(), "image_latents": img[0].contiguous()}
+            encoded += 1
+            if f is not None:
+                tmp = f.with_name(f".{f.name}.tmp")
+                save_file(lat, str(tmp), metadata={"key": key})
+                tmp.replace(f)
+        mask = nn.functional.adaptive_max_pool2d(torch.from_numpy(c.mask)[None], geo.latent_hw)[0].numpy()
+        out.append(dataclasses.replace(c, video=np.zeros((geo.frames, 1, 1, 3), np.uint8), mask=mask,
+                                       latents=(lat["latents"], lat["image_latents"])))
+    log.info("latent cache: %d clips encoded, %d read back from %s", encoded, len(paths) - encoded, cache)
+    return out

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -244,6 +245,8 @@ class ClipTensors:
     video uint8 [T, h, w, 3]; points float32 [T, P, 3] (normalised); labels int64 [T, P];
     uv float32 [T, P, 2] projected pixel coordinates as fractions of the image (outside [0, 1) = off-image);
     mask float32 [T, h, w] in {0, 1} (projected hand/object points, dilated one pixel).
+    ``latents``: a backend's precomputed encoding of the video (CogVideoX's latent cache: the video's and the
+    reference's latents, torch [F', C, h', w'] each), or None; with it ``video`` may be a placeholder.
     """
 
     name: str
@@ -255,6 +258,7 @@ class ClipTensors:
     image_size: tuple[int, int]
     fps: float
     prompt: str
+    latents: tuple[Any, Any] | None = None
 
 
 def project_clip(clip: ConditionClip) -> np.ndarray:

@@ -370,13 +370,15 @@ def train_cogvideox(data: str | Path, output: str | Path, *, cogvideox: str | Pa
                     blocks: int | None = 18, stage: str = "control", minutes: float = 30.0, steps: int = 100_000,
                     batch: int = 1, lr: float = 1e-5, points: int = 1024, threads: int = 1, seed: int = 0,
                     max_clips: int | None = None, export: str | Path | None = None, t_uniform: float = 0.0,
-                    ref_shift: float = 0.0, time_warp: float = 0.0, device: str = "auto", dtype: str = "auto"
-                    ) -> dict[str, Any]:
+                    ref_shift: float = 0.0, time_warp: float = 0.0, device: str = "auto", dtype: str = "auto",
+                    cache_latents: bool = True) -> dict[str, Any]:
     """``hoicap train generator --backend cogvideox``: train (or resume) a ControlNet of ``blocks`` copied blocks
     around the frozen CogVideoX-5B-I2V in the diffusers folder ``cogvideox`` on the condition clips in ``data``
     (loaded at the model's 720x480, 49 frames), with the bundled model's trainer; ``export`` gets
-    ``controlnet.safetensors`` + ``controlnet.json`` for ``hoicap generate --backend cogvideox --controlnet``."""
-    from hoicap.generate.cogvideox import build_backend, resolve_dtype, save_control
+    ``controlnet.safetensors`` + ``controlnet.json`` for ``hoicap generate --backend cogvideox --controlnet``.
+    ``cache_latents``: encode each clip's video once into ``output/latents/`` (reused on resume) and keep only
+    the latents in memory (:func:`hoicap.generate.cogvideox.load_clips_latent_cached`)."""
+    from hoicap.generate.cogvideox import build_backend, load_clips_latent_cached, resolve_dtype, save_control
     from hoicap.generate.train import TrainConfig, state_summary, train
 
     if stage == "base":
@@ -384,14 +386,22 @@ def train_cogvideox(data: str | Path, output: str | Path, *, cogvideox: str | Pa
                          "pretrained and stays frozen")
     if stage not in ("control", "both"):
         raise InputError(f"--stage must be control (or both) with --backend cogvideox, got {stage!r}")
+    if cache_latents and (time_warp > 0 or ref_shift > 0):
+        raise InputError("--time-warp and --ref-shift replay or shift the clips' videos, which cached latents "
+                         "cannot: add --no-cache-latents (the videos then stay in memory, ~120 MB per clip)")
     dev = resolve_device(device)
     if threads:
         torch.set_num_threads(threads)
     paths = list_clips(data)[:max_clips]
     torch.manual_seed(seed)
     backend, geo = build_backend(cogvideox, None, num_blocks=blocks, dtype=resolve_dtype(dtype, dev))
-    clips = [load_clip_tensors(p, (geo.width, geo.height), geo.frames, points=max(points, 2048), seed=i)
-             for i, p in enumerate(progress(paths, "loading clips"))]
+    if cache_latents:
+        backend.vae.to(dev)  # the encoding runs where the model will
+        clips = load_clips_latent_cached(backend, paths, geo, Path(output) / "latents", points=max(points, 2048),
+                                         seed=seed)
+    else:
+        clips = [load_clip_tensors(p, (geo.width, geo.height), geo.frames, points=max(points, 2048), seed=i)
+                 for i, p in enumerate(progress(paths, "loading clips"))]
     log.info("training a CogVideoX ControlNet (%s blocks) on %d clips from %s at %dx%d", blocks or "all",
              len(clips), data, geo.width, geo.height)
     tc = TrainConfig(stage="control", steps=steps, minutes=minutes, batch=batch, lr=lr, points=points, seed=seed,

@@ -79,6 +79,7 @@ def test_train_generator_cogvideox_trains_and_exports_the_controlnet(cog: dict[s
     exported = load_file(str(cog["controlnet"] / "controlnet.safetensors"))
     assert all(torch.equal(exported[k], saved["control." + k]) for k in exported)
     assert any(float(exported[k].abs().max()) > 0 for k in exported if k.startswith("outs."))  # trained off zero
+    assert len(list((cog["run"] / "latents").glob("*.safetensors"))) == 1  # the default: the latent cache
 
 
 def test_generate_cogvideox_follows_the_trained_controlnet(cog: dict[str, Path]) -> None:
@@ -159,3 +160,55 @@ def test_loading_without_accelerate_warns_nothing(cog: dict[str, Path]) -> None:
     assert r.returncode == 0, r.stderr
     assert "text_encoder" in r.stdout and "transformer" in r.stdout
     assert "accelerate" not in r.stderr, r.stderr  # a fresh process: diffusers warns once per process
+
+
+def test_latent_cache_is_the_encoding_the_uncached_path_makes_and_is_reused(cog: dict[str, Path],
+                                                                            tmp_path: Path) -> None:
+    """The cached latents are the VAE's encoding of the clip's video (same posterior sample for the same seed), the
+    loss targets and weights from the cached clip equal those from the full clip, and a second load reads the
+    cache back until the clip changes."""
+    import os
+
+    from hoicap.generate.backend import collate
+    from hoicap.generate.cogvideox import build_backend, load_clips_latent_cached
+    from hoicap.generate.data import load_clip_tensors
+
+    be, geo = build_backend(cog["folder"], None, num_blocks=1)
+    cache = tmp_path / "latents"
+    [c] = load_clips_latent_cached(be, [cog["clip"]], geo, cache, points=64, seed=5)
+    [f] = list(cache.glob("*.safetensors"))
+    full = load_clip_tensors(cog["clip"], (geo.width, geo.height), geo.frames, points=64, seed=0)
+    assert c.video.shape == (geo.frames, 1, 1, 3) and c.mask.shape == (geo.frames, *geo.latent_hw)
+    video = torch.from_numpy(full.video).permute(0, 3, 1, 2).float()[None] / 127.5 - 1.0
+    lat, img = be._encode(video, generator=torch.Generator().manual_seed(5))
+    assert torch.equal(c.latents[0], lat[0]) and torch.equal(c.latents[1], img[0])
+    x_full, ctx_full, w_full = be.targets(be.extend_batch(dict(collate([full]), latents=lat, image_latents=img),
+                                                          [full]))
+    x_c, ctx_c, w_c = be.targets(be.extend_batch(collate([c]), [c]))
+    assert torch.equal(x_c, x_full) and torch.equal(ctx_c["image_latents"], ctx_full["image_latents"])
+    assert torch.equal(w_c, w_full) and w_c.max() == 2  # the pooled mask weighs the same latents
+    mtime = f.stat().st_mtime_ns
+    [again] = load_clips_latent_cached(be, [cog["clip"]], geo, cache, points=64, seed=5)
+    assert f.stat().st_mtime_ns == mtime and torch.equal(again.latents[0], c.latents[0])  # read back
+    st = cog["clip"].stat()
+    os.utime(cog["clip"], ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # the clip changed: encoded again
+    try:
+        load_clips_latent_cached(be, [cog["clip"]], geo, cache, points=64, seed=5)
+        assert f.stat().st_mtime_ns != mtime
+    finally:
+        os.utime(cog["clip"], ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
+def test_latent_cache_refuses_time_warps_and_is_an_option_of_cogvideox_only(cog: dict[str, Path],
+                                                                          tmp_path: Path) -> None:
+    args = ["train", "--backend", "cogvideox", "--cogvideox", str(cog["folder"]), "--data", str(cog["clip"].parent),
+            "--steps", "1", "--blocks", "1", "--points", "64", "--device", "cpu", "--time-warp", "0.5"]
+    r = runner.invoke(app, [*args, "-o", str(tmp_path / "a")])
+    assert isinstance(r.exception, InputError) and "--no-cache-latents" in str(r.exception)
+    r = runner.invoke(app, [*args, "-o", str(tmp_path / "b"), "--no-cache-latents"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "b" / "control_state.json").read_text())["step"] == 1
+    assert not (tmp_path / "b" / "latents").exists()
+    r = runner.invoke(app, ["train", "--data", str(cog["clip"].parent), "-o", str(tmp_path / "c"),
+                            "--no-cache-latents"])
+    assert isinstance(r.exception, typer.BadParameter) or r.exit_code == 2
