@@ -454,6 +454,25 @@ class ControlledDiT(nn.Module):
         """Re-copy the ControlNet from the (trained) base, zero projections: start of stage 2."""
         self.control = ControlNet(self.base, self.cfg)
 
+    def grown(self, control_blocks: int) -> ControlledDiT:
+        """This model with a ControlNet of ``control_blocks`` (>= its own) copied blocks: the trained ControlNet
+        kept, each new block copied from the base's block of the same index with a zero output projection, so
+        the grown model computes exactly what this one does until the new blocks train."""
+        import dataclasses
+
+        from hoicap.errors import InputError
+
+        if control_blocks < self.cfg.control_blocks:
+            raise InputError(f"--control-blocks {control_blocks}: the ControlNet has {self.cfg.control_blocks} "
+                             "trained blocks; it can grow, not shrink")
+        cfg = dataclasses.replace(self.cfg, control_blocks=control_blocks)  # validates <= depth
+        new = ControlledDiT(cfg)
+        new.base.load_state_dict(self.base.state_dict())
+        new.reset_control()  # copies of the base's blocks 0..N-1, zero projections
+        missing, unexpected = new.control.load_state_dict(self.control.state_dict(), strict=False)
+        assert not unexpected and all(k.split(".")[0] in ("blocks", "outs") for k in missing), (missing, unexpected)
+        return new.train(self.training)
+
     def velocity(self, x: torch.Tensor, t: torch.Tensor, ref: torch.Tensor, cond: torch.Tensor | None = None,
                  control_scale: float = 1.0) -> torch.Tensor:
         res = None

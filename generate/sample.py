@@ -324,12 +324,14 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
                   seed: int = 0, max_clips: int | None = None, export: str | Path | None = None,
                   model_cfg: ModelConfig | None = None, t_uniform: float = 0.0,
                   ref_shift: float = 0.0, time_warp: float = 0.0, device: str = "cpu",
-                  init: str | Path | None = None) -> dict[str, Any]:
+                  init: str | Path | None = None, control_blocks: int | None = None) -> dict[str, Any]:
     """``hoicap train generator``: load the clips, run the stage(s), optionally export the weights.
 
     ``init``: a weights folder (model.safetensors + config.json, e.g. the bundled ``generate/weights``) the model
     starts from, with its config, when the training folder holds no checkpoint of the stage yet (a fine-tune; a
-    folder that holds one resumes it)."""
+    folder that holds one resumes it). ``control_blocks``: with ``init``, grow its ControlNet to that many copied
+    blocks (:meth:`ControlledDiT.grown`: the new ones start as copies of the base's with zero projections);
+    without, the new model's."""
     from hoicap.generate.train import TrainConfig, export_weights, state_summary, train
 
     if stage not in ("base", "control", "both"):
@@ -343,7 +345,13 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     start = load_bundled(init) if init is not None else None
     if start is not None and model_cfg is not None and model_cfg != start.cfg:
         raise InputError(f"--init {init} holds a model of another config than the one asked for")
+    if start is not None and control_blocks is not None:
+        start = start.grown(control_blocks)
     cfg = start.cfg if start is not None else (model_cfg or ModelConfig())
+    if start is None and control_blocks is not None:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, control_blocks=control_blocks)
     paths = list_clips(data)[:max_clips]
     clips = [load_clip_tensors(p, (cfg.width, cfg.height), cfg.frames, points=max(points, 2048), seed=i)
              for i, p in enumerate(progress(paths, "loading clips"))]

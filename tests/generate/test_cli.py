@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -156,6 +157,29 @@ def test_train_cli_init_fine_tunes_given_weights(clip_dir: Path, tiny_weights: P
         r = run("train", "--data", clip_dir, "-o", tmp_path / "run3", "--stage", "control", "--init", tiny_weights,
                 opt, 0)
         assert isinstance(r.exception, InputError) and "positive" in str(r.exception)
+
+
+def test_train_cli_init_grows_the_controlnet(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> None:
+    """--control-blocks with --init: the exported model has the grown ControlNet (the base untouched), a rerun
+    with the same options resumes it, and a ControlNet deeper than the base is one error."""
+    from safetensors.torch import load_file
+
+    args = ("train", "--data", clip_dir, "-o", tmp_path / "run", "--stage", "control", "--batch", 1, "--points", 64,
+            "--init", tiny_weights, "--control-blocks", TINY.depth, "--export", tmp_path / "w")
+    r = run(*args, "--steps", 1)
+    assert r.exit_code == 0, r.output
+    cfg = load_bundled(tmp_path / "w").cfg
+    assert cfg.control_blocks == TINY.depth and cfg == dataclasses.replace(TINY, control_blocks=TINY.depth)
+    before, after = load_file(str(tiny_weights / "model.safetensors")), load_file(str(tmp_path / "w" /
+                                                                                    "model.safetensors"))
+    assert all(torch.equal(before[k], after[k]) for k in before if k.startswith("base."))
+    assert any(k.startswith(f"control.blocks.{TINY.depth - 1}.") for k in after)  # the new block is saved
+    r = run(*args, "--steps", 2)
+    assert r.exit_code == 0, r.output
+    assert hio.read_json(tmp_path / "run" / "control_state.json")["step"] == 2  # resumed, not restarted
+    r = run("train", "--data", clip_dir, "-o", tmp_path / "run2", "--stage", "control", "--init", tiny_weights,
+            "--control-blocks", TINY.depth + 1)
+    assert isinstance(r.exception, InputError) and "control_blocks" in str(r.exception)
 
 
 def test_generator_status() -> None:

@@ -391,3 +391,31 @@ def test_control_scale_zero_is_the_base_and_scales_the_injection(clip_dir) -> No
         assert torch.equal(be.velocity(x, t, ctx, cond, 0.0), base)
         assert not torch.allclose(be.velocity(x, t, ctx, cond, 1.0), base, atol=1e-4)
         assert not torch.allclose(be.velocity(x, t, ctx, cond, 2.0), be.velocity(x, t, ctx, cond, 1.0), atol=1e-4)
+
+
+def test_a_grown_controlnet_computes_exactly_what_it_grew_from(clip_dir) -> None:
+    cfg = ModelConfig(**{**TINY.__dict__, "depth": 3, "control_blocks": 1})
+    torch.manual_seed(0)
+    model = ControlledDiT(cfg).eval()
+    with torch.no_grad():
+        for p in model.parameters():  # a "trained" model: no zero projection left
+            p.add_(0.05 * torch.randn_like(p))
+    big = model.grown(3)
+    assert big.cfg.control_blocks == 3 and len(big.control.blocks) == 3 and not big.training
+    batch = tiny_batch(clip_dir, cfg)
+    be, be_big = BundledBackend(model), BundledBackend(big)
+    x0, ctx, _ = be.targets(batch)
+    x, t = torch.randn_like(x0), torch.tensor([0.3, 0.8])
+    with torch.no_grad():
+        v_big = be_big.velocity(x, t, ctx, be_big.condition(batch))
+        assert torch.equal(v_big, be.velocity(x, t, ctx, be.condition(batch)))
+        for i in (1, 2):  # the new blocks: copies of the base's, their projections zero
+            assert all(torch.equal(a, b) for a, b in zip(big.control.blocks[i].parameters(),
+                                                         model.base.blocks[i].parameters(), strict=True))
+            assert big.control.outs[i].weight.abs().max() == 0
+    kept = dict(model.control.state_dict())
+    assert all(torch.equal(v, big.control.state_dict()[k]) for k, v in kept.items())  # the trained ControlNet kept
+    with pytest.raises(InputError, match="grow"):
+        big.grown(2)
+    with pytest.raises(InputError):
+        model.grown(4)  # deeper than the base
