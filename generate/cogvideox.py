@@ -534,12 +534,13 @@ def load_clips_latent_cached(backend: CogVideoXBackend, paths: list[Path], geo: 
     """Training clips for CogVideoX whose videos are VAE-encoded **once** (the latent cache).
 
     Each clip's video (at ``geo``'s size) is encoded into its latents and the reference's image latents (one
-    posterior sample, seeded by ``seed`` + the clip's index, as CogVideoX fine-tuning scripts precompute them),
-    written to ``cache_dir/NNNNN_<stem>.safetensors`` (atomically, with the key of :func:`_latent_key`; a clip
-    whose key still matches is read back instead of encoded) and kept as ``ClipTensors.latents``; the video
-    becomes a placeholder [T, 1, 1, 3] and the mask is max-pooled to the latent grid (the loss weight is
-    unchanged: :meth:`CogVideoXBackend.targets` pools it the same way). About 6 MB per clip instead of ~120 MB
-    at 720x480. Time warps and shifted references need the video: train those with the cache off."""
+    posterior sample, seeded by ``seed`` + a hash of the clip's path, as CogVideoX fine-tuning scripts
+    precompute them), written to ``cache_dir/<stem>_<path hash>.safetensors`` (atomically, with the key of
+    :func:`_latent_key`; a clip whose key still matches is read back instead of encoded) and kept as
+    ``ClipTensors.latents``; the video becomes a placeholder [T, 1, 1, 3] and the mask is max-pooled to the
+    latent grid (the loss weight is unchanged: :meth:`CogVideoXBackend.targets` pools it the same way). About
+    6 MB per clip instead of ~120 MB at 720x480. Time warps and shifted references need the video: train those
+    with the cache off."""
     import dataclasses
 
     from safetensors import safe_open
@@ -551,9 +552,13 @@ def load_clips_latent_cached(backend: CogVideoXBackend, paths: list[Path], geo: 
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
     out, encoded = [], 0
+    import hashlib
+
     for i, p in enumerate(progress(paths, "latent cache")):
-        key = _latent_key(p, geo, backend.vae, seed + i)
-        f = cache / f"{i:05d}_{p.stem}.safetensors" if cache is not None else None
+        tag = hashlib.sha1(str(p.resolve()).encode()).hexdigest()[:12]  # the file and the sample: per clip, not
+        clip_seed = seed + int(tag[:7], 16)  # per position, so adding clips re-encodes nothing else
+        key = _latent_key(p, geo, backend.vae, clip_seed)
+        f = cache / f"{p.stem}_{tag}.safetensors" if cache is not None else None
         lat = None
         if f is not None and f.is_file():
             try:
@@ -565,7 +570,7 @@ def load_clips_latent_cached(backend: CogVideoXBackend, paths: list[Path], geo: 
         c = load_clip_tensors(p, (geo.width, geo.height), geo.frames, points=points, seed=i, with_video=lat is None)
         if lat is None:
             video = torch.from_numpy(c.video).permute(0, 3, 1, 2).float()[None] / 127.5 - 1.0
-            x0, img = backend._encode(video, generator=torch.Generator().manual_seed(seed + i))
+            x0, img = backend._encode(video, generator=torch.Generator().manual_seed(clip_seed))
             lat = {"latents": x0[0].contiguous(), "image_latents": img[0].contiguous()}
             encoded += 1
             if f is not None:

@@ -180,7 +180,11 @@ def test_latent_cache_is_the_encoding_the_uncached_path_makes_and_is_reused(cog:
     full = load_clip_tensors(cog["clip"], (geo.width, geo.height), geo.frames, points=64, seed=0)
     assert c.video.shape == (geo.frames, 1, 1, 3) and c.mask.shape == (geo.frames, *geo.latent_hw)
     video = torch.from_numpy(full.video).permute(0, 3, 1, 2).float()[None] / 127.5 - 1.0
-    lat, img = be._encode(video, generator=torch.Generator().manual_seed(5))
+    import hashlib
+
+    tag = hashlib.sha1(str(cog["clip"].resolve()).encode()).hexdigest()[:12]
+    assert f.name == f"{cog['clip'].stem}_{tag}.safetensors"
+    lat, img = be._encode(video, generator=torch.Generator().manual_seed(5 + int(tag[:7], 16)))
     assert torch.equal(c.latents[0], lat[0]) and torch.equal(c.latents[1], img[0])
     x_full, ctx_full, w_full = be.targets(be.extend_batch(dict(collate([full]), latents=lat, image_latents=img),
                                                           [full]))
