@@ -565,8 +565,8 @@ def load_clips_latent_cached(backend: CogVideoXBackend, paths: list[Path], geo: 
                 with safe_open(str(f), framework="pt") as fh:
                     if (fh.metadata() or {}).get("key") == key:
                         lat = {k: fh.get_tensor(k) for k in ("latents", "image_latents")}
-            except Exception:  # noqa: BLE001 - a broken cache file is encoded again
-                lat = None
+            except Exception:  # noqa: BLE001 - a broken cache file is encoded again (lat stays None)
+                pass
         c = load_clip_tensors(p, (geo.width, geo.height), geo.frames, points=points, seed=i, with_video=lat is None)
         if lat is None:
             video = torch.from_numpy(c.video).permute(0, 3, 1, 2).float()[None] / 127.5 - 1.0
