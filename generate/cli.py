@@ -105,6 +105,11 @@ def train_generator_command(
                                                        "ControlNet copies (default 2); with --init its trained "
                                                        "ControlNet grows to this many, the new blocks copied "
                                                        "from the base with zero projections.")] = None,
+    warp_prior: Annotated[bool | None, typer.Option("--warp-prior/--no-warp-prior", help="Bundled model: the "
+                                                    "ControlNet also reads the reference moved along each "
+                                                    "instance's points (default: as --init's weights, else "
+                                                    "off); with --init its input columns start at zero.")
+                          ] = None,
     backend: Annotated[str, typer.Option(help="bundled, or cogvideox: a ControlNet around the frozen "
                                               "CogVideoX-5B-I2V (stage control only; a GPU).")] = "bundled",
     cogvideox: Annotated[Path | None, typer.Option(help="--backend cogvideox: the CogVideoX-5b-I2V diffusers "
@@ -128,9 +133,9 @@ def train_generator_command(
     common = dict(minutes=minutes, steps=steps, points=points, threads=threads, seed=seed, max_clips=max_clips,
                   export=export, t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp, device=device)
     if backend == "cogvideox":
-        if init is not None or control_blocks is not None:
-            raise typer.BadParameter("--init and --control-blocks are bundled-model options (CogVideoX: --blocks; "
-                                     "a run resumes from -o)")
+        if init is not None or control_blocks is not None or warp_prior is not None:
+            raise typer.BadParameter("--init, --control-blocks and --warp-prior are bundled-model options "
+                                     "(CogVideoX: --blocks; a run resumes from -o)")
         state = train_cogvideox(data, output, cogvideox=cogvideox, blocks=blocks or None, stage=stage,
                                 batch=1 if batch is None else batch, lr=1e-5 if lr is None else lr, dtype=dtype,
                                 cache_latents=cache_latents is not False, **common)  # type: ignore[arg-type]
@@ -140,5 +145,5 @@ def train_generator_command(
                                      "--backend cogvideox")
         state = train_bundled(data, output, stage=stage, batch=4 if batch is None else batch,
                               lr=3e-4 if lr is None else lr, init=init, control_blocks=control_blocks,
-                              **common)  # type: ignore[arg-type]
+                              warp_prior=warp_prior, **common)  # type: ignore[arg-type]
     typer.echo(str(state))

@@ -14,6 +14,7 @@ reference's resolution (bicubic). A 3:2 reference (720x480, 144x96, ...) is not 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -201,8 +202,8 @@ def generate_frames(model: ControlledDiT, ref: np.ndarray, clip: ClipTensors | N
     batch = to_device(collate([dummy]), device)
     x0_like, ctx, _ = backend.targets(batch)
     cond = None
-    if clip is not None:
-        cond = backend.condition(to_device(collate([clip]), device))
+    if clip is not None:  # the condition is read with the reference as its frame 0 (the warp prior moves it)
+        cond = backend.condition(to_device(collate([dataclasses.replace(clip, video=video)]), device))
     x0 = sample(backend, ctx, tuple(x0_like.shape), cond, steps=steps, guidance=guidance, seed=seed,
                 show_progress=show_progress, control_scale=control_scale, eta=eta)
     frames = backend.decode(x0, ctx)[0].cpu()
@@ -324,14 +325,16 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
                   seed: int = 0, max_clips: int | None = None, export: str | Path | None = None,
                   model_cfg: ModelConfig | None = None, t_uniform: float = 0.0,
                   ref_shift: float = 0.0, time_warp: float = 0.0, device: str = "cpu",
-                  init: str | Path | None = None, control_blocks: int | None = None) -> dict[str, Any]:
+                  init: str | Path | None = None, control_blocks: int | None = None,
+                  warp_prior: bool | None = None) -> dict[str, Any]:
     """``hoicap train generator``: load the clips, run the stage(s), optionally export the weights.
 
     ``init``: a weights folder (model.safetensors + config.json, e.g. the bundled ``generate/weights``) the model
     starts from, with its config, when the training folder holds no checkpoint of the stage yet (a fine-tune; a
     folder that holds one resumes it). ``control_blocks``: with ``init``, grow its ControlNet to that many copied
     blocks (:meth:`ControlledDiT.grown`: the new ones start as copies of the base's with zero projections);
-    without, the new model's."""
+    without, the new model's. ``warp_prior``: the ControlNet also reads the reference moved along the points
+    (:func:`~hoicap.generate.model.warp_prior`); with ``init`` its input columns start at zero."""
     from hoicap.generate.train import TrainConfig, export_weights, state_summary, train
 
     if stage not in ("base", "control", "both"):
@@ -345,13 +348,13 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     start = load_bundled(init) if init is not None else None
     if start is not None and model_cfg is not None and model_cfg != start.cfg:
         raise InputError(f"--init {init} holds a model of another config than the one asked for")
-    if start is not None and control_blocks is not None:
-        start = start.grown(control_blocks)
+    if start is not None and (control_blocks is not None or warp_prior is not None):
+        start = start.grown(control_blocks, warp_prior)
     cfg = start.cfg if start is not None else (model_cfg or ModelConfig())
     if start is None and control_blocks is not None:
-        import dataclasses
-
         cfg = dataclasses.replace(cfg, control_blocks=control_blocks)
+    if start is None and warp_prior is not None:
+        cfg = dataclasses.replace(cfg, warp_prior=warp_prior)
     paths = list_clips(data)[:max_clips]
     clips = [load_clip_tensors(p, (cfg.width, cfg.height), cfg.frames, points=max(points, 2048), seed=i)
              for i, p in enumerate(progress(paths, "loading clips"))]
