@@ -20,6 +20,9 @@ embedding of the points that project into it (using the clip's K and cam_from_wo
 cross-attends to the point tokens of the frames its tubelet spans. :func:`dense_layout` adds where the points
 are inside each cell: a ``dense_sub`` x ``dense_sub`` map per source frame (and for the reference) of learned
 per-point channels and occupancy, so a token knows which of its pixels a hand covers in each of its frames.
+With ``warp_prior``, :func:`warp_prior` adds what the hands and objects look like there: the reference's pixels
+under each instance's frame-0 points, moved frame by frame with the instance's projected centroid, laid out
+like the output tubelets.
 
 ControlNet (:class:`ControlNet`): trainable copies of the base's input layer and first ``control_blocks``
 blocks; the resampled point tokens enter through a zero-initialised linear; after copy ``i`` a zero-initialised
@@ -62,6 +65,7 @@ class ModelConfig:
     dense_sub: int = 4  #: dense layout: sub-cells per token side (0 = off), each patch/dense_sub pixels
     dense_dim: int = 8  #: dense layout: learned per-point channels splatted into the sub-cells
     warp_prior: bool = False  #: ControlNet also reads the reference moved along each instance's points
+    warp_dilate: int = 1  #: warp prior: frame-0 footprints grown by this many pixels
 
     def __post_init__(self) -> None:
         from hoicap.errors import InputError
@@ -488,7 +492,7 @@ class ControlNet(nn.Module):
         if self.warp_dim:
             if ref is None:
                 raise ValueError("this ControlNet reads the warp prior: condition_tokens needs the reference")
-            delta, cover = warp_prior(ref, uv, labels)
+            delta, cover = warp_prior(ref, uv, labels, self.cfg.warp_dilate)
             parts.append(patchify(torch.cat([delta, cover], dim=2), self.cfg))
         return torch.cat(parts, dim=-1)
 

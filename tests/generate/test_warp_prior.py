@@ -164,3 +164,16 @@ def test_train_cli_warp_prior(clip_dir: Path, tiny_weights: Path, tmp_path: Path
     assert r.exit_code == 0, r.output
     r = run("train", "--backend", "cogvideox", "--data", clip_dir, "-o", tmp_path / "c", "--warp-prior")
     assert r.exit_code != 0 and "--warp-prior" in r.output
+
+
+def test_the_config_sets_the_footprint_dilation(clip_dir: Path) -> None:
+    batch = tiny_batch(clip_dir)
+    model = warped_tiny().grown(warp_prior=True)
+    conds = {}
+    for d in (0, 2):
+        m = ControlledDiT(dataclasses.replace(model.cfg, warp_dilate=d))
+        m.load_state_dict(model.state_dict())
+        conds[d] = m.control.condition_tokens(batch["points"], batch["labels"], batch["uv"], batch["video"][:, 0])
+    w = model.control.warp_dim
+    cover = [c[..., -w:].reshape(*c.shape[:2], TINY.tpatch, 4, -1)[:, :, :, 3].sum() for c in conds.values()]
+    assert cover[1] > cover[0]  # the grown footprints cover more pixels
