@@ -108,7 +108,7 @@ def train_generator_command(
     warp_prior: Annotated[bool | None, typer.Option("--warp-prior/--no-warp-prior", help="Bundled model: the "
                                                     "ControlNet also reads the reference moved along each "
                                                     "instance's points (default: as --init's weights, else "
-                                                    "off); with --init its input columns start at zero.")
+                                                    "off); with --init its input linear starts at zero.")
                           ] = None,
     backend: Annotated[str, typer.Option(help="bundled, or cogvideox: a ControlNet around the frozen "
                                               "CogVideoX-5B-I2V (stage control only; a GPU).")] = "bundled",

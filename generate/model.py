@@ -542,7 +542,8 @@ class ControlledDiT(nn.Module):
             raise InputError(f"--control-blocks {blocks}: the ControlNet has {self.cfg.control_blocks} "
                              "trained blocks; it can grow, not shrink")
         if self.cfg.warp_prior and not warp:
-            raise InputError("the ControlNet was trained with the warp prior; it cannot be taken away")
+            raise InputError("the ControlNet was trained with the warp prior, which cannot be taken away; leave out "
+                             "--no-warp-prior")
         cfg = dataclasses.replace(self.cfg, control_blocks=blocks, warp_prior=warp)  # validates <= depth
         new = ControlledDiT(cfg)
         new.base.load_state_dict(self.base.state_dict())

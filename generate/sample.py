@@ -334,7 +334,7 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     folder that holds one resumes it). ``control_blocks``: with ``init``, grow its ControlNet to that many copied
     blocks (:meth:`ControlledDiT.grown`: the new ones start as copies of the base's with zero projections);
     without, the new model's. ``warp_prior``: the ControlNet also reads the reference moved along the points
-    (:func:`~hoicap.generate.model.warp_prior`); with ``init`` its input columns start at zero."""
+    (:func:`~hoicap.generate.model.warp_prior`); with ``init`` its input linear starts at zero."""
     from hoicap.generate.train import TrainConfig, export_weights, state_summary, train
 
     if stage not in ("base", "control", "both"):
