@@ -21,6 +21,7 @@ diffusers is imported only when the adapter is used (``pip install 'hoicap[cogvi
 from __future__ import annotations
 
 import copy
+import hashlib
 import importlib.util
 import os
 from collections.abc import Callable, Iterator
@@ -552,8 +553,6 @@ def load_clips_latent_cached(backend: CogVideoXBackend, paths: list[Path], geo: 
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
     out, encoded = [], 0
-    import hashlib
-
     for i, p in enumerate(progress(paths, "latent cache")):
         tag = hashlib.sha1(str(p.resolve()).encode()).hexdigest()[:12]  # the file and the sample: per clip, not
         clip_seed = seed + int(tag[:7], 16)  # per position, so adding clips re-encodes nothing else

@@ -426,8 +426,7 @@ def warp_prior(ref: torch.Tensor, uv: torch.Tensor, labels: torch.Tensor, dilate
     T = uv.shape[1]
     ok = (labels > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < 1) & (uv[..., 1] >= 0) & (uv[..., 1] < 1)
     px = uv * uv.new_tensor([W, H])  # pixels
-    col = px[..., 0].long().clamp(0, W - 1)
-    row = px[..., 1].long().clamp(0, H - 1)
+    cell = px[:, 0, :, 1].long().clamp(0, H - 1) * W + px[:, 0, :, 0].long().clamp(0, W - 1)  # frame 0 [B, P]
     moved = ref[:, None].expand(B, T, 3, H, W).clone()
     cover = ref.new_zeros(B, T, 1, H, W)
     ys, xs = torch.meshgrid(torch.arange(H, device=ref.device, dtype=ref.dtype),
@@ -438,7 +437,6 @@ def warp_prior(ref: torch.Tensor, uv: torch.Tensor, labels: torch.Tensor, dilate
         n = sel.sum(-1).to(ref.dtype)  # [B, T]
         centre = (px * sel[..., None]).sum(-2) / n.clamp(min=1)[..., None]  # [B, T, 2]
         fp = ref.new_zeros(B, H * W)
-        cell = row[:, 0] * W + col[:, 0]
         fp.scatter_add_(1, torch.where(sel[:, 0], cell, 0), sel[:, 0].to(ref.dtype))
         fp = (fp.reshape(B, 1, H, W) > 0).to(ref.dtype)
         if dilate:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from hoicap import io as hio
 from hoicap.errors import InputError
 from hoicap.generate.backend import BundledBackend
 from hoicap.generate.model import ControlledDiT, warp_prior
@@ -162,6 +163,7 @@ def test_train_cli_warp_prior(clip_dir: Path, tiny_weights: Path, tmp_path: Path
     assert load_bundled(tmp_path / "w").cfg == dataclasses.replace(TINY, warp_prior=True)
     r = run(*args, "--steps", 2)  # resumes the grown run
     assert r.exit_code == 0, r.output
+    assert hio.read_json(tmp_path / "run" / "control_state.json")["step"] == 2  # resumed, not restarted
     r = run("train", "--backend", "cogvideox", "--data", clip_dir, "-o", tmp_path / "c", "--warp-prior")
     assert r.exit_code != 0 and "--warp-prior" in r.output
 
