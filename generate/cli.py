@@ -100,7 +100,8 @@ def train_generator_command(
                                                      "controlnet.json.")] = None,
     init: Annotated[Path | None, typer.Option(help="Start from these weights (model.safetensors + config.json, "
                                                    "e.g. generate/weights) when -o holds no checkpoint yet: "
-                                                   "a fine-tune of their ControlNet (--stage control).")] = None,
+                                                   "a fine-tune (--stage base: of their base; control: of "
+                                                   "their ControlNet, on -o's trained base if it holds one).")] = None,
     control_blocks: Annotated[int | None, typer.Option("--control-blocks", help="Bundled model: base blocks the "
                                                        "ControlNet copies (default 2); with --init its trained "
                                                        "ControlNet grows to this many, the new blocks copied "

@@ -331,10 +331,13 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
 
     ``init``: a weights folder (model.safetensors + config.json, e.g. the bundled ``generate/weights``) the model
     starts from, with its config, when the training folder holds no checkpoint of the stage yet (a fine-tune; a
-    folder that holds one resumes it). ``control_blocks``: with ``init``, grow its ControlNet to that many copied
-    blocks (:meth:`ControlledDiT.grown`: the new ones start as copies of the base's with zero projections);
-    without, the new model's. ``warp_prior``: the ControlNet also reads the reference moved along the points
-    (:func:`~hoicap.generate.model.warp_prior`); with ``init`` its input linear starts at zero."""
+    folder that holds one resumes it). Stage base then fine-tunes its base; stage control fine-tunes its
+    ControlNet, on the folder's trained base when there is one (``--stage both``: the base, then the ControlNet
+    on it), where a run without ``init`` re-copies the ControlNet from that base. ``control_blocks``: with
+    ``init``, grow its ControlNet to that many copied blocks (:meth:`ControlledDiT.grown`: the new ones start as
+    copies of the base's with zero projections); without, the new model's. ``warp_prior``: the ControlNet also
+    reads the reference moved along the points (:func:`~hoicap.generate.model.warp_prior`); with ``init`` its
+    input linear starts at zero."""
     from hoicap.generate.train import TrainConfig, export_weights, state_summary, train
 
     if stage not in ("base", "control", "both"):
@@ -342,8 +345,6 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     resolve_device(device)  # a bad --device fails before the clips load
     if threads:
         torch.set_num_threads(threads)
-    if init is not None and stage != "control":
-        raise InputError("--init fine-tunes a trained model's ControlNet: use --stage control")
     output = Path(output)
     start = load_bundled(init) if init is not None else None
     if start is not None and model_cfg is not None and model_cfg != start.cfg:
@@ -366,7 +367,7 @@ def train_bundled(data: str | Path, output: str | Path, *, stage: str = "both", 
     for s in stages:
         tc = TrainConfig(stage=s, steps=steps, minutes=minutes / len(stages), batch=batch, lr=lr, points=points,
                          seed=seed, t_uniform=t_uniform, ref_shift=ref_shift, time_warp=time_warp,
-                         device=device)
+                         device=device, keep_control=start is not None)
         train(backend, clips, tc, output)
     summary = state_summary(output)
     if export is not None:

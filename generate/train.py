@@ -60,6 +60,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = 0  #: torch threads, 0 = torch's default
     device: str = "cpu"  #: auto, cpu, cuda or cuda:N (noise and batches are drawn on the CPU, so a seed means the same)
+    keep_control: bool = False  #: stage control on a folder's trained base: keep the model's ControlNet (a fine-tune)
 
     def __post_init__(self) -> None:
         if self.stage not in STAGES:
@@ -261,9 +262,12 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
         base_ckpt = out / "base.safetensors"
         if base_ckpt.is_file():
             load_weights(backend.model, base_ckpt, prefix="base.")
-            log.info("stage control starts from %s (ControlNet re-copied from the trained base)", base_ckpt)
-            if hasattr(backend.model, "reset_control"):
-                backend.model.reset_control()
+            if cfg.keep_control:
+                log.info("stage control starts from the base in %s and the ControlNet it was given", base_ckpt)
+            else:
+                log.info("stage control starts from %s (ControlNet re-copied from the trained base)", base_ckpt)
+                if hasattr(backend.model, "reset_control"):
+                    backend.model.reset_control()
     device = resolve_device(cfg.device)
     backend.model.to(device)
     params = _trainable(backend, stage)

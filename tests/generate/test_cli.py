@@ -151,12 +151,40 @@ def test_train_cli_init_fine_tunes_given_weights(clip_dir: Path, tiny_weights: P
     assert any(not torch.equal(before[k], after[k]) for k in control)
     assert load_bundled(tmp_path / "w").cfg == TINY
     assert hio.read_json(tmp_path / "w" / "config.json")["training"]["init"] == str(tiny_weights)
-    r = run("train", "--data", clip_dir, "-o", tmp_path / "run2", "--stage", "both", "--init", tiny_weights)
-    assert isinstance(r.exception, InputError) and "--stage control" in str(r.exception)
     for opt in ("--batch", "--lr"):  # an explicit 0 is an error, not the default
         r = run("train", "--data", clip_dir, "-o", tmp_path / "run3", "--stage", "control", "--init", tiny_weights,
                 opt, 0)
         assert isinstance(r.exception, InputError) and "positive" in str(r.exception)
+
+
+def test_train_cli_init_fine_tunes_the_base_then_its_controlnet(clip_dir: Path, tiny_weights: Path,
+                                                                 tmp_path: Path) -> None:
+    """--init with --stage base fine-tunes the init's base (its ControlNet untouched); a later --stage control
+    --init in that folder trains the init's ControlNet (not a re-copy: its projections stay non-zero) on that
+    fine-tuned base, bit for bit; --stage both does the two in one run."""
+    from safetensors.torch import load_file
+
+    init = load_file(str(tiny_weights / "model.safetensors"))
+    common = ("--data", clip_dir, "-o", tmp_path / "run", "--batch", 1, "--points", 64, "--lr", "1e-6",
+              "--init", tiny_weights)
+    r = run("train", *common, "--stage", "base", "--steps", 2)
+    assert r.exit_code == 0, r.output
+    base = load_file(str(tmp_path / "run" / "base.safetensors"))
+    assert any(not torch.equal(init[k], base[k]) for k in init if k.startswith("base."))
+    assert all(torch.equal(init[k], base[k]) for k in init if k.startswith("control."))
+    r = run("train", *common, "--stage", "control", "--steps", 1, "--export", tmp_path / "w")
+    assert r.exit_code == 0, r.output
+    out = load_file(str(tmp_path / "w" / "model.safetensors"))
+    assert all(torch.equal(base[k], out[k]) for k in base if k.startswith("base."))  # the fine-tuned base, frozen
+    outs = [k for k in init if k.startswith("control.outs.") and k.endswith(".weight")]
+    assert outs and max(float((init[k] - out[k]).abs().max()) for k in outs) < 1e-5  # one step off the init's
+    assert min(float(out[k].abs().max()) for k in outs) > 0.01  # a re-copied ControlNet would have zeros here
+    r = run("train", *common[:3], tmp_path / "both", *common[4:], "--stage", "both", "--steps", 1,
+            "--export", tmp_path / "w2")
+    assert r.exit_code == 0, r.output
+    both = load_file(str(tmp_path / "w2" / "model.safetensors"))
+    assert any(not torch.equal(init[k], both[k]) for k in init if k.startswith("base."))
+    assert max(float((init[k] - both[k]).abs().max()) for k in outs) < 1e-5
 
 
 def test_train_cli_init_grows_the_controlnet(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> None:
