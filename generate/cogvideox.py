@@ -521,8 +521,8 @@ def _latent_key(path: Path, geo: CogGeometry, vae: Any, seed: int) -> str:
 
     from hoicap.formats.condition import ConditionClip
 
-    video = ConditionClip.read(path).video
-    files = [f for f in (path, video) if f is not None and f.is_file()]
+    video_name = ConditionClip.read_meta(path).get("video")  # the meta alone: the arrays are read once, after
+    files = [f for f in (path, path.parent / video_name if video_name else None) if f is not None and f.is_file()]
     vae_cfg = json.dumps(dict(vae.config), sort_keys=True, default=str)
     return json.dumps({"version": LATENT_CACHE_VERSION, "clip": str(path.resolve()),
                        "files": [[f.name, f.stat().st_size, f.stat().st_mtime_ns] for f in files],

@@ -172,25 +172,38 @@ class ConditionClip:
         self.path = path
         return path
 
-    @classmethod
-    def read(cls, path: str | Path) -> ConditionClip:
-        """Read and validate a clip."""
-        path = Path(path)
+    @staticmethod
+    def _load(path: Path, meta_only: bool) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The npz's arrays (none with ``meta_only``: npz members decompress one by one) and its checked meta."""
         if not path.is_file():
             raise NotFoundError(path, "condition clip")
         try:
             with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
+                if "meta" not in z.files:
+                    raise FormatError(path, "missing (not a hoicap condition clip?)", "meta")
+                arrays = {k: z[k] for k in (["meta"] if meta_only else z.files)}
+        except FormatError:
+            raise
         except Exception as e:  # BadZipFile, EOFError, ValueError (object arrays)
             raise FormatError(path, f"cannot be read as .npz ({type(e).__name__}: {e}); "
                               "the file is truncated or corrupt") from None
-        if "meta" not in arrays:
-            raise FormatError(path, "missing (not a hoicap condition clip?)", "meta")
         try:
             meta = json.load(io.StringIO(str(arrays["meta"])))
         except json.JSONDecodeError as e:
             raise FormatError(path, f"is not valid JSON ({e})", "meta") from None
         check_header(path, meta, FORMAT, SCHEMA_VERSION)
+        return arrays, meta
+
+    @classmethod
+    def read_meta(cls, path: str | Path) -> dict[str, Any]:
+        """The clip's ``meta`` alone (format and schema checked), without decompressing its arrays."""
+        return cls._load(Path(path), meta_only=True)[1]
+
+    @classmethod
+    def read(cls, path: str | Path) -> ConditionClip:
+        """Read and validate a clip."""
+        path = Path(path)
+        arrays, meta = cls._load(path, meta_only=False)
         for name in ARRAY_FIELDS:
             if name not in arrays:
                 raise FormatError(path, "missing", name)

@@ -141,3 +141,21 @@ def test_writer_validates_before_writing(tmp_path):
     assert not (tmp_path / "clip.npz").exists()
     with pytest.raises(InputError, match="written as .npz"):
         make_clip().write(tmp_path / "clip.h5")
+
+
+def test_read_meta_checks_the_header_and_leaves_the_arrays_unread(tmp_path):
+    clip = make_clip()
+    clip.video_name = "clip.mp4"
+    path = clip.write(tmp_path / "clip.npz")
+    assert ConditionClip.read_meta(path) == ConditionClip.read(path).meta()
+    # an array member that only fails when decompressed: read_meta never touches it, read does
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["points"] = np.array([object()], dtype=object)
+    np.savez(tmp_path / "bad.npz", **arrays)
+    assert ConditionClip.read_meta(tmp_path / "bad.npz")["video"] == clip.meta()["video"]
+    with pytest.raises(FormatError, match="truncated or corrupt"):
+        ConditionClip.read(tmp_path / "bad.npz")
+    np.savez(tmp_path / "other.npz", a=np.zeros(3))
+    with pytest.raises(FormatError, match="field 'meta': missing"):
+        ConditionClip.read_meta(tmp_path / "other.npz")
