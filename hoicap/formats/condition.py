@@ -179,14 +179,12 @@ class ConditionClip:
             raise NotFoundError(path, "condition clip")
         try:
             with np.load(path, allow_pickle=False) as z:
-                if "meta" not in z.files:
-                    raise FormatError(path, "missing (not a hoicap condition clip?)", "meta")
-                arrays = {k: z[k] for k in (["meta"] if meta_only else z.files)}
-        except FormatError:
-            raise
+                arrays = {k: z[k] for k in z.files if not meta_only or k == "meta"}
         except Exception as e:  # BadZipFile, EOFError, ValueError (object arrays)
             raise FormatError(path, f"cannot be read as .npz ({type(e).__name__}: {e}); "
                               "the file is truncated or corrupt") from None
+        if "meta" not in arrays:
+            raise FormatError(path, "missing (not a hoicap condition clip?)", "meta")
         try:
             meta = json.load(io.StringIO(str(arrays["meta"])))
         except json.JSONDecodeError as e:
