@@ -19,7 +19,7 @@ import io
 import json
 import os
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -113,10 +113,144 @@ def read_json(path: str | Path) -> Any:
     path = Path(path)
     if not path.is_file():
         raise NotFoundError(path, "file")
+    check_file_size(path, MAX_JSON_BYTES, "JSON file")
     try:
         return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
         raise FormatError(path, f"not valid JSON ({e}); the file is truncated or corrupt") from None
+
+
+# -- paths and sizes read from files (issue 24) -----------------------------------------------------
+#: largest image a reader decodes (width * height): 8192 x 8192, checked from the header before decoding
+MAX_IMAGE_PIXELS = 8192 * 8192
+#: largest JSON file a reader parses (bytes)
+MAX_JSON_BYTES = 64 * 2**20
+#: largest text index (a session's frames.csv) a reader parses (bytes): about 1.5 million frames
+MAX_INDEX_BYTES = 64 * 2**20
+#: largest array a reader takes from an .npz, and all of one file's arrays together (bytes, uncompressed,
+#: as the .npy headers inside the zip declare them)
+MAX_NPZ_BYTES = 1 * 2**30
+
+
+def inside(root: str | Path, rel: Any, field: str, file: str | Path | None = None, resolve: bool = True) -> Path:
+    """``root / rel``, refused unless it lies inside ``root`` (and is not ``root`` itself).
+
+    ``rel`` is a path read from a file (a stream folder, a frame file, a clip's reference); it must be a
+    non-empty relative path that stays inside ``root``: no absolute path, no ``..`` climbing out, and
+    (``resolve``) no symlink leading out. ``resolve=False`` checks the text alone (no file system access, for
+    checking thousands of index entries at once). Raises :class:`FormatError` naming ``file`` (default
+    ``root``) and ``field``.
+    """
+    where = Path(file) if file is not None else Path(root)
+    if not isinstance(rel, str) or not rel or "\x00" in rel:
+        raise FormatError(where, f"expected a relative path, got {rel!r}", field)
+    if os.path.isabs(rel):
+        raise FormatError(where, f"path {rel!r} is absolute; paths must be relative to {root} and stay inside it",
+                          field)
+    if resolve:
+        base = os.path.realpath(root)
+        target = os.path.realpath(os.path.join(base, rel))
+        out = not target.startswith(base.rstrip(os.sep) + os.sep)
+    else:
+        target = os.path.normpath(rel)
+        out = target == os.curdir or target == os.pardir or target.startswith(os.pardir + os.sep)
+    if out:
+        raise FormatError(where, f"path {rel!r} leads to {target}, not inside {root}; paths must stay inside it",
+                          field)
+    return Path(root) / rel
+
+
+def check_file_size(path: str | Path, limit: int, what: str) -> None:
+    """Refuse a file larger than ``limit`` bytes before it is read (:class:`FormatError`)."""
+    size = os.path.getsize(path)
+    if size > limit:
+        raise FormatError(path, f"is {size / 2**20:.1f} MiB, more than the {limit / 2**20:.0f} MiB a {what} may hold "
+                          "(not a hoicap file, or corrupt)")
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """(width, height) from an image file's header, refused above :data:`MAX_IMAGE_PIXELS`; nothing decoded."""
+    import warnings
+
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(path) as im:  # lazy: reads the header only
+                w, h = im.size
+    except Image.DecompressionBombError:
+        w, h = -1, -1
+    except UnidentifiedImageError:
+        raise FormatError(path, "cannot be decoded as an image (truncated or not an image file)") from None
+    except Exception as e:  # noqa: BLE001 - OSError, SyntaxError, struct.error, EOFError from a corrupt header
+        raise FormatError(path, f"cannot be decoded as an image ({type(e).__name__}: {e}; truncated or not an "
+                          "image file)") from None
+    if w < 0 or w * h > MAX_IMAGE_PIXELS:
+        size = "more pixels than PIL allows" if w < 0 else f"{w}x{h}"
+        raise FormatError(path, f"declares {size}, more than the {MAX_IMAGE_PIXELS} pixels (8192x8192) an image "
+                          "may have; corrupt, or resize it")
+    return w, h
+
+
+def npz_members(path: str | Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """``{name: (shape, dtype)}`` of an .npz's arrays, from the .npy headers inside the zip (nothing decompressed
+    beyond them). Refuses members whose header disagrees with the zip's size for them and arrays over
+    :data:`MAX_NPZ_BYTES` together (:class:`FormatError`); pickled (object) arrays are listed, never loaded."""
+    import zipfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise NotFoundError(path, "file")
+    out: dict[str, tuple[tuple[int, ...], np.dtype]] = {}
+    total = 0
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+                with zf.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                              else np.lib.format.read_array_header_2_0)(f)
+                    shape, _, dtype = header
+                    offset = f.tell()
+                out[name] = (tuple(int(s) for s in shape), dtype)
+                if dtype.hasobject:  # pickled: never loaded (np.load refuses it without allow_pickle)
+                    continue
+                nbytes = int(np.prod(shape, dtype=object)) * dtype.itemsize
+                if nbytes != info.file_size - offset:
+                    raise FormatError(path, f"declares shape {tuple(shape)} {dtype} ({nbytes} bytes) but holds "
+                                      f"{info.file_size - offset} bytes; truncated or corrupt", name)
+                total += nbytes
+                if total > MAX_NPZ_BYTES:
+                    raise FormatError(path, f"declares {total / 2**20:.0f} MiB of arrays, more than the "
+                                      f"{MAX_NPZ_BYTES / 2**20:.0f} MiB a hoicap .npz may hold; corrupt", name)
+    except FormatError:
+        raise
+    except Exception as e:  # noqa: BLE001 - BadZipFile, ValueError (bad header), EOFError, zlib.error, OSError
+        raise FormatError(path, f"cannot be read as .npz ({type(e).__name__}: {e}); truncated or corrupt") from None
+    return out
+
+
+def load_npz(path: str | Path, names: Sequence[str] | None = None,
+             check: Callable[[dict[str, tuple[tuple[int, ...], np.dtype]]], None] | None = None,
+             ) -> dict[str, np.ndarray]:
+    """The arrays of an .npz (only ``names`` when given), headers checked first by :func:`npz_members`.
+
+    ``check``, called with those headers before anything is decompressed, may refuse declared shapes (e.g.
+    :func:`hoicap.formats._check.check_declared`). Never unpickles; a truncated, corrupt or oversized file
+    raises :class:`FormatError` naming it.
+    """
+    path = Path(path)
+    members = npz_members(path)
+    if check is not None:
+        check(members)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in members if names is None or k in names}
+    except Exception as e:  # noqa: BLE001 - BadZipFile, EOFError, ValueError, zlib.error
+        raise FormatError(path, f"cannot be read as .npz ({type(e).__name__}: {e}); truncated or corrupt") from None
 
 
 def atomic_save_npz(path: str | Path, arrays: Mapping[str, np.ndarray], compress: bool = True) -> None:
@@ -159,6 +293,7 @@ def _imread(path: Path, flags: int) -> np.ndarray:
 
     if not path.is_file():
         raise NotFoundError(path, "image")
+    image_size(path)  # the header's size is checked before anything is decoded
     image = cv2.imread(str(path), flags)
     if image is None:
         raise FormatError(path, "cannot be decoded as an image (truncated or not an image file)")

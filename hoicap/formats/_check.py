@@ -151,3 +151,21 @@ def label_names_from_json(path: Path, raw: Any, field: str = "label_names") -> d
             raise FormatError(path, f"label {key!r}: expected 1..255 mapped to a name", field)
         out[label] = name
     return out
+
+
+def check_declared(path: Path, members: Mapping[str, tuple[tuple[int, ...], np.dtype]],
+                   specs: Mapping[str, tuple[Shape, Any]], dims: dict[str, int] | None = None) -> None:
+    """Check an .npz's arrays from their headers (:func:`hoicap.io.npz_members`), before anything is decompressed.
+
+    ``specs``: ``{field: (shape, dtype)}`` as :func:`check_array` takes them; each declared array is checked as a
+    zero-stride view of its shape and dtype, so a header declaring gigabytes costs nothing.
+    """
+    for field, (shape, dtype) in specs.items():
+        if field not in members:
+            raise FormatError(path, "missing", field)
+        have_shape, have_dtype = members[field]
+        try:
+            view = np.broadcast_to(np.zeros((), have_dtype), have_shape)
+        except (TypeError, ValueError) as e:
+            raise FormatError(path, f"declares an unusable array ({have_dtype}, {have_shape}: {e})", field) from None
+        check_array(path, field, view, shape, dtype, dims)

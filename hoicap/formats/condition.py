@@ -40,6 +40,7 @@ from hoicap.conventions import CONDITION_POINTS, HAND_LABELS
 from hoicap.errors import FormatError, InputError, NotFoundError
 from hoicap.formats._check import (
     check_array,
+    check_declared,
     check_header,
     check_intrinsics,
     check_labels,
@@ -50,6 +51,13 @@ from hoicap.formats._check import (
 FORMAT = "hoicap.condition"
 SCHEMA_VERSION = 1
 SUFFIX = ".npz"
+#: {field: (shape, dtype)} of the arrays, as their .npy headers must declare them
+DECLARED: dict[str, tuple[tuple[Any, ...], Any]] = {
+    "points": (("T", "P", 3), np.float32), "labels": (("T", "P"), np.uint8), "colors": (("T", "P", 3), np.uint8),
+    "n_real": (("T",), (np.int32, np.int64)), "center": ((3,), (np.float64, np.float32)),
+    "scale": ((), (np.float64, np.float32)), "K": ((3, 3), None), "cam_from_world": (("T", 4, 4), None),
+    "image_size": ((2,), (np.int32, np.int64)), "fps": ((), (np.float64, np.float32)),
+    "timestamps_ns": (("T",), np.int64)}
 ARRAY_FIELDS = ("points", "labels", "colors", "n_real", "center", "scale", "K", "cam_from_world", "image_size",
                 "fps", "timestamps_ns")
 
@@ -177,14 +185,16 @@ class ConditionClip:
         """The npz's arrays (none with ``meta_only``: npz members decompress one by one) and its checked meta."""
         if not path.is_file():
             raise NotFoundError(path, "condition clip")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files if not meta_only or k == "meta"}
-        except Exception as e:  # BadZipFile, EOFError, ValueError (object arrays)
-            raise FormatError(path, f"cannot be read as .npz ({type(e).__name__}: {e}); "
-                              "the file is truncated or corrupt") from None
-        if "meta" not in arrays:
-            raise FormatError(path, "missing (not a hoicap condition clip?)", "meta")
+
+        def declared(members: dict[str, tuple[tuple[int, ...], np.dtype]]) -> None:
+            if "meta" not in members:
+                raise FormatError(path, "missing (not a hoicap condition clip?)", "meta")
+            if members["meta"][1].kind != "U" or members["meta"][1].itemsize > 4 * hio.MAX_JSON_BYTES:
+                raise FormatError(path, f"expected a JSON string, got {members['meta'][1]}", "meta")
+            if not meta_only:  # every array's shape and dtype from its header, before any is decompressed
+                check_declared(path, members, DECLARED, {"P": CONDITION_POINTS})
+
+        arrays = hio.load_npz(path, names=["meta"] if meta_only else None, check=declared)
         try:
             meta = json.load(io.StringIO(str(arrays["meta"])))
         except json.JSONDecodeError as e:
@@ -215,8 +225,9 @@ class ConditionClip:
             fps=float(arrays["fps"]), timestamps_ns=arrays["timestamps_ns"], prompt=meta.get("prompt", ""),
             label_names=label_names_from_json(path, meta.get("label_names", {})),
             params=meta.get("params", {}), provenance=meta.get("provenance", {}), flags=meta.get("flags", {}),
-            schema_version=meta["schema_version"], path=path, reference_name=meta.get("reference"),
-            video_name=meta.get("video"),
+            schema_version=meta["schema_version"], path=path,
+            reference_name=_beside(path, meta.get("reference"), "meta.reference"),
+            video_name=_beside(path, meta.get("video"), "meta.video"),
         )
         clip.validate(path)
         return clip
@@ -241,3 +252,12 @@ class ConditionClip:
             "video_exists": bool(self.video and self.video.is_file()),
             "params": self.params, "provenance": self.provenance, "flags": self.flags,
         }
+
+
+def _beside(path: Path, name: Any, field: str) -> str | None:
+    """A file name from a clip's meta (its reference frame, its video), refused unless it lies in the clip's
+    folder (symlinks followed); None stays None."""
+    if name is None:
+        return None
+    hio.inside(path.parent, name, field, path)
+    return name

@@ -23,8 +23,14 @@ import numpy as np
 from pydantic import Field
 
 from hoicap import io as hio
-from hoicap.errors import FormatError, InputError, NotFoundError
-from hoicap.formats._check import check_array, check_header, check_pose_stack, label_names_from_json
+from hoicap.errors import InputError, NotFoundError
+from hoicap.formats._check import (
+    check_array,
+    check_declared,
+    check_header,
+    check_pose_stack,
+    label_names_from_json,
+)
 from hoicap.formats._model import Strict, parse_model
 
 FORMAT = "hoicap.gt"
@@ -69,13 +75,9 @@ class GroundTruth:
         check_header(file, raw, FORMAT, SCHEMA_VERSION)
         doc = parse_model(GTDoc, file, raw)
         npz_path = root / "arrays.npz"
-        try:
-            with np.load(npz_path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise NotFoundError(npz_path, "ground-truth arrays") from None
-        except Exception as e:  # zipfile.BadZipFile, ValueError, EOFError
-            raise FormatError(npz_path, f"cannot be read ({e}); the file is truncated or corrupt") from None
+        if not npz_path.is_file():
+            raise NotFoundError(npz_path, "ground-truth arrays")
+        arrays = hio.load_npz(npz_path)
         dims = {"F": doc.num_frames}
         check_array(npz_path, "timestamps_ns", arrays.get("timestamps_ns"), ("F",), np.int64, dims)
         for cam in doc.cameras:
@@ -140,20 +142,25 @@ class GroundTruth:
     def points(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """Surface samples of the labelled instances: world xyz float32 [N, 3], labels uint8 [N]."""
         path = self.root / "points" / f"{self._frame(frame):06d}.npz"
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return z["xyz"], z["labels"]
-        except FileNotFoundError:
-            raise NotFoundError(path, "ground-truth points") from None
+        arrays = self._points(path)
+        return arrays["xyz"], arrays["labels"]
+
+    @staticmethod
+    def _points(path: Path) -> dict[str, np.ndarray]:
+        if not path.is_file():
+            raise NotFoundError(path, "ground-truth points")
+        dims: dict[str, int] = {}
+        return hio.load_npz(path, check=lambda m: check_declared(
+            path, m, {"xyz": (("N", 3), np.float32), "labels": (("N",), np.uint8)}, dims))
 
     def normals(self, frame: int) -> np.ndarray | None:
         """Unit outward surface normals float32 [N, 3] of :meth:`points`, or None when not recorded."""
         path = self.root / "points" / f"{self._frame(frame):06d}.npz"
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return z["normals"] if "normals" in z.files else None
-        except FileNotFoundError:
-            raise NotFoundError(path, "ground-truth points") from None
+        arrays = self._points(path)
+        normals = arrays.get("normals")
+        if normals is not None:
+            check_array(path, "normals", normals, (len(arrays["xyz"]), 3), np.float32)
+        return normals
 
     def masks(self, camera: str, frame: int) -> np.ndarray:
         """Instance label map uint8 [H, W] of ``camera`` at ``frame``."""

@@ -29,6 +29,7 @@ from hoicap import io as hio
 from hoicap.errors import FormatError, InputError, NotFoundError
 from hoicap.formats._check import (
     check_array,
+    check_declared,
     check_header,
     check_intrinsics,
     check_labels,
@@ -89,7 +90,7 @@ class ScanDoc(Strict):
     def _names(cls, v: list[str]) -> list[str]:
         if len(set(v)) != len(v):
             raise ValueError("frame names must be unique")
-        if any(not n or "/" in n for n in v):
+        if any(not n or "/" in n or "\x00" in n for n in v):
             raise ValueError("frame names must be non-empty file stems")
         return v
 
@@ -145,8 +146,9 @@ class Scan:
         doc = parse_model(ScanDoc, file, raw)
         check_intrinsics(file, "K", doc.K)
         frames_path = root / FRAMES_FILE
-        arrays = _load_npz(frames_path)
         dims = {"F": len(doc.frame_names)}
+        arrays = _load_npz(frames_path, {"timestamps_ns": (("F",), np.int64),
+                                         "cam_from_world": (("F", 4, 4), (np.float64, np.float32))}, dict(dims))
         ts = check_array(frames_path, "timestamps_ns", arrays.get("timestamps_ns"), ("F",), np.int64, dims)
         if np.any(np.diff(ts) <= 0):
             raise FormatError(frames_path, "timestamps must increase", "timestamps_ns")
@@ -185,7 +187,7 @@ class Scan:
         path = self.root / "points" / f"{self._name(i)}.npz"
         if not path.is_file():
             raise NotFoundError(path, "frame points", "the points stage has not run for this frame")
-        return _check_points(path, _load_npz(path), self.label_names)
+        return _check_points(path, _load_npz(path, POINTS_ARRAYS), self.label_names)
 
     def masks(self, i: int) -> np.ndarray | None:
         """Label map uint8 [H, W] of frame ``i``, or None before the mask stage ran."""
@@ -238,14 +240,17 @@ class Scan:
         }
 
 
-def _load_npz(path: Path) -> dict[str, np.ndarray]:
-    if not path.is_file():
-        raise NotFoundError(path, "file")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except Exception as e:  # BadZipFile, EOFError, ValueError (pickled object arrays)
-        raise FormatError(path, f"cannot be read as .npz ({type(e).__name__}: {e}); truncated or corrupt") from None
+#: the arrays of ``points/<frame>.npz``: {field: (shape, dtype)}
+POINTS_ARRAYS: dict[str, tuple[tuple[Any, ...], Any]] = {
+    "xyz": (("N", 3), np.float32), "colors": (("N", 3), np.uint8), "confidence": (("N",), np.float32),
+    "labels": (("N",), np.uint8)}
+
+
+def _load_npz(path: Path, specs: dict[str, tuple[tuple[Any, ...], Any]] | None = None,
+              dims: dict[str, int] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of ``path``; with ``specs`` their declared shapes are checked before they are decompressed."""
+    check = None if specs is None else lambda members: check_declared(path, members, specs, dims if dims else {})
+    return hio.load_npz(path, check=check)
 
 
 class ScanWriter:

@@ -205,6 +205,23 @@ def _read_frames_csv(path: Path, camera: CameraInfo) -> FrameIndex:
     return FrameIndex(np.asarray(ts, dtype=np.int64), cols["rgb"], cols["depth"], cols["confidence"])
 
 
+def _check_entries(path: Path, camera: CameraInfo, index: FrameIndex) -> None:
+    """Every file named in a frame index stays inside its stream folder (checked from the text: frame files are
+    resolved, symlinks followed, when they are read); a video's rgb entries are frame numbers."""
+    for key in ("rgb", "depth", "confidence"):
+        stream = camera.streams.get(key)
+        if stream is None:
+            continue
+        entries = getattr(index, key)
+        if stream.encoding == "video":
+            bad = next((e for e in entries if not e.isdigit()), None)
+            if bad is not None:
+                raise FormatError(path, f"entry {bad!r} is not a frame number of the video", key)
+            continue
+        for entry in dict.fromkeys(entries):
+            hio.inside(stream.path, entry, key, path, resolve=False)
+
+
 class Session:
     """A recorded session, read from its folder. Use :func:`hoicap.load` or :meth:`Session.read`.
 
@@ -237,12 +254,13 @@ class Session:
         for cam in doc.cameras:
             index = _read_frames_csv(root / cam.name / FRAMES_FILE, cam)
             for key, stream in cam.streams.items():
-                target = root / stream.path
+                target = hio.inside(root, stream.path, f"{cam.name}.streams.{key}.path", file)
                 if stream.encoding in ("video", "csv-imu", "npz-poses"):
                     if not target.is_file():
                         raise FormatError(file, f"{key} file {target} is missing", f"{cam.name}.streams.{key}")
                 elif not target.is_dir():
                     raise FormatError(file, f"stream folder {target} is missing", f"{cam.name}.streams.{key}")
+            _check_entries(root / cam.name / FRAMES_FILE, cam, index)
             frames[cam.name] = index
         return cls(root, doc, frames)
 
@@ -300,7 +318,12 @@ class Session:
         stream = cam.streams["rgb"]
         if stream.encoding == "video":
             return self._video_frame(cam, i)
-        return hio.read_rgb(self.root / stream.path / self._frames[cam.name].rgb[i])
+        return hio.read_rgb(self._file(cam, "rgb", i))
+
+    def _file(self, cam: CameraInfo, key: str, i: int) -> Path:
+        """The ``key`` file of frame ``i``, refused unless it resolves inside its stream folder."""
+        folder = self.root / cam.streams[key].path
+        return hio.inside(folder, getattr(self._frames[cam.name], key)[i], key, self.root / cam.name / FRAMES_FILE)
 
     def _video_frame(self, cam: CameraInfo, i: int) -> np.ndarray:
         from hoicap.video import VideoReader
@@ -317,7 +340,7 @@ class Session:
         stream = cam.streams.get("depth")
         if stream is None:
             return None
-        raw = hio.read_gray(self.root / stream.path / self._frames[cam.name].depth[i])
+        raw = hio.read_gray(self._file(cam, "depth", i))
         return hio.depth_from_png(raw, stream.scale or hio.DEPTH_SCALE_MM)
 
     def confidence(self, camera: str | None, i: int) -> np.ndarray | None:
@@ -327,8 +350,7 @@ class Session:
         stream = cam.streams.get("confidence")
         if stream is None:
             return None
-        return hio.confidence_from_png(
-            hio.read_gray(self.root / stream.path / self._frames[cam.name].confidence[i]))
+        return hio.confidence_from_png(hio.read_gray(self._file(cam, "confidence", i)))
 
     def poses(self, camera: str | None = None) -> np.ndarray | None:
         """Per-frame ``cam_from_world`` [F, 4, 4] given by the input (e.g. a dataset's tracked poses), or None."""

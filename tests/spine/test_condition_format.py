@@ -154,8 +154,8 @@ def test_read_meta_checks_the_header_and_leaves_the_arrays_unread(tmp_path):
     arrays["points"] = np.array([object()], dtype=object)
     np.savez(tmp_path / "bad.npz", **arrays)
     assert ConditionClip.read_meta(tmp_path / "bad.npz")["video"] == clip.meta()["video"]
-    with pytest.raises(FormatError, match="truncated or corrupt"):
-        ConditionClip.read(tmp_path / "bad.npz")
+    with pytest.raises(FormatError, match="field 'points': expected shape"):
+        ConditionClip.read(tmp_path / "bad.npz")  # refused from its header, before anything is unpacked
     np.savez(tmp_path / "other.npz", a=np.zeros(3))
     with pytest.raises(FormatError, match="field 'meta': missing"):
         ConditionClip.read_meta(tmp_path / "other.npz")
