@@ -80,14 +80,25 @@ def _decodes(path: Path, gray: bool) -> bool:
         return False
 
 
+def _confine_streams(root: Path, doc: SessionDoc) -> None:
+    """Refuse (:class:`FormatError`) a session whose ``session.json`` names a stream path outside its folder."""
+    for cam in doc.cameras:
+        for key, stream in cam.streams.items():
+            hio.inside(root, stream.path, f"{cam.name}.streams.{key}.path", root / SESSION_FILE)
+
+
 def _scan_camera(root: Path, cam: Any) -> tuple[CameraCheck, list[list[str]]]:
-    """Parse a camera's index leniently; returns the report and the rows that are complete and readable."""
+    """Parse a camera's index leniently; returns the report and the rows that are complete and readable.
+
+    A row naming a file outside its stream folder (absolute, ``..``, a symlink leading out) is a bad row:
+    nothing outside the session is read."""
     rep = CameraCheck(cam.name)
     index = root / cam.name / FRAMES_FILE
     good: list[list[str]] = []
     if not index.is_file():
         rep.bad_rows.append(f"{FRAMES_FILE} is missing")
         return rep, good
+    hio.check_file_size(index, hio.MAX_INDEX_BYTES, "frame index")
     text = index.read_text(errors="replace")
     lines = text.split("\n")
     if lines and lines[-1] == "":
@@ -121,7 +132,13 @@ def _scan_camera(root: Path, cam: Any) -> tuple[CameraCheck, list[list[str]]]:
             if stream.encoding == "video":
                 continue
             referenced.add(f"{stream.path}/{value}")
-            if not value or not _decodes(root / stream.path / value, gray=key != "rgb"):
+            try:
+                file = hio.inside(root / stream.path, value, key, index) if value else None
+            except FormatError as e:
+                rep.bad_rows.append(f"line {n}: {e}")
+                ok = False
+                continue
+            if file is None or not _decodes(file, gray=key != "rgb"):
                 rep.bad_rows.append(f"line {n}: {key} file {value or '(none)'} is missing or cannot be decoded")
                 ok = False
         if ok:
@@ -145,6 +162,7 @@ def check(path: str | Path) -> CheckReport:
     """Report precisely what is wrong with a session (nothing is changed)."""
     root = Path(path)
     doc = _read_doc(root)
+    _confine_streams(root, doc)
     problems: list[str] = []
     cams = []
     for cam in doc.cameras:

@@ -143,6 +143,11 @@ def read_condition_index(scan_root: str | Path) -> list[dict[str, Any]] | None:
     if not isinstance(clips, list) or any(not isinstance(c, dict) or "name" not in c or "file" not in c
                                           for c in clips):
         raise FormatError(path, "expected a list of {name, file, scan_frames, flags}", "clips")
+    for i, c in enumerate(clips):  # exports name their files after a clip: a name is a plain file stem
+        if not isinstance(c["name"], str) or not c["name"] or c["name"] != Path(c["name"]).name \
+                or c["name"] in (".", "..") or "\x00" in c["name"]:
+            raise FormatError(path, f"clip name {c['name']!r} is not a file name", f"clips.{i}.name")
+        hio.inside(path.parent, c["file"], f"clips.{i}.file", path)
     return clips
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hoicap import io as hio
 from hoicap.errors import FormatError, InputError, NotFoundError
 
 VIDEO_EXTS = (".mp4", ".mov", ".mkv", ".avi", ".webm", ".m4v")
@@ -31,15 +32,16 @@ def _image_files(folder: Path) -> list[Path]:
 
 
 def _read_image(path: Path, mode: str) -> np.ndarray:
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
+    hio.image_size(path)  # the header's size is checked before anything is decoded
     try:
         with Image.open(path) as im:
             if mode == "RGB":
                 return np.asarray(im.convert("RGB"))
             a = np.asarray(im)
-    except (UnidentifiedImageError, OSError) as e:
-        raise FormatError(path, f"cannot be read as an image ({e})") from None
+    except Exception as e:  # noqa: BLE001 - OSError, SyntaxError, ValueError, struct.error from a corrupt file
+        raise FormatError(path, f"cannot be read as an image ({type(e).__name__}: {e})") from None
     if a.ndim == 3:  # a label map saved as RGB(A): any non-zero channel counts
         a = a[..., :3].max(axis=2)
     return a

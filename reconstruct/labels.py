@@ -12,7 +12,6 @@ the small interface :class:`LabelSource`, so any tool's masks can be plugged in:
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -21,6 +20,7 @@ import numpy as np
 from hoicap import io as hio
 from hoicap.conventions import HAND_LABELS
 from hoicap.errors import FormatError, InputError, NotFoundError
+from hoicap.formats._check import label_names_from_json
 from hoicap.formats.session import Session
 
 
@@ -64,6 +64,16 @@ class GroundTruthLabels:
         return self.gt.masks(self.camera, self.frames[i]).astype(np.uint8)
 
 
+def _label_names(path: Path, field: str | None) -> dict[int, str]:
+    """``{label: name}`` from a JSON file (the whole document, or its ``field``), checked."""
+    doc = hio.read_json(path)
+    if field is not None:
+        if not isinstance(doc, dict):
+            raise FormatError(path, f"expected a JSON object, got {type(doc).__name__}")
+        doc = doc.get(field, {})
+    return label_names_from_json(path, doc, field or "labels")
+
+
 class FolderLabels:
     """``<folder>/<frame_name>.png`` label maps (or a scan folder's ``masks/``)."""
 
@@ -73,14 +83,12 @@ class FolderLabels:
             raise NotFoundError(root, "mask folder", "give a folder of <frame>.png label maps, 'gt' or 'none'")
         names: dict[int, str] = {}
         if (root / "manifest.json").is_file():  # a scan folder written by the mask stage
-            doc = hio.read_json(root / "manifest.json")
-            names = {int(k): v for k, v in doc.get("label_names", {}).items()}
+            names = _label_names(root / "manifest.json", "label_names")
             root = root / "masks"
         elif (root / "quality.json").is_file():  # a folder written by `hoicap masks` (MaskTrack.save)
-            doc = hio.read_json(root / "quality.json")
-            names = {int(k): v for k, v in doc.get("label_names", {}).items()}
+            names = _label_names(root / "quality.json", "label_names")
         elif (root / "labels.json").is_file():
-            names = {int(k): v for k, v in json.loads((root / "labels.json").read_text()).items()}
+            names = _label_names(root / "labels.json", None)
         self.root, self.frame_names, self.size = root, frame_names, size
         self.label_names = names or dict(HAND_LABELS)
         if not names:  # a bare folder of label maps: name every label it uses up front

@@ -11,7 +11,7 @@ import numpy as np
 from hoicap import io as hio
 from hoicap.conventions import LABEL_LEFT_HAND, LABEL_RIGHT_HAND
 from hoicap.errors import FormatError, InputError, NotFoundError
-from hoicap.formats._check import check_header
+from hoicap.formats._check import check_declared, check_header, label_names_from_json, require
 
 FORMAT = "hoicap.masks"
 SCHEMA_VERSION = 1
@@ -110,25 +110,42 @@ class MaskTrack:
             raise NotFoundError(qfile, "mask track", "is this a folder written by `hoicap masks`?")
         doc = hio.read_json(qfile)
         check_header(qfile, doc, FORMAT, SCHEMA_VERSION)
-        names = list(doc["frame_names"])
-        W, H = doc["image_size"]
-        maps = np.zeros((len(names), H, W), np.uint8)
-        for i, n in enumerate(names):
-            m = hio.read_gray(root / f"{n}.png")
-            if m.shape != (H, W) or m.dtype != np.uint8:
-                raise FormatError(root / f"{n}.png", f"expected uint8 [{H}, {W}], got {m.dtype} {list(m.shape)}")
-            maps[i] = m
-        lm = root / LANDMARKS_FILE
+        names = require(qfile, doc, "frame_names", list)
+        size = require(qfile, doc, "image_size", list)
+        if len(size) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size):
+            raise FormatError(qfile, f"expected [width, height] > 0, got {size}", "image_size")
+        W, H = size
+        label_names = label_names_from_json(qfile, require(qfile, doc, "label_names", dict))
+        quality_doc = doc.get("quality", [])
+        if not isinstance(quality_doc, list) or not all(isinstance(q, dict) for q in quality_doc):
+            raise FormatError(qfile, "expected a list of {label: {area, iou_prev, flags}}, one per frame", "quality")
         try:
-            with np.load(lm, allow_pickle=False) as z:
-                l2, l3, sc = z["landmarks_2d"], z["landmarks_3d"], z["hand_scores"]
-        except FileNotFoundError:
-            raise NotFoundError(lm, "hand landmarks") from None
-        except Exception as e:  # noqa: BLE001 - BadZipFile, KeyError
-            raise FormatError(lm, f"cannot be read ({type(e).__name__}: {e})") from None
-        quality = [{int(k): v for k, v in q.items()} for q in doc.get("quality", [])]
-        return cls(maps, {int(k): v for k, v in doc["label_names"].items()}, names, l2, l3, sc, quality,
-                   doc.get("info", {}))
+            quality = [{int(k): v for k, v in q.items()} for q in quality_doc]
+        except ValueError:
+            raise FormatError(qfile, "labels must be integers", "quality") from None
+        info = doc.get("info", {})
+        if not isinstance(info, dict):
+            raise FormatError(qfile, f"expected an object, got {type(info).__name__}", "info")
+        maps = []  # grown frame by frame: memory follows the files there are, not the size the JSON declares
+        for i, n in enumerate(names):
+            path = hio.inside(root, f"{n}.png" if isinstance(n, str) else n, f"frame_names.{i}", qfile)
+            m = hio.read_gray(path)
+            if m.shape != (H, W) or m.dtype != np.uint8:
+                raise FormatError(path, f"expected uint8 [{H}, {W}], got {m.dtype} {list(m.shape)}")
+            maps.append(m)
+        lm = root / LANDMARKS_FILE
+        if not lm.is_file():
+            raise NotFoundError(lm, "hand landmarks")
+        F = len(names)
+        arrays = hio.load_npz(lm, check=lambda members: check_declared(lm, members, {
+            "landmarks_2d": ((F, 2, 21, 2), None), "landmarks_3d": ((F, 2, 21, 3), None),
+            "hand_scores": ((F, 2), None)}))
+        maps_arr = np.stack(maps) if maps else np.zeros((0, H, W), np.uint8)
+        try:
+            return cls(maps_arr, label_names, names, arrays["landmarks_2d"], arrays["landmarks_3d"],
+                       arrays["hand_scores"], quality, info)
+        except ValueError as e:
+            raise FormatError(qfile, str(e)) from None
 
     def write_to_scan(self, writer: Any, stage: str | None = "masks") -> None:
         """Write the label maps, label names and flags into a :class:`~hoicap.formats.scan.ScanWriter`.
