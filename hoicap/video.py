@@ -29,7 +29,19 @@ def _open(path: Path) -> Any:
     if not container.streams.video:
         container.close()
         raise FormatError(path, "has no video stream")
+    ctx = container.streams.video[0].codec_context
+    if ctx is None or ctx.width * ctx.height > _max_pixels():
+        container.close()
+        raise FormatError(path, "has no decodable video stream" if ctx is None else
+                          f"declares {ctx.width}x{ctx.height} frames, more than the {_max_pixels()} pixels "
+                          "(8192x8192) a frame may have; corrupt, or resize it")
     return container
+
+
+def _max_pixels() -> int:
+    from hoicap.io import MAX_IMAGE_PIXELS
+
+    return MAX_IMAGE_PIXELS
 
 
 class VideoReader:

@@ -44,7 +44,10 @@ def check_array(
     known = dict(dims)
     if value is None:
         raise FormatError(path, "missing", field)
-    arr = np.asarray(value)
+    try:
+        arr = np.asarray(value)
+    except ValueError:  # a ragged nested list read from JSON
+        raise FormatError(path, f"expected shape {_shape_str(shape, known)}, got a ragged list", field) from None
     if arr.ndim != len(shape):
         raise FormatError(path, f"expected shape {_shape_str(shape, known)}, got {tuple(arr.shape)}", field)
     for size, want in zip(arr.shape, shape, strict=True):

@@ -177,7 +177,11 @@ class FrameIndex:
 def _read_frames_csv(path: Path, camera: CameraInfo) -> FrameIndex:
     if not path.is_file():
         raise FormatError(path, f"frame index of camera '{camera.name}' is missing")
-    text = path.read_text()
+    hio.check_file_size(path, hio.MAX_INDEX_BYTES, "frame index")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as e:
+        raise FormatError(path, f"is not UTF-8 text ({e}); the file is corrupt") from None
     rows = list(csv.reader(io.StringIO(text)))
     if not rows or tuple(rows[0]) != FRAME_COLUMNS:
         raise FormatError(path, f"expected header {','.join(FRAME_COLUMNS)}", "header")

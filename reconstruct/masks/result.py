@@ -123,6 +123,8 @@ class MaskTrack:
             quality = [{int(k): v for k, v in q.items()} for q in quality_doc]
         except ValueError:
             raise FormatError(qfile, "labels must be integers", "quality") from None
+        if not all(isinstance(v, dict) and isinstance(v.get("flags", []), list) for q in quality for v in q.values()):
+            raise FormatError(qfile, "expected {label: {area, iou_prev, flags: [...]}} per frame", "quality")
         info = doc.get("info", {})
         if not isinstance(info, dict):
             raise FormatError(qfile, f"expected an object, got {type(info).__name__}", "info")
