@@ -8,7 +8,11 @@ headers with and without matching zip sizes, image headers, a file swapped for a
 read by every reader of that input in a worker under a 2 GB address-space limit, killed after 10 s. Prints the
 count, the outcomes (overall and per input kind), the failures and the time; exits 1 on any failure.
 
-Usage: ``python bench/fuzz_loaders.py [--cases 10000] [--seed 0] [--workers 2] [--json out.json]``
+``--overhead``: instead, the cost of the checks on the common path: ``hoicap.io.read_rgb`` of a 640x480 PNG
+(header checked, then decoded) against the bare OpenCV decode it wraps, interleaved in one process (medians of
+300), and one ``hoicap.io.inside`` (symlinks resolved).
+
+Usage: ``python bench/fuzz_loaders.py [--cases 10000] [--seed 0] [--workers 2] [--json out.json] [--overhead]``
 """
 
 from __future__ import annotations
@@ -25,13 +29,44 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "spine"))
 import fuzz  # noqa: E402
 
 
+def overhead() -> None:
+    import statistics
+
+    import cv2
+    import numpy as np
+
+    from hoicap import io as hio
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "f.png"
+        hio.write_rgb(path, np.random.default_rng(0).integers(0, 256, (480, 640, 3)).astype(np.uint8))
+        bare, checked, inside = [], [], []
+        for _ in range(300):
+            t = time.perf_counter()
+            np.ascontiguousarray(cv2.imread(str(path), cv2.IMREAD_COLOR)[..., ::-1])
+            bare.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            hio.read_rgb(path)
+            checked.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            hio.inside(d, "f.png", "rgb")
+            inside.append(time.perf_counter() - t)
+    b, c = statistics.median(bare), statistics.median(checked)
+    print(json.dumps({"bare_decode_ms": round(b * 1e3, 3), "read_rgb_ms": round(c * 1e3, 3),
+                      "ratio": round(c / b, 3), "inside_us": round(statistics.median(inside) * 1e6, 1)}))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=10_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2, help="worker processes (cases are split between them)")
     ap.add_argument("--json", type=Path, help="write the full report (every failure) here")
+    ap.add_argument("--overhead", action="store_true", help="time the checks on the common path instead")
     args = ap.parse_args()
+    if args.overhead:
+        overhead()
+        return 0
     with tempfile.TemporaryDirectory(prefix="hoicap-fuzz-corpus-") as d:
         t0 = time.perf_counter()
         corpus = fuzz.build_corpus(Path(d) / "corpus")

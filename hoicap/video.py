@@ -24,7 +24,7 @@ def _open(path: Path) -> Any:
         raise NotFoundError(path, "video file")
     try:
         container = av.open(str(path))
-    except av.error.FFmpegError as e:
+    except (av.error.FFmpegError, UnicodeDecodeError) as e:  # UnicodeDecodeError: corrupt metadata strings
         raise FormatError(path, f"cannot be opened as a video ({e})") from None
     if not container.streams.video:
         container.close()

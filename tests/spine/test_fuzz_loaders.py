@@ -42,8 +42,8 @@ def test_mutated_inputs_fail_cleanly(corpus: Path) -> None:
 
 
 #: seed-0 cases the fuzzer found failing (raw TypeError/AttributeError in quality.json, a video whose codec is
-#: unknown, a frames.csv that is not UTF-8, a ragged K), each a clean error now
-FOUND = [228, 518, 840, 935, 973, 2026]
+#: unknown, a frames.csv that is not UTF-8, a ragged K, an mp4 with corrupt metadata), each a clean error now
+FOUND = [228, 518, 840, 935, 973, 2026, 5259]
 
 
 @pytest.mark.parametrize("case", FOUND)
