@@ -218,12 +218,13 @@ def _check_entries(path: Path, camera: CameraInfo, index: FrameIndex) -> None:
             continue
         entries = getattr(index, key)
         if stream.encoding == "video":
-            bad = next((e for e in entries if not e.isdigit()), None)
+            bad = next((e for e in entries if not (e.isascii() and e.isdigit())), None)
             if bad is not None:
                 raise FormatError(path, f"entry {bad!r} is not a frame number of the video", key)
             continue
-        for entry in dict.fromkeys(entries):
-            hio.inside(stream.path, entry, key, path, resolve=False)
+        for entry in entries:
+            if "/" in entry or entry in ("", ".", "..") or "\x00" in entry:  # a plain file name needs no more
+                hio.inside(stream.path, entry, key, path, resolve=False)
 
 
 class Session:

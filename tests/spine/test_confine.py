@@ -355,3 +355,15 @@ def test_a_ragged_intrinsics_list_is_one_error(tmp_path):
     (w.root / "manifest.json").write_text(json.dumps(doc))
     with pytest.raises(FormatError, match="manifest.json: field 'K': expected shape \\[3, 3\\], got a ragged list"):
         hoicap.load(w.root)
+
+
+@pytest.mark.parametrize("entry", ["x", "²", "-1"])
+def test_a_video_camera_index_holds_frame_numbers(tmp_path, entry):
+    sys.path.insert(0, str(Path(__file__).parent))
+    import fuzz
+
+    root = fuzz.build_corpus(tmp_path / "c") / "session" / "s"
+    index = root / "cam1" / "frames.csv"
+    index.write_text(index.read_text().replace(",1,,", f",{entry},,"))
+    with pytest.raises(FormatError, match=f"cam1/frames.csv: field 'rgb': entry '{entry}' is not a frame number"):
+        Session.read(root)
