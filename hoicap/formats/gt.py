@@ -28,6 +28,7 @@ from hoicap.formats._check import (
     check_array,
     check_declared,
     check_header,
+    check_intrinsics,
     check_pose_stack,
     label_names_from_json,
 )
@@ -78,6 +79,8 @@ class GroundTruth:
         if not npz_path.is_file():
             raise NotFoundError(npz_path, "ground-truth arrays")
         arrays = hio.load_npz(npz_path)
+        for name, cam in doc.cameras.items():
+            check_intrinsics(file, f"cameras.{name}.K", cam.K)
         dims = {"F": doc.num_frames}
         check_array(npz_path, "timestamps_ns", arrays.get("timestamps_ns"), ("F",), np.int64, dims)
         for cam in doc.cameras:

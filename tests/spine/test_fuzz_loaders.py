@@ -41,9 +41,10 @@ def test_mutated_inputs_fail_cleanly(corpus: Path) -> None:
         assert counts.get("hoicap", 0) >= 10, (kind, counts)
 
 
-#: seed-0 cases the fuzzer found failing (raw TypeError/AttributeError in quality.json, a video whose codec is
-#: unknown, a frames.csv that is not UTF-8, a ragged K, an mp4 with corrupt metadata), each a clean error now
-FOUND = [228, 518, 840, 935, 973, 2026, 5259]
+#: seed-0 cases the fuzzer found failing, each a clean error now: raw TypeError / AttributeError from
+#: quality.json entries, a video whose codec is unknown, a frames.csv that is not UTF-8, a ragged K in a
+#: manifest and in gt.json, an mp4 with corrupt metadata
+FOUND = [228, 518, 840, 935, 973, 2026, 5259, 9510]
 
 
 @pytest.mark.parametrize("case", FOUND)
