@@ -206,6 +206,9 @@ def _run(sources: list[Source], groups: list[list[CameraInfo]], writer: SessionW
     ts = {c.name: writer.timestamps_ns(c.name) for g in groups for c in g}
     report = sync_report(ts, None if sync_tolerance_ms is None else sync_tolerance_ms * 1e6) if len(ts) > 1 else {}
     writer.doc.sync = report
+    warnings = [w for s in sources for w in getattr(s, "warnings", [])]
+    if warnings:  # e.g. a truncated video: recorded, but the session says so
+        writer.doc.source["warnings"] = warnings
     path = writer.close()
     dur = float(max(((v[-1] - v[0]) / 1e9 for v in ts.values() if len(v)), default=0.0))
     log.info("session %s: %s frames, %.2f s (%s)", path, counts, dur,

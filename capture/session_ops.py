@@ -31,6 +31,7 @@ from hoicap.formats.session import (
     SESSION_FILE,
     Session,
     SessionDoc,
+    check_depth_png,
 )
 
 ORPHANS_DIR = ".orphans"
@@ -72,9 +73,12 @@ def _read_doc(root: Path) -> SessionDoc:
     return parse_model(SessionDoc, file, raw)
 
 
-def _decodes(path: Path, gray: bool) -> bool:
+def _decodes(path: Path, gray: bool, depth_hw: tuple[int, int] | None = None) -> bool:
+    """Whether the frame file reads (a JPEG must be complete; depth must be uint16 at ``depth_hw``)."""
     try:
-        (hio.read_gray if gray else hio.read_rgb)(path)
+        image = (hio.read_gray if gray else hio.read_rgb)(path)
+        if depth_hw is not None:
+            check_depth_png(path, image, depth_hw)
         return True
     except (FormatError, NotFoundError):
         return False
@@ -121,8 +125,11 @@ def _scan_camera(root: Path, cam: Any) -> tuple[CameraCheck, list[list[str]]]:
             if stream.encoding == "video":
                 continue
             referenced.add(f"{stream.path}/{value}")
-            if not value or not _decodes(root / stream.path / value, gray=key != "rgb"):
-                rep.bad_rows.append(f"line {n}: {key} file {value or '(none)'} is missing or cannot be decoded")
+            depth_hw = (cam.height, cam.width) if key == "depth" else None
+            if not value or not _decodes(root / stream.path / value, gray=key != "rgb", depth_hw=depth_hw):
+                what = ("is missing, cannot be decoded or is not 16-bit depth of the camera's size" if depth_hw
+                        else "is missing or cannot be decoded")
+                rep.bad_rows.append(f"line {n}: {key} file {value or '(none)'} {what}")
                 ok = False
         if ok:
             good.append(row)

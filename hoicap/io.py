@@ -165,10 +165,29 @@ def _imread(path: Path, flags: int) -> np.ndarray:
     return image
 
 
+def check_jpeg_complete(path: str | Path) -> None:
+    """Refuse a JPEG file cut off before its end-of-image marker (OpenCV would decode it with grey garbage rows).
+
+    The last scan (``FF DA``) must be followed by the end-of-image marker (``FF D9``); neither occurs inside
+    entropy-coded data, and an EXIF thumbnail's markers come before the main image's scan.
+    """
+    path = Path(path)
+    with open(path, "rb") as f:
+        if f.read(3) != b"\xff\xd8\xff":
+            return
+        f.seek(0)
+        data = f.read()
+    if data.rfind(b"\xff\xd9") < max(data.rfind(b"\xff\xda"), 0) or b"\xff\xda" not in data:
+        raise FormatError(path, "JPEG is truncated (no end-of-image marker after its last scan); the frame was "
+                          "cut off while it was written: record it again or remove the frame")
+
+
 def read_rgb(path: str | Path) -> np.ndarray:
-    """Read an image file as RGB uint8 [H, W, 3]."""
+    """Read an image file as RGB uint8 [H, W, 3] (a truncated JPEG is a :class:`FormatError`)."""
     import cv2
 
+    if Path(path).is_file():
+        check_jpeg_complete(path)  # before decoding: libjpeg would print its own warning and return garbage rows
     image = _imread(Path(path), cv2.IMREAD_COLOR)
     return np.ascontiguousarray(image[..., ::-1])
 

@@ -27,7 +27,7 @@ import numpy as np
 from hoicap import io as hio
 from hoicap.capture.sources.base import Frame, Source, SourceInfo
 from hoicap.errors import FormatError, InputError, NotFoundError
-from hoicap.formats.session import CameraInfo, SessionWriter
+from hoicap.formats.session import CameraInfo, SessionWriter, check_depth_png
 from hoicap.geometry import invert_pose
 from hoicap.log import get_logger
 
@@ -94,6 +94,10 @@ class _Stream:
         self.name, self.timestamps_ns, self.rgb = name, timestamps_ns, rgb
         self.width, self.height = width, height
         self.depth, self.depth_scale, self.poses = depth, depth_scale, poses
+        #: frames the video container declares (None: unknown or not a video), checked once it is decoded
+        self.declared_frames: int | None = None
+        #: what reading found wrong but did not stop the recording (copied into ``session.json`` ``source``)
+        self.warnings: list[str] = []
 
     def __iter__(self) -> Iterator[Frame]:
         if isinstance(self.rgb, list):
@@ -104,12 +108,13 @@ class _Stream:
         if self.depth is None:
             depth_iter: Iterator[np.ndarray | None] = iter(lambda: None, 0)
         elif isinstance(self.depth, list):
-            depth_iter = (None if p is None else hio.depth_from_png(hio.read_gray(p), self.depth_scale)
+            depth_iter = (None if p is None else hio.depth_from_png(self._depth_png(p), self.depth_scale)
                           for p in self.depth)
         else:
             depth_iter = (hio.depth_from_png(d, self.depth_scale) for d in _video_gray16(self.depth))
         t0: int | None = None
         last = -1
+        i = -1
         for i, ((t, rgb), depth) in enumerate(zip(timed, depth_iter, strict=False)):
             t0 = t if t0 is None else t0
             t -= t0
@@ -127,6 +132,18 @@ class _Stream:
             pose = None if self.poses is None else self.poses[i]
             conf = None if depth is None else np.isfinite(depth).astype(np.float32)
             yield Frame(self.name, int(t), rgb, depth=depth, confidence=conf, pose=pose)
+        if self.declared_frames and i + 1 < self.declared_frames:
+            msg = (f"camera {self.name}: {self.rgb} declares {self.declared_frames} frames but only {i + 1} decode; "
+                   "the file is truncated (the session holds the frames that decode)")
+            log.warning(msg)
+            self.warnings.append(msg)
+
+
+    def _depth_png(self, path: Path) -> np.ndarray:
+        """A depth image of this camera: uint16 at the RGB size (an 8-bit PNG is no depth map)."""
+        raw = hio.read_gray(path)
+        check_depth_png(path, raw, (self.height, self.width))
+        return raw
 
 
 def _video_rgb(path: Path) -> Iterator[tuple[int, np.ndarray]]:
@@ -155,6 +172,15 @@ def _video_timestamps(path: Path) -> tuple[np.ndarray, int, int]:
     return ts - ts[0], reader.width, reader.height
 
 
+def _declared_frames(path: Path) -> int | None:
+    """The frame count a video's container declares (MP4/MOV sample tables), or None when it declares none."""
+    import av
+
+    with av.open(str(path)) as c:
+        n = int(c.streams.video[0].frames or 0)
+    return n or None
+
+
 def _image_size(path: Path) -> tuple[int, int]:
     rgb = hio.read_rgb(path)
     return rgb.shape[1], rgb.shape[0]
@@ -176,6 +202,9 @@ class FileSource(Source):
         self.layout = layout
         self.K = K
         self.fps = fps
+        if depth_scale is not None and not (np.isfinite(depth_scale) and depth_scale > 0):
+            raise InputError(f"--depth-scale {depth_scale}: give the depth values per metre, a number > 0 "
+                             "(1000 for millimetres, TUM 5000, TACO 4000)")
         self.depth_scale = depth_scale
         self.calibration = Path(calibration) if calibration else None
         if calibration_units not in ("m", "cm", "mm"):
@@ -276,7 +305,14 @@ class FileSource(Source):
 
     def _open_video(self) -> None:
         ts, w, h = _video_timestamps(self.path)
-        self._add(_Stream("cam0", ts, self.path, w, h), self.K, depth=False)
+        stream = _Stream("cam0", ts, self.path, w, h)
+        stream.declared_frames = _declared_frames(self.path)
+        self._add(stream, self.K, depth=False)
+
+    @property
+    def warnings(self) -> list[str]:
+        """What reading the files found wrong without stopping the recording (e.g. a truncated video)."""
+        return [w for s in self._streams for w in s.warnings]
 
     def _image_list(self, folder: Path) -> list[Path]:
         return sorted((f for f in folder.iterdir() if f.suffix.lower() in IMAGE_EXTS), key=lambda f: f.name)

@@ -96,6 +96,7 @@ def inspect_command(
     from hoicap.formats.load import load
 
     obj = load(path)
+    _check_session_frames(obj)
     summary = obj.summary()
     if preview is not None:
         summary["preview"] = str(_write_preview(obj, preview))
@@ -103,6 +104,23 @@ def inspect_command(
         typer.echo(json.dumps({"valid": True, **summary}, indent=2, default=str))
     else:
         _print_summary(summary)
+
+
+def _check_session_frames(obj: Any) -> None:
+    """A session is valid for ``inspect`` only when ``hoicap session check`` finds nothing: every indexed frame
+    present and decodable, no cut-off row, no unindexed or temporary file."""
+    from hoicap.errors import FormatError
+    from hoicap.formats.session import SESSION_FILE, Session
+
+    if not isinstance(obj, Session):
+        return
+    from hoicap.capture.session_ops import check
+
+    rep = check(obj.root)
+    if not rep.valid:
+        more = f" (and {len(rep.problems) - 1} more)" if len(rep.problems) > 1 else ""
+        raise FormatError(obj.root / SESSION_FILE, f"{rep.problems[0]}{more}; `hoicap session check {obj.root}` "
+                          f"lists them, `hoicap session repair {obj.root}` keeps the complete frames")
 
 
 def _mount_stages() -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import datetime as _dt
 import io
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,7 +28,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from hoicap import io as hio
 from hoicap.errors import FormatError, InputError, NotFoundError
@@ -52,10 +53,23 @@ class Stream(Strict):
     encoding: Literal["png", "jpeg", "video", "png16-mm", "png8-unit", "csv-imu", "npz-poses"]
     #: folder (image encodings) or file (``video``), relative to the session folder
     path: str
-    #: depth PNG values per metre (``png16-mm``: 1000)
+    #: depth PNG values per metre (``png16-mm``: 1000); finite and > 0 when given
     scale: float | None = None
     #: what the values mean (e.g. how a device's confidence was mapped to [0, 1])
     meaning: str = ""
+
+    @field_validator("scale")
+    @classmethod
+    def _scale(cls, v: float | None) -> float | None:
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"depth scale must be a finite number of values per metre > 0 (1000 for "
+                             f"millimetres), got {v}; fix it in session.json")
+        return v
+
+
+#: How far (in image sizes) the principal point may lie outside the image before K is refused: a K of another
+#: resolution (e.g. the sensor's full size for a scaled stream) puts it there.
+PRINCIPAL_POINT_MARGIN = 0.5
 
 
 class CameraInfo(Strict):
@@ -80,6 +94,8 @@ class CameraInfo(Strict):
     def _k(cls, v: list[list[float]] | None) -> list[list[float]] | None:
         if v is not None:
             K = np.asarray(v, dtype=np.float64)
+            if K.shape == (3, 3) and not np.isfinite(K).all():
+                raise ValueError("holds NaN or infinite values; calibrate the camera again or give a finite K")
             if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
                 raise ValueError("expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
         return v
@@ -89,6 +105,8 @@ class CameraInfo(Strict):
     def _pose(cls, v: list[list[float]] | None) -> list[list[float]] | None:
         if v is not None:
             T = np.asarray(v, dtype=np.float64)
+            if T.shape == (4, 4) and not np.isfinite(T).all():
+                raise ValueError("holds NaN or infinite values; run `hoicap calibrate rig` again")
             if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]):
                 raise ValueError("expected a 4x4 rigid transform with last row [0, 0, 0, 1]")
             R = T[:3, :3]
@@ -105,6 +123,16 @@ class CameraInfo(Strict):
         if unknown:
             raise ValueError(f"unknown streams {sorted(unknown)}; known: {', '.join(STREAMS)}")
         return v
+
+    @model_validator(mode="after")
+    def _principal_point(self) -> CameraInfo:
+        if self.K is not None:
+            cx, cy = self.K[0][2], self.K[1][2]
+            m = PRINCIPAL_POINT_MARGIN
+            if not (-m * self.width <= cx <= (1 + m) * self.width and -m * self.height <= cy <= (1 + m) * self.height):
+                raise ValueError(f"K: principal point ({cx:g}, {cy:g}) lies far outside the {self.width}x"
+                                 f"{self.height} image; is K for another resolution? Scale K to the stream's size")
+        return self
 
     @property
     def intrinsics(self) -> np.ndarray | None:
@@ -203,6 +231,17 @@ def _read_frames_csv(path: Path, camera: CameraInfo) -> FrameIndex:
                                   key)
             cols[key].append(value)
     return FrameIndex(np.asarray(ts, dtype=np.int64), cols["rgb"], cols["depth"], cols["confidence"])
+
+
+def check_depth_png(path: Path, raw: np.ndarray, hw: tuple[int, int], field: str = "depth") -> None:
+    """Refuse a depth image that is not uint16 ``[H, W]`` of the camera's size (e.g. an 8-bit PNG, which is no
+    millimetre map, or depth of another resolution)."""
+    if raw.dtype != np.uint16:
+        raise FormatError(path, f"depth PNG is {raw.dtype.itemsize * 8}-bit; depth must be a 16-bit PNG of "
+                          "millimetres (or the stream's scale): re-export it as uint16", field)
+    if raw.shape != hw:
+        raise FormatError(path, f"depth is {raw.shape[1]}x{raw.shape[0]} but the camera is {hw[1]}x{hw[0]}; "
+                          "give depth registered to the RGB frames at their size", field)
 
 
 class Session:
@@ -317,8 +356,10 @@ class Session:
         stream = cam.streams.get("depth")
         if stream is None:
             return None
-        raw = hio.read_gray(self.root / stream.path / self._frames[cam.name].depth[i])
-        return hio.depth_from_png(raw, stream.scale or hio.DEPTH_SCALE_MM)
+        path = self.root / stream.path / self._frames[cam.name].depth[i]
+        raw = hio.read_gray(path)
+        check_depth_png(path, raw, (cam.height, cam.width), f"{cam.name}.streams.depth")
+        return hio.depth_from_png(raw, hio.DEPTH_SCALE_MM if stream.scale is None else stream.scale)
 
     def confidence(self, camera: str | None, i: int) -> np.ndarray | None:
         """Confidence float32 [H, W] in [0, 1], or None without a confidence stream."""

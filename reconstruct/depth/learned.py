@@ -144,7 +144,7 @@ def load_vggt(weights: str = "", device: str = "auto") -> Any:
         import torch
 
         model = VGGT()
-        model.load_state_dict(torch.load(path / "model.pt", map_location="cpu"))
+        model.load_state_dict(torch.load(path / "model.pt", map_location="cpu", weights_only=True))
     else:
         model = VGGT.from_pretrained(str(path), local_files_only=True)
     return model.eval().to(_torch_device(device))
