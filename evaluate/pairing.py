@@ -85,16 +85,25 @@ class MaskClip:
     name: str
     path: Path
 
-    def read(self) -> np.ndarray:
-        """Bool ``[T, H, W]``: True inside the hand/object region (label > 0)."""
+    def count(self) -> int:
+        """Number of mask images (one per frame)."""
+        return len(_image_files(self.path))
+
+    def frames(self) -> Iterator[np.ndarray]:
+        """Bool ``[H, W]`` masks in order (True inside the hand/object region, label > 0), read one at a time."""
         files = _image_files(self.path)
         if not files:
             raise FormatError(self.path, "holds no mask images (expected NAME/000000.png label maps)")
-        masks = [_read_image(p, "L") for p in files]
+        for p in files:
+            yield _read_image(p, "L") > 0
+
+    def read(self) -> np.ndarray:
+        """Bool ``[T, H, W]``: True inside the hand/object region (label > 0)."""
+        masks = list(self.frames())
         shapes = {m.shape for m in masks}
         if len(shapes) > 1:
             raise FormatError(self.path, f"masks have different sizes: {sorted(shapes)}")
-        return np.stack(masks) > 0
+        return np.stack(masks)
 
 
 def discover_clips(root: str | Path, what: str = "clip folder") -> dict[str, Clip]:

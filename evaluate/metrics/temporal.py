@@ -30,6 +30,47 @@ GMSD_C = 170.0
 LUMA = (0.2989, 0.5870, 0.1140)
 
 
+class SsimStream:
+    """Per-frame SSIM and per-block SSIM_3D of a video fed a few frames at a time (bounded memory).
+
+    Only the Gaussian moments of the last ``window - 1`` frames are carried between calls, so feeding a
+    video in any number of consecutive pieces gives exactly the values of one call on the whole video.
+
+    Example:
+        >>> s = SsimStream(); x = torch.rand(4, 3, 16, 16) * 255
+        >>> [tuple(v.shape) for v in s.update(x[:2], x[:2])] + [tuple(v.shape) for v in s.update(x[2:], x[2:])]
+        [(2,), (0,), (2,), (2,)]
+    """
+
+    def __init__(self, data_range: float = 255.0, window: int = ST_SSIM_WINDOW, chunk: int = 8) -> None:
+        self.data_range, self.window, self.chunk = data_range, window, chunk
+        self._prev: torch.Tensor | None = None  # the last window-1 frames' moments [5, <window, C, h, w]
+
+    def update(self, pred: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The next frames ``[t, C, H, W]`` -> their SSIM ``[t]`` and the SSIM_3D of the blocks they complete.
+
+        Returns:
+            ``([t], [b])`` float64; ``b`` = number of blocks whose last frame is among these ``t`` frames.
+        """
+        check_pair(pred, gt)
+        window = self.window
+        per_frame: list[torch.Tensor] = [torch.empty(0, dtype=torch.float64)]
+        per_block: list[torch.Tensor] = [torch.empty(0, dtype=torch.float64)]
+        for s in range(0, gt.shape[0], self.chunk):
+            st = ssim_stats(pred[s:s + self.chunk], gt[s:s + self.chunk], self.data_range)  # [5, t, C, h, w]
+            per_frame.append(ssim_from_stats(st).mean(dim=(2, 3), dtype=torch.float64).mean(1).cpu())
+            full = st if self._prev is None else torch.cat([self._prev, st], dim=1)
+            n = full.shape[1] - window + 1
+            if n > 0:
+                acc = full[:, 0:n] + full[:, 1:1 + n] if window > 1 else full[:, 0:n].clone()
+                for k in range(2, window):
+                    acc += full[:, k:k + n]
+                acc /= window
+                per_block.append(ssim_from_stats(acc).mean(dim=(2, 3), dtype=torch.float64).mean(1).cpu())
+            self._prev = full[:, -(window - 1):] if window > 1 else None
+        return torch.cat(per_frame), torch.cat(per_block)
+
+
 def ssim_and_st_ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 255.0, window: int = ST_SSIM_WINDOW,
                      chunk: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-frame SSIM ``[T]`` and per-block SSIM_3D ``[T - window + 1]`` from one pass of Gaussian filtering.
@@ -41,22 +82,7 @@ def ssim_and_st_ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 2
     T = gt.shape[0]
     if T < window:
         raise InputError(f"ST-SSIM needs at least {window} frames, got {T}")
-    per_frame: list[torch.Tensor] = []
-    per_block: list[torch.Tensor] = []
-    prev: torch.Tensor | None = None  # the last window-1 frames' moments, carried between chunks
-    for s in range(0, T, chunk):
-        st = ssim_stats(pred[s:s + chunk], gt[s:s + chunk], data_range)  # [5, t, C, h, w]
-        per_frame.append(ssim_from_stats(st).mean(dim=(2, 3), dtype=torch.float64).mean(1))
-        full = st if prev is None else torch.cat([prev, st], dim=1)
-        n = full.shape[1] - window + 1
-        if n > 0:
-            acc = full[:, 0:n] + full[:, 1:1 + n] if window > 1 else full[:, 0:n].clone()
-            for k in range(2, window):
-                acc += full[:, k:k + n]
-            acc /= window
-            per_block.append(ssim_from_stats(acc).mean(dim=(2, 3), dtype=torch.float64).mean(1))
-        prev = full[:, -(window - 1):] if window > 1 else None
-    return torch.cat(per_frame), torch.cat(per_block)
+    return SsimStream(data_range, window, chunk).update(pred, gt)
 
 
 def st_ssim(pred: torch.Tensor, gt: torch.Tensor, data_range: float = 255.0,
@@ -108,10 +134,32 @@ def gmsd_t_frames(pred: torch.Tensor, gt: torch.Tensor, c: float = GMSD_C) -> to
     return gms.flatten(1).double().var(dim=1, unbiased=False)
 
 
+class GmsdStream:
+    """:func:`gmsd_t_frames` of a video fed a few frames at a time: the last frame pair is carried over.
+
+    Feeding a video in consecutive pieces gives exactly the values of one call on the whole video.
+    """
+
+    def __init__(self, c: float = GMSD_C) -> None:
+        self.c = c
+        self._last: tuple[torch.Tensor, torch.Tensor] | None = None  # previous piece's last frames [1, 3, H, W]
+
+    def update(self, pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+        """The next frames ``[t, 3, H, W]`` -> ``var_{x,y}(GMS)`` of each of them that has a predecessor ``[<=t]``."""
+        check_pair(pred, gt)
+        if gt.shape[0] == 0:
+            return torch.empty(0, dtype=torch.float64)
+        p, g = (pred, gt) if self._last is None else (torch.cat([self._last[0], pred]), torch.cat([self._last[1], gt]))
+        self._last = (pred[-1:], gt[-1:])
+        if p.shape[0] < 2:
+            return torch.empty(0, dtype=torch.float64)
+        return gmsd_t_frames(p, g, self.c).cpu()
+
+
 def gmsd_t(pred: torch.Tensor, gt: torch.Tensor, c: float = GMSD_C) -> float:
     """GMSD-Temporal of one clip, eq. (13): ``sqrt(mean_{t=2..T} var_{x,y}(GMS_t))`` (lower is better)."""
     return float(gmsd_t_frames(pred, gt, c).mean().sqrt())
 
 
-__all__ = ["ST_SSIM_WINDOW", "GMSD_C", "ssim_and_st_ssim", "st_ssim", "gmsd_t", "gmsd_t_frames", "luma",
-           "spatiotemporal_gradient", "SSIM_RADIUS"]
+__all__ = ["ST_SSIM_WINDOW", "GMSD_C", "SsimStream", "GmsdStream", "ssim_and_st_ssim", "st_ssim", "gmsd_t",
+           "gmsd_t_frames", "luma", "spatiotemporal_gradient", "SSIM_RADIUS"]
