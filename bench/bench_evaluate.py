@@ -8,7 +8,13 @@
    pixel/temporal metrics; plus the measured cost per Inception frame and per I3D segment, from which the
    FID/FVD share of the same evaluation is extrapolated (stated as such).
 
-Usage: ``python bench/bench_evaluate.py [--clips 100] [--frames 49] [--repeats 3] [--skip-eval]``
+3. ``--memory``: peak resident memory of ``hoicap evaluate`` on one long clip pair (default 1,500 frames of
+   320x240, H.264 MP4s, with GT masks), for each ``--hoicap`` executable given (e.g. main's and a branch's), run one
+   after the other in the same invocation; the peak is the child's ``ru_maxrss``.
+
+Usage: ``python bench/bench_evaluate.py [--clips 100] [--frames 49] [--repeats 3] [--skip-eval]``;
+``python bench/bench_evaluate.py --memory [--frames 1500] [--size 320x240] [--metrics l1,psnr,ssim,st_ssim,gmsd_t]
+[--hoicap /work/main/.venv/bin/hoicap --hoicap .venv/bin/hoicap]``
 """
 
 from __future__ import annotations
@@ -137,21 +143,77 @@ def bench_eval(clips: int, T: int, H: int = 480, W: int = 720, distinct: int = 1
     return out
 
 
+def bench_memory(executables: list[str], T: int, H: int, W: int, metrics: str) -> dict:
+    """Peak RSS (MiB) and wall time of ``hoicap evaluate`` on one ``T``-frame pair, per executable."""
+    import subprocess
+
+    from PIL import Image
+
+    from hoicap.video import write_video
+
+    out: dict = {"frames": T, "size": f"{W}x{H}", "metrics": metrics, "runs": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        for sub in ("pred", "gt"):
+            (root / sub).mkdir()
+        masks = root / "masks" / "clip"
+        masks.mkdir(parents=True)
+        gt = _videos(T, H, W)[1]  # [T, H, W, 3] uint8 (the benchmark process holds it once, to encode it)
+        rng = np.random.default_rng(1)
+        write_video(root / "gt" / "clip.mp4", gt, 20)
+        write_video(root / "pred" / "clip.mp4",
+                    [np.clip(f + rng.normal(0, 12, f.shape), 0, 255).astype(np.uint8) for f in gt], 20)
+        del gt
+        for t in range(T):
+            m = np.zeros((H, W), np.uint8)
+            m[H // 4:H // 2 + (t % 20), W // 4:W // 2] = 2
+            Image.fromarray(m).save(masks / f"{t:06d}.png")
+        for exe in executables:
+            cmd = [exe, "--quiet", "evaluate", "--pred", str(root / "pred"), "--gt", str(root / "gt"), "--masks",
+                   str(root / "masks"), "-o", str(root / "report"), "--metrics", metrics, "--device", "cpu"]
+            t0 = time.perf_counter()
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            _, status, usage = os.wait4(proc.pid, 0)
+            wall = time.perf_counter() - t0
+            err = proc.stderr.read() if proc.stderr else ""
+            rc = os.waitstatus_to_exitcode(status)
+            doc = json.loads((root / "report" / "metrics.json").read_text()) if rc == 0 else {}
+            out["runs"].append({"hoicap": exe, "rc": rc, "peak_rss_mib": round(usage.ru_maxrss / 1024, 1),
+                                "wall_s": round(wall, 1), "error": err.strip()[-300:] if rc else None,
+                                "aggregate": doc.get("aggregate")})
+            print(json.dumps(out["runs"][-1]), flush=True)
+            import shutil
+
+            shutil.rmtree(root / "report", ignore_errors=True)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--clips", type=int, default=100)
     ap.add_argument("--frames", type=int, default=49)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--size", default="720x480", help="WxH of the evaluation clips")
+    ap.add_argument("--size", default=None, help="WxH of the evaluation clips (default 720x480; --memory: 320x240)")
     ap.add_argument("--skip-eval", action="store_true")
     ap.add_argument("--skip-ssim", action="store_true")
+    ap.add_argument("--memory", action="store_true", help="peak RSS of `hoicap evaluate` on one long clip pair")
+    ap.add_argument("--hoicap", action="append", help="hoicap executable(s) for --memory (default: this one)")
+    ap.add_argument("--metrics", default="l1,psnr,ssim,st_ssim,gmsd_t", help="metrics for --memory")
     a = ap.parse_args()
+    if a.memory:
+        import sys
+
+        W, H = (int(v) for v in (a.size or "320x240").split("x"))
+        exes = a.hoicap or [str(Path(sys.executable).with_name("hoicap"))]
+        frames = 1500 if a.frames == 49 else a.frames
+        print(json.dumps(bench_memory(exes, frames, H, W, a.metrics), indent=2))
+        return
     res: dict = {"load_average_at_start": os.getloadavg()}
     if not a.skip_ssim:
         res["ssim"] = bench_ssim(a.repeats)
         print(json.dumps(res, indent=2), flush=True)
     if not a.skip_eval:
-        W, H = (int(v) for v in a.size.split("x"))
+        W, H = (int(v) for v in (a.size or "720x480").split("x"))
         res["evaluation"] = bench_eval(a.clips, a.frames, H, W)
         res["evaluation"]["load_average_at_end"] = os.getloadavg()
         print(json.dumps(res["evaluation"], indent=2))
