@@ -143,9 +143,20 @@ def bench_eval(clips: int, T: int, H: int = 480, W: int = 720, distinct: int = 1
     return out
 
 
+_RSS_WRAPPER = """
+import os, sys
+pid = os.fork()
+if pid == 0:
+    os.execvp(sys.argv[1], sys.argv[1:])
+_, status, usage = os.wait4(pid, 0)
+print("maxrss", os.waitstatus_to_exitcode(status), usage.ru_maxrss, file=sys.stderr)
+"""
+
+
 def bench_memory(executables: list[str], T: int, H: int, W: int, metrics: str) -> dict:
     """Peak RSS (MiB) and wall time of ``hoicap evaluate`` on one ``T``-frame pair, per executable."""
     import subprocess
+    import sys
 
     from PIL import Image
 
@@ -158,7 +169,9 @@ def bench_memory(executables: list[str], T: int, H: int, W: int, metrics: str) -
             (root / sub).mkdir()
         masks = root / "masks" / "clip"
         masks.mkdir(parents=True)
-        gt = _videos(T, H, W)[1]  # [T, H, W, 3] uint8 (the benchmark process holds it once, to encode it)
+        yy, xx = np.mgrid[:H, :W]
+        gt = [np.stack([(127 + 100 * np.sin(xx / (9 + c) + t / 5) * np.cos(yy / 13 - t / 7)).astype(np.uint8)
+                        for c in range(3)], -1) for t in range(T)]  # the pattern of _videos, frame by frame
         rng = np.random.default_rng(1)
         write_video(root / "gt" / "clip.mp4", gt, 20)
         write_video(root / "pred" / "clip.mp4",
@@ -172,13 +185,16 @@ def bench_memory(executables: list[str], T: int, H: int, W: int, metrics: str) -
             cmd = [exe, "--quiet", "evaluate", "--pred", str(root / "pred"), "--gt", str(root / "gt"), "--masks",
                    str(root / "masks"), "-o", str(root / "report"), "--metrics", metrics, "--device", "cpu"]
             t0 = time.perf_counter()
-            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-            _, status, usage = os.wait4(proc.pid, 0)
+            # A child's ru_maxrss starts at its parent's RSS (fork copies the counters, exec keeps the high-water
+            # mark), so a tiny wrapper process starts the command and reports the peak of the command alone.
+            proc = subprocess.run([sys.executable, "-S", "-c", _RSS_WRAPPER, *cmd], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True)
             wall = time.perf_counter() - t0
-            err = proc.stderr.read() if proc.stderr else ""
-            rc = os.waitstatus_to_exitcode(status)
+            *lines, last = proc.stderr.strip().splitlines() or [""]
+            rc, maxrss_kib = (int(v) for v in last.split()[1:3])
+            err = "\n".join(lines)
             doc = json.loads((root / "report" / "metrics.json").read_text()) if rc == 0 else {}
-            out["runs"].append({"hoicap": exe, "rc": rc, "peak_rss_mib": round(usage.ru_maxrss / 1024, 1),
+            out["runs"].append({"hoicap": exe, "rc": rc, "peak_rss_mib": round(maxrss_kib / 1024, 1),
                                 "wall_s": round(wall, 1), "error": err.strip()[-300:] if rc else None,
                                 "aggregate": doc.get("aggregate")})
             print(json.dumps(out["runs"][-1]), flush=True)
