@@ -73,6 +73,8 @@ def parse_intrinsics(value: str | Path | None) -> np.ndarray | None:
             raise FormatError(path, "expected a 'K' (3x3) or 'intrinsic_matrix' (Open3D) field")
     else:
         K = np.loadtxt(path).reshape(3, 3)
+    if not np.isfinite(K).all():
+        raise FormatError(path, f"K holds NaN or infinite values: {K.tolist()}; give a finite pinhole matrix", "K")
     if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
         raise FormatError(path, f"not a pinhole matrix: {K.tolist()}")
     return K

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from hoicap import io as hio
 from hoicap.errors import FormatError, InputError, NotFoundError
@@ -496,7 +496,13 @@ class SessionWriter:
         if confidence:
             streams["confidence"] = Stream(encoding="png8-unit", path=f"{name}/confidence", meaning=meaning)
         K_list = None if K is None else np.asarray(K, dtype=np.float64).tolist()
-        return CameraInfo(name=name, width=width, height=height, K=K_list, streams=streams, **kw)
+        try:
+            return CameraInfo(name=name, width=width, height=height, K=K_list, streams=streams, **kw)
+        except ValidationError as e:  # e.g. --intrinsics for another resolution: one line, the field named
+            err = e.errors()[0]
+            where = ".".join(str(p) for p in err["loc"])
+            raise InputError(f"camera '{name}' ({width}x{height}): {where + ': ' if where else ''}{err['msg']}; "
+                             "check the intrinsics or calibration given") from None
 
     def _write_doc(self) -> None:
         hio.atomic_write_json(self.root / SESSION_FILE, self.doc.model_dump(mode="json"))

@@ -208,3 +208,16 @@ def test_input_error_for_depth_scale_in_the_api():
 
     with pytest.raises(InputError, match="depth-scale -5"):
         FileSource(ROOT, depth_scale=-5)
+
+
+def test_capture_file_refuses_bad_intrinsics_in_one_line(tmp_path):
+    from hoicap.video import write_video
+
+    write_video(tmp_path / "v.mp4", np.zeros((3, 48, 64, 3), np.uint8), 20)
+    line = _one_error_line(run("capture", "file", tmp_path / "v.mp4", "--intrinsics", "50,50,900,900",
+                               "-o", tmp_path / "a", check_rc=1))
+    assert "camera 'cam0' (64x48)" in line and "principal point (900, 900)" in line
+    (tmp_path / "k.json").write_text('{"K": [[NaN, 0, 32], [0, 50, 24], [0, 0, 1]]}')
+    line = _one_error_line(run("capture", "file", tmp_path / "v.mp4", "--intrinsics", tmp_path / "k.json",
+                               "-o", tmp_path / "b", check_rc=1))
+    assert "k.json: field 'K'" in line and "NaN or infinite" in line
