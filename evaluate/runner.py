@@ -1,8 +1,10 @@
 """The evaluation engine: a streaming accumulator over clip pairs (``update`` one clip, ``compute`` at the end).
 
-Only one clip pair (and its masks) is in memory at a time; distribution metrics keep running feature sums
-(:class:`~hoicap.evaluate.metrics.frechet.FeatureStats`), per-clip metrics keep one number per clip and the
-per-frame PSNR curve.
+Frames stream through in windows (``window`` = 64 frames by default; :meth:`Evaluator.update_stream`), so memory
+is bounded by a window, not by the clip length: the temporal metrics carry their last frames between windows,
+FVD its incomplete 16-frame segment; distribution metrics keep running feature sums
+(:class:`~hoicap.evaluate.metrics.frechet.FeatureStats`), per-clip metrics one float per frame until the clip ends,
+then one number per clip and the per-frame PSNR curve.
 
 Masked-region policy (printed in every report): pixels outside the ground-truth mask (label > 0) are set to
 0 in both the generated and the ground-truth frame, then every metric runs on the zeroed frames. L1 and PSNR
