@@ -11,8 +11,9 @@ Per clip ``NAME`` (``clip_000``, ``clip_001``, ...)::
     NAME_tracking.mp4       DaS-style tracking video (hoicap.condition.tracking)
     index.json              the clips, their scan frames and flags
 
-``build_clips(scan)`` is resumable: a finished stage with the same configuration is skipped, and a killed run
-keeps the clips whose ``.npz`` was written with the same parameters.
+``build_clips(scan)`` is resumable: a finished stage with the same configuration and points is skipped, and a
+killed run keeps the clips whose ``.npz`` was written with the same parameters. New clips are built aside
+(``SCAN/.conditions.partial``) and swapped in whole: a failed rebuild leaves the earlier ones.
 """
 
 from __future__ import annotations
@@ -305,40 +306,56 @@ def write_clips(src: FrameSource, out: str | Path, cfg: ConditionConfig | dict[s
 
 
 def build_clips(scan_root: str | Path, cfg: ConditionConfig | dict[str, Any] | None = None,
-                overwrite: bool = False) -> list[Path]:
+                overwrite: bool = False, wait: bool = False) -> list[Path]:
     """The condition stage on a scan folder: writes ``SCAN/conditions/`` and the manifest's ``condition`` record.
 
-    Skipped when it finished before with the same configuration (unless ``overwrite``). Returns the clip paths.
+    Skipped when it finished before with the same configuration and points (the points stage's fingerprint),
+    unless ``overwrite``. The clips are built in ``SCAN/.conditions.partial`` and swapped in whole, so a failed
+    rebuild leaves the earlier clips; a killed one resumes there. One writer per scan (``wait``: wait for the
+    other). Returns the clip paths.
     """
-    from hoicap.formats.scan import ScanWriter
+    from hoicap.outdir import OutputLock, check_output
 
-    cfg = cfg if isinstance(cfg, ConditionConfig) else ConditionConfig.from_dict(cfg)
-    root = Path(scan_root)
+    root = check_output(scan_root, "scan")
+    if not (root / "manifest.json").is_file():
+        from hoicap.errors import NotFoundError
+
+        raise NotFoundError(root / "manifest.json", "scan manifest", "is this a scan folder?")
+    with OutputLock(root, wait=wait):
+        return _build_clips(root, cfg if isinstance(cfg, ConditionConfig) else ConditionConfig.from_dict(cfg),
+                            overwrite)
+
+
+def _build_clips(root: Path, cfg: ConditionConfig, overwrite: bool) -> list[Path]:
+    from hoicap.formats.scan import Scan, ScanWriter
+
     w = ScanWriter.open(root)
     out = root / "conditions"
+    partial = root / f".{out.name}.partial"
     config = as_dict(cfg)
-    if not overwrite and w.stage_current(STAGE, config) and (out / INDEX_FILE).is_file():
-        log.info("condition: done before with the same configuration and hoicap version; skipped")
+    fp = w.fingerprint(config, "points")
+    if not overwrite and w.stage_current(STAGE, config, fingerprint=fp) and (out / INDEX_FILE).is_file():
+        log.info("condition: done before with the same configuration, points and hoicap version; skipped")
         index = hio.read_json(out / INDEX_FILE)
         return [out / e["file"] for e in index["clips"]]
     if "points" not in w.doc.stages or w.doc.stages["points"].status != "done":
         raise InputError(f"{root}: the points stage has not finished; run `hoicap reconstruct` (or `hoicap scan`) "
                          "first")
-    from hoicap.formats.scan import Scan
-
     scan = Scan.read(root)
     src = ScanFrames(scan)
-    resume = not overwrite and w.stage_current(STAGE, config, finished=False)  # a killed run resumes its clips
-    if not resume and out.is_dir():
-        shutil.rmtree(out)  # clips of another configuration (or --overwrite): derived outputs, redone
-    w.start_stage(STAGE, config, {"scan": str(root.resolve()), "session": str(src.session.root)})
+    resume = not overwrite and w.stage_current(STAGE, config, finished=False, fingerprint=fp)
+    if not resume and partial.is_dir():
+        shutil.rmtree(partial)  # clips of another configuration or other points (or --overwrite): redone
+    w.start_stage(STAGE, config, {"scan": str(root.resolve()), "session": str(src.session.root)}, fingerprint=fp)
     t0 = time.perf_counter()
     try:
-        entries = write_clips(src, out, cfg, resume=resume)
-    except Exception as e:
-        w.finish_stage(STAGE, {"error": f"{type(e).__name__}: {e}" if not isinstance(e, InputError) else str(e)},
-                       failed=True)
+        entries = write_clips(src, partial, cfg, resume=resume)  # a killed run resumes its clips
+    except Exception as e:  # an error (not a kill, which resumes in partial): the earlier clips stay as they were
+        shutil.rmtree(partial, ignore_errors=True)
+        w.finish_stage(STAGE, {"error": f"{type(e).__name__}: {e}" if not isinstance(e, InputError) else str(e),
+                               "kept": "the clips of the earlier run" if out.is_dir() else "none"}, failed=True)
         raise
+    hio.replace_directory(partial, out)
     for e in entries:
         for t in e["flags"].get("empty_frames", []):
             w.flag(e["scan_frames"][t], f"condition: {e['name']} frame {t} has no hand or object point")

@@ -74,6 +74,8 @@ Prompt = Annotated[str | None, typer.Option(help="Text prompt of the clips (defa
 Labels = Annotated[str, typer.Option(help="Which points: all (hands and objects), hands, objects.")]
 Config = Annotated[Path | None, typer.Option(help="JSON file with a ConditionConfig (unknown keys are an "
                                              "error); options typed on the command line override it.")]
+Wait = Annotated[bool, typer.Option("--wait", help="When another hoicap run is writing the same output folder, "
+                                    "wait for it to finish instead of refusing.")]
 
 
 def scan_command(
@@ -122,7 +124,9 @@ def scan_command(
     report: Annotated[bool, typer.Option("--report/--no-report", help="Write SCAN/report.html.")] = True,
     sam2_checkpoint: Annotated[Path | None, typer.Option(help="--masks sam2: the checkpoint (.pt).")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Redo every stage (and re-record the session of "
-                                                                 "a bare video).")] = False,
+                                                                 "a bare video); only a scan folder is replaced.")
+                         ] = False,
+    wait: Wait = False,
 ) -> None:
     """Input -> masks -> poses, depth, points -> HVG-3D condition clips (+ report.html), resumable.
 
@@ -141,7 +145,8 @@ def scan_command(
     opts = ScanOptions(masks=masks, prompts=tuple(object or ()), objects=objects, hands=hands, mirrored=mirrored,
                        sam2_checkpoint=str(sam2_checkpoint) if sam2_checkpoint else None, report=report)
     summary = run_scan(input, output, reconstruct=overrides, condition=ccfg, options=opts,
-                       intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps, overwrite=overwrite)
+                       intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps, overwrite=overwrite,
+                       wait=wait)
     typer.echo("\n".join(summary.lines()))
 
 
@@ -163,11 +168,12 @@ def condition_command(
     labels: Labels = "all",
     config: Config = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Redo every clip.")] = False,
+    wait: Wait = False,
 ) -> None:
     """The condition stage alone: a scan's points -> SCAN/conditions/clip_NNN.npz (+ reference, video, maps)."""
     from hoicap.condition.build import build_clips
 
     ccfg = _condition_config(clip_fps, clip_frames, stride, size, resize, min_confidence, confidence_mode,
                              percentile, max_points, seed, maps, prompt, labels, config, ctx)
-    for p in build_clips(scan, ccfg, overwrite=overwrite):
+    for p in build_clips(scan, ccfg, overwrite=overwrite, wait=wait):
         typer.echo(str(p))

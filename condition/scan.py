@@ -18,12 +18,10 @@ import numpy as np
 from hoicap.condition.build import ConditionConfig, build_clips
 from hoicap.config import replace
 from hoicap.errors import InputError, NotFoundError
-from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter
+from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter, clear_scan
 from hoicap.log import get_logger
 
 log = get_logger("scan")
-#: what ``overwrite`` removes before a fresh scan (the recorded session is re-recorded by open_input)
-SCAN_OUTPUTS = ("points", "depth", "confidence", "masks", "sfm", "conditions", "report")
 MASK_TRACKERS = ("auto", "classical", "sam2")
 
 
@@ -94,56 +92,75 @@ def _mask_config(opts: ScanOptions, backend: str) -> dict[str, Any]:
 
 def run_scan(input: str | Path, out: str | Path | None = None, *, reconstruct: dict[str, Any] | None = None,
              condition: ConditionConfig | dict[str, Any] | None = None, options: ScanOptions | None = None,
-             intrinsics: np.ndarray | None = None, input_fps: float | None = None, overwrite: bool = False
-             ) -> ScanSummary:
+             intrinsics: np.ndarray | None = None, input_fps: float | None = None, overwrite: bool = False,
+             wait: bool = False) -> ScanSummary:
     """Scan ``input`` (video, image folder, RGB-D folder, session) into ``out`` (default ``./<name>_scan``).
 
     ``reconstruct``: dotted overrides of :class:`hoicap.reconstruct.config.ReconstructConfig`
-    (``{"depth.source": "sensor", ...}``); ``condition``: the condition stage's config.
+    (``{"depth.source": "sensor", ...}``); ``condition``: the condition stage's config. ``out`` must be absent,
+    empty or a scan, outside the input (:mod:`hoicap.outdir`); one writer at a time (``wait``: wait for the other).
     """
+    from hoicap.outdir import writing
     from hoicap.reconstruct.config import ReconstructConfig
+    from hoicap.reconstruct.pipeline import SCAN_LEFTOVERS
 
     opts = options or ScanOptions()
     ccfg = condition if isinstance(condition, ConditionConfig) else ConditionConfig.from_dict(condition)
     rcfg = replace(ReconstructConfig(), **(reconstruct or {}))
     out = Path(out) if out is not None else default_output(input)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out} exists and is not a folder; choose another output (-o)")
-    if Path(input).resolve() == out.resolve():
-        raise InputError(f"the output folder {out} is the input; choose another output (-o)")
     if not Path(input).exists():
         raise NotFoundError(Path(input), "input", "give a video, an image folder, an RGB-D folder or a session")
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
-    try:
+    with writing(out, "scan", [input], wait=wait, allowed=SCAN_LEFTOVERS) as out:
         return _run(input, out, rcfg, ccfg, opts, intrinsics, input_fps, overwrite)
-    except BaseException:
-        if created and not any(out.iterdir()):
-            out.rmdir()  # a failed first step leaves no empty scan folder behind
-        raise
 
 
 def _run(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts: ScanOptions,
          intrinsics: np.ndarray | None, input_fps: float | None, overwrite: bool) -> ScanSummary:
+    if overwrite:
+        clear_scan(out)
+    seconds: dict[str, float] = {}
+    try:
+        clips = _stages(input, out, rcfg, ccfg, opts, intrinsics, input_fps, overwrite, seconds)
+    except Exception as e:
+        if opts.report and (out / MANIFEST_FILE).is_file():
+            _failed_report(out, e)
+        raise
+    if opts.report:
+        t = time.perf_counter()
+        from hoicap.condition.report import write_report
+
+        write_report(out)
+        seconds["report"] = time.perf_counter() - t
+    return summarise(out, clips, seconds)
+
+
+def _failed_report(out: Path, error: BaseException) -> None:
+    """report.html of a scan that failed: what finished, and the failed stage with its error."""
+    from hoicap.condition.report import write_report
+
+    try:
+        write_report(out)
+    except Exception as e:  # noqa: BLE001 - the scan's own error is what the user must see
+        log.warning("report.html of the failed scan could not be written: %s", e)
+    else:
+        log.info("the scan failed (%s); what finished is in %s", str(error).splitlines()[0] if str(error) else
+                 type(error).__name__, out / "report.html")
+
+
+def _stages(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts: ScanOptions,
+            intrinsics: np.ndarray | None, input_fps: float | None, overwrite: bool, seconds: dict[str, float]
+            ) -> list[Path]:
+    """input -> masks -> reconstruct -> condition; returns the clips."""
     from hoicap.reconstruct.frames import resample
     from hoicap.reconstruct.inputs import check_session, open_input, provisional_K
     from hoicap.reconstruct.pipeline import check_frames
     from hoicap.reconstruct.pipeline import run as reconstruct_run
 
-    if overwrite:
-        _clear(out)
-    seconds: dict[str, float] = {}
-
     t = time.perf_counter()
     log.info("[1/4] input: %s", input)
+    # a bare input is re-recorded when it (or --intrinsics) differs from what SCAN/session was recorded from;
+    # every stage's fingerprint starts from the input's, so they all rerun then
     session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=overwrite)
-    if intrinsics is not None and "session" in input_rec:
-        K0 = session.camera(rcfg.camera).K if rcfg.camera else session.cameras[0].K
-        if K0 is None or not np.allclose(np.asarray(K0, dtype=np.float64), intrinsics):
-            log.warning("--intrinsics differ from those of the session recorded earlier in %s: re-recording it "
-                        "and redoing every stage", out / "session")
-            _clear(out)
-            session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=True)
     camera = rcfg.camera or session.camera_names[0]
     cam = session.camera(camera)
     seconds["input"] = time.perf_counter() - t
@@ -178,23 +195,7 @@ def _run(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts: S
     log.info("[4/4] condition: %d frames per clip at %g fps, %dx%d", ccfg.frames, ccfg.fps, ccfg.width, ccfg.height)
     clips = build_clips(out, ccfg)
     seconds["condition"] = time.perf_counter() - t
-
-    if opts.report:
-        t = time.perf_counter()
-        from hoicap.condition.report import write_report
-
-        write_report(out)
-        seconds["report"] = time.perf_counter() - t
-    return summarise(out, clips, seconds)
-
-
-def _clear(out: Path) -> None:
-    """Drop an earlier scan's outputs (the manifest first, so a crash here leaves no valid-looking scan)."""
-    for name in (MANIFEST_FILE, "frames.npz", "report.html"):
-        (out / name).unlink(missing_ok=True)
-    for name in SCAN_OUTPUTS:
-        if (out / name).is_dir():
-            shutil.rmtree(out / name)
+    return clips
 
 
 def _writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: dict, provisional_K: Any
@@ -204,6 +205,7 @@ def _writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: di
         if w.doc.frame_names != names or w.doc.camera != cam.name:
             raise InputError(f"{out} holds a scan of other frames (or another camera); pass --overwrite to "
                              "replace it, or choose another output folder")
+        w.doc.input = input_rec  # the stages' fingerprints start from the input's
         return w
     K = cam.intrinsics if cam.K is not None else provisional_K(cam.width, cam.height)
     return ScanWriter.create(out, K=K, image_size=(cam.width, cam.height), frame_names=names, timestamps_ns=ts,
@@ -218,14 +220,15 @@ def _masks_stage(w: ScanWriter, session: Any, camera: str, sel: list[int], names
     from hoicap.reconstruct.masks.config import MaskConfig, to_dict
 
     cfg = MaskConfig.from_dict(config)
-    if w.stage_current("masks", to_dict(cfg)) and w.doc.stages["masks"].inputs.get("prompts_given") == list(prompts):
-        log.info("masks: done before with the same configuration, prompts and hoicap version; skipped")
+    fp = w.fingerprint(to_dict(cfg), None, {"prompts": list(prompts), "frames": list(names)})
+    if w.stage_current("masks", to_dict(cfg), fingerprint=fp) and (w.root / "masks").is_dir():
+        log.info("masks: done before with the same configuration, input, prompts and hoicap version; skipped")
         return
     cam = session.camera(camera)
     depth = (lambda k: session.depth(camera, sel[k])) if cam.has_depth else None
     clip = Clip(lambda k: session.rgb(camera, sel[k]), len(sel), cam.width, cam.height, depth, cam.intrinsics,
                 f"{session.root}:{camera}")
-    w.start_stage("masks", to_dict(cfg), {"prompts_given": list(prompts)})  # its time includes the tracking
+    w.start_stage("masks", to_dict(cfg), {"prompts_given": list(prompts)}, fingerprint=fp)  # time incl. tracking
     try:
         track = track_clip(clip, cfg, prompts)
     except Exception as e:

@@ -74,12 +74,26 @@ def atomic_directory(path: str | Path) -> Iterator[Path]:
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_umask())
-        if path.exists():
-            shutil.rmtree(path)
-        os.replace(tmp, path)
+        replace_directory(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def replace_directory(new: str | Path, path: str | Path) -> None:
+    """Put the folder ``new`` in place of ``path`` (its sibling): the old one is renamed aside, the new one in,
+    then the old one removed: ``path`` is never a mix of the two (a crash between the renames leaves the old one in
+    a hidden ``.NAME.*.old`` sibling)."""
+    import shutil
+
+    new, path = Path(new), Path(path)
+    old = None
+    if path.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
+        os.replace(path, old / path.name)
+    os.replace(new, path)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

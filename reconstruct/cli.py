@@ -43,7 +43,10 @@ def reconstruct_command(
                                                      "unknown keys are an error); options typed on the command "
                                                      "line override it.")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Rerun every sub-stage (and re-record the "
-                                                                 "session of a bare video).")] = False,
+                                                                 "session of a bare video); only a scan folder "
+                                                                 "is replaced.")] = False,
+    wait: Annotated[bool, typer.Option("--wait", help="When another hoicap run is writing the same output folder, "
+                                                      "wait for it to finish instead of refusing.")] = False,
 ) -> None:
     """Camera poses and depth into per-frame world points with confidence (a Scan).
 
@@ -70,5 +73,6 @@ def reconstruct_command(
         "fps": ("frames.fps", fps), "max_frames": ("frames.max_frames", max_frames), "camera": ("camera", camera),
         "min_confidence": ("points.min_confidence", min_confidence), "max_points": ("points.max_points", max_points),
         "device": ("depth.sweep.device", device)}, ctx, from_file=config is not None))
-    out = run(input, output, cfg, overwrite=overwrite, intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps)
+    out = run(input, output, cfg, overwrite=overwrite, intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps,
+              wait=wait)
     typer.echo(str(out))

@@ -16,31 +16,77 @@ log = get_logger("reconstruct")
 
 def open_input(path: str | Path, scan_dir: str | Path, *, K: np.ndarray | None = None, fps: float | None = None,
                overwrite: bool = False) -> tuple[Session, dict[str, Any]]:
-    """The Session of ``path`` and an ``input`` record for the manifest.
+    """The Session of ``path`` and an ``input`` record for the manifest (with the input's ``fingerprint``).
 
     A session folder is read as is. Anything else is recorded first into ``SCAN/session`` with
-    :class:`hoicap.capture.sources.files.FileSource` (an existing one is reused unless ``overwrite``).
-    ``fps`` is the frame rate of an image folder whose names carry no timestamps.
+    :class:`hoicap.capture.sources.files.FileSource`, aside and swapped in whole when complete. The session
+    there is reused only when it is a complete, unrepaired recording of this very input (same path, size,
+    mtime, content of the small files) with the same ``K`` and ``fps``; otherwise (or ``overwrite``) it is
+    re-recorded. ``fps`` is the frame rate of an image folder whose names carry no timestamps.
     """
+    from hoicap.outdir import digest, path_identity
+
     path = Path(path)
     if not path.exists():
         raise NotFoundError(path, "input", "give a session folder, a video, an image folder or an RGB-D folder")
     if (path / SESSION_FILE).is_file() or path.name == SESSION_FILE:
         session = Session.read(path)
-        return session, {"path": str(session.root.resolve()), "kind": "session"}
-    from hoicap.capture.record import record
+        return session, {"path": str(session.root.resolve()), "kind": "session",
+                         "fingerprint": digest(path_identity(session.root))}
     from hoicap.capture.sources.files import FileSource
 
     target = Path(scan_dir) / "session"
     source = FileSource(path, K=K, fps=fps)
     layout = source.detect()
-    if (target / SESSION_FILE).is_file() and not overwrite:
+    want = source.recording_key()
+    why = "--overwrite" if overwrite else _why_not_reuse(target, want)
+    if why is None:
         log.info("reusing the session recorded earlier from %s in %s", path, target)
     else:
-        log.info("recording %s (%s) into %s", path, layout, target)
-        record(source, target, overwrite=True, handle_signals=False)
+        log.info("recording %s (%s) into %s (%s)", path, layout, target, why)
+        _record_aside(source, target)
     session = Session.read(target)
-    return session, {"path": str(path.resolve()), "kind": layout, "session": str(target.resolve())}
+    return session, {"path": str(path.resolve()), "kind": layout, "session": str(target.resolve()),
+                     "fingerprint": digest({"source": want, "session": path_identity(target)})}
+
+
+def _why_not_reuse(target: Path, want: dict[str, Any]) -> str | None:
+    """Why the session in ``target`` is not a reusable recording of the input ``want`` describes (None: it is)."""
+    if not (target / SESSION_FILE).is_file():
+        return "none recorded there yet"
+    try:
+        doc = Session.read(target, allow_incomplete=True).doc
+    except Exception as e:  # noqa: BLE001 - an unreadable leftover is simply re-recorded
+        return f"the one there is unreadable: {str(e).splitlines()[0]}"
+    if doc.status != "complete":
+        return "the one there was not finished (the recording was killed)"
+    if any(h.get("action") == "repair" for h in doc.history):
+        return "the one there was repaired after an interrupted recording: it may hold only part of the input"
+    had = doc.source.get("recording_key")
+    if had != want:
+        was = (had or {}).get("identity", {}).get("path", doc.source.get("path", "?"))
+        return (f"the one there was recorded from {was}" if was != want["identity"]["path"]
+                else "the input (or --intrinsics / --input-fps) changed since it was recorded")
+    return None
+
+
+def _record_aside(source: Any, target: Path) -> None:
+    """Record ``source`` into a sibling folder, then put it in place of ``target`` (a kill leaves the old one)."""
+    import shutil
+
+    from hoicap import io as hio
+    from hoicap.capture.record import record
+
+    partial = target.parent / f".{target.name}.partial"
+    if partial.exists():
+        shutil.rmtree(partial)  # a killed recording's (the caller holds the output folder's lock)
+    try:
+        record(source, partial, overwrite=True, handle_signals=False)
+        Session.read(partial)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    hio.replace_directory(partial, target)
 
 
 def provisional_K(width: int, height: int) -> np.ndarray:

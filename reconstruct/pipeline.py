@@ -15,9 +15,10 @@ import numpy as np
 
 from hoicap.conventions import HAND_LABELS
 from hoicap.errors import HoicapError, InputError
-from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter
+from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter, clear_scan
 from hoicap.formats.session import Session
 from hoicap.log import get_logger, progress
+from hoicap.outdir import path_identity
 from hoicap.reconstruct.config import ReconstructConfig, as_dict, from_dict, replace
 from hoicap.reconstruct.frames import resample
 from hoicap.reconstruct.inputs import check_session, open_input, provisional_K
@@ -28,14 +29,27 @@ STAGES = ("frames", "masks", "poses", "depth", "points")
 
 
 def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str, Any] | None = None,
-        overwrite: bool = False, *, intrinsics: np.ndarray | None = None, input_fps: float | None = None) -> Path:
+        overwrite: bool = False, *, intrinsics: np.ndarray | None = None, input_fps: float | None = None,
+        wait: bool = False) -> Path:
     """Reconstruct ``input`` (session folder, video, image folder, RGB-D folder) into the scan folder ``out``.
 
     ``intrinsics`` K [3, 3] and ``input_fps`` apply when a bare video / image folder is recorded first into
-    ``out/session``. Returns ``out``.
+    ``out/session``. ``out`` must be absent, empty or a scan, outside the input (:mod:`hoicap.outdir`); one
+    writer at a time (``wait``: wait for another one to finish). Returns ``out``.
     """
+    from hoicap.outdir import writing
+
     cfg = config if isinstance(config, ReconstructConfig) else from_dict(ReconstructConfig, config)
-    out = Path(out)
+    with writing(out, "scan", [input], wait=wait, allowed=SCAN_LEFTOVERS) as out:
+        return _run(input, out, cfg, overwrite, intrinsics, input_fps)
+
+
+#: what a scan folder may hold before its manifest exists (a first run killed after recording the session)
+SCAN_LEFTOVERS = ("session",)
+
+
+def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, intrinsics: np.ndarray | None,
+         input_fps: float | None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=overwrite)
     camera = cfg.camera or session.camera_names[0]
@@ -57,7 +71,9 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
     rerun = overwrite
     rerun = _stage(w, "frames", {"frames": as_dict(cfg.frames), "camera": camera}, rerun,
                    lambda: ({"session_frames": sel, "fps_out": _fps(ts)}, {"source_frames":
-                            session.num_frames(camera), "kept": len(sel)}))
+                            session.num_frames(camera), "kept": len(sel)}), None)
+    # the stages after the labels read them: their fingerprints follow the masks' (the scan's or this one's)
+    upstream = ["frames"]
 
     labels = _labels(cfg, session, camera, sel, names, (cam.width, cam.height), w)
     if not isinstance(labels, NoLabels) and not (isinstance(labels, FolderLabels) and labels.root == out / "masks"):
@@ -70,7 +86,11 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
                     w.write_mask(k, m)
                     n += 1
             return dict(labels.description), {"frames_with_masks": n}
-        rerun = _stage(w, "masks", {"masks": cfg.masks}, rerun, masks)
+        folder = isinstance(labels, FolderLabels)
+        rerun = _stage(w, "masks", {"masks": cfg.masks}, rerun, masks, ["frames"],
+                       path_identity(labels.root) if folder else None)
+    if not isinstance(labels, NoLabels):
+        upstream.append("masks")
 
     from hoicap.reconstruct.choose import choose_depth, choose_poses
 
@@ -85,7 +105,7 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
             w.flag(int(k), f"not posed by {pose_src}")
         return {"source": pose_src, "why": pose_why}, {**res.info, "posed_frames": posed, "frames": len(sel)}
     rerun = _stage(w, "poses", {"source": pose_src, "requested": cfg.poses.source, **_pose_cfg(cfg, pose_src)},
-                   rerun, poses)
+                   rerun, poses, upstream)
 
     depth_src, depth_why = choose_depth(cfg, session, camera, pose_src)
 
@@ -98,13 +118,13 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
         info["seconds_per_frame"] = round(dt / max(len(sel), 1), 4)
         return {"source": depth_src, "why": depth_why, "confidence_meaning": MEANINGS[depth_src]}, info
     rerun = _stage(w, "depth", {"source": depth_src, "requested": cfg.depth.source, **_depth_cfg(cfg, depth_src)},
-                   rerun, depth)
+                   rerun, depth, ["poses"])
 
     def points() -> tuple[dict, dict]:
         mode, why = _consistency_mode(cfg, session, camera, depth_src, pose_src)
         return ({"masks": labels.description, "consistency": mode, "consistency_why": why},
                 _run_points(cfg, session, camera, sel, w, labels, mode))
-    _stage(w, "points", as_dict(cfg.points), rerun, points)
+    _stage(w, "points", as_dict(cfg.points), rerun, points, ["depth"])
     return out
 
 
@@ -133,32 +153,38 @@ def check_frames(session: Session, camera: str, sel: list[int]) -> None:
 
 def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: dict, overwrite: bool
                  ) -> ScanWriter:
+    """Reopen the scan in ``out`` (its input record updated: the stages' fingerprints start from it), or start
+    a fresh one (``overwrite``, or none there yet; the caller checked that ``out`` may be written)."""
     if (out / MANIFEST_FILE).is_file() and not overwrite:
         w = ScanWriter.open(out)
         if w.doc.frame_names != names or w.doc.camera != cam.name:
             raise InputError(f"{out} holds a scan of other frames (or another camera); pass --overwrite to "
                              "replace it, or choose another output folder")
+        if w.doc.input.get("fingerprint") != input_rec.get("fingerprint"):
+            log.info("the input differs from the one %s was made from (%s): its stages rerun", out,
+                     w.doc.input.get("path", "?"))
+        w.doc.input = input_rec
         return w
-    # a fresh scan: drop what an earlier one left (manifest first, so a crash here leaves no valid-looking scan)
-    import shutil
-
-    for name in (MANIFEST_FILE, "frames.npz"):
-        (out / name).unlink(missing_ok=True)
-    for name in ("points", "depth", "confidence", "masks", "sfm"):
-        if (out / name).is_dir():
-            shutil.rmtree(out / name)
+    clear_scan(out)
     K = cam.intrinsics if cam.K is not None else provisional_K(cam.width, cam.height)
     return ScanWriter.create(out, K=K, image_size=(cam.width, cam.height), frame_names=names,
                              timestamps_ns=ts, input=input_rec, camera=cam.name)
 
 
-def _stage(w: ScanWriter, name: str, config: dict[str, Any], rerun: bool, fn: Any) -> bool:
-    """Run sub-stage ``name`` unless it finished with the same config; returns whether later stages must rerun."""
-    if not rerun and w.stage_current(name, _jsonable(config)):
-        log.info("%s: done before with the same configuration and hoicap version; skipped", name)
+def _stage(w: ScanWriter, name: str, config: dict[str, Any], rerun: bool, fn: Any, upstream: list[str] | None,
+           inputs: Any = None) -> bool:
+    """Run sub-stage ``name`` unless it finished with the same config, hoicap version and fingerprint (the
+    ``upstream`` stages' fingerprints, None = the scan's input, and ``inputs``); returns whether later stages
+    must rerun."""
+    config = _jsonable(config)
+    fp = _fingerprint(w, config, upstream, inputs)
+    if not rerun and w.stage_current(name, config, fingerprint=fp):
+        log.info("%s: done before with the same configuration, inputs and hoicap version; skipped", name)
         return False
+    if not rerun and w.stage_current(name, config):
+        log.info("%s: its inputs changed since it ran; rerunning it and the stages after it", name)
     log.info("%s: %s", name, config)
-    w.start_stage(name, _jsonable(config))
+    w.start_stage(name, config, fingerprint=fp)
     try:
         inputs, info = fn()
     except HoicapError as e:
@@ -171,6 +197,14 @@ def _stage(w: ScanWriter, name: str, config: dict[str, Any], rerun: bool, fn: An
     w.doc.stages[name].inputs = _jsonable(inputs)
     w.finish_stage(name, _jsonable(info))
     return True
+
+
+def _fingerprint(w: ScanWriter, config: dict[str, Any], upstream: list[str] | None, inputs: Any) -> str:
+    """A stage's fingerprint from several upstream stages (:meth:`ScanWriter.fingerprint` takes one)."""
+    if upstream is None or len(upstream) <= 1:
+        return w.fingerprint(config, upstream[0] if upstream else None, inputs)
+    return w.fingerprint(config, upstream[0], {"inputs": inputs, "also": {
+        u: (w.doc.stages[u].fingerprint if u in w.doc.stages else "") for u in upstream[1:]}})
 
 
 def _jsonable(x: Any) -> Any:

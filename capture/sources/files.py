@@ -264,7 +264,17 @@ class FileSource(Source):
         return SourceInfo("file", {"path": str(self.path.resolve()), "layout": self.layout, "fps": self.fps,
                                    "realtime": self.realtime,
                                    "depth_scale": self.depth_scale,
-                                   "calibration": str(self.calibration) if self.calibration else None})
+                                   "calibration": str(self.calibration) if self.calibration else None,
+                                   "recording_key": self.recording_key()})
+
+    def recording_key(self) -> dict[str, Any]:
+        """What a recording of this source depends on: the input's identity (path, size, mtime, the content of
+        its small files; :func:`hoicap.outdir.path_identity`) and the options; equal keys, equal sessions."""
+        from hoicap.outdir import path_identity
+
+        return {"identity": path_identity(self.path), "K": None if self.K is None else np.asarray(self.K).tolist(),
+                "fps": self.fps, "depth_scale": self.depth_scale,
+                "calibration": None if self.calibration is None else path_identity(self.calibration)}
 
     # -- layouts ----------------------------------------------------------------------------------
     def _add(self, stream: _Stream, K: np.ndarray | None, depth: bool, **cam: Any) -> None:

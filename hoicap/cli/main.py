@@ -99,10 +99,16 @@ def inspect_command(
     summary = obj.summary()
     if preview is not None:
         summary["preview"] = str(_write_preview(obj, preview))
+    problems = summary.get("problems") or []
     if as_json:
-        typer.echo(json.dumps({"valid": True, **summary}, indent=2, default=str))
+        typer.echo(json.dumps({"valid": not problems, **summary}, indent=2, default=str))
     else:
         _print_summary(summary)
+    if problems:  # readable, but not a valid result (a scan whose stage failed): the reason, and exit 1
+        from hoicap.errors import FormatError
+
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise FormatError(path, f"{problems[0]}{more}; rerun the command that made it")
 
 
 def _mount_stages() -> None:

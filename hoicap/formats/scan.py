@@ -1,4 +1,4 @@
-"""Scan: what reconstruction writes (format ``hoicap.scan``, schema version 1).
+"""Scan: what reconstruction writes (format ``hoicap.scan``, schema version 2).
 
 Layout (docs/formats.md has every field)::
 
@@ -12,7 +12,9 @@ Layout (docs/formats.md has every field)::
       sfm/                       COLMAP model when SfM ran, with pycolmap's log
 
 Per-frame files are written atomically one by one; the manifest records which
-stages finished, so a killed run resumes where it stopped.
+stages finished, and from which inputs (each record's ``fingerprint``), so a
+killed run resumes where it stopped and a changed input reruns what it feeds.
+Schema 1 manifests (no fingerprints) are read; every stage of one is stale.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from hoicap.formats._check import (
 from hoicap.formats._model import Strict, parse_model
 
 FORMAT = "hoicap.scan"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MANIFEST_FILE = "manifest.json"
 FRAMES_FILE = "frames.npz"
 
@@ -57,6 +59,11 @@ class StageRecord(Strict):
     finished: str = ""
     #: the hoicap version that ran it ("" before 0.1.0 recorded it): another version reruns the stage
     version: str = ""
+    #: digest of what the stage's outputs derive from: its config, the hoicap version, the upstream stage's
+    #: fingerprint and its own inputs (the input's identity, the prompts); "" (schema 1) never matches
+    fingerprint: str = ""
+    #: the frames this stage flagged, {frame_name: [reasons]} (its part of the manifest's ``flags``)
+    flags: dict[str, list[str]] = Field(default_factory=dict)
 
 
 class ScanDoc(Strict):
@@ -220,7 +227,8 @@ class Scan:
             conf_hist += np.histogram(p.confidence, bins=10, range=(0, 1))[0]
             for lab, n in zip(*np.unique(p.labels, return_counts=True), strict=True):
                 label_counts[int(lab)] = label_counts.get(int(lab), 0) + int(n)
-        have = [c for c in counts if c is not None]
+        files = [c for c in counts if c is not None]
+        have = [c for c in files if c > 0]
         dur = float(self.timestamps_ns[-1] - self.timestamps_ns[0]) / 1e9 if len(self) > 1 else 0.0
         return {
             "kind": "scan", "path": str(self.root), "schema_version": self.doc.schema_version,
@@ -228,14 +236,51 @@ class Scan:
             "frames": len(self), "posed_frames": posed, "duration_s": round(dur, 3),
             "stages": {k: v.model_dump() for k, v in self.doc.stages.items()},
             "label_names": {str(k): v for k, v in self.label_names.items()},
-            "points_per_frame": {"frames_with_points": len(have),
+            # frames with at least one point (as `hoicap scan` counts them); min/median/max over those
+            "points_per_frame": {"frames_with_points": len(have), "frames_with_points_file": len(files),
                                  "min": min(have) if have else None, "median": int(np.median(have)) if have else None,
                                  "max": max(have) if have else None},
             "points_by_label": {self.label_names.get(k, "background" if k == 0 else str(k)): v
                                 for k, v in sorted(label_counts.items())},
             "confidence_histogram": {"bins": np.linspace(0, 1, 11).round(2).tolist(), "counts": conf_hist.tolist()},
             "flagged_frames": self.doc.flags,
+            "problems": self.problems(),
         }
+
+    def problems(self) -> list[str]:
+        """Why this scan is not a valid result: stages that failed or never finished (empty when none)."""
+        out = []
+        for name, rec in self.doc.stages.items():
+            if rec.status == "failed":
+                out.append(f"stage '{name}' failed: {rec.info.get('error', 'no reason recorded')}")
+            elif rec.status == "running":
+                out.append(f"stage '{name}' did not finish (killed, or still running)")
+        return out
+
+
+#: a scan's derived outputs, which a fresh scan (``--overwrite``) removes (``session`` is re-recorded instead)
+SCAN_OUTPUTS = ("points", "depth", "confidence", "masks", "sfm", "conditions", "report")
+
+
+def clear_scan(root: str | Path) -> None:
+    """Drop a scan's outputs. Its manifest first loses every stage (so a crash here leaves a scan that reruns
+    them all, still recognised as a scan), and goes last."""
+    import shutil
+
+    root = Path(root)
+    file = root / MANIFEST_FILE
+    if file.is_file():
+        try:
+            raw = hio.read_json(file)
+        except FormatError:
+            raw = None
+        if isinstance(raw, dict):
+            hio.atomic_write_json(file, {**raw, "stages": {}, "flags": {}})
+    for name in SCAN_OUTPUTS:
+        if (root / name).is_dir():
+            shutil.rmtree(root / name)
+    for name in ("frames.npz", "report.html", MANIFEST_FILE):
+        (root / name).unlink(missing_ok=True)
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
@@ -263,6 +308,7 @@ class ScanWriter:
         self.cam_from_world = (np.full((len(ts), 4, 4), np.nan) if cam_from_world is None
                                else np.asarray(cam_from_world, dtype=np.float64))
         self.label_names = label_names_from_json(self.root / MANIFEST_FILE, doc.label_names)
+        self._running: str | None = None
 
     @classmethod
     def create(cls, root: str | Path, *, K: np.ndarray, image_size: tuple[int, int], frame_names: list[str],
@@ -278,8 +324,11 @@ class ScanWriter:
 
     @classmethod
     def open(cls, root: str | Path) -> ScanWriter:
-        """Reopen an existing scan to resume or add stages."""
+        """Reopen an existing scan to resume or add stages (a schema 1 scan: every stage is stale, its flags go)."""
         scan = Scan.read(root)
+        if scan.doc.schema_version < SCHEMA_VERSION:
+            scan.doc.schema_version = SCHEMA_VERSION
+            scan.doc.flags = {}  # set by stages that all rerun (no fingerprints), which set them again
         return cls(root, scan.doc, scan.timestamps_ns, scan.cam_from_world.copy())
 
     def save(self) -> None:
@@ -330,20 +379,50 @@ class ScanWriter:
         rec = self.doc.stages.get(name)
         return rec is not None and rec.status == "done"
 
-    def stage_current(self, name: str, config: dict[str, Any], finished: bool = True) -> bool:
+    def fingerprint(self, config: dict[str, Any], upstream: str | None, inputs: Any = None) -> str:
+        """The fingerprint a stage with ``config`` would record now: its config, the hoicap version, the
+        fingerprint of the ``upstream`` stage (None: the scan's input, ``input["fingerprint"]``) and ``inputs``
+        (what else it reads: prompts, a folder's identity)."""
+        from hoicap import __version__
+        from hoicap.outdir import digest
+
+        if upstream is None:
+            up = str(self.doc.input.get("fingerprint", ""))
+        else:
+            rec = self.doc.stages.get(upstream)
+            up = rec.fingerprint if rec is not None and rec.status == "done" else ""
+        return digest({"config": config, "version": __version__, "upstream": up, "inputs": inputs})
+
+    def stage_current(self, name: str, config: dict[str, Any], finished: bool = True, *,
+                      fingerprint: str | None = None) -> bool:
         """Whether stage ``name`` ran with exactly ``config`` under this hoicap version and (``finished``) is done:
-        a rerun skips it; with ``finished=False`` a killed run of it may resume."""
+        a rerun skips it; with ``finished=False`` a killed run of it may resume. With ``fingerprint``
+        (:meth:`fingerprint`), the record's must match too: another input reruns the stage."""
         from hoicap import __version__
 
         rec = self.doc.stages.get(name)
         return (rec is not None and (rec.status == "done" or not finished) and rec.config == config
-                and rec.version == __version__)
+                and rec.version == __version__ and (fingerprint is None or rec.fingerprint == fingerprint))
 
-    def start_stage(self, name: str, config: dict[str, Any], inputs: dict[str, Any] | None = None) -> None:
+    def start_stage(self, name: str, config: dict[str, Any], inputs: dict[str, Any] | None = None,
+                    fingerprint: str = "") -> None:
+        """Record stage ``name`` as running; the flags its earlier run set are dropped (it sets them again)."""
         from hoicap import __version__
 
+        old = self.doc.stages.get(name)
+        if old is not None:
+            for frame, reasons in old.flags.items():
+                left = list(self.doc.flags.get(frame, []))
+                for r in reasons:
+                    if r in left:
+                        left.remove(r)
+                if left:
+                    self.doc.flags[frame] = left
+                else:
+                    self.doc.flags.pop(frame, None)
         self.doc.stages[name] = StageRecord(status="running", config=config, inputs=inputs or {}, started=_now(),
-                                            version=__version__)
+                                            version=__version__, fingerprint=fingerprint)
+        self._running = name
         self.save()
 
     def finish_stage(self, name: str, info: dict[str, Any] | None = None, failed: bool = False) -> None:
@@ -351,7 +430,13 @@ class ScanWriter:
         rec.status = "failed" if failed else "done"
         rec.info = info or {}
         rec.finished = _now()
+        self._running = None
         self.save()
 
     def flag(self, i: int, reason: str) -> None:
-        self.doc.flags.setdefault(self.doc.frame_names[i], []).append(reason)
+        """Flag frame ``i`` (recorded under the running stage too, so that its rerun drops the flag)."""
+        name = self.doc.frame_names[i]
+        self.doc.flags.setdefault(name, []).append(reason)
+        rec = self.doc.stages.get(self._running) if self._running else None
+        if rec is not None:
+            rec.flags.setdefault(name, []).append(reason)

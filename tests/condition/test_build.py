@@ -92,14 +92,17 @@ def test_killed_run_keeps_finished_clips(gt_scan, tmp_path):
     cfg = {"frames": 6, "stride": 6, "width": 96, "height": 64, "maps": False}
     paths = build_clips(scan, cfg)
     assert [p.name for p in paths] == ["clip_000.npz", "clip_001.npz"]
-    # as if killed while writing clip_001: the stage is 'running', clip_001.npz is missing
+    # as if killed while writing clip_001: the stage is 'running', its clips so far are in .conditions.partial
     w = ScanWriter.open(scan)
-    w.start_stage("condition", as_dict(ConditionConfig.from_dict(cfg)))
-    paths[1].unlink()
-    m0 = paths[0].stat().st_mtime_ns
+    config = as_dict(ConditionConfig.from_dict(cfg))
+    w.start_stage("condition", config, fingerprint=w.fingerprint(config, "points"))
+    (scan / "conditions").rename(scan / ".conditions.partial")
+    (scan / ".conditions.partial" / "clip_001.npz").unlink()
+    m0 = (scan / ".conditions.partial" / "clip_000.npz").stat().st_mtime_ns
     again = build_clips(scan, cfg)
     assert [p.name for p in again] == ["clip_000.npz", "clip_001.npz"]
     assert paths[0].stat().st_mtime_ns == m0  # kept, not redone
+    assert not (scan / ".conditions.partial").exists()
     assert Scan.read(scan).stages["condition"].status == "done"
 
 

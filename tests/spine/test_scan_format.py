@@ -116,7 +116,7 @@ def test_manifest_errors(tmp_path):
     make_scan(tmp_path / "scan")
     man = tmp_path / "scan" / "manifest.json"
     doc = json.loads(man.read_text())
-    man.write_text(json.dumps({**doc, "schema_version": 2}))
+    man.write_text(json.dumps({**doc, "schema_version": 3}))
     with pytest.raises(SchemaVersionError):
         Scan.read(tmp_path / "scan")
     man.write_text(json.dumps({**doc, "frame_names": doc["frame_names"][:2]}))

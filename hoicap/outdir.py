@@ -1,0 +1,219 @@
+"""Output folders: which ones a command may write, one writer at a time, and what an input is (its fingerprint).
+
+The rules every writing command follows (docs/scan.md "Output folders"):
+
+* an output folder is written only when it is absent, empty, or a hoicap folder of the command's kind (a scan:
+  its ``manifest.json`` says ``hoicap.scan``); ``--overwrite`` replaces only such a folder;
+* an output equal to, or inside, an input is refused (``reconstruct TUM -o TUM`` would replace the dataset's
+  own ``depth/``);
+* one writer per output folder: :class:`OutputLock` holds ``OUT/.hoicap.lock`` (the holder's PID, host and
+  command); a second run refuses with one line, or waits with ``--wait``; the lock of a dead process on this host
+  is taken over.
+
+Fingerprints (:func:`path_identity`, :func:`digest`) say what a stage read, so a rerun reuses a stage only when
+its inputs are the same.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import json
+import os
+import socket
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from hoicap.errors import InputError
+from hoicap.log import get_logger
+
+log = get_logger("outdir")
+LOCK_FILE = ".hoicap.lock"
+#: files at most this large are identified by a content hash as well as size and mtime (session.json, frames.csv,
+#: rgb.txt, ...); larger ones (videos, frames) by size and mtime (ns)
+SMALL_FILE_BYTES = 1 << 20
+#: marker file and ``format`` of each output kind
+KINDS = {"scan": ("manifest.json", "hoicap.scan"), "session": ("session.json", "hoicap.session")}
+
+
+# -- what an input is -------------------------------------------------------------------------------
+def _file_identity(path: Path) -> dict[str, Any]:
+    st = path.stat()
+    ident: dict[str, Any] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    if st.st_size <= SMALL_FILE_BYTES:
+        ident["sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return ident
+
+
+def path_identity(path: str | Path, skip: Iterable[str] = ()) -> dict[str, Any]:
+    """What ``path`` is now: its resolved path and, per file (a folder: every file below it, names sorted),
+    size, mtime (ns) and, for files up to :data:`SMALL_FILE_BYTES`, the SHA-256 of the content.
+
+    ``skip``: top-level names of a folder left out (e.g. a scan's own ``session`` inside its input).
+    """
+    p = Path(path).resolve()
+    if p.is_file():
+        return {"path": str(p), **_file_identity(p)}
+    files: dict[str, Any] = {}
+    skip = set(skip)
+    for f in sorted(p.rglob("*")):
+        rel = f.relative_to(p)
+        if rel.parts[0] in skip or rel.parts[0] == LOCK_FILE or not f.is_file():
+            continue
+        files[rel.as_posix()] = _file_identity(f)
+    return {"path": str(p), "files": digest(files), "count": len(files)}
+
+
+def digest(obj: Any) -> str:
+    """SHA-256 (hex, 16 characters) of ``obj`` as canonical JSON: a stage's fingerprint."""
+    text = json.dumps(obj, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# -- which folders may be written ---------------------------------------------------------------------
+def _inside(child: Path, parent: Path) -> bool:
+    return child == parent or parent in child.parents
+
+
+def is_kind(out: Path, kind: str) -> bool:
+    """Whether ``out`` holds a hoicap folder of ``kind`` (its marker file names the format)."""
+    marker, fmt = KINDS[kind]
+    try:
+        doc = json.loads((out / marker).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and doc.get("format") == fmt
+
+
+def check_output(out: str | Path, kind: str, inputs: Iterable[str | Path] = (), *, allowed: Iterable[str] = ()
+                 ) -> Path:
+    """Refuse an output folder a command must not write (the rules of the module docstring); returns ``out``.
+
+    ``allowed``: top-level names a non-empty folder may hold without being of ``kind`` (a scan folder that a
+    killed first run left with only its ``session`` recorded).
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} exists and is not a folder; choose another output (-o)")
+    res = out.resolve()
+    for i in inputs:
+        ip = Path(i).resolve()
+        if ip.is_dir() and _inside(res, ip):
+            raise InputError(f"the output {out} is {'the input' if res == ip else 'inside the input'} {i}: hoicap "
+                             "would write into your data; choose an output folder outside it (-o)")
+    if not out.is_dir() or is_kind(out, kind):
+        return out
+    entries = {e.name for e in out.iterdir()} - {LOCK_FILE}
+    leftovers = {n for n in entries if n.startswith(".") and n.endswith((".partial", ".old"))}
+    if entries and not entries <= set(allowed) | leftovers:
+        shown = ", ".join(sorted(entries)[:3]) + (", ..." if len(entries) > 3 else "")
+        raise InputError(f"{out} is not empty ({shown}) and is not a hoicap {kind}: hoicap writes only into an "
+                         "empty folder or one of its own; choose another output (-o) (--overwrite does not apply)")
+    return out
+
+
+# -- one writer per folder ------------------------------------------------------------------------
+_HELD: dict[Path, int] = {}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _read_lock(path: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        return {}  # being written this instant, or garbage: treated as held (a garbage one ages out below)
+    return doc if isinstance(doc, dict) else {}
+
+
+class OutputLock:
+    """``with OutputLock(out, wait=False):`` one writer per output folder, across processes and hosts.
+
+    Re-entrant in one process (``scan`` holds the lock its reconstruct and condition stages take again).
+    """
+
+    def __init__(self, out: str | Path, wait: bool = False, poll_s: float = 0.5) -> None:
+        self.root = Path(out).resolve()
+        self.path = self.root / LOCK_FILE
+        self.wait = wait
+        self.poll_s = poll_s
+
+    def _try(self) -> dict[str, Any] | None:
+        """Take the lock; returns None when taken, else the holder's record."""
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "command": " ".join(sys.argv)[:300],
+              "since": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+        try:
+            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            holder = _read_lock(self.path)
+            if holder is None:
+                return self._try()  # released between the two calls
+            stale = (holder.get("host") == me["host"] and isinstance(holder.get("pid"), int)
+                     and not _alive(holder["pid"]))
+            garbage = not holder and time.time() - self.path.stat().st_mtime > 10
+            if stale or garbage:
+                log.warning("%s: taking over the lock of process %s on %s, which is no longer running", self.root,
+                            holder.get("pid", "?"), holder.get("host", "?"))
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(self.path)
+                return self._try()
+            return holder
+        with os.fdopen(fd, "w") as f:
+            json.dump(me, f)
+        return None
+
+    def __enter__(self) -> OutputLock:
+        if self.root in _HELD:
+            _HELD[self.root] += 1
+            return self
+        self.root.mkdir(parents=True, exist_ok=True)
+        waited = False
+        while (holder := self._try()) is not None:
+            if not self.wait:
+                raise InputError(f"{self.root} is being written by process {holder.get('pid', '?')} on "
+                                 f"{holder.get('host', '?')} (since {holder.get('since', '?')}); wait for it to "
+                                 "finish, pass --wait, or choose another output (-o)")
+            if not waited:
+                log.info("%s is being written by process %s on %s; waiting", self.root, holder.get("pid", "?"),
+                         holder.get("host", "?"))
+                waited = True
+            time.sleep(self.poll_s)
+        _HELD[self.root] = 1
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        _HELD[self.root] -= 1
+        if _HELD[self.root] == 0:
+            del _HELD[self.root]
+            holder = _read_lock(self.path)
+            if holder and holder.get("pid") == os.getpid():
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(self.path)
+
+
+@contextlib.contextmanager
+def writing(out: str | Path, kind: str, inputs: Iterable[str | Path] = (), *, wait: bool = False,
+            allowed: Iterable[str] = ()) -> Iterator[Path]:
+    """Check ``out`` (:func:`check_output`) and hold its lock while the body writes it."""
+    out = check_output(out, kind, inputs, allowed=allowed)
+    created = not out.exists()
+    try:
+        with OutputLock(out, wait=wait):
+            yield out
+    finally:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # a failed first step leaves no empty folder behind
