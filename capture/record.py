@@ -90,7 +90,16 @@ def record(sources: Source | Sequence[Source], out: str | Path, *, duration_s: f
         raise InputError(f"--frames must be > 0, got {max_frames}")
     if fps is not None and fps <= 0:
         raise InputError(f"--fps must be > 0, got {fps}")
-    out = Path(out)
+    from hoicap.outdir import writing
+
+    with writing(out, "session", overwrite=overwrite) as out:  # absent, empty or a session; one writer
+        return _record(sources, out, duration_s, max_frames, fps, take, overwrite, rgb_format, sync_tolerance_ms,
+                       handle_signals)
+
+
+def _record(sources: Sequence[Source], out: Path, duration_s: float | None, max_frames: int | None,
+            fps: float | None, take: Take | None, overwrite: bool, rgb_format: str,
+            sync_tolerance_ms: float | None, handle_signals: bool) -> RecordResult:
     opened: list[Source] = []
     try:
         for s in sources:

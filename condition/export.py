@@ -167,21 +167,13 @@ def sample_points(scan: Scan, frames: list[int], max_points: int, seed: int = 0,
 
 
 # -- output folder handling ----------------------------------------------------------------------------
-def _check_out(out: Path, overwrite: bool) -> None:
-    if out.exists() and not out.is_dir():
-        raise InputError(f"output {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        if not overwrite:
-            raise InputError(f"output folder {out} exists and is not empty; pass --overwrite to replace it")
-        if not (out / EXPORT_FILE).is_file():
-            raise InputError(f"output folder {out} holds files that are not a hoicap export; refusing to replace "
-                             "it even with --overwrite (choose another folder)")
+def _build(out: Path, overwrite: bool, make: Callable[[Path], None], scan_root: Path | None = None) -> Path:
+    """Run ``make(tmp)`` in a temporary folder beside ``out``, then move it into place (the rules of
+    :mod:`hoicap.outdir`: empty, absent or an earlier export, never inside the scan; one writer)."""
+    from hoicap.outdir import OutputLock, check_output
 
-
-def _build(out: Path, overwrite: bool, make: Callable[[Path], None]) -> Path:
-    """Run ``make(tmp)`` in a temporary folder beside ``out``, then move it into place."""
-    _check_out(out, overwrite)
-    with hio.atomic_directory(out) as tmp:
+    check_output(out, "export", [scan_root] if scan_root else [], overwrite=overwrite)
+    with OutputLock(out, beside=True), hio.atomic_directory(out) as tmp:
         make(tmp)
     return out
 
@@ -421,4 +413,4 @@ def export_scan(scan_root: str | Path, out: str | Path, to: str, *, overwrite: b
         "ply": lambda t: _ply(scan, t),
         "das": lambda t: _das(scan, t, point_radius_px=point_radius_px),
     }
-    return _build(out, overwrite, makers[to])
+    return _build(out, overwrite, makers[to], scan.root)

@@ -37,7 +37,8 @@ LOCK_FILE = ".hoicap.lock"
 #: rgb.txt, ...); larger ones (videos, frames) by size and mtime (ns)
 SMALL_FILE_BYTES = 1 << 20
 #: marker file and ``format`` of each output kind
-KINDS = {"scan": ("manifest.json", "hoicap.scan"), "session": ("session.json", "hoicap.session")}
+KINDS = {"scan": ("manifest.json", "hoicap.scan"), "session": ("session.json", "hoicap.session"),
+         "masks": ("quality.json", "hoicap.masks"), "export": ("hoicap_export.json", "hoicap.export")}
 
 
 # -- what an input is -------------------------------------------------------------------------------
@@ -89,12 +90,13 @@ def is_kind(out: Path, kind: str) -> bool:
     return isinstance(doc, dict) and doc.get("format") == fmt
 
 
-def check_output(out: str | Path, kind: str, inputs: Iterable[str | Path] = (), *, allowed: Iterable[str] = ()
-                 ) -> Path:
+def check_output(out: str | Path, kind: str, inputs: Iterable[str | Path] = (), *, allowed: Iterable[str] = (),
+                 overwrite: bool | None = None) -> Path:
     """Refuse an output folder a command must not write (the rules of the module docstring); returns ``out``.
 
     ``allowed``: top-level names a non-empty folder may hold without being of ``kind`` (a scan folder that a
-    killed first run left with only its ``session`` recorded).
+    killed first run left with only its ``session`` recorded). ``overwrite``: None for commands that resume an
+    existing folder of ``kind`` (scan); False refuses one (pass --overwrite), True lets the caller replace it.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -105,10 +107,14 @@ def check_output(out: str | Path, kind: str, inputs: Iterable[str | Path] = (), 
         if ip.is_dir() and _inside(res, ip):
             raise InputError(f"the output {out} is {'the input' if res == ip else 'inside the input'} {i}: hoicap "
                              "would write into your data; choose an output folder outside it (-o)")
-    if not out.is_dir() or is_kind(out, kind):
+    if not out.is_dir():
+        return out
+    if is_kind(out, kind):
+        if overwrite is False:
+            raise InputError(f"{out} already holds a {kind}; pass --overwrite to replace it")
         return out
     entries = {e.name for e in out.iterdir()} - {LOCK_FILE}
-    leftovers = {n for n in entries if n.startswith(".") and n.endswith((".partial", ".old"))}
+    leftovers = {n for n in entries if n.startswith(".") and n.endswith((".partial", ".old", ".tmp"))}
     if entries and not entries <= set(allowed) | leftovers:
         shown = ", ".join(sorted(entries)[:3]) + (", ..." if len(entries) > 3 else "")
         raise InputError(f"{out} is not empty ({shown}) and is not a hoicap {kind}: hoicap writes only into an "
@@ -146,9 +152,10 @@ class OutputLock:
     Re-entrant in one process (``scan`` holds the lock its reconstruct and condition stages take again).
     """
 
-    def __init__(self, out: str | Path, wait: bool = False, poll_s: float = 0.5) -> None:
+    def __init__(self, out: str | Path, wait: bool = False, poll_s: float = 0.5, beside: bool = False) -> None:
+        """``beside``: the lock file is ``.NAME.hoicap.lock`` next to ``out``, for a folder swapped in whole."""
         self.root = Path(out).resolve()
-        self.path = self.root / LOCK_FILE
+        self.path = self.root.parent / f".{self.root.name}{LOCK_FILE}" if beside else self.root / LOCK_FILE
         self.wait = wait
         self.poll_s = poll_s
 
@@ -180,7 +187,7 @@ class OutputLock:
         if self.root in _HELD:
             _HELD[self.root] += 1
             return self
-        self.root.mkdir(parents=True, exist_ok=True)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         waited = False
         while (holder := self._try()) is not None:
             if not self.wait:
@@ -207,9 +214,9 @@ class OutputLock:
 
 @contextlib.contextmanager
 def writing(out: str | Path, kind: str, inputs: Iterable[str | Path] = (), *, wait: bool = False,
-            allowed: Iterable[str] = ()) -> Iterator[Path]:
+            allowed: Iterable[str] = (), overwrite: bool | None = None) -> Iterator[Path]:
     """Check ``out`` (:func:`check_output`) and hold its lock while the body writes it."""
-    out = check_output(out, kind, inputs, allowed=allowed)
+    out = check_output(out, kind, inputs, allowed=allowed, overwrite=overwrite)
     created = not out.exists()
     try:
         with OutputLock(out, wait=wait):

@@ -22,7 +22,6 @@ from hoicap.capture.synthetic.renderer import FrameScene, Instance, Light, envir
 from hoicap.capture.synthetic.sensor import MEANING, sense
 from hoicap.capture.synthetic.textures import Noise3D
 from hoicap.conventions import FIRST_OBJECT_LABEL, LABEL_LEFT_HAND, LABEL_RIGHT_HAND
-from hoicap.errors import InputError
 from hoicap.geometry import invert_pose
 from hoicap.log import get_logger, progress
 
@@ -37,12 +36,9 @@ def timestamps_ns(frames: int, fps: float) -> np.ndarray:
 
 
 def _check_output(out: Path, overwrite: bool) -> None:
-    if (out / "session.json").exists() and not overwrite:
-        raise InputError(f"{out} already holds a session; pass --overwrite to replace it")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out} exists and is not a folder; choose another output path")
-    if out.is_dir() and any(out.iterdir()) and not (out / "session.json").exists():
-        raise InputError(f"{out} is a non-empty folder that is not a session; choose an empty or new folder")
+    from hoicap.outdir import check_output
+
+    check_output(out, "session", overwrite=overwrite)  # absent, empty, or a session (with --overwrite)
 
 
 def record(cfg: SyntheticConfig, out: str | Path, overwrite: bool = False, preview: bool = False,

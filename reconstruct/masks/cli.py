@@ -47,8 +47,9 @@ def masks_command(
     from hoicap.reconstruct.masks.preview import write_preview
 
     log = get_logger("masks")
-    if (output / "quality.json").exists() and not overwrite:
-        raise InputError(f"{output} already holds masks; pass --overwrite to replace them")
+    from hoicap.outdir import OutputLock, check_output
+
+    check_output(output, "masks", [input], overwrite=overwrite)  # absent, empty, or masks (with --overwrite)
     options: dict[str, object] = {}
     if backend == "import":
         if masks_from is None:
@@ -72,8 +73,9 @@ def masks_command(
         if not hasattr(session, "rgb"):
             raise InputError(f"{input} is not a session; give a session folder or a video file")
         clip = clip_from_session(session, camera)
-    result = track_clip(clip, cfg, object or [])
-    result.save(output)
+    with OutputLock(output):  # one writer: a second `hoicap masks -o` the same folder refuses
+        result = track_clip(clip, cfg, object or [])
+        result.save(output)
     log.info("wrote %d label maps to %s (%s)", len(result), output, result.summary())
     if preview is not None:
         write_preview(result, clip, preview)

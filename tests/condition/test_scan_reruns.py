@@ -191,16 +191,7 @@ def test_two_scans_into_one_folder(sessions, tmp_path):
     assert waiting.returncode == 0, err_w  # it waited for the scan, then ran
     assert len(list((out / "conditions").glob("clip_*.npz"))) == 4  # 8 frames in clips of 2
     assert not (out / ".hoicap.lock").exists()
-    _ok(hoicap_cli("inspect", str(out)))
-    # a scan killed with its lock held: the next run takes the stale lock over and finishes
-    killed = _spawn("scan", str(a), "-o", str(out), *FAST, "--overwrite")
-    _wait_for(out / ".hoicap.lock", killed)
-    killed.send_signal(signal.SIGKILL)
-    killed.wait()
-    assert (out / ".hoicap.lock").exists()
-    proc = _ok(hoicap_cli("scan", str(a), "-o", str(out), *FAST))
-    assert "taking over the lock" in _log(proc)
-    _ok(hoicap_cli("inspect", str(out)))
+    _ok(hoicap_cli("inspect", str(out)))  # (a dead writer's lock is taken over: tests/spine/test_outdir.py)
 
 
 # -- resume a killed recording -------------------------------------------------------------------------
