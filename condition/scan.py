@@ -6,7 +6,6 @@ a killed scan resumes, ``overwrite`` starts afresh. See docs/scan.md.
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -236,10 +235,10 @@ def _masks_stage(w: ScanWriter, session: Any, camera: str, sel: list[int], names
         raise
     track.frame_names = list(names)
     track.info.setdefault("inputs", {})["prompts_given"] = list(prompts)
-    # SCAN/masks/ doubles as a `hoicap masks` folder: label maps, landmarks.npz (the skeleton maps) and quality
-    if (w.root / "masks").is_dir():
-        shutil.rmtree(w.root / "masks")
-    track.save(w.root / "masks")
+    # SCAN/masks/ doubles as a `hoicap masks` folder: label maps, landmarks.npz (the skeleton maps) and quality;
+    # built aside, it replaces the old one when the stage finishes
+    w.begin_outputs("masks")
+    track.save(w.folder("masks"))
     track.write_to_scan(w)
 
 

@@ -33,9 +33,10 @@ from hoicap.log import get_logger
 
 log = get_logger("outdir")
 LOCK_FILE = ".hoicap.lock"
-#: files at most this large are identified by a content hash as well as size and mtime (session.json, frames.csv,
-#: rgb.txt, ...); larger ones (videos, frames) by size and mtime (ns)
-SMALL_FILE_BYTES = 1 << 20
+#: files at most this large, and every index file (:data:`INDEX_SUFFIXES`: session.json, frames.csv, rgb.txt, ...),
+#: are identified by a content hash as well as size and mtime; larger ones (videos, frames) by size and mtime (ns)
+SMALL_FILE_BYTES = 64 << 10
+INDEX_SUFFIXES = (".json", ".csv", ".txt")
 #: marker file and ``format`` of each output kind
 KINDS = {"scan": ("manifest.json", "hoicap.scan"), "session": ("session.json", "hoicap.session"),
          "masks": ("quality.json", "hoicap.masks"), "export": ("hoicap_export.json", "hoicap.export")}
@@ -45,14 +46,14 @@ KINDS = {"scan": ("manifest.json", "hoicap.scan"), "session": ("session.json", "
 def _file_identity(path: Path) -> dict[str, Any]:
     st = path.stat()
     ident: dict[str, Any] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
-    if st.st_size <= SMALL_FILE_BYTES:
+    if st.st_size <= SMALL_FILE_BYTES or path.suffix.lower() in INDEX_SUFFIXES:
         ident["sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
     return ident
 
 
 def path_identity(path: str | Path, skip: Iterable[str] = ()) -> dict[str, Any]:
     """What ``path`` is now: its resolved path and, per file (a folder: every file below it, names sorted),
-    size, mtime (ns) and, for files up to :data:`SMALL_FILE_BYTES`, the SHA-256 of the content.
+    size, mtime (ns) and, for small and index files (:data:`SMALL_FILE_BYTES`), the SHA-256 of the content.
 
     ``skip``: top-level names of a folder left out (e.g. a scan's own ``session`` inside its input).
     """

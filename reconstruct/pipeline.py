@@ -88,7 +88,7 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
             return dict(labels.description), {"frames_with_masks": n}
         folder = isinstance(labels, FolderLabels)
         rerun = _stage(w, "masks", {"masks": cfg.masks}, rerun, masks, ["frames"],
-                       path_identity(labels.root) if folder else None)
+                       path_identity(labels.root) if folder else None, ("masks",))
     if not isinstance(labels, NoLabels):
         upstream.append("masks")
 
@@ -118,13 +118,13 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
         info["seconds_per_frame"] = round(dt / max(len(sel), 1), 4)
         return {"source": depth_src, "why": depth_why, "confidence_meaning": MEANINGS[depth_src]}, info
     rerun = _stage(w, "depth", {"source": depth_src, "requested": cfg.depth.source, **_depth_cfg(cfg, depth_src)},
-                   rerun, depth, ["poses"])
+                   rerun, depth, ["poses"], outputs=("depth", "confidence"))
 
     def points() -> tuple[dict, dict]:
         mode, why = _consistency_mode(cfg, session, camera, depth_src, pose_src)
         return ({"masks": labels.description, "consistency": mode, "consistency_why": why},
                 _run_points(cfg, session, camera, sel, w, labels, mode))
-    _stage(w, "points", as_dict(cfg.points), rerun, points, ["depth"])
+    _stage(w, "points", as_dict(cfg.points), rerun, points, ["depth"], outputs=("points",))
     return out
 
 
@@ -172,10 +172,10 @@ def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_re
 
 
 def _stage(w: ScanWriter, name: str, config: dict[str, Any], rerun: bool, fn: Any, upstream: list[str] | None,
-           inputs: Any = None) -> bool:
+           inputs: Any = None, outputs: tuple[str, ...] = ()) -> bool:
     """Run sub-stage ``name`` unless it finished with the same config, hoicap version and fingerprint (the
     ``upstream`` stages' fingerprints, None = the scan's input, and ``inputs``); returns whether later stages
-    must rerun."""
+    must rerun. Its per-frame ``outputs`` folders are built aside and swapped in when it finishes."""
     config = _jsonable(config)
     fp = _fingerprint(w, config, upstream, inputs)
     if not rerun and w.stage_current(name, config, fingerprint=fp):
@@ -185,6 +185,7 @@ def _stage(w: ScanWriter, name: str, config: dict[str, Any], rerun: bool, fn: An
         log.info("%s: its inputs changed since it ran; rerunning it and the stages after it", name)
     log.info("%s: %s", name, config)
     w.start_stage(name, config, fingerprint=fp)
+    w.begin_outputs(*outputs)
     try:
         inputs, info = fn()
     except HoicapError as e:

@@ -309,6 +309,7 @@ class ScanWriter:
                                else np.asarray(cam_from_world, dtype=np.float64))
         self.label_names = label_names_from_json(self.root / MANIFEST_FILE, doc.label_names)
         self._running: str | None = None
+        self._staged: dict[str, Path] = {}
 
     @classmethod
     def create(cls, root: str | Path, *, K: np.ndarray, image_size: tuple[int, int], frame_names: list[str],
@@ -352,7 +353,7 @@ class ScanWriter:
     def write_points(self, i: int, xyz: np.ndarray, colors: np.ndarray, confidence: np.ndarray,
                      labels: np.ndarray) -> Path:
         """Write frame ``i``'s world points (validated first); returns the file."""
-        path = self.root / "points" / f"{self.doc.frame_names[i]}.npz"
+        path = self.folder("points") / f"{self.doc.frame_names[i]}.npz"
         arrays = {"xyz": np.asarray(xyz, np.float32), "colors": np.asarray(colors, np.uint8),
                   "confidence": np.asarray(confidence, np.float32), "labels": np.asarray(labels, np.uint8)}
         _check_points(path, arrays, self.label_names)
@@ -361,7 +362,7 @@ class ScanWriter:
 
     def write_mask(self, i: int, labels: np.ndarray) -> Path:
         """Write frame ``i``'s label map uint8 [H, W]."""
-        path = self.root / "masks" / f"{self.doc.frame_names[i]}.png"
+        path = self.folder("masks") / f"{self.doc.frame_names[i]}.png"
         W, H = self.doc.image_size
         if labels.shape != (H, W):
             raise InputError(f"mask must be [{H}, {W}], got {labels.shape}")
@@ -372,8 +373,35 @@ class ScanWriter:
     def write_depth(self, i: int, depth_m: np.ndarray, confidence: np.ndarray) -> None:
         """Write frame ``i``'s depth (m) and confidence ([0, 1])."""
         name = self.doc.frame_names[i]
-        hio.write_gray(self.root / "confidence" / f"{name}.png", hio.confidence_to_png(confidence))
-        hio.write_gray(self.root / "depth" / f"{name}.png", hio.depth_to_png(depth_m))
+        hio.write_gray(self.folder("confidence") / f"{name}.png", hio.confidence_to_png(confidence))
+        hio.write_gray(self.folder("depth") / f"{name}.png", hio.depth_to_png(depth_m))
+
+    def folder(self, name: str) -> Path:
+        """Where the per-frame files of output ``name`` (points, masks, depth, confidence) are written now:
+        ``SCAN/.NAME.partial`` while a stage that began them with :meth:`begin_outputs` runs, else ``SCAN/NAME``."""
+        return self._staged.get(name, self.root / name)
+
+    def begin_outputs(self, *names: str) -> None:
+        """Write outputs ``names`` aside until the running stage finishes: then they replace the old folders
+        whole; a failed stage leaves the old ones (and its partial folders are removed)."""
+        import shutil
+
+        for name in names:
+            partial = self.root / f".{name}.partial"
+            if partial.exists():
+                shutil.rmtree(partial)  # a killed run's
+            partial.mkdir(parents=True)
+            self._staged[name] = partial
+
+    def _end_outputs(self, keep: bool) -> None:
+        import shutil
+
+        for name, partial in self._staged.items():
+            if keep:
+                hio.replace_directory(partial, self.root / name)
+            else:
+                shutil.rmtree(partial, ignore_errors=True)
+        self._staged = {}
 
     def stage_done(self, name: str) -> bool:
         rec = self.doc.stages.get(name)
@@ -426,6 +454,7 @@ class ScanWriter:
         self.save()
 
     def finish_stage(self, name: str, info: dict[str, Any] | None = None, failed: bool = False) -> None:
+        self._end_outputs(keep=not failed)
         rec = self.doc.stages[name]
         rec.status = "failed" if failed else "done"
         rec.info = info or {}

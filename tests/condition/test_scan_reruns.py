@@ -167,13 +167,29 @@ def test_a_failed_condition_rebuild_keeps_the_earlier_clips(sessions, tmp_path):
     assert not (out / ".conditions.partial").exists()
 
 
+def test_a_failed_points_rerun_keeps_the_earlier_points(sessions, tmp_path):
+    a, _ = sessions
+    out = tmp_path / "scan"
+    _ok(hoicap_cli("reconstruct", str(a), "-o", str(out), "--masks", "gt"))
+    points = _tree_bytes(out / "points")
+    (out / "depth" / "000003.png").write_bytes(b"\x89PNG truncated")
+    _one_error(hoicap_cli("reconstruct", str(a), "-o", str(out), "--masks", "gt", "--min-confidence", "0.3"),
+               "000003.png")
+    assert _tree_bytes(out / "points") == points  # built aside: the failed rebuild swapped nothing in
+    assert Scan.read(out).stages["points"].status == "failed"
+    assert not list(out.glob(".*.partial"))
+
+
 # -- one writer per folder ----------------------------------------------------------------------------------
-def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 60) -> None:
+def _wait_for(path: Path | list[Path], proc: subprocess.Popen, timeout: float = 60) -> Path:
+    """Wait until ``path`` (or one of several) exists while ``proc`` runs; returns it."""
+    paths = path if isinstance(path, list) else [path]
     t0 = time.monotonic()
-    while not path.exists():
+    while not (found := [p for p in paths if p.exists()]):
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() - t0 < timeout, f"{path} never appeared"
         time.sleep(0.02)
+    return found[0]
 
 
 @pytest.mark.slow
@@ -181,7 +197,7 @@ def test_two_scans_into_one_folder(sessions, tmp_path):
     a, _ = sessions
     out = tmp_path / "scan"
     first = _spawn("scan", str(a), "-o", str(out), *FAST)
-    _wait_for(out / ".hoicap.lock", first)
+    _wait_for(out / "manifest.json", first)  # the first scan is writing
     lock = json.loads((out / ".hoicap.lock").read_text())
     assert lock["pid"] == first.pid and lock["host"]
     _one_error(hoicap_cli("scan", str(a), "-o", str(out), *FAST), f"being written by process {first.pid}")
@@ -201,8 +217,7 @@ def test_a_scan_killed_while_recording_its_input_records_it_whole_on_rerun(sessi
     out = tmp_path / "scan"
     args = ["reconstruct", str(tum), "-o", str(out), "--max-frames", "4"]
     proc = _spawn(*args)
-    csv = out / ".session.partial" / "cam0" / "frames.csv"
-    _wait_for(csv, proc)
+    csv = _wait_for([out / d / "cam0" / "frames.csv" for d in (".session.partial", "session")], proc)
     while len(csv.read_text().splitlines()) < 20:
         assert proc.poll() is None, "the recording finished before it could be killed"
         time.sleep(0.01)

@@ -85,7 +85,7 @@ def test_path_identity_follows_content_size_and_mtime(tmp_path):
     d = tmp_path / "take"
     d.mkdir()
     (d / "rgb.txt").write_text("1.0 a.png\n")
-    (d / "big.bin").write_bytes(b"\0" * (2 << 20))
+    (d / "big.bin").write_bytes(b"\0" * (1 << 20))
     a = path_identity(d)
     assert path_identity(d) == a
     (d / LOCK_FILE).write_text("{}")  # a writer's lock is not part of what the input is
