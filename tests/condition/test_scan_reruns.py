@@ -155,6 +155,19 @@ def test_output_in_the_input_or_in_a_foreign_folder_is_refused(sessions, tmp_pat
     assert _tree_bytes(user) == mine
 
 
+@pytest.mark.realdata
+@pytest.mark.parametrize("sub", ["", "scan"])
+def test_a_real_7scenes_folder_is_never_an_output_of_its_own_reconstruction(sub):
+    from tests.reconstruct.helpers import REAL
+
+    data = REAL / "rgbd" / "7scenes"
+    if not data.is_dir():
+        pytest.skip(f"{data} is absent")
+    before = {p.name: p.stat().st_mtime_ns for p in data.iterdir()}
+    _one_error(hoicap_cli("reconstruct", str(data), "-o", str(data / sub), "--overwrite"), "the input")
+    assert {p.name: p.stat().st_mtime_ns for p in data.iterdir()} == before
+
+
 def test_a_failed_condition_rebuild_keeps_the_earlier_clips(sessions, tmp_path):
     a, _ = sessions
     out = tmp_path / "scan"
@@ -198,9 +211,9 @@ def test_two_scans_into_one_folder(sessions, tmp_path):
     out = tmp_path / "scan"
     first = _spawn("scan", str(a), "-o", str(out), *FAST)
     _wait_for(out / "manifest.json", first)  # the first scan is writing
+    _one_error(hoicap_cli("scan", str(a), "-o", str(out), *FAST), f"being written by process {first.pid}")
     lock = json.loads((out / ".hoicap.lock").read_text())
     assert lock["pid"] == first.pid and lock["host"]
-    _one_error(hoicap_cli("scan", str(a), "-o", str(out), *FAST), f"being written by process {first.pid}")
     waiting = _spawn("condition", str(out), "--clip-frames", "2", "--size", "96x64", "--no-maps", "--wait")
     assert first.wait(timeout=300) == 0, first.communicate()
     out_w, err_w = waiting.communicate(timeout=300)
