@@ -40,6 +40,8 @@ INDEX_SUFFIXES = (".json", ".csv", ".txt")
 #: marker file and ``format`` of each output kind
 KINDS = {"scan": ("manifest.json", "hoicap.scan"), "session": ("session.json", "hoicap.session"),
          "masks": ("quality.json", "hoicap.masks"), "export": ("hoicap_export.json", "hoicap.export")}
+#: how messages name each kind
+KIND_NAMES = {"scan": "scan", "session": "session", "masks": "mask folder", "export": "export"}
 
 
 # -- what an input is -------------------------------------------------------------------------------
@@ -112,14 +114,15 @@ def check_output(out: str | Path, kind: str, inputs: Iterable[str | Path] = (), 
         return out
     if is_kind(out, kind):
         if overwrite is False:
-            raise InputError(f"{out} already holds a {kind}; pass --overwrite to replace it")
+            raise InputError(f"{out} already holds a {KIND_NAMES[kind]}; pass --overwrite to replace it")
         return out
     entries = {e.name for e in out.iterdir()} - {LOCK_FILE}
     leftovers = {n for n in entries if n.startswith(".") and n.endswith((".partial", ".old", ".tmp"))}
     if entries and not entries <= set(allowed) | leftovers:
         shown = ", ".join(sorted(entries)[:3]) + (", ..." if len(entries) > 3 else "")
-        raise InputError(f"{out} is not empty ({shown}) and is not a hoicap {kind}: hoicap writes only into an "
-                         "empty folder or one of its own; choose another output (-o) (--overwrite does not apply)")
+        raise InputError(f"{out} is not empty ({shown}) and is not a hoicap {KIND_NAMES[kind]}: hoicap writes only "
+                         "into an empty folder or one of its own; choose another output (-o) (--overwrite does not "
+                         "apply)")
     return out
 
 
