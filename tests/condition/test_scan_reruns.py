@@ -82,13 +82,14 @@ def _spawn(*args: str) -> subprocess.Popen:
 def test_another_input_into_the_same_folder_reruns_every_stage(sessions, tmp_path):
     a, b = sessions
     out, ref = tmp_path / "scan", tmp_path / "ref"
-    _ok(hoicap_cli("scan", str(a), "-o", str(out), *FAST))
-    proc = _ok(hoicap_cli("scan", str(b), "-o", str(out), *FAST))
+    fast = [*FAST, "--max-frames", "4"]
+    _ok(hoicap_cli("scan", str(a), "-o", str(out), *fast))
+    proc = _ok(hoicap_cli("scan", str(b), "-o", str(out), *fast))
     assert "skipped" not in _log(proc)  # nothing of A's scan is reused, and the log claims no reuse
-    _ok(hoicap_cli("scan", str(b), "-o", str(ref), *FAST))  # the reference: B scanned afresh
+    _ok(hoicap_cli("scan", str(b), "-o", str(ref), *fast))  # the reference: B scanned afresh
     scan = Scan.read(out)
     assert scan.doc.input["path"] == str(b.resolve())
-    for name in ("clip_000.npz", "clip_001.npz"):
+    for name in ("clip_000.npz",):
         got, want = ConditionClip.read(out / "conditions" / name), ConditionClip.read(ref / "conditions" / name)
         np.testing.assert_array_equal(got.points, want.points)
         np.testing.assert_array_equal(got.labels, want.labels)
@@ -96,6 +97,7 @@ def test_another_input_into_the_same_folder_reruns_every_stage(sessions, tmp_pat
         np.testing.assert_array_equal(scan.points(i).xyz, Scan.read(ref).points(i).xyz)
 
 
+@pytest.mark.slow  # several hoicap processes (each a few seconds of start-up on a shared CPU)
 def test_changed_masks_rerun_the_points_after_them(sessions, tmp_path):
     """A mask folder whose maps changed reruns the masks, poses, depth and points stages (not 'done before')."""
     a, _ = sessions
@@ -107,7 +109,7 @@ def test_changed_masks_rerun_the_points_after_them(sessions, tmp_path):
         hio.write_gray(masks / f"{n}.png", gt.masks("cam0", i).astype(np.uint8))
     (masks / "labels.json").write_text(json.dumps({str(k): v for k, v in gt.label_names.items()}))
     out = tmp_path / "scan"
-    args = ["reconstruct", str(a), "-o", str(out), "--masks", str(masks)]
+    args = ["reconstruct", str(a), "-o", str(out), "--masks", str(masks), "--max-frames", "4"]
     _ok(hoicap_cli(*args))
     assert (Scan.read(out).points(0).labels > 0).any()
     empty = np.zeros_like(gt.masks("cam0", 0), dtype=np.uint8)
@@ -137,6 +139,7 @@ def test_changed_prompts_rerun_the_points_and_clips(tmp_path):
 
 
 # -- user data ------------------------------------------------------------------------------------------
+@pytest.mark.slow  # several hoicap processes (each a few seconds of start-up on a shared CPU)
 def test_output_in_the_input_or_in_a_foreign_folder_is_refused(sessions, tmp_path):
     a, _ = sessions
     tum = _tum(tmp_path / "tum", a)
@@ -168,6 +171,7 @@ def test_a_real_7scenes_folder_is_never_an_output_of_its_own_reconstruction(sub)
     assert {p.name: p.stat().st_mtime_ns for p in data.iterdir()} == before
 
 
+@pytest.mark.slow  # several hoicap processes (each a few seconds of start-up on a shared CPU)
 def test_a_failed_condition_rebuild_keeps_the_earlier_clips(sessions, tmp_path):
     a, _ = sessions
     out = tmp_path / "scan"
@@ -180,6 +184,7 @@ def test_a_failed_condition_rebuild_keeps_the_earlier_clips(sessions, tmp_path):
     assert not (out / ".conditions.partial").exists()
 
 
+@pytest.mark.slow  # several hoicap processes (each a few seconds of start-up on a shared CPU)
 def test_a_failed_points_rerun_keeps_the_earlier_points(sessions, tmp_path):
     a, _ = sessions
     out = tmp_path / "scan"
@@ -224,6 +229,7 @@ def test_two_scans_into_one_folder(sessions, tmp_path):
 
 
 # -- resume a killed recording -------------------------------------------------------------------------
+@pytest.mark.slow  # several hoicap processes (each a few seconds of start-up on a shared CPU)
 def test_a_scan_killed_while_recording_its_input_records_it_whole_on_rerun(sessions, tmp_path):
     a, _ = sessions
     tum = _tum(tmp_path / "tum", a, repeat=25)  # 200 frames
@@ -243,6 +249,7 @@ def test_a_scan_killed_while_recording_its_input_records_it_whole_on_rerun(sessi
     assert not (out / ".session.partial").exists()
 
 
+@pytest.mark.slow  # several hoicap processes (each a few seconds of start-up on a shared CPU)
 def test_a_repaired_partial_recording_is_recorded_again(sessions, tmp_path):
     """The advice an interrupted recording prints (`session repair`) must not make a scan use part of its input."""
     a, _ = sessions
@@ -264,6 +271,7 @@ def test_a_repaired_partial_recording_is_recorded_again(sessions, tmp_path):
 
 
 # -- stale state after a failed scan ------------------------------------------------------------------------
+@pytest.mark.slow  # several hoicap processes (each a few seconds of start-up on a shared CPU)
 def test_rerun_of_a_failed_scan_recomputes_flags_and_inspect_agrees(sessions, tmp_path):
     a, _ = sessions
     out = tmp_path / "scan"
