@@ -24,7 +24,6 @@ from hoicap.formats._check import check_header
 from hoicap.formats._model import parse_model
 from hoicap.formats.session import (
     FORMAT,
-    FRAME_COLUMNS,
     FRAMES_FILE,
     IMAGE_ENCODINGS,
     SCHEMA_VERSION,
@@ -95,15 +94,16 @@ def _scan_camera(root: Path, cam: Any) -> tuple[CameraCheck, list[list[str]]]:
     elif lines:
         rep.truncated_last_row = True
         lines = lines[:-1]
-    if not lines or tuple(next(csv.reader([lines[0]]), [])) != FRAME_COLUMNS:
+    columns = cam.frame_columns
+    if not lines or tuple(next(csv.reader([lines[0]]), [])) != columns:
         rep.bad_rows.append(f"{FRAMES_FILE} has no valid header")
         return rep, good
     referenced: set[str] = set()
     last_t: int | None = None
     for n, row in enumerate(csv.reader(io.StringIO("\n".join(lines[1:]))), start=2):
         rep.indexed_rows += 1
-        if len(row) != len(FRAME_COLUMNS):
-            rep.bad_rows.append(f"line {n}: {len(row)} columns instead of {len(FRAME_COLUMNS)}")
+        if len(row) != len(columns):
+            rep.bad_rows.append(f"line {n}: {len(row)} columns instead of {len(columns)}")
             continue
         try:
             t = int(row[1])
@@ -114,7 +114,7 @@ def _scan_camera(root: Path, cam: Any) -> tuple[CameraCheck, list[list[str]]]:
             rep.bad_rows.append(f"line {n}: timestamp {t} does not increase")
             continue
         ok = True
-        for key, value in zip(("rgb", "depth", "confidence"), row[2:], strict=True):
+        for key, value in zip(("rgb", "depth", "confidence"), row[2:5], strict=True):
             stream = cam.streams.get(key)
             if stream is None:
                 continue
@@ -198,7 +198,7 @@ def repair(path: str | Path) -> CheckReport:
             shutil.move(str(root / rel), dest)
         out = io.StringIO()
         w = csv.writer(out, lineterminator="\n")
-        w.writerow(FRAME_COLUMNS)
+        w.writerow(cam.frame_columns)
         for i, row in enumerate(good):
             w.writerow([str(i), *row[1:]])
         hio.atomic_write_bytes(root / cam.name / FRAMES_FILE, out.getvalue().encode())

@@ -7,6 +7,8 @@ from typing import Annotated, Any
 
 import typer
 
+from hoicap.reconstruct.config import DEPTH_MAX_SIZE
+
 Size = Annotated[str, typer.Option("--size", help="Clip image size WxH in pixels (HVG-3D: 720x480).")]
 
 
@@ -103,8 +105,13 @@ def scan_command(
     intrinsics: Annotated[str | None, typer.Option(help="For a bare video / image folder: 'fx,fy,cx,cy' (pixels) "
                                                         "or a file holding K.")] = None,
     input_fps: Annotated[float | None, typer.Option("--input-fps", help="Frame rate of an image folder without "
-                                                                         "timestamps (Hz).")] = None,
+                                                                         "timestamps (Hz); without it the folder "
+                                                                         "is a photo collection (name order).")
+                         ] = None,
     device: Annotated[str, typer.Option(help="Plane-sweep device: auto, cpu, cuda.")] = "auto",
+    depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs on the images resized to "
+                                                                  "this long side (pixels); 0 = dense at full "
+                                                                  "resolution (slow on a CPU).")] = DEPTH_MAX_SIZE,
     clip_fps: ClipFps = 20.0,
     clip_frames: ClipFrames = 49,
     stride: Stride = None,
@@ -137,7 +144,8 @@ def scan_command(
     # the points stage keeps what the condition stage may want: in percentile mode it must not cut at 0.5
     rmin = 0.0 if confidence_mode == "percentile" else min_confidence
     overrides = reconstruct_overrides(depth=depth, poses=poses, fps=fps, max_frames=max_frames, camera=camera,
-                                      min_confidence=rmin, max_points=max_points, device=device)
+                                      min_confidence=rmin, max_points=max_points, device=device,
+                                      depth_size=depth_size)
     opts = ScanOptions(masks=masks, prompts=tuple(object or ()), objects=objects, hands=hands, mirrored=mirrored,
                        sam2_checkpoint=str(sam2_checkpoint) if sam2_checkpoint else None, report=report)
     summary = run_scan(input, output, reconstruct=overrides, condition=ccfg, options=opts,

@@ -146,6 +146,9 @@ def _run(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts: S
             session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=True)
     camera = rcfg.camera or session.camera_names[0]
     cam = session.camera(camera)
+    if session.mixed_sizes(camera):
+        raise InputError(f"{input}: photos of several sizes; condition clips need frames of one size: resize them, "
+                         "or run `hoicap reconstruct` on the folder (poses, a camera per photo)")
     seconds["input"] = time.perf_counter() - t
     log.info("input: %s, camera %s, %d frames", input_rec["kind"], camera, session.num_frames(camera))
 
@@ -267,7 +270,7 @@ def reconstruct_overrides(**kw: Any) -> dict[str, Any]:
     """CLI values -> dotted ReconstructConfig overrides (None = keep the default)."""
     keys = {"depth": "depth.source", "poses": "poses.source", "fps": "frames.fps", "max_frames": "frames.max_frames",
             "camera": "camera", "min_confidence": "points.min_confidence", "max_points": "points.max_points",
-            "device": "depth.sweep.device"}
+            "device": "depth.sweep.device", "depth_size": "depth.max_size"}
     return {keys[k]: v for k, v in kw.items() if v is not None}
 
 

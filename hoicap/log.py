@@ -6,9 +6,11 @@ Library code only calls :func:`get_logger`; the CLI attaches handlers with
 
 from __future__ import annotations
 
+import contextlib
 import logging
-from collections.abc import Iterable, Iterator
-from typing import TypeVar
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, TextIO, TypeVar
 
 T = TypeVar("T")
 
@@ -45,12 +47,58 @@ def set_progress(enabled: bool) -> None:
 
 
 def progress(items: Iterable[T], description: str, total: int | None = None) -> Iterator[T]:
-    """Iterate over ``items`` with a progress bar on stderr when progress is enabled."""
+    """Iterate over ``items`` with a progress bar (time elapsed, time left) on stderr when progress is enabled."""
     if not _progress_enabled or not get_logger().handlers:
         yield from items
         return
-    from rich.console import Console
-    from rich.progress import track
+    with _bar(description, total, None) as bar:
+        yield from bar.track(items, total=total, description=description)
 
-    yield from track(items, description=description, total=total, console=Console(stderr=True),
-                     transient=True)
+
+def _bar(description: str, total: int | None, file: TextIO | None) -> Any:
+    """A rich progress display (not started): description, bar, done/total, time elapsed and time left."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(file=file) if file is not None else Console(stderr=True)
+    return Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=console,
+                    transient=True)
+
+
+@contextlib.contextmanager
+def watch(description: str, total: int | None, count: Callable[[], int], interval_s: float = 0.5,
+          file: TextIO | None = None) -> Iterator[None]:
+    """A progress bar with a time estimate for work done elsewhere (a native library call): ``count()`` (items
+    done of ``total``) is polled every ``interval_s`` seconds in a thread while the body runs. ``file``: where
+    to draw (default stderr; pass a copy of it while the native library's output is redirected)."""
+    if not _progress_enabled or not get_logger().handlers:
+        yield
+        return
+    bar = _bar(description, total, file)
+    task = bar.add_task(description, total=total)
+    stop = threading.Event()
+
+    def poll() -> None:
+        while not stop.wait(interval_s):
+            try:
+                done = count()
+            except Exception:  # noqa: BLE001 - a busy database, a file not there yet: try again
+                continue
+            bar.update(task, completed=min(done, total) if total else done)
+
+    thread = threading.Thread(target=poll, daemon=True)
+    with bar:
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()

@@ -34,16 +34,34 @@ def choose_poses(cfg: ReconstructConfig, session: Session, camera: str) -> tuple
     return "sfm", "one RGB camera without poses: SfM (pycolmap); refused when the camera does not move"
 
 
+def mixed_sizes_depth(cfg: ReconstructConfig, session: Session, camera: str) -> str | None:
+    """Photos of several sizes: why they get no depth (None when they have one size); raises when a depth
+    source is requested for them. A scan holds one K and one image size, so depth maps cannot follow the photos."""
+    if not session.mixed_sizes(camera):
+        return None
+    n = len({(int(w), int(h)) for w, h in session.frames(camera).sizes})
+    if cfg.depth.source not in ("auto", "none"):
+        raise InputError(f"--depth {cfg.depth.source}: the photos of {session.root} have {n} sizes and depth needs "
+                         "one; resize them to one size, or use --depth none (poses only)")
+    return f"photos of {n} sizes: poses only (a camera per photo in sfm/model); resize them to one size for depth"
+
+
 def choose_depth(cfg: ReconstructConfig, session: Session, camera: str, pose_source: str) -> tuple[str, str]:
     """(depth source, why)."""
     req = cfg.depth.source
     cam = session.camera(camera)
+    mixed = mixed_sizes_depth(cfg, session, camera)
+    if mixed:
+        return "none", mixed
     if req != "auto":
         return req, "requested"
     if cam.has_depth:
         return "sensor", "the session has a depth stream"
     if _is_rig(session):
         return "rig-mvs", f"{len(session.cameras)} synchronised calibrated cameras: plane-sweep stereo per timestep"
+    if pose_source == "sfm" and cam.collection:
+        return "sfm-points", ("photos posed by SfM: the SfM points each photo sees (seconds); dense: --depth "
+                              "video-mvs (minutes per photo on a CPU)")
     if pose_source == "sfm":
         return "video-mvs", "one moving camera posed by SfM: plane sweep over temporal neighbours (static parts)"
     from hoicap.reconstruct.backends import backends_status

@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from hoicap.reconstruct.config import DEPTH_MAX_SIZE, SfmConfig
+
 
 def reconstruct_command(
     ctx: typer.Context,
@@ -15,8 +17,14 @@ def reconstruct_command(
                                                "SCAN/session first.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Scan folder to write (created; resumed when it "
                                                                  "holds a scan of the same frames).")],
-    depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned. "
-                                            "auto picks per input and records why in the manifest.")] = "auto",
+    depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned, "
+                                            "none (poses only). auto picks per input and records why in the "
+                                            "manifest.")] = "auto",
+    depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs run on the images resized "
+                                                                  "to this long side (pixels), the depth brought "
+                                                                  "back to the frame size; 0 = dense at full "
+                                                                  "resolution (slow on a CPU: minutes per 1080p "
+                                                                  "frame).")] = DEPTH_MAX_SIZE,
     poses: Annotated[str, typer.Option(help="Pose source: auto, sfm (pycolmap), rgbd-odometry (Open3D), rig "
                                             "(static calibrated cameras: world = rig frame), session (the input's "
                                             "own poses).")] = "auto",
@@ -27,12 +35,20 @@ def reconstruct_command(
                                                    "every frame.")] = None,
     max_frames: Annotated[int | None, typer.Option("--max-frames", help="At most this many frames (after "
                                                                          "resampling).")] = None,
+    matching: Annotated[str, typer.Option(help=f"SfM feature matching: auto (exhaustive up to "
+                                               f"{SfmConfig.exhaustive_max} images; above, sequential for a video, "
+                                               "retrieval for a photo collection), sequential, exhaustive (every "
+                                               "pair), retrieval (unordered photos: each with its "
+                                               f"{SfmConfig.retrieval_pairs} most similar).")] = "auto",
     camera: Annotated[str | None, typer.Option(help="Camera whose frames the scan holds (default: the first, the "
                                                     "rig's reference).")] = None,
     intrinsics: Annotated[str | None, typer.Option(help="For a bare video / image folder: 'fx,fy,cx,cy' in pixels "
                                                         "or a file holding K.")] = None,
     input_fps: Annotated[float | None, typer.Option("--input-fps", help="Frame rate of an image folder whose names "
-                                                                         "carry no timestamps (Hz).")] = None,
+                                                                         "carry no timestamps (Hz): the frames of a "
+                                                                         "video. Without it such a folder is a photo "
+                                                                         "collection (no time, name order, sizes may "
+                                                                         "differ).")] = None,
     min_confidence: Annotated[float, typer.Option("--min-confidence", help="Keep points with confidence >= this "
                                                                              "(every source's confidence is in "
                                                                              "[0, 1]).")] = 0.5,
@@ -69,6 +85,7 @@ def reconstruct_command(
         "depth": ("depth.source", depth), "poses": ("poses.source", poses), "masks": ("masks", masks),
         "fps": ("frames.fps", fps), "max_frames": ("frames.max_frames", max_frames), "camera": ("camera", camera),
         "min_confidence": ("points.min_confidence", min_confidence), "max_points": ("points.max_points", max_points),
-        "device": ("depth.sweep.device", device)}, ctx, from_file=config is not None))
+        "device": ("depth.sweep.device", device), "depth_size": ("depth.max_size", depth_size),
+        "matching": ("poses.sfm.matching", matching)}, ctx, from_file=config is not None))
     out = run(input, output, cfg, overwrite=overwrite, intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps)
     typer.echo(str(out))

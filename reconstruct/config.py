@@ -13,7 +13,10 @@ from hoicap.conventions import CONFIDENCE_THRESHOLD, MAX_POINTS_PER_FRAME
 from hoicap.errors import InputError
 
 POSE_SOURCES = ("auto", "sfm", "rgbd-odometry", "rig", "session")
-DEPTH_SOURCES = ("auto", "sensor", "rig-mvs", "video-mvs", "hand-lift", "learned")
+DEPTH_SOURCES = ("auto", "sensor", "rig-mvs", "video-mvs", "hand-lift", "learned", "sfm-points", "none")
+SFM_MATCHING = ("auto", "sequential", "exhaustive", "retrieval")
+#: image-based depth (rig-mvs, video-mvs) runs with the long side at most this (pixels) by default
+DEPTH_MAX_SIZE = 640
 
 
 
@@ -52,12 +55,18 @@ class FramesConfig:
 class SfmConfig:
     """pycolmap SIFT SfM."""
 
-    #: 'auto' (exhaustive up to ``exhaustive_max`` images, else sequential), 'sequential', 'exhaustive'
+    #: 'auto' (exhaustive up to ``exhaustive_max`` images; above, sequential for a video, retrieval for a photo
+    #: collection), 'sequential' (video neighbours), 'exhaustive' (every pair), 'retrieval' (unordered photos: each
+    #: with its ``retrieval_pairs`` most similar; pycolmap's vocabulary tree when ``vocab_tree`` is set, else a bag
+    #: of words learnt on the photos' own SIFT)
     matching: str = "auto"
     exhaustive_max: int = 60
+    #: retrieval matching: the most similar images matched per image
+    retrieval_pairs: int = 20
     #: sequential matching: neighbours matched per image (quadratic overlap adds 2^k neighbours too)
     overlap: int = 10
-    #: a vocabulary-tree file for loop detection in sequential matching ('' = none: none ships offline)
+    #: a vocabulary-tree file for loop detection in sequential matching and for retrieval ('' = none: none ships
+    #: offline)
     vocab_tree: str = ""
     #: loop detection without a vocabulary file (sequential matching): per keyframe, match this many of the
     #: most similar keyframes farther apart in time (bag of words learnt on the clip's own SIFT); 0 = off
@@ -82,7 +91,9 @@ class SfmConfig:
     threads: int = 0
 
     def __post_init__(self) -> None:
-        _check_choice("sfm.matching", self.matching, ("auto", "sequential", "exhaustive"))
+        _check_choice("--matching", self.matching, SFM_MATCHING)
+        if self.retrieval_pairs < 1:
+            raise InputError(f"sfm.retrieval_pairs must be >= 1, got {self.retrieval_pairs}")
         if self.threads < 0:
             raise InputError(f"sfm.threads must be >= 0 (0 = all cores), got {self.threads}")
         _check_choice("sfm.intrinsics", self.intrinsics, ("known", "shared", "fixed"))
@@ -218,11 +229,16 @@ class DepthConfig:
     """Where depth comes from."""
 
     source: str = "auto"
+    #: rig-mvs and video-mvs run on the images resized to this long side (pixels) and the depth is brought back to
+    #: the frame size (nearest pixel); 0 = full resolution (dense, slow on a CPU: minutes per 1080p frame)
+    max_size: int = DEPTH_MAX_SIZE
     sweep: SweepConfig = field(default_factory=SweepConfig)
     learned: LearnedConfig = field(default_factory=LearnedConfig)
 
     def __post_init__(self) -> None:
         _check_choice("--depth", self.source, DEPTH_SOURCES)
+        if self.max_size != 0 and self.max_size < 64:
+            raise InputError(f"--depth-size must be 0 (full resolution) or >= 64 pixels, got {self.max_size}")
 
 
 @dataclass(frozen=True)

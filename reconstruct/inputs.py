@@ -20,7 +20,8 @@ def open_input(path: str | Path, scan_dir: str | Path, *, K: np.ndarray | None =
 
     A session folder is read as is. Anything else is recorded first into ``SCAN/session`` with
     :class:`hoicap.capture.sources.files.FileSource` (an existing one is reused unless ``overwrite``).
-    ``fps`` is the frame rate of an image folder whose names carry no timestamps.
+    ``fps`` is the frame rate of an image folder whose names carry no timestamps; without it such a folder is
+    a photo collection (no time; name order; the photos may differ in size).
     """
     path = Path(path)
     if not path.exists():
@@ -32,7 +33,7 @@ def open_input(path: str | Path, scan_dir: str | Path, *, K: np.ndarray | None =
     from hoicap.capture.sources.files import FileSource
 
     target = Path(scan_dir) / "session"
-    source = FileSource(path, K=K, fps=fps)
+    source = FileSource(path, K=K, fps=fps, fps_option="--input-fps")
     layout = source.detect()
     if (target / SESSION_FILE).is_file() and not overwrite:
         log.info("reusing the session recorded earlier from %s in %s", path, target)

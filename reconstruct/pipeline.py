@@ -44,6 +44,9 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
     sfm_calib = (cam.K is None and cfg.poses.source in ("auto", "sfm") and not cam.has_depth
                  and "poses" not in cam.streams and len(session.cameras) == 1)
     check_session(session, camera, sfm_can_calibrate=sfm_calib)
+    from hoicap.reconstruct.choose import mixed_sizes_depth
+
+    mixed_sizes_depth(cfg, session, camera)  # refuse depth for photos of several sizes before SfM runs
     if sfm_calib:
         log.warning("camera '%s' has no intrinsics: SfM estimates them (focal starts at 1.2 x the long side); pass "
                     "--intrinsics for metric-quality results", camera)
@@ -56,7 +59,7 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
     w = _open_writer(out, names, ts, cam, input_rec, overwrite)
     rerun = overwrite
     rerun = _stage(w, "frames", {"frames": as_dict(cfg.frames), "camera": camera}, rerun,
-                   lambda: ({"session_frames": sel, "fps_out": _fps(ts)}, {"source_frames":
+                   lambda: ({"session_frames": sel, "fps_out": None if cam.collection else _fps(ts)}, {"source_frames":
                             session.num_frames(camera), "kept": len(sel)}))
 
     labels = _labels(cfg, session, camera, sel, names, (cam.width, cam.height), w)
@@ -119,7 +122,12 @@ def check_frames(session: Session, camera: str, sel: list[int]) -> None:
     black = 0
     for i in sel:
         rgb = session.rgb(camera, i)
-        if rgb.shape[:2] != (cam.height, cam.width):
+        if cam.collection:  # photos keep their own sizes (frames.csv records them)
+            w, h = session.frame_size(camera, i)
+            if rgb.shape[:2] != (h, w):
+                raise InputError(f"{session.root}: photo {i} of camera '{camera}' is {rgb.shape[1]}x{rgb.shape[0]}, "
+                                 f"frames.csv says {w}x{h}; record the folder again (--overwrite)")
+        elif rgb.shape[:2] != (cam.height, cam.width):
             raise InputError(f"{session.root}: frame {i} of camera '{camera}' is {rgb.shape[1]}x{rgb.shape[0]}, "
                              f"the camera is {cam.width}x{cam.height}; all frames must have one size (resize them)")
         if rgb.max() <= 8:
@@ -196,7 +204,7 @@ def _pose_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
 
 def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
     if src in ("rig-mvs", "video-mvs"):
-        return {"sweep": as_dict(cfg.depth.sweep)}
+        return {"sweep": as_dict(cfg.depth.sweep), "max_size": cfg.depth.max_size}
     if src == "learned":
         return {"learned": as_dict(cfg.depth.learned)}
     return {}
@@ -223,18 +231,34 @@ def _run_poses(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
 
 def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], w: ScanWriter,
                labels: LabelSource) -> dict[str, Any]:
-    if src == "sensor":
+    from hoicap.reconstruct.depth.resized import ResizedSession, scale_K, to_frame_size
+
+    W, H = w.doc.image_size
+    # image-based depth on the images resized to depth.max_size (0 = full resolution), brought back to W x H
+    view = ResizedSession(session, cfg.depth.max_size)
+    small = view.camera(camera)
+    info: dict[str, Any] = {}
+    if src in ("rig-mvs", "video-mvs"):
+        info["depth_size"] = [small.width, small.height]
+    if src == "none":
+        it: Any = iter(())
+    elif src == "sfm-points":
+        from hoicap.reconstruct.depth.sparse import sfm_point_depth
+
+        it = sfm_point_depth(w.root / "sfm" / "model", sel, W, H)
+    elif src == "sensor":
         from hoicap.reconstruct.depth import sensor_depth
 
         it = sensor_depth(session, camera, sel)
     elif src == "rig-mvs":
         from hoicap.reconstruct.depth.sweep import rig_mvs
 
-        it = rig_mvs(session, camera, sel, cfg.depth.sweep)
+        it = rig_mvs(view, camera, sel, cfg.depth.sweep)  # type: ignore[arg-type]
     elif src == "video-mvs":
         from hoicap.reconstruct.depth.sweep import video_mvs
 
-        it = video_mvs(session, camera, sel, w.cam_from_world, np.asarray(w.doc.K), cfg.depth.sweep,
+        K_small = scale_K(np.asarray(w.doc.K), small.width / W, small.height / H)
+        it = video_mvs(view, camera, sel, w.cam_from_world, K_small, cfg.depth.sweep,  # type: ignore[arg-type]
                        _sfm_depth_ranges(w.root / "sfm" / "model", w.cam_from_world))
     elif src == "hand-lift":
         from hoicap.reconstruct.depth.handlift import hand_lift_depth
@@ -248,6 +272,7 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         raise InputError(f"unknown depth source {src!r}")
     valid, confs = [], []
     for k, (d, c) in enumerate(progress(it, f"depth ({src})", total=len(sel))):
+        d, c = to_frame_size(d, c, W, H)
         if src == "hand-lift":  # the capsule surface is only the hand: never give other labels its depth
             lab = labels.labels_for_frame(k)
             if lab is not None:
@@ -257,7 +282,7 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         valid.append(float(np.isfinite(d).mean()))
         confs.append(float(np.mean(c[np.isfinite(d)])) if np.isfinite(d).any() else 0.0)
     w.save()
-    return {"valid_fraction_mean": round(float(np.mean(valid)), 4) if valid else 0.0,
+    return {**info, "valid_fraction_mean": round(float(np.mean(valid)), 4) if valid else 0.0,
             "confidence_mean": round(float(np.mean(confs)), 4) if confs else 0.0}
 
 

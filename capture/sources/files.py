@@ -4,7 +4,8 @@
 layout             what the folder holds                                                    depth scale
 =================  ======================================================================  ============
 video              any FFmpeg-readable file; timestamps from the container (VFR kept)      -
-images             a folder of .png/.jpg; timestamps from numeric names or ``--fps``        -
+images             a folder of .png/.jpg; timestamps from Unix-time names or ``--fps``;     -
+                   without either a photo collection (name order, sizes may differ)
 tum                ``rgb.txt``, ``depth.txt`` (+ ``groundtruth.txt``), TUM RGB-D            5000 / m
 7scenes            ``frame-XXXXXX.color.jpg/.depth.png/.pose.txt``, ``camera-intrinsics``   1000 / m (mm)
 taco-ego           ``color.mp4`` + ``egocentric_depth.avi`` (16-bit), TACO egocentric       4000 / m
@@ -85,15 +86,24 @@ def _stem_number(name: str) -> float | None:
         return None
 
 
+def _natural_key(path: Path) -> list[Any]:
+    """Sort key that orders ``img2`` before ``img10`` (digit runs compare as numbers)."""
+    return [int(p) if p.isdigit() else p.lower() for p in re.split(r"(\d+)", path.name)]
+
+
 class _Stream:
-    """One camera's frames from files: rgb paths or a video, optional depth, timestamps."""
+    """One camera's frames from files: rgb paths or a video, optional depth, timestamps.
+
+    ``sizes``: per-frame (width, height) of a photo collection, whose photos may differ in size.
+    """
 
     def __init__(self, name: str, timestamps_ns: np.ndarray, rgb: list[Path] | Path, width: int, height: int,
                  depth: list[Path | None] | Path | None = None, depth_scale: float = 1000.0,
-                 poses: np.ndarray | None = None) -> None:
+                 poses: np.ndarray | None = None, sizes: list[tuple[int, int]] | None = None) -> None:
         self.name, self.timestamps_ns, self.rgb = name, timestamps_ns, rgb
         self.width, self.height = width, height
         self.depth, self.depth_scale, self.poses = depth, depth_scale, poses
+        self.sizes = sizes
 
     def __iter__(self) -> Iterator[Frame]:
         if isinstance(self.rgb, list):
@@ -117,7 +127,11 @@ class _Stream:
                 log.warning("camera %s: frame %d repeats timestamp %d ns; skipped", self.name, i, t)
                 continue
             last = t
-            if rgb.shape[:2] != (self.height, self.width):
+            if self.sizes is not None:  # a collection: each photo keeps its own size
+                if (rgb.shape[1], rgb.shape[0]) != self.sizes[i]:
+                    raise FormatError(Path(str(self.rgb[i])), f"decodes to {rgb.shape[1]}x{rgb.shape[0]}, its "  # type: ignore[index]
+                                      f"header says {self.sizes[i][0]}x{self.sizes[i][1]}; re-save the image")
+            elif rgb.shape[:2] != (self.height, self.width):
                 raise FormatError(self.rgb[i] if isinstance(self.rgb, list) else self.rgb,
                                   f"frame {i} is {rgb.shape[1]}x{rgb.shape[0]}, the first was {self.width}x"
                                   f"{self.height}; all frames of a camera must have one size")
@@ -156,8 +170,17 @@ def _video_timestamps(path: Path) -> tuple[np.ndarray, int, int]:
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    rgb = hio.read_rgb(path)
-    return rgb.shape[1], rgb.shape[0]
+    """(width, height) of an image as :func:`hoicap.io.read_rgb` decodes it (EXIF orientation applied), from the
+    header when Pillow can read it."""
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            w, h = im.size
+            return (h, w) if im.getexif().get(0x0112, 1) in (5, 6, 7, 8) else (w, h)
+    except Exception:  # noqa: BLE001 - any file Pillow cannot parse: decode it
+        rgb = hio.read_rgb(path)
+        return rgb.shape[1], rgb.shape[0]
 
 
 class FileSource(Source):
@@ -167,8 +190,10 @@ class FileSource(Source):
 
     def __init__(self, path: str | Path, layout: str = "auto", K: np.ndarray | None = None, fps: float | None = None,
                  depth_scale: float | None = None, calibration: str | Path | None = None,
-                 calibration_units: str = "m", realtime: bool = False) -> None:
+                 calibration_units: str = "m", realtime: bool = False, fps_option: str = "--fps") -> None:
+        """``fps_option``: the command-line option that gives ``fps`` (named in the errors)."""
         self.path = Path(path)
+        self.fps_option = fps_option
         #: replay at the speed of the timestamps, like a live device (for testing live pipelines)
         self.realtime = self.live = realtime
         if layout not in self.LAYOUTS:
@@ -283,11 +308,26 @@ class FileSource(Source):
 
     def _open_images(self) -> None:
         files = self._image_list(self.path)
-        ts = self._folder_timestamps(files)
-        w, h = _image_size(files[0])
-        self._add(_Stream("cam0", ts, files, w, h), self.K, depth=False)
+        ts = self._folder_timestamps(files, collection=True)
+        if ts is not None:  # frames of a video: a frame rate, or timestamps in the names
+            w, h = _image_size(files[0])
+            self._add(_Stream("cam0", ts, files, w, h), self.K, depth=False)
+            return
+        # a photo collection: no time, so no frame rate; the order is the names' (natural: img2 before img10)
+        files = sorted(files, key=_natural_key)
+        sizes = [_image_size(f) for f in files]
+        distinct = sorted(set(sizes))
+        if self.K is not None and len(distinct) > 1:
+            raise InputError(f"{self.path}: --intrinsics give one camera but the photos have {len(distinct)} sizes "
+                             f"({', '.join(f'{w}x{h}' for w, h in distinct[:4])}); leave --intrinsics out (SfM "
+                             "estimates a camera per photo) or resize the photos to one size")
+        ts = np.arange(len(files), dtype=np.int64) * 1_000_000_000  # nominal: one second apart, in name order
+        log.info("%s: a photo collection of %d images (no frame rate; names give the order), %d size(s)", self.path,
+                 len(files), len(distinct))
+        self._add(_Stream("cam0", ts, files, *sizes[0], sizes=sizes), self.K, depth=False, collection=True)
 
-    def _folder_timestamps(self, files: list[Path]) -> np.ndarray:
+    def _folder_timestamps(self, files: list[Path], collection: bool = False) -> np.ndarray | None:
+        """Timestamps (ns) from the frame rate or Unix-time names; None (``collection``) when there are neither."""
         if self.fps:
             return np.rint(np.arange(len(files)) * 1e9 / self.fps).astype(np.int64)
         numbers = [_stem_number(f.name) for f in files]
@@ -295,7 +335,10 @@ class FileSource(Source):
             t = np.asarray(numbers, dtype=np.float64)
             if np.median(t) > 1e6:  # Unix-time names (TUM style): seconds
                 return np.rint((t - t[0]) * 1e9).astype(np.int64)
-        raise InputError(f"{files[0].parent}: image names carry no timestamps; pass --fps to give the frame rate")
+        if collection:
+            return None
+        raise InputError(f"{files[0].parent}: image names carry no timestamps and the cameras of a rig must be "
+                         f"synchronised; pass {self.fps_option} to give the frame rate")
 
     def _open_tum(self) -> None:
         def read_list(name: str) -> tuple[np.ndarray, list[str]]:

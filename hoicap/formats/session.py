@@ -1,10 +1,11 @@
-"""Session: what a capture records (format ``hoicap.session``, schema version 1).
+"""Session: what a capture records (format ``hoicap.session``, schema version 2; version 1 reads unchanged).
 
 Layout (docs/formats.md has every field)::
 
     SESSION/
       session.json            metadata, cameras, streams, status
-      <camera>/frames.csv     index,timestamp_ns,rgb,depth,confidence (one row per frame)
+      <camera>/frames.csv     index,timestamp_ns,rgb,depth,confidence[,width,height] (one row per frame; the
+                              size columns only for a ``collection`` camera: photos whose sizes may differ)
       <camera>/rgb/000000.png RGB (PNG/JPEG), or one video file
       <camera>/depth/...png   uint16 millimetres, 0 = none          (optional)
       <camera>/confidence/... uint8, value/255 in [0, 1]             (optional)
@@ -35,10 +36,13 @@ from hoicap.formats._check import check_header
 from hoicap.formats._model import Strict, parse_model
 
 FORMAT = "hoicap.session"
-SCHEMA_VERSION = 1
+#: 2 added ``collection`` cameras (per-frame sizes in frames.csv); a session without one is written as version 1
+SCHEMA_VERSION = 2
 SESSION_FILE = "session.json"
 FRAMES_FILE = "frames.csv"
 FRAME_COLUMNS = ("index", "timestamp_ns", "rgb", "depth", "confidence")
+#: frames.csv of a ``collection`` camera: each photo's own size (pixels)
+SIZE_COLUMNS = ("width", "height")
 #: rgb (required), depth, confidence: per frame; imu: one CSV of samples; poses: per-frame poses given by the
 #: input (a dataset's tracked poses), not estimated by hoicap
 STREAMS = ("rgb", "depth", "confidence", "imu", "poses")
@@ -73,6 +77,9 @@ class CameraInfo(Strict):
     #: rig extrinsics: 4x4 ``cam_from_rig`` (the rig frame is the reference camera's); None = unknown
     cam_from_rig: list[list[float]] | None = None
     fps: float | None = Field(default=None, gt=0)
+    #: a photo collection, not a video: no frame rate (timestamps are nominal, 1 s apart in name order) and the
+    #: photos may differ in size (each frame's own in frames.csv; ``width``/``height`` are the first photo's)
+    collection: bool = False
     streams: dict[str, Stream]
 
     @field_validator("K")
@@ -119,6 +126,11 @@ class CameraInfo(Strict):
     @property
     def has_depth(self) -> bool:
         return "depth" in self.streams
+
+    @property
+    def frame_columns(self) -> tuple[str, ...]:
+        """The header of this camera's frames.csv."""
+        return FRAME_COLUMNS + SIZE_COLUMNS if self.collection else FRAME_COLUMNS
 
 
 class Take(Strict):
@@ -169,6 +181,8 @@ class FrameIndex:
     rgb: list[str]
     depth: list[str]
     confidence: list[str]
+    #: per-frame (width, height) in pixels, int [F, 2]; None = every frame has the camera's size
+    sizes: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.timestamps_ns)
@@ -179,15 +193,17 @@ def _read_frames_csv(path: Path, camera: CameraInfo) -> FrameIndex:
         raise FormatError(path, f"frame index of camera '{camera.name}' is missing")
     text = path.read_text()
     rows = list(csv.reader(io.StringIO(text)))
-    if not rows or tuple(rows[0]) != FRAME_COLUMNS:
-        raise FormatError(path, f"expected header {','.join(FRAME_COLUMNS)}", "header")
+    columns = camera.frame_columns
+    if not rows or tuple(rows[0]) != columns:
+        raise FormatError(path, f"expected header {','.join(columns)}", "header")
     if text and not text.endswith("\n"):
         raise FormatError(path, "last row is truncated (no newline); run `hoicap session repair`", "rows")
     ts: list[int] = []
     cols: dict[str, list[str]] = {"rgb": [], "depth": [], "confidence": []}
+    sizes: list[tuple[int, int]] = []
     for n, row in enumerate(rows[1:], start=2):
-        if len(row) != len(FRAME_COLUMNS):
-            raise FormatError(path, f"line {n}: expected {len(FRAME_COLUMNS)} columns, got {len(row)}", "rows")
+        if len(row) != len(columns):
+            raise FormatError(path, f"line {n}: expected {len(columns)} columns, got {len(row)}", "rows")
         try:
             index, t = int(row[0]), int(row[1])
         except ValueError:
@@ -197,12 +213,21 @@ def _read_frames_csv(path: Path, camera: CameraInfo) -> FrameIndex:
         if ts and t <= ts[-1]:
             raise FormatError(path, f"line {n}: timestamps must increase ({t} after {ts[-1]})", "timestamp_ns")
         ts.append(t)
-        for key, value in zip(("rgb", "depth", "confidence"), row[2:], strict=True):
+        for key, value in zip(("rgb", "depth", "confidence"), row[2:5], strict=True):
             if key in camera.streams and not value:
                 raise FormatError(path, f"line {n}: no {key} file although the camera has a {key} stream",
                                   key)
             cols[key].append(value)
-    return FrameIndex(np.asarray(ts, dtype=np.int64), cols["rgb"], cols["depth"], cols["confidence"])
+        if camera.collection:
+            try:
+                size = int(row[5]), int(row[6])
+            except ValueError:
+                size = (0, 0)
+            if min(size) <= 0:
+                raise FormatError(path, f"line {n}: width and height must be positive integers", "width")
+            sizes.append(size)
+    return FrameIndex(np.asarray(ts, dtype=np.int64), cols["rgb"], cols["depth"], cols["confidence"],
+                      np.asarray(sizes, dtype=np.int64).reshape(-1, 2) if camera.collection else None)
 
 
 class Session:
@@ -282,6 +307,18 @@ class Session:
     def timestamps_ns(self, camera: str | None = None) -> np.ndarray:
         """Frame timestamps of a camera, int64 ns [F]."""
         return self.frames(camera).timestamps_ns
+
+    def frame_size(self, camera: str | None, i: int) -> tuple[int, int]:
+        """(width, height) in pixels of frame ``i`` (a collection's photos may differ; others: the camera's)."""
+        cam = self.camera(camera)
+        self._check_index(cam, i)
+        sizes = self._frames[cam.name].sizes
+        return (cam.width, cam.height) if sizes is None else (int(sizes[i, 0]), int(sizes[i, 1]))
+
+    def mixed_sizes(self, camera: str | None = None) -> bool:
+        """True when the frames of ``camera`` do not all have one size (a collection of photos)."""
+        sizes = self.frames(camera).sizes
+        return sizes is not None and len(np.unique(sizes, axis=0)) > 1
 
     def duration_s(self, camera: str | None = None) -> float:
         ts = self.timestamps_ns(camera)
@@ -381,8 +418,12 @@ class Session:
             cams.append({
                 "name": cam.name, "serial": cam.serial, "model": cam.model, "size": [cam.width, cam.height],
                 "K": cam.K, "dist": cam.dist, "streams": sorted(cam.streams), "frames": len(ts),
-                "duration_s": round(self.duration_s(cam.name), 3),
-                "fps": round((len(ts) - 1) / self.duration_s(cam.name), 3) if len(ts) > 1 else None,
+                "duration_s": None if cam.collection else round(self.duration_s(cam.name), 3),
+                "fps": round((len(ts) - 1) / self.duration_s(cam.name), 3) if len(ts) > 1 and not cam.collection
+                else None,
+                "collection": cam.collection,
+                "sizes": (sorted({tuple(int(v) for v in wh) for wh in self.frames(cam.name).sizes})
+                          if cam.collection else None),
                 "rig_pose": cam.cam_from_rig is not None,
             })
         return {"kind": "session", "path": str(self.root), "schema_version": self.doc.schema_version,
@@ -413,6 +454,8 @@ class SessionWriter:
         self.root.mkdir(parents=True, exist_ok=True)
         self.doc = SessionDoc(created=created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                               source=dict(source or {}), take=take or Take(), cameras=list(cameras))
+        # version 2 only where it is needed: a session without a collection camera stays readable by version 1
+        self.doc.schema_version = SCHEMA_VERSION if any(c.collection for c in self.doc.cameras) else 1
         self._counts: dict[str, int] = {}
         self._last_ts: dict[str, int] = {}
         self._csv: dict[str, Any] = {}
@@ -426,7 +469,7 @@ class SessionWriter:
                 if stream.encoding in IMAGE_ENCODINGS:
                     (self.root / stream.path).mkdir(parents=True, exist_ok=True)
             f = open(cam_dir / FRAMES_FILE, "w", newline="")  # noqa: SIM115 - closed in close()
-            f.write(",".join(FRAME_COLUMNS) + "\n")
+            f.write(",".join(cam.frame_columns) + "\n")
             f.flush()
             self._csv[cam.name] = f
             self._counts[cam.name] = 0
@@ -466,7 +509,7 @@ class SessionWriter:
         cam = next((c for c in self.doc.cameras if c.name == camera), None)
         if cam is None:
             raise InputError(f"unknown camera '{camera}'")
-        if rgb.shape[:2] != (cam.height, cam.width):
+        if rgb.shape[:2] != (cam.height, cam.width) and not cam.collection:
             raise InputError(f"camera '{camera}' is {cam.width}x{cam.height}, frame is "
                              f"{rgb.shape[1]}x{rgb.shape[0]}")
         timestamp_ns = int(timestamp_ns)
@@ -476,6 +519,8 @@ class SessionWriter:
         i = self._counts[camera]
         name = f"{i:06d}"
         row = [str(i), str(timestamp_ns), f"{name}.{self.rgb_ext}", "", ""]
+        if cam.collection:
+            row += [str(rgb.shape[1]), str(rgb.shape[0])]
         hio.write_rgb(self.root / cam.streams["rgb"].path / row[2], rgb)
         for col, key, data, encode in ((3, "depth", depth, hio.depth_to_png),
                                        (4, "confidence", confidence, hio.confidence_to_png)):

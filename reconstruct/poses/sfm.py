@@ -13,14 +13,14 @@ import shutil
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
 from hoicap import io as hio
 from hoicap.errors import InputError
 from hoicap.formats.session import Session
-from hoicap.log import get_logger
+from hoicap.log import get_logger, progress, watch
 from hoicap.reconstruct.config import FramesConfig, SfmConfig
 from hoicap.reconstruct.frames import select_keyframes
 from hoicap.reconstruct.labels import LabelSource, NoLabels
@@ -35,13 +35,44 @@ ALTERNATIVES = ("a static camera gives SfM no parallax: use --poses rig for a ca
                 "or move the camera around the scene")
 
 
+def _db_rows(db: Path, table: str) -> int:
+    """Rows of a table of the COLMAP database, read while pycolmap writes it (progress)."""
+    import sqlite3
+
+    with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=0.2)) as c:
+        return int(c.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0])
+
+
+def sequential_pairs(n: int, overlap: int, quadratic: bool = True) -> int:
+    """How many image pairs COLMAP's sequential matching of ``n`` images makes (for the progress estimate)."""
+    pairs = set()
+    for i in range(n):
+        for j in range(1, overlap + 1):
+            if i + j < n:
+                pairs.add((i, i + j))
+            if quadratic and i + 2 ** (j - 1) < n:
+                pairs.add((i, i + 2 ** (j - 1)))
+    return len(pairs)
+
+
+def _hint(collection: bool, matching: str) -> str:
+    """What would help an SfM that registered too little, naming the option."""
+    if collection:
+        return ("photos that overlap more or have more texture help" + (" (every pair was matched)" if matching ==
+                "exhaustive" else f"; --matching {matching} was used: --matching exhaustive matches every pair"))
+    unordered = ("" if matching != "sequential" else "; an unordered image set needs --matching exhaustive or "
+                 "retrieval (an image folder without --input-fps is read as a photo collection)")
+    return FEW + ALTERNATIVES + unordered
+
+
 #: a skin mask covering more of the image than this is taken to be scenery, not hands, and not used
 SKIN_MAX_FRACTION = 0.2
 
 
 @contextlib.contextmanager
-def redirect_native_log(path: Path) -> Iterator[None]:
-    """Send everything written to the process's stdout/stderr (pycolmap's glog included) into ``path``.
+def redirect_native_log(path: Path) -> Iterator[TextIO]:
+    """Send everything written to the process's stdout/stderr (pycolmap's glog included) into ``path``; yields
+    a text stream that still reaches the real stderr (for progress bars).
 
     glog's INFO level is switched on meanwhile (another library may have set ``GLOG_minloglevel``).
     """
@@ -57,9 +88,11 @@ def redirect_native_log(path: Path) -> Iterator[None]:
     with open(path, "ab") as f:
         os.dup2(f.fileno(), 1)
         os.dup2(f.fileno(), 2)
+        terminal = os.fdopen(os.dup(saved[1]), "w")
         try:
-            yield
+            yield terminal
         finally:
+            terminal.close()
             sys.stdout.flush()
             sys.stderr.flush()
             os.dup2(saved[0], 1)
@@ -104,8 +137,8 @@ def loop_candidates(db_path: Path, overlap: int, per_image: int, seed: int = 0, 
     """Loop-closure candidates for sequential matching without a vocabulary file: a bag of visual words
     learnt on the clip's own SIFT descriptors (k-means, ``words`` words, TF-IDF, cosine similarity); per
     keyframe the ``per_image`` most similar keyframes more than ``2 * overlap`` keyframes away (sequential
-    matching covers the nearer ones). Returns image-name pairs (each once); geometric verification rejects
-    the wrong ones."""
+    matching covers the nearer ones; ``overlap=0``: retrieval among unordered photos). Returns image-name pairs
+    (each once); geometric verification rejects the wrong ones."""
     import cv2
     import pycolmap
 
@@ -171,22 +204,32 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         raise PoseRefusal(f"SfM needs at least 2 frames, the input has {n}; " + ALTERNATIVES)
     cam = session.camera(camera)
     K = cam.intrinsics
+    mixed = session.mixed_sizes(camera)
     if cfg.intrinsics != "shared" and K is None:
         raise InputError(f"sfm.intrinsics={cfg.intrinsics!r} needs the camera's K; pass --intrinsics or use 'shared'")
-    keys, kinfo = select_keyframes(lambda k: session.rgb(camera, frames[k]), n, fcfg.max_keyframes,
-                                   fcfg.blur_fraction)
-    if kinfo["motion_px"] < 0.5 * max(n - 1, 1) and kinfo["motion_px"] < 5.0:
-        raise PoseRefusal(f"the camera does not move (median background motion {kinfo['motion_px']} px over {n} "
-                          f"frames): no parallax for SfM; " + ALTERNATIVES)
+    if mixed and cfg.intrinsics != "shared":
+        raise InputError(f"{session.root}: the photos differ in size, so one K cannot fit them; use "
+                         "poses.sfm.intrinsics=shared (a camera per photo, estimated by SfM)")
+    if cam.collection:  # photos: every one is used, none is a video neighbour of another
+        keys, kinfo = list(range(n)), {"keyframes": n, "blurry": [], "motion_px": None}
+    else:
+        keys, kinfo = select_keyframes(lambda k: session.rgb(camera, frames[k]), n, fcfg.max_keyframes,
+                                       fcfg.blur_fraction)
+        if kinfo["motion_px"] < 0.5 * max(n - 1, 1) and kinfo["motion_px"] < 5.0:
+            raise PoseRefusal(f"the camera does not move (median background motion {kinfo['motion_px']} px over {n} "
+                              f"frames): no parallax for SfM; " + ALTERNATIVES)
     if workdir.exists():
         shutil.rmtree(workdir)
     img_dir, mask_dir = workdir / "images", workdir / "masks"
-    s = min(1.0, fcfg.match_size / max(cam.width, cam.height))
+    sizes = {k: session.frame_size(camera, frames[k]) for k in keys}
+    #: per keyframe: the scale of the image SfM matches on (one value unless the photos differ in size)
+    scale = {k: min(1.0, fcfg.match_size / max(sizes[k])) for k in keys}
+    s = scale[keys[0]]
     names = []
-    for k in keys:
+    for k in progress(keys, "SfM images", total=len(keys)):
         rgb = session.rgb(camera, frames[k])
         name = f"{frames[k]:06d}.png"
-        small = cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else rgb
+        small = cv2.resize(rgb, None, fx=scale[k], fy=scale[k], interpolation=cv2.INTER_AREA) if scale[k] < 1 else rgb
         hio.write_rgb(img_dir / name, small)
         if cfg.mask_dynamic:
             dyn = dynamic_mask(rgb, labels.labels_for_frame(k))
@@ -206,33 +249,64 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
     extraction.num_threads = threads
     match_opts = pycolmap.FeatureMatchingOptions()
     match_opts.num_threads = threads
-    matching = cfg.matching if cfg.matching != "auto" else ("exhaustive" if len(keys) <= cfg.exhaustive_max
-                                                            else "sequential")
+    matching = cfg.matching if cfg.matching != "auto" else (
+        "exhaustive" if len(keys) <= cfg.exhaustive_max else "retrieval" if cam.collection else "sequential")
     loop_info: dict[str, int] | None = None
     pycolmap.set_random_seed(cfg.seed)
     log_path = workdir / "colmap.log"
-    with redirect_native_log(log_path):
-        pycolmap.extract_features(db, img_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
-                                  reader_options=reader, extraction_options=extraction,
-                                  device=pycolmap.Device.cpu)
+    # a camera per photo when the photos differ in size, one shared camera when they do not
+    camera_mode = pycolmap.CameraMode.PER_IMAGE if mixed else pycolmap.CameraMode.SINGLE
+    nk = len(keys)
+
+    def verified_pairs(before: int = 0) -> Any:
+        return lambda: _db_rows(db, "two_view_geometries") - before
+
+    with redirect_native_log(log_path) as terminal:
+        with watch("SfM features", nk, lambda: _db_rows(db, "keypoints"), file=terminal):
+            pycolmap.extract_features(db, img_dir, image_names=names, camera_mode=camera_mode,
+                                      reader_options=reader, extraction_options=extraction,
+                                      device=pycolmap.Device.cpu)
         if matching == "exhaustive":
-            pycolmap.match_exhaustive(db, matching_options=match_opts, device=pycolmap.Device.cpu)
+            with watch("SfM matching (exhaustive)", nk * (nk - 1) // 2, verified_pairs(), file=terminal):
+                pycolmap.match_exhaustive(db, matching_options=match_opts, device=pycolmap.Device.cpu)
+        elif matching == "retrieval":  # unordered photos: each matched with its most similar ones
+            if cfg.vocab_tree:
+                pairing = pycolmap.VocabTreePairingOptions()
+                pairing.vocab_tree_path = cfg.vocab_tree
+                pairing.num_images = cfg.retrieval_pairs
+                with watch("SfM matching (vocabulary tree)", nk * min(cfg.retrieval_pairs, nk - 1), verified_pairs(),
+                           file=terminal):
+                    pycolmap.match_vocabtree(db, matching_options=match_opts, pairing_options=pairing,
+                                             device=pycolmap.Device.cpu)
+            else:
+                similar = loop_candidates(db, 0, cfg.retrieval_pairs, cfg.seed)
+                pairs = workdir / "retrieval_pairs.txt"
+                pairs.write_text("".join(f"{a} {b}\n" for a, b in similar))
+                with watch("SfM matching (retrieval)", len(similar), verified_pairs(), file=terminal):
+                    pycolmap.match_image_pairs(db, matching_options=match_opts, device=pycolmap.Device.cpu,
+                                               pairing_options=pycolmap.ImportedPairingOptions(
+                                                   match_list_path=str(pairs)))
+                loop_info = {"candidates": len(similar), "verified": _verified(db, similar)}
         else:
             pairing = pycolmap.SequentialPairingOptions()
             pairing.overlap = cfg.overlap
             if cfg.vocab_tree:
                 pairing.loop_detection = True
                 pairing.vocab_tree_path = cfg.vocab_tree
-            pycolmap.match_sequential(db, matching_options=match_opts, pairing_options=pairing,
-                                      device=pycolmap.Device.cpu)
+            with watch("SfM matching (sequential)", sequential_pairs(nk, cfg.overlap), verified_pairs(),
+                       file=terminal):
+                pycolmap.match_sequential(db, matching_options=match_opts, pairing_options=pairing,
+                                          device=pycolmap.Device.cpu)
             if not cfg.vocab_tree and cfg.loop_pairs > 0:
                 loops = loop_candidates(db, cfg.overlap, cfg.loop_pairs, cfg.seed)
                 if loops:
                     pairs = workdir / "loop_pairs.txt"
                     pairs.write_text("".join(f"{a} {b}\n" for a, b in loops))
                     imported = pycolmap.ImportedPairingOptions(match_list_path=str(pairs))
-                    pycolmap.match_image_pairs(db, matching_options=match_opts, pairing_options=imported,
-                                               device=pycolmap.Device.cpu)
+                    with watch("SfM loop pairs", len(loops), verified_pairs(_db_rows(db, "two_view_geometries")),
+                               file=terminal):
+                        pycolmap.match_image_pairs(db, matching_options=match_opts, pairing_options=imported,
+                                                   device=pycolmap.Device.cpu)
                 loop_info = {"candidates": len(loops), "verified": _verified(db, loops)}
 
         def mapping(refine: bool, model_dir: Path) -> Any:
@@ -244,7 +318,18 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
             opts.ba_refine_focal_length = refine
             opts.ba_refine_extra_params = refine
             opts.ba_refine_principal_point = False
-            models = pycolmap.incremental_mapping(db, img_dir, model_dir, opts)
+            registered = [0]  # the initial pair registers two images, each next image one
+
+            def initial_pair() -> None:
+                registered[0] = max(registered[0], 2)
+
+            def next_image() -> None:
+                registered[0] += 1
+
+            with watch("SfM mapping (images registered)", nk, lambda: registered[0], file=terminal):
+                models = pycolmap.incremental_mapping(db, img_dir, model_dir, opts,
+                                                      initial_image_pair_callback=initial_pair,
+                                                      next_image_callback=next_image)
             return max(models.values(), key=lambda r: r.num_reg_images()) if models else None
 
         rec = mapping(cfg.intrinsics != "fixed", workdir / "model")
@@ -268,7 +353,7 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
                             "kept the %s model", 100 * change, K[0, 0], focal, refit["kept"])
     if rec is None:
         raise PoseRefusal(f"SfM registered no model from {len(keys)} keyframes (too little texture, overlap or "
-                          f"parallax; see {log_path}); " + FEW + ALTERNATIVES)
+                          f"parallax; see {log_path}); " + _hint(cam.collection, matching))
     rec.write(workdir / "model")
     registered = {im.name: im for im in rec.images.values() if im.has_pose}
     frac = len(registered) / len(keys)
@@ -287,15 +372,22 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         log.warning("SfM registered only %d of %d keyframes (%.0f%%)", len(registered), len(keys), 100 * frac)
     if frac < cfg.min_registered_fraction:
         raise PoseRefusal(f"SfM registered {len(registered)} of {len(keys)} keyframes ({100 * frac:.0f}% < "
-                          f"{100 * cfg.min_registered_fraction:.0f}%); see {log_path}; " + FEW + ALTERNATIVES)
-    cam_model = next(iter(rec.cameras.values()))
+                          f"{100 * cfg.min_registered_fraction:.0f}%); see {log_path}; "
+                          + _hint(cam.collection, matching))
+    key_of = {f"{frames[k]:06d}.png": k for k in keys}
+    # the scan's K: the shared camera's; with a camera per photo, the first registered photo's (the others are
+    # in sfm/model)
+    first = min(registered, key=lambda name: key_of[name])
+    cam_model = rec.cameras[registered[first].camera_id]
+    s = scale[key_of[first]]
     Ks = np.asarray(cam_model.calibration_matrix(), dtype=np.float64)
     K_full = Ks.copy()
     K_full[:2] /= s
     K_full[0, 2] = (Ks[0, 2] + 0.5) / s - 0.5
     K_full[1, 2] = (Ks[1, 2] + 0.5) / s - 0.5
+    info["cameras"] = (f"one per photo ({len(set(sizes.values()))} sizes; scan K = photo "
+                       f"{frames[key_of[first]]}'s, each photo's in {workdir / 'model'})" if mixed else "one shared")
     T = np.full((n, 4, 4), np.nan)
-    key_of = {f"{frames[k]:06d}.png": k for k in keys}
     for name, im in registered.items():
         M = np.eye(4)
         M[:3] = im.cam_from_world().matrix()
@@ -320,8 +412,9 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
                     T[k, :3, 3] *= scale
             info["scale"] = f"metric: SfM scaled by {scale:.6g} (median sensor depth / SfM depth of {used} points)"
     info.setdefault("scale", "arbitrary (SfM); align with Sim(3) or a metric source")
-    info["pnp_registered"] = _register_rest(session, camera, frames, keys, T, rec, registered, key_of, s, K_full,
-                                            cam_model, labels)
+    # PnP with the shared camera for frames SfM did not register (none for photos of several sizes)
+    info["pnp_registered"] = 0 if mixed else _register_rest(session, camera, frames, keys, T, rec, registered, key_of,
+                                                            s, K_full, cam_model, labels)
     return PoseResult(T, K_full if cfg.intrinsics != "fixed" else K, info)
 
 
