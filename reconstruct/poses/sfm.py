@@ -11,7 +11,7 @@ import contextlib
 import os
 import shutil
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -35,24 +35,24 @@ ALTERNATIVES = ("a static camera gives SfM no parallax: use --poses rig for a ca
                 "or move the camera around the scene")
 
 
-def _db_rows(db: Path, table: str) -> int:
-    """Rows of a table of the COLMAP database, read while pycolmap writes it (progress)."""
-    import sqlite3
+def _log_count(log: Path, pattern: str) -> Callable[[], int]:
+    """A counter of the lines matching ``pattern`` that pycolmap writes to ``log`` from now on (progress). The log,
+    never the database: a reader there makes pycolmap's writer fail with "database is locked" and abort."""
+    import re
 
-    with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=0.2)) as c:
-        return int(c.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0])
+    start = log.stat().st_size if log.is_file() else 0
+    rx = re.compile(pattern)
+
+    def count() -> int:
+        with open(log, "rb") as f:
+            f.seek(start)
+            return sum(1 for line in f.read().decode(errors="replace").splitlines() if rx.search(line))
+    return count
 
 
-def sequential_pairs(n: int, overlap: int, quadratic: bool = True) -> int:
-    """How many image pairs COLMAP's sequential matching of ``n`` images makes (for the progress estimate)."""
-    pairs = set()
-    for i in range(n):
-        for j in range(1, overlap + 1):
-            if i + j < n:
-                pairs.add((i, i + j))
-            if quadratic and i + 2 ** (j - 1) < n:
-                pairs.add((i, i + 2 ** (j - 1)))
-    return len(pairs)
+#: pycolmap's log lines per block of pairs (exhaustive, imported pairs) and per image (sequential, vocabulary tree)
+BLOCK_LINE = r"Processing block \["
+IMAGE_LINE = r"Processing image \["
 
 
 def _hint(collection: bool, matching: str) -> str:
@@ -258,34 +258,36 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
     camera_mode = pycolmap.CameraMode.PER_IMAGE if mixed else pycolmap.CameraMode.SINGLE
     nk = len(keys)
 
-    def verified_pairs(before: int = 0) -> Any:
-        return lambda: _db_rows(db, "two_view_geometries") - before
-
+    blocks = max(2, -(-nk // 8))  # exhaustive matching in blocks of this many images: about 64 progress steps
     with redirect_native_log(log_path) as terminal:
-        with watch("SfM features", nk, lambda: _db_rows(db, "keypoints"), file=terminal):
+        with watch("SfM features", nk, _log_count(log_path, r"Processed file \["), file=terminal):
             pycolmap.extract_features(db, img_dir, image_names=names, camera_mode=camera_mode,
                                       reader_options=reader, extraction_options=extraction,
                                       device=pycolmap.Device.cpu)
         if matching == "exhaustive":
-            with watch("SfM matching (exhaustive)", nk * (nk - 1) // 2, verified_pairs(), file=terminal):
-                pycolmap.match_exhaustive(db, matching_options=match_opts, device=pycolmap.Device.cpu)
+            exhaustive = pycolmap.ExhaustivePairingOptions()
+            exhaustive.block_size = blocks
+            with watch("SfM matching (exhaustive, blocks)", (-(-nk // blocks)) ** 2, _log_count(log_path, BLOCK_LINE),
+                       file=terminal):
+                pycolmap.match_exhaustive(db, matching_options=match_opts, pairing_options=exhaustive,
+                                          device=pycolmap.Device.cpu)
         elif matching == "retrieval":  # unordered photos: each matched with its most similar ones
             if cfg.vocab_tree:
                 pairing = pycolmap.VocabTreePairingOptions()
                 pairing.vocab_tree_path = cfg.vocab_tree
                 pairing.num_images = cfg.retrieval_pairs
-                with watch("SfM matching (vocabulary tree)", nk * min(cfg.retrieval_pairs, nk - 1), verified_pairs(),
-                           file=terminal):
+                with watch("SfM matching (vocabulary tree)", nk, _log_count(log_path, IMAGE_LINE), file=terminal):
                     pycolmap.match_vocabtree(db, matching_options=match_opts, pairing_options=pairing,
                                              device=pycolmap.Device.cpu)
             else:
                 similar = loop_candidates(db, 0, cfg.retrieval_pairs, cfg.seed)
                 pairs = workdir / "retrieval_pairs.txt"
                 pairs.write_text("".join(f"{a} {b}\n" for a, b in similar))
-                with watch("SfM matching (retrieval)", len(similar), verified_pairs(), file=terminal):
+                with watch("SfM matching (retrieval, blocks)", -(-len(similar) // 50), _log_count(log_path, BLOCK_LINE),
+                           file=terminal):
                     pycolmap.match_image_pairs(db, matching_options=match_opts, device=pycolmap.Device.cpu,
                                                pairing_options=pycolmap.ImportedPairingOptions(
-                                                   match_list_path=str(pairs)))
+                                                   match_list_path=str(pairs), block_size=50))
                 loop_info = {"candidates": len(similar), "verified": _verified(db, similar)}
         else:
             pairing = pycolmap.SequentialPairingOptions()
@@ -293,8 +295,7 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
             if cfg.vocab_tree:
                 pairing.loop_detection = True
                 pairing.vocab_tree_path = cfg.vocab_tree
-            with watch("SfM matching (sequential)", sequential_pairs(nk, cfg.overlap), verified_pairs(),
-                       file=terminal):
+            with watch("SfM matching (sequential)", nk, _log_count(log_path, IMAGE_LINE), file=terminal):
                 pycolmap.match_sequential(db, matching_options=match_opts, pairing_options=pairing,
                                           device=pycolmap.Device.cpu)
             if not cfg.vocab_tree and cfg.loop_pairs > 0:
@@ -302,8 +303,8 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
                 if loops:
                     pairs = workdir / "loop_pairs.txt"
                     pairs.write_text("".join(f"{a} {b}\n" for a, b in loops))
-                    imported = pycolmap.ImportedPairingOptions(match_list_path=str(pairs))
-                    with watch("SfM loop pairs", len(loops), verified_pairs(_db_rows(db, "two_view_geometries")),
+                    imported = pycolmap.ImportedPairingOptions(match_list_path=str(pairs), block_size=50)
+                    with watch("SfM loop pairs (blocks)", -(-len(loops) // 50), _log_count(log_path, BLOCK_LINE),
                                file=terminal):
                         pycolmap.match_image_pairs(db, matching_options=match_opts, pairing_options=imported,
                                                    device=pycolmap.Device.cpu)

@@ -43,14 +43,15 @@ def test_fps_resampling_chooses_frames_by_timestamp(tmp_path):
     assert hoicap.load(r.path).num_frames() == 10  # 0, 50, ..., 450 ms
 
 
-def test_image_folder_needs_fps_or_numeric_names(tmp_path):
+def test_image_folder_is_frames_with_fps_or_time_names_else_a_photo_collection(tmp_path):
     folder = tmp_path / "imgs"
     folder.mkdir()
     for i in range(4):
         cv2.imwrite(str(folder / f"img_{i}.png"), pattern(i)[..., ::-1])
-    with pytest.raises(InputError, match="pass --fps"):
-        record(FileSource(folder), tmp_path / "s")
-    assert not (tmp_path / "s" / "session.json").exists()
+    c = hoicap.load(record(FileSource(folder), tmp_path / "c").path)  # no time: a collection, nominal 1 s apart
+    assert c.camera().collection and c.camera().fps is None
+    np.testing.assert_array_equal(c.timestamps_ns(), np.arange(4) * 1_000_000_000)
+    np.testing.assert_array_equal(c.rgb(None, 3), pattern(3))
     r = record(FileSource(folder, fps=10), tmp_path / "s")
     s = hoicap.load(r.path)
     np.testing.assert_array_equal(s.timestamps_ns(), np.arange(4) * 100_000_000)

@@ -185,3 +185,19 @@ def test_unmatchable_photos_name_the_matching_option(tmp_path):
     r = CliRunner().invoke(app, ["reconstruct", str(folder), "-o", str(tmp_path / "scan"), "--matching", "retrieval"])
     assert r.exit_code == 1
     assert "--matching retrieval was used: --matching exhaustive matches every pair" in str(r.exception)
+
+
+def test_sfm_progress_counts_pycolmaps_own_log_lines(tmp_path):
+    """The progress of feature extraction is read from pycolmap's log (never its database, whose writer aborts on
+    a reader's lock): one 'Processed file' line per image, as the installed pycolmap writes it."""
+    import pycolmap
+
+    from hoicap.reconstruct.poses.sfm import _log_count, redirect_native_log
+
+    folder = _photos(tmp_path / "p", [_texture(i, 96, 72) for i in range(3)], ["a.png", "b.png", "c.png"])
+    log = tmp_path / "colmap.log"
+    log.write_text("Processed file [9/9] from an earlier run\n")
+    count = _log_count(log, r"Processed file \[")
+    with redirect_native_log(log):
+        pycolmap.extract_features(tmp_path / "db.db", folder, device=pycolmap.Device.cpu)
+    assert count() == 3
