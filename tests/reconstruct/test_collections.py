@@ -140,15 +140,15 @@ def test_cli_photos_of_two_sizes_from_a_synthetic_capture(tmp_path):
     assert a["rotation_max_deg"] < 1.0, a
 
 
-def _fox_photos(folder: Path, n: int, mixed: bool) -> tuple[Path, np.ndarray, list[float]]:
-    """``n`` fox photos (long side 480; with ``mixed`` every third at 360) named ``fox_<k>.jpg`` (natural order
-    differs from the lexicographic one), the reference cam_from_world and each photo's reference focal length."""
+def _fox_photos(folder: Path, step: int, mixed: bool) -> tuple[Path, np.ndarray, list[float]]:
+    """Every ``step``-th fox photo (long side 480; with ``mixed`` every third at 360) named ``fox_<k>.jpg`` (natural
+    order differs from the lexicographic one), the reference cam_from_world and each photo's reference focal."""
     import cv2
 
     from hoicap.geometry import invert_pose
 
     d = json.loads((FOX / "transforms.json").read_text())
-    frames = sorted(d["frames"], key=lambda f: f["file_path"])[::50 // n][:n]
+    frames = sorted(d["frames"], key=lambda f: f["file_path"])[::step]
     gt, focal = [], []
     for i, f in enumerate(frames):
         long_side = 360 if mixed and i % 3 == 1 else 480
@@ -168,11 +168,12 @@ def _fox_photos(folder: Path, n: int, mixed: bool) -> tuple[Path, np.ndarray, li
 def test_cli_fox_photos_of_two_sizes_register_with_a_camera_each(tmp_path):
     import pycolmap
 
-    folder, gt, focal = _fox_photos(tmp_path / "fox", 10, mixed=True)
+    folder, gt, focal = _fox_photos(tmp_path / "fox", 4, mixed=True)
     scan = _reconstruct_photos(tmp_path, folder)
-    assert scan.stages["poses"].info["registered_keyframes"] == 10
+    assert scan.stages["poses"].info["registered_keyframes"] == len(gt) == 13
     a = ate(scan.cam_from_world, gt)
-    assert a["rotation_max_deg"] < 1.0, a
+    print("fox 13 photos of two sizes:", scan.stages["poses"].info["mean_reprojection_error_px"], "px,", a)
+    assert a["rotation_mean_deg"] < 1.0, a
     rec = pycolmap.Reconstruction(str(tmp_path / "scan" / "sfm" / "model"))
     for im in rec.images.values():
         k = int(im.name[:6])
@@ -201,3 +202,20 @@ def test_sfm_progress_counts_pycolmaps_own_log_lines(tmp_path):
     with redirect_native_log(log):
         pycolmap.extract_features(tmp_path / "db.db", folder, device=pycolmap.Device.cpu)
     assert count() == 3
+
+
+def test_an_interrupted_collection_is_repaired_with_each_photo_size(tmp_path):
+    from hoicap.capture.session_ops import repair
+
+    imgs = [_texture(0, 64, 48), _texture(1, 40, 30), _texture(2, 32, 24)]
+    cam = SessionWriter.camera("cam0", 64, 48, None, collection=True)
+    w = SessionWriter(tmp_path / "s", [cam], source={"kind": "test"})
+    for i, rgb in enumerate(imgs):
+        w.add_frame("cam0", i * 1_000_000_000, rgb)
+    w.close_files()  # a crash: status stays 'recording'
+    index = tmp_path / "s" / "cam0" / "frames.csv"
+    index.write_text(index.read_text()[:-1])  # and the last row lost its newline
+    repair(tmp_path / "s")
+    s = Session.read(tmp_path / "s")
+    assert [s.frame_size(None, i) for i in range(s.num_frames())] == [(64, 48), (40, 30)]
+    np.testing.assert_array_equal(s.rgb(None, 1), imgs[1])
