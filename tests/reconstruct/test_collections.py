@@ -148,7 +148,7 @@ def _fox_photos(folder: Path, step: int, mixed: bool) -> tuple[Path, np.ndarray,
     from hoicap.geometry import invert_pose
 
     d = json.loads((FOX / "transforms.json").read_text())
-    frames = sorted(d["frames"], key=lambda f: f["file_path"])[::step]
+    frames = [f for f in sorted(d["frames"], key=lambda f: f["file_path"]) if (FOX / f["file_path"]).is_file()][::step]
     gt, focal = [], []
     for i, f in enumerate(frames):
         long_side = 360 if mixed and i % 3 == 1 else 480
