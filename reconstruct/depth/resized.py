@@ -22,6 +22,8 @@ def resized_size(width: int, height: int, max_size: int) -> tuple[int, int]:
 def scale_K(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
     """K [3, 3] of an image resized by (sx, sy) (pixel centres at integers: c' = (c + 0.5) s - 0.5)."""
     Ks = np.asarray(K, dtype=np.float64).copy()
+    if sx == 1 and sy == 1:
+        return Ks
     Ks[0, 0], Ks[0, 1], Ks[1, 1] = Ks[0, 0] * sx, Ks[0, 1] * sx, Ks[1, 1] * sy
     Ks[0, 2], Ks[1, 2] = (Ks[0, 2] + 0.5) * sx - 0.5, (Ks[1, 2] + 0.5) * sy - 0.5
     return Ks
@@ -41,6 +43,8 @@ class ResizedSession:
     def camera(self, name: str | None = None) -> CameraInfo:
         cam = self._session.camera(name)
         w, h = resized_size(cam.width, cam.height, self.max_size)
+        if (w, h) == (cam.width, cam.height):
+            return cam
         K = None if cam.K is None else scale_K(cam.intrinsics, w / cam.width, h / cam.height).tolist()
         return cam.model_copy(update={"width": w, "height": h, "K": K})
 
