@@ -219,3 +219,23 @@ def test_an_interrupted_collection_is_repaired_with_each_photo_size(tmp_path):
     s = Session.read(tmp_path / "s")
     assert [s.frame_size(None, i) for i in range(s.num_frames())] == [(64, 48), (40, 30)]
     np.testing.assert_array_equal(s.rgb(None, 1), imgs[1])
+
+
+@pytest.mark.slow
+def test_cli_depth_size_runs_mvs_on_smaller_images_and_returns_full_size_depth(tmp_path):
+    """rig-mvs at --depth-size 160 on a 320x240 rig: depth maps at the frame size, correct against the ground truth
+    (a K not scaled with the images would put the depth far off)."""
+    from hoicap.reconstruct.gt_eval import evaluate_scan
+
+    rig = synthetic(scene="pour", cameras=4, frames=1, width=320, height=240, seed=5)
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"depth": {"sweep": {"refine": "none"}}}))
+    r = CliRunner().invoke(app, ["reconstruct", str(rig), "-o", str(tmp_path / "scan"), "--depth-size", "160",
+                                 "--config", str(cfg)])
+    assert r.exit_code == 0, (r.output, r.exception)
+    scan = Scan.read(tmp_path / "scan")
+    assert scan.stages["depth"].inputs["source"] == "rig-mvs"
+    assert scan.stages["depth"].info["depth_size"] == [160, 120]
+    assert scan.depth(0)[0].shape == (240, 320)
+    res = evaluate_scan(scan, Session.read(rig), min_confidence=0.5)
+    assert res["depth_abs_rel"] < 0.03, res["depth_abs_rel"]
