@@ -22,7 +22,8 @@ def open_input(path: str | Path, scan_dir: str | Path, *, K: np.ndarray | None =
     :class:`hoicap.capture.sources.files.FileSource`, aside and swapped in whole when complete. The session
     there is reused only when it is a complete, unrepaired recording of this very input (same path, size,
     mtime, content of the small files) with the same ``K`` and ``fps``; otherwise (or ``overwrite``) it is
-    re-recorded. ``fps`` is the frame rate of an image folder whose names carry no timestamps.
+    re-recorded. ``fps`` is the frame rate of an image folder whose names carry no timestamps; without it such
+    a folder is a photo collection (no time; name order; the photos may differ in size).
     """
     from hoicap.outdir import digest, path_identity
 
@@ -36,7 +37,7 @@ def open_input(path: str | Path, scan_dir: str | Path, *, K: np.ndarray | None =
     from hoicap.capture.sources.files import FileSource
 
     target = Path(scan_dir) / "session"
-    source = FileSource(path, K=K, fps=fps)
+    source = FileSource(path, K=K, fps=fps, fps_option="--input-fps")
     layout = source.detect()
     want = source.recording_key()
     why = "--overwrite" if overwrite else _why_not_reuse(target, want)
