@@ -95,7 +95,7 @@ def test_photos_of_several_sizes_refuse_dense_depth_in_one_line(tmp_path):
 
 def test_resized_depth_view_scales_K_like_the_image(tmp_path):
     """A point projected with the scaled K lands where the resized image shows it (pixel centres at integers)."""
-    K = np.array([[500.0, 0, 319.5], [0, 480, 239.5], [0, 0, 1]])
+    K = np.array([[50.0, 0, 31.5], [0, 48, 23.5], [0, 0, 1]])  # a K of the 64x48 camera below
     X = np.array([0.1, -0.05, 1.0])
     u = K @ X
     u = u[:2] / u[2]
