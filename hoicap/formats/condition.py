@@ -200,6 +200,9 @@ class ConditionClip:
         except json.JSONDecodeError as e:
             raise FormatError(path, f"is not valid JSON ({e})", "meta") from None
         check_header(path, meta, FORMAT, SCHEMA_VERSION)
+        for key in ("reference", "video"):  # file names beside the clip: refused when they lead elsewhere
+            if meta.get(key) is not None:
+                hio.inside(path.parent, meta[key], f"meta.{key}", path)
         return arrays, meta
 
     @classmethod
@@ -226,8 +229,7 @@ class ConditionClip:
             label_names=label_names_from_json(path, meta.get("label_names", {})),
             params=meta.get("params", {}), provenance=meta.get("provenance", {}), flags=meta.get("flags", {}),
             schema_version=meta["schema_version"], path=path,
-            reference_name=_beside(path, meta.get("reference"), "meta.reference"),
-            video_name=_beside(path, meta.get("video"), "meta.video"),
+            reference_name=meta.get("reference"), video_name=meta.get("video"),
         )
         clip.validate(path)
         return clip
@@ -253,11 +255,3 @@ class ConditionClip:
             "params": self.params, "provenance": self.provenance, "flags": self.flags,
         }
 
-
-def _beside(path: Path, name: Any, field: str) -> str | None:
-    """A file name from a clip's meta (its reference frame, its video), refused unless it lies in the clip's
-    folder (symlinks followed); None stays None."""
-    if name is None:
-        return None
-    hio.inside(path.parent, name, field, path)
-    return name

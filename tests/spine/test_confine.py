@@ -367,3 +367,12 @@ def test_a_video_camera_index_holds_frame_numbers(tmp_path, entry):
     index.write_text(index.read_text().replace(",1,,", f",{entry},,"))
     with pytest.raises(FormatError, match=f"cam1/frames.csv: field 'rgb': entry '{entry}' is not a frame number"):
         Session.read(root)
+
+
+def test_read_meta_refuses_a_video_outside_the_clip_folder(tmp_path):
+    """read_meta alone (what the CogVideoX latent cache keys on) confines the names too."""
+    clip = make_clip()
+    clip.video_name = "../elsewhere.mp4"
+    path = clip.write(tmp_path / "c" / "clip.npz")
+    with pytest.raises(FormatError, match="field 'meta.video'"):
+        ConditionClip.read_meta(path)
