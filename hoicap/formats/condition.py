@@ -254,4 +254,3 @@ class ConditionClip:
             "video_exists": bool(self.video and self.video.is_file()),
             "params": self.params, "provenance": self.provenance, "flags": self.flags,
         }
-
