@@ -196,6 +196,8 @@ def _read_frames_csv(path: Path, camera: CameraInfo) -> FrameIndex:
             index, t = int(row[0]), int(row[1])
         except ValueError:
             raise FormatError(path, f"line {n}: index and timestamp_ns must be integers", "rows") from None
+        if not -2**63 <= t < 2**63:
+            raise FormatError(path, f"line {n}: timestamp {t} ns does not fit int64", "timestamp_ns")
         if index != n - 2:
             raise FormatError(path, f"line {n}: frame index {index}, expected {n - 2}", "index")
         if ts and t <= ts[-1]:

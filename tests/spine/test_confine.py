@@ -376,3 +376,12 @@ def test_read_meta_refuses_a_video_outside_the_clip_folder(tmp_path):
     path = clip.write(tmp_path / "c" / "clip.npz")
     with pytest.raises(FormatError, match="field 'meta.video'"):
         ConditionClip.read_meta(path)
+
+
+def test_a_timestamp_beyond_int64_is_one_error(tmp_path):
+    """Found by the fuzzer (seed 1): a 20-digit timestamp in frames.csv was a raw OverflowError."""
+    root = make_session(tmp_path / "s", frames=2)
+    index = root / "cam0" / "frames.csv"
+    index.write_text(index.read_text().replace("1050000000", "99999999999999999999"))
+    with pytest.raises(FormatError, match="field .timestamp_ns.: line 3: timestamp 99999999999999999999 ns does not"):
+        Session.read(root)
