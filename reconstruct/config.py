@@ -172,9 +172,22 @@ class SweepConfig:
     #: rig-mvs: source views are the cameras whose optical axis is within this angle of the reference's (the
     #: nearest one when none is)
     max_view_angle_deg: float = 70.0
+    #: where the full-resolution sweep level and PatchMatch run: 'masks' (the hand/object pixels of the label
+    #: maps dilated by ``mask_dilate`` pixels, every pixel of a frame without a label map) or 'all' (every pixel;
+    #: the dense path, as before masks were used)
+    region: str = "masks"
+    mask_dilate: int = 8
+    #: region 'masks', the pixels outside it: 'coarse' (the sweep's 1/2-resolution depth and confidence; the
+    #: report and the exports show the scene around the hands) or 'none' (no depth: conditions use only
+    #: labelled points)
+    background: str = "coarse"
 
     def __post_init__(self) -> None:
         _check_choice("sweep.refine", self.refine, ("patchmatch", "none"))
+        _check_choice("sweep.region", self.region, ("masks", "all"))
+        _check_choice("sweep.background", self.background, ("coarse", "none"))
+        if self.mask_dilate < 0:
+            raise InputError(f"sweep.mask_dilate must be >= 0 pixels, got {self.mask_dilate}")
         if self.pm_iterations < 0 or self.pm_half < 1 or self.pm_cost_half <= 0:
             raise InputError("sweep.pm_iterations must be >= 0, pm_half >= 1 and pm_cost_half > 0")
         if not 0 < self.min_depth < self.max_depth:

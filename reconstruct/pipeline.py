@@ -227,15 +227,14 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         from hoicap.reconstruct.depth import sensor_depth
 
         it = sensor_depth(session, camera, sel)
-    elif src == "rig-mvs":
-        from hoicap.reconstruct.depth.sweep import rig_mvs
+    elif src in ("rig-mvs", "video-mvs"):
+        from hoicap.reconstruct.depth.sweep import mvs_region, rig_mvs, video_mvs
 
-        it = rig_mvs(session, camera, sel, cfg.depth.sweep)
-    elif src == "video-mvs":
-        from hoicap.reconstruct.depth.sweep import video_mvs
-
-        it = video_mvs(session, camera, sel, w.cam_from_world, np.asarray(w.doc.K), cfg.depth.sweep,
-                       _sfm_depth_ranges(w.root / "sfm" / "model", w.cam_from_world))
+        def regions(k: int) -> np.ndarray | None:  # MVS only where the points stage keeps points
+            return mvs_region(labels.labels_for_frame(k), cfg.depth.sweep)
+        it = (rig_mvs(session, camera, sel, cfg.depth.sweep, regions) if src == "rig-mvs" else
+              video_mvs(session, camera, sel, w.cam_from_world, np.asarray(w.doc.K), cfg.depth.sweep,
+                        _sfm_depth_ranges(w.root / "sfm" / "model", w.cam_from_world), regions))
     elif src == "hand-lift":
         from hoicap.reconstruct.depth.handlift import hand_lift_depth
 

@@ -21,7 +21,7 @@ is ``exp(-ln 2 * c / pm_cost_half)`` (0.5 at ``c = pm_cost_half``) of that slant
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -147,15 +147,28 @@ def _resize(rgb: np.ndarray, s: float) -> np.ndarray:
     return cv2.resize(rgb, (round(rgb.shape[1] * s), round(rgb.shape[0] * s)), interpolation=cv2.INTER_AREA)
 
 
+def _box(region: np.ndarray | None, margin: int) -> tuple[slice, slice]:
+    """The bounding box of ``region`` (bool [H, W]; None = all) widened by ``margin`` pixels."""
+    if region is None:
+        return slice(None), slice(None)
+    ys, xs = np.nonzero(region)
+    if len(ys) == 0:
+        return slice(0, 0), slice(0, 0)
+    H, W = region.shape
+    return (slice(max(0, ys.min() - margin), min(H, ys.max() + margin + 1)),
+            slice(max(0, xs.min() - margin), min(W, xs.max() + margin + 1)))
+
+
 def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
-                cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int | None = None,
+                region: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Depth (m, NaN = none) and confidence [0, 1] of the reference image [H, W, 3] (intrinsics K [3, 3]) from
     source views ``(rgb, K_src, src_from_ref [4, 4])``.
 
     Coarse to fine: a sweep of ``cfg.planes`` fronto-parallel planes at 1/4 resolution, then per-pixel
     hypotheses (+-2 steps of the level above, 11 of them, at 1/2 resolution; +-1.5 steps, 7 of them, at full
-    resolution), then a parabola fit.
+    resolution), then a parabola fit. With ``region`` (bool [H, W]) the full-resolution level runs only on the
+    region's bounding box; the other pixels keep the 1/2-resolution result (upsampled).
     """
     import torch
     import torch.nn.functional as F
@@ -166,8 +179,9 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
     best_of = best_of or max(1, (len(sources) + 1) // 2)
     lo, hi = depth_range or (cfg.min_depth, cfg.max_depth)
     H, W = ref_rgb.shape[:2]
+    box = _box(region, cfg.window + 2)
     with torch.no_grad():
-        inv = prev_second = None
+        inv = prev_second = c_best = None
         step = (1.0 / lo - 1.0 / hi) / (cfg.planes - 1)
         for level, s in enumerate((0.25, 0.5, 1.0)):
             ref = _gray(_resize(ref_rgb, s), dev)
@@ -182,6 +196,14 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
                 offs = (torch.linspace(-2.0, 2.0, 11, device=dev) if level == 1 else
                         torch.linspace(-1.5, 1.5, 7, device=dev)) * step
                 step = float(offs[1] - offs[0])
+                if level == 2:  # full resolution: only the region's box; the rest keeps level 1 (upsampled)
+                    inv_full = inv
+                    c_full = F.interpolate(c_best[None, None], size=(h, w), mode="bilinear",
+                                           align_corners=False)[0, 0]
+                    ref, rays, inv = ref[..., box[0], box[1]], rays[box], inv[box]
+                    if inv.numel() == 0:  # an empty region
+                        inv, c_best = inv_full[box], c_full[box]
+                        break
                 hyp = (inv[None] + offs[:, None, None]).clamp(min=0.5 / hi)
             costs = []
             stats = _ref_stats(ref, win)
@@ -201,6 +223,8 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
             denom = c0 - 2 * c1 + c2
             sub = torch.where(denom > 1e-6, 0.5 * (c0 - c2) / denom, torch.zeros_like(denom)).clamp(-1, 1)
             inv = hyp.gather(0, jc[None])[0] + sub * (hyp[1] - hyp[0] if level == 0 else step)
+        inv_full[box], c_full[box] = inv, c_best
+        inv, c_best = inv_full, c_full
         second = F.interpolate(prev_second[None, None], size=(H, W), mode="bilinear", align_corners=False)[0, 0]
         ratio = (c_best / second.clamp(min=1e-6)).clamp(0, 1)
         conf = torch.exp(-c_best / cfg.cost_scale) * (1 - ratio).clamp(0, 1).sqrt()
@@ -211,28 +235,29 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
         return depth.cpu().numpy().astype(np.float32), conf.cpu().numpy().astype(np.float32)
 
 
-def _shift(x: Any, dy: int, dx: int) -> Any:
-    """``y[..., p] = x[..., p + (dy, dx)]`` for x [..., H, W], edges replicated."""
-    import torch.nn.functional as F
+def _neighbours(ys: Any, xs: Any, H: int, W: int, pos: Any, dy: int, dx: int) -> Any:
+    """Per pixel of a subset (rows ``ys``, columns ``xs`` [N]): the subset index of the pixel ``(dy, dx)`` away
+    (clamped at the image edges), or its own index when that pixel is not in
+    the subset. ``pos`` [H * W]: subset index of every pixel, -1 outside."""
+    import torch
 
-    H, W = x.shape[-2:]
-    p = max(abs(dy), abs(dx))
-    xp = F.pad(x.reshape(-1, 1, H, W), (p, p, p, p), mode="replicate")
-    return xp[..., p + dy:p + dy + H, p + dx:p + dx + W].reshape(*x.shape[:-2], H, W)
+    q = pos[(ys + dy).clamp(0, H - 1) * W + (xs + dx).clamp(0, W - 1)]
+    return torch.where(q >= 0, q, torch.arange(len(ys), device=ys.device))
 
 
 def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
                depth0: np.ndarray, cfg: SweepConfig, depth_range: tuple[float, float] | None = None,
-               best_of: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               best_of: int = 1, region: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Slanted-window PatchMatch refinement of a depth map ``depth0`` [H, W] (m, NaN = unknown: random start).
 
     Per pixel a plane (depth, normal in the reference camera frame). The cost of a plane is 1 - NCC of a
     (2 * ``cfg.pm_half`` + 1)^2 window sampled every 2nd pixel and warped into each source by the plane's
     homography; views aggregate as the mean of the ``best_of`` lowest. ``cfg.pm_iterations`` rounds of
     propagation (the neighbours' planes at 1, 3 and 7 pixels in 4 directions) and random perturbation (depth
-    +-10 %, normal, shrinking by half each round). Returns depth [H, W], cost [H, W] (2.5 = no textured view)
-    and the cost of the same plane moved by ``cfg.pm_ambiguity_px`` pixels of parallax (nearer or farther,
-    the lower) [H, W].
+    +-10 %, normal, shrinking by half each round). Only the pixels of ``region`` (bool [H, W]; None = all) are
+    refined, and propagate only among themselves; the others get depth NaN and cost 2.5. Returns depth [H, W],
+    cost [H, W] (2.5 = no textured view) and the cost of the same plane moved by ``cfg.pm_ambiguity_px``
+    pixels of parallax (nearer or farther, the lower) [H, W].
     """
     import torch
     import torch.nn.functional as F
@@ -240,7 +265,13 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
     dev = _device(cfg.device)
     lo, hi = depth_range or (cfg.min_depth, cfg.max_depth)
     H, W = ref_rgb.shape[:2]
+    full = region is None or bool(np.all(region))
+    flat = np.arange(H * W) if full else np.flatnonzero(region)
+    out_d, out_c, out_a = (np.full(H * W, v, np.float32) for v in (np.nan, 2.5, 2.5))
+    if len(flat) == 0:
+        return out_d.reshape(H, W), out_c.reshape(H, W), out_a.reshape(H, W)
     gen = torch.Generator(device="cpu").manual_seed(0)
+    P = len(flat)
 
     def rand(*shape: int) -> Any:
         return torch.rand(shape, generator=gen).to(dev)
@@ -249,16 +280,26 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
         return torch.randn(shape, generator=gen).to(dev)
 
     with torch.no_grad():
+        idx = torch.as_tensor(flat, dtype=torch.int64, device=dev)
+        ys, xs = idx // W, idx % W
+        pos = torch.full((H * W,), -1, dtype=torch.int64, device=dev)
+        pos[idx] = torch.arange(P, device=dev)
+
+        def at(img: Any, dy: int = 0, dx: int = 0) -> Any:  # img [..., H, W] at the subset's pixels + (dy, dx)
+            q = (ys + dy).clamp(0, H - 1) * W + (xs + dx).clamp(0, W - 1)
+            return img.reshape(*img.shape[:-2], H * W)[..., q]
+
         ref = _gray(ref_rgb, dev)[0, 0]
-        rays = _rays(K, H, W, dev).permute(2, 0, 1)  # [3, H, W]
+        rays = at(_rays(K, H, W, dev).permute(2, 0, 1))  # [3, P]
         half, stride = cfg.pm_half, 2
         offs = [(oy, ox) for oy in range(-half, half + 1, stride) for ox in range(-half, half + 1, stride)]
         S = len(offs)
-        refp = torch.stack([_shift(ref, oy, ox) for oy, ox in offs])  # [S, H, W]
+        refp = torch.stack([at(ref, oy, ox) for oy, ox in offs])  # [S, P]
         # bilateral weights (colour similarity to the centre pixel): a window straddling a hand's edge matches
         # the hand, not the table texture behind it
-        col = torch.from_numpy(ref_rgb.astype(np.float32) / 255.0).to(dev).permute(2, 0, 1)
-        wts = torch.stack([torch.exp(-(_shift(col, oy, ox) - col).abs().sum(0) / cfg.pm_color_sigma)
+        colf = torch.from_numpy(ref_rgb.astype(np.float32) / 255.0).to(dev).permute(2, 0, 1)
+        col = at(colf)
+        wts = torch.stack([torch.exp(-(at(colf, oy, ox) - col).abs().sum(0) / cfg.pm_color_sigma)
                            for oy, ox in offs]) if cfg.pm_color_sigma > 0 else torch.ones_like(refp)
         wts = wts / wts.sum(0, keepdim=True)
         refp = refp - (wts * refp).sum(0)
@@ -266,33 +307,42 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
         refp = refp / rn.clamp(min=1e-6)
         textured = rn > 0.004
         # the window pixels' rays are the centre ray plus a constant offset (ox / fx, oy / fy, 0)
-        ax = torch.tensor([ox / K[0, 0] for _, ox in offs], dtype=torch.float32, device=dev)[:, None, None]
-        ay = torch.tensor([oy / K[1, 1] for oy, _ in offs], dtype=torch.float32, device=dev)[:, None, None]
+        ax = torch.tensor([ox / K[0, 0] for _, ox in offs], dtype=torch.float32, device=dev)[:, None]
+        ay = torch.tensor([oy / K[1, 1] for oy, _ in offs], dtype=torch.float32, device=dev)[:, None]
+        wr = wts * refp
+        n_side = len(range(-half, half + 1, stride))
+        corners = [0, n_side - 1, S - n_side, S - 1]  # the window's corners: a plane maps it to a convex shape
         views = []
         for rgb, Ks, T in sources:
+            gray = _gray(rgb, dev)
+            Hs, Ws = gray.shape[-2:]
             R = torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev)
-            Rr = torch.einsum("ij,jhw->ihw", R, rays)  # R @ ray, [3, H, W]
-            views.append((_gray(rgb, dev), [float(v) for v in (Ks[0, 0], Ks[1, 1], Ks[0, 2], Ks[1, 2])], Rr,
-                          [(float(R[i, 0]), float(R[i, 1])) for i in range(3)], [float(v) for v in T[:3, 3]]))
+            Rr = R @ rays  # [3, P]
+            # a window point at depth z maps to (z A_u + b_u) / (z A_z + b_z) in grid_sample's [-1, 1] units
+            su, sv = 2.0 / (Ws - 1), 2.0 / (Hs - 1)
+            rows = [Rr[i][None] + float(R[i, 0]) * ax + float(R[i, 1]) * ay for i in range(3)]  # R @ window ray
+            t = [float(v) for v in T[:3, 3]]
+            fx, fy, cx, cy = (float(v) for v in (Ks[0, 0], Ks[1, 1], Ks[0, 2], Ks[1, 2]))
+            Au = rows[0] * (fx * su) + rows[2] * (cx * su - 1)
+            Av = rows[1] * (fy * sv) + rows[2] * (cy * sv - 1)
+            bu, bv = t[0] * fx * su + t[2] * (cx * su - 1), t[1] * fy * sv + t[2] * (cy * sv - 1)
+            views.append((gray, Au, Av, rows[2], bu, bv, t[2], Rr, (fx, fy)))
 
         def cost(D: Any, N: Any) -> Any:
             nr = (N * rays).sum(0)
             nrq = (nr[None] + N[0][None] * ax + N[1][None] * ay).clamp(max=-1e-4)
-            z = (D * nr)[None] / nrq  # depth of the plane on each window ray, [S, H, W]
+            z = (D * nr)[None] / nrq  # depth of the plane on each window ray, [S, P]
             cs = []
-            for gray, (fx, fy, cx, cy), Rr, Rd, t in views:
-                Xs = [z * (Rr[i][None] + Rd[i][0] * ax + Rd[i][1] * ay) + t[i] for i in range(3)]
-                zs = Xs[2].clamp(min=1e-6)
-                Hs, Ws = gray.shape[-2:]
-                gu = (Xs[0] / zs * fx + cx) * (2.0 / (Ws - 1)) - 1
-                gv = (Xs[1] / zs * fy + cy) * (2.0 / (Hs - 1)) - 1
-                bad = ((gu.abs() > 1) | (gv.abs() > 1) | (Xs[2] <= 0)).any(0)
-                grid = torch.stack([gu, gv], -1)
-                smp = F.grid_sample(gray, grid.reshape(1, S * H, W, 2), mode="bilinear", padding_mode="zeros",
-                                    align_corners=True).reshape(S, H, W)
-                smp = smp - (wts * smp).sum(0)
-                sn = (wts * smp * smp).sum(0).sqrt()
-                c = 1 - ((wts * smp * refp).sum(0) / sn.clamp(min=1e-6)).clamp(-1, 1)
+            for gray, Au, Av, Az, bu, bv, bz, _, _ in views:
+                zs = z * Az + bz
+                izs = 1.0 / zs.clamp(min=1e-6)
+                gu, gv = (z * Au + bu) * izs, (z * Av + bv) * izs
+                bad = ((gu[corners].abs() > 1) | (gv[corners].abs() > 1) | (zs[corners] <= 0)).any(0)
+                smp = F.grid_sample(gray, torch.stack([gu, gv], -1)[None], mode="bilinear", padding_mode="zeros",
+                                    align_corners=True)[0, 0]
+                m = (wts * smp).sum(0)
+                sn = ((wts * smp * smp).sum(0) - m * m).clamp(min=0).sqrt()
+                c = 1 - ((wr * smp).sum(0) / sn.clamp(min=1e-6)).clamp(-1, 1)  # refp has zero weighted mean
                 cs.append(c.masked_fill(bad | (sn < 0.004) | ~textured, 2.5))
             if len(cs) == 1:
                 return cs[0]
@@ -304,8 +354,8 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
             N = N / N.norm(dim=0, keepdim=True).clamp(min=1e-9)
             return N * torch.where((N * rays).sum(0) > 0, -1.0, 1.0)
 
-        rnd = 1.0 / (1.0 / hi + rand(H, W) * (1.0 / lo - 1.0 / hi))
-        d0 = torch.as_tensor(depth0, dtype=torch.float32, device=dev)
+        rnd = 1.0 / (1.0 / hi + rand(P) * (1.0 / lo - 1.0 / hi))
+        d0 = torch.as_tensor(np.asarray(depth0, np.float32).reshape(-1)[flat], device=dev)
         D = torch.where(torch.isfinite(d0) & (d0 > 0), d0, rnd)
         N = face(-rays)
         C = cost(D, N)
@@ -316,23 +366,25 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
             b = C2 < C
             D, N, C = torch.where(b, D2, D), torch.where(b[None], N2, N), torch.where(b, C2, C)
 
-        consider(rnd, face(-rays + 0.5 * randn(3, H, W)))
+        consider(rnd, face(-rays + 0.5 * randn(3, P)))
+        steps = [(dy, dx) for dist in cfg.pm_distances for dy, dx in ((dist, 0), (-dist, 0), (0, dist), (0, -dist))]
+        nbrs = {s: _neighbours(ys, xs, H, W, pos, *s) for s in steps}
         for it in range(cfg.pm_iterations):
-            for dist in cfg.pm_distances:
-                for dy, dx in ((dist, 0), (-dist, 0), (0, dist), (0, -dist)):
-                    Dq, Nq, rq_ = _shift(D, dy, dx), _shift(N, dy, dx), _shift(rays, dy, dx)
-                    Dp = Dq * (Nq * rq_).sum(0) / (Nq * rays).sum(0).clamp(max=-1e-4)  # q's plane on p's ray
-                    consider(torch.where((Dp > 0.8 * lo) & (Dp < 1.25 * hi), Dp, D), Nq)
+            for s in steps:
+                q = nbrs[s]
+                Dq, Nq, rq_ = D[q], N[:, q], rays[:, q]
+                Dp = Dq * (Nq * rq_).sum(0) / (Nq * rays).sum(0).clamp(max=-1e-4)  # q's plane on p's ray
+                consider(torch.where((Dp > 0.8 * lo) & (Dp < 1.25 * hi), Dp, D), Nq)
             sc = 0.5 ** it
-            dd = torch.exp((rand(H, W) * 2 - 1) * 0.1 * sc)
+            dd = torch.exp((rand(P) * 2 - 1) * 0.1 * sc)
             consider(D * dd, N)
-            consider(D, face(N + 0.6 * sc * randn(3, H, W)))
-            consider(D * dd, face(N + 0.6 * sc * randn(3, H, W)))
+            consider(D, face(N + 0.6 * sc * randn(3, P)))
+            consider(D * dd, face(N + 0.6 * sc * randn(3, P)))
         # ambiguity: the cost of the same plane moved along the rays by ~cfg.pm_ambiguity_px pixels of
         # parallax in the first source view; a flat cost (stripes along the epipolar lines, no texture) is
         # not a match however low it is
-        _, (fx, fy, cx, cy), Rr, _, t = views[0]
-        tt = torch.tensor(t, dtype=torch.float32, device=dev)[:, None, None]
+        Rr, (fx, fy) = views[0][7], views[0][8]
+        tt = torch.as_tensor(sources[0][2][:3, 3], dtype=torch.float32, device=dev)[:, None]
 
         def uv(Z: Any) -> Any:
             Xs = Z[None] * Rr + tt
@@ -341,24 +393,47 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
         shift = (uv(D * 1.01) - uv(D)).norm(dim=0) / 0.01  # pixels per unit relative depth change
         delta = (cfg.pm_ambiguity_px / shift.clamp(min=1e-6)).clamp(0.002, 0.2)
         C_alt = torch.minimum(cost(D * (1 + delta), N), cost(D * (1 - delta), N))
-        return (D.cpu().numpy().astype(np.float32), C.cpu().numpy().astype(np.float32),
-                C_alt.cpu().numpy().astype(np.float32))
+        out_d[flat], out_c[flat], out_a[flat] = (x.cpu().numpy() for x in (D, C, C_alt))
+        return out_d.reshape(H, W), out_c.reshape(H, W), out_a.reshape(H, W)
+
+
+def mvs_region(labels: np.ndarray | None, cfg: SweepConfig) -> np.ndarray | None:
+    """Where full-resolution MVS runs: the hand/object pixels of a label map uint8 [H, W] dilated by
+    ``cfg.mask_dilate`` pixels (bool [H, W]); None (every pixel) with ``cfg.region='all'`` or no label map."""
+    if cfg.region == "all" or labels is None:
+        return None
+    import cv2
+
+    m = (np.asarray(labels) > 0).astype(np.uint8)
+    r = cfg.mask_dilate
+    if r > 0:
+        m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    return m > 0
 
 
 def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
-              cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int | None = None
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """Depth and confidence [0, 1]: the coarse-to-fine sweep, refined by PatchMatch when ``cfg.refine`` says so."""
-    d, c = sweep_depth(ref_rgb, K, sources, cfg, depth_range, best_of)
-    if cfg.refine != "patchmatch":
-        return d, c
-    bo = best_of or max(1, len(sources) // 2)
-    d2, cost, alt = patchmatch(ref_rgb, K, sources, d, cfg, depth_range, bo)
-    unique = np.sqrt(np.clip(1.0 - (cost + 0.02) / (alt + 0.02), 0.0, 1.0))  # + 0.02: equal costs near 0 are flat
-    conf = (np.exp(-np.log(2.0) * cost / cfg.pm_cost_half) * unique).astype(np.float32)
-    conf[cost >= 2.4] = 0.0
-    d2 = np.where(cost >= 2.4, np.nan, d2).astype(np.float32)
-    return d2, conf
+              cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int | None = None,
+              region: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Depth and confidence [0, 1]: the coarse-to-fine sweep, refined by PatchMatch when ``cfg.refine`` says so.
+
+    ``region`` (bool [H, W], None = every pixel, see :func:`mvs_region`): the full-resolution sweep level and
+    PatchMatch run only there; outside it ``cfg.background`` decides: 'coarse' keeps the sweep's
+    1/2-resolution depth and its confidence, 'none' gives no depth (NaN, confidence 0).
+    """
+    d, c = sweep_depth(ref_rgb, K, sources, cfg, depth_range, best_of, region)
+    if cfg.refine == "patchmatch":
+        bo = best_of or max(1, len(sources) // 2)
+        d2, cost, alt = patchmatch(ref_rgb, K, sources, d, cfg, depth_range, bo, region)
+        unique = np.sqrt(np.clip(1.0 - (cost + 0.02) / (alt + 0.02), 0.0, 1.0))  # + 0.02: equal costs near 0 are flat
+        conf = (np.exp(-np.log(2.0) * cost / cfg.pm_cost_half) * unique).astype(np.float32)
+        conf[cost >= 2.4] = 0.0
+        d2 = np.where(cost >= 2.4, np.nan, d2).astype(np.float32)
+        if region is None:
+            return d2, conf
+        d, c = np.where(region, d2, d), np.where(region, conf, c)
+    if region is not None and cfg.background == "none":
+        d, c = np.where(region, d, np.nan), np.where(region, c, 0.0)
+    return d.astype(np.float32), c.astype(np.float32)
 
 
 def select_views(target: Any, cams: list[Any], max_angle_deg: float) -> list[Any]:
@@ -373,12 +448,37 @@ def select_views(target: Any, cams: list[Any], max_angle_deg: float) -> list[Any
     return near or [min(others, key=lambda c: ang[c.name])]
 
 
-def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig
-            ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+def _project_region(depth: np.ndarray, region: np.ndarray, K: np.ndarray, K_dst: np.ndarray,
+                    dst_from_src: np.ndarray, size: tuple[int, int], dilate: int) -> np.ndarray:
+    """Where the ``region`` pixels (bool [H, W]) with finite ``depth`` (m) land in another camera (intrinsics
+    ``K_dst``, image ``size = (W, H)``), dilated by ``dilate`` pixels: bool [H_dst, W_dst]."""
+    import cv2
+
+    from hoicap.geometry import pixel_rays, transform_points
+
+    W, H = size
+    ok = region & np.isfinite(depth)
+    rays = pixel_rays(K, depth.shape[::-1])[ok]
+    z = depth[ok].astype(np.float64)
+    q = transform_points(dst_from_src, np.concatenate([rays * z[:, None], z[:, None]], axis=1))
+    front = q[:, 2] > 1e-6
+    u = np.rint(q[front, 0] / q[front, 2] * K_dst[0, 0] + K_dst[0, 2]).astype(np.int64)
+    v = np.rint(q[front, 1] / q[front, 2] * K_dst[1, 1] + K_dst[1, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    m = np.zeros((H, W), np.uint8)
+    m[v[inside], u[inside]] = 1
+    r = max(dilate, 1)  # at least the gaps between splatted pixels
+    return cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+
+
+def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig,
+            regions: Callable[[int], np.ndarray | None] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Per timestep of the reference camera: plane sweep against the other calibrated cameras' matching frames.
 
     With ``cfg.consistency > 0`` the nearest other camera's depth is swept too, and reference pixels whose 3D
     point that camera sees at a different depth (relative difference > ``cfg.consistency``) get confidence 0.
+    ``regions(k)``: where full-resolution MVS runs in frame ``k`` (:func:`mvs_region`; None = everywhere); the
+    nearest camera's region is where the reference's region lands in it (by the reference's depth).
     """
     from hoicap.capture.sync import match_frames
     from hoicap.reconstruct.points import consistency
@@ -399,7 +499,7 @@ def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig
     matches = {m[camera]: m for m in match_frames(ts)}
     centre = {c.name: -(c.rig_pose[:3, :3].T @ c.rig_pose[:3, 3]) for c in [ref, *others]}
     nearest = min(others, key=lambda c: float(np.linalg.norm(centre[c.name] - centre[camera])))
-    for i in frames:
+    for k, i in enumerate(frames):
         m = matches.get(i)
         if m is None:
             H, W = ref.height, ref.width
@@ -407,14 +507,19 @@ def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig
             continue
         rgb = {c.name: session.rgb(c.name, m[c.name]) for c in [ref, *others]}
 
-        def sweep_for(target: Any, rgb: dict[str, np.ndarray] = rgb) -> tuple[np.ndarray, np.ndarray]:
+        def sweep_for(target: Any, region: np.ndarray | None, rgb: dict[str, np.ndarray] = rgb
+                      ) -> tuple[np.ndarray, np.ndarray]:
             srcs = [(rgb[c.name], c.intrinsics, c.rig_pose @ invert_pose(target.rig_pose))
                     for c in select_views(target, [ref, *others], cfg.max_view_angle_deg)]
-            return mvs_depth(rgb[target.name], target.intrinsics, srcs, cfg)
+            return mvs_depth(rgb[target.name], target.intrinsics, srcs, cfg, region=region)
 
-        d, c = sweep_for(ref)
+        region = regions(k) if regions is not None else None
+        d, c = sweep_for(ref, region)
         if cfg.consistency > 0:
-            d_n, c_n = sweep_for(nearest)
+            reg_n = None if region is None else _project_region(
+                d, region, ref.intrinsics, nearest.intrinsics, nearest.rig_pose @ invert_pose(ref.rig_pose),
+                (nearest.width, nearest.height), cfg.mask_dilate)
+            d_n, c_n = sweep_for(nearest, reg_n)
             d_n = np.where(c_n >= 0.1, d_n, np.nan)
             ok = consistency(d, ref.rig_pose, ref.intrinsics, [(d_n, nearest.rig_pose, nearest.intrinsics)],
                              cfg.consistency, require_seen=True)
@@ -423,9 +528,10 @@ def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig
 
 
 def video_mvs(session: Session, camera: str, frames: list[int], cam_from_world: np.ndarray, K: np.ndarray,
-              cfg: SweepConfig, depth_ranges: list[tuple[float, float] | None] | None = None
-              ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """Per frame: plane sweep against ``cfg.neighbours`` posed temporal neighbours on each side (SfM poses)."""
+              cfg: SweepConfig, depth_ranges: list[tuple[float, float] | None] | None = None,
+              regions: Callable[[int], np.ndarray | None] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per frame: plane sweep against ``cfg.neighbours`` posed temporal neighbours on each side (SfM poses);
+    ``regions(k)``: where full-resolution MVS runs in frame ``k`` (:func:`mvs_region`; None = everywhere)."""
     n = len(frames)
     posed = np.isfinite(cam_from_world[:, 0, 0])
     cam = session.camera(camera)
@@ -437,4 +543,5 @@ def video_mvs(session: Session, camera: str, frames: list[int], cam_from_world: 
             continue
         srcs = [(session.rgb(camera, frames[j]), K, cam_from_world[j] @ invert_pose(cam_from_world[k])) for j in nb]
         rng = depth_ranges[k] if depth_ranges else None
-        yield mvs_depth(session.rgb(camera, frames[k]), K, srcs, cfg, rng, best_of=len(srcs))
+        yield mvs_depth(session.rgb(camera, frames[k]), K, srcs, cfg, rng, best_of=len(srcs),
+                        region=regions(k) if regions is not None else None)
