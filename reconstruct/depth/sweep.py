@@ -1,4 +1,4 @@
-"""Plane-sweep stereo in torch (kornia warps and box filters): ``rig-mvs`` (synchronised calibrated views per
+"""Plane-sweep stereo in torch (warps and separable box filters): ``rig-mvs`` (synchronised calibrated views per
 timestep) and ``video-mvs`` (temporal neighbours of one camera posed by SfM).
 
 Coarse to fine per reference image: a sweep over fronto-parallel planes uniform in inverse depth at 1/4
@@ -64,7 +64,6 @@ def _warp(view: _View, rays: Any, depth: Any) -> Any:
     """Source grey image seen from the reference at per-pixel depths ``depth`` [D, H, W] -> [D, 1, H, W]
     (NaN where the point falls outside the source image or behind it)."""
     import torch
-    from kornia.geometry.conversions import normalize_pixel_coordinates
 
     D, H, W = depth.shape
     X = rays[None] * depth[..., None]  # [D, H, W, 3] reference camera frame
@@ -72,20 +71,28 @@ def _warp(view: _View, rays: Any, depth: Any) -> Any:
     z = Xs[..., 2:3]
     uv = (Xs[..., :2] / z.clamp(min=1e-6)) @ view.K[:2, :2].T + view.K[:2, 2]
     Hs, Ws = view.gray.shape[-2:]
-    grid = normalize_pixel_coordinates(uv, Hs, Ws)
+    grid = uv * torch.tensor([2.0 / (Ws - 1), 2.0 / (Hs - 1)], device=uv.device) - 1  # grid_sample's [-1, 1]
     out = torch.nn.functional.grid_sample(view.gray.expand(D, -1, -1, -1), grid, mode="bilinear",
                                           padding_mode="zeros", align_corners=True)
     bad = (z[..., 0] <= 0) | (grid.abs() > 1).any(-1)
     return out.masked_fill(bad[:, None], float("nan"))
 
 
+def _blur(x: Any, k: tuple[int, int]) -> Any:
+    """Mean over ``k`` windows of x [B, C, H, W], borders reflected (as kornia's ``box_blur``), as two separable
+    1-D averages (2k instead of k^2 operations per pixel)."""
+    import torch.nn.functional as F
+
+    ph, pw = k[0] // 2, k[1] // 2
+    x = F.pad(x, (pw, pw, ph, ph), mode="reflect")
+    return F.avg_pool2d(F.avg_pool2d(x, (1, k[1]), stride=1), (k[0], 1), stride=1)
+
+
 def _ref_stats(ref: Any, window: int) -> tuple[Any, Any]:
     """Local mean and variance of the reference grey image [1, 1, H, W] over ``window`` patches."""
-    from kornia.filters import box_blur
-
     k = (window, window)
-    mr = box_blur(ref, k)
-    return mr, box_blur(ref * ref, k) - mr * mr
+    mr = _blur(ref, k)
+    return mr, _blur(ref * ref, k) - mr * mr
 
 
 def _ncc_cost(ref: Any, warped: Any, window: int, stats: tuple[Any, Any] | None = None) -> Any:
@@ -94,16 +101,15 @@ def _ncc_cost(ref: Any, warped: Any, window: int, stats: tuple[Any, Any] | None 
     ``stats``: the reference's (mean, variance) from :func:`_ref_stats`, computed once per image.
     """
     import torch
-    from kornia.filters import box_blur
 
     valid = torch.isfinite(warped)
     w = torch.nan_to_num(warped, nan=0.0)
     k = (window, window)
     mr, vr = stats if stats is not None else _ref_stats(ref, window)
-    m = box_blur(valid.float(), k)
-    mw = box_blur(w, k)
-    vw = box_blur(w * w, k) - mw * mw
-    cov = box_blur(ref * w, k) - mr * mw
+    m = _blur(valid.float(), k)
+    mw = _blur(w, k)
+    vw = _blur(w * w, k) - mw * mw
+    cov = _blur(ref * w, k) - mr * mw
     ncc = cov / torch.sqrt((vr * vw).clamp(min=1e-10))
     cost = (1.0 - ncc.clamp(-1, 1))[:, 0]
     # textureless patches (no variance) and patches leaving the source image carry no information
@@ -147,7 +153,7 @@ def _resize(rgb: np.ndarray, s: float) -> np.ndarray:
     return cv2.resize(rgb, (round(rgb.shape[1] * s), round(rgb.shape[0] * s)), interpolation=cv2.INTER_AREA)
 
 
-def _box(region: np.ndarray | None, margin: int) -> tuple[slice, slice]:
+def _bbox(region: np.ndarray | None, margin: int) -> tuple[slice, slice]:
     """The bounding box of ``region`` (bool [H, W]; None = all) widened by ``margin`` pixels."""
     if region is None:
         return slice(None), slice(None)
@@ -179,7 +185,7 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
     best_of = best_of or max(1, (len(sources) + 1) // 2)
     lo, hi = depth_range or (cfg.min_depth, cfg.max_depth)
     H, W = ref_rgb.shape[:2]
-    box = _box(region, cfg.window + 2)
+    box = _bbox(region, cfg.window + 2)
     with torch.no_grad():
         inv = prev_second = c_best = None
         step = (1.0 / lo - 1.0 / hi) / (cfg.planes - 1)
