@@ -60,7 +60,44 @@ def bench_pipeline(name: str, capture: dict[str, Any], config: dict[str, Any], t
             "inconsistent_removed": scan.stages["points"].info.get("inconsistent_removed"),
             "depth_abs_rel": round(res["depth_abs_rel"], 5),
             "ate": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in res.get("ate", {}).items()},
-            "points_per_frame_median": scan.stages["points"].info["points_per_frame_median"]}
+            "points_per_frame_median": scan.stages["points"].info["points_per_frame_median"],
+            "depth_seconds_per_frame": scan.stages["depth"].info.get("seconds_per_frame")}
+
+
+def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 8) -> dict[str, Any]:
+    """MVS at 640x480, old (``sweep.region='all'``: every pixel at full resolution, the path before masks were
+    used) vs new (the default: the dilated masks at full resolution, a coarse background), same run: depth-stage
+    seconds per frame and the Chamfer of the labelled points to GT."""
+    rig = dict(scene="pour", cameras=4, frames=2, width=640, height=480, seed=5)
+    hand = dict(scene="pour", camera_path="handheld", frames=12, width=640, height=480, seed=6)
+    out: dict[str, Any] = {}
+    for name, cap, frames in (("rig-mvs (4 cameras)", rig, rig_frames), ("sfm + video-mvs", hand, video_frames)):
+        for label, region in (("old (region=all)", "all"), ("new (region=masks)", "masks")):
+            r = bench_pipeline(f"{name[:3]}-{region}", cap, {"masks": "gt", "frames": {"max_frames": frames},
+                                                             "depth": {"sweep": {"region": region}}}, tmp)
+            out[f"{name}, {label}"] = {"frames": r["frames"], "depth_seconds_per_frame": r["depth_seconds_per_frame"],
+                                       "chamfer_mean_mm": r["chamfer_mean_mm"],
+                                       "points_per_label_static_frames": r["points_per_label_static_frames"],
+                                       "depth_abs_rel": r["depth_abs_rel"]}
+    return out
+
+
+def bench_points_speed(repeats: int = 3) -> dict[str, Any]:
+    """The points stage on 640x480 RGB-D frames: seconds per frame (median of ``repeats`` runs of the stage)."""
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.formats.scan import Scan
+    from hoicap.reconstruct.pipeline import run
+
+    cap = cached_capture(scene="pour", cameras=1, frames=8, width=640, height=480, depth=True, seed=1)
+    tmp = Path(tempfile.mkdtemp())
+    run(cap, tmp / "scan", {"masks": "gt"})
+    times = []
+    for seed in range(1, repeats + 1):  # a changed points config reruns only the points stage
+        scan = Scan.read(run(cap, tmp / "scan", {"masks": "gt", "points": {"seed": seed}}))
+        times.append(scan.stages["points"].info["seconds_per_frame"])
+    shutil.rmtree(tmp, ignore_errors=True)
+    return {"frames": 8, "seconds_per_frame_median": round(float(np.median(times)), 3),
+            "seconds_per_frame_runs": [round(t, 3) for t in times]}
 
 
 def bench_loops(frames: int = 32) -> dict[str, Any]:
@@ -220,6 +257,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path)
     ap.add_argument("--quick", action="store_true", help="Fewer frames; skip the full fox and 7-Scenes runs.")
+    ap.add_argument("--speed", action="store_true", help="Only the 640x480 depth (old vs new) and points timings.")
     args = ap.parse_args()
     import torch
 
@@ -232,6 +270,14 @@ def main() -> None:
     rigs = {c: dict(scene="pour", cameras=c, frames=2 if q else 4, width=320, height=240, seed=5) for c in (2, 3, 4)}
     rgbd_rig = dict(scene="pour", cameras=3, frames=4, width=320, height=240, seed=5, depth=True)
     mono = dict(scene="pour", camera_path="handheld", frames=16, width=320, height=240, seed=6)
+    if args.speed:
+        res["points stage 640x480 RGB-D"] = bench_points_speed()
+        res["depth 640x480, old vs new"] = bench_depth_speed(tmp)
+        text = json.dumps(res, indent=2)
+        print(text)
+        if args.out:
+            args.out.write_text(text)
+        return
     res["sensor + rig poses"] = bench_pipeline("sensor", rgbd, {"masks": "gt"}, tmp)
     res["sensor + sfm poses"] = bench_pipeline("sfm", hand, {"masks": "gt", "poses": {"source": "sfm"},
                                                              "depth": {"source": "sensor"}}, tmp)

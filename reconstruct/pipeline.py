@@ -102,8 +102,10 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
 
     def points() -> tuple[dict, dict]:
         mode, why = _consistency_mode(cfg, session, camera, depth_src, pose_src)
-        return ({"masks": labels.description, "consistency": mode, "consistency_why": why},
-                _run_points(cfg, session, camera, sel, w, labels, mode))
+        t0 = time.perf_counter()
+        info = _run_points(cfg, session, camera, sel, w, labels, mode)
+        info["seconds_per_frame"] = round((time.perf_counter() - t0) / max(len(sel), 1), 4)
+        return {"masks": labels.description, "consistency": mode, "consistency_why": why}, info
     _stage(w, "points", as_dict(cfg.points), rerun, points)
     return out
 

@@ -408,13 +408,16 @@ def mvs_region(labels: np.ndarray | None, cfg: SweepConfig) -> np.ndarray | None
     ``cfg.mask_dilate`` pixels (bool [H, W]); None (every pixel) with ``cfg.region='all'`` or no label map."""
     if cfg.region == "all" or labels is None:
         return None
+    return _dilate(np.asarray(labels) > 0, cfg.mask_dilate)
+
+
+def _dilate(mask: np.ndarray, r: float) -> np.ndarray:
+    """The pixels within Euclidean distance ``r`` (pixels) of ``mask`` (bool [H, W])."""
     import cv2
 
-    m = (np.asarray(labels) > 0).astype(np.uint8)
-    r = cfg.mask_dilate
-    if r > 0:
-        m = cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-    return m > 0
+    if r <= 0 or not mask.any():
+        return mask.copy()
+    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= r
 
 
 def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
@@ -458,8 +461,6 @@ def _project_region(depth: np.ndarray, region: np.ndarray, K: np.ndarray, K_dst:
                     dst_from_src: np.ndarray, size: tuple[int, int], dilate: int) -> np.ndarray:
     """Where the ``region`` pixels (bool [H, W]) with finite ``depth`` (m) land in another camera (intrinsics
     ``K_dst``, image ``size = (W, H)``), dilated by ``dilate`` pixels: bool [H_dst, W_dst]."""
-    import cv2
-
     from hoicap.geometry import pixel_rays, transform_points
 
     W, H = size
@@ -471,10 +472,9 @@ def _project_region(depth: np.ndarray, region: np.ndarray, K: np.ndarray, K_dst:
     u = np.rint(q[front, 0] / q[front, 2] * K_dst[0, 0] + K_dst[0, 2]).astype(np.int64)
     v = np.rint(q[front, 1] / q[front, 2] * K_dst[1, 1] + K_dst[1, 2]).astype(np.int64)
     inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    m = np.zeros((H, W), np.uint8)
-    m[v[inside], u[inside]] = 1
-    r = max(dilate, 1)  # at least the gaps between splatted pixels
-    return cv2.dilate(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+    m = np.zeros((H, W), bool)
+    m[v[inside], u[inside]] = True
+    return _dilate(m, max(dilate, 1.5))  # at least the gaps between splatted pixels
 
 
 def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig,
