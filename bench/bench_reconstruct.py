@@ -83,21 +83,50 @@ def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 8) -> 
 
 
 def bench_points_speed(repeats: int = 3) -> dict[str, Any]:
-    """The points stage on 640x480 RGB-D frames: seconds per frame (median of ``repeats`` runs of the stage)."""
+    """The points stage on 640x480 RGB-D frames (8 frames, GT masks): its seconds per frame (median of
+    ``repeats`` reruns of the stage), and the outlier removal alone, Open3D per label (the path before) vs the
+    pixel grid (now), on the same frames in the same process."""
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.formats.scan import Scan
+    from hoicap.formats.session import Session
+    from hoicap.geometry import pixel_rays
     from hoicap.reconstruct.pipeline import run
+    from hoicap.reconstruct.points import remove_outliers, remove_outliers_grid
 
     cap = cached_capture(scene="pour", cameras=1, frames=8, width=640, height=480, depth=True, seed=1)
     tmp = Path(tempfile.mkdtemp())
-    run(cap, tmp / "scan", {"masks": "gt"})
-    times = []
+    scan = Scan.read(run(cap, tmp / "scan", {"masks": "gt"}))
+    stage = []
     for seed in range(1, repeats + 1):  # a changed points config reruns only the points stage
         scan = Scan.read(run(cap, tmp / "scan", {"masks": "gt", "points": {"seed": seed}}))
-        times.append(scan.stages["points"].info["seconds_per_frame"])
+        stage.append(scan.stages["points"].info["seconds_per_frame"])
+    s = Session.read(cap)
+    o3d_t, grid_t, same = [], [], True
+    for k in range(len(scan)):
+        d, c = scan.depth(k)
+        ok = np.isfinite(d) & (d > 0) & (c >= 0.5)
+        H, W = d.shape
+        z = d[ok].astype(np.float64)
+        pc = np.concatenate([pixel_rays(scan.K, (W, H))[ok] * z[:, None], z[:, None]], 1)
+        lab = s.gt.masks("cam0", k)[ok]
+        t = time.perf_counter()
+        ref = np.ones(len(pc), bool)
+        for v in np.unique(lab):
+            sel = np.flatnonzero(lab == v)
+            ref[sel] = remove_outliers(pc[sel], 16, 2.0)
+        o3d_t.append(time.perf_counter() - t)
+        got, dt = _timed(lambda pc=pc, ok=ok, lab=lab, W=W, H=H: remove_outliers_grid(
+            pc, np.argwhere(ok), lab, scan.K, (W, H), 16, 2.0))
+        grid_t.append(dt)
+        same &= bool(np.array_equal(got, ref))
     shutil.rmtree(tmp, ignore_errors=True)
-    return {"frames": 8, "seconds_per_frame_median": round(float(np.median(times)), 3),
-            "seconds_per_frame_runs": [round(t, 3) for t in times]}
+    return {"frames": len(scan), "stage_seconds_per_frame_median": round(float(np.median(stage)), 3),
+            "stage_seconds_per_frame_runs": [round(t, 3) for t in stage],
+            "outliers_open3d_seconds_per_frame_median": round(float(np.median(o3d_t)), 3),
+            "outliers_grid_seconds_per_frame_median": round(float(np.median(grid_t)), 3),
+            "stage_before_seconds_per_frame_estimate": round(float(np.median(stage) - np.median(grid_t)
+                                                                   + np.median(o3d_t)), 3),
+            "same_points_as_open3d": same}
 
 
 def bench_loops(frames: int = 32) -> dict[str, Any]:

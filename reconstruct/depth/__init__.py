@@ -15,7 +15,9 @@ MEANINGS = {
               "when the session has no confidence",
     "rig-mvs": "exp(-ln2 x c / pm_cost_half) of the slanted-window (PatchMatch) 1 - NCC cost c, best view(s); 0 "
                "where the nearest camera's depth disagrees (sweep.consistency) or no view saw texture "
-               "(refine='none': exp(-c / cost_scale) x sqrt(1 - best/second-best cost) of the plane sweep)",
+               "(refine='none': exp(-c / cost_scale) x sqrt(1 - best/second-best cost) of the plane sweep); outside "
+               "the dilated hand/object masks (sweep.region='masks', background='coarse') that plane-sweep "
+               "confidence at 1/2 resolution, 0 with background='none'",
     "video-mvs": "as rig-mvs with the cost averaged over all temporal neighbours: moving parts match no neighbour "
                  "and get low confidence",
     "hand-lift": "exp(-(PnP reprojection RMSE / hand pixel size) / 0.1) x MediaPipe landmark score; only hand pixels",
