@@ -64,14 +64,17 @@ def bench_pipeline(name: str, capture: dict[str, Any], config: dict[str, Any], t
             "depth_seconds_per_frame": scan.stages["depth"].info.get("seconds_per_frame")}
 
 
-def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 8) -> dict[str, Any]:
-    """MVS at 640x480, old (``sweep.region='all'``: every pixel at full resolution, the path before masks were
+def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 8, size: tuple[int, int] = (640, 480),
+                      video: bool = True) -> dict[str, Any]:
+    """MVS at ``size``, old (``sweep.region='all'``: every pixel at full resolution, the path before masks were
     used) vs new (the default: the dilated masks at full resolution, a coarse background), same run: depth-stage
     seconds per frame and the Chamfer of the labelled points to GT."""
-    rig = dict(scene="pour", cameras=4, frames=2, width=640, height=480, seed=5)
-    hand = dict(scene="pour", camera_path="handheld", frames=12, width=640, height=480, seed=6)
+    W, H = size
+    rig = dict(scene="pour", cameras=4, frames=2, width=W, height=H, seed=5)
+    hand = dict(scene="pour", camera_path="handheld", frames=12, width=W, height=H, seed=6)
     out: dict[str, Any] = {}
-    for name, cap, frames in (("rig-mvs (4 cameras)", rig, rig_frames), ("sfm + video-mvs", hand, video_frames)):
+    runs = [("rig-mvs (4 cameras)", rig, rig_frames)] + ([("sfm + video-mvs", hand, video_frames)] if video else [])
+    for name, cap, frames in runs:
         for label, region in (("old (region=all)", "all"), ("new (region=masks)", "masks")):
             r = bench_pipeline(f"{name[:3]}-{region}", cap, {"masks": "gt", "frames": {"max_frames": frames},
                                                              "depth": {"sweep": {"region": region}}}, tmp)
@@ -84,14 +87,13 @@ def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 8) -> 
 
 def bench_points_speed(repeats: int = 3) -> dict[str, Any]:
     """The points stage on 640x480 RGB-D frames (8 frames, GT masks): its seconds per frame (median of
-    ``repeats`` reruns of the stage), and the outlier removal alone, Open3D per label (the path before) vs the
-    pixel grid (now), on the same frames in the same process."""
+    ``repeats`` reruns of the stage) and the share of Open3D's statistical outlier removal in it."""
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.formats.scan import Scan
     from hoicap.formats.session import Session
     from hoicap.geometry import pixel_rays
     from hoicap.reconstruct.pipeline import run
-    from hoicap.reconstruct.points import remove_outliers, remove_outliers_grid
+    from hoicap.reconstruct.points import remove_outliers
 
     cap = cached_capture(scene="pour", cameras=1, frames=8, width=640, height=480, depth=True, seed=1)
     tmp = Path(tempfile.mkdtemp())
@@ -101,7 +103,7 @@ def bench_points_speed(repeats: int = 3) -> dict[str, Any]:
         scan = Scan.read(run(cap, tmp / "scan", {"masks": "gt", "points": {"seed": seed}}))
         stage.append(scan.stages["points"].info["seconds_per_frame"])
     s = Session.read(cap)
-    o3d_t, grid_t, same = [], [], True
+    o3d_t = []
     for k in range(len(scan)):
         d, c = scan.depth(k)
         ok = np.isfinite(d) & (d > 0) & (c >= 0.5)
@@ -110,23 +112,13 @@ def bench_points_speed(repeats: int = 3) -> dict[str, Any]:
         pc = np.concatenate([pixel_rays(scan.K, (W, H))[ok] * z[:, None], z[:, None]], 1)
         lab = s.gt.masks("cam0", k)[ok]
         t = time.perf_counter()
-        ref = np.ones(len(pc), bool)
         for v in np.unique(lab):
-            sel = np.flatnonzero(lab == v)
-            ref[sel] = remove_outliers(pc[sel], 16, 2.0)
+            remove_outliers(pc[lab == v], 16, 2.0)
         o3d_t.append(time.perf_counter() - t)
-        got, dt = _timed(lambda pc=pc, ok=ok, lab=lab, W=W, H=H: remove_outliers_grid(
-            pc, np.argwhere(ok), lab, scan.K, (W, H), 16, 2.0))
-        grid_t.append(dt)
-        same &= bool(np.array_equal(got, ref))
     shutil.rmtree(tmp, ignore_errors=True)
     return {"frames": len(scan), "stage_seconds_per_frame_median": round(float(np.median(stage)), 3),
             "stage_seconds_per_frame_runs": [round(t, 3) for t in stage],
-            "outliers_open3d_seconds_per_frame_median": round(float(np.median(o3d_t)), 3),
-            "outliers_grid_seconds_per_frame_median": round(float(np.median(grid_t)), 3),
-            "stage_before_seconds_per_frame_estimate": round(float(np.median(stage) - np.median(grid_t)
-                                                                   + np.median(o3d_t)), 3),
-            "same_points_as_open3d": same}
+            "outliers_open3d_seconds_per_frame_median": round(float(np.median(o3d_t)), 3)}
 
 
 def bench_loops(frames: int = 32) -> dict[str, Any]:

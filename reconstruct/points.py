@@ -93,70 +93,6 @@ def remove_outliers(xyz: np.ndarray, neighbors: int, std_ratio: float) -> np.nda
     return keep
 
 
-def remove_outliers_grid(pc: np.ndarray, pixels: np.ndarray, labels: np.ndarray, K: np.ndarray,
-                         size: tuple[int, int], neighbors: int, std_ratio: float, radius: int = 2) -> np.ndarray:
-    """Boolean keep-mask [N]: :func:`remove_outliers` per label (Open3D's statistical outlier removal, the same
-    points) for points back-projected from an undistorted depth image, faster.
-
-    ``pc`` [N, 3] camera-frame points (m), ``pixels`` [N, 2] their (row, column), ``labels`` [N], ``K`` the
-    pinhole intrinsics, ``size = (W, H)``. A point's ``neighbors - 1`` nearest others are searched among the
-    same label's points in its (2 ``radius`` + 1)^2 pixel window; the result is exact when the farthest of them
-    is nearer than any point outside the window can be: a point whose pixel is d >= ``radius`` + 1 columns
-    away lies at least ``z d / (fx sqrt(1 + x^2))`` from it (x the normalised image coordinate), rows alike.
-    The other points get a KD-tree search. Then Open3D's rule per label: the mean distance to the
-    ``neighbors`` nearest (itself included) must be > 0 and < mean + ``std_ratio`` x std over the label.
-    """
-    N = len(pc)
-    keep = np.ones(N, bool)
-    if neighbors <= 0 or N == 0:
-        return keep
-    W, H = size
-    k1 = neighbors - 1
-    rad = radius
-    # padded images of the points and labels (NaN / -1 = no point): the window's shifts are plain slices
-    img = np.full((H + 2 * rad, W + 2 * rad, 3), np.nan)
-    lab = np.full((H + 2 * rad, W + 2 * rad), -1, np.int32)
-    img[pixels[:, 0] + rad, pixels[:, 1] + rad] = pc
-    lab[pixels[:, 0] + rad, pixels[:, 1] + rad] = labels
-    centre, lab_c = img[rad:rad + H, rad:rad + W], lab[rad:rad + H, rad:rad + W]
-    cand = []
-    for dy in range(-rad, rad + 1):
-        for dx in range(-rad, rad + 1):
-            if dy == 0 and dx == 0:
-                continue
-            sl = (slice(rad + dy, rad + dy + H), slice(rad + dx, rad + dx + W))
-            d = np.sqrt(((img[sl] - centre) ** 2).sum(-1))
-            d[(lab[sl] != lab_c) | np.isnan(d)] = np.inf
-            cand.append(d[pixels[:, 0], pixels[:, 1]])
-    dists = np.stack(cand, 1)  # [N, (2r+1)^2 - 1]
-    sums = np.zeros(N)
-    exact = np.zeros(N, bool)
-    if k1 <= dists.shape[1]:
-        near = np.partition(dists, k1 - 1, axis=1)[:, :k1] if k1 > 0 else np.zeros((N, 0))
-        far = near.max(1) if k1 > 0 else np.zeros(N)
-        xmax = max(abs(-K[0, 2] / K[0, 0]), abs((W - 1 - K[0, 2]) / K[0, 0]))
-        ymax = max(abs(-K[1, 2] / K[1, 1]), abs((H - 1 - K[1, 2]) / K[1, 1]))
-        step = min(1 / (K[0, 0] * np.sqrt(1 + xmax ** 2)), 1 / (K[1, 1] * np.sqrt(1 + ymax ** 2)))
-        bound = pc[:, 2] * (radius + 1) * step * (1 - 1e-9)
-        exact = np.isfinite(far) & (far < bound)
-        sums[exact] = near[exact].sum(1)
-    for value in np.unique(labels):
-        sel = np.flatnonzero(labels == value)
-        if len(sel) <= neighbors:
-            continue  # as remove_outliers: too few points to judge
-        rest = sel[~exact[sel]]
-        if len(rest):
-            from scipy.spatial import cKDTree
-
-            d, _ = cKDTree(pc[sel]).query(pc[rest], k=neighbors)
-            sums[rest] = d.sum(1)
-        avg = sums[sel] / neighbors
-        mean = avg.mean()
-        std = np.sqrt(np.sum(np.where(avg > 0, (avg - mean) ** 2, 0.0)) / (len(sel) - 1))
-        keep[sel] = (avg > 0) & (avg < mean + std_ratio * std)
-    return keep
-
-
 def frame_points(rgb: np.ndarray, depth: np.ndarray, confidence: np.ndarray, labels: np.ndarray | None,
                  K: np.ndarray, cam_from_world: np.ndarray, cfg: PointsConfig, dist: list[float] | None = None,
                  keep: np.ndarray | None = None, rng: np.random.Generator | None = None) -> tuple[Cloud, dict]:
@@ -178,13 +114,10 @@ def frame_points(rgb: np.ndarray, depth: np.ndarray, confidence: np.ndarray, lab
     lab = labels[ok].astype(np.uint8) if labels is not None else np.zeros(len(z), np.uint8)
     col, conf = rgb[ok], confidence[ok].astype(np.float32)
     info = {"valid_pixels": int(ok.sum())}
-    if dist is None or not np.any(dist):  # a pinhole depth image: the pixel grid finds the neighbours
-        keep_o = remove_outliers_grid(pc, np.argwhere(ok), lab, K, (W, H), cfg.outlier_neighbors, cfg.outlier_std)
-    else:
-        keep_o = np.ones(len(xyz), bool)
-        for value in np.unique(lab):
-            sel = np.flatnonzero(lab == value)
-            keep_o[sel] = remove_outliers(xyz[sel], cfg.outlier_neighbors, cfg.outlier_std)
+    keep_o = np.ones(len(xyz), bool)
+    for value in np.unique(lab):
+        sel = np.flatnonzero(lab == value)
+        keep_o[sel] = remove_outliers(xyz[sel], cfg.outlier_neighbors, cfg.outlier_std)
     info["outliers_removed"] = int((~keep_o).sum())
     xyz, col, conf, lab = xyz[keep_o], col[keep_o], conf[keep_o], lab[keep_o]
     if len(xyz) > cfg.max_points:
