@@ -60,7 +60,65 @@ def bench_pipeline(name: str, capture: dict[str, Any], config: dict[str, Any], t
             "inconsistent_removed": scan.stages["points"].info.get("inconsistent_removed"),
             "depth_abs_rel": round(res["depth_abs_rel"], 5),
             "ate": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in res.get("ate", {}).items()},
-            "points_per_frame_median": scan.stages["points"].info["points_per_frame_median"]}
+            "points_per_frame_median": scan.stages["points"].info["points_per_frame_median"],
+            "depth_seconds_per_frame": scan.stages["depth"].info.get("seconds_per_frame")}
+
+
+def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 8, size: tuple[int, int] = (640, 480),
+                      video: bool = True) -> dict[str, Any]:
+    """MVS at ``size``, old (``sweep.region='all'``: every pixel at full resolution, the path before masks were
+    used) vs new (the default: the dilated masks at full resolution, a coarse background), same run: depth-stage
+    seconds per frame and the Chamfer of the labelled points to GT."""
+    W, H = size
+    rig = dict(scene="pour", cameras=4, frames=2, width=W, height=H, seed=5)
+    hand = dict(scene="pour", camera_path="handheld", frames=12, width=W, height=H, seed=6)
+    out: dict[str, Any] = {}
+    runs = [("rig-mvs (4 cameras)", rig, rig_frames)] + ([("sfm + video-mvs", hand, video_frames)] if video else [])
+    for name, cap, frames in runs:
+        for label, region in (("old (region=all)", "all"), ("new (region=masks)", "masks")):
+            r = bench_pipeline(f"{name[:3]}-{region}", cap, {"masks": "gt", "frames": {"max_frames": frames},
+                                                             "depth": {"sweep": {"region": region}}}, tmp)
+            out[f"{name}, {label}"] = {"frames": r["frames"], "depth_seconds_per_frame": r["depth_seconds_per_frame"],
+                                       "chamfer_mean_mm": r["chamfer_mean_mm"],
+                                       "points_per_label_static_frames": r["points_per_label_static_frames"],
+                                       "depth_abs_rel": r["depth_abs_rel"]}
+    return out
+
+
+def bench_points_speed(repeats: int = 3) -> dict[str, Any]:
+    """The points stage on 640x480 RGB-D frames (8 frames, GT masks): its seconds per frame (median of
+    ``repeats`` reruns of the stage) and the share of Open3D's statistical outlier removal in it."""
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.formats.scan import Scan
+    from hoicap.formats.session import Session
+    from hoicap.geometry import pixel_rays
+    from hoicap.reconstruct.pipeline import run
+    from hoicap.reconstruct.points import remove_outliers
+
+    cap = cached_capture(scene="pour", cameras=1, frames=8, width=640, height=480, depth=True, seed=1)
+    tmp = Path(tempfile.mkdtemp())
+    scan = Scan.read(run(cap, tmp / "scan", {"masks": "gt"}))
+    stage = []
+    for seed in range(1, repeats + 1):  # a changed points config reruns only the points stage
+        scan = Scan.read(run(cap, tmp / "scan", {"masks": "gt", "points": {"seed": seed}}))
+        stage.append(scan.stages["points"].info["seconds_per_frame"])
+    s = Session.read(cap)
+    o3d_t = []
+    for k in range(len(scan)):
+        d, c = scan.depth(k)
+        ok = np.isfinite(d) & (d > 0) & (c >= 0.5)
+        H, W = d.shape
+        z = d[ok].astype(np.float64)
+        pc = np.concatenate([pixel_rays(scan.K, (W, H))[ok] * z[:, None], z[:, None]], 1)
+        lab = s.gt.masks("cam0", k)[ok]
+        t = time.perf_counter()
+        for v in np.unique(lab):
+            remove_outliers(pc[lab == v], 16, 2.0)
+        o3d_t.append(time.perf_counter() - t)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return {"frames": len(scan), "stage_seconds_per_frame_median": round(float(np.median(stage)), 3),
+            "stage_seconds_per_frame_runs": [round(t, 3) for t in stage],
+            "outliers_open3d_seconds_per_frame_median": round(float(np.median(o3d_t)), 3)}
 
 
 def bench_loops(frames: int = 32) -> dict[str, Any]:
@@ -220,6 +278,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", type=Path)
     ap.add_argument("--quick", action="store_true", help="Fewer frames; skip the full fox and 7-Scenes runs.")
+    ap.add_argument("--speed", action="store_true", help="Only the 640x480 depth (old vs new) and points timings.")
     args = ap.parse_args()
     import torch
 
@@ -232,6 +291,14 @@ def main() -> None:
     rigs = {c: dict(scene="pour", cameras=c, frames=2 if q else 4, width=320, height=240, seed=5) for c in (2, 3, 4)}
     rgbd_rig = dict(scene="pour", cameras=3, frames=4, width=320, height=240, seed=5, depth=True)
     mono = dict(scene="pour", camera_path="handheld", frames=16, width=320, height=240, seed=6)
+    if args.speed:
+        res["points stage 640x480 RGB-D"] = bench_points_speed()
+        res["depth 640x480, old vs new"] = bench_depth_speed(tmp)
+        text = json.dumps(res, indent=2)
+        print(text)
+        if args.out:
+            args.out.write_text(text)
+        return
     res["sensor + rig poses"] = bench_pipeline("sensor", rgbd, {"masks": "gt"}, tmp)
     res["sensor + sfm poses"] = bench_pipeline("sfm", hand, {"masks": "gt", "poses": {"source": "sfm"},
                                                              "depth": {"source": "sensor"}}, tmp)

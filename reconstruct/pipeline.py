@@ -125,8 +125,10 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
 
     def points() -> tuple[dict, dict]:
         mode, why = _consistency_mode(cfg, session, camera, depth_src, pose_src)
-        return ({"masks": labels.description, "consistency": mode, "consistency_why": why},
-                _run_points(cfg, session, camera, sel, w, labels, mode))
+        t0 = time.perf_counter()
+        info = _run_points(cfg, session, camera, sel, w, labels, mode)
+        info["seconds_per_frame"] = round((time.perf_counter() - t0) / max(len(sel), 1), 4)
+        return {"masks": labels.description, "consistency": mode, "consistency_why": why}, info
     _stage(w, "points", as_dict(cfg.points), rerun, points, ["depth"], outputs=("points",))
     return out
 
@@ -285,16 +287,22 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         from hoicap.reconstruct.depth import sensor_depth
 
         it = sensor_depth(session, camera, sel)
-    elif src == "rig-mvs":
-        from hoicap.reconstruct.depth.sweep import rig_mvs
+    elif src in ("rig-mvs", "video-mvs"):
+        from hoicap.reconstruct.depth.sweep import mvs_region, rig_mvs, video_mvs
 
-        it = rig_mvs(view, camera, sel, cfg.depth.sweep)  # type: ignore[arg-type]
-    elif src == "video-mvs":
-        from hoicap.reconstruct.depth.sweep import video_mvs
+        def regions(k: int) -> np.ndarray | None:  # MVS only where the points stage keeps points
+            lab = labels.labels_for_frame(k)
+            if lab is not None and lab.shape != (small.height, small.width):  # label maps at the depth size
+                import cv2
 
-        K_small = scale_K(np.asarray(w.doc.K), small.width / W, small.height / H)
-        it = video_mvs(view, camera, sel, w.cam_from_world, K_small, cfg.depth.sweep,  # type: ignore[arg-type]
-                       _sfm_depth_ranges(w.root / "sfm" / "model", w.cam_from_world))
+                lab = cv2.resize(lab, (small.width, small.height), interpolation=cv2.INTER_NEAREST)
+            return mvs_region(lab, cfg.depth.sweep)
+        if src == "rig-mvs":
+            it = rig_mvs(view, camera, sel, cfg.depth.sweep, regions)  # type: ignore[arg-type]
+        else:
+            K_small = scale_K(np.asarray(w.doc.K), small.width / W, small.height / H)
+            it = video_mvs(view, camera, sel, w.cam_from_world, K_small, cfg.depth.sweep,  # type: ignore[arg-type]
+                           _sfm_depth_ranges(w.root / "sfm" / "model", w.cam_from_world), regions)
     elif src == "hand-lift":
         from hoicap.reconstruct.depth.handlift import hand_lift_depth
 
