@@ -5,10 +5,57 @@ from __future__ import annotations
 import numpy as np
 
 
+def nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation nearest (Frobenius) to each 3x3 matrix of ``R`` [..., 3, 3]: its polar factor ``U V^T`` by SVD,
+    with the sign flip that keeps ``det = +1``."""
+    R = np.asarray(R, dtype=np.float64)
+    out = np.full_like(R, np.nan)
+    ok = np.isfinite(R).all(axis=(-1, -2))  # an all-NaN "not posed" matrix stays NaN
+    U, _, Vt = np.linalg.svd(R[ok])
+    U[..., :, 2] *= np.sign(np.linalg.det(U @ Vt))[..., None]
+    out[ok] = U @ Vt
+    return out
+
+
+def rigid(T: np.ndarray) -> np.ndarray:
+    """Rigid transforms [..., 4, 4] nearest to ``T``: the rotation part projected onto SO(3), the last row
+    ``[0, 0, 0, 1]``, the translation kept (a copy)."""
+    T = np.asarray(T, dtype=np.float64)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = nearest_rotation(T[..., :3, :3])
+    out[..., :3, 3] = T[..., :3, 3]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def compose(*Ts: np.ndarray) -> np.ndarray:
+    """The product ``Ts[0] @ Ts[1] @ ...`` of rigid transforms [..., 4, 4], projected back onto SE(3), so a long
+    chain of compositions cannot drift out of it (round-off otherwise accumulates step by step)."""
+    out = np.asarray(Ts[0], dtype=np.float64)
+    for T in Ts[1:]:
+        out = out @ np.asarray(T, dtype=np.float64)
+    return rigid(out)
+
+
+def rotation_error(T: np.ndarray) -> np.ndarray:
+    """Largest ``|R R^T - I|`` entry of each rigid transform (or rotation) of ``T`` [..., 4, 4] / [..., 3, 3]
+    -> [...] (NaN for a NaN pose)."""
+    R = np.asarray(T, dtype=np.float64)[..., :3, :3]
+    return np.abs(R @ np.swapaxes(R, -1, -2) - np.eye(3)).max(axis=(-1, -2))
+
+
 def invert_pose(T: np.ndarray) -> np.ndarray:
-    """Invert rigid transforms [..., 4, 4] (``world_from_cam`` from ``cam_from_world``)."""
+    """Invert rigid transforms [..., 4, 4] (``world_from_cam`` from ``cam_from_world``).
+
+    The inverse is exact for the nearest rigid transform: a rotation part off SO(3) by more than round-off is
+    projected onto it first (its transpose is then its inverse), so inverting and composing cannot amplify
+    the error of a slightly non-orthonormal input.
+    """
     T = np.asarray(T, dtype=np.float64)
     R = T[..., :3, :3]
+    off = rotation_error(R) > 1e-12
+    if np.any(off):
+        R = np.where(off[..., None, None], nearest_rotation(R), R)
     t = T[..., :3, 3:]
     out = np.zeros_like(T)
     Rt = np.swapaxes(R, -1, -2)
