@@ -94,8 +94,23 @@ class SfmConfig:
 
 @dataclass(frozen=True)
 class OdometryConfig:
-    """Open3D RGB-D odometry with keyframes and a pose graph."""
+    """Open3D RGB-D odometry: frame-to-model tracking against a TSDF (default), or frame-to-frame and
+    frame-to-keyframe edges with loop closures and a pose graph."""
 
+    #: 'model': each frame is tracked (multi-scale point-to-plane ICP) against a depth map raycast from a TSDF
+    #: of the frames tracked so far; 'keyframes': hybrid (depth + intensity) frame to frame + frame to keyframe +
+    #: loops + pose graph; 'auto': 'model' unless the median frame is nearly one plane (min_normal_spread)
+    tracker: str = "auto"
+    #: tracker 'model': TSDF voxel size (m; the truncation is 8 voxels)
+    voxel_size: float = 0.01
+    #: tracker 'model': a frame whose ICP inliers cover less than this fraction of its valid depth pixels failed
+    #: (it keeps the constant-velocity guess and is not fused into the model)
+    min_track_fitness: float = 0.3
+    #: a frame whose surface normals spread less than this (smallest eigenvalue of their mean n n^T; ~0.24 in a
+    #: 7-Scenes room, ~0.03 on the synthetic table tops) is "nearly one plane", where point-to-plane ICP slides:
+    #: tracker 'model' tracks it with depth + intensity (Open3D's hybrid term), 'auto' picks 'keyframes' when
+    #: the median frame is
+    min_normal_spread: float = 0.1
     #: a new keyframe when the motion since the last one exceeds these (m, degrees)
     keyframe_translation: float = 0.10
     keyframe_rotation_deg: float = 10.0
@@ -125,6 +140,11 @@ class OdometryConfig:
     def __post_init__(self) -> None:
         if self.keyframe_translation <= 0 or self.keyframe_rotation_deg <= 0:
             raise InputError("odometry keyframe thresholds must be > 0")
+        _check_choice("odometry.tracker", self.tracker, ("auto", "model", "keyframes"))
+        if not 0.001 <= self.voxel_size <= 0.1:
+            raise InputError(f"odometry.voxel_size must be in [0.001, 0.1] m, got {self.voxel_size}")
+        if not 0 < self.scale <= 1:
+            raise InputError(f"odometry.scale must be in (0, 1], got {self.scale}")
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,11 @@
-"""RGB-D odometry with Open3D (legacy pipelines): frame-to-frame and frame-to-keyframe edges, loop closures
-between keyframes that see the same place, and a global pose-graph optimisation (Levenberg-Marquardt)."""
+"""RGB-D odometry with Open3D.
+
+Two trackers: ``model`` (default) tracks each frame against a depth map raycast from a TSDF of the frames tracked
+so far (Open3D's tensor SLAM pieces, KinectFusion-style frame-to-model point-to-plane ICP, coarse to fine), so
+the error does not accumulate frame by frame; ``keyframes`` (legacy pipelines) chains frame-to-frame and
+frame-to-keyframe edges, adds loop closures between keyframes that see the same place, and optimises the pose
+graph (Levenberg-Marquardt). Every composed pose is projected back onto SE(3) and the result is checked.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,7 @@ import numpy as np
 
 from hoicap.errors import InputError
 from hoicap.formats.session import Session
-from hoicap.geometry import invert_pose
+from hoicap.geometry import compose, invert_pose, rigid, rotation_error
 from hoicap.log import get_logger, progress
 from hoicap.reconstruct.config import OdometryConfig
 from hoicap.reconstruct.labels import LabelSource, NoLabels
@@ -33,10 +39,9 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
     """``cam_from_world`` of ``frames`` (session indices); the world is the first frame's camera.
 
     Hands and objects of the label maps (when given) get no depth here, so only the static scene drives
-    the odometry.
+    the odometry (and, with the ``model`` tracker, only the static scene is fused into the TSDF).
     """
     import cv2
-    import open3d as o3d
 
     cam = session.camera(camera)
     if not cam.has_depth:
@@ -45,16 +50,12 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
     K = cam.intrinsics
     s = cfg.scale
     W, H = round(cam.width * s), round(cam.height * s)
-    intr = o3d.camera.PinholeCameraIntrinsic(W, H, K[0, 0] * s, K[1, 1] * s, (K[0, 2] + 0.5) * s - 0.5,
-                                             (K[1, 2] + 0.5) * s - 0.5)
-    option = o3d.pipelines.odometry.OdometryOption()
-    option.depth_max = cfg.max_depth
-    option.depth_diff_max = cfg.depth_diff_max
-    jac = o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm()
-
+    Ks = np.array([[K[0, 0] * s, 0, (K[0, 2] + 0.5) * s - 0.5], [0, K[1, 1] * s, (K[1, 2] + 0.5) * s - 0.5],
+                   [0, 0, 1]])
     labels = labels or NoLabels()
 
-    def rgbd(k: int) -> Any:
+    def load(k: int) -> tuple[np.ndarray, np.ndarray]:
+        """RGB uint8 [H, W, 3] and depth float32 [H, W] (m, 0 = none) of frame ``k`` at the odometry's scale."""
         i = frames[k]
         rgb = session.rgb(camera, i)
         d = np.nan_to_num(session.depth(camera, i), nan=0.0).astype(np.float32)
@@ -64,13 +65,124 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
         if s != 1:
             rgb = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_AREA)
             d = cv2.resize(d, (W, H), interpolation=cv2.INTER_NEAREST)
+        return np.ascontiguousarray(rgb), d
+
+    n = len(frames)
+    images = [load(k) for k in progress(range(n), "odometry: loading", total=n)]
+    spread = np.array([_normal_spread(d, Ks) for _, d in images])
+    tracker = cfg.tracker
+    if tracker == "auto":  # a table top fills the view: point-to-plane ICP on the TSDF would slide along it
+        tracker = "model" if np.median(spread) >= cfg.min_normal_spread else "keyframes"
+    if tracker == "model":
+        world_from_cam, info = _track_to_model(images, Ks, spread < cfg.min_normal_spread, cfg)
+    else:
+        world_from_cam, info = _keyframe_graph(images, Ks, cfg)
+    Wc = rigid(world_from_cam)
+    err = float(np.max(rotation_error(Wc)))
+    if not np.isfinite(Wc).all() or err > 1e-9:  # cannot happen after rigid(); a guard for the scan's own check
+        raise PoseRefusal(f"RGB-D odometry produced invalid poses (rotation error {err:.1e}); try --poses sfm")
+    if info["failed"] > n // 2:
+        raise PoseRefusal(f"RGB-D odometry failed on {info['failed']} of {n - 1} frames (too little depth or "
+                          "texture, or too fast motion); try --poses sfm or a higher frame rate")
+    info.update({"tracker": tracker, "normal_spread_median": round(float(np.median(spread)), 3),
+                 "world": "the first frame's camera", "scale": "metric"})
+    return PoseResult(invert_pose(Wc), K, info)
+
+
+def _normal_spread(d: np.ndarray, Ks: np.ndarray) -> float:
+    """Smallest eigenvalue of the mean ``n n^T`` of the surface normals of depth ``d`` [H, W] (m, 0 = none):
+    about 1/3 for a room seen from inside, near 0 when one plane dominates (a table top), where point-to-plane
+    ICP cannot see sliding along the plane."""
+    from hoicap.geometry import backproject_depth
+
+    P = backproject_depth(np.where(d > 0, d, np.nan), Ks)
+    n = np.cross(P[1:-1, 2:] - P[1:-1, :-2], P[2:, 1:-1] - P[:-2, 1:-1]).reshape(-1, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    n = n[np.isfinite(n).all(axis=1)]
+    return float(np.linalg.eigvalsh(n.T @ n / len(n))[0]) if len(n) > 100 else 0.0
+
+
+def _track_to_model(images: list[tuple[np.ndarray, np.ndarray]], Ks: np.ndarray, planar: np.ndarray,
+                    cfg: OdometryConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    """Frame-to-model tracking: ``world_from_cam`` [F, 4, 4] of the RGB-D ``images`` (RGB uint8, depth m; intrinsics
+    ``Ks`` [3, 3] at their size) and what was measured. Each frame is registered (3 pyramid levels, initialised
+    with constant velocity) to the TSDF raycast at the previous pose, then fused into the TSDF: point-to-plane
+    ICP, or the hybrid (depth + intensity) term on the frames marked ``planar`` [F] (nearly one plane)."""
+    import open3d as o3d
+    import open3d.core as o3c
+
+    odometry, slam = o3d.t.pipelines.odometry, o3d.t.pipelines.slam
+    H, W = images[0][1].shape
+    dev = o3c.Device("CPU:0")
+    intr = o3c.Tensor(Ks, o3c.float64)
+    model = slam.Model(cfg.voxel_size, 16, 10_000, o3c.Tensor(np.eye(4)), dev)
+    frame, raycast = slam.Frame(H, W, intr, dev), slam.Frame(H, W, intr, dev)
+    criteria = [odometry.OdometryConvergenceCriteria(k) for k in (12, 6, 4)]  # coarse to fine
+    loss = odometry.OdometryLossParams(cfg.depth_diff_max)
+    trunc = 8.0  # voxels
+    pose, velocity = np.eye(4), np.eye(4)
+    world_from_cam, failed, fitness = [], 0, []
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        for k in progress(range(len(images)), "odometry", total=len(images)):
+            rgb, d = images[k]
+            frame.set_data_from_image("depth", o3d.t.geometry.Image(o3c.Tensor(d)))
+            frame.set_data_from_image("color", o3d.t.geometry.Image(o3c.Tensor(rgb.astype(np.float32) / 255)))
+            ok = True
+            if k > 0:
+                method = odometry.Method.Hybrid if planar[k] else odometry.Method.PointToPlane
+                try:  # velocity maps this frame's camera into the previous one (constant-velocity guess)
+                    r = odometry.rgbd_odometry_multi_scale(
+                        o3d.t.geometry.RGBDImage(frame.get_data_as_image("color"), frame.get_data_as_image("depth")),
+                        o3d.t.geometry.RGBDImage(raycast.get_data_as_image("color"),
+                                                 raycast.get_data_as_image("depth")),
+                        intr, o3c.Tensor(velocity), 1.0, cfg.max_depth, criteria, method, loss)
+                    step, fitness_px = rigid(r.transformation.numpy()), float(r.fitness)
+                except RuntimeError:  # "Singular 6x6 linear system": too few correspondences at some level
+                    step, fitness_px = velocity, 0.0
+                valid = max(int(np.count_nonzero((d > 0) & (d < cfg.max_depth))), 1)
+                fit = fitness_px * H * W / valid  # inliers per valid depth pixel
+                fitness.append(fit)
+                ok = bool(np.isfinite(step).all() and fit >= cfg.min_track_fitness
+                          and not _moves_more(invert_pose(velocity) @ step, cfg.max_jump, 30.0)
+                          and not _moves_more(step, cfg.max_jump, 30.0))
+                if not ok:  # keep the guess; the frame is not fused, so a wrong step cannot corrupt the model
+                    failed += 1
+                    step = velocity
+                pose, velocity = compose(pose, step), step
+            world_from_cam.append(pose)
+            model.update_frame_pose(k, o3c.Tensor(pose))
+            if ok:
+                model.integrate(frame, 1.0, cfg.max_depth, trunc)
+            colour = k + 1 < len(images) and planar[k + 1]  # the hybrid term needs the model's colours
+            model.synthesize_model_frame(raycast, 1.0, 0.1, cfg.max_depth, trunc, colour)
+    info = {"failed": failed, "voxel_size_m": cfg.voxel_size, "hybrid_frames": int(sum(planar[1:])),
+            "fitness_median": round(float(np.median(fitness)), 3) if fitness else None,
+            "fitness_min": round(float(np.min(fitness)), 3) if fitness else None}
+    return np.stack(world_from_cam), info
+
+
+def _keyframe_graph(images: list[tuple[np.ndarray, np.ndarray]], Ks: np.ndarray,
+                    cfg: OdometryConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    """Frame-to-frame and frame-to-keyframe hybrid RGB-D odometry, loop closures and a pose graph:
+    ``world_from_cam`` [F, 4, 4] of the RGB-D ``images`` (intrinsics ``Ks`` at their size) and what was measured."""
+    import open3d as o3d
+
+    H, W = images[0][1].shape
+    intr = o3d.camera.PinholeCameraIntrinsic(W, H, Ks[0, 0], Ks[1, 1], Ks[0, 2], Ks[1, 2])
+    option = o3d.pipelines.odometry.OdometryOption()
+    option.depth_max = cfg.max_depth
+    option.depth_diff_max = cfg.depth_diff_max
+    jac = o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm()
+
+    def rgbd(rgb: np.ndarray, d: np.ndarray) -> Any:
         return o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.ascontiguousarray(rgb)), o3d.geometry.Image(d), depth_scale=1.0,
-            depth_trunc=cfg.max_depth, convert_rgb_to_intensity=True)
+            o3d.geometry.Image(rgb), o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=cfg.max_depth,
+            convert_rgb_to_intensity=True)
 
     def odo(a: Any, b: Any, init: np.ndarray, sequential: bool = False) -> tuple[bool, np.ndarray, np.ndarray]:
         ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(a, b, intr, init, jac, option)
-        T = np.asarray(T)
+        T = rigid(np.asarray(T))
         # a 'success' that moves far from its initialisation diverged (e.g. into a wrong basin); between
         # consecutive frames the motion itself is bounded too, else a wrong step feeds the constant-velocity
         # guess of the next pair, which may then go max_jump further, and the chain runs away
@@ -79,8 +191,8 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
             ok = False
         return bool(ok), T, np.asarray(info)
 
-    n = len(frames)
-    images = [rgbd(k) for k in progress(range(n), "odometry: loading", total=n)]
+    n = len(images)
+    images = [rgbd(*im) for im in images]
     graph = o3d.pipelines.registration.PoseGraph()
     world_from_cam = [np.eye(4)]
     graph.nodes.append(o3d.pipelines.registration.PoseGraphNode(np.eye(4)))
@@ -95,18 +207,18 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
         if not ok:
             edges["failed"] += 1
             T, info = invert_pose(velocity), np.eye(6) * 1e-3
-        pose = world_from_cam[i - 1] @ T
+        pose = compose(world_from_cam[i - 1], T)
         velocity = invert_pose(T)
         kf = keyframes[-1]
         if kf != i - 1:  # frame to keyframe: a longer baseline, less drift
-            init_k = invert_pose(world_from_cam[kf]) @ pose
+            init_k = compose(invert_pose(world_from_cam[kf]), pose)
             ok_k, T_k, info_k = odo(images[i], images[kf], init_k)
             corr = invert_pose(init_k) @ T_k  # it refines the chain's drift: a large change is a wrong basin
             if ok_k and _moves_more(corr, cfg.keyframe_max_correction, 3.0):
                 ok_k = False
                 edges["keyframe_rejected"] += 1
             if ok_k:
-                pose = world_from_cam[kf] @ T_k
+                pose = compose(world_from_cam[kf], T_k)
                 graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(i, kf, T_k, info_k, uncertain=False))
                 edges["keyframe"] += 1
         world_from_cam.append(pose)
@@ -118,7 +230,7 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
             # loop closures: older keyframes near this pose
             cands = []
             for j in keyframes[:-cfg.loop_min_gap] if len(keyframes) > cfg.loop_min_gap else []:
-                rel_j = invert_pose(world_from_cam[j]) @ pose
+                rel_j = compose(invert_pose(world_from_cam[j]), pose)
                 dist, ang = float(np.linalg.norm(rel_j[:3, 3])), _angle_deg(rel_j)
                 if dist <= cfg.loop_radius and ang <= cfg.loop_angle_deg:
                     cands.append((dist / cfg.loop_radius + ang / cfg.loop_angle_deg, j, rel_j))
@@ -145,12 +257,9 @@ def odometry_poses(session: Session, camera: str, frames: list[int], cfg: Odomet
         log.warning("pose-graph optimisation moved a camera by %.2f m (path %.2f m): rejected, keeping the "
                     "odometry chain", moved, path)
         Wc, graph_state = chained, "rejected (diverged)"
-    if edges["failed"] > n // 2:
-        raise PoseRefusal(f"RGB-D odometry failed on {edges['failed']} of {n - 1} frame pairs (too little depth or "
-                          "texture, or too fast motion); try --poses sfm or a higher frame rate")
-    info = {"keyframes": len(keyframes), "edges": edges, "pose_graph": graph_state, "max_graph_correction_m":
-            round(moved, 4), "world": "the first frame's camera", "scale": "metric"}
-    return PoseResult(invert_pose(Wc), K, info)
+    info = {"failed": edges["failed"], "keyframes": len(keyframes), "edges": edges, "pose_graph": graph_state,
+            "max_graph_correction_m": round(moved, 4)}
+    return Wc, info
 
 
 def _fitness(info: np.ndarray, pixels: int) -> float:

@@ -1,13 +1,19 @@
-"""RGB-D odometry (Open3D + pose graph) on 7-Scenes and on a synthetic handheld RGB-D capture."""
+"""RGB-D odometry (Open3D frame-to-model tracking; keyframes + pose graph) on 7-Scenes and on a synthetic handheld
+RGB-D capture."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
+import numpy as np
 import pytest
 
 from hoicap.capture.record import record
 from hoicap.capture.sources.files import FileSource
 from hoicap.formats.scan import Scan
 from hoicap.formats.session import Session
+from hoicap.geometry import rotation_error
 from hoicap.reconstruct.config import OdometryConfig
 from hoicap.reconstruct.gt_eval import evaluate_scan
 from hoicap.reconstruct.metrics import ate
@@ -33,27 +39,53 @@ def test_auto_picks_odometry_for_a_moving_rgbd_camera(tmp_path):
 @pytest.mark.realdata
 @pytest.mark.slow
 @pytest.mark.skipif(not SEVEN.is_dir(), reason="../shared/data/real/rgbd/7scenes is absent")
-def test_seven_scenes_ate_under_5cm(tmp_path):
+def test_seven_scenes_ate_under_3cm(tmp_path):
+    """Frame-to-model tracking (the default) on the first 50 frames: 1.9 cm when written (keyframes + pose graph
+    2.5 cm)."""
     root = tmp_path / "session"
     record(FileSource(SEVEN), root, max_frames=50, handle_signals=False)
     session = Session.read(root)
     res = odometry_poses(session, "cam0", list(range(50)), OdometryConfig())
     a = ate(res.cam_from_world, session.poses("cam0"), with_scale=False)
     assert a["trajectory_length_m"] > 1.0
-    assert a["rmse_m"] < 0.05, a["rmse_m"]
+    assert a["rmse_m"] < 0.03, a["rmse_m"]
+    assert res.info["tracker"] == "model" and res.info["failed"] == 0
 
 
 @pytest.mark.realdata
 @pytest.mark.slow
 @pytest.mark.skipif(not SEVEN.is_dir(), reason="../shared/data/real/rgbd/7scenes is absent")
-def test_seven_scenes_full_resolution_does_not_run_away(tmp_path):
+def test_seven_scenes_keyframes_full_resolution_does_not_run_away(tmp_path):
     """At odometry.scale 1.0 frame-to-keyframe edges fell into wrong basins from frame ~70 on and each pulled
     the chain 0.1-0.15 m (ATE 5.5 m over 100 frames); they are now rejected when they move the estimate more
     than ``keyframe_max_correction``."""
     root = tmp_path / "session"
     record(FileSource(SEVEN), root, max_frames=80, handle_signals=False)
     session = Session.read(root)
-    res = odometry_poses(session, "cam0", list(range(80)), OdometryConfig(scale=1.0))
+    res = odometry_poses(session, "cam0", list(range(80)), OdometryConfig(tracker="keyframes", scale=1.0))
     a = ate(res.cam_from_world, session.poses("cam0"), with_scale=False)
     assert a["rmse_m"] < 0.05, a["rmse_m"]
     assert res.info["edges"]["keyframe_rejected"] > 0
+
+
+@pytest.mark.realdata
+@pytest.mark.slow
+@pytest.mark.skipif(not SEVEN.is_dir(), reason="../shared/data/real/rgbd/7scenes is absent")
+def test_cli_reconstructs_seven_scenes_with_odometry(tmp_path):
+    """``hoicap reconstruct <7-Scenes folder> --poses rgbd-odometry`` finishes (it used to fail the scan's
+    orthonormality check at the end of the pose stage) and its poses match the dataset's KinectFusion poses."""
+    out = tmp_path / "scan"
+    proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "reconstruct", str(SEVEN), "-o", str(out),
+                           "--poses", "rgbd-odometry", "--max-frames", "30", "--max-points", "2000"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    scan = Scan.read(out)  # validates frames.npz (rigid poses) and the manifest
+    assert scan.stages["poses"].inputs["source"] == "rgbd-odometry"
+    assert scan.stages["poses"].info["tracker"] == "model"
+    T = scan.cam_from_world
+    assert np.isfinite(T).all() and len(T) == 30
+    assert rotation_error(T).max() < 1e-9
+    gt = Session.read(out / "session").poses("cam0")[:30]
+    a = ate(T, gt, with_scale=False)
+    assert a["rmse_m"] < 0.03, a
+    assert len(scan.points(29).xyz) > 1000
