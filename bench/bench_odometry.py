@@ -4,7 +4,8 @@ trackers against Open3D's plain frame-to-frame odometry (``compute_rgbd_odometry
     python bench/bench_odometry.py [--frames 100] [--scale 0.5] [--out results.json]
 
 The frames are every 4th of 7-Scenes frames 0-396 (../shared/data/real/rgbd/7scenes, KinectFusion poses as
-ground truth). Prints a table and one JSON object. Times are wall-clock on this machine: compare rows of one run.
+ground truth). Prints a table and one JSON object: wall-clock seconds per frame (compare rows of one run) and the
+process's CPU seconds per frame (all threads; less sensitive to other load on a shared machine).
 """
 
 from __future__ import annotations
@@ -92,20 +93,20 @@ def main() -> None:
     }
     out: dict[str, Any] = {"machine": platform.platform(), "frames": n, "scale": args.scale, "results": {}}
     for label, fn in runs.items():
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         T = fn()
-        dt = time.perf_counter() - t
+        dt, dc = time.perf_counter() - t, time.process_time() - c
         a = ate(T, gt, with_scale=False)
         out["results"][label] = {"ate_rmse_m": round(a["rmse_m"], 4), "ate_max_m": round(a["max_m"], 4),
                                  "rotation_mean_deg": round(a["rotation_mean_deg"], 2),
-                                 "seconds_per_frame": round(dt / n, 3)}
+                                 "seconds_per_frame": round(dt / n, 3), "cpu_seconds_per_frame": round(dc / n, 3)}
     out["trajectory_m"] = round(a["trajectory_length_m"], 3)
     shutil.rmtree(tmp, ignore_errors=True)
     print(f"7-Scenes, {n} frames, {out['trajectory_m']} m, scale {args.scale}")
-    print(f"{'tracker':45s} {'ATE RMSE cm':>11s} {'max cm':>7s} {'rot deg':>7s} {'s/frame':>7s}")
+    print(f"{'tracker':45s} {'ATE RMSE cm':>11s} {'max cm':>7s} {'rot deg':>7s} {'s/frame':>7s} {'CPU s/frame':>11s}")
     for label, r in out["results"].items():
         print(f"{label:45s} {r['ate_rmse_m'] * 100:11.2f} {r['ate_max_m'] * 100:7.2f} {r['rotation_mean_deg']:7.2f} "
-              f"{r['seconds_per_frame']:7.3f}")
+              f"{r['seconds_per_frame']:7.3f} {r['cpu_seconds_per_frame']:11.3f}")
     text = json.dumps(out, indent=2)
     print(text)
     if args.out:

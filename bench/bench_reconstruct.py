@@ -113,9 +113,11 @@ def bench_odometry(frames: int, repeats: int = 1) -> dict[str, Any]:
     s = Session.read(tmp / "s")
     n = s.num_frames()
     out = {}
-    for label, cfg in (("keyframes+loops+pose graph", OdometryConfig()),
-                       ("keyframes, no loops", OdometryConfig(loop_max=0)),
-                       ("frame-to-frame only", OdometryConfig(loop_max=0, keyframe_translation=1e-9,
+    kf = "keyframes"
+    for label, cfg in (("frame-to-model (auto: the default)", OdometryConfig()),
+                       ("keyframes+loops+pose graph", OdometryConfig(tracker=kf)),
+                       ("keyframes, no loops", OdometryConfig(tracker=kf, loop_max=0)),
+                       ("frame-to-frame only", OdometryConfig(tracker=kf, loop_max=0, keyframe_translation=1e-9,
                                                               keyframe_rotation_deg=1e-9))):
         runs = []
         for _ in range(repeats if label.startswith("keyframes+loops") else 1):
@@ -124,7 +126,7 @@ def bench_odometry(frames: int, repeats: int = 1) -> dict[str, Any]:
         a, dt, res = runs[0]
         out[label] = {"frames": n, "ate_rmse_m": round(a["rmse_m"], 4), "ate_max_m": round(a["max_m"], 4),
                       "trajectory_m": round(a["trajectory_length_m"], 3), "seconds_per_frame": round(dt / n, 3),
-                      "edges": res.info["edges"]}
+                      "edges": res.info.get("edges")}
         if len(runs) > 1:  # Open3D's odometry is not bit-reproducible: the spread over repeated runs
             out[label]["ate_rmse_m_runs"] = [round(r[0]["rmse_m"], 4) for r in runs]
     shutil.rmtree(tmp, ignore_errors=True)

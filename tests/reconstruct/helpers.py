@@ -10,7 +10,7 @@ from hoicap.formats.session import SessionWriter
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
 if not REAL.is_dir():  # the repository may sit in a worktree beside shared/
-    REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
+    REAL = Path(__file__).resolve().parents[4] / "shared" / "data" / "real"
 
 
 def synthetic(**kw):
