@@ -68,8 +68,8 @@ def test_odometry_config_names_the_trackers():
 @pytest.mark.slow
 @pytest.mark.skipif(not SEVEN.is_dir(), reason="../shared/data/real/rgbd/7scenes is absent")
 def test_seven_scenes_ate_under_3cm(tmp_path):
-    """Frame-to-model tracking (the default) on the first 50 frames: 1.9 cm when written (keyframes + pose graph
-    2.5 cm)."""
+    """Frame-to-model tracking (auto picks it in a room) on the first 50 frames: 2.0 cm when written (the
+    keyframe tracker 2.5 cm)."""
     root = tmp_path / "session"
     record(FileSource(SEVEN), root, max_frames=50, handle_signals=False)
     session = Session.read(root)
