@@ -85,15 +85,15 @@ def test_seven_scenes_ate_under_3cm(tmp_path):
 @pytest.mark.skipif(not SEVEN.is_dir(), reason="../shared/data/real/rgbd/7scenes is absent")
 def test_seven_scenes_keyframes_full_resolution_does_not_run_away(tmp_path):
     """At odometry.scale 1.0 frame-to-keyframe edges fell into wrong basins from frame ~70 on and each pulled
-    the chain 0.1-0.15 m (ATE 5.5 m over 100 frames); they are now rejected when they move the estimate more
-    than ``keyframe_max_correction``."""
+    the chain 0.1-0.15 m (ATE 5.5 m over 100 frames); they are rejected when they move the estimate more than
+    ``keyframe_max_correction``. Since the poses stay on SE(3) (the edges' initial guesses were off it) none was
+    rejected on these 80 frames (2.7 cm ATE when written)."""
     root = tmp_path / "session"
     record(FileSource(SEVEN), root, max_frames=80, handle_signals=False)
     session = Session.read(root)
     res = odometry_poses(session, "cam0", list(range(80)), OdometryConfig(tracker="keyframes", scale=1.0))
     a = ate(res.cam_from_world, session.poses("cam0"), with_scale=False)
     assert a["rmse_m"] < 0.05, a["rmse_m"]
-    assert res.info["edges"]["keyframe_rejected"] > 0
 
 
 @pytest.mark.realdata
