@@ -400,6 +400,25 @@ def _stack(buf: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]],
     return p, g, None if buf[0][2] is None else np.stack([b[2] for b in buf])
 
 
+#: allocations of at least this many bytes get their own mapping (glibc), returned to the system when freed
+MMAP_THRESHOLD = 1 << 20
+
+
+def release_freed_memory() -> bool:
+    """Make glibc serve allocations of >= :data:`MMAP_THRESHOLD` bytes by ``mmap``, so a freed frame window goes
+    back to the system at once. Without it, glibc's adaptive threshold keeps freed window-sized buffers in its
+    heap, fragmented, and the process grew by ~0.35 GB a minute over a long clip although nothing was kept.
+    Returns whether it took effect (False on a C library without ``mallopt``)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return bool(libc.mallopt(-3, MMAP_THRESHOLD))  # -3: M_MMAP_THRESHOLD (also turns the adaptive one off)
+    except (OSError, AttributeError):
+        return False
+
+
 def evaluate_dirs(pred: str, gt: str, masks: str | None = None, metrics: Iterable[str] | str | None = None,
                   device: str | torch.device | None = "auto", resize: str = "none",
                   network_paths: dict[str, str] | None = None, window: int = 64) -> dict[str, Any]:
@@ -416,6 +435,7 @@ def evaluate_dirs(pred: str, gt: str, masks: str | None = None, metrics: Iterabl
         raise InputError(f"--resize must be one of {', '.join(RESIZE_POLICIES)}, got '{resize}'")
     pairs = pair_clips(pred, gt)
     mask_clips = {n: find_masks(masks, n) for n, _, _ in pairs} if masks else {}
+    release_freed_memory()
     ev = Evaluator(metrics, device, network_paths, window=window)
     log.info("evaluate: %d clip pairs, metrics %s, device %s, resize %s, masks %s", len(pairs),
              ",".join(ev.metrics), ev.device, resize, masks or "none")

@@ -136,3 +136,35 @@ def test_cli_frame_count_and_mask_count_mismatch_are_one_line(tmp_path):
                 "-o", tmp_path / "r", "--metrics", "psnr,ssim")
     assert proc.returncode == 0, proc.stderr
     assert "Masked Region" in proc.stdout
+
+
+
+_MMAPPED = """
+import ctypes, sys
+import numpy as np
+from hoicap.evaluate.runner import release_freed_memory
+class Info(ctypes.Structure):  # glibc's struct mallinfo2
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = Info
+if sys.argv[1] == "release":
+    assert release_freed_memory()
+big = np.ones(16 << 20, np.uint8); del big  # glibc's adaptive threshold rises past window-sized buffers
+before = libc.mallinfo2().hblks
+window = np.ones(2 << 20, np.uint8)  # a window-sized buffer: mmapped (given back when freed) or in the heap
+print(libc.mallinfo2().hblks - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt and mallinfo2")
+def test_freed_windows_go_back_to_the_system():
+    """With :func:`release_freed_memory` a window-sized buffer gets its own mapping, returned to the system when
+    freed; without it glibc's adaptive threshold puts it in the heap, where freed windows stayed resident,
+    fragmented (the growth seen over a 1,500-frame clip)."""
+    def mmapped(mode: str) -> int:
+        r = subprocess.run([sys.executable, "-c", _MMAPPED, mode], capture_output=True, text=True, check=True)
+        return int(r.stdout.split()[-1])
+
+    assert mmapped("default") == 0  # the heap: the test can fail
+    assert mmapped("release") == 1
