@@ -63,6 +63,12 @@ def _tum(folder: Path, session: Path, repeat: int = 1) -> Path:
     return folder
 
 
+def _intrinsics(session: Path) -> str:
+    """``--intrinsics fx,fy,cx,cy`` of a synthetic take (a TUM folder without them gets the 640x480 table's)."""
+    K = hoicap.load(session).camera("cam0").intrinsics
+    return f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}"
+
+
 def _log(proc: subprocess.CompletedProcess) -> str:
     """What the run printed and logged, with the console's line wrapping undone."""
     return " ".join((proc.stdout + proc.stderr).split())
@@ -234,7 +240,7 @@ def test_a_scan_killed_while_recording_its_input_records_it_whole_on_rerun(sessi
     a, _ = sessions
     tum = _tum(tmp_path / "tum", a, repeat=25)  # 200 frames
     out = tmp_path / "scan"
-    args = ["reconstruct", str(tum), "-o", str(out), "--max-frames", "4"]
+    args = ["reconstruct", str(tum), "-o", str(out), "--max-frames", "4", "--intrinsics", _intrinsics(a)]
     proc = _spawn(*args)
     csv = _wait_for([out / d / "cam0" / "frames.csv" for d in (".session.partial", "session")], proc)
     while len(csv.read_text().splitlines()) < 20:
@@ -255,7 +261,8 @@ def test_a_repaired_partial_recording_is_recorded_again(sessions, tmp_path):
     a, _ = sessions
     tum = _tum(tmp_path / "tum", a, repeat=25)
     out = tmp_path / "scan"
-    proc = _spawn("capture", "file", str(tum), "-o", str(out / "session"))  # as the recording inside a scan was
+    K = _intrinsics(a)
+    proc = _spawn("capture", "file", str(tum), "-o", str(out / "session"), "--intrinsics", K)  # as a scan records
     csv = out / "session" / "cam0" / "frames.csv"
     _wait_for(csv, proc)
     while len(csv.read_text().splitlines()) < 20:
@@ -265,7 +272,7 @@ def test_a_repaired_partial_recording_is_recorded_again(sessions, tmp_path):
     proc.wait()
     _ok(hoicap_cli("session", "repair", str(out / "session")))
     assert hoicap.load(out / "session").num_frames("cam0") < 200
-    rerun = _ok(hoicap_cli("reconstruct", str(tum), "-o", str(out), "--max-frames", "4"))
+    rerun = _ok(hoicap_cli("reconstruct", str(tum), "-o", str(out), "--max-frames", "4", "--intrinsics", K))
     assert "repaired after an interrupted recording" in _log(rerun)
     assert hoicap.load(out / "session").num_frames("cam0") == 200
 
