@@ -79,7 +79,8 @@ def test_scan_end_to_end_resume_and_overwrite(tmp_path):
     # the condition stage alone, an export and inspect, through the same CLI
     proc = hoicap_cli("condition", str(out), "--clip-frames", "6", "--size", "96x64", "--no-maps")
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == [str(out / "conditions" / f"clip_00{k}.npz") for k in (0, 1)]
+    printed = [ln.strip() for ln in proc.stdout.splitlines() if ln.strip().endswith(".npz")]  # logs share stdout
+    assert printed == [str(out / "conditions" / f"clip_00{k}.npz") for k in (0, 1)]
     proc = hoicap_cli("export", str(out), "--to", "colmap", "-o", str(tmp_path / "colmap"))
     assert proc.returncode == 0, proc.stderr
     import pycolmap
