@@ -79,10 +79,6 @@ def digest(obj: Any) -> str:
 
 
 # -- which folders may be written ---------------------------------------------------------------------
-def _inside(child: Path, parent: Path) -> bool:
-    return child == parent or parent in child.parents
-
-
 def is_kind(out: Path, kind: str) -> bool:
     """Whether ``out`` holds a hoicap folder of ``kind`` (its marker file names the format)."""
     marker, fmt = KINDS[kind]
@@ -107,7 +103,7 @@ def check_output(out: str | Path, kind: str, inputs: Iterable[str | Path] = (), 
     res = out.resolve()
     for i in inputs:
         ip = Path(i).resolve()
-        if ip.is_dir() and _inside(res, ip):
+        if ip.is_dir() and res.is_relative_to(ip):
             raise InputError(f"the output {out} is {'the input' if res == ip else 'inside the input'} {i}: hoicap "
                              "would write into your data; choose an output folder outside it (-o)")
     if not out.is_dir():
