@@ -87,22 +87,45 @@ def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 8, siz
 
 def bench_points_speed(repeats: int = 3) -> dict[str, Any]:
     """The points stage on 640x480 RGB-D frames (8 frames, GT masks): its seconds per frame (median of
-    ``repeats`` reruns of the stage) and the share of Open3D's statistical outlier removal in it."""
+    ``repeats`` reruns of the stage), old (the whole background cleaned, then capped; numpy's deflate level) and
+    new (the background sampled to its share of the cap first; deflate level 1) interleaved in the same run; the
+    labelled points' count and Chamfer to GT for both; and the share of Open3D's outlier removal."""
+    import hoicap.formats.scan as scan_format
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.formats.scan import Scan
     from hoicap.formats.session import Session
     from hoicap.geometry import pixel_rays
+    from hoicap.reconstruct import points as points_mod
+    from hoicap.reconstruct.gt_eval import evaluate_scan
     from hoicap.reconstruct.pipeline import run
     from hoicap.reconstruct.points import remove_outliers
 
     cap = cached_capture(scene="pour", cameras=1, frames=8, width=640, height=480, depth=True, seed=1)
     tmp = Path(tempfile.mkdtemp())
     scan = Scan.read(run(cap, tmp / "scan", {"masks": "gt"}))
-    stage = []
-    for seed in range(1, repeats + 1):  # a changed points config reruns only the points stage
-        scan = Scan.read(run(cap, tmp / "scan", {"masks": "gt", "points": {"seed": seed}}))
-        stage.append(scan.stages["points"].info["seconds_per_frame"])
     s = Session.read(cap)
+    stage: dict[str, list[float]] = {"old": [], "new": []}
+    cpu: dict[str, list[float]] = {"old": [], "new": []}  # the whole rerun's CPU time (less load-dependent)
+    quality: dict[str, Any] = {}
+    margin, level = points_mod.BACKGROUND_MARGIN, scan_format.POINTS_NPZ_LEVEL
+    for seed in range(1, repeats + 1):  # a changed points config reruns only the points stage
+        for mode in ("old", "new"):
+            points_mod.BACKGROUND_MARGIN = float("inf") if mode == "old" else margin
+            scan_format.POINTS_NPZ_LEVEL = None if mode == "old" else level
+            try:
+                cfg = {"masks": "gt", "points": {"seed": 2 * seed + (mode == "new")}}
+                c0 = time.process_time()
+                scan = Scan.read(run(cap, tmp / "scan", cfg))
+                cpu[mode].append((time.process_time() - c0) / len(scan))
+            finally:
+                points_mod.BACKGROUND_MARGIN, scan_format.POINTS_NPZ_LEVEL = margin, level
+            stage[mode].append(scan.stages["points"].info["seconds_per_frame"])
+            if seed == 1:
+                res = evaluate_scan(scan, s, min_confidence=0.5)
+                quality[mode] = {"chamfer_mean_mm": {k: round(v * 1000, 3) for k, v in res["chamfer_mean_m"].items()},
+                                 "labelled_points": int(sum(
+                    int((scan.points(k).labels > 0).sum()) for k in range(len(scan)))),
+                    "points": int(sum(len(scan.points(k).xyz) for k in range(len(scan))))}
     o3d_t = []
     for k in range(len(scan)):
         d, c = scan.depth(k)
@@ -116,8 +139,12 @@ def bench_points_speed(repeats: int = 3) -> dict[str, Any]:
             remove_outliers(pc[lab == v], 16, 2.0)
         o3d_t.append(time.perf_counter() - t)
     shutil.rmtree(tmp, ignore_errors=True)
-    return {"frames": len(scan), "stage_seconds_per_frame_median": round(float(np.median(stage)), 3),
-            "stage_seconds_per_frame_runs": [round(t, 3) for t in stage],
+    med = {m: float(np.median(v)) for m, v in stage.items()}
+    return {"frames": len(scan), "stage_seconds_per_frame_median": {m: round(v, 3) for m, v in med.items()},
+            "speedup_old_over_new": round(med["old"] / max(med["new"], 1e-9), 2),
+            "rerun_cpu_seconds_per_frame_median": {m: round(float(np.median(v)), 3) for m, v in cpu.items()},
+            "stage_seconds_per_frame_runs": {m: [round(t, 3) for t in v] for m, v in stage.items()},
+            "quality": quality,
             "outliers_open3d_seconds_per_frame_median": round(float(np.median(o3d_t)), 3)}
 
 

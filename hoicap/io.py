@@ -267,10 +267,20 @@ def load_npz(path: str | Path, names: Sequence[str] | None = None,
         raise FormatError(path, f"cannot be read as .npz ({type(e).__name__}: {e}); truncated or corrupt") from None
 
 
-def atomic_save_npz(path: str | Path, arrays: Mapping[str, np.ndarray], compress: bool = True) -> None:
-    """Save arrays to an ``.npz`` atomically (deterministic bytes for the same arrays)."""
+def atomic_save_npz(path: str | Path, arrays: Mapping[str, np.ndarray], compress: bool = True,
+                    level: int | None = None) -> None:
+    """Save arrays to an ``.npz`` atomically; ``level``: the deflate level 1..9 (None: numpy's default, 6;
+    1 is ~2.5x faster for ~3 % larger point files). Readable by ``np.load`` either way."""
     buf = io.BytesIO()
-    (np.savez_compressed if compress else np.savez)(buf, **arrays)
+    if compress and level is not None:
+        import zipfile
+
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=level) as z:
+            for key, value in arrays.items():
+                with z.open(f"{key}.npy", "w", force_zip64=True) as fh:
+                    np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
+    else:
+        (np.savez_compressed if compress else np.savez)(buf, **arrays)
     atomic_write_bytes(path, buf.getvalue())
 
 

@@ -13,6 +13,10 @@ from hoicap.geometry import (
 )
 from hoicap.reconstruct.config import PointsConfig
 
+#: the background is sampled down to its share of the cap plus this fraction before the outlier removal
+#: (what the removal drops leaves the share nearly full)
+BACKGROUND_MARGIN = 0.05
+
 
 @dataclass(frozen=True)
 class Cloud:
@@ -100,7 +104,9 @@ def frame_points(rgb: np.ndarray, depth: np.ndarray, confidence: np.ndarray, lab
 
     Keeps pixels with finite depth and confidence >= ``cfg.min_confidence`` (and ``keep`` when given),
     removes statistical outliers per label (so a hand is not cleaned against the table), caps the count at
-    ``cfg.max_points`` keeping labelled points first. Returns the cloud and counts of what was dropped.
+    ``cfg.max_points`` keeping labelled points first. The background (label 0) is sampled down to its share of
+    the cap (+5 %) before the outlier removal, which then costs ~0.1 s instead of ~0.5 s on a 640x480 RGB-D
+    frame; labelled points are cleaned whole. Returns the cloud and counts of what was dropped.
     """
     H, W = depth.shape
     rng = rng or np.random.default_rng(cfg.seed)
@@ -114,6 +120,17 @@ def frame_points(rgb: np.ndarray, depth: np.ndarray, confidence: np.ndarray, lab
     lab = labels[ok].astype(np.uint8) if labels is not None else np.zeros(len(z), np.uint8)
     col, conf = rgb[ok], confidence[ok].astype(np.float32)
     info = {"valid_pixels": int(ok.sum())}
+    capped = 0
+    n_lab = int((lab > 0).sum())
+    bg_budget = max(cfg.max_points - n_lab, 0) * (1 + BACKGROUND_MARGIN)
+    if len(xyz) - n_lab > bg_budget:  # (BACKGROUND_MARGIN = inf turns this off: the benchmark's baseline)
+        bg_budget = int(np.ceil(bg_budget))
+        # the background beyond its share of the cap would be dropped after cleaning anyway: sample it down
+        # first, so the outlier removal (k-NN, superlinear in the count) cleans ~50k points, not ~300k
+        rest = np.flatnonzero(lab == 0)
+        pick = np.sort(np.concatenate([np.flatnonzero(lab > 0), rng.choice(rest, bg_budget, replace=False)]))
+        capped = len(xyz) - len(pick)
+        xyz, col, conf, lab = xyz[pick], col[pick], conf[pick], lab[pick]
     keep_o = np.ones(len(xyz), bool)
     for value in np.unique(lab):
         sel = np.flatnonzero(lab == value)
@@ -128,6 +145,8 @@ def frame_points(rgb: np.ndarray, depth: np.ndarray, confidence: np.ndarray, lab
         else:
             pick = np.concatenate([labelled, rng.choice(rest, cfg.max_points - len(labelled), replace=False)])
         pick.sort()
-        info["capped"] = int(len(xyz) - len(pick))
+        capped += len(xyz) - len(pick)
         xyz, col, conf, lab = xyz[pick], col[pick], conf[pick], lab[pick]
+    if capped:
+        info["capped"] = int(capped)
     return Cloud(xyz.astype(np.float32), col.astype(np.uint8), np.clip(conf, 0, 1), lab), info

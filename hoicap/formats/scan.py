@@ -46,6 +46,9 @@ MANIFEST_FILE = "manifest.json"
 FRAMES_FILE = "frames.npz"
 
 
+#: deflate level of the per-frame points files (~50k points each): 1 writes ~2.5x faster than numpy's 6
+POINTS_NPZ_LEVEL: int | None = 1
+
 class StageRecord(Strict):
     """One stage's entry in the manifest."""
 
@@ -362,7 +365,7 @@ class ScanWriter:
         arrays = {"xyz": np.asarray(xyz, np.float32), "colors": np.asarray(colors, np.uint8),
                   "confidence": np.asarray(confidence, np.float32), "labels": np.asarray(labels, np.uint8)}
         _check_points(path, arrays, self.label_names)
-        hio.atomic_save_npz(path, arrays)
+        hio.atomic_save_npz(path, arrays, level=POINTS_NPZ_LEVEL)
         return path
 
     def write_mask(self, i: int, labels: np.ndarray) -> Path:
