@@ -30,6 +30,7 @@ import numpy as np
 
 from hoicap import __version__
 from hoicap import io as hio
+from hoicap.condition.export import INDEX_VERSION
 from hoicap.condition.frames import Fit, Window, check_policy, windows
 from hoicap.condition.sampling import resolve_cutoff, select_frame
 from hoicap.condition.sources import FramePoints, FrameSource, GroundTruthFrames, ScanFrames
@@ -77,6 +78,9 @@ class ConditionConfig:
     width: int = 720
     height: int = 480
     resize: str = "crop"
+    #: "auto": a portrait source (taller than wide) gets the clip size turned portrait (720x480 -> 480x720),
+    #: a landscape one landscape, so no half of the frame is cropped away; "keep": exactly width x height
+    orientation: str = "auto"
     #: write the 2D condition maps and the tracking video beside each clip
     maps: bool = True
     #: seed of the cap subsample, the FPS start points and the repeats
@@ -103,6 +107,18 @@ class ConditionConfig:
         if self.width < 8 or self.height < 8:
             raise InputError(f"clip size must be at least 8x8, got {self.width}x{self.height}")
         check_policy(self.resize)
+        if self.orientation not in ("auto", "keep"):
+            raise InputError(f"orientation must be 'auto' (follow the video's) or 'keep' (exactly width x height), "
+                             f"got {self.orientation!r}")
+
+    def clip_size(self, source: tuple[int, int]) -> tuple[int, int]:
+        """The clip's (w, h) pixels for a ``source`` (w, h): the configured size, turned to the source's
+        orientation when ``orientation`` is "auto" (a square source keeps the configured size)."""
+        w, h = self.width, self.height
+        sw, sh = source
+        if self.orientation == "auto" and sw != sh and w != h and (sh > sw) != (h > w):
+            return h, w
+        return w, h
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> ConditionConfig:
@@ -169,7 +185,7 @@ def make_clip(src: FrameSource, window: Window, cfg: ConditionConfig, rng_seed: 
         s = sel[f]
         if s is not None:
             world[t], labels[t], colors[t], n_real[t] = s.xyz, s.labels, s.colors, s.n_real
-    fit = Fit(src.size, (cfg.width, cfg.height), cfg.resize)
+    fit = Fit(src.size, cfg.clip_size(src.size), cfg.resize)
     flags: dict[str, Any] = {}
     if empty:
         flags["empty_frames"] = empty
@@ -182,17 +198,26 @@ def make_clip(src: FrameSource, window: Window, cfg: ConditionConfig, rng_seed: 
     params = {**as_dict(cfg), "confidence_cutoff": cutoff, "sampler": "fpsample.bucket_fps_kdline_sampling",
               "source_size": list(src.size), "fit": {"scale": [fit.resized[0] / src.size[0],
                                                                fit.resized[1] / src.size[1]],
-                                                     "offset": list(fit.offset)}}
+                                                     "offset": list(fit.offset), "policy": fit.policy,
+                                                     "size": list(fit.dst), "orientation": _orientation(cfg, src.size)}}
     provenance = {**src.provenance, "source_frames": list(frames),
                   "session_frames": [src.session_index(f) for f in frames], "hoicap": __version__}
     # the normalisation comes from the real points only, not from the padding at the centre
     clip = ConditionClip(
         points=((world - center) / scale).astype(np.float32), center=center, scale=scale, labels=labels,
         colors=colors, n_real=n_real, K=fit.K(src.K), cam_from_world=poses,
-        image_size=(cfg.width, cfg.height), fps=float(cfg.fps), timestamps_ns=window.timestamps_ns,
+        image_size=fit.dst, fps=float(cfg.fps), timestamps_ns=window.timestamps_ns,
         prompt=cfg.prompt or src.prompt, label_names=dict(src.label_names), params=params,
         provenance=provenance, flags=flags)
     return clip, {"sample_seconds_per_frame": sample_s, "empty_frames": empty, "fit": fit}
+
+
+def _orientation(cfg: ConditionConfig, size: tuple[int, int]) -> str:
+    """How the clip size follows the source: "portrait" / "landscape" / "square", and whether it was turned."""
+    kind = "portrait" if size[1] > size[0] else "landscape" if size[0] > size[1] else "square"
+    turned = cfg.clip_size(size) != (cfg.width, cfg.height)
+    return f"{kind} source, " + (f"clip size turned to {cfg.height}x{cfg.width}" if turned else
+                                 f"clip size {cfg.width}x{cfg.height} as configured")
 
 
 def write_clip(src: FrameSource, clip: ConditionClip, fit: Fit, out: Path, name: str, maps: bool = True
@@ -266,8 +291,13 @@ def write_clips(src: FrameSource, out: str | Path, cfg: ConditionConfig | dict[s
     if len(wins) == 1 and len(wins[0].frames) < cfg.frames:
         log.warning("the input spans %d frames at %g fps, fewer than the %d of a clip: one short clip (flagged)",
                     len(wins[0].frames), cfg.fps, cfg.frames)
+    fit = Fit(src.size, cfg.clip_size(src.size), cfg.resize)
+    lost = 1 - min(1.0, (fit.dst[0] * fit.dst[1]) / (fit.resized[0] * fit.resized[1]))
+    log.info("condition: %dx%d frames -> %dx%d clips (%s; %s%s)", *src.size, *fit.dst,
+             _orientation(cfg, src.size), fit.policy,
+             f", {lost:.0%} of each frame cropped away" if fit.policy == "crop" and lost > 0.005 else "")
     entries: list[dict[str, Any]] = []
-    skipped = []
+    skipped: list[dict[str, Any]] = []
     counts: dict[str, int] = {}
     for k, win in enumerate(progress(wins, "condition clips", total=len(wins))):
         name = f"clip_{k:03d}"
@@ -279,7 +309,9 @@ def write_clips(src: FrameSource, out: str | Path, cfg: ConditionConfig | dict[s
         else:
             made = make_clip(src, win, cfg, counts=counts)
             if made is None:
-                skipped.append(name)
+                skipped.append({"name": name, "reason": "no hand or object point",
+                                "scan_frames": [int(win.frames[0]), int(win.frames[-1])],
+                                "clip_frames": len(win.frames)})
                 log.warning("%s (source frames %d..%d): no hand or object point in any frame; no clip written",
                             name, win.frames[0], win.frames[-1])
                 continue
@@ -289,20 +321,48 @@ def write_clips(src: FrameSource, out: str | Path, cfg: ConditionConfig | dict[s
                         "frames": clip.num_frames, "n_real_min": int(clip.n_real.min()),
                         "n_real_median": int(np.median(clip.n_real)), "flags": clip.flags})
     if not entries:
-        n, lab = counts.get("points", 0), counts.get("labelled", 0)
-        if n == 0:
-            why = ("the scan holds no points at all (see the depth and points stages in manifest.json: a depth "
-                   "source whose confidence is below the points stage's cutoff keeps none)")
-        elif lab == 0:
-            why = (f"none of the scan's {n:,} points lies inside a hand or object mask: the masks are empty "
-                   "everywhere; check the mask stage (hoicap masks --preview) or give prompts (--object)")
-        else:
-            why = (f"all {lab:,} hand/object points have confidence below the cutoff; lower --min-confidence or "
-                   "use --confidence-mode percentile")
-        raise InputError(f"no condition clip can be made: {why}")
-    hio.atomic_write_json(out / INDEX_FILE, {"format": INDEX_FORMAT, "schema_version": 1, "params": as_dict(cfg),
-                                             "clips": entries, "skipped": skipped})
+        raise InputError(f"no condition clip can be made: {_why_no_clip(src, counts)}")
+    skipped += _tail(src.timestamps_ns, wins, cfg)
+    for s in skipped:
+        if s["reason"] == "tail":
+            log.warning("scan frames %d..%d (%d clip frames, %.2f s) at the end fill no %d-frame clip; they are in "
+                        "no clip (index.json lists them); --stride or --clip-frames change the windows",
+                        *s["scan_frames"], s["clip_frames"], s["seconds"], cfg.frames)
+    hio.atomic_write_json(out / INDEX_FILE, {"format": INDEX_FORMAT, "schema_version": INDEX_VERSION,
+                                             "params": as_dict(cfg), "clips": entries, "skipped": skipped})
     return entries
+
+
+def _tail(timestamps_ns: np.ndarray, wins: list[Window], cfg: ConditionConfig) -> list[dict[str, Any]]:
+    """The frames after the last window that fill no whole clip (an index ``skipped`` entry, or none)."""
+    ts = np.asarray(timestamps_ns, dtype=np.int64)
+    if not wins or len(wins[-1].frames) < cfg.frames:
+        return []  # a source shorter than one clip: its one short clip holds every frame
+    last_t = int(wins[-1].timestamps_ns[-1])
+    after = np.nonzero(ts > last_t + 0.5e9 / cfg.fps)[0]
+    if len(after) == 0:
+        return []
+    n_grid = int(np.floor((ts[-1] - last_t) * cfg.fps / 1e9 + 1e-6))
+    return [{"name": None, "reason": "tail", "scan_frames": [int(after[0]), int(after[-1])],
+             "clip_frames": max(n_grid, 1), "seconds": round(float(ts[after[-1]] - ts[after[0]]) / 1e9
+                                                             + 1 / cfg.fps, 3)}]
+
+
+def _why_no_clip(src: FrameSource, counts: dict[str, int]) -> str:
+    """Why no window holds a hand or object point, from what the stages actually produced (with numbers)."""
+    n, lab = counts.get("points", 0), counts.get("labelled", 0)
+    if lab > 0:
+        return (f"all {lab:,} hand/object points have confidence below the cutoff; lower --min-confidence or "
+                "use --confidence-mode percentile")
+    diagnose = getattr(src, "diagnose", None)
+    found = diagnose() if diagnose is not None else None
+    if found:
+        return found
+    if n == 0:
+        return ("the source holds no points at all (see the depth and points stages in manifest.json: a depth "
+                "source whose confidence is below the points stage's cutoff keeps none)")
+    return (f"none of the source's {n:,} points lies inside a hand or object mask: the masks are empty "
+            "everywhere; check the mask stage (hoicap masks --preview) or give prompts (--object)")
 
 
 def build_clips(scan_root: str | Path, cfg: ConditionConfig | dict[str, Any] | None = None,
@@ -359,7 +419,9 @@ def _build_clips(root: Path, cfg: ConditionConfig, overwrite: bool) -> list[Path
     for e in entries:
         for t in e["flags"].get("empty_frames", []):
             w.flag(e["scan_frames"][t], f"condition: {e['name']} frame {t} has no hand or object point")
+    index = hio.read_json(out / INDEX_FILE)
     w.finish_stage(STAGE, {"clips": len(entries), "clip_names": [e["name"] for e in entries],
+                           "skipped": index.get("skipped", []),
                            "seconds": round(time.perf_counter() - t0, 3),
                            "flagged_clips": {e["name"]: e["flags"] for e in entries if e["flags"]}})
     return [out / e["file"] for e in entries]

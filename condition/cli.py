@@ -24,7 +24,8 @@ def _size(text: str) -> tuple[int, int]:
 
 def _condition_config(clip_fps: float, clip_frames: int, stride: int | None, size: str, resize: str,
                       min_confidence: float, confidence_mode: str, percentile: float, max_points: int, seed: int,
-                      maps: bool, prompt: str | None, labels: str, config: Path | None, ctx: Any = None) -> Any:
+                      maps: bool, prompt: str | None, labels: str, config: Path | None, ctx: Any = None,
+                      orientation: str = "auto") -> Any:
     import json
 
     from hoicap.condition.build import ConditionConfig
@@ -43,7 +44,7 @@ def _condition_config(clip_fps: float, clip_frames: int, stride: int | None, siz
         "resize": ("resize", resize), "min_confidence": ("min_confidence", min_confidence),
         "confidence_mode": ("confidence_mode", confidence_mode), "percentile": ("confidence_percentile", percentile),
         "max_points": ("max_points", max_points), "seed": ("seed", seed), "maps": ("maps", maps),
-        "labels": ("labels", labels)}, ctx, from_file=config is not None)
+        "labels": ("labels", labels), "orientation": ("orientation", orientation)}, ctx, from_file=config is not None)
     if "width" in changes:
         changes["height"] = h
     if prompt is not None:
@@ -63,6 +64,8 @@ Stride = Annotated[int | None, typer.Option(help="Sliding-window stride in clip 
                                             "i.e. no overlap).")]
 Resize = Annotated[str, typer.Option(help="Another aspect than --size: crop (centre) or pad (black borders); "
                                      "never stretched. The clip's K follows.")]
+Orientation = Annotated[str, typer.Option(help="auto: a portrait video gets portrait clips (--size turned, e.g. "
+                                          "480x720), a landscape one landscape; keep: exactly --size.")]
 MinConf = Annotated[float, typer.Option("--min-confidence", help="Keep points with confidence >= this (every "
                                         "depth source's confidence is in [0, 1]).")]
 ConfMode = Annotated[str, typer.Option("--confidence-mode", help="absolute (--min-confidence) or percentile "
@@ -119,6 +122,7 @@ def scan_command(
     stride: Stride = None,
     size: Size = "720x480",
     resize: Resize = "crop",
+    orientation: Orientation = "auto",
     min_confidence: MinConf = 0.5,
     confidence_mode: ConfMode = "absolute",
     percentile: Percentile = 50.0,
@@ -144,7 +148,7 @@ def scan_command(
     from hoicap.condition.scan import ScanOptions, reconstruct_overrides, run_scan
 
     ccfg = _condition_config(clip_fps, clip_frames, stride, size, resize, min_confidence, confidence_mode,
-                             percentile, max_points, seed, maps, prompt, labels, config, ctx)
+                             percentile, max_points, seed, maps, prompt, labels, config, ctx, orientation)
     # the points stage keeps what the condition stage may want: in percentile mode it must not cut at 0.5
     rmin = 0.0 if confidence_mode == "percentile" else min_confidence
     overrides = reconstruct_overrides(depth=depth, poses=poses, fps=fps, max_frames=max_frames, camera=camera,
@@ -166,6 +170,7 @@ def condition_command(
     stride: Stride = None,
     size: Size = "720x480",
     resize: Resize = "crop",
+    orientation: Orientation = "auto",
     min_confidence: MinConf = 0.5,
     confidence_mode: ConfMode = "absolute",
     percentile: Percentile = 50.0,
@@ -182,6 +187,6 @@ def condition_command(
     from hoicap.condition.build import build_clips
 
     ccfg = _condition_config(clip_fps, clip_frames, stride, size, resize, min_confidence, confidence_mode,
-                             percentile, max_points, seed, maps, prompt, labels, config, ctx)
+                             percentile, max_points, seed, maps, prompt, labels, config, ctx, orientation)
     for p in build_clips(scan, ccfg, overwrite=overwrite, wait=wait):
         typer.echo(str(p))

@@ -43,7 +43,8 @@ TARGETS = ("colmap", "nerfstudio", "ply", "das")
 CONDITIONS_DIR = "conditions"
 CONDITION_INDEX = "index.json"
 INDEX_FORMAT = "hoicap.condition-index"
-INDEX_VERSION = 1
+#: 2 (this hoicap): ``skipped`` lists {name, reason, scan_frames, clip_frames}; 1 listed clip names
+INDEX_VERSION = 2
 EXPORT_FILE = "hoicap_export.json"
 
 #: OpenCV camera axes (x right, y down, z forward) -> OpenGL/Blender (x right, y up, z backwards):

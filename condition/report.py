@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from hoicap import io as hio
+from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS
 from hoicap.formats.scan import Scan
 from hoicap.log import get_logger
 
@@ -374,6 +375,47 @@ def _sources_html(scan: Scan) -> str:
     return "<ul>" + "".join(out) + "</ul>"
 
 
+def _labelled_html(stats: list[dict[str, Any]]) -> str:
+    """Frames with hand points, with object points, and the median hand/object (label > 0) points per frame."""
+    rows = [r for r in stats if r["points"] is not None]
+    if not rows:
+        return "—"
+    lab = [sum(v for k, v in r["by_label"].items() if k > 0) for r in rows]
+    hands = sum(any(k in HAND_LABELS and v for k, v in r["by_label"].items()) for r in rows)
+    objects = sum(any(k >= FIRST_OBJECT_LABEL and v for k, v in r["by_label"].items()) for r in rows)
+    have = [n for n in lab if n]
+    med = f", median {int(np.median(have)):,} per frame that has any" if have else ""
+    return f"hands in {hands} of {len(stats)} frames, objects in {objects}{med}"
+
+
+def _kv_html(d: dict[str, Any]) -> str:
+    """A dict as ``key: value`` items (nested dicts nested), whatever keys it has."""
+    items = []
+    for k, v in d.items():
+        val = _kv_html(v) if isinstance(v, dict) and v else _e(_short(v, 200))
+        items.append(f"<li><b>{_e(k)}</b>: {val}</li>")
+    return "<ul class='kv-list'>" + "".join(items) + "</ul>"
+
+
+def _pose_path_html(scan: Scan) -> str:
+    """The poses stage's decision: its source and ``why``, and the camera-motion evidence when recorded
+    (``info["camera_motion"]``: a decision and the numbers behind it, rendered key by key)."""
+    rec = scan.stages.get("poses")
+    if rec is None:
+        return "the poses stage has not run"
+    src = rec.inputs.get("source") or rec.config.get("source") or "?"
+    requested = rec.inputs.get("requested")
+    out = f"<code>{_e(src)}</code>" + (f" (requested: {_e(requested)})" if requested and requested != src else "")
+    if rec.inputs.get("why"):
+        out += f" — {_e(rec.inputs['why'])}"
+    motion = rec.info.get("camera_motion")
+    if isinstance(motion, dict) and motion:
+        out += "<br>camera motion:" + _kv_html(motion)
+    elif motion is not None:
+        out += f"<br>camera motion: {_e(_short(motion, 300))}"
+    return out
+
+
 def _frames_html(scan: Scan, stats: list[dict[str, Any]], ply: dict[int, str]) -> str:
     rows = []
     for r in stats:
@@ -609,7 +651,10 @@ def _build(scan: Scan, tmp: Path, *, columns: int, viewer_frames: int, viewer_po
         ("posed frames", f"{posed} of {len(scan)}" + ("" if posed else " — no poses: points cannot be "
                                                       "projected, COLMAP/nerfstudio exports are unavailable")),
         ("frames with points", f"{len(with_pts)}" + (f" — min {min(counts)}, median {int(np.median(counts))}, "
-                                                     f"max {max(counts)} points" if counts else "")),
+                                                     f"max {max(counts)} points (background included)"
+                                                     if counts else "")),
+        ("hand/object points", _labelled_html(stats)),
+        ("pose path", _pose_path_html(scan)),
         ("flagged frames", str(len(scan.doc.flags))),
         ("labels", f"<span class='legend'>{labels_legend}</span>" if labels_legend else "none (no masks)"),
         ("sources", _sources_html(scan)),

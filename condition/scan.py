@@ -16,6 +16,7 @@ import numpy as np
 
 from hoicap.condition.build import ConditionConfig, build_clips
 from hoicap.config import replace
+from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS
 from hoicap.errors import InputError, NotFoundError
 from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter, clear_scan
 from hoicap.log import get_logger
@@ -44,8 +45,29 @@ class ScanOptions:
     report: bool = True
 
     def __post_init__(self) -> None:
+        """Check every option before any work (a bad prompt must not wait for the video to be recorded)."""
+        from hoicap.reconstruct.masks.prompts import parse_prompt
+
         if self.objects not in ("auto", "prompt", "none"):
             raise InputError(f"--objects must be auto, prompt or none, got {self.objects!r}")
+        if self.hands not in ("mediapipe", "prompt", "off"):
+            raise InputError(f"--hands must be mediapipe, prompt or off, got {self.hands!r}")
+        if self.masks not in (*MASK_TRACKERS, "gt", "none") and not Path(self.masks).is_dir():
+            raise InputError(f"--masks must be auto, classical, sam2, none, gt or a folder of <frame>.png label "
+                             f"maps; {self.masks!r} is none of these (no such folder)")
+        if self.prompts and self.masks not in MASK_TRACKERS:
+            raise InputError(f"--object prompts need a mask tracker (--masks auto, classical or sam2), not "
+                             f"--masks {self.masks}")
+        for text in self.prompts:
+            p = parse_prompt(text)
+            if p.frame < 0:
+                raise InputError(f"prompt {text!r}: the frame index @{p.frame} is negative; @F counts scan frames "
+                                 "from 0")
+            if p.box is not None and (p.box[2] <= p.box[0] or p.box[3] <= p.box[1]):
+                raise InputError(f"prompt {text!r}: the box needs x1 > x0 and y1 > y0 (name:x0,y0,x1,y1@F, "
+                                 "pixels, top-left then bottom-right)")
+            if any(v < 0 for v in (p.box or ()) + tuple(c for pt in p.points for c in pt)):
+                raise InputError(f"prompt {text!r}: pixel coordinates must be >= 0")
 
 
 @dataclass
@@ -55,20 +77,32 @@ class ScanSummary:
     root: Path
     frames: int
     posed: int
-    #: median over the frames that have points (None when none has)
+    #: median number of hand/object points (label > 0) over the frames that have any (None when none has)
     points_per_frame: int | None
     clips: list[Path]
     warnings: list[str]
     seconds: dict[str, float]
+    #: frames with any point (background included)
     frames_with_points: int = 0
+    #: frames with hand points (labels 1, 2) and with object points (labels >= 3)
+    frames_with_hands: int = 0
+    frames_with_objects: int = 0
+    #: median number of background points (label 0) over the frames with points files (None: none)
+    background_per_frame: int | None = None
+    #: the pose path the poses stage took and why (its ``inputs["why"]``), when it says
+    pose_path: str = ""
 
     def lines(self) -> list[str]:
         ppf = "-" if self.points_per_frame is None else f"{self.points_per_frame:,}"
+        bg = "" if not self.background_per_frame else f" (background, not in clips: {self.background_per_frame:,})"
         out = [f"scan: {self.root}",
-               f"  frames {self.frames}, posed {self.posed}, with points {self.frames_with_points}, median points "
-               f"per frame with points {ppf}",
-               f"  condition clips {len(self.clips)}: " + (", ".join(p.name for p in self.clips) or "none"),
-               "  seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in self.seconds.items())]
+               f"  frames {self.frames}, posed {self.posed}, with points {self.frames_with_points}, with hand points "
+               f"{self.frames_with_hands}, with object points {self.frames_with_objects}",
+               f"  median hand/object points per frame with points {ppf}{bg}"]
+        if self.pose_path:
+            out.append(f"  poses: {self.pose_path}")
+        out += [f"  condition clips {len(self.clips)}: " + (", ".join(p.name for p in self.clips) or "none"),
+                "  seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in self.seconds.items())]
         if (self.root / "report.html").is_file():
             out.append(f"  report: {self.root / 'report.html'}")
         out += [f"  warning: {w}" for w in self.warnings]
@@ -182,9 +216,6 @@ def _stages(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts
         w = _writer(out, names, ts, cam, input_rec, provisional_K)
         _masks_stage(w, session, camera, sel, names, _mask_config(opts, backend), list(opts.prompts))
         masks_for_reconstruct = "none"  # reconstruct finds the scan's own masks
-    elif opts.prompts:
-        raise InputError(f"--object prompts need a mask tracker (--masks auto, classical or sam2), not "
-                         f"--masks {opts.masks}")
     seconds["masks"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -246,12 +277,19 @@ def _masks_stage(w: ScanWriter, session: Any, camera: str, sel: list[int], names
 
 
 def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanSummary:
+    """The summary of a finished scan: frames, poses, hand/object points per frame (not the background's)."""
     scan = Scan.read(root)
     posed = int(np.isfinite(scan.cam_from_world[:, 0, 0]).sum())
-    counts = []
+    counts, background = [], []
+    hands = objects = with_points = 0
     for i, n in enumerate(scan.frame_names):
         if (root / "points" / f"{n}.npz").is_file():
-            k = len(scan.points(i))
+            lab = scan.points(i).labels
+            k = int((lab > 0).sum())
+            with_points += bool(len(lab))
+            background.append(int((lab == 0).sum()))
+            hands += bool(np.isin(lab, list(HAND_LABELS)).any())
+            objects += bool((lab >= FIRST_OBJECT_LABEL).any())
             if k:
                 counts.append(k)
     warnings = []
@@ -262,10 +300,28 @@ def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanS
     rec = scan.stages.get("condition")
     for name, flags in (rec.info.get("flagged_clips", {}) if rec else {}).items():
         warnings.append(f"{name}: {', '.join(sorted(flags))}")
+    for s in (rec.info.get("skipped", []) if rec else []):
+        if isinstance(s, dict) and s.get("scan_frames"):
+            warnings.append(f"not in any clip: scan frames {s['scan_frames'][0]}..{s['scan_frames'][1]} "
+                            f"({s.get('reason', '?')})")
     if len(counts) < len(scan):
-        warnings.append(f"{len(scan) - len(counts)} of {len(scan)} frames have no points")
+        warnings.append(f"{len(scan) - len(counts)} of {len(scan)} frames have no hand or object point")
     return ScanSummary(root, len(scan), posed, int(np.median(counts)) if counts else None, clips, warnings,
-                       {k: round(v, 2) for k, v in seconds.items()}, len(counts))
+                       {k: round(v, 2) for k, v in seconds.items()}, with_points, hands, objects,
+                       int(np.median(background)) if background else None, _pose_path(scan))
+
+
+def _pose_path(scan: Scan) -> str:
+    """One line on the pose path: the poses stage's source and its ``why`` (and the camera-motion decision)."""
+    rec = scan.stages.get("poses")
+    if rec is None:
+        return ""
+    source = rec.inputs.get("source") or rec.config.get("source", "")
+    why = rec.inputs.get("why", "")
+    motion = rec.info.get("camera_motion")
+    decision = motion.get("decision") if isinstance(motion, dict) else None
+    text = str(source) + (f", camera motion: {decision}" if decision else "")
+    return text + (f" ({why})" if why else "")
 
 
 def reconstruct_overrides(**kw: Any) -> dict[str, Any]:

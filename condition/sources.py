@@ -119,6 +119,67 @@ class ScanFrames:
     def landmarks(self, i: int) -> np.ndarray | None:
         return None if self._landmarks is None else self._landmarks[i]
 
+    def diagnose(self, max_frames: int = 40) -> str | None:
+        """Why the scan holds no hand/object point, from what its stages produced (None: nothing found wrong).
+
+        Checks, on up to ``max_frames`` evenly spread frames: camera poses, mask pixels, depth on the masked
+        pixels and their confidence against the points stage's cutoff; returns the first cause with its numbers.
+        """
+        scan = self.scan
+        F = len(scan)
+        posed = int(np.isfinite(scan.cam_from_world[:, 0, 0]).sum())
+        if posed == 0:
+            src = scan.stages["poses"].inputs.get("source", "?") if "poses" in scan.stages else "?"
+            return (f"no frame has a camera pose (poses: {src}); a static camera needs --poses rig, a moving one "
+                    "a pose source that registers its frames")
+        rec = scan.stages.get("points")
+        cut = float(rec.config.get("min_confidence", 0.5)) if rec is not None else 0.5
+        idx = np.unique(np.linspace(0, F - 1, min(F, max_frames)).round().astype(int))
+        masked = with_depth = confident = 0
+        conf_of_masked: list[np.ndarray] = []
+        for i in idx:
+            lab = scan.masks(int(i))
+            if lab is None:
+                continue
+            m = lab > 0
+            masked += int(m.sum())
+            d = scan.depth(int(i))
+            if d is None or not m.any():
+                continue
+            depth, conf = d
+            ok = m & np.isfinite(depth) & (depth > 0)
+            with_depth += int(ok.sum())
+            confident += int((ok & (conf >= cut)).sum())
+            conf_of_masked.append(conf[ok])
+        n = len(idx)
+        if masked == 0:
+            hint = "the mask stage did not run (--masks none)" if "masks" not in scan.stages else _mask_hint(scan)
+            return (f"the masks are empty: 0 hand/object pixels in the {n} frames checked ({hint}); check the "
+                    "masks (hoicap masks --preview) or give prompts (--object)")
+        depth_src = scan.stages["depth"].inputs.get("source", "?") if "depth" in scan.stages else "none"
+        if with_depth == 0:
+            return (f"the masks hold {masked:,} hand/object pixels in the {n} frames checked, but none has depth "
+                    f"(depth: {depth_src}); choose a depth source that covers the hands and objects")
+        if confident == 0:
+            c = np.concatenate(conf_of_masked)
+            return (f"the masks hold {masked:,} hand/object pixels in the {n} frames checked, {with_depth:,} with "
+                    f"depth, but none has depth confidence >= {cut:g} (depth: {depth_src}; median "
+                    f"{float(np.median(c)):.3f}, max {float(c.max()):.3f}): lower --min-confidence, use "
+                    "--confidence-mode percentile, or a depth source that sees them (moving parts get low "
+                    "confidence from video-MVS)")
+        return None
+
+
+def _mask_hint(scan: Any) -> str:
+    """What the mask stage found, for the empty-masks diagnosis: the hand detector's frames and the objects."""
+    rec = scan.stages["masks"]
+    lm = rec.info.get("landmark_frames")
+    objects = [n for n in rec.info.get("frames_with_label", {}) if n not in ("left_hand", "right_hand")]
+    detector = (rec.config.get("hands") or {}).get("detector", "?")
+    hands = (f"the hand detector ({detector}) found a hand in none of the {rec.info.get('frames', '?')} frames"
+             if isinstance(lm, dict) and not any(lm.values()) else "no hand was labelled")
+    return hands + (", and no object was found or prompted" if not objects else "")
+
 
 def _read_landmarks(folder: Path, n: int) -> np.ndarray | None:
     """2D landmarks [F, 2, 21, 2] written by the mask stage into SCAN/masks/landmarks.npz, if there."""

@@ -24,19 +24,32 @@ def get_logger(name: str | None = None) -> logging.Logger:
 
 
 def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
-    """Attach a rich console handler to the ``hoicap`` logger (CLI only)."""
+    """Attach rich console handlers to the ``hoicap`` logger (CLI only).
+
+    The log goes to stdout with the command's output; the progress lines that long stages log without a
+    terminal (``hoicap.progress``, see :func:`progress`) go to stderr, as progress bars do, so a batch log
+    shows them and a pipe that reads stdout does not get them.
+    """
+    from rich.console import Console
     from rich.logging import RichHandler
 
     global _progress_enabled
     logger = get_logger()
-    for handler in list(logger.handlers):
-        logger.removeHandler(handler)
+    prog = get_logger("progress")
+    for lg in (logger, prog):
+        for handler in list(lg.handlers):
+            lg.removeHandler(handler)
     level = logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO
     handler = RichHandler(show_path=verbose, show_time=verbose, markup=False, rich_tracebacks=False)
     handler.setFormatter(logging.Formatter("%(message)s"))
     logger.addHandler(handler)
     logger.setLevel(level)
     logger.propagate = False
+    err = RichHandler(console=Console(stderr=True), show_path=False, show_time=verbose, markup=False,
+                      rich_tracebacks=False)
+    err.setFormatter(logging.Formatter("%(message)s"))
+    prog.addHandler(err)
+    prog.propagate = False
     _progress_enabled = not quiet
 
 
@@ -106,6 +119,12 @@ def watch(description: str, total: int | None, count: Callable[[], int], interva
     if not _progress_enabled or not get_logger().handlers:
         yield
         return
+    from rich.console import Console
+
+    if not (Console(file=file) if file is not None else Console(stderr=True)).is_terminal:
+        with _watch_lines(description, total, count, interval_s):
+            yield
+        return
     bar = _bar(description, total, file)
     task = bar.add_task(description, total=total)
     stop = threading.Event()
@@ -126,3 +145,37 @@ def watch(description: str, total: int | None, count: Callable[[], int], interva
         finally:
             stop.set()
             thread.join()
+
+
+@contextlib.contextmanager
+def _watch_lines(description: str, total: int | None, count: Callable[[], int], interval_s: float,
+                 every_s: float = 20.0) -> Iterator[None]:
+    """:func:`watch` without a terminal: a log line (``hoicap.progress``) whenever another tenth of ``total``
+    is done or ``every_s`` seconds passed with progress, with the seconds per item and the time left."""
+    import time
+
+    log, t0 = get_logger("progress"), time.perf_counter()
+    stop = threading.Event()
+    state = {"logged": 0, "at": t0}
+
+    def poll() -> None:
+        step = max(1, (total or 10) // 10)
+        while not stop.wait(interval_s):
+            try:
+                done = min(count(), total) if total else count()
+            except Exception:  # noqa: BLE001 - a busy database, a file not there yet: try again
+                continue
+            now = time.perf_counter()
+            if done > state["logged"] and (done - state["logged"] >= step or now - state["at"] >= every_s):
+                dt = (now - t0) / done
+                left = f", about {_eta(dt * (total - done))} left" if total and done < total else ""
+                log.info("%s: %d/%s, %.2f s each%s", description, done, total or "?", dt, left)
+                state["logged"], state["at"] = done, now
+
+    thread = threading.Thread(target=poll, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()

@@ -110,13 +110,15 @@ class _Stream:
         #: what reading found wrong but did not stop the recording (copied into ``session.json`` ``source``)
         self.warnings: list[str] = []
         self.sizes = sizes
+        #: a video's display rotation (degrees counter-clockwise, a multiple of 90): frames are turned upright
+        self.rotation = 0
 
     def __iter__(self) -> Iterator[Frame]:
         if isinstance(self.rgb, list):
             timed: Iterator[tuple[int, np.ndarray]] = zip(
                 (int(t) for t in self.timestamps_ns), (hio.read_rgb(p) for p in self.rgb), strict=False)
         else:  # a video: the timestamps of the decoded frames themselves (a packet may decode to no frame)
-            timed = _video_rgb(self.rgb)
+            timed = _video_rgb(self.rgb, self.rotation)
         if self.depth is None:
             depth_iter: Iterator[np.ndarray | None] = iter(lambda: None, 0)
         elif isinstance(self.depth, list):
@@ -162,10 +164,35 @@ class _Stream:
         return raw
 
 
-def _video_rgb(path: Path) -> Iterator[tuple[int, np.ndarray]]:
+def _video_rgb(path: Path, rotation: int = 0) -> Iterator[tuple[int, np.ndarray]]:
+    """``(timestamp_ns, rgb)`` of every frame, turned upright by ``rotation`` (degrees counter-clockwise)."""
     from hoicap.video import VideoReader
 
-    yield from VideoReader(path).frames()
+    k = (rotation // 90) % 4
+    for t, rgb in VideoReader(path).frames():
+        yield t, (np.ascontiguousarray(np.rot90(rgb, k)) if k else rgb)
+
+
+def video_rotation(path: Path) -> int:
+    """The display rotation of a video (its display-matrix side data, as phones record portrait video): the
+    degrees counter-clockwise (0, 90, 180 or 270) that turn the stored frames upright; 0 when it has none."""
+    import av
+
+    from hoicap.video import _open
+
+    c = _open(Path(path))
+    try:
+        frame = next(c.decode(video=0), None)
+        deg = int(getattr(frame, "rotation", 0) or 0) if frame is not None else 0
+    except av.error.FFmpegError:
+        deg = 0
+    finally:
+        c.close()
+    if deg % 90:
+        log.warning("%s: display rotation %d degrees is not a multiple of 90; frames are read unrotated", path,
+                    deg)
+        return 0
+    return deg % 360
 
 
 def _video_gray16(path: Path) -> Iterator[np.ndarray]:
@@ -329,7 +356,7 @@ class FileSource(Source):
         from hoicap.outdir import path_identity
 
         return {"identity": path_identity(self.path), "K": None if self.K is None else np.asarray(self.K).tolist(),
-                "fps": self.fps, "depth_scale": self.depth_scale,
+                "fps": self.fps, "depth_scale": self.depth_scale, "upright": 1,
                 "calibration": None if self.calibration is None else path_identity(self.calibration)}
 
     # -- layouts ----------------------------------------------------------------------------------
@@ -342,7 +369,14 @@ class FileSource(Source):
 
     def _open_video(self) -> None:
         ts, w, h = _video_timestamps(self.path)
+        rotation = video_rotation(self.path)
+        if rotation in (90, 270):
+            w, h = h, w
         stream = _Stream("cam0", ts, self.path, w, h)
+        stream.rotation = rotation
+        if rotation:
+            log.info("%s: the video carries a display rotation of %d degrees; frames are turned upright (%dx%d)",
+                     self.path, rotation, w, h)
         stream.declared_frames = _declared_frames(self.path)
         self._add(stream, self.K, depth=False)
 

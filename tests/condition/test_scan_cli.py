@@ -124,7 +124,7 @@ def test_scan_bad_input_is_one_clear_line(tmp_path, case):
         inp, want = tmp_path / "black.mp4", "every frame of camera 'cam0' is black"
         write_video(inp, np.zeros((6, 48, 64, 3), np.uint8), 10)
     elif case == "no_masks":
-        inp, want = FIXTURES / "pour_rgbd_1cam", "masks are empty everywhere"
+        inp, want = FIXTURES / "pour_rgbd_1cam", "the masks are empty: 0 hand/object pixels"
         extra = ["--masks", "none", *CLIP]
     else:
         inp, want = FIXTURES / "pour_rgbd_1cam", "--size must be WxH"
