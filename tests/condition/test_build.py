@@ -111,7 +111,8 @@ def test_masks_empty_everywhere_is_one_clear_error(tmp_path):
 
     scan = tmp_path / "s"
     run(FIXTURES / "pour_rgbd_1cam", scan, {"masks": "none"})
-    with pytest.raises(InputError, match="masks are empty everywhere"):
+    with pytest.raises(InputError, match=r"the masks are empty: 0 hand/object pixels in the 12 frames checked "
+                                         r"\(the mask stage did not run"):
         build_clips(scan, SMALL)
     assert not list((scan / "conditions").glob("*.npz"))
     assert Scan.read(scan).stages["condition"].status == "failed"
