@@ -324,28 +324,37 @@ def write_clips(src: FrameSource, out: str | Path, cfg: ConditionConfig | dict[s
         raise InputError(f"no condition clip can be made: {_why_no_clip(src, counts)}")
     skipped += _tail(src.timestamps_ns, wins, cfg)
     for s in skipped:
-        if s["reason"] == "tail":
-            log.warning("scan frames %d..%d (%d clip frames, %.2f s) at the end fill no %d-frame clip; they are in "
-                        "no clip (index.json lists them); --stride or --clip-frames change the windows",
-                        *s["scan_frames"], s["clip_frames"], s["seconds"], cfg.frames)
+        if s["reason"] != "no hand or object point":
+            log.warning("scan frames %d..%d (%d clip frames, %.2f s, %s) fill no %d-frame clip; they are in no clip "
+                        "(index.json lists them); --stride or --clip-frames change the windows",
+                        *s["scan_frames"], s["clip_frames"], s["seconds"], s["reason"], cfg.frames)
     hio.atomic_write_json(out / INDEX_FILE, {"format": INDEX_FORMAT, "schema_version": INDEX_VERSION,
                                              "params": as_dict(cfg), "clips": entries, "skipped": skipped})
     return entries
 
 
 def _tail(timestamps_ns: np.ndarray, wins: list[Window], cfg: ConditionConfig) -> list[dict[str, Any]]:
-    """The frames after the last window that fill no whole clip (an index ``skipped`` entry, or none)."""
+    """Index ``skipped`` entries for the source frames whose time no window spans: the tail after the last
+    whole window (``reason`` "tail") and gaps between windows when the stride exceeds the clip length."""
     ts = np.asarray(timestamps_ns, dtype=np.int64)
     if not wins or len(wins[-1].frames) < cfg.frames:
         return []  # a source shorter than one clip: its one short clip holds every frame
-    last_t = int(wins[-1].timestamps_ns[-1])
-    after = np.nonzero(ts > last_t + 0.5e9 / cfg.fps)[0]
-    if len(after) == 0:
-        return []
-    n_grid = int(np.floor((ts[-1] - last_t) * cfg.fps / 1e9 + 1e-6))
-    return [{"name": None, "reason": "tail", "scan_frames": [int(after[0]), int(after[-1])],
-             "clip_frames": max(n_grid, 1), "seconds": round(float(ts[after[-1]] - ts[after[0]]) / 1e9
-                                                             + 1 / cfg.fps, 3)}]
+    half = 0.5e9 / cfg.fps
+    covered = np.zeros(len(ts), bool)
+    for w in wins:
+        covered |= (ts >= w.timestamps_ns[0] - half) & (ts <= w.timestamps_ns[-1] + half)
+    out = []
+    idx = np.nonzero(~covered)[0]
+    for run in np.split(idx, np.nonzero(np.diff(idx) > 1)[0] + 1) if len(idx) else []:
+        a, b = int(run[0]), int(run[-1])
+        seconds = float(ts[b] - ts[a]) / 1e9 + 1 / cfg.fps
+        period = 2 * half  # the clip grid (from the first timestamp, as windows() lays it) in that span
+        k_lo = int(np.ceil((ts[a] - half - ts[0]) / period - 1e-9))
+        k_hi = min(int(np.floor((ts[b] + half - ts[0]) / period + 1e-9)),
+                   int(np.floor((ts[-1] - ts[0]) / period + 1e-6)))
+        out.append({"name": None, "reason": "tail" if ts[a] > wins[-1].timestamps_ns[-1] else "between windows",
+                    "scan_frames": [a, b], "clip_frames": max(1, k_hi - k_lo + 1), "seconds": round(seconds, 3)})
+    return out
 
 
 def _why_no_clip(src: FrameSource, counts: dict[str, int]) -> str:

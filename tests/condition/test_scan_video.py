@@ -129,6 +129,12 @@ def test_tail_of_a_video_is_listed_with_its_frames(tmp_path):
     assert index["skipped"] == [{"name": None, "reason": "tail", "scan_frames": [10, 11], "clip_frames": 2,
                                  "seconds": 0.1}]
     assert "not in any clip: scan frames 10..11 (tail)" in proc.stdout
+    # a stride longer than the clip leaves gaps: listed too, each with its frames
+    _ok(hoicap_cli("condition", str(out), "--clip-frames", "3", "--stride", "5", "--size", "96x64", "--no-maps"))
+    index = json.loads((out / "conditions" / "index.json").read_text())
+    assert [c["scan_frames"] for c in index["clips"]] == [[0, 1, 2], [5, 6, 7]]
+    assert [(s["reason"], s["scan_frames"], s["clip_frames"]) for s in index["skipped"]] == \
+        [("between windows", [3, 4], 2), ("tail", [8, 11], 4)]
     # one window that holds every frame: nothing skipped
     _ok(hoicap_cli("condition", str(out), "--clip-frames", "12", "--size", "96x64", "--no-maps"))
     assert json.loads((out / "conditions" / "index.json").read_text())["skipped"] == []
