@@ -250,15 +250,10 @@ def condition_maps(src: FrameSource, clip: ConditionClip, fit: Fit) -> dict[str,
     for t, f in enumerate(frames):
         d = src.depth(f)
         if d is not None:
-            lab = src.labels(f)
-            n = normals_from_depth(d, src.K)
-            normals[t] = fit.image(normal_map(n), nearest=True)
-            if lab is not None:
-                seg[t] = fit.image(segmentation_map(lab), nearest=True)
-        else:
-            lab = src.labels(f)
-            if lab is not None:
-                seg[t] = fit.image(segmentation_map(lab), nearest=True)
+            normals[t] = fit.image(normal_map(normals_from_depth(d, src.K)), nearest=True)
+        lab = src.labels(f)
+        if lab is not None:  # fitted first, coloured after: the same map as colouring at full size
+            seg[t] = segmentation_map(fit.image(lab, nearest=True))
         lm = src.landmarks(f)
         if lm is not None and np.isfinite(lm).any():
             skel[t] = skeleton_map(scale_landmarks(lm, (sx, sy), fit.offset), size)

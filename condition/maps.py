@@ -38,33 +38,49 @@ def normals_from_depth(depth_m: np.ndarray, K: np.ndarray, valid: np.ndarray | N
     """Camera-frame unit normals float32 [H, W, 3] from a depth map [H, W] (m, NaN/0 = none); NaN where unknown.
 
     Central differences of the back-projected points; normals face the camera (n . ray < 0). OpenCV axes.
+    Computed only on the bounding box of the pixels with depth (sparse depth, e.g. hand-lift's, costs what its
+    pixels cost; the result is the same as on the whole frame).
     """
     from hoicap.geometry import backproject_depth
 
     d = np.asarray(depth_m, dtype=np.float64)
+    H, W = d.shape
     ok = np.isfinite(d) & (d > 0)
     if valid is not None:
         ok &= valid
-    P = backproject_depth(np.where(ok, d, np.nan), K)  # [H, W, 3]
+    out = np.full((H, W, 3), np.nan, np.float32)
+    rows, cols = np.nonzero(ok.any(axis=1))[0], np.nonzero(ok.any(axis=0))[0]
+    if len(rows) == 0:
+        return out
+    y0, y1, x0, x1 = max(rows[0] - 1, 0), min(rows[-1] + 2, H), max(cols[0] - 1, 0), min(cols[-1] + 2, W)
+    Kc = np.asarray(K, dtype=np.float64).copy()
+    Kc[0, 2] -= x0
+    Kc[1, 2] -= y0
+    P = backproject_depth(np.where(ok[y0:y1, x0:x1], d[y0:y1, x0:x1], np.nan), Kc)  # [h, w, 3]
     dx = np.full_like(P, np.nan)
     dy = np.full_like(P, np.nan)
     dx[:, 1:-1] = P[:, 2:] - P[:, :-2]
     dy[1:-1] = P[2:] - P[:-2]
-    n = np.cross(dx, dy)
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.empty_like(P)  # dx x dy, written out (np.cross is several times slower on images)
+    n[..., 0] = dx[..., 1] * dy[..., 2] - dx[..., 2] * dy[..., 1]
+    n[..., 1] = dx[..., 2] * dy[..., 0] - dx[..., 0] * dy[..., 2]
+    n[..., 2] = dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0]
+    norm = np.sqrt(np.einsum("...i,...i->...", n, n))[..., None]
     with np.errstate(invalid="ignore", divide="ignore"):
         n = n / norm
-    flip = np.sum(n * P, axis=-1) > 0
+    flip = np.einsum("...i,...i->...", n, P) > 0
     n[flip] *= -1
-    return n.astype(np.float32)
+    out[y0:y1, x0:x1] = n
+    return out
 
 
 def normal_map(normals: np.ndarray) -> np.ndarray:
     """Unit normals [H, W, 3] (NaN = none) -> RGB uint8 ``(n + 1) / 2 * 255`` (OpenCV camera axes), black = none."""
-    n = np.nan_to_num(np.asarray(normals, dtype=np.float32), nan=np.nan)
+    n = np.asarray(normals, dtype=np.float32)
     ok = np.all(np.isfinite(n), axis=-1)
     out = np.zeros((*n.shape[:2], 3), np.uint8)
-    out[ok] = np.clip(np.rint((n[ok] + 1) * 127.5), 0, 255).astype(np.uint8)
+    if ok.any():
+        out[ok] = np.clip(np.rint((n[ok] + 1) * 127.5), 0, 255).astype(np.uint8)
     return out
 
 
