@@ -362,6 +362,10 @@ def _why_no_clip(src: FrameSource, counts: dict[str, int]) -> str:
     found = diagnose() if diagnose is not None else None
     if found:
         return found
+    if diagnose is not None:  # poses, masks and confident depth on them are there, yet no labelled point
+        return (f"the scan's masks hold hand/object pixels with confident depth, but none of its {n:,} points is "
+                "labelled a hand or object: its points do not follow its masks (an edited or mixed scan "
+                "folder?); rerun with --overwrite")
     if n == 0:
         return ("the source holds no points at all (see the depth and points stages in manifest.json: a depth "
                 "source whose confidence is below the points stage's cutoff keeps none)")
