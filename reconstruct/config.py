@@ -258,6 +258,46 @@ class LearnedConfig:
 
 
 @dataclass(frozen=True)
+class TableConfig:
+    """The table plane and object placement of ``depth.objects = 'table'`` (hand-lift; docs/reconstruct.md)."""
+
+    #: hand pixels with at least this confidence are used as contact candidates
+    min_hand_confidence: float = 0.3
+    #: hand points sampled per hand and frame for the plane fit
+    points_per_hand: int = 64
+    #: a contact lies within this of the plane (m)
+    contact_tol_m: float = 0.012
+    #: RANSAC iterations (the vanishing point of the objects' side edges)
+    iterations: int = 400
+    #: the camera may roll at most this much against the table (degrees): the plane's up normal points between
+    #: the camera's -y (a level camera) and -z (looking straight down), leaning sideways at most this
+    max_roll_deg: float = 15.0
+    #: prior plane: a camera pitched this far down (degrees) over a table at the hands' lowest points
+    prior_pitch_deg: float = 45.0
+    #: the vertical from object side edges: at least this many edges agreeing within edge_tol_deg (degrees)
+    min_edges: int = 10
+    edge_tol_deg: float = 1.5
+    #: a hand touches an object within this many pixels (fraction of the image diagonal)
+    touch_fraction: float = 0.01
+    #: a touched object whose foot on the plane is farther than this from the hand's depth is held (m)
+    held_tol_m: float = 0.08
+    #: object shape: 'vertical' (a wall standing on its foot) or 'facing' (facing the camera at its foot's depth)
+    shape: str = "vertical"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_choice("depth.table.shape", self.shape, ("vertical", "facing"))
+        if not 0 <= self.min_hand_confidence <= 1:
+            raise InputError(f"depth.table.min_hand_confidence must be in [0, 1], got {self.min_hand_confidence}")
+        if self.contact_tol_m <= 0 or self.held_tol_m <= 0:
+            raise InputError("depth.table.contact_tol_m and held_tol_m must be > 0 (m)")
+        if self.iterations < 1 or self.points_per_hand < 3 or self.min_edges < 2:
+            raise InputError("depth.table.iterations must be >= 1, points_per_hand >= 3, min_edges >= 2")
+        if not 0 < self.max_roll_deg <= 90 or not 0 <= self.prior_pitch_deg <= 90:
+            raise InputError("depth.table.max_roll_deg must be in (0, 90], prior_pitch_deg in [0, 90] (degrees)")
+
+
+@dataclass(frozen=True)
 class DepthConfig:
     """Where depth comes from."""
 
@@ -267,9 +307,15 @@ class DepthConfig:
     max_size: int = DEPTH_MAX_SIZE
     sweep: SweepConfig = field(default_factory=SweepConfig)
     learned: LearnedConfig = field(default_factory=LearnedConfig)
+    #: hand-lift (static or moving camera, no depth stream): 'table' places the label maps' objects on a table
+    #: plane found from the hands and the objects (or at the depth of the hand holding them; docs/reconstruct.md
+    #: "Objects without depth"), 'none' gives depth to the hands only
+    objects: str = "table"
+    table: TableConfig = field(default_factory=TableConfig)
 
     def __post_init__(self) -> None:
         _check_choice("--depth", self.source, DEPTH_SOURCES)
+        _check_choice("depth.objects", self.objects, ("table", "none"))
         if self.max_size != 0 and self.max_size < 64:
             raise InputError(f"--depth-size must be 0 (full resolution) or >= 64 pixels, got {self.max_size}")
 

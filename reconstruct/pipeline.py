@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from hoicap.conventions import HAND_LABELS
+from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS
 from hoicap.errors import HoicapError, InputError
 from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter, clear_scan
 from hoicap.formats.session import Session
@@ -119,7 +119,12 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
         info = _run_depth(depth_src, cfg, session, camera, sel, w, labels)
         dt = time.perf_counter() - t0
         info["seconds_per_frame"] = round(dt / max(len(sel), 1), 4)
-        return {"source": depth_src, "why": depth_why, "confidence_meaning": MEANINGS[depth_src]}, info
+        meaning = MEANINGS[depth_src]
+        if depth_src == "hand-lift" and cfg.depth.objects == "table":
+            from hoicap.reconstruct.depth.tabletop import MEANING
+
+            meaning = f"hands: {meaning}; {MEANING}"
+        return {"source": depth_src, "why": depth_why, "confidence_meaning": meaning}, info
     rerun = _stage(w, "depth", {"source": depth_src, "requested": cfg.depth.source, **_depth_cfg(cfg, depth_src)},
                    rerun, depth, ["poses"], outputs=("depth", "confidence"))
 
@@ -244,6 +249,9 @@ def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
         return {"sweep": as_dict(cfg.depth.sweep), "max_size": cfg.depth.max_size}
     if src == "learned":
         return {"learned": as_dict(cfg.depth.learned)}
+    if src == "hand-lift":
+        return {"objects": cfg.depth.objects, **({"table": as_dict(cfg.depth.table)} if cfg.depth.objects == "table"
+                                                 else {})}
     return {}
 
 
@@ -275,6 +283,7 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     view = ResizedSession(session, cfg.depth.max_size)
     small = view.camera(camera)
     info: dict[str, Any] = {}
+    placed = False  # hand-lift with objects placed by depth.objects='table'
     if src in ("rig-mvs", "video-mvs"):
         info["depth_size"] = [small.width, small.height]
     if src == "none":
@@ -307,6 +316,12 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         from hoicap.reconstruct.depth.handlift import hand_lift_depth
 
         it = hand_lift_depth(session, camera, sel, np.asarray(w.doc.K))
+        if cfg.depth.objects == "table":  # objects placed on the clip's table plane / in the hand holding them
+            from hoicap.reconstruct.depth.tabletop import with_table_objects
+
+            it = with_table_objects(progress(it, "depth (hand-lift)", total=len(sel)), labels.labels_for_frame,
+                                    np.asarray(w.doc.K), cfg.depth.table, info)
+            placed = True
     elif src == "learned":
         from hoicap.reconstruct.depth.learned import learned_depth
 
@@ -314,12 +329,13 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     else:
         raise InputError(f"unknown depth source {src!r}")
     valid, confs = [], []
-    for k, (d, c) in enumerate(progress(it, f"depth ({src})", total=len(sel))):
+    for k, (d, c) in enumerate(progress(it, f"depth ({src}{', objects' if placed else ''})", total=len(sel))):
         d, c = to_frame_size(d, c, W, H)
         if src == "hand-lift":  # the capsule surface is only the hand: never give other labels its depth
             lab = labels.labels_for_frame(k)
             if lab is not None:
-                d = np.where(np.isin(lab, list(HAND_LABELS)), d, np.nan).astype(np.float32)
+                own = np.isin(lab, list(HAND_LABELS)) | ((lab >= FIRST_OBJECT_LABEL) if placed else False)
+                d = np.where(own, d, np.nan).astype(np.float32)
         c = np.where(np.isfinite(d), np.clip(c, 0.0, 1.0), 0.0).astype(np.float32)
         w.write_depth(k, d, c)
         valid.append(float(np.isfinite(d).mean()))

@@ -1,0 +1,464 @@
+"""Objects without depth on a static RGB camera: a table plane from the hands, objects placed on it or in a hand.
+
+Hand-lift gives metric depth on the hands only. The objects get depth from what the scene tells:
+
+1. **Table plane** (once per clip, :func:`fit_table`): the table is the plane the hands rest on and never pass
+   below. RANSAC over the clip's hand points (camera frame, m) looks for the *lower envelope*: a plane that is
+   roughly horizontal for a camera looking at a table (its upward normal between the camera's ``-y`` and ``-z``
+   axes, rolled at most ``max_roll_deg``, the camera above it), that many hand points of several frames touch (within
+   ``contact_tol_m``) and that almost none lie below. Objects standing on the table that a hand touches add
+   *object-bottom* contacts: the bottom of the object's mask at the depth of the touching hand. Where they lie
+   below the hands' envelope (the hands hover and never rest), the plane is moved down to them
+   (source ``hands+objects``). Too few hand points for RANSAC: a weaker prior, the hands' lowest points with the
+   normal of a camera pitched ``prior_pitch_deg`` down (source ``prior``). No hand at all: no plane, nothing placed.
+2. **Objects standing on the table** (:func:`place_objects`): every column of the object's mask whose lowest pixel
+   has table (background) below it is a contact; its ray meets the plane at the object's foot. The object's
+   pixels of that column get the depth of a *vertical* surface standing on that foot, facing the camera
+   (a cylinder's or box's front wall; columns without a clean contact take the neighbours' foot). The
+   alternative, a surface facing the camera at the foot's depth, leans the object backwards for a camera that
+   looks down: on the synthetic scenes it has 1.5-3x the error (``bench/bench_tabletop.py`` measures both).
+3. **Objects held in a hand** (the mask touches a hand mask and the standing hypothesis puts the foot more than
+   ``held_tol_m`` away from the hand): the object's pixels get the median depth of the hand pixels where they touch.
+
+Confidence (documented in docs/reconstruct.md), in [0, 1] on the object's pixels:
+
+* standing: ``plane quality x (0.5 + 0.5 x clean contact columns / mask columns) x min(1, cos(ray, normal) / 0.2)``,
+  plane quality = source weight (hands 0.9, hands+objects 0.85, prior 0.5) x ``exp(-rmse / 0.02 m)``;
+* held: ``0.7 x`` the median hand confidence where the object touches the hand.
+
+So with the default 0.5 cut, a standing object on a well-fitted plane with most of its foot visible is kept, one
+placed on the ``prior`` plane or with its foot hidden is not, and a held object is kept when the hand is.
+The module takes per-frame hand depth [H, W] (m, NaN off the hands), confidence and label maps; it does not care
+where hand depth comes from.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS
+from hoicap.log import get_logger
+from hoicap.reconstruct.config import TableConfig
+
+log = get_logger("reconstruct")
+
+#: what the confidence of placed object pixels means (the depth stage's manifest adds it to hand-lift's)
+MEANING = ("objects placed on a table plane fitted to the hands' lowest points: plane quality x (0.5 + 0.5 x "
+           "clean-foot fraction) x grazing factor; objects held in a hand: 0.7 x the touching hand's confidence")
+#: the hand's visible surface lies about a finger's thickness in front of what it touches (m; twice the hand-lift
+#: capsules' mean finger radius of ~9 mm): touch points and held objects are moved back along the ray by it
+FINGER_THICKNESS_M = 0.018
+#: plane quality = orientation weight x offset weight x exp(-rmse / 2 cm)
+ORIENTATION_WEIGHT = {"edges": 1.0, "prior": 0.7}
+OFFSET_WEIGHT = {"touches": 0.95, "hands": 0.85}
+
+
+@dataclass(frozen=True)
+class TablePlane:
+    """The table in camera coordinates: ``normal . x + offset = 0``; ``normal`` [3] unit, pointing up (the
+    camera's side), ``offset`` > 0 the camera's height above it (m)."""
+
+    normal: np.ndarray
+    offset: float
+    #: '<orientation>+<offset>': orientation 'edges' (objects' vertical side edges) or 'prior' (a level camera
+    #: pitched ``prior_pitch_deg``); offset 'hands' (the hands' lowest points) or 'touches' (touched objects' feet)
+    source: str
+    #: RMS distance of the contacts on the plane (m)
+    rmse_m: float = 0.0
+    contacts: int = 0
+    frames: int = 0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def quality(self) -> float:
+        """[0, 1]: orientation weight (edges 1, prior 0.7) x offset weight (touches 0.95, hands 0.85) x
+        exp(-rmse / 2 cm)."""
+        orient, _, offset = self.source.partition("+")
+        return float(ORIENTATION_WEIGHT.get(orient, 0.7) * OFFSET_WEIGHT.get(offset, 0.85)
+                     * np.exp(-self.rmse_m / 0.02))
+
+    def height(self, X: np.ndarray) -> np.ndarray:
+        """Signed height above the plane (m) of points X [..., 3]."""
+        return np.asarray(X) @ self.normal + self.offset
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"normal": [round(float(v), 5) for v in self.normal], "offset_m": round(self.offset, 5),
+                "source": self.source, "rmse_m": round(self.rmse_m, 5), "contacts": self.contacts,
+                "frames": self.frames, "quality": round(self.quality, 4), **self.info}
+
+
+def rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Camera rays [N, 3] with z = 1 through pixels (u, v) [N] of a pinhole K."""
+    K = np.asarray(K, np.float64)
+    return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(len(u))], -1)
+
+
+def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
+    import cv2
+
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
+    return cv2.dilate(mask.astype(np.uint8), k).astype(bool)
+
+
+def _touch_px(shape: tuple[int, ...], cfg: TableConfig) -> int:
+    return max(2, int(round(cfg.touch_fraction * float(np.hypot(*shape[:2])))))
+
+
+@dataclass
+class Touch:
+    """A hand touching object ``label``: median hand depth (m) and confidence at the touching pixels."""
+
+    label: int
+    depth: float
+    confidence: float
+
+
+def touches(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray, cfg: TableConfig) -> dict[int, Touch]:
+    """The objects that a hand with depth touches in one frame (depth, conf, labels [H, W])."""
+    hand = np.isin(labels, list(HAND_LABELS)) & np.isfinite(depth) & (conf >= cfg.min_hand_confidence)
+    out: dict[int, Touch] = {}
+    if not hand.any():
+        return out
+    px = _touch_px(labels.shape, cfg)
+    near_hand = _dilate(hand, px)
+    for o in np.unique(labels[labels >= FIRST_OBJECT_LABEL]):
+        obj = labels == o
+        if not (obj & near_hand).any():
+            continue
+        at = hand & _dilate(obj, px)
+        if at.sum() < 3:
+            continue
+        out[int(o)] = Touch(int(o), float(np.median(depth[at])), float(np.median(conf[at])))
+    return out
+
+
+def foot_columns(obj: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The object's foot in the image: per mask column u, its lowest pixel v, and whether the pixels below it are
+    background (a clean contact with the table, not hidden by a hand or another object or the image border)."""
+    H = obj.shape[0]
+    cols = np.flatnonzero(obj.any(0))
+    v = H - 1 - np.argmax(obj[::-1, cols], axis=0)
+    below = np.minimum(v + 2, H - 1)
+    clean = (v + 2 < H) & (labels[np.minimum(v + 1, H - 1), cols] == 0) & (labels[below, cols] == 0)
+    return cols, v, clean
+
+
+def _plane_depth_of_rays(plane: TablePlane, r: np.ndarray) -> np.ndarray:
+    """z (m) where rays r [N, 3] (z = 1) meet the plane; NaN for rays that do not (parallel or upwards)."""
+    den = r @ plane.normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -plane.offset / den
+    return np.where((den < -1e-6) & (t > 0), t, np.nan)
+
+
+def _vertical_depth(r: np.ndarray, foot: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """z (m) of rays r [N, 3] on vertical planes (normal horizontal, facing the camera) through feet [N, 3]."""
+    m = -(foot - (foot @ n)[:, None] * n)  # horizontal direction from the foot towards the camera
+    m /= np.linalg.norm(m, axis=1, keepdims=True) + 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.sum(m * foot, 1) / np.sum(m * r, 1)
+
+
+@dataclass
+class TouchFoot:
+    """A hand touching a standing candidate object: the touch point [3] (camera frame, m) and the object's clean
+    foot pixels (columns [N], rows [N])."""
+
+    point: np.ndarray
+    cols: np.ndarray
+    rows: np.ndarray
+
+
+@dataclass
+class FrameContacts:
+    """Plane-fit evidence of one frame: hand points [N, 3] (camera frame, m), touches of objects with a visible
+    foot, and the objects' side edges as image segments [M, 4] (midpoint u, v and unit direction du, dv)."""
+
+    hand: np.ndarray
+    touches: list[TouchFoot]
+    edges: np.ndarray
+
+
+def side_edges(obj: np.ndarray, labels: np.ndarray, min_rows: int = 12, max_rms_px: float = 1.0) -> np.ndarray:
+    """The object's left and right silhouette sides as straight image segments [M, 4] (midpoint u, v; unit
+    direction): the middle 60 % of its rows where the side borders background, kept when a line fits them within
+    ``max_rms_px``. For a cylinder or box standing on the table they are images of vertical lines."""
+    rows = np.flatnonzero(obj.any(1))
+    if len(rows) < min_rows:
+        return np.zeros((0, 4))
+    r0, r1 = rows[0] + int(0.2 * len(rows)), rows[-1] - int(0.2 * len(rows))
+    W = obj.shape[1]
+    sub = obj[r0:r1 + 1]
+    has = sub.any(1)
+    left = np.argmax(sub, 1)
+    right = W - 1 - np.argmax(sub[:, ::-1], 1)
+    vv = np.arange(r0, r1 + 1)
+    out = []
+    for u, nb, off in ((left, left - 1, -0.5), (right, right + 1, 0.5)):
+        ok = has & (nb >= 0) & (nb < W)
+        ok[ok] &= labels[vv[ok], nb[ok]] == 0  # the side borders background, not an occluder
+        if ok.sum() < 8:
+            continue
+        A = np.stack([vv[ok].astype(float), np.ones(int(ok.sum()))], 1)
+        uu = u[ok] + off
+        (k, c), *_ = np.linalg.lstsq(A, uu, rcond=None)
+        if np.sqrt(np.mean((A @ [k, c] - uu) ** 2)) > max_rms_px:
+            continue
+        vm = float(vv[ok].mean())
+        dvec = np.array([k, 1.0]) / np.hypot(k, 1.0)
+        out.append([k * vm + c, vm, *dvec])
+    return np.asarray(out, np.float64).reshape(-1, 4)
+
+
+def frame_contacts(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None, K: np.ndarray,
+                   cfg: TableConfig, rng: np.random.Generator) -> FrameContacts:
+    """Plane-fit evidence of one frame: a sample of each hand's points, the objects a hand touches with their
+    clean foot pixels, and the objects' straight side edges."""
+    ok = np.isfinite(depth) & (conf >= cfg.min_hand_confidence)
+    pts = []
+    for h in (list(HAND_LABELS) if labels is not None else [None]):
+        sel = ok & (labels == h) if h is not None else ok
+        v, u = np.nonzero(sel)
+        if len(v) == 0:
+            continue
+        i = rng.choice(len(v), min(len(v), cfg.points_per_hand), replace=False)
+        pts.append(rays(K, u[i], v[i]) * depth[v[i], u[i]][:, None])
+    feet: list[TouchFoot] = []
+    edges = []
+    if labels is not None:
+        hand = np.isin(labels, list(HAND_LABELS)) & ok
+        px = _touch_px(labels.shape, cfg)
+        near_hand = _dilate(hand, px) if hand.any() else hand
+        for o in np.unique(labels[labels >= FIRST_OBJECT_LABEL]):
+            obj = labels == o
+            edges.append(side_edges(obj, labels))
+            if not (obj & near_hand).any():
+                continue
+            at = hand & _dilate(obj, px)
+            cols, v, clean = foot_columns(obj, labels)
+            if at.sum() < 3 or clean.sum() < 2:
+                continue
+            vv, uu = np.nonzero(at)
+            X = rays(K, uu.astype(float), vv.astype(float)) * depth[vv, uu][:, None]
+            Xt = np.median(X, 0)
+            feet.append(TouchFoot(Xt * (1 + FINGER_THICKNESS_M / np.linalg.norm(Xt)), cols[clean], v[clean]))
+    return FrameContacts(np.concatenate(pts) if pts else np.zeros((0, 3)), feet,
+                         np.concatenate(edges) if edges else np.zeros((0, 4)))
+
+
+def _orient(n: np.ndarray, d: float) -> tuple[np.ndarray, float]:
+    """The plane n . x + d = 0 with its normal towards the camera (d > 0)."""
+    return (n, d) if d >= 0 else (-n, -d)
+
+
+def _plausible(n: np.ndarray, cfg: TableConfig) -> bool:
+    """A table seen from above by a roughly upright camera: its up normal has no downward (+y) and no forward
+    (+z) part, and leans sideways (roll) at most ``max_roll_deg``."""
+    return bool(n[1] <= 0.05 and n[2] <= 0.05 and abs(n[0]) <= np.sin(np.radians(cfg.max_roll_deg)))
+
+
+def up_from_edges(edges: np.ndarray, K: np.ndarray, cfg: TableConfig, rng: np.random.Generator
+                  ) -> tuple[np.ndarray | None, int]:
+    """The table's up normal [3] from the vertical vanishing point of standing objects' side edges [M, 4]
+    (RANSAC over pairs, inliers within ``edge_tol_deg``, refined by least squares); (None, inliers) when fewer
+    than ``min_edges`` edges agree."""
+    if len(edges) < max(2, cfg.min_edges):
+        return None, 0
+    m, dv = edges[:, :2], edges[:, 2:]
+    lines = np.stack([dv[:, 1], -dv[:, 0], dv[:, 0] * m[:, 1] - dv[:, 1] * m[:, 0]], 1)  # l . (u, v, 1) = 0
+    Kinv = np.linalg.inv(np.asarray(K, np.float64))
+    tol = np.sin(np.radians(cfg.edge_tol_deg))
+
+    def up_of(vp: np.ndarray) -> np.ndarray | None:
+        D = Kinv @ vp
+        if np.linalg.norm(D) < 1e-12:
+            return None
+        D = D / np.linalg.norm(D)
+        D = D if D[1] >= 0 else -D  # "down" points down the image
+        return -D if _plausible(-D, cfg) else None
+
+    def residual(vp: np.ndarray) -> np.ndarray:  # sine of the angle between each edge and the way to the VP
+        to = vp[:2, None].T - m * vp[2]
+        to = to / (np.linalg.norm(to, axis=1, keepdims=True) + 1e-12)
+        return np.abs(to[:, 0] * dv[:, 1] - to[:, 1] * dv[:, 0])
+
+    best: tuple[int, np.ndarray] | None = None
+    for _ in range(min(cfg.iterations, len(edges) * (len(edges) - 1) // 2 * 2)):
+        i, j = rng.choice(len(edges), 2, replace=False)
+        vp = np.cross(lines[i], lines[j])
+        if up_of(vp) is None:
+            continue
+        inl = residual(vp) < tol
+        if best is None or inl.sum() > best[0]:
+            best = (int(inl.sum()), inl)
+    if best is None or best[0] < cfg.min_edges:
+        return None, best[0] if best else 0
+    inl = best[1]
+    for _ in range(2):
+        ln = lines[inl] / np.linalg.norm(lines[inl, :2], axis=1, keepdims=True)
+        vp = np.linalg.svd(ln)[2][-1]
+        inl2 = residual(vp) < tol
+        if inl2.sum() >= cfg.min_edges:
+            inl = inl2
+    n = up_of(vp)
+    return n, int(inl.sum())
+
+
+def _touch_offset(t: TouchFoot, n: np.ndarray, K: np.ndarray) -> float | None:
+    """The table offset implied by a touch: the vertical line down from the touch point meets the object's foot
+    (its image crosses the foot's row in that column); None when it does not within 0.5 m."""
+    s = np.arange(0.0, 0.5, 0.002)
+    X = t.point[None] - s[:, None] * n[None]
+    if (X[:, 2] <= 0).any():
+        return None
+    uv = X[:, :2] / X[:, 2:3] @ np.asarray(K)[:2, :2].T + np.asarray(K)[:2, 2]
+    col = np.rint(uv[:, 0]).astype(int)
+    pos = np.searchsorted(t.cols, col).clip(0, len(t.cols) - 1)
+    inside = t.cols[pos] == col
+    hit = np.flatnonzero(inside & (uv[:, 1] >= t.rows[pos]))
+    if len(hit) == 0:
+        return None
+    return float(-n @ X[hit[0]])
+
+
+def _lowest_supported(offsets: np.ndarray, tol: float, support: int) -> float | None:
+    """The largest table offset (the lowest table) that at least ``support`` touches agree with (within ``tol``),
+    as their median: a touch of a lifted object reads a higher table, and a lone reading is an outlier."""
+    o = np.sort(offsets)[::-1]
+    for v in o:
+        near = o[(o <= v) & (o >= v - tol)]
+        if len(near) >= support:
+            return float(np.median(near))
+    return None
+
+
+def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) -> TablePlane | None:
+    """The clip's table plane from per-frame evidence (see the module docstring); None without hands."""
+    rng = np.random.default_rng(cfg.seed)
+    frame_of = np.concatenate([np.full(len(c.hand), k) for k, c in enumerate(contacts)]) if contacts else np.zeros(0)
+    P = np.concatenate([c.hand for c in contacts]) if contacts else np.zeros((0, 3))
+    if len(P) == 0:
+        return None
+    n_frames = len({int(k) for k in frame_of})
+    edges = np.concatenate([c.edges for c in contacts]) if contacts else np.zeros((0, 4))
+    info: dict[str, Any] = {}
+    n, n_edges = up_from_edges(edges, K, cfg, rng)
+    if n is not None:
+        orient = "edges"
+        info["orientation"] = f"vertical vanishing point of {n_edges} object side edges"
+    else:
+        orient = "prior"
+        p = np.radians(cfg.prior_pitch_deg)
+        n = np.array([0.0, -np.cos(p), -np.sin(p)])
+        info["orientation"] = (f"prior: a level camera pitched {cfg.prior_pitch_deg:g} deg down ({n_edges} of "
+                               f"{len(edges)} object side edges agreed, fewer than {cfg.min_edges})")
+    # the table lies at or below the hands' lowest points (1 % may be noise below it)
+    s_hand = P @ n
+    d = -float(np.quantile(s_hand, 0.01))
+    on = np.abs(s_hand + d) < cfg.contact_tol_m
+    rmse = float(np.sqrt(np.mean((s_hand[on] + d) ** 2))) if on.any() else cfg.contact_tol_m
+    offset = "hands"
+    touch = [o for t in (t for c in contacts for t in c.touches) if (o := _touch_offset(t, n, K)) is not None]
+    info["touches"] = len(touch)
+    d_touch = _lowest_supported(np.asarray(touch), cfg.contact_tol_m, max(2, int(np.ceil(0.2 * len(touch)))))
+    if d_touch is not None and d_touch > d + cfg.contact_tol_m:
+        # the touched objects stand below the hands' lowest points: the hands hovered, never rested
+        info["hover_m"] = round(d_touch - d, 4)
+        d, offset = d_touch, "touches"
+        tt = np.asarray(touch)
+        rmse = float(np.sqrt(np.mean(np.square(tt[np.abs(tt - d) <= cfg.contact_tol_m] - d))))
+    else:
+        info["offset"] = "the hands' lowest points (1st percentile of their heights)"
+    source = f"{orient}+{offset}"
+    return TablePlane(n, d, source, rmse, int(on.sum()), n_frames, info)
+
+
+def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None, K: np.ndarray,
+                  plane: TablePlane | None, cfg: TableConfig) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """Hand depth/confidence [H, W] with the frame's object pixels added (copies; hand pixels unchanged).
+
+    Returns (depth, confidence, counts) with counts ``{"standing": n, "held": n}`` (objects placed).
+    """
+    depth = np.array(depth, np.float32, copy=True)
+    conf = np.array(conf, np.float32, copy=True)
+    counts = {"standing": 0, "held": 0}
+    if labels is None or plane is None or not (labels >= FIRST_OBJECT_LABEL).any():
+        return depth, conf, counts
+    touch = touches(depth, conf, labels, cfg)
+    for o in np.unique(labels[labels >= FIRST_OBJECT_LABEL]):
+        obj = labels == o
+        v_all, u_all = np.nonzero(obj)
+        cols, v_foot, clean = foot_columns(obj, labels)
+        z_foot = _plane_depth_of_rays(plane, rays(K, cols.astype(float), v_foot.astype(float)))
+        good = clean & np.isfinite(z_foot)
+        t = touch.get(int(o))
+        z_stand = float(np.median(z_foot[good])) if good.any() else np.nan
+        if t is not None and not (np.isfinite(z_stand) and abs(z_stand - t.depth) <= cfg.held_tol_m):
+            depth[obj] = t.depth + FINGER_THICKNESS_M  # held: behind the hand where they touch
+            conf[obj] = 0.7 * t.confidence
+            counts["held"] += 1
+            continue
+        if good.sum() < 2:
+            continue  # no visible foot and no hand: nothing tells where it is
+        # a foot for every column: the clean ones, the others interpolated from their neighbours
+        foot_z = np.interp(cols, cols[good], z_foot[good])
+        foot_v = np.interp(cols, cols[good], v_foot[good].astype(float))
+        feet = rays(K, cols.astype(float), foot_v) * foot_z[:, None]
+        col_of = np.searchsorted(cols, u_all)
+        r = rays(K, u_all.astype(float), v_all.astype(float))
+        if cfg.shape == "vertical":
+            z = _vertical_depth(r, feet[col_of], plane.normal)
+            z = np.where(np.isfinite(z) & (z > 0), z, foot_z[col_of])
+        else:
+            z = foot_z[col_of]
+        rn = rays(K, cols[good].astype(float), v_foot[good].astype(float))
+        cos = np.median(np.abs(rn @ plane.normal) / np.linalg.norm(rn, axis=1))
+        c = plane.quality * (0.5 + 0.5 * good.sum() / len(cols)) * min(1.0, float(cos) / 0.2)
+        depth[v_all, u_all] = z.astype(np.float32)
+        conf[v_all, u_all] = np.float32(c)
+        counts["standing"] += 1
+    return depth, conf, counts
+
+
+def with_table_objects(frames: Iterable[tuple[np.ndarray, np.ndarray]], labels_for_frame: Callable[[int],
+                       np.ndarray | None], K: np.ndarray, cfg: TableConfig, info: dict[str, Any],
+                       plane: TablePlane | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Wrap a per-frame hand depth source: hand depth (restricted to the hand labels), plus objects placed on the
+    clip's table plane. Reads the whole source first (the plane needs the clip; only hand pixels are kept), then
+    yields (depth, confidence) per frame; ``info`` receives the plane and the placement counts. A known ``plane``
+    (a calibration's, or the ground truth's) is used instead of fitting one."""
+    rng = np.random.default_rng(cfg.seed)
+    kept: list[tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]] = []
+    contacts: list[FrameContacts] = []
+    for k, (d, c) in enumerate(frames):
+        lab = labels_for_frame(k)
+        d = np.asarray(d, np.float32)
+        c = np.asarray(c, np.float32)
+        if lab is not None:
+            d = np.where(np.isin(lab, list(HAND_LABELS)), d, np.nan)
+        idx = np.flatnonzero(np.isfinite(d))
+        kept.append((d.shape, idx, d.ravel()[idx], c.ravel()[idx]))
+        contacts.append(frame_contacts(d, c, lab, K, cfg, rng))
+    plane = fit_table(contacts, K, cfg) if plane is None else plane
+    info["table"] = plane.as_dict() if plane is not None else {"source": "none", "why": "no hand points in any "
+                                                                "frame: nothing tells where the table is"}
+    if plane is None:
+        log.warning("depth.objects=table: no hand points in any frame, so no table plane; objects get no depth")
+    else:
+        log.info("table plane (%s): normal %s, %.3f m below the camera, rmse %.1f mm over %d frames", plane.source,
+                 np.round(plane.normal, 3).tolist(), plane.offset, plane.rmse_m * 1000, plane.frames)
+    standing = held = frames_with = 0
+    for k, (shape, idx, dv, cv) in enumerate(kept):
+        d = np.full(shape, np.nan, np.float32)
+        c = np.zeros(shape, np.float32)
+        d.ravel()[idx], c.ravel()[idx] = dv, cv
+        d, c, n = place_objects(d, c, labels_for_frame(k), K, plane, cfg)
+        standing += n["standing"]
+        held += n["held"]
+        frames_with += int(n["standing"] + n["held"] > 0)
+        yield d, c
+    info["objects_placed"] = {"standing": standing, "held": held, "frames_with_objects": frames_with}

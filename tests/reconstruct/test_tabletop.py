@@ -1,0 +1,232 @@
+"""depth.objects='table': a table plane from the hands and the objects, objects placed on it or in a hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hoicap.conventions import FIRST_OBJECT_LABEL
+from hoicap.formats.scan import Scan
+from hoicap.formats.session import Session
+from hoicap.reconstruct.config import TableConfig
+from hoicap.reconstruct.depth import handlift
+from hoicap.reconstruct.depth import tabletop as tt
+
+from .helpers import synthetic
+from .test_handlift import _gt_detector
+
+K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+
+
+def _gt_plane(session: Session) -> tuple[np.ndarray, float]:
+    T = session.gt.cam_from_world("cam0")[0]
+    n = T[:3, 2]  # the world's z (up) in the camera; the table top is z = 0
+    return n, -float(n @ T[:3, 3])
+
+
+def _gt_hand_depth(session: Session, i: int) -> tuple[np.ndarray, np.ndarray]:
+    lab = session.gt.masks("cam0", i)
+    d = np.where(np.isin(lab, [1, 2]), session.gt.depth("cam0", i), np.nan).astype(np.float32)
+    return d, np.isfinite(d).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def pour():
+    """A static RGB camera (no depth stream) over a pour: seed 60 (the benchmark uses 40-42, tuning 50-51)."""
+    return Session.read(synthetic(scene="pour", cameras=1, frames=24, width=320, height=240, seed=60))
+
+
+def _project(X: np.ndarray) -> np.ndarray:
+    return X[:, :2] / X[:, 2:3] @ K[:2, :2].T + K[:2, 2]
+
+
+def test_plane_from_synthetic_contacts_is_the_true_plane():
+    """Hand points hovering over a known table, vertical object edges and touched objects' feet: the plane."""
+    rng = np.random.default_rng(1)
+    pitch = np.radians(35.0)
+    n = np.array([0.0, -np.cos(pitch), -np.sin(pitch)])  # up, in the camera
+    d = 0.55  # the camera is 0.55 m above the table
+    fwd = np.cross(n, [1.0, 0, 0])
+    fwd = fwd if fwd[2] > 0 else -fwd  # along the table, away from the camera
+    base = -d * n  # the table point under the camera
+
+    def on_table(x: float, y: float, h: float = 0.0) -> np.ndarray:
+        return base + x * np.array([1.0, 0, 0]) + y * fwd + h * n
+
+    contacts = []
+    for k in range(20):
+        hover = 0.04 + 0.03 * np.sin(k / 3)  # the hands never rest: >= 1 cm above the table
+        hand = np.array([on_table(rng.uniform(-0.15, 0.15), rng.uniform(0.6, 0.8), hover + rng.uniform(0, 0.05))
+                         for _ in range(60)])
+        edges = []
+        for x in (-0.12, 0.0, 0.1):  # three standing boxes' vertical side edges
+            for dx in (-0.03, 0.03):
+                a, b = _project(np.array([on_table(x + dx, 0.75, 0.01), on_table(x + dx, 0.75, 0.09)]))
+                v = (b - a) / np.linalg.norm(b - a)
+                edges.append([*(a + b) / 2, *(v if v[1] > 0 else -v)])
+        # a touch at 5 cm height on a standing object; the hand's visible surface a finger in front of it
+        wall = on_table(0.0, 0.75, 0.05)
+        touch_pt = wall * (1 - tt.FINGER_THICKNESS_M / np.linalg.norm(wall))
+        feet = _project(np.array([on_table(0.0 + dx, 0.75) for dx in np.linspace(-0.02, 0.02, 9)]))
+        cols = np.rint(feet[:, 0]).astype(int)
+        contacts.append(tt.FrameContacts(hand, [tt.TouchFoot(touch_pt * (1 + tt.FINGER_THICKNESS_M / np.linalg.norm(
+            touch_pt)), cols, np.rint(feet[:, 1]).astype(int))], np.asarray(edges)))
+    plane = tt.fit_table(contacts, K, TableConfig())
+    assert plane.source == "edges+touches"  # the hands hovered: the touched object's foot set the height
+    assert np.degrees(np.arccos(plane.normal @ n)) < 1.0
+    assert abs(plane.offset - d) < 0.01
+    # without the touches, the hands' lowest points bound the table from above
+    no_touch = [tt.FrameContacts(c.hand, [], c.edges) for c in contacts]
+    p2 = tt.fit_table(no_touch, K, TableConfig())
+    assert p2.source == "edges+hands" and 0.0 < d - p2.offset < 0.05 and p2.quality < plane.quality
+    # without edges or touches: the prior orientation, said so, and a lower quality
+    p3 = tt.fit_table([tt.FrameContacts(c.hand, [], np.zeros((0, 4))) for c in contacts], K, TableConfig())
+    assert p3.source == "prior+hands" and "prior" in p3.info["orientation"] and p3.quality < p2.quality
+    assert tt.fit_table([tt.FrameContacts(np.zeros((0, 3)), [], np.zeros((0, 4)))], K, TableConfig()) is None
+
+
+def test_plane_from_gt_hands_on_a_synthetic_static_scene(pour):
+    rng = np.random.default_rng(0)
+    cfg = TableConfig()
+    contacts = [tt.frame_contacts(*_gt_hand_depth(pour, i), pour.gt.masks("cam0", i), pour.camera("cam0").intrinsics,
+                                  cfg, rng) for i in range(24)]
+    plane = tt.fit_table(contacts, pour.camera("cam0").intrinsics, cfg)
+    n, d = _gt_plane(pour)
+    assert plane.source.startswith("edges")
+    assert np.degrees(np.arccos(plane.normal @ n)) < 3.0
+    assert abs(plane.offset - d) < 0.04  # the hands never rest in these scenes; the touches bound it
+
+
+def test_objects_on_a_synthetic_static_scene_are_near_the_gt_depth(pour):
+    K_ = pour.camera("cam0").intrinsics
+    labels = [pour.gt.masks("cam0", i) for i in range(24)]
+    info: dict = {}
+    out = list(tt.with_table_objects((_gt_hand_depth(pour, i) for i in range(24)), lambda k: labels[k], K_,
+                                     TableConfig(), info))
+    errs, frames = [], 0
+    for i, (d, c) in enumerate(out):
+        obj = (labels[i] >= FIRST_OBJECT_LABEL) & np.isfinite(d) & (c >= 0.5)
+        frames += int(obj.any())
+        gt = pour.gt.depth("cam0", i)
+        errs.append(np.abs(d[obj] - gt[obj]))
+        hand = np.isin(labels[i], [1, 2])
+        np.testing.assert_array_equal(d[hand], _gt_hand_depth(pour, i)[0][hand])  # hands unchanged
+        assert not np.isfinite(d[labels[i] == 0]).any()  # never the background
+    e = np.concatenate(errs)
+    assert frames >= 20 and len(e) > 1000
+    assert np.median(e) < 0.04, np.median(e)
+    assert info["table"]["source"].startswith("edges") and info["objects_placed"]["standing"] > 0
+
+
+def _scene(hand_depth: float = 0.5, object_foot_row: int = 60):
+    """A 240x320 frame: a right hand (depth known) whose right edge touches an object; the object's foot at
+    ``object_foot_row`` (high in the image: off the table) with background below it."""
+    lab = np.zeros((240, 320), np.uint8)
+    lab[80:120, 100:140] = 2
+    lab[object_foot_row - 50:object_foot_row, 141:181] = 3
+    d = np.where(lab == 2, hand_depth, np.nan).astype(np.float32)
+    c = np.where(lab == 2, 0.9, 0.0).astype(np.float32)
+    return d, c, lab
+
+
+def _level_plane(source: str = "edges+touches", height: float = 0.5) -> tt.TablePlane:
+    p = np.radians(40.0)
+    return tt.TablePlane(np.array([0.0, -np.cos(p), -np.sin(p)]), height, source)
+
+
+def test_a_held_object_gets_the_hands_depth():
+    d, c, lab = _scene(hand_depth=0.5, object_foot_row=110)
+    out_d, out_c, n = tt.place_objects(d, c, lab, K, _level_plane(), TableConfig())
+    obj = lab == 3
+    assert n == {"standing": 0, "held": 1}
+    np.testing.assert_allclose(out_d[obj], 0.5 + tt.FINGER_THICKNESS_M, atol=1e-6)
+    np.testing.assert_allclose(out_c[obj], 0.7 * 0.9, atol=1e-6)
+    np.testing.assert_array_equal(out_d[lab == 2], d[lab == 2])
+
+
+def test_a_standing_object_sits_on_the_plane_and_the_confidence_orders_the_cases():
+    plane = _level_plane()
+    lab = np.zeros((240, 320), np.uint8)
+    lab[150:200, 60:100] = 3  # foot at row 199, table below
+    lab[150:200, 200:240] = 4
+    lab[200:215, 215:245] = 5  # object 5 stands in front of 4 and hides 25 of its 40 foot columns
+    d0 = np.full((240, 320), np.nan, np.float32)
+    c0 = np.zeros((240, 320), np.float32)
+    d, c, n = tt.place_objects(d0, c0, lab, K, plane, TableConfig())
+    assert n["standing"] == 3
+    # object 3's foot is on the table: its lowest pixels' rays meet the plane at the placed depth
+    r = tt.rays(K, np.arange(60, 100, dtype=float), np.full(40, 199.0))
+    X = r * d[199, 60:100][:, None]
+    np.testing.assert_allclose(plane.height(X), 0.0, atol=1e-4)
+    # a vertical wall: a column's pixels lie on the vertical plane through its foot that faces the camera
+    col = tt.rays(K, np.full(50, 80.0), np.arange(150, 200, dtype=float)) * d[150:200, 80][:, None]
+    foot = col[-1]
+    m = -(foot - (foot @ plane.normal) * plane.normal)
+    np.testing.assert_allclose((col - foot) @ (m / np.linalg.norm(m)), 0.0, atol=1e-4)
+    assert plane.height(col[0]) > 0.05  # the top of the column stands well above the table
+    # confidence: a clean foot > a partly hidden one (its hidden columns take the visible neighbours' foot)
+    q = plane.quality * min(1.0, float(np.abs(r[0] / np.linalg.norm(r[0])) @ -plane.normal) / 0.2)
+    assert c[170, 80] == pytest.approx(q, rel=1e-3) and c[170, 80] > 0.5
+    assert c[170, 230] == pytest.approx(q * (0.5 + 0.5 * 15 / 40), rel=0.02)
+    assert np.isfinite(d[lab == 4]).all()
+    # an object with no visible foot and no hand touching it gets nothing
+    hidden = lab.copy()
+    hidden[200:215, 195:245] = 5
+    dh_, _, nh = tt.place_objects(d0, c0, hidden, K, plane, TableConfig())
+    assert not np.isfinite(dh_[hidden == 4]).any() and nh["standing"] == 2
+    # the same object on a prior plane is below the 0.5 cut
+    _, c_prior, _ = tt.place_objects(d0, c0, lab, K, _level_plane("prior+hands"), TableConfig())
+    assert c_prior[170, 80] < c[170, 80]
+    # a held object (0.9 hand) ranks below a standing one on a well-fitted plane
+    dh, ch, lh = _scene(object_foot_row=110)
+    assert tt.place_objects(dh, ch, lh, K, plane, TableConfig())[1][lh == 3].max() < c[170, 80]
+
+
+def test_nothing_is_placed_without_object_labels():
+    d, c, lab = _scene()
+    hands_only = np.where(lab == 3, 0, lab).astype(np.uint8)
+    for labels in (hands_only, None):
+        out_d, out_c, n = tt.place_objects(d, c, labels, K, _level_plane(), TableConfig())
+        assert n == {"standing": 0, "held": 0}
+        np.testing.assert_array_equal(out_d, d)
+        np.testing.assert_array_equal(out_c, c)
+    info: dict = {}
+    out = list(tt.with_table_objects([(d, c)], lambda k: hands_only, K, TableConfig(), info))
+    assert np.isfinite(out[0][0]).sum() == (lab == 2).sum()
+    assert info["objects_placed"] == {"standing": 0, "held": 0, "frames_with_objects": 0}
+
+
+def test_a_bad_table_option_is_one_clear_error():
+    from hoicap.errors import InputError
+    from hoicap.reconstruct.config import ReconstructConfig, from_dict
+
+    with pytest.raises(InputError, match="depth.objects must be one of table, none"):
+        from_dict(ReconstructConfig, {"depth": {"objects": "floor"}})
+    with pytest.raises(InputError, match="depth.table.shape must be one of vertical, facing"):
+        TableConfig(shape="box")
+
+
+def test_cli_hand_lift_places_objects_with_their_labels(tmp_path, monkeypatch, capsys):
+    """``hoicap reconstruct SESSION --poses rig --depth hand-lift --masks gt`` on an RGB-only static session,
+    landmarks from the GT (MediaPipe does not fire on rendered hands): object points with object labels."""
+    from hoicap.cli.main import main
+
+    root = synthetic(scene="pour", cameras=1, frames=12, width=320, height=240, seed=61)
+    s = Session.read(root)
+    assert not s.camera("cam0").has_depth
+    monkeypatch.setattr(handlift, "mediapipe_detector", lambda: _gt_detector(s, noise_px=0.5))
+    code = main(["reconstruct", str(root), "-o", str(tmp_path / "scan"), "--poses", "rig", "--depth", "hand-lift",
+                 "--masks", "gt"])
+    assert code == 0, capsys.readouterr().err
+    scan = Scan.read(tmp_path / "scan")
+    stage = scan.stages["depth"]
+    assert stage.config["objects"] == "table" and "table plane" in stage.inputs["confidence_meaning"]
+    assert stage.info["table"]["source"] in ("edges+touches", "edges+hands", "prior+touches", "prior+hands")
+    objects = {k for k, v in s.gt.label_names.items() if k >= FIRST_OBJECT_LABEL}
+    with_obj = 0
+    for k in range(len(scan)):
+        p = scan.points(k)
+        labs = set(np.unique(p.labels).tolist())
+        with_obj += bool(labs & objects)
+        assert labs <= objects | {1, 2}  # hands and objects only, never background
+    assert with_obj >= 0.75 * len(scan), with_obj
