@@ -272,10 +272,12 @@ class TableConfig:
     #: the camera may roll at most this much against the table (degrees): the plane's up normal points between
     #: the camera's -y (a level camera) and -z (looking straight down), leaning sideways at most this
     max_roll_deg: float = 15.0
+    #: ... and looks down at the table by a pitch in this range (degrees; 0 = level, 90 = straight down)
+    pitch_range_deg: tuple[float, float] = (10.0, 80.0)
     #: prior plane: a camera pitched this far down (degrees) over a table at the hands' lowest points
     prior_pitch_deg: float = 45.0
     #: the vertical from object side edges: at least this many edges agreeing within edge_tol_deg (degrees)
-    min_edges: int = 10
+    min_edges: int = 6
     edge_tol_deg: float = 1.5
     #: a hand touches an object within this many pixels (fraction of the image diagonal)
     touch_fraction: float = 0.01
@@ -295,6 +297,10 @@ class TableConfig:
             raise InputError("depth.table.iterations must be >= 1, points_per_hand >= 3, min_edges >= 2")
         if not 0 < self.max_roll_deg <= 90 or not 0 <= self.prior_pitch_deg <= 90:
             raise InputError("depth.table.max_roll_deg must be in (0, 90], prior_pitch_deg in [0, 90] (degrees)")
+        lo, hi = self.pitch_range_deg
+        if not 0 <= lo < hi <= 90 or not lo <= self.prior_pitch_deg <= hi:
+            raise InputError("depth.table.pitch_range_deg must be (low, high) with 0 <= low < high <= 90 degrees, "
+                             "containing prior_pitch_deg")
 
 
 @dataclass(frozen=True)

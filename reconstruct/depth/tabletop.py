@@ -257,8 +257,11 @@ def _orient(n: np.ndarray, d: float) -> tuple[np.ndarray, float]:
 
 def _plausible(n: np.ndarray, cfg: TableConfig) -> bool:
     """A table seen from above by a roughly upright camera: its up normal has no downward (+y) and no forward
-    (+z) part, and leans sideways (roll) at most ``max_roll_deg``."""
-    return bool(n[1] <= 0.05 and n[2] <= 0.05 and abs(n[0]) <= np.sin(np.radians(cfg.max_roll_deg)))
+    (+z) part, leans sideways (roll) at most ``max_roll_deg`` and the camera looks down at it by a pitch within
+    ``pitch_range_deg`` (0 = level, 90 = straight down)."""
+    pitch = np.degrees(np.arctan2(-n[2], -n[1]))
+    return bool(n[1] <= 0.05 and n[2] <= 0.05 and abs(n[0]) <= np.sin(np.radians(cfg.max_roll_deg))
+                and cfg.pitch_range_deg[0] <= pitch <= cfg.pitch_range_deg[1])
 
 
 def up_from_edges(edges: np.ndarray, K: np.ndarray, cfg: TableConfig, rng: np.random.Generator
@@ -325,6 +328,15 @@ def _touch_offset(t: TouchFoot, n: np.ndarray, K: np.ndarray) -> float | None:
     return float(-n @ X[hit[0]])
 
 
+def _distinct(edges: np.ndarray) -> np.ndarray:
+    """Edges [M, 4] with repeats removed (a still object shows the same edge in every frame: it counts once);
+    repeats are within 2 px and 1 degree."""
+    if len(edges) == 0:
+        return edges
+    key = np.round(np.stack([edges[:, 0] / 2, edges[:, 1] / 2, np.degrees(np.arctan2(edges[:, 2], edges[:, 3]))], 1))
+    return edges[np.sort(np.unique(key, axis=0, return_index=True)[1])]
+
+
 def _lowest_supported(offsets: np.ndarray, tol: float, support: int) -> float | None:
     """The largest table offset (the lowest table) that at least ``support`` touches agree with (within ``tol``),
     as their median: a touch of a lifted object reads a higher table, and a lone reading is an outlier."""
@@ -344,7 +356,7 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
     if len(P) == 0:
         return None
     n_frames = len({int(k) for k in frame_of})
-    edges = np.concatenate([c.edges for c in contacts]) if contacts else np.zeros((0, 4))
+    edges = _distinct(np.concatenate([c.edges for c in contacts]) if contacts else np.zeros((0, 4)))
     info: dict[str, Any] = {}
     n, n_edges = up_from_edges(edges, K, cfg, rng)
     if n is not None:

@@ -55,13 +55,14 @@ def test_pnp_lift_recovers_metric_keypoints(static_rgb):
 def test_hand_lift_pipeline_puts_points_on_the_hand(tmp_path, static_rgb, monkeypatch):
     s = Session.read(static_rgb)
     monkeypatch.setattr(handlift, "mediapipe_detector", lambda: _gt_detector(s))
-    scan = Scan.read(run(static_rgb, tmp_path / "scan", {"depth": {"source": "hand-lift"}, "masks": "gt"}))
+    scan = Scan.read(run(static_rgb, tmp_path / "scan", {"depth": {"source": "hand-lift", "objects": "none"},
+                                                          "masks": "gt"}))
     from hoicap.reconstruct.gt_eval import evaluate_scan
 
     res = evaluate_scan(scan, s, min_confidence=0.5)
     hand = next(n for n in res["chamfer_mean_m"] if n.endswith("hand"))
     assert res["chamfer_mean_m"][hand] < 0.006, res
-    assert set(res["chamfer_mean_m"]) == {hand}  # the capsule depth never lands on other labels
+    assert set(res["chamfer_mean_m"]) == {hand}  # the capsule depth never lands on other labels (objects: none)
     d, c = scan.depth(0)
     gt_d = s.gt.depth("cam0", 0)
     on = np.isfinite(d) & (s.gt.masks("cam0", 0) == 2)
