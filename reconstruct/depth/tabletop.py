@@ -1,35 +1,29 @@
-"""Objects without depth on a static RGB camera: a table plane from the hands, objects placed on it or in a hand.
+"""Objects without depth on a static RGB camera: a table plane from the scene, objects placed on it or in a hand.
 
-Hand-lift gives metric depth on the hands only. The objects get depth from what the scene tells:
+Hand-lift gives metric depth on the hands only. The objects get depth from what the scene tells
+(docs/reconstruct.md, "Objects without depth"):
 
-1. **Table plane** (once per clip, :func:`fit_table`): the table is the plane the hands rest on and never pass
-   below. RANSAC over the clip's hand points (camera frame, m) looks for the *lower envelope*: a plane that is
-   roughly horizontal for a camera looking at a table (its upward normal between the camera's ``-y`` and ``-z``
-   axes, rolled at most ``max_roll_deg``, the camera above it), that many hand points of several frames touch (within
-   ``contact_tol_m``) and that almost none lie below. Objects standing on the table that a hand touches add
-   *object-bottom* contacts: the bottom of the object's mask at the depth of the touching hand. Where they lie
-   below the hands' envelope (the hands hover and never rest), the plane is moved down to them
-   (source ``hands+objects``). Too few hand points for RANSAC: a weaker prior, the hands' lowest points with the
-   normal of a camera pitched ``prior_pitch_deg`` down (source ``prior``). No hand at all: no plane, nothing placed.
-2. **Objects standing on the table** (:func:`place_objects`): every column of the object's mask whose lowest pixel
-   has table (background) below it is a contact; its ray meets the plane at the object's foot. The object's
-   pixels of that column get the depth of a *vertical* surface standing on that foot, facing the camera
-   (a cylinder's or box's front wall; columns without a clean contact take the neighbours' foot). The
-   alternative, a surface facing the camera at the foot's depth, leans the object backwards for a camera that
-   looks down: on the synthetic scenes it has 1.5-3x the error (``bench/bench_tabletop.py`` measures both).
-3. **Objects held in a hand** (the mask touches a hand mask and the standing hypothesis puts the foot more than
-   ``held_tol_m`` away from the hand): the object's pixels get the median depth of the hand pixels where they touch.
+1. **Table plane** (once per clip, :func:`fit_table`, camera frame): its *orientation* from the vertical
+   vanishing point of standing objects' straight silhouette sides (:func:`up_from_edges`; too few agreeing
+   edges: a level camera pitched ``prior_pitch_deg`` down, source ``prior``); its *height* at or below the
+   hands' lowest points (source ``hands``), moved down to where touched objects' feet say the table is when the
+   hands hovered (source ``touches``: the vertical from the touch point meets the object's foot in the image).
+   No hand in any frame: no plane, nothing placed.
+2. **Objects standing on the table** (:func:`place_objects`): each mask column whose lowest pixel has background
+   below it is a clean foot; its ray meets the plane; the column's pixels get the depth of a vertical wall
+   standing on that foot facing the camera (``shape='vertical'``; ``'facing'``: the foot's depth).
+3. **Objects held in a hand** (the mask touches a hand and the standing hypothesis puts the foot farther than
+   ``held_tol_m`` from the hand's depth): the touching hand pixels' median depth plus a finger's thickness.
 
-Confidence (documented in docs/reconstruct.md), in [0, 1] on the object's pixels:
+Confidence, in [0, 1] on the object's pixels:
 
-* standing: ``plane quality x (0.5 + 0.5 x clean contact columns / mask columns) x min(1, cos(ray, normal) / 0.2)``,
-  plane quality = source weight (hands 0.9, hands+objects 0.85, prior 0.5) x ``exp(-rmse / 0.02 m)``;
-* held: ``0.7 x`` the median hand confidence where the object touches the hand.
+* standing: ``plane quality x (0.5 + 0.5 x clean foot columns / mask columns) x min(1, cos(ray, normal) / 0.2)``,
+  plane quality = orientation weight (edges 1.0, prior 0.7) x height weight (touches 0.95, hands 0.7) x
+  ``exp(-rmse / 0.02 m)``;
+* held: ``0.85 x`` the median hand confidence where the object touches the hand.
 
-So with the default 0.5 cut, a standing object on a well-fitted plane with most of its foot visible is kept, one
-placed on the ``prior`` plane or with its foot hidden is not, and a held object is kept when the hand is.
-The module takes per-frame hand depth [H, W] (m, NaN off the hands), confidence and label maps; it does not care
-where hand depth comes from.
+The module takes per-frame hand depth [H, W] (m, NaN off the hands), confidence and label maps, and K; it does
+not care where the hand depth came from.
 """
 
 from __future__ import annotations
@@ -48,13 +42,15 @@ log = get_logger("reconstruct")
 
 #: what the confidence of placed object pixels means (the depth stage's manifest adds it to hand-lift's)
 MEANING = ("objects placed on a table plane fitted to the hands' lowest points: plane quality x (0.5 + 0.5 x "
-           "clean-foot fraction) x grazing factor; objects held in a hand: 0.7 x the touching hand's confidence")
+           "clean-foot fraction) x grazing factor; objects held in a hand: 0.85 x the touching hand's confidence")
 #: the hand's visible surface lies about a finger's thickness in front of what it touches (m; twice the hand-lift
 #: capsules' mean finger radius of ~9 mm): touch points and held objects are moved back along the ray by it
 FINGER_THICKNESS_M = 0.018
+#: a held object's confidence is this times the touching hand's (its extent in depth is not known)
+HELD_WEIGHT = 0.85
 #: plane quality = orientation weight x offset weight x exp(-rmse / 2 cm)
 ORIENTATION_WEIGHT = {"edges": 1.0, "prior": 0.7}
-OFFSET_WEIGHT = {"touches": 0.95, "hands": 0.85}
+OFFSET_WEIGHT = {"touches": 0.95, "hands": 0.7}
 
 
 @dataclass(frozen=True)
@@ -75,10 +71,10 @@ class TablePlane:
 
     @property
     def quality(self) -> float:
-        """[0, 1]: orientation weight (edges 1, prior 0.7) x offset weight (touches 0.95, hands 0.85) x
+        """[0, 1]: orientation weight (edges 1, prior 0.7) x offset weight (touches 0.95, hands 0.7) x
         exp(-rmse / 2 cm)."""
         orient, _, offset = self.source.partition("+")
-        return float(ORIENTATION_WEIGHT.get(orient, 0.7) * OFFSET_WEIGHT.get(offset, 0.85)
+        return float(ORIENTATION_WEIGHT.get(orient, 0.7) * OFFSET_WEIGHT.get(offset, 0.7)
                      * np.exp(-self.rmse_m / 0.02))
 
     def height(self, X: np.ndarray) -> np.ndarray:
@@ -411,7 +407,7 @@ def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None
         z_stand = float(np.median(z_foot[good])) if good.any() else np.nan
         if t is not None and not (np.isfinite(z_stand) and abs(z_stand - t.depth) <= cfg.held_tol_m):
             depth[obj] = t.depth + FINGER_THICKNESS_M  # held: behind the hand where they touch
-            conf[obj] = 0.7 * t.confidence
+            conf[obj] = HELD_WEIGHT * t.confidence
             counts["held"] += 1
             continue
         if good.sum() < 2:

@@ -147,7 +147,7 @@ def test_a_held_object_gets_the_hands_depth():
     obj = lab == 3
     assert n == {"standing": 0, "held": 1}
     np.testing.assert_allclose(out_d[obj], 0.5 + tt.FINGER_THICKNESS_M, atol=1e-6)
-    np.testing.assert_allclose(out_c[obj], 0.7 * 0.9, atol=1e-6)
+    np.testing.assert_allclose(out_c[obj], tt.HELD_WEIGHT * 0.9, atol=1e-6)
     np.testing.assert_array_equal(out_d[lab == 2], d[lab == 2])
 
 
