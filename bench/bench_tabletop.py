@@ -16,7 +16,7 @@ surface of the same object (nearest GT surface sample, mm), the fraction of fram
 the frames where an object is visible, and the same for the alternative shape (``facing``).
 
 Usage: ``python bench/bench_tabletop.py [--seeds 40,41,42] [--presets lift,pour] [--frames 24]
-[--modes gt,lift] [--out /tmp/hoicap-bench-tabletop]``
+[--modes gt,lift] [--out /tmp/hoicap-bench-tabletop] [--set contact_tol_m=0.02]``
 """
 
 from __future__ import annotations
@@ -62,7 +62,8 @@ def _hand_depth(mode: str, session: Any, i: int, rng: np.random.Generator, noise
     return d, c
 
 
-def run_one(scene: str, seed: int, frames: int, mode: str, noise_px: float, noise_mm: float) -> dict[str, Any]:
+def run_one(scene: str, seed: int, frames: int, mode: str, noise_px: float, noise_mm: float,
+            overrides: dict[str, float] | None = None) -> dict[str, Any]:
     from scipy.spatial import cKDTree
 
     from hoicap.capture.synthetic.cache import cached_capture
@@ -76,12 +77,12 @@ def run_one(scene: str, seed: int, frames: int, mode: str, noise_px: float, nois
     T = gt.cam_from_world("cam0")[0]
     rng = np.random.default_rng(seed)
     hand = [_hand_depth("gt" if mode == "gtplane" else mode, s, i, rng, noise_px, noise_mm) for i in range(frames)]
-    known = tt.TablePlane(*_gt_table(T), "hands") if mode == "gtplane" else None
+    known = tt.TablePlane(*_gt_table(T), "known") if mode == "gtplane" else None
     labels = [gt.masks("cam0", i) for i in range(frames)]
     res: dict[str, Any] = {"scene": scene, "seed": seed, "mode": mode}
     t0 = time.perf_counter()
     for shape in ("vertical", "facing"):
-        cfg = replace(tt.TableConfig(), shape=shape)
+        cfg = replace(tt.TableConfig(), shape=shape, **(overrides or {}))
         info: dict[str, Any] = {}
         out = list(tt.with_table_objects(hand, lambda k: labels[k], K, cfg, info, plane=known))
         if shape == "vertical":
@@ -130,12 +131,14 @@ def main() -> None:
     ap.add_argument("--noise-px", type=float, default=1.5)
     ap.add_argument("--noise-mm", type=float, default=4.0)
     ap.add_argument("--out", default="/tmp/hoicap-bench-tabletop")
+    ap.add_argument("--set", action="append", default=[], help="a depth.table option, e.g. contact_tol_m=0.02")
     a = ap.parse_args()
+    overrides = {k: float(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     rows = []
     for mode in a.modes.split(","):
         for scene in a.presets.split(","):
             for seed in (int(x) for x in a.seeds.split(",")):
-                r = run_one(scene, seed, a.frames, mode, a.noise_px, a.noise_mm)
+                r = run_one(scene, seed, a.frames, mode, a.noise_px, a.noise_mm, overrides)
                 rows.append(r)
                 print(f"{mode:4s} {scene:9s} seed {seed}: table {r['table'].get('source')} "
                       f"angle {r.get('plane_angle_deg')} deg height {r.get('plane_height_err_mm')} mm | objects "

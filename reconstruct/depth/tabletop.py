@@ -61,7 +61,8 @@ class TablePlane:
     normal: np.ndarray
     offset: float
     #: '<orientation>+<offset>': orientation 'edges' (objects' vertical side edges) or 'prior' (a level camera
-    #: pitched ``prior_pitch_deg``); offset 'hands' (the hands' lowest points) or 'touches' (touched objects' feet)
+    #: pitched ``prior_pitch_deg``); offset 'hands' (the hands' lowest points) or 'touches' (touched objects' feet);
+    #: or 'known' (given: a calibration's, the ground truth's)
     source: str
     #: RMS distance of the contacts on the plane (m)
     rmse_m: float = 0.0
@@ -73,6 +74,8 @@ class TablePlane:
     def quality(self) -> float:
         """[0, 1]: orientation weight (edges 1, prior 0.7) x offset weight (touches 0.95, hands 0.7) x
         exp(-rmse / 2 cm)."""
+        if self.source == "known":  # given, not fitted (a calibration, the ground truth)
+            return float(np.exp(-self.rmse_m / 0.02))
         orient, _, offset = self.source.partition("+")
         return float(ORIENTATION_WEIGHT.get(orient, 0.7) * OFFSET_WEIGHT.get(offset, 0.7)
                      * np.exp(-self.rmse_m / 0.02))
