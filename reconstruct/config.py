@@ -265,8 +265,10 @@ class TableConfig:
     min_hand_confidence: float = 0.3
     #: hand points sampled per hand and frame for the plane fit
     points_per_hand: int = 64
-    #: a contact lies within this of the plane (m)
+    #: a hand point within this of the plane touches it (m)
     contact_tol_m: float = 0.012
+    #: the touches' readings of the table's height that agree lie within this window (m)
+    touch_tol_m: float = 0.02
     #: RANSAC iterations (the vanishing point of the objects' side edges)
     iterations: int = 400
     #: the camera may roll at most this much against the table (degrees): the plane's up normal points between
@@ -291,8 +293,8 @@ class TableConfig:
         _check_choice("depth.table.shape", self.shape, ("vertical", "facing"))
         if not 0 <= self.min_hand_confidence <= 1:
             raise InputError(f"depth.table.min_hand_confidence must be in [0, 1], got {self.min_hand_confidence}")
-        if self.contact_tol_m <= 0 or self.held_tol_m <= 0:
-            raise InputError("depth.table.contact_tol_m and held_tol_m must be > 0 (m)")
+        if self.contact_tol_m <= 0 or self.touch_tol_m <= 0 or self.held_tol_m <= 0:
+            raise InputError("depth.table.contact_tol_m, touch_tol_m and held_tol_m must be > 0 (m)")
         if self.iterations < 1 or self.points_per_hand < 3 or self.min_edges < 2:
             raise InputError("depth.table.iterations must be >= 1, points_per_hand >= 3, min_edges >= 2")
         if not 0 < self.max_roll_deg <= 90 or not 0 <= self.prior_pitch_deg <= 90:

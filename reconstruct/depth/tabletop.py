@@ -41,8 +41,9 @@ from hoicap.reconstruct.config import TableConfig
 log = get_logger("reconstruct")
 
 #: what the confidence of placed object pixels means (the depth stage's manifest adds it to hand-lift's)
-MEANING = ("objects placed on a table plane fitted to the hands' lowest points: plane quality x (0.5 + 0.5 x "
-           "clean-foot fraction) x grazing factor; objects held in a hand: 0.85 x the touching hand's confidence")
+MEANING = ("objects standing on a table plane (orientation from the objects' vertical edges or a prior, height from "
+           "the hands' lowest points and touched objects' feet): plane quality x (0.5 + 0.5 x clean-foot fraction) x "
+           "grazing factor; objects held in a hand: 0.85 x the touching hand's confidence")
 #: the hand's visible surface lies about a finger's thickness in front of what it touches (m; twice the hand-lift
 #: capsules' mean finger radius of ~9 mm): touch points and held objects are moved back along the ray by it
 FINGER_THICKNESS_M = 0.018
@@ -375,13 +376,13 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
     offset = "hands"
     touch = [o for t in (t for c in contacts for t in c.touches) if (o := _touch_offset(t, n, K)) is not None]
     info["touches"] = len(touch)
-    d_touch = _lowest_supported(np.asarray(touch), cfg.contact_tol_m, max(2, int(np.ceil(0.2 * len(touch)))))
+    d_touch = _lowest_supported(np.asarray(touch), cfg.touch_tol_m, max(2, int(np.ceil(0.2 * len(touch)))))
     if d_touch is not None and d_touch > d + cfg.contact_tol_m:
         # the touched objects stand below the hands' lowest points: the hands hovered, never rested
         info["hover_m"] = round(d_touch - d, 4)
         d, offset = d_touch, "touches"
         tt = np.asarray(touch)
-        rmse = float(np.sqrt(np.mean(np.square(tt[np.abs(tt - d) <= cfg.contact_tol_m] - d))))
+        rmse = float(np.sqrt(np.mean(np.square(tt[np.abs(tt - d) <= cfg.touch_tol_m] - d))))
     else:
         info["offset"] = "the hands' lowest points (1st percentile of their heights)"
     source = f"{orient}+{offset}"
