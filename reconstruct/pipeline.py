@@ -316,19 +316,11 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         from hoicap.reconstruct.depth.handlift import hand_lift_depth
 
         it = hand_lift_depth(session, camera, sel, np.asarray(w.doc.K))
-        poses = np.asarray(w.cam_from_world)
-        fixed = poses[np.isfinite(poses[:, 0, 0])]
-        static = len(fixed) > 0 and bool(np.allclose(fixed, fixed[0], atol=1e-6))
-        if cfg.depth.objects == "table" and not static:
-            info["table"] = {"source": "none", "why": "the camera moves: the table plane is fitted for a static "
-                             "camera only; objects get no depth from hand-lift"}
-            log.warning("depth.objects=table: the camera moves, so no table plane; objects get no depth")
-        if cfg.depth.objects == "table" and static:  # objects on the clip's table plane / in the hand holding them
-            from hoicap.reconstruct.depth.tabletop import with_table_objects
+        if cfg.depth.objects == "table":  # objects on the clip's table plane / in the hand holding them
+            from hoicap.reconstruct.depth.tabletop import place_on_table
 
-            it = with_table_objects(progress(it, "depth (hand-lift)", total=len(sel)), labels.labels_for_frame,
-                                    np.asarray(w.doc.K), cfg.depth.table, info)
-            placed = True
+            it, placed = place_on_table(it, labels.labels_for_frame, np.asarray(w.doc.K), w.cam_from_world,
+                                        cfg.depth.table, info)
     elif src == "learned":
         from hoicap.reconstruct.depth.learned import learned_depth
 

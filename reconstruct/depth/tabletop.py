@@ -474,3 +474,22 @@ def with_table_objects(frames: Iterable[tuple[np.ndarray, np.ndarray]], labels_f
         frames_with += int(n["standing"] + n["held"] > 0)
         yield d, c
     info["objects_placed"] = {"standing": standing, "held": held, "frames_with_objects": frames_with}
+
+
+def place_on_table(frames: Iterable[tuple[np.ndarray, np.ndarray]],
+                   labels_for_frame: Callable[[int], np.ndarray | None], K: np.ndarray, cam_from_world: np.ndarray,
+                   cfg: TableConfig, info: dict[str, Any]) -> tuple[Iterable[tuple[np.ndarray, np.ndarray]], bool]:
+    """The depth stage's step after hand-lift: :func:`with_table_objects` over ``frames`` when the camera is static
+    (every posed ``cam_from_world`` [F, 4, 4] the same), with a progress line per frame of the hand pass; else
+    ``frames`` unchanged and the reason in ``info['table']``. Returns (frames, whether objects are placed)."""
+    from hoicap.log import progress
+
+    poses = np.asarray(cam_from_world, np.float64)
+    posed = poses[np.isfinite(poses).all(axis=(1, 2))]
+    if len(posed) == 0 or not np.allclose(posed, posed[0], atol=1e-6):
+        info["table"] = {"source": "none", "why": "the camera moves (or no frame is posed): the table plane is "
+                         "fitted for a static camera only; objects get no depth from hand-lift"}
+        log.warning("depth.objects=table: the camera moves, so no table plane; objects get no depth")
+        return frames, False
+    n = len(poses)
+    return with_table_objects(progress(frames, "depth (hand-lift)", total=n), labels_for_frame, K, cfg, info), True

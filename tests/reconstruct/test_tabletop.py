@@ -237,3 +237,20 @@ def test_cli_hand_lift_places_objects_with_their_labels(tmp_path, monkeypatch, c
         with_obj += bool(labs & objects)
         assert labs <= objects | {1, 2}  # hands and objects only, never background
     assert with_obj >= 0.75 * len(scan), with_obj
+
+
+def test_a_moving_camera_gets_no_table_and_says_why():
+    d, c, lab = _scene()
+    still = np.repeat(np.eye(4)[None], 2, axis=0)
+    moving = still.copy()
+    moving[1, 0, 3] = 0.05  # the camera moved 5 cm
+    frames = [(d, c), (d, c)]
+    info: dict = {}
+    out, placed = tt.place_on_table(frames, lambda k: lab, K, moving, TableConfig(), info)
+    assert not placed and out is frames and "camera moves" in info["table"]["why"]
+    info = {}
+    out, placed = tt.place_on_table(frames, lambda k: lab, K, still, TableConfig(), info)
+    got = list(out)
+    assert placed and len(got) == 2 and info["table"]["source"].startswith("prior")
+    assert sum(info["objects_placed"][k] for k in ("standing", "held")) == 2
+    assert all(np.isfinite(dk[lab == 3]).all() for dk, _ in got)
