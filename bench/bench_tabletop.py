@@ -116,7 +116,7 @@ def run_one(scene: str, seed: int, frames: int, mode: str, noise_px: float, nois
         dd = np.concatenate(dists) if dists else np.zeros(0)
         key = "" if shape == "vertical" else "facing_"
         res[f"{key}object_median_mm"] = round(float(np.median(dd)) * 1000, 1) if len(dd) else None
-        res[f"{key}object_frames"] = round(with_obj / visible, 3) if visible else None
+        res[f"{key}object_frames"] = round(with_obj / visible, 3) if visible else 0.0
         if shape == "vertical":
             res["objects_placed"] = info.get("objects_placed")
     return res
@@ -144,18 +144,20 @@ def main() -> None:
                       f"angle {r.get('plane_angle_deg')} deg height {r.get('plane_height_err_mm')} mm | objects "
                       f"median {r['object_median_mm']} mm in {r['object_frames']} of frames (facing "
                       f"{r['facing_object_median_mm']} mm) placed {r.get('objects_placed')}", flush=True)
-    print("\nmedians over presets and seeds (presets with hands):")
+    print("\nmedians over the runs of the presets with hands (errors: over the runs with object points):")
     for mode in a.modes.split(","):
-        sub = [r for r in rows if r["mode"] == mode and r["object_median_mm"] is not None]
-        if not sub:
+        runs = [r for r in rows if r["mode"] == mode and r["scene"] != "charuco"]
+        if not runs:
             continue
 
-        def med(k: str, sub: list[dict[str, Any]] = sub) -> float:
+        def med(k: str, sub: list[dict[str, Any]] = runs) -> float:
             vals = [abs(r[k]) for r in sub if r.get(k) is not None]
-            return round(float(np.median(vals)), 2) if vals else float("nan")
-        print(f"  {mode}: object {med('object_median_mm')} mm (facing {med('facing_object_median_mm')} mm), "
-              f"frames with objects {med('object_frames')}, plane angle {med('plane_angle_deg')} deg, "
-              f"|height| {med('plane_height_err_mm')} mm; {len(sub)} runs")
+            return round(float(np.median(vals)), 3) if vals else float("nan")
+        n_obj = sum(r["object_median_mm"] is not None for r in runs)
+        print(f"  {mode}: object {med('object_median_mm')} mm (facing {med('facing_object_median_mm')} mm; "
+              f"{n_obj} of {len(runs)} runs have object points), frames with objects {med('object_frames')} "
+              f"(mean {np.mean([r['object_frames'] or 0 for r in runs]):.3f}), plane angle "
+              f"{med('plane_angle_deg')} deg, |height| {med('plane_height_err_mm')} mm")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "tabletop.json").write_text(json.dumps(rows, indent=1))

@@ -18,8 +18,8 @@ Hand-lift gives metric depth on the hands only. The objects get depth from what 
 Confidence, in [0, 1] on the object's pixels:
 
 * standing: ``plane quality x (0.5 + 0.5 x clean foot columns / mask columns) x min(1, cos(ray, normal) / 0.2)``,
-  plane quality = orientation weight (edges 1.0, prior 0.7) x height weight (touches 0.95, hands 0.7) x
-  ``exp(-rmse / 0.02 m)``;
+  plane quality = orientation weight (edges 1.0, prior 0.8) x height weight (touches 0.95, hands 0.55) x
+  ``exp(-rmse / 0.05 m)``;
 * held: ``0.85 x`` the median hand confidence where the object touches the hand.
 
 The module takes per-frame hand depth [H, W] (m, NaN off the hands), confidence and label maps, and K; it does
@@ -49,9 +49,11 @@ MEANING = ("objects standing on a table plane (orientation from the objects' ver
 FINGER_THICKNESS_M = 0.018
 #: a held object's confidence is this times the touching hand's (its extent in depth is not known)
 HELD_WEIGHT = 0.85
-#: plane quality = orientation weight x offset weight x exp(-rmse / 2 cm)
-ORIENTATION_WEIGHT = {"edges": 1.0, "prior": 0.7}
-OFFSET_WEIGHT = {"touches": 0.95, "hands": 0.7}
+#: plane quality = orientation weight x height weight x exp(-rmse / 5 cm); a height from the hands alone keeps
+#: every object below the 0.5 cut (hands that hover cannot be told from hands that rest)
+ORIENTATION_WEIGHT = {"edges": 1.0, "prior": 0.8}
+OFFSET_WEIGHT = {"touches": 0.95, "hands": 0.55}
+RMSE_SCALE_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -73,13 +75,13 @@ class TablePlane:
 
     @property
     def quality(self) -> float:
-        """[0, 1]: orientation weight (edges 1, prior 0.7) x offset weight (touches 0.95, hands 0.7) x
-        exp(-rmse / 2 cm)."""
+        """[0, 1]: orientation weight (edges 1, prior 0.8) x height weight (touches 0.95, hands 0.55) x
+        exp(-rmse / 5 cm); 'known': exp(-rmse / 5 cm)."""
         if self.source == "known":  # given, not fitted (a calibration, the ground truth)
-            return float(np.exp(-self.rmse_m / 0.02))
+            return float(np.exp(-self.rmse_m / RMSE_SCALE_M))
         orient, _, offset = self.source.partition("+")
-        return float(ORIENTATION_WEIGHT.get(orient, 0.7) * OFFSET_WEIGHT.get(offset, 0.7)
-                     * np.exp(-self.rmse_m / 0.02))
+        return float(ORIENTATION_WEIGHT.get(orient, 0.8) * OFFSET_WEIGHT.get(offset, 0.55)
+                     * np.exp(-self.rmse_m / RMSE_SCALE_M))
 
     def height(self, X: np.ndarray) -> np.ndarray:
         """Signed height above the plane (m) of points X [..., 3]."""
