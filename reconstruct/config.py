@@ -275,7 +275,7 @@ class TableConfig:
     #: the camera's -y (a level camera) and -z (looking straight down), leaning sideways at most this
     max_roll_deg: float = 15.0
     #: ... and looks down at the table by a pitch in this range (degrees; 0 = level, 90 = straight down)
-    pitch_range_deg: tuple[float, float] = (10.0, 80.0)
+    pitch_range_deg: tuple[float, float] = (10.0, 90.0)
     #: prior plane: a camera pitched this far down (degrees) over a table at the hands' lowest points
     prior_pitch_deg: float = 45.0
     #: the vertical from object side edges: at least this many edges agreeing within edge_tol_deg (degrees)
