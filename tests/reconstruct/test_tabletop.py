@@ -213,7 +213,6 @@ def test_a_bad_table_option_is_one_clear_error():
         TableConfig(shape="box")
 
 
-@pytest.mark.slow
 def test_cli_hand_lift_places_objects_with_their_labels(tmp_path, monkeypatch, capsys):
     """``hoicap reconstruct SESSION --poses rig --depth hand-lift --masks gt`` on an RGB-only static session,
     landmarks from the GT (MediaPipe does not fire on rendered hands): object points with object labels."""
