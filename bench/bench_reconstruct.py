@@ -64,24 +64,34 @@ def bench_pipeline(name: str, capture: dict[str, Any], config: dict[str, Any], t
             "depth_seconds_per_frame": scan.stages["depth"].info.get("seconds_per_frame")}
 
 
+#: the depth-speed runs: label -> depth.sweep options (old = the plane sweep + PatchMatch in the dilated masks,
+#: the default before rectified SGBM; new = the default)
+DEPTH_METHODS = {"old (sweep + PatchMatch, region=masks)": {"method": "sweep"}, "new (sgbm)": {"method": "sgbm"}}
+
+
 def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 8, size: tuple[int, int] = (640, 480),
-                      video: bool = True) -> dict[str, Any]:
-    """MVS at ``size``, old (``sweep.region='all'``: every pixel at full resolution, the path before masks were
-    used) vs new (the default: the dilated masks at full resolution, a coarse background), same run: depth-stage
-    seconds per frame and the Chamfer of the labelled points to GT."""
+                      video: bool = True, methods: tuple[str, ...] = ("old", "new")) -> dict[str, Any]:
+    """MVS at ``size``, old (the plane sweep + PatchMatch in the dilated masks) vs new (rectified SGBM, the
+    default), same run: depth-stage seconds per frame (all frames) and the Chamfer of the labelled points to GT.
+    ``methods``: which of them run ('old', 'new')."""
     W, H = size
     rig = dict(scene="pour", cameras=4, frames=2, width=W, height=H, seed=5)
     hand = dict(scene="pour", camera_path="handheld", frames=12, width=W, height=H, seed=6)
     out: dict[str, Any] = {}
     runs = [("rig-mvs (4 cameras)", rig, rig_frames)] + ([("sfm + video-mvs", hand, video_frames)] if video else [])
     for name, cap, frames in runs:
-        for label, region in (("old (region=all)", "all"), ("new (region=masks)", "masks")):
-            r = bench_pipeline(f"{name[:3]}-{region}", cap, {"masks": "gt", "frames": {"max_frames": frames},
-                                                             "depth": {"sweep": {"region": region}}}, tmp)
+        for label, sweep in DEPTH_METHODS.items():
+            if label.split()[0] not in methods:
+                continue
+            t0 = time.perf_counter()
+            r = bench_pipeline(f"{name[:3]}-{sweep['method']}", cap, {"masks": "gt", "frames": {"max_frames": frames},
+                                                                     "depth": {"sweep": sweep}}, tmp)
             out[f"{name}, {label}"] = {"frames": r["frames"], "depth_seconds_per_frame": r["depth_seconds_per_frame"],
                                        "chamfer_mean_mm": r["chamfer_mean_mm"],
                                        "points_per_label_static_frames": r["points_per_label_static_frames"],
-                                       "depth_abs_rel": r["depth_abs_rel"]}
+                                       "depth_abs_rel": r["depth_abs_rel"],
+                                       "seconds_total": round(time.perf_counter() - t0, 1)}
+            print(json.dumps({f"{name}, {label}": out[f"{name}, {label}"]}), flush=True)
     return out
 
 
@@ -281,6 +291,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path)
     ap.add_argument("--quick", action="store_true", help="Fewer frames; skip the full fox and 7-Scenes runs.")
     ap.add_argument("--speed", action="store_true", help="Only the 640x480 depth (old vs new) and points timings.")
+    ap.add_argument("--depth-only", action="store_true", help="With --speed: skip the points timings.")
+    ap.add_argument("--depth-methods", default="old,new", help="With --speed: which MVS methods run (old, new).")
+    ap.add_argument("--video-frames", type=int, default=8, help="With --speed: video-mvs frames (of 12).")
     args = ap.parse_args()
     import torch
 
@@ -294,8 +307,10 @@ def main() -> None:
     rgbd_rig = dict(scene="pour", cameras=3, frames=4, width=320, height=240, seed=5, depth=True)
     mono = dict(scene="pour", camera_path="handheld", frames=16, width=320, height=240, seed=6)
     if args.speed:
-        res["points stage 640x480 RGB-D"] = bench_points_speed()
-        res["depth 640x480, old vs new"] = bench_depth_speed(tmp)
+        if not args.depth_only:
+            res["points stage 640x480 RGB-D"] = bench_points_speed()
+        res["depth 640x480, old vs new"] = bench_depth_speed(tmp, video_frames=args.video_frames,
+                                                              methods=tuple(args.depth_methods.split(",")))
         text = json.dumps(res, indent=2)
         print(text)
         if args.out:

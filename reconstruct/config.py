@@ -172,7 +172,7 @@ class PoseConfig:
 
 @dataclass(frozen=True)
 class SweepConfig:
-    """Plane-sweep stereo (rig-mvs and video-mvs)."""
+    """Multi-view stereo (rig-mvs and video-mvs): rectified SGBM (the default) or the plane sweep."""
 
     #: depth range (m) and number of planes (uniform in inverse depth)
     min_depth: float = 0.3
@@ -212,8 +212,46 @@ class SweepConfig:
     #: report and the exports show the scene around the hands) or 'none' (no depth: conditions use only
     #: labelled points)
     background: str = "coarse"
+    #: 'sgbm' (rectified two-view semi-global matching per source view, fused; OpenCV, ~30x faster on a CPU),
+    #: 'sweep' (the plane sweep + ``refine``; torch, CUDA when present) or 'auto': sgbm for video-mvs (the
+    #: Chamfer to GT holds, measured), sweep for rig-mvs (SGBM finds far fewer hand and mug points across the
+    #: rig's 35-60 degree baselines; docs/reconstruct.md)
+    method: str = "auto"
+    #: sgbm: matching block size (pixels, odd), uniqueness margin (percent)
+    sgbm_block: int = 5
+    sgbm_uniqueness: int = 5
+    #: sgbm: SGBM's left-right check tolerance (pixels); votes agree when their disparities differ by at most
+    #: sgbm_agree_px from the median depth's (pixels)
+    sgbm_lr_px: int = 1
+    sgbm_agree_px: float = 1.0
+    #: sgbm: SGBM's speckle filter (disparity blobs smaller than this many pixels are dropped; 0 = off); no
+    #: confidence within sgbm_block px of a depth jump larger than sgbm_edge (relative; 0 = off)
+    sgbm_speckle: int = 100
+    sgbm_edge: float = 0.1
+    #: sgbm: a vote contradicts when the pixel's colour is farther than this (L1 over RGB in [0, 1]) from the
+    #: colours around where its depth projects it in the source view (0 = off)
+    sgbm_colour: float = 0.15
+    #: sgbm: edge-preserving mean of the confident depths within this radius (pixels; 0 = off)
+    sgbm_smooth: int = 2
+    #: sgbm: Lucas-Kanade sub-pixel refinement rounds of each disparity map (0 = off)
+    sgbm_refine: int = 3
+    #: sgbm: the resolution of the coarse pass over the whole image and depth range (bounds the fine pass; the
+    #: background with region 'masks')
+    sgbm_coarse: float = 0.25
 
     def __post_init__(self) -> None:
+        _check_choice("sweep.method", self.method, ("auto", "sgbm", "sweep"))
+        if self.sgbm_block < 1 or self.sgbm_block % 2 == 0:
+            raise InputError(f"sweep.sgbm_block must be odd and >= 1, got {self.sgbm_block}")
+        if not 0 <= self.sgbm_uniqueness <= 100:
+            raise InputError(f"sweep.sgbm_uniqueness must be in [0, 100] percent, got {self.sgbm_uniqueness}")
+        if self.sgbm_speckle < 0 or self.sgbm_edge < 0 or self.sgbm_colour < 0 or self.sgbm_smooth < 0 \
+                or self.sgbm_refine < 0:
+            raise InputError("sweep.sgbm_speckle, sgbm_edge, sgbm_colour, sgbm_smooth and sgbm_refine must be >= 0")
+        if self.sgbm_lr_px < 0 or self.sgbm_agree_px <= 0:
+            raise InputError("sweep.sgbm_lr_px must be >= 0 pixels and sgbm_agree_px > 0")
+        if not 0 < self.sgbm_coarse <= 1:
+            raise InputError(f"sweep.sgbm_coarse must be in (0, 1], got {self.sgbm_coarse}")
         _check_choice("sweep.refine", self.refine, ("patchmatch", "none"))
         _check_choice("sweep.region", self.region, ("masks", "all"))
         _check_choice("sweep.background", self.background, ("coarse", "none"))

@@ -276,7 +276,10 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     small = view.camera(camera)
     info: dict[str, Any] = {}
     if src in ("rig-mvs", "video-mvs"):
+        from hoicap.reconstruct.depth.sweep import resolve_method
+
         info["depth_size"] = [small.width, small.height]
+        info["mvs_method"] = resolve_method(cfg.depth.sweep, src).method  # 'auto' resolved: sgbm or sweep
     if src == "none":
         it: Any = iter(())
     elif src == "sfm-points":

@@ -423,12 +423,18 @@ def _dilate(mask: np.ndarray, r: float) -> np.ndarray:
 def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
               cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int | None = None,
               region: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Depth and confidence [0, 1]: the coarse-to-fine sweep, refined by PatchMatch when ``cfg.refine`` says so.
+    """Depth and confidence [0, 1]: rectified SGBM (``cfg.method='sgbm'``, :mod:`.stereo`), or the
+    coarse-to-fine sweep (``'sweep'``; ``'auto'`` here too: :func:`resolve_method` picks per source), refined by
+    PatchMatch when ``cfg.refine`` says so.
 
     ``region`` (bool [H, W], None = every pixel, see :func:`mvs_region`): the full-resolution sweep level and
     PatchMatch run only there; outside it ``cfg.background`` decides: 'coarse' keeps the sweep's
     1/2-resolution depth and its confidence, 'none' gives no depth (NaN, confidence 0).
     """
+    if cfg.method == "sgbm":
+        from hoicap.reconstruct.depth.stereo import sgbm_depth
+
+        return sgbm_depth(ref_rgb, K, sources, cfg, depth_range, region)
     d, c = sweep_depth(ref_rgb, K, sources, cfg, depth_range, best_of, region)
     if cfg.refine == "patchmatch":
         bo = best_of or max(1, len(sources) // 2)
@@ -443,6 +449,15 @@ def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray
     if region is not None and cfg.background == "none":
         d, c = np.where(region, d, np.nan), np.where(region, c, 0.0)
     return d.astype(np.float32), c.astype(np.float32)
+
+
+def resolve_method(cfg: SweepConfig, source: str) -> SweepConfig:
+    """``cfg`` with ``method='auto'`` resolved for ``source``: 'sgbm' for video-mvs, 'sweep' for rig-mvs."""
+    import dataclasses
+
+    if cfg.method != "auto":
+        return cfg
+    return dataclasses.replace(cfg, method="sgbm" if source == "video-mvs" else "sweep")
 
 
 def select_views(target: Any, cams: list[Any], max_angle_deg: float) -> list[Any]:
@@ -489,6 +504,7 @@ def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig,
     from hoicap.capture.sync import match_frames
     from hoicap.reconstruct.points import consistency
 
+    cfg = resolve_method(cfg, "rig-mvs")
     ref = session.camera(camera)
     others = [c for c in session.cameras if c.name != camera]
     if not others:
@@ -538,6 +554,7 @@ def video_mvs(session: Session, camera: str, frames: list[int], cam_from_world: 
               regions: Callable[[int], np.ndarray | None] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Per frame: plane sweep against ``cfg.neighbours`` posed temporal neighbours on each side (SfM poses);
     ``regions(k)``: where full-resolution MVS runs in frame ``k`` (:func:`mvs_region`; None = everywhere)."""
+    cfg = resolve_method(cfg, "video-mvs")
     n = len(frames)
     posed = np.isfinite(cam_from_world[:, 0, 0])
     cam = session.camera(camera)
