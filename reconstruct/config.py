@@ -237,7 +237,7 @@ class SweepConfig:
     sgbm_refine: int = 3
     #: sgbm: the resolution of the coarse pass over the whole image and depth range (bounds the fine pass; the
     #: background with region 'masks')
-    sgbm_coarse: float = 0.25
+    sgbm_coarse: float = 0.5
 
     def __post_init__(self) -> None:
         _check_choice("sweep.method", self.method, ("auto", "sgbm", "sweep"))

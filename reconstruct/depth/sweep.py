@@ -552,7 +552,8 @@ def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig,
 def video_mvs(session: Session, camera: str, frames: list[int], cam_from_world: np.ndarray, K: np.ndarray,
               cfg: SweepConfig, depth_ranges: list[tuple[float, float] | None] | None = None,
               regions: Callable[[int], np.ndarray | None] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """Per frame: plane sweep against ``cfg.neighbours`` posed temporal neighbours on each side (SfM poses);
+    """Per frame: MVS against ``cfg.neighbours`` posed temporal neighbours on each side (SfM poses; with SGBM
+    the ``2 x neighbours`` nearest in a window shifted inwards at the clip's ends);
     ``regions(k)``: where full-resolution MVS runs in frame ``k`` (:func:`mvs_region`; None = everywhere)."""
     cfg = resolve_method(cfg, "video-mvs")
     n = len(frames)
@@ -560,7 +561,11 @@ def video_mvs(session: Session, camera: str, frames: list[int], cam_from_world: 
     cam = session.camera(camera)
     for k in range(n):
         H, W = cam.height, cam.width
-        nb = [j for j in range(max(0, k - cfg.neighbours), min(n, k + cfg.neighbours + 1)) if j != k and posed[j]]
+        lo, hi = max(0, k - cfg.neighbours), min(n, k + cfg.neighbours + 1)
+        if cfg.method == "sgbm":  # SGBM trusts two agreeing views: at the clip's ends, the window shifts inwards
+            lo = max(0, min(k - cfg.neighbours, n - 1 - 2 * cfg.neighbours))
+            hi = min(n, lo + 2 * cfg.neighbours + 1)
+        nb = [j for j in range(lo, hi) if j != k and posed[j]]
         if not posed[k] or not nb:
             yield np.full((H, W), np.nan, np.float32), np.zeros((H, W), np.float32)
             continue

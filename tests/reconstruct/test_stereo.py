@@ -83,7 +83,7 @@ def test_sgbm_wrong_depth_gets_low_confidence():
     v2 = v2.copy()
     v2[:, 70:] = rng.integers(0, 255, v2[:, 70:].shape)
     d, c = sgbm_depth(ref, K, [(v1, K1, T1), (v2, K2, T2)], SGBM)
-    assert np.mean(c[10:-10, 100:-10] >= 0.5) < 0.1 < 0.8 < np.mean(c[10:-10, 30:60] >= 0.5)
+    assert np.mean(c[10:-10, 100:-10] >= 0.5) < 0.1 < 0.8 < np.mean(c[10:-10, 40:65] >= 0.5)
 
 
 def test_sgbm_region_and_background():
@@ -178,3 +178,24 @@ def test_reconstruct_cli_with_sgbm_on_a_synthetic_rig(tmp_path):
     assert ok.sum() >= 100
     assert np.median(np.abs(d[ok] - gt[ok]) / gt[ok]) < 0.005
     assert sum(int((scan.points(k).labels > 0).sum()) for k in range(len(scan))) > 100
+
+
+@pytest.mark.slow
+def test_reconstruct_cli_video_defaults_to_sgbm(tmp_path):
+    """``hoicap reconstruct`` of a handheld synthetic clip with GT masks and no depth flags: SfM poses, then
+    video-mvs by SGBM (``depth.sweep.method='auto'``), right against GT, the moving hand without points."""
+    from hoicap.reconstruct.gt_eval import evaluate_scan
+
+    cap = synthetic(scene="pour", camera_path="handheld", frames=16, width=320, height=240, seed=6)
+    proc = hoicap_cli("reconstruct", str(cap), "-o", str(tmp_path / "scan"), "--masks", "gt")
+    assert proc.returncode == 0, proc.stderr
+    scan = Scan.read(tmp_path / "scan")
+    depth = scan.stages["depth"]
+    assert depth.inputs["source"] == "video-mvs" and depth.info["mvs_method"] == "sgbm"
+    assert depth.config["sweep"]["method"] == "auto"
+    res = evaluate_scan(scan, Session.read(cap), min_confidence=0.5)
+    assert res["depth_abs_rel"] < 0.03
+    assert res["chamfer_static_mean_m"], "no static label got points"
+    for name, d in res["chamfer_static_mean_m"].items():
+        assert d <= 0.006, (name, d)
+    assert sum(res["points_moving"].values()) < 0.02 * sum(res["points_static"].values())
