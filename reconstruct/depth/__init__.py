@@ -17,9 +17,15 @@ MEANINGS = {
                "where the nearest camera's depth disagrees (sweep.consistency) or no view saw texture "
                "(refine='none': exp(-c / cost_scale) x sqrt(1 - best/second-best cost) of the plane sweep); outside "
                "the dilated hand/object masks (sweep.region='masks', background='coarse') that plane-sweep "
-               "confidence at 1/2 resolution, 0 with background='none'",
-    "video-mvs": "as rig-mvs with the cost averaged over all temporal neighbours: moving parts match no neighbour "
-                 "and get low confidence",
+               "confidence at 1/2 resolution, 0 with background='none'. depth.sweep.method='sgbm' (not the default for "
+               "rig-mvs): as video-mvs' sgbm, the votes being the other cameras",
+    "video-mvs": "depth.sweep.method 'sgbm' (what 'auto' picks for video-mvs): (1 - 0.5^a) x a / max(v, 2) with "
+                 "v the temporal neighbours whose rectified SGBM match passes its left-right check (votes) and a "
+                 "those within sweep.sgbm_agree_px of the median depth's disparity (and whose colour matches); 0.5 = "
+                 "two agreeing neighbours and at most one contradicting, one alone 0.25; 0 within sgbm_block px of a "
+                 "depth jump or a hole; moving parts match their neighbours at different depths and fall below 0.5 "
+                 "(outside the dilated masks the same from the 1/2-resolution pass). method 'sweep': as rig-mvs with "
+                 "the cost averaged over all temporal neighbours",
     "hand-lift": "exp(-(PnP reprojection RMSE / hand pixel size) / 0.1) x MediaPipe landmark score; only hand pixels",
     "learned": "Depth Anything: exp(-median relative error of the per-frame scale fit / 5 %), the same on every "
                "pixel; VGGT: its depth_conf 1 + exp(x) mapped to 1 - 1/conf = sigmoid(x) (learned.confidence="
