@@ -2,6 +2,7 @@
 on a 49-frame clip against pycolmap's exhaustive defaults on the same frames.
 
     python bench/bench_reconstruct.py [--out results.json] [--quick]
+    python bench/bench_reconstruct.py --speed [--depth-only] [--depth-methods old,new]   # 640x480 MVS, old vs new
 
 Synthetic captures come from the cache (rendered on first use); real data from ../shared/data/real when
 present. Prints one JSON object.
