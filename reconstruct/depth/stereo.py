@@ -1,13 +1,15 @@
 """Rectified two-view stereo (OpenCV semi-global matching) fused over source views: the fast CPU path of
-``rig-mvs`` and ``video-mvs`` (``depth.sweep.method='sgbm'``).
+``video-mvs`` (``depth.sweep.method='auto'`` or ``'sgbm'``) and, on request, ``rig-mvs`` (``'sgbm'``).
 
 Per reference image and source view ``(rgb, K_src, src_from_ref)``: both images are rotated (homographies)
 into a common rectified frame whose x axis is the baseline (the source on the right, rows aligned, one
-focal length), cropped to the region of interest; ``cv2.StereoSGBM`` gives the left disparity and, on the
-mirrored pair, the right one. Coarse to fine: a pass at ``cfg.sgbm_coarse`` resolution over the whole swept
-depth range (``min_depth .. max_depth``, or the caller's range) bounds the disparities of the full-resolution
-pass, which runs only on the bounding box of ``region`` (the dilated masks). Outside ``region`` the coarse
-pass gives the background (``cfg.background='coarse'``).
+focal length), cropped to the region of interest plus the disparity range; ``cv2.StereoSGBM`` gives the
+left disparity (its own left-right check), refined by Lucas-Kanade sub-pixel steps (:func:`_refine`). Coarse
+to fine: a pass at ``cfg.sgbm_coarse`` resolution over the whole image and swept depth range
+(``min_depth .. max_depth``, or the caller's range) bounds the disparities of the full-resolution pass, which
+runs only on the bounding box of ``region`` (the dilated masks). Outside ``region`` the coarse pass gives the
+background (``cfg.background='coarse'``). Then: no confidence within ``sgbm_block`` px of a depth jump or a
+hole (:func:`_edges`), and an edge-preserving mean of the confident depths (:func:`_smooth`).
 
 Confidence in [0, 1]: a view votes for a pixel when it sees it and SGBM found a unique match that passes
 its left-right check (``sgbm_lr_px`` pixels); votes agree when their disparity is within ``sgbm_agree_px``
