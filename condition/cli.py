@@ -103,8 +103,8 @@ def scan_command(
     hands: Annotated[str, typer.Option(help="Hands: mediapipe (the hand landmarker), prompt (only --object "
                                             "left_hand/right_hand), off.")] = "mediapipe",
     mirrored: Annotated[bool, typer.Option(help="Mirrored (selfie) video, for MediaPipe's handedness.")] = False,
-    fps: Annotated[float | None, typer.Option(help="Resample the scan's frames to this rate (Hz); default: every "
-                                                   "frame.")] = None,
+    fps: Annotated[float | None, typer.Option(help="Resample the scan's frames to this rate (Hz); default: the "
+                                                   "clip fps when the input is faster, else every frame.")] = None,
     max_frames: Annotated[int | None, typer.Option("--max-frames", help="At most this many scan frames.")] = None,
     camera: Annotated[str | None, typer.Option(help="Camera of a rig (default: the first, the reference).")] = None,
     intrinsics: Annotated[str | None, typer.Option(help="For a bare video / image folder: 'fx,fy,cx,cy' (pixels) "

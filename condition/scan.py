@@ -201,6 +201,7 @@ def _stages(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts
                          "or run `hoicap reconstruct` on the folder (poses, a camera per photo)")
     seconds["input"] = time.perf_counter() - t
     log.info("input: %s, camera %s, %d frames", input_rec["kind"], camera, session.num_frames(camera))
+    rcfg = _scan_fps(rcfg, ccfg, session, camera)
 
     t = time.perf_counter()
     log.info("[2/4] masks: %s", opts.masks)
@@ -229,6 +230,21 @@ def _stages(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts
     clips = build_clips(out, ccfg)
     seconds["condition"] = time.perf_counter() - t
     return clips
+
+
+def _scan_fps(rcfg: Any, ccfg: ConditionConfig, session: Any, camera: str) -> Any:
+    """Without ``--fps``, a camera faster than the clips (30 fps video, 20 fps clips) is scanned at the clips'
+    rate: the clip windows take the frames nearest to the same grid, so the others would be reconstructed for
+    nothing (a third of the time of a 30 fps video)."""
+    ts = session.timestamps_ns(camera)
+    if rcfg.frames.fps is not None or session.camera(camera).collection or len(ts) < 2 or ts[-1] <= ts[0]:
+        return rcfg
+    src_fps = (len(ts) - 1) / ((ts[-1] - ts[0]) / 1e9)
+    if src_fps <= 1.1 * ccfg.fps:
+        return rcfg
+    log.info("frames: the input's %.3g fps scanned at the clips' %g fps (the clips use no other frames; --fps %.3g "
+             "scans every frame)", src_fps, ccfg.fps, src_fps)
+    return replace(rcfg, **{"frames.fps": float(ccfg.fps)})
 
 
 def _writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: dict, provisional_K: Any

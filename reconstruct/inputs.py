@@ -82,7 +82,10 @@ def _record_aside(source: Any, target: Path) -> None:
     if partial.exists():
         shutil.rmtree(partial)  # a killed recording's (the caller holds the output folder's lock)
     try:
-        record(source, partial, overwrite=True, handle_signals=False)
+        # a video's frames are lossy already: JPEG (quality 95, ~1.5 grey levels mean error) writes ~20x and
+        # reads ~4x faster than PNG at 1280x720, and every stage of a scan reads each frame again
+        fmt = "jpg" if source.detect() == "video" else "png"
+        record(source, partial, overwrite=True, handle_signals=False, rgb_format=fmt)
         Session.read(partial)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
