@@ -14,8 +14,8 @@ from hoicap.geometry import (
 from hoicap.reconstruct.config import PointsConfig
 
 #: the background is sampled down to its share of the cap plus this fraction before the outlier removal
-#: (what the removal drops leaves the share nearly full)
-BACKGROUND_MARGIN = 0.05
+#: (the removal drops 2-6 % of a typical cloud: the share stays full)
+BACKGROUND_MARGIN = 0.25
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ def frame_points(rgb: np.ndarray, depth: np.ndarray, confidence: np.ndarray, lab
     Keeps pixels with finite depth and confidence >= ``cfg.min_confidence`` (and ``keep`` when given),
     removes statistical outliers per label (so a hand is not cleaned against the table), caps the count at
     ``cfg.max_points`` keeping labelled points first. The background (label 0) is sampled down to its share of
-    the cap (+5 %) before the outlier removal, which then costs ~0.1 s instead of ~0.5 s on a 640x480 RGB-D
+    the cap (+25 %) before the outlier removal, which then costs ~0.1 s instead of ~0.5 s on a 640x480 RGB-D
     frame; labelled points are cleaned whole. Returns the cloud and counts of what was dropped.
     """
     H, W = depth.shape

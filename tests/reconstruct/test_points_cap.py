@@ -34,8 +34,7 @@ def test_background_is_sampled_to_its_share_and_cleaned(cap, monkeypatch):
     # the labelled pixels survive but for the outlier removal's few per cent (the cap keeps them first)
     hand = cloud.labels == 1
     assert hand.sum() >= 0.9 * n_hand
-    # the background fills the rest of the cap (within the outlier removal's share)
-    assert cap - n_hand - (~hand).sum() <= 0.05 * cap
+    assert len(cloud.xyz) == cap  # the background fills the rest of the cap
     # no flying pixel (depth > 2 m) is left: sampled away or removed as an outlier
     assert (cloud.xyz[:, 2] < 2.0).all()
     # the old path (the whole background cleaned, then capped) keeps the same labelled points
