@@ -306,7 +306,12 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     elif src == "hand-lift":
         from hoicap.reconstruct.depth.handlift import hand_lift_depth
 
-        it = hand_lift_depth(session, camera, sel, np.asarray(w.doc.K))
+        # the mask stage's landmarks when the masks folder has them; hands smoothed over the clip; each hand's depth
+        # only on its own mask. ``hand_info["track"]``: the lifted joints [F, 2, 21, 3] and confidences [F, 2]
+        hand_info: dict[str, Any] = {}
+        it = hand_lift_depth(session, camera, sel, np.asarray(w.doc.K), labels=labels.labels_for_frame,
+                             landmarks=getattr(labels, "root", w.root / "masks"), info=hand_info,
+                             frame_names=w.doc.frame_names)
     elif src == "learned":
         from hoicap.reconstruct.depth.learned import learned_depth
 
@@ -325,6 +330,8 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         valid.append(float(np.isfinite(d).mean()))
         confs.append(float(np.mean(c[np.isfinite(d)])) if np.isfinite(d).any() else 0.0)
     w.save()
+    if src == "hand-lift":
+        info["hand_lift"] = {k: v for k, v in hand_info.items() if k != "track"}
     return {**info, "valid_fraction_mean": round(float(np.mean(valid)), 4) if valid else 0.0,
             "confidence_mean": round(float(np.mean(confs)), 4) if confs else 0.0}
 

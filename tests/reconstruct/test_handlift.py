@@ -1,6 +1,10 @@
-"""hand-lift: PnP on hand landmarks gives metric keypoints; the capsule surface lands on the GT hand."""
+"""hand-lift: robust PnP on hand landmarks gives metric keypoints, smoothed over the clip, with an honest
+confidence; the capsule surface (fast analytic rasteriser) lands on the GT hand, inside the hand masks only."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -39,6 +43,25 @@ def static_rgb():
     return synthetic(scene="pour", cameras=1, frames=4, width=320, height=240, seed=8)
 
 
+@pytest.fixture(scope="module")
+def clip():
+    """A 49-frame (2.45 s at 20 fps) static RGB capture: a real-time hand track to smooth."""
+    return synthetic(scene="lift", cameras=1, frames=49, width=320, height=240, seed=12)
+
+
+def _times(s: Session) -> np.ndarray:
+    ts = s.timestamps_ns("cam0")
+    return (ts - ts[0]) / 1e9
+
+
+def _true_joints(s: Session) -> np.ndarray:
+    """GT joints in the camera frame [F, 2, 21, 3]."""
+    gt = s.gt
+    T = gt.cam_from_world("cam0")
+    return np.stack([np.stack([transform_points(T[k], gt.hand_joints(k)[h]) for h in range(2)])
+                     for k in range(s.num_frames("cam0"))])
+
+
 def test_pnp_lift_recovers_metric_keypoints(static_rgb):
     s = Session.read(static_rgb)
     K = s.camera("cam0").intrinsics
@@ -46,10 +69,184 @@ def test_pnp_lift_recovers_metric_keypoints(static_rgb):
     assert hands
     T = s.gt.cam_from_world("cam0")[0]
     for hand in hands:
-        X, rmse = handlift.lift(hand, K)
         true = transform_points(T, s.gt.hand_joints(0)[0 if hand.handedness == "left" else 1])
+        X, rmse = handlift.lift(hand, K)
         assert rmse < 2.0
         assert np.linalg.norm(X - true, axis=1).mean() < 0.01  # metric: within 1 cm at ~0.7 m
+        lf = handlift.lift_hand(hand, K)
+        assert lf is not None and lf.rmse_px < 2.0 and lf.inliers >= 15
+        assert np.linalg.norm(lf.joints - true, axis=1).mean() < 0.01
+        # every joint on its own landmark's ray: the lifted hand reprojects onto the 2D landmarks exactly
+        proj = lf.joints[:, :2] / lf.joints[:, 2:3] @ K[:2, :2].T + K[:2, 2]
+        np.testing.assert_allclose(proj, hand.uv, atol=1e-6)
+
+
+def test_robust_lift_ignores_a_wrong_finger(static_rgb):
+    """One finger's 3D landmarks bent the wrong way: the fit leaves them out, the palm's depth stays right."""
+    s = Session.read(static_rgb)
+    K = s.camera("cam0").intrinsics
+    hand = _gt_detector(s)(s.rgb("cam0", 0))[0]
+    bad = hand.local_xyz.copy()
+    bad[6:9] += np.array([0.0, 0.0, 0.04]) * np.arange(1, 4)[:, None]  # the index finger, 4-12 cm off
+    true = transform_points(s.gt.cam_from_world("cam0")[0], s.gt.hand_joints(0)[0 if hand.handedness == "left"
+                                                                                  else 1])
+    broken = handlift.Hand(hand.handedness, hand.uv, bad)
+    plain, _ = handlift.lift(broken, K)
+    robust = handlift.lift_hand(broken, K)
+    assert robust is not None and robust.inliers < 21
+    palm = list(handlift.PALM)
+    err_plain = np.abs(plain[palm, 2] - true[palm, 2]).mean()
+    err_robust = np.abs(robust.joints[palm, 2] - true[palm, 2]).mean()
+    assert err_robust < 0.002 < err_plain, (err_robust, err_plain)
+
+
+def test_fast_rasteriser_agrees_with_the_ray_caster(static_rgb):
+    s = Session.read(static_rgb)
+    K = s.camera("cam0").intrinsics
+    J = transform_points(s.gt.cam_from_world("cam0")[0], s.gt.hand_joints(0)[1])
+    for scale in (1, 4):  # 320x240 and the same view at 1280x960
+        S = np.diag([scale, scale, 1.0])
+        K2 = S @ K
+        K2[:2, 2] += (scale - 1) / 2
+        size = (320 * scale, 240 * scale)
+        ref = handlift.capsule_depth(J, K2, size)
+        new = handlift.render_capsules(J, K2, size, max_side=4096)
+        assert np.isfinite(ref).sum() > 500 * scale ** 2
+        assert (np.isfinite(ref) != np.isfinite(new)).sum() <= 0.002 * np.isfinite(ref).sum()
+        both = np.isfinite(ref) & np.isfinite(new)
+        dz = np.abs(ref[both] - new[both])
+        # sampled spheres (every 2 mm) vs exact capsules: the same surface; only a few grazing silhouette
+        # pixels, where the ray slips between two sampled spheres onto a finger behind, differ by more
+        assert np.median(dz) < 1e-4 and np.quantile(dz, 0.99) < 5e-4 and (dz > 2e-3).mean() < 1e-3
+    # a box longer than max_side: rendered on a subgrid, the same surface within a pixel of the edges
+    sub = handlift.render_capsules(J, K2, size, max_side=64)
+    both = np.isfinite(ref) & np.isfinite(sub)
+    assert both.sum() > 0.95 * np.isfinite(ref).sum() and np.median(np.abs(ref[both] - sub[both])) < 1e-3
+
+
+def test_noisy_landmarks_give_hand_depth_in_every_frame(clip):
+    """MediaPipe-sized landmark noise: hand points within 2 cm of the GT hand surface in nearly every frame the
+    hand shows (the issue's bar: <= 20 mm median, >= 95 % of the frames)."""
+    from hoicap.geometry import invert_pose
+    from hoicap.reconstruct.metrics import surface_distance
+
+    s = Session.read(clip)
+    gt, cam = s.gt, s.camera("cam0")
+    F = s.num_frames("cam0")
+    l2, l3, sc = handlift.gt_landmarks(gt, "cam0", list(range(F)), handlift.LandmarkNoise(), seed=3)
+    track = handlift.track_hands(l2, l3, sc, cam.intrinsics, _times(s))
+    visible = kept = 0
+    errs = []
+    for k in range(F):
+        lab = gt.masks("cam0", k)
+        d, c = handlift.frame_depth(track.joints[k], track.confidence[k], cam.intrinsics, (cam.width, cam.height),
+                                    lab)
+        assert not (np.isfinite(d) & ~np.isin(lab, [1, 2])).any()  # never on anything but a hand's mask
+        g_xyz, g_lab = gt.points(k)
+        g_n = gt.normals(k)
+        K = cam.intrinsics
+        for h in (1, 2):
+            if (lab == h).sum() < 30 or not np.isfinite(l2[k, h - 1]).all():
+                continue
+            visible += 1
+            on = (lab == h) & (c >= 0.5) & np.isfinite(d)
+            if on.any():
+                kept += 1
+                v, u = np.nonzero(on)
+                z = d[v, u]
+                xyz = np.c_[(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z]
+                world = transform_points(invert_pose(gt.cam_from_world("cam0")[k]), xyz)
+                errs.append(np.median(surface_distance(world, g_xyz[g_lab == h], None if g_n is None
+                                                       else g_n[g_lab == h])))
+    assert visible >= 40
+    assert kept >= 0.95 * visible, (kept, visible)
+    assert np.median(errs) < 0.02, np.median(errs)
+
+
+def test_smoothing_reduces_depth_jitter_and_error(clip):
+    s = Session.read(clip)
+    F = s.num_frames("cam0")
+    K = s.camera("cam0").intrinsics
+    l2, l3, sc = handlift.gt_landmarks(s.gt, "cam0", list(range(F)), handlift.LandmarkNoise(scale_bias=0.0), seed=4)
+    true = _true_joints(s)
+    palm = list(handlift.PALM)
+    out = {}
+    for smooth in (False, True):
+        J = handlift.track_hands(l2, l3, sc, K, _times(s), smooth=smooth).joints
+        have = np.isfinite(J[:, :, 0, 0]) & np.isfinite(true[:, :, 0, 0])
+        err = np.where(have, J[:, :, palm, 2].mean(2) - true[:, :, palm, 2].mean(2), np.nan)  # palm depth error
+        jitter = np.nanmedian(np.abs(np.diff(err, axis=0)))  # frame to frame change of the error
+        out[smooth] = (np.nanmedian(np.abs(err)), jitter)
+    assert out[True][0] < 0.7 * out[False][0], out
+    assert out[True][1] < 0.5 * out[False][1], out
+    # exact landmarks of a fast move are followed, not smoothed away (the noise level comes from the fits)
+    l2, l3, sc = handlift.gt_landmarks(s.gt, "cam0", list(range(F)), None)
+    J = handlift.track_hands(l2, l3, sc, K, _times(s)).joints
+    have = np.isfinite(J[:, :, 0, 0]) & np.isfinite(true[:, :, 0, 0])
+    assert np.ptp(true[have][:, palm, 2]) > 0.05  # the hand moves 5+ cm in depth ...
+    assert np.nanmax(np.abs(J[have][:, palm, 2] - true[have][:, palm, 2])) < 0.005  # ... and is followed
+
+
+def test_smoother_bridges_gaps_and_rejects_an_outlier():
+    t = np.arange(30) / 20.0
+    z_true = 0.6 + 0.1 * t  # approaching at 10 cm/s
+    rng = np.random.default_rng(0)
+    z = z_true * np.exp(rng.normal(0, 0.03, 30))
+    z[10:14] = np.nan  # 0.2 s without the hand
+    z[20] = 0.9  # one wild frame: 40 % off
+    zs, se = handlift.smooth_depths(t, z, 0.03)
+    assert np.isnan(zs[10:14]).all()
+    assert abs(zs[20] / z_true[20] - 1) < 0.05  # the wild frame takes its neighbours' depth
+    ok = np.isfinite(z) & (np.arange(30) != 20)
+    assert np.median(np.abs(zs[ok] / z_true[ok] - 1)) < np.median(np.abs(z[ok] / z_true[ok] - 1))
+    assert (se[ok] < 0.03).all()  # neighbours confirm each other
+    zs1, se1 = handlift.smooth_depths(np.zeros(1), np.array([0.7]), 0.04)
+    assert zs1[0] == pytest.approx(0.7) and se1[0] == pytest.approx(0.04, rel=0.01)  # alone: its own error
+
+
+def test_confidence_is_high_for_good_lifts_and_low_for_garbage(clip):
+    s = Session.read(clip)
+    F = s.num_frames("cam0")
+    K = s.camera("cam0").intrinsics
+    l2, l3, sc = handlift.gt_landmarks(s.gt, "cam0", list(range(F)), handlift.LandmarkNoise(), seed=5)
+    good = handlift.track_hands(l2, l3, sc, K, _times(s))
+    present = np.isfinite(l2[..., 0, 0])
+    assert np.median(good.confidence[present]) > 0.6
+    assert (good.confidence[~present] == 0).all()
+    # garbage: the 3D landmarks of another frame's hand, shuffled joint order (2D and 3D do not agree)
+    rng = np.random.default_rng(1)
+    bad3 = l3.copy()
+    for k in range(F):
+        for h in range(2):
+            bad3[k, h] = l3[k, h][rng.permutation(21)]
+    bad = handlift.track_hands(l2, bad3, sc, K, _times(s))
+    assert np.median(bad.confidence[present]) < 0.3, np.median(bad.confidence[present])
+    # a good lift seen once (no neighbour confirms it) sits near the cut; a low detector score lowers it
+    hand = handlift.Hand("left", l2[20, 0] if present[20, 0] else l2[20, 1], l3[20, 0] if present[20, 0]
+                         else l3[20, 1], 1.0)
+    lf = handlift.lift_hand(hand, K)
+    assert 0.3 < handlift.confidence(1.0, lf.fit) < 0.8
+    assert handlift.confidence(0.3, lf.fit) < 0.3
+
+
+def test_hand_depth_stays_on_its_own_mask(static_rgb):
+    s = Session.read(static_rgb)
+    cam = s.camera("cam0")
+    K, size = cam.intrinsics, (cam.width, cam.height)
+    J = np.stack([transform_points(s.gt.cam_from_world("cam0")[0], s.gt.hand_joints(0)[h]) for h in range(2)])
+    conf = np.where(np.isfinite(J[:, 0, 0]), 0.9, 0.0)
+    lab = s.gt.masks("cam0", 0)
+    d, c = handlift.frame_depth(J, conf, K, size, lab)
+    assert np.isfinite(d).sum() > 100 and np.isin(lab[np.isfinite(d)], [1, 2]).all()
+    assert (c[np.isfinite(d)] == pytest.approx(0.9)) and (c[~np.isfinite(d)] == 0).all()
+    # the mask stage named the hands the other way round: the depth follows the mask that the hand covers
+    swapped = np.where(lab == 1, 2, np.where(lab == 2, 1, lab)).astype(np.uint8)
+    d2, _ = handlift.frame_depth(J, conf, K, size, swapped)
+    np.testing.assert_array_equal(np.isfinite(d2), np.isfinite(d))
+    # no hand in the masks (background, objects): no depth at all, never background labelled as a hand
+    objects_only = np.where(np.isin(lab, [1, 2]), 0, lab).astype(np.uint8)
+    d3, c3 = handlift.frame_depth(J, conf, K, size, objects_only)
+    assert not np.isfinite(d3).any() and not c3.any()
 
 
 def test_hand_lift_pipeline_puts_points_on_the_hand(tmp_path, static_rgb, monkeypatch):
@@ -66,6 +263,61 @@ def test_hand_lift_pipeline_puts_points_on_the_hand(tmp_path, static_rgb, monkey
     gt_d = s.gt.depth("cam0", 0)
     on = np.isfinite(d) & (s.gt.masks("cam0", 0) == 2)
     assert on.sum() > 100 and np.median(np.abs(d[on] - gt_d[on])) < 0.006
+    info = scan.stages["depth"].info["hand_lift"]
+    assert info["landmarks"] == "MediaPipe" and info["hands"]["right"]["frames"] == 4
+
+
+def _mask_folder(session: Session, folder, noise: handlift.LandmarkNoise | None, seed: int = 0):
+    """A `hoicap masks` folder made from the ground truth: GT label maps + landmarks with MediaPipe-sized noise."""
+    from hoicap.reconstruct.masks.result import MaskTrack
+
+    gt = session.gt
+    F = session.num_frames("cam0")
+    l2, l3, sc = handlift.gt_landmarks(gt, "cam0", list(range(F)), noise, seed=seed)
+    maps = np.stack([gt.masks("cam0", k) for k in range(F)]).astype(np.uint8)
+    MaskTrack(maps, dict(gt.label_names), [f"{k:06d}" for k in range(F)], l2.astype(np.float32),
+              l3.astype(np.float32), sc.astype(np.float32), [{} for _ in range(F)]).save(folder)
+    return folder
+
+
+def test_hand_lift_reuses_the_mask_stage_landmarks(tmp_path, static_rgb, monkeypatch):
+    s = Session.read(static_rgb)
+    masks = _mask_folder(s, tmp_path / "masks", None)
+
+    def no_detector():
+        raise AssertionError("the landmarks are in the mask folder: no detector may run")
+    monkeypatch.setattr(handlift, "mediapipe_detector", no_detector)
+    scan = Scan.read(run(static_rgb, tmp_path / "scan", {"depth": {"source": "hand-lift"}, "masks": str(masks),
+                                                          "poses": {"source": "rig"}}))
+    assert scan.stages["depth"].info["hand_lift"]["landmarks"] == "mask stage (landmarks.npz)"
+    d, _ = scan.depth(1)
+    lab = s.gt.masks("cam0", 1)
+    on = np.isfinite(d)
+    assert on.sum() > 100 and np.isin(lab[on], [1, 2]).all()
+    assert np.median(np.abs(d[on] - s.gt.depth("cam0", 1)[on])) < 0.006
+
+
+@pytest.mark.slow
+def test_reconstruct_cli_hand_lift_from_a_masks_folder(tmp_path, clip):
+    """`hoicap reconstruct SESSION --masks FOLDER --poses rig --depth hand-lift`, as after `hoicap masks`: an RGB
+    camera without depth, landmarks with MediaPipe-sized noise; hand points near the GT in nearly every frame."""
+    s = Session.read(clip)
+    masks = _mask_folder(s, tmp_path / "masks", handlift.LandmarkNoise(), seed=6)
+    out = tmp_path / "scan"
+    proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "reconstruct", str(clip), "-o", str(out),
+                           "--masks", str(masks), "--poses", "rig", "--depth", "hand-lift"], capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    scan = Scan.read(out)
+    from hoicap.reconstruct.gt_eval import evaluate_scan
+
+    res = evaluate_scan(scan, s, min_confidence=0.5)
+    assert set(res["chamfer_mean_m"]) <= {"left_hand", "right_hand"} and res["chamfer_mean_m"], res
+    assert max(res["chamfer_mean_m"].values()) < 0.02, res
+    F = s.num_frames("cam0")
+    visible = [k for k in range(F) if np.isin(s.gt.masks("cam0", k), [1, 2]).sum() >= 30]
+    with_hand = [k for k in visible if (scan.points(k).labels > 0).any()]
+    assert len(with_hand) >= 0.95 * len(visible), (len(with_hand), len(visible))
 
 
 def test_mediapipe_unavailable_is_one_clear_error():
@@ -108,10 +360,11 @@ def test_lift_confidence_does_not_depend_on_the_resolution(static_rgb):
     K2 = S @ K
     K2[:2, 2] += 0.5  # pixel centres: x' = 2 (x + 0.5) - 0.5
     big = handlift.Hand(hand.handedness, hand.uv * 2 + 0.5, hand.local_xyz)
-    (_, r1), (_, r2) = handlift.lift(hand, K), handlift.lift(big, K2)
-    assert r2 == pytest.approx(2 * r1, rel=1e-3)  # the RMSE in pixels doubles ...
-    c1, c2 = handlift.lift_confidence(r1, hand), handlift.lift_confidence(r2, big)
-    assert c1 == pytest.approx(c2, rel=1e-3) and 0.5 < c1 < 1  # ... the confidence does not
-    # 7 % of the hand's size is the 0.5 point
-    size = float(np.ptp(hand.uv, axis=0).max())
-    assert handlift.lift_confidence(0.07 * size, hand) == pytest.approx(0.5, abs=0.01)
+    a, b = handlift.lift_hand(hand, K), handlift.lift_hand(big, K2)
+    assert b.rmse_px == pytest.approx(2 * a.rmse_px, rel=1e-3)  # the RMSE in pixels doubles ...
+    assert a.fit == pytest.approx(b.fit, rel=1e-3)  # ... the fit (of the hand's size) does not
+    c1, c2 = handlift.confidence(1.0, a.fit), handlift.confidence(1.0, b.fit)
+    assert c1 == pytest.approx(c2, rel=1e-3) and 0 < c1 < 1
+    # the documented scales: a 25 % fit alone, or a 7 % depth error alone, costs a factor 1/e
+    assert handlift.confidence(1.0, 0.25, 0.0) == pytest.approx(np.exp(-1))
+    assert handlift.confidence(1.0, 0.0, 0.07) == pytest.approx(np.exp(-1))
