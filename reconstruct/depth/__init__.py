@@ -20,7 +20,9 @@ MEANINGS = {
                "confidence at 1/2 resolution, 0 with background='none'",
     "video-mvs": "as rig-mvs with the cost averaged over all temporal neighbours: moving parts match no neighbour "
                  "and get low confidence",
-    "hand-lift": "exp(-(PnP reprojection RMSE / hand pixel size) / 0.1) x MediaPipe landmark score; only hand pixels",
+    "hand-lift": "per hand and frame: landmark score x exp(-fit / 0.25) x exp(-se / 0.07), fit = the robust PnP's "
+                 "inlier reprojection RMSE / hand pixel size, se = the temporal smoother's relative standard error "
+                 "of the hand's depth; only on that hand's mask pixels (docs/reconstruct.md, Hand lift)",
     "learned": "Depth Anything: exp(-median relative error of the per-frame scale fit / 5 %), the same on every "
                "pixel; VGGT: its depth_conf 1 + exp(x) mapped to 1 - 1/conf = sigmoid(x) (learned.confidence="
                "'map'), or its per-frame percentile rank ('percentile')",

@@ -17,13 +17,12 @@
    hand mask (:func:`frame_depth`).
 
 Confidence of a hand in a frame (the same on all its pixels, 0 elsewhere; :func:`confidence`):
-``score x exp(-fit / FIT_SCALE) x exp(-se / SE_SCALE)``: ``score`` the detector's confidence, ``fit`` the
-robust fit's reprojection RMSE on its inlier joints over the hand's pixel size (how well the 3D hand shape
-explains the 2D landmarks: MediaPipe reaches 3-6 % on the shared real clips, garbage 20 % and more), ``se``
-the smoother's relative standard error of the depth (each frame's error = its fit, at least 1 %, times the
-noise gain the track's scatter calls for; shrinking with the neighbouring frames that agree). 0.5 is
-reached at a relative depth error of ~5 % with a perfect fit, ~3 % with a 6 % fit; a hand seen once with
-a 4 % fit is just below it (nothing confirms its depth).
+``score x exp(-fit / FIT_SCALE) x exp(-se x depth / DEPTH_SCALE_M)``: ``score`` the detector's confidence,
+``fit`` the robust fit's reprojection RMSE on its inlier joints over the hand's pixel size (how well the 3D
+hand shape explains the 2D landmarks: MediaPipe reaches 3-7 % on the shared real clips, garbage 20 % and
+more), ``se x depth`` the smoother's standard error of the hand's depth in metres (each frame's relative error
+= its fit, at least 1 %, times the noise gain the track's scatter calls for; shrinking with the neighbouring
+frames that agree). 0.5 is reached at a ~3.5 cm depth standard error with a perfect fit, ~2.5 cm with a 6 % fit.
 """
 
 from __future__ import annotations
@@ -57,9 +56,10 @@ INLIER_REL = 0.03
 ROBUST_ROUNDS = 4
 #: a frame further than this relative depth (and 3 standard deviations) from the smoothed track is an outlier
 OUTLIER_REL = 0.1
-#: relative fit RMSE and relative depth standard error at which their confidence factors fall to 1/e
+#: relative fit RMSE, and depth standard error (m), at which their confidence factors fall to 1/e: 0.5 is
+#: reached at a ~3.5 cm depth standard error with a perfect fit, ~2.5 cm with a 6 % fit
 FIT_SCALE = 0.25
-SE_SCALE = 0.07
+DEPTH_SCALE_M = 0.05
 #: a frame's relative depth error: its fit (inlier RMSE / hand size), at least this
 SIGMA_FLOOR = 0.01
 #: the relative depth error assumed where no fit is known
@@ -190,13 +190,13 @@ def lift_confidence(rmse_px: float, hand: Hand) -> float:
     return float(np.exp(-(rmse_px / max(size, 1.0)) / FIT_SCALE) * hand.score)
 
 
-def confidence(score: float, fit: float, se: float = LONE_SE) -> float:
-    """Confidence in [0, 1] of a lifted hand: ``score x exp(-fit / FIT_SCALE) x exp(-se / SE_SCALE)``.
+def confidence(score: float, fit: float, se: float, depth_m: float) -> float:
+    """Confidence in [0, 1] of a lifted hand: ``score x exp(-fit / FIT_SCALE) x exp(-se x depth / DEPTH_SCALE_M)``.
 
     ``fit``: inlier reprojection RMSE / hand pixel size; ``se``: relative standard error of the (smoothed)
-    depth (:func:`smooth_depths`; :data:`LONE_SE` for one frame on its own).
+    depth (:func:`smooth_depths`; the fit itself for one frame on its own); ``depth_m``: the hand's depth (m).
     """
-    return float(np.clip(score, 0, 1) * np.exp(-fit / FIT_SCALE) * np.exp(-se / SE_SCALE))
+    return float(np.clip(score, 0, 1) * np.exp(-fit / FIT_SCALE) * np.exp(-se * depth_m / DEPTH_SCALE_M))
 
 
 # -- a hand's track over the clip ------------------------------------------------------------------------
@@ -265,6 +265,24 @@ def _rts(t: np.ndarray, x: np.ndarray, sig: np.ndarray, accel: float) -> tuple[n
     return ms[:, 0], np.maximum(Ps[:, 0, 0], 0.0), float(ll)
 
 
+def constant_size(local_xyz: np.ndarray) -> np.ndarray:
+    """World landmarks [F, 2, 21, 3] rescaled per frame to one size per hand track (a hand does not grow).
+
+    Each frame's scale: the median over the 20 bones of (the track's median bone length / this frame's bone
+    length). MediaPipe's world landmarks change size by 3-7 % from frame to frame on the shared real clips, and
+    a hand's lifted depth scales with its metric size, so this jitter would become depth jitter.
+    """
+    out = np.array(local_xyz, np.float64, copy=True)
+    for h in range(out.shape[1]):
+        bones = np.linalg.norm(out[:, h, BONES[:, 1]] - out[:, h, BONES[:, 0]], axis=-1)  # [F, 20]
+        ok = np.isfinite(bones).all(1) & (bones > 0).all(1)
+        if ok.sum() < 2:
+            continue
+        ref = np.median(bones[ok], axis=0)
+        out[ok, h] *= np.median(ref / bones[ok], axis=1)[:, None, None]
+    return out
+
+
 @dataclass
 class HandTrack:
     """Lifted hands of a clip: joints [F, 2, 21, 3] camera frame (m; hand 0 left, 1 right, NaN = absent),
@@ -286,6 +304,7 @@ def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np
     F = len(uv)
     raw = np.full((F, 2, 21, 3), np.nan)
     fits = np.full((F, 2), np.nan)
+    local_xyz = constant_size(local_xyz) if smooth else local_xyz
     for k in range(F):
         for h in range(2):
             if not np.isfinite(uv[k, h]).all():
@@ -308,7 +327,7 @@ def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np
         if smooth:
             joints[:, h] = raw[:, h] * (zs / z)[:, None, None]  # about the camera centre: projections unchanged
         sc = np.where(np.isfinite(scores[:, h]), scores[:, h], 1.0)
-        conf[:, h] = [confidence(sc[k], fits[k, h], se[k]) if present[k] else 0.0 for k in range(F)]
+        conf[:, h] = [confidence(sc[k], fits[k, h], se[k], zs[k]) if present[k] else 0.0 for k in range(F)]
         info[name] = {"frames": int(present.sum()), "detected": int(np.isfinite(uv[:, h, 0, 0]).sum()),
                       "fit_median": round(float(np.nanmedian(fits[:, h])), 4),
                       "depth_jump_median": round(float(np.median(jump[present])), 4),
@@ -466,7 +485,7 @@ def frame_depth(joints: np.ndarray, conf: np.ndarray, K: np.ndarray, size: tuple
 
 def hand_depth(rgb: np.ndarray, K: np.ndarray, hands: list[Hand]) -> tuple[np.ndarray, np.ndarray, dict]:
     """Depth (m, NaN off the hands) and confidence [H, W] of one image's detected ``hands`` (no temporal
-    smoothing: a lone frame's depth standard error is :data:`LONE_SE`); and per-hand fit info."""
+    smoothing: a lone frame's relative depth error is its fit); and per-hand fit info."""
     H, W = rgb.shape[:2]
     depth = np.full((H, W), np.nan, np.float32)
     conf = np.zeros((H, W), np.float32)
@@ -476,7 +495,7 @@ def hand_depth(rgb: np.ndarray, K: np.ndarray, hands: list[Hand]) -> tuple[np.nd
         if lf is None:
             continue
         d = render_capsules(lf.joints, K, (W, H))
-        c = confidence(hand.score, lf.fit)
+        c = confidence(hand.score, lf.fit, max(lf.fit, SIGMA_FLOOR), float(lf.joints[list(PALM), 2].mean()))
         nearer = np.isfinite(d) & ~(np.nan_to_num(depth, nan=np.inf) < d)
         depth[nearer] = d[nearer]
         conf[nearer] = c
@@ -537,6 +556,38 @@ def read_landmarks(folder: Path, frame_names: list[str]) -> tuple[np.ndarray, np
     return l2, l3, sc
 
 
+#: the mask folder's landmarks are used as they are when their median fit (inlier RMSE / hand size) is at most
+#: this; worse ones (MediaPipe per image on downsized frames: 7-14 % on 03_blocks, against 5-6 % for its video
+#: mode at full resolution) are detected again when MediaPipe runs
+REUSE_MAX_FIT = 0.06
+
+
+def _median_fit(l2: np.ndarray, l3: np.ndarray, sc: np.ndarray, K: np.ndarray) -> float:
+    """Median fit of the hands in a clip's landmarks (0 when there are none)."""
+    fits = [lf.fit for k, h in zip(*np.nonzero(np.isfinite(l2[..., 0, 0])), strict=True)
+            if (lf := lift_hand(Hand("x", l2[k, h], l3[k, h]), K)) is not None]
+    return float(np.median(fits)) if fits else 0.0
+
+
+def same_sides(new: tuple[np.ndarray, np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.ndarray, np.ndarray]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``new`` landmarks (2D [F, 2, 21, 2], 3D, scores) with their left/right slots swapped, per frame, where
+    that brings them closer to the ``ref`` landmarks' slots (the mask stage's identities, which its masks use)."""
+    l2, l3, sc = (np.array(a, copy=True) for a in new)
+    for k in range(len(l2)):
+        keep, swap = _match(l2[k], ref[0][k]), _match(l2[k, ::-1], ref[0][k])
+        if (swap[0], -swap[1]) > (keep[0], -keep[1]):  # more hands matched, then nearer
+            l2[k], l3[k], sc[k] = l2[k, ::-1], l3[k, ::-1], sc[k, ::-1]
+    return l2, l3, sc
+
+
+def _match(a: np.ndarray, b: np.ndarray) -> tuple[int, float]:
+    """Hands present in both slot lists [2, 21, 2] and their summed mean landmark distance (px)."""
+    d = [float(np.mean(np.linalg.norm(a[h] - b[h], axis=1))) for h in range(2)
+         if np.isfinite(a[h]).all() and np.isfinite(b[h]).all()]
+    return len(d), float(np.sum(d))
+
+
 def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndarray,
                     detector: HandDetector | None = None, labels: Callable[[int], np.ndarray | None] | None = None,
                     landmarks: Path | None = None, info: dict[str, Any] | None = None, max_side: int = 256,
@@ -544,14 +595,27 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
     """Per scan frame: hand-lift depth (m, NaN off the hands) and confidence [H, W], nothing but the hands.
 
     Landmarks from ``landmarks`` (a mask folder holding ``landmarks.npz``: the scan's own ``masks/`` or a
-    ``hoicap masks`` folder) when it has the frames (``frame_names``, default ``%06d`` of ``frames``), else
-    from ``detector`` (MediaPipe by default). ``labels(k)``: the frame's label map, to keep each hand's
+    ``hoicap masks`` folder) when it has the frames (``frame_names``, default ``%06d`` of ``frames``) and they
+    fit well (:data:`REUSE_MAX_FIT`; else detected again, with the folder's left/right), otherwise from
+    ``detector`` (MediaPipe by default). ``labels(k)``: the frame's label map, to keep each hand's
     depth on its own mask. ``info`` (a dict) receives the track's numbers and ``track`` (:class:`HandTrack`).
     """
     cam = session.camera(camera)
     names = [f"{i:06d}" for i in frames] if frame_names is None else frame_names
     got = read_landmarks(landmarks, names) if landmarks is not None else None
-    source = "mask stage (landmarks.npz)"
+    source, why = "mask stage (landmarks.npz)", ""
+    if got is not None:
+        fit = _median_fit(*got, K)
+        if fit > REUSE_MAX_FIT:  # e.g. a mask stage that ran MediaPipe per image on downsized frames
+            try:
+                det = detector or mediapipe_detector()
+            except MissingDependencyError:
+                why = f"their median fit is {fit:.1%}; MediaPipe cannot run here to detect them again"
+            else:
+                why = (f"the mask folder's landmarks fit their 3D shape to {fit:.1%} (> {REUSE_MAX_FIT:.0%}): "
+                       "detected again at full resolution, left/right from the mask folder")
+                source = "detector" if detector is not None else "MediaPipe"
+                got = same_sides(detect_clip(session, camera, frames, det), got)
     if got is None:
         det = detector or mediapipe_detector()
         source = "detector" if detector is not None else "MediaPipe"
@@ -560,7 +624,8 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
     t_s = (session.timestamps_ns(camera)[frames] - session.timestamps_ns(camera)[frames[0]]) / 1e9
     track = track_hands(l2, l3, sc, K, t_s)
     if info is not None:
-        info.update({"landmarks": source, "hands": track.info, "track": track})
+        info.update({"landmarks": source, **({"landmarks_why": why} if why else {}), "hands": track.info,
+                     "track": track})
     for k in range(len(frames)):
         yield frame_depth(track.joints[k], track.confidence[k], K, (cam.width, cam.height),
                           labels(k) if labels is not None else None, max_side)

@@ -125,15 +125,16 @@ def test_fast_rasteriser_agrees_with_the_ray_caster(static_rgb):
 
 
 def test_noisy_landmarks_give_hand_depth_in_every_frame(clip):
-    """MediaPipe-sized landmark noise: hand points within 2 cm of the GT hand surface in nearly every frame the
-    hand shows (the issue's bar: <= 20 mm median, >= 95 % of the frames)."""
+    """MediaPipe-sized landmark noise: hand points within 1.5 cm of the GT hand surface in nearly every frame the
+    hand shows (the issue's bar: <= 20 mm median, >= 95 % of the frames). Without the per-track size bias: that
+    one is not observable from RGB (3 % of size = 2 cm at 0.7 m; bench/bench_rgb_video.py measures it)."""
     from hoicap.geometry import invert_pose
     from hoicap.reconstruct.metrics import surface_distance
 
     s = Session.read(clip)
     gt, cam = s.gt, s.camera("cam0")
     F = s.num_frames("cam0")
-    l2, l3, sc = handlift.gt_landmarks(gt, "cam0", list(range(F)), handlift.LandmarkNoise(), seed=3)
+    l2, l3, sc = handlift.gt_landmarks(gt, "cam0", list(range(F)), handlift.LandmarkNoise(scale_bias=0.0), seed=3)
     track = handlift.track_hands(l2, l3, sc, cam.intrinsics, _times(s))
     visible = kept = 0
     errs = []
@@ -160,7 +161,7 @@ def test_noisy_landmarks_give_hand_depth_in_every_frame(clip):
                                                        else g_n[g_lab == h])))
     assert visible >= 40
     assert kept >= 0.95 * visible, (kept, visible)
-    assert np.median(errs) < 0.02, np.median(errs)
+    assert np.median(errs) < 0.015, np.median(errs)
 
 
 def test_smoothing_reduces_depth_jitter_and_error(clip):
@@ -211,7 +212,7 @@ def test_confidence_is_high_for_good_lifts_and_low_for_garbage(clip):
     l2, l3, sc = handlift.gt_landmarks(s.gt, "cam0", list(range(F)), handlift.LandmarkNoise(), seed=5)
     good = handlift.track_hands(l2, l3, sc, K, _times(s))
     present = np.isfinite(l2[..., 0, 0])
-    assert np.median(good.confidence[present]) > 0.6
+    assert (good.confidence[present] >= 0.5).mean() >= 0.95
     assert (good.confidence[~present] == 0).all()
     # garbage: the 3D landmarks of another frame's hand, shuffled joint order (2D and 3D do not agree)
     rng = np.random.default_rng(1)
@@ -221,12 +222,14 @@ def test_confidence_is_high_for_good_lifts_and_low_for_garbage(clip):
             bad3[k, h] = l3[k, h][rng.permutation(21)]
     bad = handlift.track_hands(l2, bad3, sc, K, _times(s))
     assert np.median(bad.confidence[present]) < 0.3, np.median(bad.confidence[present])
-    # a good lift seen once (no neighbour confirms it) sits near the cut; a low detector score lowers it
-    hand = handlift.Hand("left", l2[20, 0] if present[20, 0] else l2[20, 1], l3[20, 0] if present[20, 0]
-                         else l3[20, 1], 1.0)
-    lf = handlift.lift_hand(hand, K)
-    assert 0.3 < handlift.confidence(1.0, lf.fit) < 0.8
-    assert handlift.confidence(0.3, lf.fit) < 0.3
+    # the same hand seen once (no neighbour confirms its depth) scores lower than inside its track; the
+    # detector's score scales the confidence
+    h = 0 if present[20, 0] else 1
+    lf = handlift.lift_hand(handlift.Hand("x", l2[20, h], l3[20, h], 1.0), K)
+    z = float(lf.joints[list(handlift.PALM), 2].mean())
+    lone = handlift.confidence(1.0, lf.fit, max(lf.fit, 0.01), z)
+    assert 0 < lone < good.confidence[20, h]
+    assert handlift.confidence(0.3, lf.fit, max(lf.fit, 0.01), z) == pytest.approx(0.3 * lone)
 
 
 def test_hand_depth_stays_on_its_own_mask(static_rgb):
@@ -278,6 +281,31 @@ def _mask_folder(session: Session, folder, noise: handlift.LandmarkNoise | None,
     MaskTrack(maps, dict(gt.label_names), [f"{k:06d}" for k in range(F)], l2.astype(np.float32),
               l3.astype(np.float32), sc.astype(np.float32), [{} for _ in range(F)]).save(folder)
     return folder
+
+
+def test_landmarks_that_fit_badly_are_detected_again_with_the_mask_sides(tmp_path, clip, monkeypatch):
+    """A mask folder whose 3D landmarks fit badly (as MediaPipe per image on downsized frames): the detector runs
+    again; its hands are put in the mask folder's left/right slots even when it calls them the other way."""
+    s = Session.read(clip)
+    F = s.num_frames("cam0")
+    masks = _mask_folder(s, tmp_path / "masks", handlift.LandmarkNoise(xyz_m=0.012), seed=7)
+    l2, l3, sc = handlift.gt_landmarks(s.gt, "cam0", list(range(F)), None)
+    calls = []
+
+    def swapped_detector():  # exact landmarks, every hand called by the other side's name
+        calls.append(1)
+        return handlift.replay_detector(l2[:, ::-1], l3[:, ::-1], sc[:, ::-1])
+    monkeypatch.setattr(handlift, "mediapipe_detector", swapped_detector)
+    info: dict = {}
+    labels = lambda k: s.gt.masks("cam0", k)  # noqa: E731
+    out = list(handlift.hand_lift_depth(s, "cam0", list(range(F)), s.camera("cam0").intrinsics, labels=labels,
+                                        landmarks=masks, info=info))
+    assert calls and info["landmarks"] == "MediaPipe" and "detected again" in info["landmarks_why"]
+    np.testing.assert_allclose(np.nan_to_num(info["track"].raw_joints[..., :2]), np.nan_to_num(
+        handlift.track_hands(l2, l3, sc, s.camera("cam0").intrinsics, _times(s), smooth=False).raw_joints[..., :2]),
+        atol=1e-6)  # back in the mask folder's (= the GT's) slots
+    frames_with = sum(bool(np.isfinite(d).any()) for d, _ in out)
+    assert frames_with >= 0.95 * sum(np.isin(s.gt.masks("cam0", k), [1, 2]).sum() >= 30 for k in range(F))
 
 
 def test_hand_lift_reuses_the_mask_stage_landmarks(tmp_path, static_rgb, monkeypatch):
@@ -363,8 +391,8 @@ def test_lift_confidence_does_not_depend_on_the_resolution(static_rgb):
     a, b = handlift.lift_hand(hand, K), handlift.lift_hand(big, K2)
     assert b.rmse_px == pytest.approx(2 * a.rmse_px, rel=1e-3)  # the RMSE in pixels doubles ...
     assert a.fit == pytest.approx(b.fit, rel=1e-3)  # ... the fit (of the hand's size) does not
-    c1, c2 = handlift.confidence(1.0, a.fit), handlift.confidence(1.0, b.fit)
+    c1, c2 = handlift.confidence(1.0, a.fit, 0.02, 0.7), handlift.confidence(1.0, b.fit, 0.02, 0.7)
     assert c1 == pytest.approx(c2, rel=1e-3) and 0 < c1 < 1
-    # the documented scales: a 25 % fit alone, or a 7 % depth error alone, costs a factor 1/e
-    assert handlift.confidence(1.0, 0.25, 0.0) == pytest.approx(np.exp(-1))
-    assert handlift.confidence(1.0, 0.0, 0.07) == pytest.approx(np.exp(-1))
+    # the documented scales: a 25 % fit alone, or a 5 cm depth error alone, costs a factor 1/e
+    assert handlift.confidence(1.0, 0.25, 0.0, 0.5) == pytest.approx(np.exp(-1))
+    assert handlift.confidence(1.0, 0.0, 0.05, 1.0) == pytest.approx(np.exp(-1))
