@@ -147,7 +147,7 @@ def real_speed() -> None:
 
     det = MediaPipeHands(HandConfig(), static=False)
     cap, frames = cv2.VideoCapture(str(clip)), []
-    while len(frames) < 30:
+    while len(frames) < 60:
         ok, bgr = cap.read()
         if not ok:
             break
@@ -168,7 +168,8 @@ def real_speed() -> None:
     for k in range(F):
         t1 = time.perf_counter()
         hl.frame_depth(tr.joints[k], tr.confidence[k], K, (W, H))
-        t_new.append(time.perf_counter() - t1)
+        if (tr.confidence[k] > 0).any():  # frames with a hand
+            t_new.append(time.perf_counter() - t1)
         if len(t_old) < 3:  # the reference ray caster takes seconds per frame: the first three hands
             for h in range(2):
                 if np.isfinite(tr.joints[k, h]).all():
@@ -180,7 +181,8 @@ def real_speed() -> None:
                     diffs.append((float(np.median(np.abs(ref[both] - new[both]))) * 1000,
                                   float((np.isfinite(ref) ^ np.isfinite(new)).sum() / max(np.isfinite(ref).sum(), 1))))
     print(f"real 03_blocks {W}x{H}, {F} frames: MediaPipe {t_mp:.3f} s/frame; lift+smooth {t_track:.4f} s/frame; "
-          f"rasterise both hands median {np.median(t_new):.4f} s/frame (max {np.max(t_new):.4f}); reference ray "
+          f"rasterise the hands of a frame with hands: median {np.median(t_new):.4f} s (max {np.max(t_new):.4f}, "
+          f"{len(t_new)} frames); reference ray "
           f"caster {np.median(t_old):.2f} s per hand; depth difference median "
           f"{np.median([d[0] for d in diffs]):.4f} mm, pixels covered by one only {np.max([d[1] for d in diffs]):.4%}")
     stats = lift_stats(l2, l3, sc, K, np.arange(F) / 30.0)
