@@ -48,8 +48,14 @@ def lift_stats(l2: np.ndarray, l3: np.ndarray, sc: np.ndarray, K: np.ndarray, t_
     from hoicap.reconstruct.depth import handlift as hl
 
     raw = hl.track_hands(l2, l3, sc, K, t_s, smooth=False)
-    out = {"uv_jitter": [], "fit": [], "depth_jitter": []}
+    out = {"uv_jitter": [], "fit": [], "depth_jitter": [], "size_sd": [], "size_jitter": []}
     for h in range(2):
+        bones = np.linalg.norm(l3[:, h, hl.BONES[:, 1]] - l3[:, h, hl.BONES[:, 0]], axis=-1)
+        has = np.isfinite(bones).all(1)
+        if has.sum() >= 5:  # the world landmarks' size (sum of the bone lengths): spread and frame-to-frame jitter
+            size = np.log(np.where(has, bones.sum(1), np.nan))
+            out["size_sd"].append(float(np.nanstd(size)))
+            out["size_jitter"].append(_jitter(size, has))
         pres = np.isfinite(l2[:, h, 0, 0]) & np.isfinite(raw.raw_joints[:, h, 0, 0])
         if pres.sum() < 5:
             continue
@@ -187,7 +193,8 @@ def real_speed() -> None:
           f"{np.median([d[0] for d in diffs]):.4f} mm, pixels covered by one only {np.max([d[1] for d in diffs]):.4%}")
     stats = lift_stats(l2, l3, sc, K, np.arange(F) / 30.0)
     print(f"real 03_blocks noise: uv jitter {stats['uv_jitter']:.3%} of the hand, fit {stats['fit']:.3%}, "
-          f"depth jitter {stats['depth_jitter']:.3%}")
+          f"depth jitter {stats['depth_jitter']:.3%}, world-landmark size sd {stats['size_sd']:.1%} jitter "
+              f"{stats['size_jitter']:.1%}")
     for name, sub in (("02_cups", "hoi-video/02_cups.mp4"), ("teddy", "handheld/teddy.mp4")):
         cap, F2 = cv2.VideoCapture(str(REAL / sub)), 60
         det = MediaPipeHands(HandConfig(), static=False)
@@ -203,7 +210,8 @@ def real_speed() -> None:
         f = 1000.0 * w / 1280 if w == 1280 else 1.2 * max(w, h)
         stats = lift_stats(m2, m3, ms, np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]]), np.arange(F2) / 30.0)
         print(f"real {name} noise: uv jitter {stats['uv_jitter']:.3%} of the hand, fit {stats['fit']:.3%}, "
-              f"depth jitter {stats['depth_jitter']:.3%}")
+              f"depth jitter {stats['depth_jitter']:.3%}, world-landmark size sd {stats['size_sd']:.1%} jitter "
+              f"{stats['size_jitter']:.1%}")
 
 
 def main() -> None:
@@ -231,7 +239,8 @@ def main() -> None:
                   f"of {r['new']['hand_frames']} hand-frames, {r['new']['s_per_frame']:.4f} s/frame | old: "
                   f"{r['old']['median_mm']:5.1f} mm (depth {r['old']['depth_mm']:5.1f}), coverage "
                   f"{r['old']['coverage']:.0%} | simulated noise: uv "
-                  f"{st['uv_jitter']:.2%}, fit {st['fit']:.2%}, depth jitter {st['depth_jitter']:.2%}", flush=True)
+                  f"{st['uv_jitter']:.2%}, fit {st['fit']:.2%}, depth jitter {st['depth_jitter']:.2%}, size sd "
+                  f"{st['size_sd']:.1%} jitter {st['size_jitter']:.1%}", flush=True)
         if rows:
             med = {k: np.median([r["new"][k] for r in rows]) for k in ("median_mm", "depth_mm", "coverage",
                                                                        "s_per_frame")}

@@ -268,9 +268,11 @@ def _rts(t: np.ndarray, x: np.ndarray, sig: np.ndarray, accel: float) -> tuple[n
 def constant_size(local_xyz: np.ndarray) -> np.ndarray:
     """World landmarks [F, 2, 21, 3] rescaled per frame to one size per hand track (a hand does not grow).
 
-    Each frame's scale: the median over the 20 bones of (the track's median bone length / this frame's bone
-    length). MediaPipe's world landmarks change size by 3-7 % from frame to frame on the shared real clips, and
-    a hand's lifted depth scales with its metric size, so this jitter would become depth jitter.
+    Each frame's scale: the sum of the track's median bone lengths over the sum of this frame's bone lengths
+    (all 20 bones: the long ones weigh most, a few misplaced joints little). On the shared real clips the size
+    of MediaPipe's world landmarks drifts by 6-10 % (std) over a clip and jitters by 1.4-5 % from frame to
+    frame; a hand's lifted depth scales with its metric size, so the drift would become a depth drift the
+    temporal smoother cannot remove.
     """
     out = np.array(local_xyz, np.float64, copy=True)
     for h in range(out.shape[1]):
@@ -279,7 +281,7 @@ def constant_size(local_xyz: np.ndarray) -> np.ndarray:
         if ok.sum() < 2:
             continue
         ref = np.median(bones[ok], axis=0)
-        out[ok, h] *= np.median(ref / bones[ok], axis=1)[:, None, None]
+        out[ok, h] *= (ref.sum() / bones[ok].sum(1))[:, None, None]
     return out
 
 
@@ -636,15 +638,19 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
 class LandmarkNoise:
     """Landmark errors of the size MediaPipe 0.10.21 shows on the shared real clips (docs/reconstruct.md).
 
-    ``uv_rel``: 2D jitter per joint and frame, a fraction of the hand's pixel size (measured: 0.6 % on
-    370 px hands, 2.5-3.5 % on 80-160 px hands); ``xyz_m``: per-joint error of the metric world landmarks
-    (m) per frame; ``scale_jitter``: their per-frame relative size error; ``scale_bias``: one relative size
-    error per hand track (the learned hand-size prior against this hand: not observable from RGB).
+    ``uv_rel``: 2D jitter per joint and frame, a fraction of the hand's pixel size (measured: 0.7 % on
+    370 px hands, 3.5-5 % on 80-160 px hands); ``xyz_m``: per-joint error of the metric world landmarks (m)
+    per frame (measured: the bones' lengths scatter 9-20 % about their own median, ~2.5-5 mm); their size:
+    ``scale_drift`` a slow drift (std over the clip; measured 6-10 %) correlated over ``drift_s`` seconds,
+    ``scale_jitter`` frame to frame (measured 1.4-5 %), ``scale_bias`` one error per hand track (the learned
+    hand-size prior against this hand: not observable from RGB).
     """
 
     uv_rel: float = 0.015
-    xyz_m: float = 0.004
-    scale_jitter: float = 0.03
+    xyz_m: float = 0.003
+    scale_drift: float = 0.08
+    drift_s: float = 0.75
+    scale_jitter: float = 0.02
     scale_bias: float = 0.03
 
 
@@ -656,7 +662,16 @@ def gt_landmarks(gt: Any, camera: str, frames: list[int], noise: LandmarkNoise |
     rng = np.random.default_rng(seed)
     F = len(frames)
     l2, l3, sc = np.full((F, 2, 21, 2), np.nan), np.full((F, 2, 21, 3), np.nan), np.full((F, 2), np.nan)
-    bias = np.exp(rng.normal(0, noise.scale_bias, 2)) if noise else np.ones(2)
+    log_scale = np.zeros((F, 2))
+    if noise:
+        t = np.asarray(gt.timestamps_ns, np.float64)[frames] / 1e9
+        for h in range(2):  # a smooth drift: white noise under a Gaussian kernel of drift_s, scaled to its std
+            w = rng.normal(0, 1, F)
+            kern = np.exp(-0.5 * ((t[:, None] - t[None]) / noise.drift_s) ** 2)
+            drift = kern @ w
+            drift = (drift - drift.mean()) / max(float(drift.std()), 1e-9) if F > 1 else drift * 0
+            log_scale[:, h] = (noise.scale_drift * drift + rng.normal(0, noise.scale_jitter, F)
+                               + rng.normal(0, noise.scale_bias))
     for k, i in enumerate(frames):
         uv, xyz = gt.joints_2d(camera, i), gt.hand_joints(i)
         for h in range(2):
@@ -667,7 +682,7 @@ def gt_landmarks(gt: Any, camera: str, frames: list[int], noise: LandmarkNoise |
             if noise:
                 size = float(np.ptp(u, axis=0).max())
                 u = u + rng.normal(0, noise.uv_rel * size, u.shape)
-                loc = loc * bias[h] * np.exp(rng.normal(0, noise.scale_jitter)) + rng.normal(0, noise.xyz_m, loc.shape)
+                loc = loc * np.exp(log_scale[k, h]) + rng.normal(0, noise.xyz_m, loc.shape)
             l2[k, h], l3[k, h], sc[k, h] = u, loc, 1.0
     return l2, l3, sc
 
