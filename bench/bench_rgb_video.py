@@ -1,7 +1,8 @@
 """Benchmark of hand-lift on one RGB camera without depth (a measurement, not a test).
 
 1. Synthetic, one camera (static, then hand-held moving), every preset with hands, seeds no test uses
-   (default 301), 49 frames at 480x360. MediaPipe does not fire on rendered hands, so the landmarks are the
+   (default 301; landmark noise seeds 301000-301004: five draws per capture, each with its own per-track
+   size bias), 49 frames at 480x360. MediaPipe does not fire on rendered hands, so the landmarks are the
    ground-truth joints with MediaPipe-sized noise (:class:`hoicap.reconstruct.depth.handlift.LandmarkNoise`,
    measured on the shared real clips: part 3 prints both). The masks are the ground truth (the lift is
    measured without mask errors). Per preset: the median distance (mm) of the hand points (confidence >= 0.5)
@@ -85,7 +86,10 @@ def old_track(l2: np.ndarray, l3: np.ndarray, sc: np.ndarray, K: np.ndarray) -> 
     return J, C
 
 
-def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frames: int) -> dict | None:
+def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frames: int, noise_seeds: int = 5
+                  ) -> dict | None:
+    """One capture, ``noise_seeds`` draws of the landmark noise (each with its own per-track size bias): the
+    medians over all hand-frames of all draws."""
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.formats.session import Session
     from hoicap.geometry import invert_pose, transform_points
@@ -97,45 +101,50 @@ def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frame
     gt, cam = s.gt, s.camera("cam0")
     K, sel = cam.intrinsics, list(range(s.num_frames("cam0")))
     t_s = (s.timestamps_ns("cam0") - s.timestamps_ns("cam0")[0]) / 1e9
-    l2, l3, sc = hl.gt_landmarks(gt, "cam0", sel, hl.LandmarkNoise(), seed=seed)
-    if not np.isfinite(l2[..., 0, 0]).any():
-        return None
-    res: dict = {"stats": lift_stats(l2, l3, sc, K, t_s)}
-    t0 = time.perf_counter()
-    new = hl.track_hands(l2, l3, sc, K, t_s)
-    t_track = time.perf_counter() - t0
-    old_J, old_C = old_track(l2, l3, sc, K)
-    for name, (J, C) in {"new": (new.joints, new.confidence), "old": (old_J, old_C)}.items():
-        errs, derrs, kept, visible, t_render = [], [], 0, 0, 0.0
-        for k in sel:
-            lab = gt.masks("cam0", k)
-            t1 = time.perf_counter()
-            d, c = hl.frame_depth(J[k], C[k], K, (cam.width, cam.height), lab)
-            t_render += time.perf_counter() - t1
-            g_xyz, g_lab = gt.points(k)
-            g_n, g_d = gt.normals(k), gt.depth("cam0", k)
-            world_from_cam = invert_pose(gt.cam_from_world("cam0")[k])
-            for h in range(2):
-                if (lab == h + 1).sum() < 30 or not np.isfinite(l2[k, h]).all():
-                    continue
-                visible += 1
-                on = (lab == h + 1) & np.isfinite(d) & (c >= 0.5)
-                if not on.any():
-                    continue
-                kept += 1
-                v, u = np.nonzero(on)
-                z = d[v, u]
-                xyz = np.c_[(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z]
-                derrs.append(float(np.nanmedian(np.abs(z - g_d[v, u]))))
-                surf = g_xyz[g_lab == h + 1]
-                if len(surf):
-                    dist = surface_distance(transform_points(world_from_cam, xyz), surf,
-                                            None if g_n is None else g_n[g_lab == h + 1])
-                    errs.append(float(np.median(dist)))
-        res[name] = {"median_mm": 1000 * float(np.median(errs)) if errs else float("nan"),
-                     "depth_mm": 1000 * float(np.median(derrs)) if derrs else float("nan"),
-                     "coverage": kept / max(visible, 1), "hand_frames": visible,
-                     "s_per_frame": (t_render + (t_track if name == "new" else 0.0)) / len(sel)}
+    acc: dict = {m: {"errs": [], "derrs": [], "kept": 0, "visible": 0, "t": 0.0} for m in ("new", "old")}
+    stats = []
+    for ns in range(noise_seeds):
+        l2, l3, sc = hl.gt_landmarks(gt, "cam0", sel, hl.LandmarkNoise(), seed=1000 * seed + ns)
+        if not np.isfinite(l2[..., 0, 0]).any():
+            return None
+        stats.append(lift_stats(l2, l3, sc, K, t_s))
+        t0 = time.perf_counter()
+        new = hl.track_hands(l2, l3, sc, K, t_s)
+        acc["new"]["t"] += time.perf_counter() - t0
+        old_J, old_C = old_track(l2, l3, sc, K)
+        for name, (J, C) in {"new": (new.joints, new.confidence), "old": (old_J, old_C)}.items():
+            a = acc[name]
+            for k in sel:
+                lab = gt.masks("cam0", k)
+                t1 = time.perf_counter()
+                d, c = hl.frame_depth(J[k], C[k], K, (cam.width, cam.height), lab)
+                a["t"] += time.perf_counter() - t1
+                g_xyz, g_lab = gt.points(k)
+                g_n, g_d = gt.normals(k), gt.depth("cam0", k)
+                world_from_cam = invert_pose(gt.cam_from_world("cam0")[k])
+                for h in range(2):
+                    if (lab == h + 1).sum() < 30 or not np.isfinite(l2[k, h]).all():
+                        continue
+                    a["visible"] += 1
+                    on = (lab == h + 1) & np.isfinite(d) & (c >= 0.5)
+                    if not on.any():
+                        continue
+                    a["kept"] += 1
+                    v, u = np.nonzero(on)
+                    z = d[v, u]
+                    xyz = np.c_[(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z]
+                    a["derrs"].append(float(np.nanmedian(np.abs(z - g_d[v, u]))))
+                    surf = g_xyz[g_lab == h + 1]
+                    if len(surf):
+                        dist = surface_distance(transform_points(world_from_cam, xyz), surf,
+                                                None if g_n is None else g_n[g_lab == h + 1])
+                        a["errs"].append(float(np.median(dist)))
+    res: dict = {"stats": {k: float(np.nanmedian([st[k] for st in stats])) for k in stats[0]}}
+    for name, a in acc.items():
+        res[name] = {"median_mm": 1000 * float(np.median(a["errs"])) if a["errs"] else float("nan"),
+                     "depth_mm": 1000 * float(np.median(a["derrs"])) if a["derrs"] else float("nan"),
+                     "coverage": a["kept"] / max(a["visible"], 1), "hand_frames": a["visible"],
+                     "s_per_frame": a["t"] / (len(sel) * noise_seeds)}
     return res
 
 
@@ -235,7 +244,7 @@ def main() -> None:
             rows.append(r)
             st = r["stats"]
             print(f"{path:8s} {scene:9s} new: {r['new']['median_mm']:5.1f} mm (depth {r['new']['depth_mm']:5.1f} mm), "
-                  f"coverage {r['new']['coverage']:.0%} "
+                  f"coverage {r['new']['coverage']:.1%} "
                   f"of {r['new']['hand_frames']} hand-frames, {r['new']['s_per_frame']:.4f} s/frame | old: "
                   f"{r['old']['median_mm']:5.1f} mm (depth {r['old']['depth_mm']:5.1f}), coverage "
                   f"{r['old']['coverage']:.0%} | simulated noise: uv "

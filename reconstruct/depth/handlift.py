@@ -340,7 +340,7 @@ def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np
 
 
 # -- densify: capsules around the bones ---------------------------------------------------------------
-def render_capsules(joints: np.ndarray, K: np.ndarray, size: tuple[int, int], max_side: int = 256
+def render_capsules(joints: np.ndarray, K: np.ndarray, size: tuple[int, int], max_side: int = 160
                     ) -> np.ndarray:
     """z-depth [H, W] (m, NaN = miss) of the capsule hand surface around camera-frame joints [21, 3].
 
@@ -458,7 +458,7 @@ def capsule_depth(joints: np.ndarray, K: np.ndarray, size: tuple[int, int], step
 
 
 def frame_depth(joints: np.ndarray, conf: np.ndarray, K: np.ndarray, size: tuple[int, int],
-                labels: np.ndarray | None = None, max_side: int = 256) -> tuple[np.ndarray, np.ndarray]:
+                labels: np.ndarray | None = None, max_side: int = 160) -> tuple[np.ndarray, np.ndarray]:
     """Depth (m, NaN off the hands) and confidence [H, W] of one frame from its lifted hands.
 
     ``joints`` [2, 21, 3] camera frame (hand 0 left, 1 right; NaN = absent), ``conf`` [2]. With ``labels``
@@ -592,7 +592,7 @@ def _match(a: np.ndarray, b: np.ndarray) -> tuple[int, float]:
 
 def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndarray,
                     detector: HandDetector | None = None, labels: Callable[[int], np.ndarray | None] | None = None,
-                    landmarks: Path | None = None, info: dict[str, Any] | None = None, max_side: int = 256,
+                    landmarks: Path | None = None, info: dict[str, Any] | None = None, max_side: int = 160,
                     frame_names: list[str] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Per scan frame: hand-lift depth (m, NaN off the hands) and confidence [H, W], nothing but the hands.
 
