@@ -68,7 +68,7 @@ LONE_SE = 0.05
 #: 3/s^2 is a hand at 0.5 m accelerating at 1.5 m/s^2
 ACCELS = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0)
 #: gains on the frames' relative depth errors the smoother chooses from, with the acceleration
-NOISE_GAINS = (1.0, 0.5, 1.5, 2.0, 3.0)
+NOISE_GAINS = (1.0, 0.25, 0.5, 1.5, 2.0, 3.0)
 #: the acceleration and noise gain are chosen from the track only with at least this many frames
 MIN_FRAMES_TO_TUNE = 8
 
@@ -564,6 +564,16 @@ def read_landmarks(folder: Path, frame_names: list[str]) -> tuple[np.ndarray, np
 REUSE_MAX_FIT = 0.06
 
 
+def _per_image(folder: Path) -> bool:
+    """Whether a mask folder's ``quality.json`` says its MediaPipe ran image by image (not in video mode)."""
+    try:
+        cfg = json.loads((Path(folder) / "quality.json").read_text()).get("info", {}).get("config", {})
+        hands = cfg.get("hands", {})
+        return hands.get("detector") == "mediapipe" and hands.get("video_mode") is False
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def _median_fit(l2: np.ndarray, l3: np.ndarray, sc: np.ndarray, K: np.ndarray) -> float:
     """Median fit of the hands in a clip's landmarks (0 when there are none)."""
     fits = [lf.fit for k, h in zip(*np.nonzero(np.isfinite(l2[..., 0, 0])), strict=True)
@@ -597,9 +607,10 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
     """Per scan frame: hand-lift depth (m, NaN off the hands) and confidence [H, W], nothing but the hands.
 
     Landmarks from ``landmarks`` (a mask folder holding ``landmarks.npz``: the scan's own ``masks/`` or a
-    ``hoicap masks`` folder) when it has the frames (``frame_names``, default ``%06d`` of ``frames``) and they
-    fit well (:data:`REUSE_MAX_FIT`; else detected again, with the folder's left/right), otherwise from
-    ``detector`` (MediaPipe by default). ``labels(k)``: the frame's label map, to keep each hand's
+    ``hoicap masks`` folder) when it has the frames (``frame_names``, default ``%06d`` of ``frames``), they
+    fit well (:data:`REUSE_MAX_FIT`) and come from video-mode tracking (else detected again by ``detector``,
+    with the folder's left/right), otherwise from ``detector`` (MediaPipe in video mode by default).
+    ``labels(k)``: the frame's label map, to keep each hand's
     depth on its own mask. ``info`` (a dict) receives the track's numbers and ``track`` (:class:`HandTrack`).
     """
     cam = session.camera(camera)
@@ -607,15 +618,17 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
     got = read_landmarks(landmarks, names) if landmarks is not None else None
     source, why = "mask stage (landmarks.npz)", ""
     if got is not None:
-        fit = _median_fit(*got, K)
-        if fit > REUSE_MAX_FIT:  # e.g. a mask stage that ran MediaPipe per image on downsized frames
+        fit, per_image = _median_fit(*got, K), _per_image(landmarks)
+        if fit > REUSE_MAX_FIT or per_image:
+            reason = (f"the mask folder's landmarks fit their 3D shape to {fit:.1%} (> {REUSE_MAX_FIT:.0%})"
+                      if fit > REUSE_MAX_FIT else "the mask folder's landmarks were detected image by image "
+                      "(hands.video_mode = false), which jitters more than MediaPipe's video mode")
             try:
                 det = detector or mediapipe_detector()
             except MissingDependencyError:
-                why = f"their median fit is {fit:.1%}; MediaPipe cannot run here to detect them again"
+                why = f"{reason}; MediaPipe cannot run here to detect them again: used as they are"
             else:
-                why = (f"the mask folder's landmarks fit their 3D shape to {fit:.1%} (> {REUSE_MAX_FIT:.0%}): "
-                       "detected again at full resolution, left/right from the mask folder")
+                why = f"{reason}: detected again at full resolution, left/right from the mask folder"
                 source = "detector" if detector is not None else "MediaPipe"
                 got = same_sides(detect_clip(session, camera, frames, det), got)
     if got is None:

@@ -270,7 +270,7 @@ def test_hand_lift_pipeline_puts_points_on_the_hand(tmp_path, static_rgb, monkey
     assert info["landmarks"] == "MediaPipe" and info["hands"]["right"]["frames"] == 4
 
 
-def _mask_folder(session: Session, folder, noise: handlift.LandmarkNoise | None, seed: int = 0):
+def _mask_folder(session: Session, folder, noise: handlift.LandmarkNoise | None, seed: int = 0, info=None):
     """A `hoicap masks` folder made from the ground truth: GT label maps + landmarks with MediaPipe-sized noise."""
     from hoicap.reconstruct.masks.result import MaskTrack
 
@@ -279,7 +279,7 @@ def _mask_folder(session: Session, folder, noise: handlift.LandmarkNoise | None,
     l2, l3, sc = handlift.gt_landmarks(gt, "cam0", list(range(F)), noise, seed=seed)
     maps = np.stack([gt.masks("cam0", k) for k in range(F)]).astype(np.uint8)
     MaskTrack(maps, dict(gt.label_names), [f"{k:06d}" for k in range(F)], l2.astype(np.float32),
-              l3.astype(np.float32), sc.astype(np.float32), [{} for _ in range(F)]).save(folder)
+              l3.astype(np.float32), sc.astype(np.float32), [{} for _ in range(F)], info or {}).save(folder)
     return folder
 
 
@@ -306,6 +306,13 @@ def test_landmarks_that_fit_badly_are_detected_again_with_the_mask_sides(tmp_pat
         atol=1e-6)  # back in the mask folder's (= the GT's) slots
     frames_with = sum(bool(np.isfinite(d).any()) for d, _ in out)
     assert frames_with >= 0.95 * sum(np.isin(s.gt.masks("cam0", k), [1, 2]).sum() >= 30 for k in range(F))
+    # landmarks that fit, but detected image by image (the mask stage's hands.video_mode = false): again
+    per_image = {"config": {"hands": {"detector": "mediapipe", "video_mode": False}}}
+    exact = _mask_folder(s, tmp_path / "exact", None, info=per_image)
+    info = {}
+    list(handlift.hand_lift_depth(s, "cam0", list(range(F)), s.camera("cam0").intrinsics, labels=labels,
+                                  landmarks=exact, info=info))
+    assert len(calls) == 2 and "image by image" in info["landmarks_why"]
 
 
 def test_hand_lift_reuses_the_mask_stage_landmarks(tmp_path, static_rgb, monkeypatch):
