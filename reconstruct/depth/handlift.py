@@ -608,36 +608,44 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
 
     Landmarks from ``landmarks`` (a mask folder holding ``landmarks.npz``: the scan's own ``masks/`` or a
     ``hoicap masks`` folder) when it has the frames (``frame_names``, default ``%06d`` of ``frames``), they
-    fit well (:data:`REUSE_MAX_FIT`) and come from video-mode tracking (else detected again by ``detector``,
-    with the folder's left/right), otherwise from ``detector`` (MediaPipe in video mode by default).
+    fit well (:data:`REUSE_MAX_FIT`) and come from video-mode tracking (else also detected again by
+    ``detector``, with the folder's left/right, and the set with the larger summed confidence is kept),
+    otherwise from ``detector`` (MediaPipe in video mode by default).
     ``labels(k)``: the frame's label map, to keep each hand's
     depth on its own mask. ``info`` (a dict) receives the track's numbers and ``track`` (:class:`HandTrack`).
     """
     cam = session.camera(camera)
     names = [f"{i:06d}" for i in frames] if frame_names is None else frame_names
     got = read_landmarks(landmarks, names) if landmarks is not None else None
-    source, why = "mask stage (landmarks.npz)", ""
+    t_s = (session.timestamps_ns(camera)[frames] - session.timestamps_ns(camera)[frames[0]]) / 1e9
+    source, why, track = "mask stage (landmarks.npz)", "", None
     if got is not None:
+        track = track_hands(*got, K, t_s)
         fit, per_image = _median_fit(*got, K), _per_image(landmarks)
         if fit > REUSE_MAX_FIT or per_image:
             reason = (f"the mask folder's landmarks fit their 3D shape to {fit:.1%} (> {REUSE_MAX_FIT:.0%})"
                       if fit > REUSE_MAX_FIT else "the mask folder's landmarks were detected image by image "
-                      "(hands.video_mode = false), which jitters more than MediaPipe's video mode")
+                      "(hands.video_mode = false)")
             try:
                 det = detector or mediapipe_detector()
             except MissingDependencyError:
                 why = f"{reason}; MediaPipe cannot run here to detect them again: used as they are"
-            else:
-                why = f"{reason}: detected again at full resolution, left/right from the mask folder"
-                source = "detector" if detector is not None else "MediaPipe"
-                got = same_sides(detect_clip(session, camera, frames, det), got)
+            else:  # detected again at full resolution in video mode; the set whose lift is surer is kept
+                again = same_sides(detect_clip(session, camera, frames, det), got)
+                other = track_hands(*again, K, t_s)
+                a, b = float(track.confidence.sum()), float(other.confidence.sum())
+                keep = b > a
+                why = (f"{reason}: detected again at full resolution (left/right from the mask folder); summed "
+                       f"confidence {a:.1f} (mask folder) vs {b:.1f} (again): kept the "
+                       f"{'new detections' if keep else 'mask folder'}")
+                if keep:
+                    source, got, track = ("detector" if detector is not None else "MediaPipe"), again, other
     if got is None:
         det = detector or mediapipe_detector()
         source = "detector" if detector is not None else "MediaPipe"
         got = detect_clip(session, camera, frames, det)
-    l2, l3, sc = got
-    t_s = (session.timestamps_ns(camera)[frames] - session.timestamps_ns(camera)[frames[0]]) / 1e9
-    track = track_hands(l2, l3, sc, K, t_s)
+        track = track_hands(*got, K, t_s)
+    assert track is not None
     if info is not None:
         info.update({"landmarks": source, **({"landmarks_why": why} if why else {}), "hands": track.info,
                      "track": track})
