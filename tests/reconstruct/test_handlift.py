@@ -323,8 +323,8 @@ def test_hand_lift_reuses_the_mask_stage_landmarks(tmp_path, static_rgb, monkeyp
     def no_detector():
         raise AssertionError("the landmarks are in the mask folder: no detector may run")
     monkeypatch.setattr(handlift, "mediapipe_detector", no_detector)
-    scan = Scan.read(run(static_rgb, tmp_path / "scan", {"depth": {"source": "hand-lift"}, "masks": str(masks),
-                                                          "poses": {"source": "rig"}}))
+    scan = Scan.read(run(static_rgb, tmp_path / "scan", {"depth": {"source": "hand-lift", "objects": "none"},
+                                                          "masks": str(masks), "poses": {"source": "rig"}}))
     assert scan.stages["depth"].info["hand_lift"]["landmarks"] == "mask stage (landmarks.npz)"
     d, _ = scan.depth(1)
     lab = s.gt.masks("cam0", 1)
@@ -336,7 +336,8 @@ def test_hand_lift_reuses_the_mask_stage_landmarks(tmp_path, static_rgb, monkeyp
 @pytest.mark.slow
 def test_reconstruct_cli_hand_lift_from_a_masks_folder(tmp_path, clip):
     """`hoicap reconstruct SESSION --masks FOLDER --poses rig --depth hand-lift`, as after `hoicap masks`: an RGB
-    camera without depth, landmarks with MediaPipe-sized noise; hand points near the GT in nearly every frame."""
+    camera without depth, landmarks with MediaPipe-sized noise; hand points near the GT in nearly every frame,
+    and the objects placed on the table plane (``depth.objects=table``, the default) near theirs."""
     s = Session.read(clip)
     masks = _mask_folder(s, tmp_path / "masks", handlift.LandmarkNoise(), seed=6)
     out = tmp_path / "scan"
@@ -348,8 +349,10 @@ def test_reconstruct_cli_hand_lift_from_a_masks_folder(tmp_path, clip):
     from hoicap.reconstruct.gt_eval import evaluate_scan
 
     res = evaluate_scan(scan, s, min_confidence=0.5)
-    assert set(res["chamfer_mean_m"]) <= {"left_hand", "right_hand"} and res["chamfer_mean_m"], res
-    assert max(res["chamfer_mean_m"].values()) < 0.02, res
+    hands = {k: v for k, v in res["chamfer_mean_m"].items() if k in ("left_hand", "right_hand")}
+    objects = {k: v for k, v in res["chamfer_mean_m"].items() if k not in hands}
+    assert hands and max(hands.values()) < 0.02, res
+    assert not objects or max(objects.values()) < 0.04, res
     F = s.num_frames("cam0")
     visible = [k for k in range(F) if np.isin(s.gt.masks("cam0", k), [1, 2]).sum() >= 30]
     with_hand = [k for k in visible if (scan.points(k).labels > 0).any()]
