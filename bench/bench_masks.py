@@ -5,9 +5,16 @@
    * ``prompt``: one box prompt per instance (hands included) on the first frame where it shows at least half
      of its largest area (MediaPipe does not fire on the rendered hands), with depth;
    * ``prompt-rgb``: the same without the depth stream;
+   * ``landmarks-rgb``: without depth, hands drawn from MediaPipe-like landmarks made from the ground-truth
+     joints with noise (``evaluation.gt_landmarks``: on the frames where the hand shows >= 25% of its largest
+     area, Gaussian noise of 3% of the palm length per hand and 5% per joint, drawn anew every frame),
+     objects from box prompts: what a real RGB clip with MediaPipe hands gets;
    * ``auto``: hands from prompts, objects found automatically (depth + table plane); each ground-truth object
      is scored against the automatic object that overlaps it most, split into the objects the hands move
      ("moved object") and the ones nobody touches ("still object", which the automatic path never looks for).
+   * ``auto-rgb``: without depth, hands from landmarks as in ``landmarks-rgb``, objects found automatically
+     (flow, background plate); also counts the false objects (automatic objects of which less than half
+     lies on ground-truth objects).
    J/F are also given over the frames where the instance shows >= 10% of its largest area ("visible").
 2. Speed of the classical tracker at 640x480 (synthetic, prompted hands and objects, with and without depth)
    and on the real 1280x720 clip (work size 640, MediaPipe hands), frames/s including everything.
@@ -17,7 +24,7 @@
 The default seeds 0-2 are the evaluation seeds: the tracker's parameters were tuned on seeds 3-9, so report
 0-2 and use others to tune.
 
-Usage: ``python bench/bench_masks.py [--seeds 0,1,2] [--presets lift,pour] [--paths prompt,prompt-rgb]
+Usage: ``python bench/bench_masks.py [--seeds 0,1,2] [--presets lift,pour] [--paths prompt,landmarks-rgb]
 [--out /tmp/hoicap-bench-masks] [--skip-real] [--skip-accuracy]``
 """
 
@@ -32,6 +39,7 @@ from typing import Any
 import numpy as np
 
 PRESETS = ("lift", "pour", "slide", "handover", "bimanual")
+PATHS = ("prompt", "prompt-rgb", "landmarks-rgb", "auto", "auto-rgb")
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
 
 
@@ -64,6 +72,22 @@ def _auto_scores(track: Any, session: Any) -> dict[str, dict[str, float]]:
     return out
 
 
+def _false_objects(track: Any, session: Any) -> int:
+    """Automatic objects that are no ground-truth object: less than half of their pixels (over the clip) lie on
+    ground-truth objects (a piece of a hand, the arm, the table, a shadow)."""
+    gt = session.gt
+    n = len(track)
+    gts = [gt.masks("cam0", i) for i in range(n)]
+    bad = 0
+    for lab in track.label_names:
+        if lab < 3:
+            continue
+        px = sum(int((track.labels(i) == lab).sum()) for i in range(n))
+        on = sum(int(((track.labels(i) == lab) & (gts[i] >= 3)).sum()) for i in range(n))
+        bad += int(px > 0 and on < 0.5 * px)
+    return bad
+
+
 def _moved_objects(session: Any) -> set[str]:
     """Names of the ground-truth objects that move more than 1 cm during the clip (the manipulated ones)."""
     gt = session.gt
@@ -73,44 +97,53 @@ def _moved_objects(session: Any) -> set[str]:
 
 
 def accuracy(seeds: list[int], presets: tuple[str, ...] = PRESETS,
-             paths: tuple[str, ...] = ("prompt", "prompt-rgb", "auto")) -> list[dict[str, Any]]:
+             paths: tuple[str, ...] = PATHS) -> list[dict[str, Any]]:
     import hoicap
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.reconstruct.masks import MaskConfig
     from hoicap.reconstruct.masks.api import clip_from_session, track_clip
-    from hoicap.reconstruct.masks.evaluation import gt_prompts, score_track
+    from hoicap.reconstruct.masks.evaluation import gt_landmarks, gt_prompts, score_track
 
     rows = []
     for scene in presets:
         for seed in seeds:
             s = hoicap.load(cached_capture(scene, frames=49, width=320, height=240, depth=True, seed=seed))
             for path in paths:
-                cfg = MaskConfig.from_dict({"objects": {"mode": "auto" if path == "auto" else "prompt"},
-                                            "hands": {"detector": "prompt"}})
+                auto = path in ("auto", "auto-rgb")
+                rgb_only = path in ("prompt-rgb", "landmarks-rgb", "auto-rgb")
+                drawn = path in ("landmarks-rgb", "auto-rgb")  # hands from given landmarks, not prompts
+                cfg = MaskConfig.from_dict({"objects": {"mode": "auto" if auto else "prompt"},
+                                            "hands": {"detector": "mediapipe" if drawn else "prompt"}})
                 prompts = gt_prompts(s, hands=True)
-                if path == "auto":
+                if auto:
                     prompts = [p for p in prompts if p.is_hand]
+                clip = clip_from_session(s, use_depth=not rgb_only)
+                if drawn:
+                    prompts = [p for p in prompts if not p.is_hand]
+                    clip.landmarks = gt_landmarks(s, seed=seed)
                 t0 = time.perf_counter()
-                tr = track_clip(clip_from_session(s, use_depth=path != "prompt-rgb"), cfg, prompts)
+                tr = track_clip(clip, cfg, prompts)
                 dt = time.perf_counter() - t0
                 scores = score_track(tr, s)
                 visible = score_track(tr, s, min_visible=0.1)
-                if path == "auto":
+                false_objects = 0
+                if auto:
                     scores.update(_auto_scores(tr, s))
+                    false_objects = _false_objects(tr, s)
                 moved = _moved_objects(s)
                 for name, v in scores.items():
-                    if path == "auto" and name.endswith("hand"):
+                    if auto and name.endswith("hand"):
                         continue
-                    vis = v if path == "auto" else visible.get(name, v)
+                    vis = v if auto else visible.get(name, v)
                     kind = "hand" if name.endswith("hand") else "object"
-                    if path == "auto":
+                    if auto:
                         kind = "moved object" if name in moved else "still object"
                     rows.append({"scene": scene, "seed": seed, "path": path, "label": name, "kind": kind,
                                  "J": v["J"], "F": v["F"], "J_visible": vis["J"], "F_visible": vis["F"],
-                                 "seconds": dt})
+                                 "seconds": dt, "false_objects": false_objects})
                 print(scene, seed, path, {r["label"]: round(r["J"], 3) for r in rows
                                           if r["scene"] == scene and r["seed"] == seed and r["path"] == path},
-                      flush=True)
+                      f"false objects {false_objects}" if auto else "", flush=True)
     return rows
 
 
@@ -199,7 +232,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--presets", default=",".join(PRESETS), help="comma-separated synthetic presets")
-    ap.add_argument("--paths", default="prompt,prompt-rgb,auto", help="comma-separated: prompt, prompt-rgb, auto")
+    ap.add_argument("--paths", default=",".join(PATHS), help=f"comma-separated: {', '.join(PATHS)}")
     ap.add_argument("--out", default="/tmp/hoicap-bench-masks")
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
@@ -210,7 +243,7 @@ def main() -> None:
     if not args.skip_accuracy:
         presets = tuple(p for p in args.presets.split(",") if p)
         paths = tuple(p for p in args.paths.split(",") if p)
-        unknown = sorted(set(presets) - set(PRESETS)) + sorted(set(paths) - {"prompt", "prompt-rgb", "auto"})
+        unknown = sorted(set(presets) - set(PRESETS)) + sorted(set(paths) - set(PATHS))
         if unknown:
             ap.error(f"unknown preset or path: {', '.join(unknown)}")
         result["accuracy"] = accuracy([int(s) for s in args.seeds.split(",")], presets, paths)

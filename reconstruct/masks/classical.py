@@ -405,6 +405,9 @@ def _area_limits(scores: np.ndarray, limits: list[tuple[float, float] | None]) -
                 scores[n] += t + 1e-4
 
 
+#: a hand drawn from landmarks whose skeleton core lies more than this fraction under other instances' cores is
+#: being swallowed by them (an object's warped mask slid over it), not partly hidden behind what it holds
+_SWALLOWED = 0.2
 #: a pixel matches the background plate when no colour channel differs from it by more than this
 _PLATE_TOL = 16
 #: a shadow: the plate's texture, darker (1 = shadows are not the plate)
@@ -540,6 +543,8 @@ class _Instance:
     redetect: bool = True
     #: how far (px) a refined mask may reach beyond its prior (None = the refinement band)
     leash: int | None = None
+    #: on a static camera's background plate, never take a pixel that looks like the plate (found objects)
+    plate_guard: bool = False
 
 
 class ClassicalTracker:
@@ -585,14 +590,37 @@ class ClassicalTracker:
                 "seconds": round(time.perf_counter() - t, 3)}
         return l2, l3, sc, info
 
+    @staticmethod
+    def _given_hands(frames: Frames, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                     dict[str, Any]]:
+        """Landmarks given by the caller (float [F, 2, 21, 2] px) as the tracker's hands (3D unknown: NaN)."""
+        from hoicap.errors import InputError
+        from hoicap.reconstruct.masks.result import empty_landmarks
+
+        lm = np.asarray(landmarks, np.float32)
+        if lm.shape != (frames.n, 2, 21, 2):
+            raise InputError(f"given hand landmarks must be [{frames.n}, 2, 21, 2] (frames, left/right, joints, "
+                             f"xy px), got {list(lm.shape)}")
+        l2, l3, sc = empty_landmarks(frames.n)
+        seen = np.isfinite(lm).all(axis=(2, 3))
+        l2[seen] = lm[seen]
+        sc[seen] = 1.0
+        return l2, l3, sc, {"detector": "given", "frames_with_detection": int(seen.any(axis=1).sum())}
+
     # -- the whole clip -------------------------------------------------------------------------------
     def run(self, frames: Frames, prompts: list[Prompt], depth: Callable[[int], np.ndarray | None] | None = None,
-            K: np.ndarray | None = None) -> dict[str, Any]:
-        """Track everything; returns label maps at full size, label names, landmarks and info."""
+            K: np.ndarray | None = None, landmarks: np.ndarray | None = None) -> dict[str, Any]:
+        """Track everything; returns label maps at full size, label names, landmarks and info.
+
+        ``landmarks`` (float32 [F, 2, 21, 2] full-size px, NaN = hand not seen): hand landmarks from the caller,
+        used instead of MediaPipe's (unless ``hands.detector`` is off)."""
         cfg = self.cfg
         t0 = time.perf_counter()
         flows = FlowCache(frames, cfg.flow)
-        l2, l3, sc, hand_info = self.detect_hands(frames)
+        if landmarks is not None and cfg.hands.detector != "off":
+            l2, l3, sc, hand_info = self._given_hands(frames, landmarks)
+        else:
+            l2, l3, sc, hand_info = self.detect_hands(frames)
         self._support(frames, depth, K)
         has_depth = any(a is not None for a in self.above)
         self.plate = background_plate(frames) if not has_depth else None
@@ -604,8 +632,11 @@ class ClassicalTracker:
             anchors: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
             for i in np.nonzero(~np.isnan(l2[:, s, 0, 0]))[0]:
                 xy = l2[i, s] * frames.scale
-                prior = landmark_mask(xy, (frames.h, frames.w), cfg.hands.finger_width).astype(bool)
-                sure = landmark_mask(xy, (frames.h, frames.w), cfg.hands.finger_width, 0.35).astype(bool)
+                hc = cfg.hands
+                prior = landmark_mask(xy, (frames.h, frames.w), hc.finger_width, 1.0, hc.wrist_length,
+                                      hc.wrist_width).astype(bool)
+                sure = landmark_mask(xy, (frames.h, frames.w), hc.finger_width, 0.35, 0.5 * hc.wrist_length,
+                                     hc.wrist_width).astype(bool)
                 anchors[int(i)] = (prior, sure)
             prompted = [p for p in prompts if p.name == HAND_LABELS[label]]
             for p in prompted:
@@ -637,7 +668,7 @@ class ClassicalTracker:
             auto_info["skipped"] = ("no depth: automatic objects from optical flow alone are off by default "
                                     "(objects.auto_without_depth = true turns them on); prompt the objects")
         elif cfg.objects.mode in ("auto", "both"):
-            found, maps = self._auto_objects(frames, flows, maps, depth, K, label)
+            found, maps = self._auto_objects(frames, flows, maps, depth, K, label, l2 * frames.scale)
             auto_info["found"] = [{"name": a.name, "frame": next(iter(a.anchors)), "why": w} for a, w in found]
             for inst, _ in found:
                 names[inst.label] = inst.name
@@ -741,7 +772,7 @@ class ClassicalTracker:
         if plate is not None:
             for x in insts:
                 first = x.anchors[firsts[x.label]][0]
-                if x.label in HAND_LABELS and first.any() and \
+                if (x.label in HAND_LABELS or x.plate_guard) and first.any() and \
                         np.mean(_on_plate(frames.rgb(firsts[x.label]), plate)[first]) < _PLATE_OWN:
                     off_plate.add(x.label)
         for direction, order in ((1, range(frames.n)), (-1, range(frames.n - 1, -1, -1))):
@@ -784,18 +815,42 @@ class ClassicalTracker:
                     veto = {k: on_plate for k in off_plate & set(priors)}
                 plate_full: list[np.ndarray] = []
                 above_i = self.above[i] if hasattr(self, "above") else None
-                leashed = {x.label: x.leash for x in active}
                 motion = functools.partial(self._motion, flows, i, i - direction)
                 cores = {k: cv2.erode(p[0].astype(np.uint8), _disc(2)).astype(bool) for k, p in priors.items()}
+                # a hand drawn from its landmarks on this frame that another instance's core swallows (an object
+                # whose warped mask slid over the hand) keeps its skeleton's core: the others may not take it.
+                # A hand only partly covered (fingers behind the object it holds) is left to the refinement.
+                drawn = []
+                for k, p in priors.items():
+                    if k in HAND_LABELS and p[2] == "anchor" and p[1] is not None and p[1].any():
+                        covered = np.zeros(rgb.shape[:2], bool)
+                        for k2, c in cores.items():
+                            if k2 != k:
+                                covered |= c
+                        if np.mean(covered[p[1]]) > _SWALLOWED:
+                            drawn.append(k)
+                if drawn:
+                    held_by_hand = np.zeros(rgb.shape[:2], bool)
+                    for k in drawn:
+                        held_by_hand |= priors[k][1]
+                    for k in cores:
+                        if k not in drawn:
+                            cores[k] &= ~held_by_hand
+                    veto = dict(veto or {})
+                    for k in priors:
+                        if k not in drawn:
+                            veto[k] = held_by_hand | veto[k] if k in veto else held_by_hand
                 results: dict[int, np.ndarray] = {}
                 joint: dict[int, np.ndarray] = {}
                 if self.refine == "colour":
                     todo = {k: p[0] & ~bg for k, p in priors.items()
                             if p[2] == "warp" or (p[2] == "anchor" and p[1] is not None)}
                     todo = {k: v for k, v in todo.items() if k in models}
-                    if above_i is None:  # hands drawn from landmarks, without depth: GrabCut, whose colour
-                        # models are fitted anew on every frame, follows real skin under changing light
-                        todo = {k: v for k, v in todo.items() if leashed.get(k) is None}
+                    # hands drawn from landmarks (without depth too) are assigned jointly with the others: their
+                    # colour model is refreshed from every landmark frame (half old, half new), so it follows the
+                    # light; the joint assignment keeps a hand's mask off the objects and the other hand, where
+                    # GrabCut per hand (the previous choice without depth) let them overlap (RGB-only hands J
+                    # 0.784 -> 0.821 on the tuning seed 3)
                     # a hand keeps near its last area: it cannot double in one frame (spill onto its shadow or a
                     # skin-coloured surface), nor lose most of itself to the other, same-coloured hand
                     # (with depth, table and walls are background already: a hand that comes out from behind the
@@ -986,8 +1041,13 @@ class ClassicalTracker:
     # -- automatic objects ----------------------------------------------------------------------------
     def _auto_objects(self, frames: Frames, flows: FlowCache, maps: np.ndarray,
                       depth: Callable[[int], np.ndarray | None] | None, K: np.ndarray | None,
-                      first_label: int) -> tuple[list[tuple[_Instance, str]], np.ndarray]:
-        """Regions in contact with a hand that move with it (flow), or stand on the table next to it (depth)."""
+                      first_label: int, landmarks: np.ndarray | None = None
+                      ) -> tuple[list[tuple[_Instance, str]], np.ndarray]:
+        """Regions in contact with a hand that move with it (flow), or stand on the table next to it (depth).
+
+        Without depth, on a static camera's background plate, a candidate must also not look like the plate
+        (the table's texture the flow slid over, a shadow) and lie off the forearm: the band beyond each
+        hand's wrist (``landmarks`` [F, 2, 21, 2] at work size) is the arm or the sleeve, not an object."""
         cfg = self.cfg.objects
         hw = frames.h * frames.w
         min_px = cfg.min_area * hw
@@ -1018,11 +1078,18 @@ class ClassicalTracker:
                     cand = above & (claimed[i] == 0) & ~hands
                     why = "stands above the table plane next to the hand (depth, RANSAC)"
                     use_depth = True
+            off_plate = None
             if not use_depth:
                 if hand_speed < 1.0:  # a still hand moves nothing
                     continue
                 cand = (mag > 0.4 * hand_speed) & (claimed[i] == 0)
                 why = "in contact with the hand and moving with it (optical flow)"
+                if self.plate is not None:
+                    off_plate = ~_on_plate(frames.rgb(i), self.plate)
+                    cand &= off_plate
+                    why += ", not the background plate"
+                if landmarks is not None:
+                    cand &= ~_forearms(landmarks[i], (frames.h, frames.w))
             cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(2))
             n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
             for k in range(1, n):
@@ -1053,10 +1120,13 @@ class ClassicalTracker:
                         continue  # a flicker of the flow, not an object carried along
                 m = grabcut_refine(frames.rgb(i), comp, self.cfg.band, max(1, self.cfg.grabcut_iters), None,
                                    claimed[i] > 0)
-                if m.sum() < min_px:
+                if off_plate is not None:
+                    m &= off_plate
+                    m = _largest(m) if m.any() else m
+                if m.sum() < min_px or float(np.mean(skin[m])) > 0.5:
                     continue
                 name = f"object_{label - first_label + 1}"
-                inst = _Instance(label, name, {i: (m, None)})
+                inst = _Instance(label, name, {i: (m, None)}, plate_guard=off_plate is not None)
                 found.append((inst, why))
                 # track it through the clip now, so later candidates that are this object are not taken again
                 claimed = self._track_all(frames, flows, [inst], claimed)
@@ -1064,6 +1134,25 @@ class ClassicalTracker:
                 if len(found) >= cfg.max_auto:
                     break
         return found, claimed
+
+
+#: the forearm beyond a hand's wrist, in palm lengths (wrist to middle MCP): how far and how wide
+_FOREARM_LENGTH, _FOREARM_WIDTH = 4.0, 1.2
+
+
+def _forearms(landmarks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Pixels (bool [h, w]) of the forearms beyond the wrists of the hands seen on a frame (landmarks [2, 21, 2]
+    px, NaN = not seen): a band from each wrist away from its middle MCP, where the arm or sleeve is."""
+    m = np.zeros(shape, np.uint8)
+    for xy in landmarks:
+        if not np.isfinite(xy).all():
+            continue
+        palm = max(4.0, float(np.linalg.norm(xy[9] - xy[0])))
+        d = (xy[0] - xy[9]) / palm
+        a = np.round(xy[0] + 0.3 * palm * d).astype(np.int32)
+        b = np.round(xy[0] + _FOREARM_LENGTH * palm * d).astype(np.int32)
+        cv2.line(m, tuple(a), tuple(b), 1, max(1, int(round(_FOREARM_WIDTH * palm))))
+    return m.astype(bool)
 
 
 @functools.lru_cache(maxsize=4)

@@ -30,6 +30,11 @@ class HandConfig:
     mirrored: bool = False
     #: finger thickness as a fraction of the wrist-to-middle-MCP length
     finger_width: float = 0.28
+    #: the hand mask includes the wrist: this many palm lengths (wrist to middle MCP) beyond the wrist
+    #: landmark, where the forearm is cut (0 = cut at the wrist landmark)
+    wrist_length: float = 0.6
+    #: width of the wrist as a fraction of the palm length
+    wrist_width: float = 0.45
     #: refine the landmark mask with GrabCut (else the skeleton/hull mask is used as is)
     refine: bool = True
     #: frames a hand identity is kept (by position) after its detection was lost
@@ -56,7 +61,7 @@ class ObjectConfig:
     mode: str = "both"
     #: also look for objects automatically when the clip has no depth (optical flow and frame differencing
     #: only; on real video this also picks up arms and clothes moving with the hand, so it is off by default)
-    auto_without_depth: bool = False
+    auto_without_depth: bool = True
     #: a refined mask larger than this factor times its anchor's area is replaced by its warped mask
     max_growth: float = 2.5
     #: at most this many automatically found objects
@@ -102,9 +107,7 @@ class MaskConfig:
     #: DIS optical flow preset: "ultrafast", "fast" or "medium"
     flow: str = "fast"
     #: how a warped mask is snapped to the frame: "grabcut" (per instance), "colour" (all instances at once,
-    #: each with the colour model of its anchors; better when instances touch), "auto" (colour; hands drawn
-    #: from MediaPipe landmarks in a clip without depth get GrabCut, which follows real skin under changing
-    #: light)
+    #: each with the colour model of its anchors; better when instances touch), "auto" (= colour)
     refine: str = "auto"
     #: GrabCut iterations per refinement (0 = flow warping only)
     grabcut_iters: int = 2

@@ -35,6 +35,35 @@ def gt_prompts(session: Any, camera: str | None = None, frame: int | None = None
     return out
 
 
+#: the noise model of :func:`gt_landmarks`, as fractions of the palm length (wrist to middle MCP): per joint
+#: and frame (MediaPipe's jitter) and per hand and frame (its whole-hand offset)
+LANDMARK_JITTER, LANDMARK_OFFSET = 0.05, 0.03
+
+
+def gt_landmarks(session: Any, camera: str | None = None, min_visible: float = 0.25, seed: int = 0,
+                 jitter: float = LANDMARK_JITTER, offset: float = LANDMARK_OFFSET) -> np.ndarray:
+    """MediaPipe-like 2D hand landmarks float32 [F, 2, 21, 2] (px) made from a synthetic capture's ground-truth
+    joints, for the mask tracker on renders MediaPipe does not fire on.
+
+    A hand is "seen" on the frames where its ground-truth mask shows at least ``min_visible`` of its largest
+    area in the clip (NaN elsewhere; MediaPipe loses a hand that is mostly hidden). Each seen hand gets
+    Gaussian noise: ``offset`` x its palm length for the whole hand and ``jitter`` x palm length per joint,
+    drawn anew on every frame with ``seed``.
+    """
+    gt = session.gt
+    cam = session.camera(camera).name
+    n = session.num_frames(cam)
+    rng = np.random.default_rng(seed)
+    j2 = np.stack([gt.joints_2d(cam, i) for i in range(n)]).astype(np.float32)  # [F, 2, 21, 2]
+    areas = np.array([[(gt.masks(cam, i) == k).sum() for k in (1, 2)] for i in range(n)], float)  # [F, 2]
+    seen = (areas >= min_visible * np.maximum(areas.max(axis=0), 1)) & (areas > 0)
+    seen &= np.isfinite(j2).all(axis=(2, 3))
+    palm = np.linalg.norm(j2[:, :, 9] - j2[:, :, 0], axis=-1)  # [F, 2]
+    noise = (rng.normal(size=(n, 2, 1, 2)) * offset + rng.normal(size=(n, 2, 21, 2)) * jitter) * palm[..., None, None]
+    out = np.where(seen[..., None, None], j2 + noise, np.nan).astype(np.float32)
+    return out
+
+
 def score_track(track: MaskTrack, session: Any, camera: str | None = None,
                 min_visible: float = 0.0) -> dict[str, dict[str, float]]:
     """{gt label name: {"J", "F", "frames"}} over the frames where the instance is visible in the ground truth

@@ -197,19 +197,27 @@ def _box_iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(inter / union) if union > 0 else 0.0
 
 
-def landmark_mask(xy: np.ndarray, shape: tuple[int, int], finger_width: float, scale: float = 1.0) -> np.ndarray:
-    """uint8 mask [H, W] of a hand drawn from its 21 landmarks [21, 2] (px): palm polygon, thick bones and
-    fingertip discs; ``finger_width`` is a fraction of the palm length, ``scale`` multiplies it."""
+def landmark_mask(xy: np.ndarray, shape: tuple[int, int], finger_width: float, scale: float = 1.0,
+                  wrist_length: float = 0.0, wrist_width: float = 0.45) -> np.ndarray:
+    """uint8 mask [H, W] of a hand drawn from its 21 landmarks [21, 2] (px): palm polygon, thick bones,
+    fingertip discs and, with ``wrist_length`` > 0, the wrist: a bar of that length beyond the wrist landmark
+    (away from the middle MCP) and ``wrist_width`` wide, both fractions of the palm length; the forearm
+    is cut there. ``finger_width`` is a fraction of the palm length, ``scale`` multiplies the widths."""
     import cv2
 
     m = np.zeros(shape, np.uint8)
     if np.isnan(xy).any():
         return m
-    t = max(1, int(round(finger_width * scale * _hand_size(xy))))
+    palm = _hand_size(xy)
+    t = max(1, int(round(finger_width * scale * palm)))
     p = np.round(xy).astype(np.int32)
     cv2.fillConvexPoly(m, cv2.convexHull(p[list(PALM)]), 1)
     for a, b in BONES:
         cv2.line(m, tuple(p[a]), tuple(p[b]), 1, t)
     for j in (4, 8, 12, 16, 20):
         cv2.circle(m, tuple(p[j]), max(1, t // 2), 1, -1)
+    if wrist_length > 0:
+        d = (xy[0] - xy[9]) / max(1e-6, float(np.linalg.norm(xy[0] - xy[9])))
+        end = np.round(xy[0] + d * wrist_length * palm).astype(np.int32)
+        cv2.line(m, tuple(p[0]), tuple(end), 1, max(1, int(round(wrist_width * scale * palm))))
     return m

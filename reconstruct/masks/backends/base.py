@@ -24,6 +24,10 @@ class Clip:
     depth: Callable[[int], np.ndarray | None] | None = None
     K: np.ndarray | None = None
     source: str = ""
+    #: hand landmarks given by the caller instead of running MediaPipe: float32 [F, 2, 21, 2] full-size pixels
+    #: (hand 0 left, 1 right, MediaPipe joint order, NaN where the hand is not seen), e.g. from another hand
+    #: detector or, in the benchmarks, from a synthetic capture's ground-truth joints
+    landmarks: np.ndarray | None = None
 
 
 class MaskBackend:

@@ -18,4 +18,4 @@ class ClassicalBackend(MaskBackend):
         from hoicap.reconstruct.masks.classical import ClassicalTracker, Frames
 
         frames = Frames(clip.read, clip.num_frames, (clip.width, clip.height), self.cfg.work_size)
-        return ClassicalTracker(self.cfg).run(frames, prompts, clip.depth, clip.K)
+        return ClassicalTracker(self.cfg).run(frames, prompts, clip.depth, clip.K, clip.landmarks)
