@@ -179,6 +179,27 @@ def speed() -> dict[str, Any]:
     return out
 
 
+def speed_real(video: Path, frames: int, settings: list[tuple[int, str]], repeats: int = 1) -> list[dict[str, Any]]:
+    """frames/s of the whole mask stage (MediaPipe hands, automatic objects, everything but decoding) on a real
+    video, per (work size, DIS flow preset), runs interleaved, median of ``repeats``."""
+    from hoicap.reconstruct.masks import MaskConfig
+    from hoicap.reconstruct.masks.api import clip_from_video, track_clip
+
+    clip = clip_from_video(video, frames)
+    times: dict[tuple[int, str], list[float]] = {s: [] for s in settings}
+    found: dict[tuple[int, str], int] = {}
+    for _ in range(repeats):
+        for ws, flow in settings:
+            t0 = time.perf_counter()
+            tr = track_clip(clip, MaskConfig.from_dict({"work_size": ws, "flow": flow}))
+            times[(ws, flow)].append(time.perf_counter() - t0)
+            found[(ws, flow)] = len([k for k in tr.label_names if k >= 3])
+    return [{"video": video.name, "frames": clip.num_frames, "size": f"{clip.width}x{clip.height}", "work_size": ws,
+             "flow": flow, "fps": round(clip.num_frames / float(np.median(times[(ws, flow)])), 2),
+             "s_per_frame": round(float(np.median(times[(ws, flow)])) / clip.num_frames, 3),
+             "objects": found[(ws, flow)]} for ws, flow in settings]
+
+
 CLIPS = {"02_cups": ("hoi-video/02_cups.mp4", ["cup_a:574,294,734,540@0", "cup_b:832,294,996,540@0",
                                                 "cup_c:260,0,440,200@0", "ball:364,420,436,500@0"]),
          "03_blocks": ("hoi-video/03_blocks.mp4", []),
@@ -236,10 +257,20 @@ def main() -> None:
     ap.add_argument("--out", default="/tmp/hoicap-bench-masks")
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
+    ap.add_argument("--speed-real", default="", help="only the real-clip speed: work sizes x flow presets, e.g. "
+                    "640:fast,480:fast,480:ultrafast, on 03_blocks (--speed-frames frames)")
+    ap.add_argument("--speed-frames", type=int, default=150)
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {}
+    if args.speed_real:
+        settings = [(int(a), b) for a, b in (x.split(":") for x in args.speed_real.split(","))]
+        rows = speed_real(REAL / "hoi-video" / "03_blocks.mp4", args.speed_frames, settings)
+        for r in rows:
+            print(r, flush=True)
+        (out / "speed_real.json").write_text(json.dumps(rows, indent=1))
+        return
     if not args.skip_accuracy:
         presets = tuple(p for p in args.presets.split(",") if p)
         paths = tuple(p for p in args.paths.split(",") if p)

@@ -55,6 +55,9 @@ def track_clip(clip: Clip, config: MaskConfig | dict[str, Any] | None = None,
     ps = _prompts(prompts)
     for p in ps:
         p.check(clip.width, clip.height, clip.num_frames)
+    if clip.landmarks is not None and np.shape(clip.landmarks) != (clip.num_frames, 2, 21, 2):
+        raise InputError(f"given hand landmarks must be [{clip.num_frames}, 2, 21, 2] (frames, left/right, joints, "
+                         f"xy px), got {list(np.shape(clip.landmarks))}")
     backend = get_backend(cfg.backend)(cfg)
     backend.check_inputs(ps)
     log.info("masks: backend %s on %d frames of %s (%dx%d), %d prompt(s)", cfg.backend, clip.num_frames,

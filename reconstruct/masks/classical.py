@@ -10,6 +10,7 @@ and backward. All processing happens at ``work_size``; label maps come back at f
 
 from __future__ import annotations
 
+import collections
 import functools
 import time
 from collections.abc import Callable
@@ -408,6 +409,15 @@ def _area_limits(scores: np.ndarray, limits: list[tuple[float, float] | None]) -
 #: a hand drawn from landmarks whose skeleton core lies more than this fraction under other instances' cores is
 #: being swallowed by them (an object's warped mask slid over it), not partly hidden behind what it holds
 _SWALLOWED = 0.2
+#: an automatic object without depth: at most this fraction of its pixels may be coloured like the hand, and at
+#: least half of them must lie farther than ``_SLIVER`` px (work size) from it
+_SKIN_MAX, _SLIVER = 0.35, 6.0
+#: ... and, tracked through the clip, show apart from the hands on at least this many frames
+_APART_FRAMES = 3
+#: ... and match the background plate in at most this fraction of its tracked pixels (a table patch: nearly all)
+_PLATE_OBJECT = 0.85
+#: ... and lie on the forearms beyond the wrists in at most this fraction of its tracked pixels (the sleeve)
+_ARM_MAX = 0.15
 #: a pixel matches the background plate when no colour channel differs from it by more than this
 _PLATE_TOL = 16
 #: a shadow: the plate's texture, darker (1 = shadows are not the plate)
@@ -481,6 +491,17 @@ def _on_plate(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
     return on
 
 
+def _shadow(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
+    """Pixels (bool [h, w]) that look like the plate in shadow: not brighter than it (gray level at most 0.9x the
+    plate's + 6) with about its chromaticity (each of r, g, b over their sum within 0.06, offset by 10 levels so
+    dark pixels are not pure noise): the shadow of a hand or of what it carries on the table."""
+    x = rgb.astype(np.float32) + 10.0
+    q = plate.astype(np.float32) + 10.0
+    sx, sq = x.sum(axis=2), q.sum(axis=2)
+    chroma = np.abs(x / sx[..., None] - q / sq[..., None]).max(axis=2)
+    return (sx <= 0.9 * sq + 18.0) & (chroma < 0.06)
+
+
 def _grow_in_depth_blobs(rgb: np.ndarray, masks: dict[int, np.ndarray], models: dict[int, np.ndarray],
                          bg_model: np.ndarray, above: np.ndarray, reach: int) -> None:
     """Give each instance the unclaimed pixels of the on-table blobs it touches (within ``reach`` px) whose colour
@@ -543,8 +564,8 @@ class _Instance:
     redetect: bool = True
     #: how far (px) a refined mask may reach beyond its prior (None = the refinement band)
     leash: int | None = None
-    #: on a static camera's background plate, never take a pixel that looks like the plate (found objects)
-    plate_guard: bool = False
+    #: found automatically: never takes what a hand's landmark drawing covers (the hand's own edge)
+    auto: bool = False
 
 
 class ClassicalTracker:
@@ -670,6 +691,7 @@ class ClassicalTracker:
         elif cfg.objects.mode in ("auto", "both"):
             found, maps = self._auto_objects(frames, flows, maps, depth, K, label, l2 * frames.scale)
             auto_info["found"] = [{"name": a.name, "frame": next(iter(a.anchors)), "why": w} for a, w in found]
+            auto_info["rejected"] = dict(getattr(self, "auto_rejected", {}))
             for inst, _ in found:
                 names[inst.label] = inst.name
         full = self._to_full(frames, maps)
@@ -772,7 +794,7 @@ class ClassicalTracker:
         if plate is not None:
             for x in insts:
                 first = x.anchors[firsts[x.label]][0]
-                if (x.label in HAND_LABELS or x.plate_guard) and first.any() and \
+                if x.label in HAND_LABELS and first.any() and \
                         np.mean(_on_plate(frames.rgb(firsts[x.label]), plate)[first]) < _PLATE_OWN:
                     off_plate.add(x.label)
         for direction, order in ((1, range(frames.n)), (-1, range(frames.n - 1, -1, -1))):
@@ -840,6 +862,18 @@ class ClassicalTracker:
                     for k in priors:
                         if k not in drawn:
                             veto[k] = held_by_hand | veto[k] if k in veto else held_by_hand
+                # an object found automatically never takes what a hand's landmark drawing covers (grown by half a
+                # band): the hand's own edge the hand mask missed is skin, not the object
+                guarded = [x.label for x in active if x.auto and x.label in priors]
+                hand_drawn = [p[0] for k, p in priors.items() if k in HAND_LABELS and p[2] == "anchor"
+                              and p[1] is not None]
+                if guarded and hand_drawn:
+                    near_hand = _within(np.logical_or.reduce(hand_drawn), max(2, self.cfg.band // 2))
+                    veto = dict(veto or {})
+                    for k in guarded:
+                        veto[k] = near_hand | veto[k] if k in veto else near_hand
+                    for k in guarded:
+                        cores[k] &= ~near_hand
                 results: dict[int, np.ndarray] = {}
                 joint: dict[int, np.ndarray] = {}
                 if self.refine == "colour":
@@ -905,6 +939,8 @@ class ClassicalTracker:
                     else:
                         m = grabcut_refine(rgb, prior & ~forbid, self.cfg.band, self.cfg.grabcut_iters, sure, forbid,
                                        self.cfg.grabcut_pixels)
+                    if x.auto and veto is not None and x.label in veto:
+                        m = m & ~veto[x.label]
                     if kind == "anchor":
                         st["since"] = 0
                         st["ref"] = {"area": max(int(m.sum()), 1), "hist": _hist(rgb, m)}
@@ -1038,6 +1074,80 @@ class ClassicalTracker:
             return None
         return grabcut_refine(rgb, best[1], self.cfg.band, max(1, self.cfg.grabcut_iters), None, forbid)
 
+    def _stands_apart(self, tracked: np.ndarray, maps: np.ndarray, label: int, landmarks: np.ndarray | None,
+                      min_px: float) -> bool:
+        """Whether an automatic object (``label`` in the label maps ``tracked`` [F, h, w]) shows apart from the
+        hands on at least ``_APART_FRAMES`` frames: at least half of its pixels farther than 2 x ``_SLIVER`` px
+        from the hand masks of ``maps`` and their landmark drawings. An object held or moved by a hand does
+        (it stood somewhere before, it is put down, or it is larger than the hand's edge); a strip of the
+        hand's shaded edge or its shadow, moving with it all along, never does."""
+        apart = 0
+        shape = tracked.shape[1:]
+        for j in range(len(tracked)):
+            obj = tracked[j] == label
+            if obj.sum() < min_px:
+                continue
+            hands = (maps[j] == LABEL_LEFT_HAND) | (maps[j] == LABEL_RIGHT_HAND)
+            if landmarks is not None:
+                hands |= self._drawn_hands(landmarks[j], shape)
+            if float(np.mean(_distance(hands)[obj] > 2 * _SLIVER)) >= 0.5:
+                apart += 1
+                if apart >= _APART_FRAMES:
+                    return True
+        return False
+
+    def _tracked_unlike_object(self, frames: Frames, tracked: np.ndarray, maps: np.ndarray, label: int,
+                               landmarks: np.ndarray | None = None) -> str:
+        """Why an automatic object tracked through the clip (``label`` in ``tracked`` [F, h, w]) is no object, or
+        "": over every 4th frame, most of its pixels coloured like the clip's hands (the skin model of all hand
+        masks, against everything else: fingertips the detector missed), or, on a static camera, most of its
+        pixels matching the background plate (a patch of the table the flow slid over), or touching the image border
+        on most frames or lying along the forearms beyond the wrists (``landmarks`` [F, 2, 21, 2] px at work
+        size; more than ``_ARM_MAX`` of its pixels): the sleeve or the clothes the flow followed from the arm."""
+        sample = [j for j in range(0, frames.n, 4) if (tracked[j] == label).any()]
+        if not sample:
+            return "empty when tracked"
+        if not hasattr(self, "_skin_models"):
+            hand_px = [(frames.rgb(j), (maps[j] == LABEL_LEFT_HAND) | (maps[j] == LABEL_RIGHT_HAND))
+                       for j in range(0, frames.n, 4)]
+            skin = np.concatenate([im[m] for im, m in hand_px]) if hand_px else np.zeros((0, 3), np.uint8)
+            rest = np.concatenate([im[~m][::7] for im, m in hand_px]) if hand_px else np.zeros((0, 3), np.uint8)
+            self._skin_models = (colour_hist(skin[None], np.ones((1, len(skin)), bool)),
+                                 colour_hist(rest[None], np.ones((1, len(rest)), bool)))
+        skin_model, rest_model = self._skin_models
+        skin_px = plate_px = total = border = arm_px = 0
+        for j in sample:
+            obj = tracked[j] == label
+            border += int(obj[0].any() or obj[-1].any() or obj[:, 0].any() or obj[:, -1].any())
+            if landmarks is not None:
+                arm_px += int((obj & _forearms(landmarks[j], obj.shape)).sum())
+            rgb = frames.rgb(j)
+            idx = _bin_index(rgb[obj])
+            skin_px += int((skin_model[idx] > rest_model[idx]).sum())
+            if self.plate is not None:
+                plate_px += int(_on_plate(rgb, self.plate)[obj].sum())
+            total += int(obj.sum())
+        if skin_px > _SKIN_MAX * total:
+            return "tracked: skin-coloured"
+        if border > 0.5 * len(sample):
+            return "tracked: enters from the border"  # the arm, the sleeve, the clothes
+        if arm_px > _ARM_MAX * total:
+            return "tracked: along the forearm"
+        log.debug("automatic object %d: skin %.2f, plate %.2f", label, skin_px / total, plate_px / total)
+        if plate_px > _PLATE_OBJECT * total:
+            return "tracked: mostly the background plate"
+        return ""
+
+    def _drawn_hands(self, landmarks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """The landmark drawings (bool [h, w]) of the hands seen on a frame (landmarks [2, 21, 2] px at work
+        size, NaN = not seen)."""
+        hc = self.cfg.hands
+        out = np.zeros(shape, bool)
+        for xy in landmarks:
+            if np.isfinite(xy).all():
+                out |= landmark_mask(xy, shape, hc.finger_width, 1.0, hc.wrist_length, hc.wrist_width).astype(bool)
+        return out
+
     # -- automatic objects ----------------------------------------------------------------------------
     def _auto_objects(self, frames: Frames, flows: FlowCache, maps: np.ndarray,
                       depth: Callable[[int], np.ndarray | None] | None, K: np.ndarray | None,
@@ -1055,6 +1165,8 @@ class ClassicalTracker:
         claimed = maps.copy()
         label = first_label
         plane = None
+        rejected: collections.Counter[str] = collections.Counter()
+        self.auto_rejected = rejected  # why candidates were refused (the stage's info)
         for i in range(frames.n - 1):
             if len(found) >= cfg.max_auto:
                 break
@@ -1070,6 +1182,7 @@ class ClassicalTracker:
             hand_area = int(hands.sum())
             idx = _bin_index(frames.rgb(i))
             skin = colour_hist(frames.rgb(i), hands)[idx] > colour_hist(frames.rgb(i), ~near)[idx]
+            hand_dist = _distance(hands)
             use_depth = False
             d = depth(i) if depth is not None else None
             if d is not None and K is not None:
@@ -1090,46 +1203,78 @@ class ClassicalTracker:
                     why += ", not the background plate"
                 if landmarks is not None:
                     cand &= ~_forearms(landmarks[i], (frames.h, frames.w))
+                    drawn = self._drawn_hands(landmarks[i], (frames.h, frames.w))
+                    cand &= ~_within(drawn, max(2, self.cfg.band // 2))
+                    hand_dist = _distance(hands | drawn)
             cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(2))
             n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
             for k in range(1, n):
                 area = stats[k, cv2.CC_STAT_AREA]
                 if area < min_px or area > min(0.25 * hw, 3 * hand_area):
+                    rejected["size"] += 1
                     continue
                 x, y, bw, bh = stats[k, :4]
                 edges = (x == 0) + (y == 0) + (x + bw >= frames.w) + (y + bh >= frames.h)
                 if edges >= 2 or (edges and not use_depth):
+                    rejected["enters from the border"] += 1
                     continue  # enters from the border: background or an arm, not an object in the hand
                 comp = cc == k
                 if not (comp & near).any():
+                    rejected["not touching a hand"] += 1
                     continue
                 if found and (comp & cv2.dilate((claimed[i] >= first_label).astype(np.uint8), _disc(3)) > 0).any():
+                    rejected["a piece of an object found before"] += 1
                     continue  # touches an object found before: a piece of it, not a new object
-                if float(np.mean(skin[comp])) > 0.5:
+                if float(np.mean(skin[comp])) > _SKIN_MAX:
+                    rejected["skin-coloured"] += 1
                     continue  # coloured like the hand: a part of it the hand mask missed, or the arm
                 if not use_depth:
                     v = np.median(rel[comp], axis=0)
                     cos = float(v @ hand_v / (np.linalg.norm(v) * hand_speed + 1e-9))
                     ratio = float(np.linalg.norm(v) / (hand_speed + 1e-9))
                     if cos < 0.7 or not 0.4 <= ratio <= 2.5:
+                        rejected["does not move with the hand"] += 1
                         continue  # does not move with the hand
                     diff = cv2.absdiff(frames.gray(i), frames.gray(i + 1))
                     if float(np.mean(diff[comp])) < 10.0:
+                        rejected["the image does not change"] += 1
                         continue  # the image does not change there: flow bled over from the hand
                     if not self._moves_on(frames, flows, comp, i, 2 * hand_speed, 0.4 * hand_speed):
+                        rejected["does not move on"] += 1
                         continue  # a flicker of the flow, not an object carried along
                 m = grabcut_refine(frames.rgb(i), comp, self.cfg.band, max(1, self.cfg.grabcut_iters), None,
                                    claimed[i] > 0)
                 if off_plate is not None:
                     m &= off_plate
                     m = _largest(m) if m.any() else m
-                if m.sum() < min_px or float(np.mean(skin[m])) > 0.5:
+                    if m.any() and float(np.mean(_shadow(frames.rgb(i), self.plate)[m])) > 0.5:
+                        rejected["a shadow"] += 1
+                        continue  # the plate darkened: the shadow of the hand or of what it carries
+                if m.sum() < min_px or float(np.mean(skin[m])) > _SKIN_MAX:
+                    rejected["refined: too small or skin-coloured"] += 1
                     continue
+                if not use_depth:
+                    ys, xs = np.nonzero(m)
+                    if ys.min() == 0 or xs.min() == 0 or ys.max() == frames.h - 1 or xs.max() == frames.w - 1:
+                        rejected["refined: reaches the border"] += 1
+                        continue  # the arm or the sleeve the refinement followed out of the image
+                    if float(np.mean(hand_dist[m] > _SLIVER)) < 0.5:
+                        rejected["a sliver along the hand"] += 1
+                        continue  # the hand's own edge (mixed pixels, its shadowed side), not an object
                 name = f"object_{label - first_label + 1}"
-                inst = _Instance(label, name, {i: (m, None)}, plate_guard=off_plate is not None)
-                found.append((inst, why))
+                inst = _Instance(label, name, {i: (m, None)}, auto=True)
                 # track it through the clip now, so later candidates that are this object are not taken again
-                claimed = self._track_all(frames, flows, [inst], claimed)
+                tracked = self._track_all(frames, flows, [inst], claimed)
+                if not use_depth:
+                    if not self._stands_apart(tracked, maps, label, landmarks, min_px):
+                        rejected["never apart from the hand"] += 1
+                        continue  # the hand's own edge or its shadow, which moves with it all along
+                    why_not = self._tracked_unlike_object(frames, tracked, maps, label, landmarks)
+                    if why_not:
+                        rejected[why_not] += 1
+                        continue
+                found.append((inst, why))
+                claimed = tracked
                 label += 1
                 if len(found) >= cfg.max_auto:
                     break

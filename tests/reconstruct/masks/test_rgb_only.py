@@ -1,0 +1,147 @@
+"""Masks on RGB-only video: hands drawn from landmarks, objects found without prompts, against ground truth."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hoicap
+from hoicap.errors import InputError
+from hoicap.reconstruct.masks import MaskConfig
+from hoicap.reconstruct.masks.api import clip_from_session, track_clip
+from hoicap.reconstruct.masks.evaluation import gt_landmarks, score_track
+from hoicap.reconstruct.masks.metrics import region_similarity
+
+REAL = Path(__file__).resolve().parents[4] / "shared" / "data" / "real"
+
+
+def _rgb_clip(session, landmarks: bool = True):
+    clip = clip_from_session(session, use_depth=False)
+    if landmarks:
+        clip.landmarks = gt_landmarks(session, seed=0)
+    return clip
+
+
+def test_gt_landmarks_noise_and_visibility(synthetic_session) -> None:
+    s = hoicap.load(synthetic_session("handover", frames=24, size="320x240", depth=True, seed=1))
+    lm = gt_landmarks(s, seed=0)
+    assert lm.shape == (24, 2, 21, 2)
+    j2 = np.stack([s.gt.joints_2d("cam0", i) for i in range(24)])
+    seen = np.isfinite(lm).all(axis=(2, 3))
+    areas = np.array([[(s.gt.masks("cam0", i) == k).sum() for k in (1, 2)] for i in range(24)])
+    assert seen.any() and not seen[areas == 0].any()  # no landmarks for a hand that is not in view
+    palm = np.linalg.norm(j2[:, :, 9] - j2[:, :, 0], axis=-1)
+    err = np.linalg.norm(lm - j2, axis=-1)[seen] / palm[seen][:, None]  # [seen hands, 21] in palm lengths
+    assert 0.02 < np.median(err) < 0.15  # noisy like MediaPipe, not the exact joints, not far off
+    np.testing.assert_array_equal(lm, gt_landmarks(s, seed=0))  # seeded
+
+
+def test_given_landmarks_of_the_wrong_shape_are_refused() -> None:
+    from hoicap.reconstruct.masks.backends.base import Clip
+
+    frames = [np.full((48, 64, 3), 40 * i, np.uint8) for i in range(6)]
+    clip = Clip(lambda i: frames[i], 6, 64, 48, landmarks=np.zeros((5, 2, 21, 2), np.float32))
+    with pytest.raises(InputError, match=r"\[6, 2, 21, 2\]"):
+        track_clip(clip, MaskConfig.from_dict({"objects": {"mode": "prompt"}}))
+
+
+def test_rgb_only_hands_from_landmarks_match_the_ground_truth(synthetic_session) -> None:
+    """Without depth, hands drawn from noisy landmarks (wrist included) and assigned jointly: J >= 0.8 on this
+    clip, where the previous drawing (cut at the wrist landmark, GrabCut per hand) scores 0.66."""
+    s = hoicap.load(synthetic_session("slide", frames=24, size="320x240", depth=True, seed=1))
+    tr = track_clip(_rgb_clip(s), MaskConfig.from_dict({"objects": {"mode": "prompt"}}))
+    assert tr.info["hands"]["detector"] == "given" and not tr.info["inputs"]["depth"]
+    j = score_track(tr, s)["right_hand"]["J"]
+    assert j >= 0.8, j
+    old = track_clip(_rgb_clip(s), MaskConfig.from_dict({"objects": {"mode": "prompt"}, "refine": "grabcut",
+                                                         "hands": {"wrist_length": 0.0}}))
+    assert score_track(old, s)["right_hand"]["J"] < j - 0.1  # the wrist and the joint assignment matter
+
+
+def test_landmark_mask_with_the_wrist_covers_more_of_the_hand(synthetic_session) -> None:
+    from hoicap.reconstruct.masks.hands import landmark_mask
+
+    s = hoicap.load(synthetic_session("slide", frames=24, size="320x240", depth=True, seed=1))
+    gains = []
+    for i in range(0, 24, 4):
+        g = s.gt.masks("cam0", i) == 2
+        xy = s.gt.joints_2d("cam0", i)[1]
+        if g.sum() < 200 or not np.isfinite(xy).all():
+            continue
+        cut = landmark_mask(xy, g.shape, 0.28).astype(bool)
+        wrist = landmark_mask(xy, g.shape, 0.28, wrist_length=0.6).astype(bool)
+        assert (wrist & ~cut).any() and not (cut & ~wrist).any()
+        gains.append(region_similarity(wrist, g) - region_similarity(cut, g))
+    assert gains and np.mean(gains) > 0.03
+
+
+@pytest.mark.slow
+def test_rgb_only_automatic_object_found_and_none_before_the_touch(synthetic_session) -> None:
+    """No prompts, no depth: the mug the hand lifts is found (J vs ground truth); on the frames before the
+    hand touches anything, nothing is."""
+    s = hoicap.load(synthetic_session("lift", frames=49, size="320x240", depth=True, seed=3))
+    tr = track_clip(_rgb_clip(s), MaskConfig())
+    objs = [k for k in tr.label_names if k >= 3]
+    assert objs and len(tr.info["objects"]["found"]) == len(objs)
+    gt_mug = next(k for k, v in s.gt.label_names.items() if v == "mug")
+    n = len(tr)
+    best = 0.0
+    for k in objs:
+        inter = sum(int(((tr.labels(i) == k) & (s.gt.masks("cam0", i) == gt_mug)).sum()) for i in range(n))
+        union = sum(int(((tr.labels(i) == k) | (s.gt.masks("cam0", i) == gt_mug)).sum()) for i in range(n))
+        best = max(best, inter / union)
+    assert best >= 0.45, best
+    # the hand reaches for the mug: before frame 16 it touches nothing (the mug starts moving at frame 18)
+    poses = np.stack([s.gt.object_poses(i) for i in range(16)])
+    assert np.abs(poses[:, :, :3, 3] - poses[:1, :, :3, 3]).max() < 1e-4
+    clip = _rgb_clip(s)
+    clip.num_frames = 16
+    clip.landmarks = clip.landmarks[:16]
+    before = track_clip(clip, MaskConfig())
+    assert before.info["objects"]["found"] == [] and all(k < 3 for k in before.label_names)
+
+
+@pytest.mark.realdata
+def test_cli_masks_on_a_real_clip_finds_a_non_skin_object_where_the_hands_are(tmp_path: Path) -> None:
+    """`hoicap masks clip.mp4` with no prompts on real tabletop footage: an automatic object, not skin-coloured,
+    next to the hands (the cups the hands shuffle)."""
+    pytest.importorskip("mediapipe")
+    video = REAL / "hoi-video" / "02_cups.mp4"
+    if not video.is_file():
+        pytest.skip(f"{video} is absent")
+    from hoicap.reconstruct.masks.classical import colour_hist
+    from hoicap.reconstruct.masks.result import MaskTrack
+    from hoicap.video import VideoReader
+
+    out = tmp_path / "masks"
+    proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "masks", str(video), "-o", str(out),
+                           "--max-frames", "60", "--work-size", "480"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    tr = MaskTrack.load(out)
+    objs = [k for k in tr.label_names if k >= 3]
+    assert objs, tr.info["objects"]
+    reader = VideoReader(video)
+    frames = [f for _, f in zip(range(len(tr)), (f for _, f in reader.frames()), strict=False)]
+    reader.close()
+    ok = []
+    for k in objs:
+        for i in range(0, len(tr), 5):
+            m = tr.labels(i)
+            obj, hands = m == k, (m == 1) | (m == 2)
+            if obj.sum() < 200 or hands.sum() < 200:
+                continue
+            rgb = frames[i]
+            idx = (rgb // 16).astype(np.int64)
+            idx = (idx[..., 0] * 16 + idx[..., 1]) * 16 + idx[..., 2]
+            skin = colour_hist(rgb, hands)[idx] > colour_hist(rgb, ~(hands | obj))[idx]
+            ys, xs = np.nonzero(hands)
+            y0, y1, x0, x1 = ys.min(), ys.max(), xs.min(), xs.max()
+            pad = max(y1 - y0, x1 - x0)
+            oy, ox = np.nonzero(obj)
+            near = (oy.mean() > y0 - pad) & (oy.mean() < y1 + pad) & (ox.mean() > x0 - pad) & (ox.mean() < x1 + pad)
+            ok.append(bool(near) and float(np.mean(skin[obj])) < 0.5)
+    assert ok and np.mean(ok) >= 0.7, ok
