@@ -41,11 +41,32 @@ class Detection:
     score: float
 
 
+#: what ``import mediapipe`` 0.10.21 prints under protobuf >= 5 (harmless: the hand graph does not need it)
+_PROTOBUF_NOISE = "'MessageFactory' object has no attribute 'GetPrototype'"
+
+
+def import_mediapipe_hands() -> tuple[Any, Any]:
+    """``(solution_base, solutions.hands)`` of MediaPipe, imported without the one harmless line it prints under
+    protobuf >= 5 (``AttributeError: 'MessageFactory' object has no attribute 'GetPrototype'``); anything else
+    it writes to stderr is passed on."""
+    import contextlib
+    import io
+    import sys
+
+    buf = io.StringIO()
+    with contextlib.redirect_stderr(buf):
+        from mediapipe.python import solution_base
+        from mediapipe.python.solutions import hands as mp_hands
+    rest = "".join(line for line in buf.getvalue().splitlines(keepends=True) if _PROTOBUF_NOISE not in line)
+    if rest:
+        sys.stderr.write(rest)
+    return solution_base, mp_hands
+
+
 def _hands_class() -> Any:
     """``mp.solutions.hands.Hands`` with a calculator-option setter that works with protobuf >= 5 as well
     (MediaPipe 0.10.21 reads ``FieldDescriptor.label``, which newer protobuf removed)."""
-    from mediapipe.python import solution_base
-    from mediapipe.python.solutions import hands as mp_hands
+    solution_base, mp_hands = import_mediapipe_hands()
 
     class Hands(mp_hands.Hands):
         def _modify_calculator_options(self, config: Any, params: dict[str, Any]) -> None:

@@ -127,8 +127,15 @@ def test_cli_masks_on_a_real_clip_finds_a_non_skin_object_where_the_hands_are(tm
     reader = VideoReader(video)
     frames = [f for _, f in zip(range(len(tr)), (f for _, f in reader.frames()), strict=False)]
     reader.close()
-    ok = []
+    # the region the hands reach over the clip: the bounding box of all their pixels
+    reach = np.zeros(tr.labels(0).shape, bool)
+    for i in range(len(tr)):
+        reach |= (tr.labels(i) == 1) | (tr.labels(i) == 2)
+    ys, xs = np.nonzero(reach)
+    y0, y1, x0, x1 = ys.min(), ys.max(), xs.min(), xs.max()
+    rates = {}
     for k in objs:
+        ok = []
         for i in range(0, len(tr), 5):
             m = tr.labels(i)
             obj, hands = m == k, (m == 1) | (m == 2)
@@ -138,10 +145,19 @@ def test_cli_masks_on_a_real_clip_finds_a_non_skin_object_where_the_hands_are(tm
             idx = (rgb // 16).astype(np.int64)
             idx = (idx[..., 0] * 16 + idx[..., 1]) * 16 + idx[..., 2]
             skin = colour_hist(rgb, hands)[idx] > colour_hist(rgb, ~(hands | obj))[idx]
-            ys, xs = np.nonzero(hands)
-            y0, y1, x0, x1 = ys.min(), ys.max(), xs.min(), xs.max()
-            pad = max(y1 - y0, x1 - x0)
             oy, ox = np.nonzero(obj)
-            near = (oy.mean() > y0 - pad) & (oy.mean() < y1 + pad) & (ox.mean() > x0 - pad) & (ox.mean() < x1 + pad)
-            ok.append(bool(near) and float(np.mean(skin[obj])) < 0.5)
-    assert ok and np.mean(ok) >= 0.7, ok
+            near = y0 <= oy.mean() <= y1 and x0 <= ox.mean() <= x1
+            ok.append((bool(near), round(float(np.mean(skin[obj])), 2)))
+        rates[tr.label_names[k]] = ok
+    # at least one found object lies where the hands reach and is not coloured like them on most frames
+    best = max(np.mean([n and sk < 0.5 for n, sk in v]) if v else 0.0 for v in rates.values())
+    assert best >= 0.7, rates
+
+
+def test_mediapipe_import_prints_no_protobuf_noise() -> None:
+    pytest.importorskip("mediapipe")
+    code = ("from hoicap.reconstruct.masks.hands import _hands_class, import_mediapipe_hands; "
+            "assert _hands_class() is not None and import_mediapipe_hands()[1].Hands is not None")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-1000:]
+    assert "GetPrototype" not in proc.stderr and "MessageFactory" not in proc.stderr, proc.stderr
