@@ -834,7 +834,10 @@ class ClassicalTracker:
                     on_plate = np.zeros(rgb.shape[:2], bool)
                     if win is not None:
                         on_plate[win] = _on_plate(rgb[win], plate[win])
-                    veto = {k: on_plate for k in off_plate & set(priors)}
+                    # (not for a hand drawn from its landmarks on this frame: they say where it is, also where it
+                    # rested long enough to become part of the plate)
+                    veto = {k: on_plate for k in off_plate & set(priors)
+                            if not (priors[k][2] == "anchor" and priors[k][1] is not None)}
                 plate_full: list[np.ndarray] = []
                 above_i = self.above[i] if hasattr(self, "above") else None
                 motion = functools.partial(self._motion, flows, i, i - direction)
@@ -862,6 +865,18 @@ class ClassicalTracker:
                     for k in priors:
                         if k not in drawn:
                             veto[k] = held_by_hand | veto[k] if k in veto else held_by_hand
+                # a hand carried by the flow (its landmarks lost) never takes what another hand's landmark drawing
+                # covers on this frame: the drawing is this frame's evidence, the carried mask is stale (the two
+                # are the same colour, and a tie went to the carried hand, which then swallowed the seen one)
+                drawings = {k: p[0] for k, p in priors.items() if k in HAND_LABELS and p[2] == "anchor"
+                            and p[1] is not None}
+                for k, p in priors.items():
+                    others = [d for k2, d in drawings.items() if k2 != k]
+                    if k in HAND_LABELS and p[2] == "warp" and others:
+                        seen = np.logical_or.reduce(others)
+                        veto = dict(veto or {})
+                        veto[k] = seen | veto[k] if k in veto else seen
+                        cores[k] &= ~seen
                 # an object found automatically never takes what a hand's landmark drawing covers (grown by half a
                 # band): the hand's own edge the hand mask missed is skin, not the object
                 guarded = [x.label for x in active if x.auto and x.label in priors]
@@ -943,6 +958,7 @@ class ClassicalTracker:
                         m = m & ~veto[x.label]
                     if kind == "anchor":
                         st["since"] = 0
+                        st["lost"] = False  # an anchor says where it is: carry it on from here
                         st["ref"] = {"area": max(int(m.sum()), 1), "hist": _hist(rgb, m)}
                         if m.any():
                             models[x.label] = colour_hist(rgb, m) if x.label not in models else \
@@ -1167,7 +1183,8 @@ class ClassicalTracker:
         plane = None
         rejected: collections.Counter[str] = collections.Counter()
         self.auto_rejected = rejected  # why candidates were refused (the stage's info)
-        for i in range(frames.n - 1):
+        step = 1 if depth is not None else max(1, cfg.search_every)
+        for i in range(0, frames.n - 1, step):
             if len(found) >= cfg.max_auto:
                 break
             hands = (maps[i] == LABEL_LEFT_HAND) | (maps[i] == LABEL_RIGHT_HAND)

@@ -62,6 +62,9 @@ class ObjectConfig:
     #: also look for objects automatically when the clip has no depth (optical flow and frame differencing
     #: only; on real video this also picks up arms and clothes moving with the hand, so it is off by default)
     auto_without_depth: bool = True
+    #: without depth, new objects are looked for on every this many frames (speed: each frame costs a flow
+    #: analysis of every region moving with a hand; 2 lost the lifted mug of a synthetic clip, so 1)
+    search_every: int = 1
     #: a refined mask larger than this factor times its anchor's area is replaced by its warped mask
     max_growth: float = 2.5
     #: at most this many automatically found objects
@@ -82,6 +85,8 @@ class ObjectConfig:
     def __post_init__(self) -> None:
         if self.mode not in ("prompt", "auto", "both"):
             raise InputError(f"objects.mode must be prompt, auto or both, got {self.mode!r}")
+        if self.search_every < 1:
+            raise InputError(f"objects.search_every must be >= 1, got {self.search_every}")
 
 
 @dataclass(frozen=True)
