@@ -834,10 +834,7 @@ class ClassicalTracker:
                     on_plate = np.zeros(rgb.shape[:2], bool)
                     if win is not None:
                         on_plate[win] = _on_plate(rgb[win], plate[win])
-                    # (not for a hand drawn from its landmarks on this frame: they say where it is, also where it
-                    # rested long enough to become part of the plate)
-                    veto = {k: on_plate for k in off_plate & set(priors)
-                            if not (priors[k][2] == "anchor" and priors[k][1] is not None)}
+                    veto = {k: on_plate for k in off_plate & set(priors)}
                 plate_full: list[np.ndarray] = []
                 above_i = self.above[i] if hasattr(self, "above") else None
                 motion = functools.partial(self._motion, flows, i, i - direction)
