@@ -20,6 +20,8 @@
    and on the real 1280x720 clip (work size 640, MediaPipe hands), frames/s including everything.
 3. Real clips (../shared/data/real): hands found vs MediaPipe alone (static mode, full resolution, per frame),
    left/right swaps, contact sheets.
+4. ``--speed-real 640:fast,480:ultrafast``: only frames/s of the whole mask stage on 03_blocks (1280x720) per
+   work size and DIS flow preset, interleaved (run it with another checkout's interpreter for a baseline).
 
 The default seeds 0-2 are the evaluation seeds: the tracker's parameters were tuned on seeds 3-9, so report
 0-2 and use others to tune.

@@ -691,7 +691,7 @@ class ClassicalTracker:
         elif cfg.objects.mode in ("auto", "both"):
             found, maps = self._auto_objects(frames, flows, maps, depth, K, label, l2 * frames.scale)
             auto_info["found"] = [{"name": a.name, "frame": next(iter(a.anchors)), "why": w} for a, w in found]
-            auto_info["rejected"] = dict(getattr(self, "auto_rejected", {}))
+            auto_info["rejected"] = dict(self.auto_rejected)
             for inst, _ in found:
                 names[inst.label] = inst.name
         full = self._to_full(frames, maps)
@@ -1120,7 +1120,7 @@ class ClassicalTracker:
         sample = [j for j in range(0, frames.n, 4) if (tracked[j] == label).any()]
         if not sample:
             return "empty when tracked"
-        if not hasattr(self, "_skin_models"):
+        if self._skin_models is None:
             hand_px = [(frames.rgb(j), (maps[j] == LABEL_LEFT_HAND) | (maps[j] == LABEL_RIGHT_HAND))
                        for j in range(0, frames.n, 4)]
             skin = np.concatenate([im[m] for im, m in hand_px]) if hand_px else np.zeros((0, 3), np.uint8)
@@ -1180,6 +1180,7 @@ class ClassicalTracker:
         plane = None
         rejected: collections.Counter[str] = collections.Counter()
         self.auto_rejected = rejected  # why candidates were refused (the stage's info)
+        self._skin_models: tuple[np.ndarray, np.ndarray] | None = None  # this clip's, made on first use
         step = 1 if depth is not None else max(1, cfg.search_every)
         for i in range(0, frames.n - 1, step):
             if len(found) >= cfg.max_auto:
