@@ -1240,7 +1240,7 @@ class ClassicalTracker:
                 if found and (comp & cv2.dilate((claimed[i] >= first_label).astype(np.uint8), _disc(3)) > 0).any():
                     rejected["a piece of an object found before"] += 1
                     continue  # touches an object found before: a piece of it, not a new object
-                if float(np.mean(skin[comp])) > _SKIN_MAX:
+                if float(np.mean(skin[comp])) > (0.5 if use_depth else _SKIN_MAX):
                     rejected["skin-coloured"] += 1
                     continue  # coloured like the hand: a part of it the hand mask missed, or the arm
                 if not use_depth:
@@ -1265,7 +1265,7 @@ class ClassicalTracker:
                     if m.any() and float(np.mean(_shadow(frames.rgb(i), self.plate)[m])) > 0.5:
                         rejected["a shadow"] += 1
                         continue  # the plate darkened: the shadow of the hand or of what it carries
-                if m.sum() < min_px or float(np.mean(skin[m])) > _SKIN_MAX:
+                if m.sum() < min_px or (not use_depth and float(np.mean(skin[m])) > _SKIN_MAX):
                     rejected["refined: too small or skin-coloured"] += 1
                     continue
                 if not use_depth:
