@@ -106,6 +106,7 @@ def test_rgb_only_automatic_object_found_and_none_before_the_touch(synthetic_ses
 
 
 @pytest.mark.realdata
+@pytest.mark.slow
 def test_cli_masks_on_a_real_clip_finds_a_non_skin_object_where_the_hands_are(tmp_path: Path) -> None:
     """`hoicap masks clip.mp4` with no prompts on real tabletop footage: an automatic object, not skin-coloured,
     next to the hands (the cups the hands shuffle)."""
