@@ -59,8 +59,9 @@ class ObjectConfig:
 
     #: "prompt" (only prompted objects), "auto" (regions in contact with a hand that move with it), "both"
     mode: str = "both"
-    #: also look for objects automatically when the clip has no depth (optical flow and frame differencing
-    #: only; on real video this also picks up arms and clothes moving with the hand, so it is off by default)
+    #: also look for objects automatically when the clip has no depth (optical flow, frame differencing, the
+    #: background plate of a static camera, and checks against skin, shadows, the forearm and the hand's edge;
+    #: see docs/masks.md. On a handheld clip, without a plate, it can still take clothes next to the hand)
     auto_without_depth: bool = True
     #: without depth, new objects are looked for on every this many frames (speed: each frame costs a flow
     #: analysis of every region moving with a hand; 2 lost the lifted mug of a synthetic clip, so 1)
