@@ -10,6 +10,7 @@ and backward. All processing happens at ``work_size``; label maps come back at f
 
 from __future__ import annotations
 
+import collections
 import functools
 import time
 from collections.abc import Callable
@@ -405,6 +406,18 @@ def _area_limits(scores: np.ndarray, limits: list[tuple[float, float] | None]) -
                 scores[n] += t + 1e-4
 
 
+#: a hand drawn from landmarks whose skeleton core lies more than this fraction under other instances' cores is
+#: being swallowed by them (an object's warped mask slid over it), not partly hidden behind what it holds
+_SWALLOWED = 0.2
+#: an automatic object without depth: at most this fraction of its pixels may be coloured like the hand, and at
+#: least half of them must lie farther than ``_SLIVER`` px (work size) from it
+_SKIN_MAX, _SLIVER = 0.35, 6.0
+#: ... and, tracked through the clip, show apart from the hands on at least this many frames
+_APART_FRAMES = 3
+#: ... and match the background plate in at most this fraction of its tracked pixels (a table patch: nearly all)
+_PLATE_OBJECT = 0.85
+#: ... and lie on the forearms beyond the wrists in at most this fraction of its tracked pixels (the sleeve)
+_ARM_MAX = 0.15
 #: a pixel matches the background plate when no colour channel differs from it by more than this
 _PLATE_TOL = 16
 #: a shadow: the plate's texture, darker (1 = shadows are not the plate)
@@ -478,6 +491,17 @@ def _on_plate(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
     return on
 
 
+def _shadow(rgb: np.ndarray, plate: np.ndarray) -> np.ndarray:
+    """Pixels (bool [h, w]) that look like the plate in shadow: not brighter than it (gray level at most 0.9x the
+    plate's + 6) with about its chromaticity (each of r, g, b over their sum within 0.06, offset by 10 levels so
+    dark pixels are not pure noise): the shadow of a hand or of what it carries on the table."""
+    x = rgb.astype(np.float32) + 10.0
+    q = plate.astype(np.float32) + 10.0
+    sx, sq = x.sum(axis=2), q.sum(axis=2)
+    chroma = np.abs(x / sx[..., None] - q / sq[..., None]).max(axis=2)
+    return (sx <= 0.9 * sq + 18.0) & (chroma < 0.06)
+
+
 def _grow_in_depth_blobs(rgb: np.ndarray, masks: dict[int, np.ndarray], models: dict[int, np.ndarray],
                          bg_model: np.ndarray, above: np.ndarray, reach: int) -> None:
     """Give each instance the unclaimed pixels of the on-table blobs it touches (within ``reach`` px) whose colour
@@ -540,6 +564,8 @@ class _Instance:
     redetect: bool = True
     #: how far (px) a refined mask may reach beyond its prior (None = the refinement band)
     leash: int | None = None
+    #: found automatically: never takes what a hand's landmark drawing covers (the hand's own edge)
+    auto: bool = False
 
 
 class ClassicalTracker:
@@ -585,14 +611,37 @@ class ClassicalTracker:
                 "seconds": round(time.perf_counter() - t, 3)}
         return l2, l3, sc, info
 
+    @staticmethod
+    def _given_hands(frames: Frames, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                     dict[str, Any]]:
+        """Landmarks given by the caller (float [F, 2, 21, 2] px) as the tracker's hands (3D unknown: NaN)."""
+        from hoicap.errors import InputError
+        from hoicap.reconstruct.masks.result import empty_landmarks
+
+        lm = np.asarray(landmarks, np.float32)
+        if lm.shape != (frames.n, 2, 21, 2):
+            raise InputError(f"given hand landmarks must be [{frames.n}, 2, 21, 2] (frames, left/right, joints, "
+                             f"xy px), got {list(lm.shape)}")
+        l2, l3, sc = empty_landmarks(frames.n)
+        seen = np.isfinite(lm).all(axis=(2, 3))
+        l2[seen] = lm[seen]
+        sc[seen] = 1.0
+        return l2, l3, sc, {"detector": "given", "frames_with_detection": int(seen.any(axis=1).sum())}
+
     # -- the whole clip -------------------------------------------------------------------------------
     def run(self, frames: Frames, prompts: list[Prompt], depth: Callable[[int], np.ndarray | None] | None = None,
-            K: np.ndarray | None = None) -> dict[str, Any]:
-        """Track everything; returns label maps at full size, label names, landmarks and info."""
+            K: np.ndarray | None = None, landmarks: np.ndarray | None = None) -> dict[str, Any]:
+        """Track everything; returns label maps at full size, label names, landmarks and info.
+
+        ``landmarks`` (float32 [F, 2, 21, 2] full-size px, NaN = hand not seen): hand landmarks from the caller,
+        used instead of MediaPipe's (unless ``hands.detector`` is off)."""
         cfg = self.cfg
         t0 = time.perf_counter()
         flows = FlowCache(frames, cfg.flow)
-        l2, l3, sc, hand_info = self.detect_hands(frames)
+        if landmarks is not None and cfg.hands.detector != "off":
+            l2, l3, sc, hand_info = self._given_hands(frames, landmarks)
+        else:
+            l2, l3, sc, hand_info = self.detect_hands(frames)
         self._support(frames, depth, K)
         has_depth = any(a is not None for a in self.above)
         self.plate = background_plate(frames) if not has_depth else None
@@ -604,8 +653,11 @@ class ClassicalTracker:
             anchors: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
             for i in np.nonzero(~np.isnan(l2[:, s, 0, 0]))[0]:
                 xy = l2[i, s] * frames.scale
-                prior = landmark_mask(xy, (frames.h, frames.w), cfg.hands.finger_width).astype(bool)
-                sure = landmark_mask(xy, (frames.h, frames.w), cfg.hands.finger_width, 0.35).astype(bool)
+                hc = cfg.hands
+                prior = landmark_mask(xy, (frames.h, frames.w), hc.finger_width, 1.0, hc.wrist_length,
+                                      hc.wrist_width).astype(bool)
+                sure = landmark_mask(xy, (frames.h, frames.w), hc.finger_width, 0.35, 0.5 * hc.wrist_length,
+                                     hc.wrist_width).astype(bool)
                 anchors[int(i)] = (prior, sure)
             prompted = [p for p in prompts if p.name == HAND_LABELS[label]]
             for p in prompted:
@@ -637,8 +689,9 @@ class ClassicalTracker:
             auto_info["skipped"] = ("no depth: automatic objects from optical flow alone are off by default "
                                     "(objects.auto_without_depth = true turns them on); prompt the objects")
         elif cfg.objects.mode in ("auto", "both"):
-            found, maps = self._auto_objects(frames, flows, maps, depth, K, label)
+            found, maps = self._auto_objects(frames, flows, maps, depth, K, label, l2 * frames.scale)
             auto_info["found"] = [{"name": a.name, "frame": next(iter(a.anchors)), "why": w} for a, w in found]
+            auto_info["rejected"] = dict(self.auto_rejected)
             for inst, _ in found:
                 names[inst.label] = inst.name
         full = self._to_full(frames, maps)
@@ -784,18 +837,66 @@ class ClassicalTracker:
                     veto = {k: on_plate for k in off_plate & set(priors)}
                 plate_full: list[np.ndarray] = []
                 above_i = self.above[i] if hasattr(self, "above") else None
-                leashed = {x.label: x.leash for x in active}
                 motion = functools.partial(self._motion, flows, i, i - direction)
                 cores = {k: cv2.erode(p[0].astype(np.uint8), _disc(2)).astype(bool) for k, p in priors.items()}
+                # a hand drawn from its landmarks on this frame that another instance's core swallows (an object
+                # whose warped mask slid over the hand) keeps its skeleton's core: the others may not take it.
+                # A hand only partly covered (fingers behind the object it holds) is left to the refinement.
+                drawn = []
+                for k, p in priors.items():
+                    if k in HAND_LABELS and p[2] == "anchor" and p[1] is not None and p[1].any():
+                        covered = np.zeros(rgb.shape[:2], bool)
+                        for k2, c in cores.items():
+                            if k2 != k:
+                                covered |= c
+                        if np.mean(covered[p[1]]) > _SWALLOWED:
+                            drawn.append(k)
+                if drawn:
+                    held_by_hand = np.zeros(rgb.shape[:2], bool)
+                    for k in drawn:
+                        held_by_hand |= priors[k][1]
+                    for k in cores:
+                        if k not in drawn:
+                            cores[k] &= ~held_by_hand
+                    veto = dict(veto or {})
+                    for k in priors:
+                        if k not in drawn:
+                            veto[k] = held_by_hand | veto[k] if k in veto else held_by_hand
+                # a hand carried by the flow (its landmarks lost) never takes what another hand's landmark drawing
+                # covers on this frame: the drawing is this frame's evidence, the carried mask is stale (the two
+                # are the same colour, and a tie went to the carried hand, which then swallowed the seen one)
+                drawings = {k: p[0] for k, p in priors.items() if k in HAND_LABELS and p[2] == "anchor"
+                            and p[1] is not None}
+                for k, p in priors.items():
+                    others = [d for k2, d in drawings.items() if k2 != k]
+                    if k in HAND_LABELS and p[2] == "warp" and others:
+                        seen = np.logical_or.reduce(others)
+                        veto = dict(veto or {})
+                        veto[k] = seen | veto[k] if k in veto else seen
+                        cores[k] &= ~seen
+                # an object found automatically never takes what a hand's landmark drawing covers (grown by half a
+                # band): the hand's own edge the hand mask missed is skin, not the object
+                guarded = [x.label for x in active if x.auto and x.label in priors]
+                hand_drawn = [p[0] for k, p in priors.items() if k in HAND_LABELS and p[2] == "anchor"
+                              and p[1] is not None]
+                if guarded and hand_drawn:
+                    near_hand = _within(np.logical_or.reduce(hand_drawn), max(2, self.cfg.band // 2))
+                    veto = dict(veto or {})
+                    for k in guarded:
+                        veto[k] = near_hand | veto[k] if k in veto else near_hand
+                    for k in guarded:
+                        cores[k] &= ~near_hand
                 results: dict[int, np.ndarray] = {}
                 joint: dict[int, np.ndarray] = {}
                 if self.refine == "colour":
                     todo = {k: p[0] & ~bg for k, p in priors.items()
                             if p[2] == "warp" or (p[2] == "anchor" and p[1] is not None)}
                     todo = {k: v for k, v in todo.items() if k in models}
-                    if above_i is None:  # hands drawn from landmarks, without depth: GrabCut, whose colour
-                        # models are fitted anew on every frame, follows real skin under changing light
-                        todo = {k: v for k, v in todo.items() if leashed.get(k) is None}
+                    # hands drawn from landmarks (without depth too) are assigned jointly with the others: their
+                    # colour model is refreshed from every landmark frame (half old, half new), so it follows the
+                    # light; the joint assignment keeps a hand's mask off the objects and the other hand, where
+                    # GrabCut per hand (the previous choice without depth) let them overlap (RGB-only hands J
+                    # 0.784 -> 0.821 on the tuning seed 3)
                     # a hand keeps near its last area: it cannot double in one frame (spill onto its shadow or a
                     # skin-coloured surface), nor lose most of itself to the other, same-coloured hand
                     # (with depth, table and walls are background already: a hand that comes out from behind the
@@ -850,8 +951,11 @@ class ClassicalTracker:
                     else:
                         m = grabcut_refine(rgb, prior & ~forbid, self.cfg.band, self.cfg.grabcut_iters, sure, forbid,
                                        self.cfg.grabcut_pixels)
+                    if x.auto and veto is not None and x.label in veto:
+                        m = m & ~veto[x.label]
                     if kind == "anchor":
                         st["since"] = 0
+                        st["lost"] = False  # an anchor says where it is: carry it on from here
                         st["ref"] = {"area": max(int(m.sum()), 1), "hist": _hist(rgb, m)}
                         if m.any():
                             models[x.label] = colour_hist(rgb, m) if x.label not in models else \
@@ -983,11 +1087,90 @@ class ClassicalTracker:
             return None
         return grabcut_refine(rgb, best[1], self.cfg.band, max(1, self.cfg.grabcut_iters), None, forbid)
 
+    def _stands_apart(self, tracked: np.ndarray, maps: np.ndarray, label: int, landmarks: np.ndarray | None,
+                      min_px: float) -> bool:
+        """Whether an automatic object (``label`` in the label maps ``tracked`` [F, h, w]) shows apart from the
+        hands on at least ``_APART_FRAMES`` frames: at least half of its pixels farther than 2 x ``_SLIVER`` px
+        from the hand masks of ``maps`` and their landmark drawings. An object held or moved by a hand does
+        (it stood somewhere before, it is put down, or it is larger than the hand's edge); a strip of the
+        hand's shaded edge or its shadow, moving with it all along, never does."""
+        apart = 0
+        shape = tracked.shape[1:]
+        for j in range(len(tracked)):
+            obj = tracked[j] == label
+            if obj.sum() < min_px:
+                continue
+            hands = (maps[j] == LABEL_LEFT_HAND) | (maps[j] == LABEL_RIGHT_HAND)
+            if landmarks is not None:
+                hands |= self._drawn_hands(landmarks[j], shape)
+            if float(np.mean(_distance(hands)[obj] > 2 * _SLIVER)) >= 0.5:
+                apart += 1
+                if apart >= _APART_FRAMES:
+                    return True
+        return False
+
+    def _tracked_unlike_object(self, frames: Frames, tracked: np.ndarray, maps: np.ndarray, label: int,
+                               landmarks: np.ndarray | None = None) -> str:
+        """Why an automatic object tracked through the clip (``label`` in ``tracked`` [F, h, w]) is no object, or
+        "": over every 4th frame, most of its pixels coloured like the clip's hands (the skin model of all hand
+        masks, against everything else: fingertips the detector missed), or, on a static camera, most of its
+        pixels matching the background plate (a patch of the table the flow slid over), or touching the image border
+        on most frames or lying along the forearms beyond the wrists (``landmarks`` [F, 2, 21, 2] px at work
+        size; more than ``_ARM_MAX`` of its pixels): the sleeve or the clothes the flow followed from the arm."""
+        sample = [j for j in range(0, frames.n, 4) if (tracked[j] == label).any()]
+        if not sample:
+            return "empty when tracked"
+        if self._skin_models is None:
+            hand_px = [(frames.rgb(j), (maps[j] == LABEL_LEFT_HAND) | (maps[j] == LABEL_RIGHT_HAND))
+                       for j in range(0, frames.n, 4)]
+            skin = np.concatenate([im[m] for im, m in hand_px]) if hand_px else np.zeros((0, 3), np.uint8)
+            rest = np.concatenate([im[~m][::7] for im, m in hand_px]) if hand_px else np.zeros((0, 3), np.uint8)
+            self._skin_models = (colour_hist(skin[None], np.ones((1, len(skin)), bool)),
+                                 colour_hist(rest[None], np.ones((1, len(rest)), bool)))
+        skin_model, rest_model = self._skin_models
+        skin_px = plate_px = total = border = arm_px = 0
+        for j in sample:
+            obj = tracked[j] == label
+            border += int(obj[0].any() or obj[-1].any() or obj[:, 0].any() or obj[:, -1].any())
+            if landmarks is not None:
+                arm_px += int((obj & _forearms(landmarks[j], obj.shape)).sum())
+            rgb = frames.rgb(j)
+            idx = _bin_index(rgb[obj])
+            skin_px += int((skin_model[idx] > rest_model[idx]).sum())
+            if self.plate is not None:
+                plate_px += int(_on_plate(rgb, self.plate)[obj].sum())
+            total += int(obj.sum())
+        if skin_px > _SKIN_MAX * total:
+            return "tracked: skin-coloured"
+        if border > 0.5 * len(sample):
+            return "tracked: enters from the border"  # the arm, the sleeve, the clothes
+        if arm_px > _ARM_MAX * total:
+            return "tracked: along the forearm"
+        log.debug("automatic object %d: skin %.2f, plate %.2f", label, skin_px / total, plate_px / total)
+        if plate_px > _PLATE_OBJECT * total:
+            return "tracked: mostly the background plate"
+        return ""
+
+    def _drawn_hands(self, landmarks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """The landmark drawings (bool [h, w]) of the hands seen on a frame (landmarks [2, 21, 2] px at work
+        size, NaN = not seen)."""
+        hc = self.cfg.hands
+        out = np.zeros(shape, bool)
+        for xy in landmarks:
+            if np.isfinite(xy).all():
+                out |= landmark_mask(xy, shape, hc.finger_width, 1.0, hc.wrist_length, hc.wrist_width).astype(bool)
+        return out
+
     # -- automatic objects ----------------------------------------------------------------------------
     def _auto_objects(self, frames: Frames, flows: FlowCache, maps: np.ndarray,
                       depth: Callable[[int], np.ndarray | None] | None, K: np.ndarray | None,
-                      first_label: int) -> tuple[list[tuple[_Instance, str]], np.ndarray]:
-        """Regions in contact with a hand that move with it (flow), or stand on the table next to it (depth)."""
+                      first_label: int, landmarks: np.ndarray | None = None
+                      ) -> tuple[list[tuple[_Instance, str]], np.ndarray]:
+        """Regions in contact with a hand that move with it (flow), or stand on the table next to it (depth).
+
+        Without depth, on a static camera's background plate, a candidate must also not look like the plate
+        (the table's texture the flow slid over, a shadow) and lie off the forearm: the band beyond each
+        hand's wrist (``landmarks`` [F, 2, 21, 2] at work size) is the arm or the sleeve, not an object."""
         cfg = self.cfg.objects
         hw = frames.h * frames.w
         min_px = cfg.min_area * hw
@@ -995,7 +1178,11 @@ class ClassicalTracker:
         claimed = maps.copy()
         label = first_label
         plane = None
-        for i in range(frames.n - 1):
+        rejected: collections.Counter[str] = collections.Counter()
+        self.auto_rejected = rejected  # why candidates were refused (the stage's info)
+        self._skin_models: tuple[np.ndarray, np.ndarray] | None = None  # this clip's, made on first use
+        step = 1 if depth is not None else max(1, cfg.search_every)
+        for i in range(0, frames.n - 1, step):
             if len(found) >= cfg.max_auto:
                 break
             hands = (maps[i] == LABEL_LEFT_HAND) | (maps[i] == LABEL_RIGHT_HAND)
@@ -1010,6 +1197,7 @@ class ClassicalTracker:
             hand_area = int(hands.sum())
             idx = _bin_index(frames.rgb(i))
             skin = colour_hist(frames.rgb(i), hands)[idx] > colour_hist(frames.rgb(i), ~near)[idx]
+            hand_dist = _distance(hands)
             use_depth = False
             d = depth(i) if depth is not None else None
             if d is not None and K is not None:
@@ -1018,52 +1206,113 @@ class ClassicalTracker:
                     cand = above & (claimed[i] == 0) & ~hands
                     why = "stands above the table plane next to the hand (depth, RANSAC)"
                     use_depth = True
+            off_plate = None
             if not use_depth:
                 if hand_speed < 1.0:  # a still hand moves nothing
                     continue
                 cand = (mag > 0.4 * hand_speed) & (claimed[i] == 0)
                 why = "in contact with the hand and moving with it (optical flow)"
+                if self.plate is not None:
+                    off_plate = ~_on_plate(frames.rgb(i), self.plate)
+                    cand &= off_plate
+                    why += ", not the background plate"
+                if landmarks is not None:
+                    cand &= ~_forearms(landmarks[i], (frames.h, frames.w))
+                    drawn = self._drawn_hands(landmarks[i], (frames.h, frames.w))
+                    cand &= ~_within(drawn, max(2, self.cfg.band // 2))
+                    hand_dist = _distance(hands | drawn)
             cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(2))
             n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
             for k in range(1, n):
                 area = stats[k, cv2.CC_STAT_AREA]
                 if area < min_px or area > min(0.25 * hw, 3 * hand_area):
+                    rejected["size"] += 1
                     continue
                 x, y, bw, bh = stats[k, :4]
                 edges = (x == 0) + (y == 0) + (x + bw >= frames.w) + (y + bh >= frames.h)
                 if edges >= 2 or (edges and not use_depth):
+                    rejected["enters from the border"] += 1
                     continue  # enters from the border: background or an arm, not an object in the hand
                 comp = cc == k
                 if not (comp & near).any():
+                    rejected["not touching a hand"] += 1
                     continue
                 if found and (comp & cv2.dilate((claimed[i] >= first_label).astype(np.uint8), _disc(3)) > 0).any():
+                    rejected["a piece of an object found before"] += 1
                     continue  # touches an object found before: a piece of it, not a new object
-                if float(np.mean(skin[comp])) > 0.5:
+                if float(np.mean(skin[comp])) > (0.5 if use_depth else _SKIN_MAX):
+                    rejected["skin-coloured"] += 1
                     continue  # coloured like the hand: a part of it the hand mask missed, or the arm
                 if not use_depth:
                     v = np.median(rel[comp], axis=0)
                     cos = float(v @ hand_v / (np.linalg.norm(v) * hand_speed + 1e-9))
                     ratio = float(np.linalg.norm(v) / (hand_speed + 1e-9))
                     if cos < 0.7 or not 0.4 <= ratio <= 2.5:
+                        rejected["does not move with the hand"] += 1
                         continue  # does not move with the hand
                     diff = cv2.absdiff(frames.gray(i), frames.gray(i + 1))
                     if float(np.mean(diff[comp])) < 10.0:
+                        rejected["the image does not change"] += 1
                         continue  # the image does not change there: flow bled over from the hand
                     if not self._moves_on(frames, flows, comp, i, 2 * hand_speed, 0.4 * hand_speed):
+                        rejected["does not move on"] += 1
                         continue  # a flicker of the flow, not an object carried along
                 m = grabcut_refine(frames.rgb(i), comp, self.cfg.band, max(1, self.cfg.grabcut_iters), None,
                                    claimed[i] > 0)
-                if m.sum() < min_px:
+                if off_plate is not None:
+                    m &= off_plate
+                    m = _largest(m) if m.any() else m
+                    if m.any() and float(np.mean(_shadow(frames.rgb(i), self.plate)[m])) > 0.5:
+                        rejected["a shadow"] += 1
+                        continue  # the plate darkened: the shadow of the hand or of what it carries
+                if m.sum() < min_px or (not use_depth and float(np.mean(skin[m])) > _SKIN_MAX):
+                    rejected["refined: too small or skin-coloured"] += 1
                     continue
+                if not use_depth:
+                    ys, xs = np.nonzero(m)
+                    if ys.min() == 0 or xs.min() == 0 or ys.max() == frames.h - 1 or xs.max() == frames.w - 1:
+                        rejected["refined: reaches the border"] += 1
+                        continue  # the arm or the sleeve the refinement followed out of the image
+                    if float(np.mean(hand_dist[m] > _SLIVER)) < 0.5:
+                        rejected["a sliver along the hand"] += 1
+                        continue  # the hand's own edge (mixed pixels, its shadowed side), not an object
                 name = f"object_{label - first_label + 1}"
-                inst = _Instance(label, name, {i: (m, None)})
-                found.append((inst, why))
+                inst = _Instance(label, name, {i: (m, None)}, auto=True)
                 # track it through the clip now, so later candidates that are this object are not taken again
-                claimed = self._track_all(frames, flows, [inst], claimed)
+                tracked = self._track_all(frames, flows, [inst], claimed)
+                if not use_depth:
+                    if not self._stands_apart(tracked, maps, label, landmarks, min_px):
+                        rejected["never apart from the hand"] += 1
+                        continue  # the hand's own edge or its shadow, which moves with it all along
+                    why_not = self._tracked_unlike_object(frames, tracked, maps, label, landmarks)
+                    if why_not:
+                        rejected[why_not] += 1
+                        continue
+                found.append((inst, why))
+                claimed = tracked
                 label += 1
                 if len(found) >= cfg.max_auto:
                     break
         return found, claimed
+
+
+#: the forearm beyond a hand's wrist, in palm lengths (wrist to middle MCP): how far and how wide
+_FOREARM_LENGTH, _FOREARM_WIDTH = 4.0, 1.2
+
+
+def _forearms(landmarks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Pixels (bool [h, w]) of the forearms beyond the wrists of the hands seen on a frame (landmarks [2, 21, 2]
+    px, NaN = not seen): a band from each wrist away from its middle MCP, where the arm or sleeve is."""
+    m = np.zeros(shape, np.uint8)
+    for xy in landmarks:
+        if not np.isfinite(xy).all():
+            continue
+        palm = max(4.0, float(np.linalg.norm(xy[9] - xy[0])))
+        d = (xy[0] - xy[9]) / palm
+        a = np.round(xy[0] + 0.3 * palm * d).astype(np.int32)
+        b = np.round(xy[0] + _FOREARM_LENGTH * palm * d).astype(np.int32)
+        cv2.line(m, tuple(a), tuple(b), 1, max(1, int(round(_FOREARM_WIDTH * palm))))
+    return m.astype(bool)
 
 
 @functools.lru_cache(maxsize=4)

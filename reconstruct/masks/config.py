@@ -30,6 +30,11 @@ class HandConfig:
     mirrored: bool = False
     #: finger thickness as a fraction of the wrist-to-middle-MCP length
     finger_width: float = 0.28
+    #: the hand mask includes the wrist: this many palm lengths (wrist to middle MCP) beyond the wrist
+    #: landmark, where the forearm is cut (0 = cut at the wrist landmark)
+    wrist_length: float = 0.6
+    #: width of the wrist as a fraction of the palm length
+    wrist_width: float = 0.45
     #: refine the landmark mask with GrabCut (else the skeleton/hull mask is used as is)
     refine: bool = True
     #: frames a hand identity is kept (by position) after its detection was lost
@@ -54,9 +59,13 @@ class ObjectConfig:
 
     #: "prompt" (only prompted objects), "auto" (regions in contact with a hand that move with it), "both"
     mode: str = "both"
-    #: also look for objects automatically when the clip has no depth (optical flow and frame differencing
-    #: only; on real video this also picks up arms and clothes moving with the hand, so it is off by default)
-    auto_without_depth: bool = False
+    #: also look for objects automatically when the clip has no depth (optical flow, frame differencing, the
+    #: background plate of a static camera, and checks against skin, shadows, the forearm and the hand's edge;
+    #: see docs/masks.md. On a handheld clip, without a plate, it can still take clothes next to the hand)
+    auto_without_depth: bool = True
+    #: without depth, new objects are looked for on every this many frames (speed: each frame costs a flow
+    #: analysis of every region moving with a hand; 2 lost the lifted mug of a synthetic clip, so 1)
+    search_every: int = 1
     #: a refined mask larger than this factor times its anchor's area is replaced by its warped mask
     max_growth: float = 2.5
     #: at most this many automatically found objects
@@ -77,6 +86,8 @@ class ObjectConfig:
     def __post_init__(self) -> None:
         if self.mode not in ("prompt", "auto", "both"):
             raise InputError(f"objects.mode must be prompt, auto or both, got {self.mode!r}")
+        if self.search_every < 1:
+            raise InputError(f"objects.search_every must be >= 1, got {self.search_every}")
 
 
 @dataclass(frozen=True)
@@ -102,9 +113,7 @@ class MaskConfig:
     #: DIS optical flow preset: "ultrafast", "fast" or "medium"
     flow: str = "fast"
     #: how a warped mask is snapped to the frame: "grabcut" (per instance), "colour" (all instances at once,
-    #: each with the colour model of its anchors; better when instances touch), "auto" (colour; hands drawn
-    #: from MediaPipe landmarks in a clip without depth get GrabCut, which follows real skin under changing
-    #: light)
+    #: each with the colour model of its anchors; better when instances touch), "auto" (= colour)
     refine: str = "auto"
     #: GrabCut iterations per refinement (0 = flow warping only)
     grabcut_iters: int = 2

@@ -41,11 +41,32 @@ class Detection:
     score: float
 
 
+#: what ``import mediapipe`` 0.10.21 prints under protobuf >= 5 (harmless: the hand graph does not need it)
+_PROTOBUF_NOISE = "'MessageFactory' object has no attribute 'GetPrototype'"
+
+
+def import_mediapipe_hands() -> tuple[Any, Any]:
+    """``(solution_base, solutions.hands)`` of MediaPipe, imported without the one harmless line it prints under
+    protobuf >= 5 (``AttributeError: 'MessageFactory' object has no attribute 'GetPrototype'``); anything else
+    it writes to stderr is passed on."""
+    import contextlib
+    import io
+    import sys
+
+    buf = io.StringIO()
+    with contextlib.redirect_stderr(buf):
+        from mediapipe.python import solution_base
+        from mediapipe.python.solutions import hands as mp_hands
+    rest = "".join(line for line in buf.getvalue().splitlines(keepends=True) if _PROTOBUF_NOISE not in line)
+    if rest:
+        sys.stderr.write(rest)
+    return solution_base, mp_hands
+
+
 def _hands_class() -> Any:
     """``mp.solutions.hands.Hands`` with a calculator-option setter that works with protobuf >= 5 as well
     (MediaPipe 0.10.21 reads ``FieldDescriptor.label``, which newer protobuf removed)."""
-    from mediapipe.python import solution_base
-    from mediapipe.python.solutions import hands as mp_hands
+    solution_base, mp_hands = import_mediapipe_hands()
 
     class Hands(mp_hands.Hands):
         def _modify_calculator_options(self, config: Any, params: dict[str, Any]) -> None:
@@ -197,19 +218,27 @@ def _box_iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(inter / union) if union > 0 else 0.0
 
 
-def landmark_mask(xy: np.ndarray, shape: tuple[int, int], finger_width: float, scale: float = 1.0) -> np.ndarray:
-    """uint8 mask [H, W] of a hand drawn from its 21 landmarks [21, 2] (px): palm polygon, thick bones and
-    fingertip discs; ``finger_width`` is a fraction of the palm length, ``scale`` multiplies it."""
+def landmark_mask(xy: np.ndarray, shape: tuple[int, int], finger_width: float, scale: float = 1.0,
+                  wrist_length: float = 0.0, wrist_width: float = 0.45) -> np.ndarray:
+    """uint8 mask [H, W] of a hand drawn from its 21 landmarks [21, 2] (px): palm polygon, thick bones,
+    fingertip discs and, with ``wrist_length`` > 0, the wrist: a bar of that length beyond the wrist landmark
+    (away from the middle MCP) and ``wrist_width`` wide, both fractions of the palm length; the forearm
+    is cut there. ``finger_width`` is a fraction of the palm length, ``scale`` multiplies the widths."""
     import cv2
 
     m = np.zeros(shape, np.uint8)
     if np.isnan(xy).any():
         return m
-    t = max(1, int(round(finger_width * scale * _hand_size(xy))))
+    palm = _hand_size(xy)
+    t = max(1, int(round(finger_width * scale * palm)))
     p = np.round(xy).astype(np.int32)
     cv2.fillConvexPoly(m, cv2.convexHull(p[list(PALM)]), 1)
     for a, b in BONES:
         cv2.line(m, tuple(p[a]), tuple(p[b]), 1, t)
     for j in (4, 8, 12, 16, 20):
         cv2.circle(m, tuple(p[j]), max(1, t // 2), 1, -1)
+    if wrist_length > 0:
+        d = (xy[0] - xy[9]) / max(1e-6, float(np.linalg.norm(xy[0] - xy[9])))
+        end = np.round(xy[0] + d * wrist_length * palm).astype(np.int32)
+        cv2.line(m, tuple(p[0]), tuple(end), 1, max(1, int(round(wrist_width * scale * palm))))
     return m
