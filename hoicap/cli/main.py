@@ -129,24 +129,6 @@ def _check_session_frames(obj: Any) -> None:
                           f"lists them, `hoicap session repair {obj.root}` keeps the complete frames")
 
 
-def _protobuf_compat() -> None:
-    """Give protobuf >= 5 back the ``MessageFactory.GetPrototype`` that MediaPipe 0.10.21's native bindings call
-    when they are imported (protobuf 5 removed it; without it every ``import mediapipe`` prints
-    ``AttributeError: 'MessageFactory' object has no attribute 'GetPrototype'``). protobuf cannot be pinned
-    below 5 for MediaPipe: flax's orbax-checkpoint and the Google API packages need >= 6. The method does what
-    protobuf 4's did: the message class of a descriptor (``message_factory.GetMessageClass``)."""
-    try:
-        from google.protobuf import message_factory
-    except ImportError:  # no protobuf, no MediaPipe: nothing to mend
-        return
-    if not hasattr(message_factory.MessageFactory, "GetPrototype"):
-        def get_prototype(self: Any, descriptor: Any) -> Any:
-            return message_factory.GetMessageClass(descriptor)
-
-        message_factory.MessageFactory.GetPrototype = get_prototype
-
-
-_protobuf_compat()
 
 
 def _mount_stages() -> None:

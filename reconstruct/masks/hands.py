@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,26 +43,57 @@ class Detection:
     score: float
 
 
-#: what ``import mediapipe`` 0.10.21 prints under protobuf >= 5 (harmless: the hand graph does not need it)
-_PROTOBUF_NOISE = "'MessageFactory' object has no attribute 'GetPrototype'"
+def protobuf_compat() -> None:
+    """Give protobuf >= 5 back the ``MessageFactory.GetPrototype`` that MediaPipe 0.10.21's native bindings call
+    when they are imported (protobuf 5 removed it; without it every ``import mediapipe`` prints
+    ``AttributeError: 'MessageFactory' object has no attribute 'GetPrototype'``). protobuf cannot be pinned
+    below 5 for MediaPipe: flax's orbax-checkpoint and the Google API packages need >= 6. The method does what
+    protobuf 4's did: the message class of a descriptor (``message_factory.GetMessageClass``)."""
+    try:
+        from google.protobuf import message_factory
+    except ImportError:  # no protobuf, no MediaPipe: nothing to mend
+        return
+    if not hasattr(message_factory.MessageFactory, "GetPrototype"):
+        def get_prototype(self: Any, descriptor: Any) -> Any:
+            return message_factory.GetMessageClass(descriptor)
+
+        message_factory.MessageFactory.GetPrototype = get_prototype
 
 
 def import_mediapipe_hands() -> tuple[Any, Any]:
-    """``(solution_base, solutions.hands)`` of MediaPipe, imported without the one harmless line it prints under
-    protobuf >= 5 (``AttributeError: 'MessageFactory' object has no attribute 'GetPrototype'``); anything else
-    it writes to stderr is passed on."""
-    import contextlib
-    import io
+    """``(solution_base, solutions.hands)`` of MediaPipe, imported after :func:`protobuf_compat` (so that it prints
+    nothing under protobuf >= 5)."""
+    protobuf_compat()
+    from mediapipe.python import solution_base
+    from mediapipe.python.solutions import hands as mp_hands
+
+    return solution_base, mp_hands
+
+
+@contextlib.contextmanager
+def native_stderr_quiet() -> Iterator[None]:
+    """Send file descriptor 2 to /dev/null for the duration: MediaPipe's C++ graph writes absl/glog warnings
+    there when it starts and on its first image ("All log messages before absl::InitializeLog() ...",
+    "Feedback manager requires a model with a single signature ...", "Using NORM_RECT without IMAGE_DIMENSIONS
+    ..."), which environment variables do not silence. Python exceptions still propagate (and are printed after
+    the descriptor is restored)."""
+    import os
     import sys
 
-    buf = io.StringIO()
-    with contextlib.redirect_stderr(buf):
-        from mediapipe.python import solution_base
-        from mediapipe.python.solutions import hands as mp_hands
-    rest = "".join(line for line in buf.getvalue().splitlines(keepends=True) if _PROTOBUF_NOISE not in line)
-    if rest:
-        sys.stderr.write(rest)
-    return solution_base, mp_hands
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no real descriptor 2 (an embedding host): nothing to quiet
+        yield
+        return
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
 
 
 def _hands_class() -> Any:
@@ -100,15 +133,22 @@ class MediaPipeHands:
         os.environ.setdefault("GLOG_minloglevel", "2")
         logging.getLogger("absl").setLevel(logging.ERROR)
         self.cfg = cfg
-        self._hands = _hands_class()(static_image_mode=static, max_num_hands=2,
-                                     model_complexity=cfg.model_complexity,
-                                     min_detection_confidence=cfg.min_detection_confidence,
-                                     min_tracking_confidence=cfg.min_tracking_confidence)
+        with native_stderr_quiet():
+            self._hands = _hands_class()(static_image_mode=static, max_num_hands=2,
+                                         model_complexity=cfg.model_complexity,
+                                         min_detection_confidence=cfg.min_detection_confidence,
+                                         min_tracking_confidence=cfg.min_tracking_confidence)
+        self._started = False
 
     def detect(self, rgb: np.ndarray) -> list[Detection]:
         """Hands in an RGB uint8 image [H, W, 3]."""
         H, W = rgb.shape[:2]
-        res = self._hands.process(np.ascontiguousarray(rgb))
+        if not self._started:  # the graph's first image prints its start-up warnings
+            with native_stderr_quiet():
+                res = self._hands.process(np.ascontiguousarray(rgb))
+            self._started = True
+        else:
+            res = self._hands.process(np.ascontiguousarray(rgb))
         out: list[Detection] = []
         for lm, wl, hd in zip(res.multi_hand_landmarks or [], res.multi_hand_world_landmarks or [],
                               res.multi_handedness or [], strict=False):

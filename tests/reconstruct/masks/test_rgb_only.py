@@ -162,3 +162,22 @@ def test_mediapipe_import_prints_no_protobuf_noise() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-1000:]
     assert "GetPrototype" not in proc.stderr and "MessageFactory" not in proc.stderr, proc.stderr
+
+
+def test_mediapipe_graph_start_is_quiet_and_still_detects() -> None:
+    """The C++ graph's start-up warnings (absl/glog on descriptor 2) are kept out of the user's log, while a
+    hand in a real photo is still found and stderr works again afterwards."""
+    pytest.importorskip("mediapipe")
+    from hoicap.reconstruct.masks.hands import mediapipe_available
+
+    photo = Path(__file__).resolve().parents[3] / ".." / "shared" / "data" / "real" / "hands" / "hamer_test1.jpg"
+    if not mediapipe_available() or not photo.is_file():
+        pytest.skip("needs MediaPipe 0.10.21 and ../shared/data/real/hands")
+    code = ("import sys; from hoicap.io import read_rgb; from hoicap.reconstruct.masks.config import HandConfig; "
+            "from hoicap.reconstruct.masks.hands import MediaPipeHands; "
+            f"h = MediaPipeHands(HandConfig(), static=True); n = len(h.detect(read_rgb({str(photo)!r}))); "
+            "h.detect(read_rgb(" + repr(str(photo)) + ")); print('hands', n); sys.stderr.write('after\\n')")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-1000:]
+    assert "hands 0" not in proc.stdout and "hands" in proc.stdout
+    assert proc.stderr.strip() == "after", proc.stderr[-2000:]
