@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from hoicap.errors import InputError
 from hoicap.formats.session import Session
 from hoicap.reconstruct.config import ReconstructConfig
+
+if TYPE_CHECKING:
+    from hoicap.reconstruct.poses.motion import CameraMotion
 
 
 def _is_rig(session: Session) -> bool:
@@ -17,8 +22,19 @@ def _static_calibrated(session: Session) -> bool:
     return src.get("kind") == "synthetic" and src.get("camera_path") == "static"
 
 
-def choose_poses(cfg: ReconstructConfig, session: Session, camera: str) -> tuple[str, str]:
-    """(pose source, why)."""
+def needs_camera_motion(cfg: ReconstructConfig, session: Session, camera: str) -> bool:
+    """Poses 'auto' on one RGB camera without depth, poses, calibrated rig or a "static" note in the session (a
+    video, not a photo collection): whether the camera moves (:func:`hoicap.reconstruct.poses.motion.camera_motion`)
+    decides the pose path."""
+    cam = session.camera(camera)
+    return (cfg.poses.source == "auto" and "poses" not in cam.streams and not _is_rig(session)
+            and not _static_calibrated(session) and not cam.has_depth and not cam.collection)
+
+
+def choose_poses(cfg: ReconstructConfig, session: Session, camera: str, motion: CameraMotion | None = None
+                 ) -> tuple[str, str]:
+    """(pose source, why). ``motion``: the camera's motion where :func:`needs_camera_motion` (static -> 'static',
+    the camera frame as the world; moving or partly moving -> 'sfm')."""
     req = cfg.poses.source
     cam = session.camera(camera)
     if req != "auto":
@@ -31,7 +47,12 @@ def choose_poses(cfg: ReconstructConfig, session: Session, camera: str) -> tuple
         return "rig", "a static calibrated camera (the session says so): world = the camera's rig frame"
     if cam.has_depth:
         return "rgbd-odometry", "one RGB-D camera without poses: Open3D RGB-D odometry with a pose graph"
-    return "sfm", "one RGB camera without poses: SfM (pycolmap); refused when the camera does not move"
+    if motion is not None and motion.decision == "static":
+        return "static", f"one RGB camera that does not move ({motion.why()}): world = the camera frame"
+    if motion is not None:
+        return "sfm", (f"one RGB camera, {motion.decision} ({motion.why()}): SfM (pycolmap); the static path where "
+                       "SfM cannot pose it")
+    return "sfm", "one RGB camera without poses: SfM (pycolmap)"
 
 
 def mixed_sizes_depth(cfg: ReconstructConfig, session: Session, camera: str) -> str | None:

@@ -90,16 +90,99 @@ def _record_aside(source: Any, target: Path) -> None:
     hio.replace_directory(partial, target)
 
 
-def provisional_K(width: int, height: int) -> np.ndarray:
-    """A guess of K for a camera without intrinsics: focal 1.2 x the long side (COLMAP's default), centred."""
-    f = 1.2 * max(width, height)
+#: the field of view (degrees) assumed across the long side of an image whose camera has no intrinsics and whose
+#: file states no focal length: a phone's main camera (26 mm equivalent: 69 deg across a 4:3 sensor, a little less
+#: in stabilised 16:9 video) and a webcam (a C920: 70 deg across 16:9) are 60-70 deg wide; 65 deg is within ~10 %
+#: of their focal lengths (COLMAP's own start, 1.2 x the long side, is a 45 deg lens)
+DEFAULT_FOV_DEG = 65.0
+#: the diagonal of a 35 mm frame (mm): a 35 mm-equivalent focal length is defined over it
+FRAME_35MM_DIAGONAL = float(np.hypot(36.0, 24.0))
+
+
+def provisional_K(width: int, height: int, fov_deg: float = DEFAULT_FOV_DEG) -> np.ndarray:
+    """A guess of K [3, 3] (pixels) for a camera without intrinsics: ``fov_deg`` across the long side, centred."""
+    f = 0.5 * max(width, height) / np.tan(np.radians(fov_deg) / 2)
     return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+
+
+def _focal_35mm(path: Path) -> tuple[float, str] | None:
+    """A 35 mm-equivalent focal length (mm) stated by the file at ``path`` and where it was found: a video's
+    container metadata (QuickTime ``com.apple.quicktime.camera.focal_length.35mm_equivalent`` and any key naming a
+    35 mm focal length) or the EXIF ``FocalLengthIn35mmFilm`` of an image (the first of an image folder)."""
+    from hoicap.capture.sources.files import IMAGE_EXTS
+
+    if path.is_dir():
+        images = sorted(f for f in path.iterdir() if f.suffix.lower() in IMAGE_EXTS)
+        path = images[0] if images else path
+    if not path.is_file():
+        return None
+    if path.suffix.lower() in IMAGE_EXTS:
+        try:
+            from PIL import Image
+
+            with Image.open(path) as im:
+                v = im.getexif().get_ifd(0x8769).get(41989)  # Exif IFD, FocalLengthIn35mmFilm
+        except Exception:  # noqa: BLE001 - no readable EXIF: no focal length
+            return None
+        return (float(v), f"EXIF FocalLengthIn35mmFilm of {path.name}") if v and float(v) > 0 else None
+    try:
+        import av
+
+        with av.open(str(path)) as c:
+            tags = {**dict(c.metadata), **(dict(c.streams.video[0].metadata) if c.streams.video else {})}
+    except Exception:  # noqa: BLE001 - not a container PyAV reads: no focal length
+        return None
+    for key, value in tags.items():
+        k = key.lower()
+        if "focal" in k and "35" in k:
+            try:
+                f = float(str(value).split()[0].rstrip("m"))
+            except ValueError:
+                continue
+            if f > 0:
+                return f, f"container metadata {key}"
+    return None
+
+
+def guess_intrinsics(session: Session, camera: str) -> tuple[np.ndarray, dict[str, Any]]:
+    """K [3, 3] (pixels) of a camera without intrinsics, and how it was guessed (for the manifest).
+
+    A 35 mm-equivalent focal length F stated by the input file (:func:`_focal_35mm`) gives
+    fx = fy = F / 43.27 mm x the image diagonal (pixels); else :data:`DEFAULT_FOV_DEG` across the long side. The
+    principal point is the image centre. SfM refines the guess where the camera moves.
+    """
+    cam = session.camera(camera)
+    w, h = cam.width, cam.height
+    src = session.doc.source.get("path")
+    found = _focal_35mm(Path(src)) if src else None
+    if found is not None:
+        f35, where = found
+        f = f35 / FRAME_35MM_DIAGONAL * float(np.hypot(w, h))
+        K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1.0]])
+        how = f"a {f35:g} mm (35 mm-equivalent) focal length from the {where}"
+    else:
+        K = provisional_K(w, h)
+        how = (f"a {DEFAULT_FOV_DEG:g} deg field of view across the {max(w, h)} px long side (the input states no "
+               "focal length)")
+    fov = float(np.degrees(2 * np.arctan(0.5 * max(w, h) / K[0, 0])))
+    return K, {"source": "guess", "how": how, "fx": round(float(K[0, 0]), 2), "fov_long_side_deg": round(fov, 2)}
+
+
+def intrinsics_warning(camera: str, guess: dict[str, Any], refined_by_sfm: bool) -> str:
+    """The one warning of a scan whose camera has no intrinsics: the guess, and how a user gets real ones."""
+    return (f"camera '{camera}' has no intrinsics: guessed fx = fy = {guess['fx']:.0f} px from {guess['how']}"
+            + ("; SfM refines it where the camera moves" if refined_by_sfm else "")
+            + ". For metric hand and object points pass --intrinsics fx,fy,cx,cy (pixels): from `hoicap calibrate "
+              "intrinsics` on a recording of a ChArUco board (`hoicap calibrate board` prints one), from a photo's "
+              "EXIF 35 mm-equivalent focal length F (fx = F / 43.27 x the image diagonal in pixels; phones show it "
+              "in the photo's details), or from the lens's field of view (fx = width / (2 tan(FOV / 2))).")
 
 
 def check_session(session: Session, camera: str, sfm_can_calibrate: bool = False) -> None:
     """Refuse inputs reconstruction cannot use, with one clear line each.
 
-    ``sfm_can_calibrate``: SfM will estimate the intrinsics (one moving RGB camera), so a missing K is fine.
+    ``sfm_can_calibrate``: one RGB camera, whose missing K is guessed (:func:`guess_intrinsics`) and refined by
+    SfM where the camera moves, so a missing K is fine.
     """
     cam = session.camera(camera)
     if cam.K is None and not sfm_can_calibrate:

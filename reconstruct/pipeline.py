@@ -21,7 +21,7 @@ from hoicap.log import get_logger, progress
 from hoicap.outdir import path_identity
 from hoicap.reconstruct.config import ReconstructConfig, as_dict, from_dict, replace
 from hoicap.reconstruct.frames import resample
-from hoicap.reconstruct.inputs import check_session, open_input, provisional_K
+from hoicap.reconstruct.inputs import check_session, guess_intrinsics, intrinsics_warning, open_input
 from hoicap.reconstruct.labels import FolderLabels, LabelSource, NoLabels, open_labels
 
 log = get_logger("reconstruct")
@@ -54,23 +54,26 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
     session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=overwrite)
     camera = cfg.camera or session.camera_names[0]
     cam = session.camera(camera)
-    # one RGB camera without K: SfM can estimate it (shared intrinsics); everything else needs K
-    sfm_calib = (cam.K is None and cfg.poses.source in ("auto", "sfm") and not cam.has_depth
-                 and "poses" not in cam.streams and len(session.cameras) == 1)
+    # one RGB camera without K: a guess (the file's focal length, else a default field of view), refined by SfM
+    # where the camera moves; everything else needs K
+    mono = not cam.has_depth and "poses" not in cam.streams and len(session.cameras) == 1
+    sfm_calib = cam.K is None and cfg.poses.source in ("auto", "sfm", "rig") and mono
     check_session(session, camera, sfm_can_calibrate=sfm_calib)
     from hoicap.reconstruct.choose import mixed_sizes_depth
 
     mixed_sizes_depth(cfg, session, camera)  # refuse depth for photos of several sizes before SfM runs
+    K_guess, K_how = (guess_intrinsics(session, camera) if cam.K is None and not session.mixed_sizes(camera)
+                      else (None, None))
     if sfm_calib:
-        log.warning("camera '%s' has no intrinsics: SfM estimates them (focal starts at 1.2 x the long side); pass "
-                    "--intrinsics for metric-quality results", camera)
+        if K_how is not None:
+            log.warning("%s", intrinsics_warning(camera, K_how, cfg.poses.source != "rig"))
         cfg = replace(cfg, **{"poses.sfm.intrinsics": "shared"})
     sel = resample(session.timestamps_ns(camera), cfg.frames.fps, cfg.frames.max_frames)
     names = [f"{i:06d}" for i in sel]
     ts = session.timestamps_ns(camera)[sel]
     check_frames(session, camera, sel)
 
-    w = _open_writer(out, names, ts, cam, input_rec, overwrite)
+    w = _open_writer(out, names, ts, cam, input_rec, overwrite, K_guess)
     rerun = overwrite
     rerun = _stage(w, "frames", {"frames": as_dict(cfg.frames), "camera": camera}, rerun,
                    lambda: ({"session_frames": sel, "fps_out": None if cam.collection else _fps(ts)},
@@ -95,20 +98,42 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
     if not isinstance(labels, NoLabels):
         upstream.append("masks")
 
-    from hoicap.reconstruct.choose import choose_depth, choose_poses
+    from hoicap.reconstruct.choose import choose_depth, choose_poses, needs_camera_motion
+    from hoicap.reconstruct.poses.motion import MotionConfig
 
-    pose_src, pose_why = choose_poses(cfg, session, camera)
+    by_motion = needs_camera_motion(cfg, session, camera)
+    if by_motion:  # decided inside the stage (a resumed scan does not measure it again)
+        pose_src, pose_why = "auto", "one RGB camera: static or moving, from the frames"
+        pose_config = {"source": "auto", "requested": "auto", "motion": as_dict(MotionConfig()),
+                       **_pose_cfg(cfg, "sfm")}
+    else:
+        pose_src, pose_why = choose_poses(cfg, session, camera)
+        pose_config = {"source": pose_src, "requested": cfg.poses.source, **_pose_cfg(cfg, pose_src)}
+    K0 = cam.intrinsics if cam.K is not None else K_guess
 
     def poses() -> tuple[dict, dict]:
-        res = _run_poses(pose_src, cfg, session, camera, sel, out, labels)
+        src, why, res, extra = pose_src, pose_why, None, {}
+        if K_how is not None:
+            extra["intrinsics"] = K_how
+        if by_motion:
+            src, why, res, more = _poses_by_motion(cfg, session, camera, sel, out, labels, K0)
+            extra.update(more)
+        else:
+            res = _run_poses(src, cfg, session, camera, sel, out, labels)
+            if src == "rig" and K0 is not None and res.K is None:
+                res.K = K0
         w.set_poses(res.cam_from_world)
         w.doc.K = np.asarray(res.K, dtype=np.float64).tolist()
         posed = int(np.isfinite(res.cam_from_world[:, 0, 0]).sum())
         for k in np.flatnonzero(~np.isfinite(res.cam_from_world[:, 0, 0])):
-            w.flag(int(k), f"not posed by {pose_src}")
-        return {"source": pose_src, "why": pose_why}, {**res.info, "posed_frames": posed, "frames": len(sel)}
-    rerun = _stage(w, "poses", {"source": pose_src, "requested": cfg.poses.source, **_pose_cfg(cfg, pose_src)},
-                   rerun, poses, upstream)
+            w.flag(int(k), f"not posed by {src}")
+        from hoicap.reconstruct.poses.motion import MOVING_FLAG
+
+        for k in res.info.get("moving_frames", []):
+            w.flag(int(k), MOVING_FLAG)
+        return {"source": src, "why": why}, {**res.info, **extra, "posed_frames": posed, "frames": len(sel)}
+    rerun = _stage(w, "poses", pose_config, rerun, poses, upstream)
+    pose_src = w.doc.stages["poses"].inputs.get("source", pose_src)  # the source used (also when skipped)
 
     depth_src, depth_why = choose_depth(cfg, session, camera, pose_src)
 
@@ -161,10 +186,13 @@ def check_frames(session: Session, camera: str, sel: list[int]) -> None:
         log.warning("%d of %d frames are black; they get no points", black, len(sel))
 
 
-def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: dict, overwrite: bool
-                 ) -> ScanWriter:
+def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: dict, overwrite: bool,
+                 K_guess: np.ndarray | None = None) -> ScanWriter:
     """Reopen the scan in ``out`` (its input record updated: the stages' fingerprints start from it), or start
-    a fresh one (``overwrite``, or none there yet; the caller checked that ``out`` may be written)."""
+    a fresh one (``overwrite``, or none there yet; the caller checked that ``out`` may be written) whose K is the
+    camera's, else ``K_guess``."""
+    from hoicap.reconstruct.inputs import provisional_K
+
     if (out / MANIFEST_FILE).is_file() and not overwrite:
         w = ScanWriter.open(out)
         if w.doc.frame_names != names or w.doc.camera != cam.name:
@@ -176,7 +204,8 @@ def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_re
         w.doc.input = input_rec
         return w
     clear_scan(out)
-    K = cam.intrinsics if cam.K is not None else provisional_K(cam.width, cam.height)
+    K = cam.intrinsics if cam.K is not None else K_guess if K_guess is not None else provisional_K(cam.width,
+                                                                                                    cam.height)
     return ScanWriter.create(out, K=K, image_size=(cam.width, cam.height), frame_names=names,
                              timestamps_ns=ts, input=input_rec, camera=cam.name)
 
@@ -264,6 +293,49 @@ def _run_poses(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
 
         return odometry_poses(session, camera, sel, cfg.poses.odometry, labels)
     raise InputError(f"unknown pose source {src!r}")
+
+
+def _poses_by_motion(cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], out: Path,
+                     labels: LabelSource, K: np.ndarray | None) -> tuple[str, str, Any, dict[str, Any]]:
+    """One RGB camera, poses 'auto': (source used, why, :class:`PoseResult`, info) from the camera's motion.
+
+    Static -> the static path (world = camera frame). Moving or partly moving -> SfM; when SfM refuses or poses
+    fewer than half the frames, the static path for the whole clip (one warning; frames outside the longest
+    static segment are posed in their own camera frame and flagged): never an SfM error.
+    """
+    from hoicap.reconstruct.choose import choose_poses
+    from hoicap.reconstruct.poses import PoseRefusal
+    from hoicap.reconstruct.poses.motion import MotionConfig, camera_motion, static_poses
+
+    motion = camera_motion(lambda k: session.rgb(camera, sel[k]), len(sel), labels, MotionConfig())
+    src, why = choose_poses(cfg, session, camera, motion)
+    info: dict[str, Any] = {"camera_motion": motion.as_info()}
+    log.info("poses: %s -> %s (%.2f s)", motion.why(), src, motion.evidence.get("seconds", 0.0))
+    if src == "static":
+        return src, why, static_poses(len(sel), _need_K(K, session, camera), motion), info
+    try:
+        res = _run_poses("sfm", cfg, session, camera, sel, out, labels)
+        posed = int(np.isfinite(res.cam_from_world[:, 0, 0]).sum())
+        if posed < 0.5 * len(sel):
+            raise PoseRefusal(f"SfM posed {posed} of {len(sel)} frames (< 50%)")
+        return src, why, res, info
+    except PoseRefusal as e:
+        reason = str(e).split("; ")[0]
+    res = static_poses(len(sel), _need_K(K, session, camera), motion, reason)
+    seg = motion.longest
+    log.warning("the camera moves (%s) but SfM could not pose it (%s): the static path instead, world = the camera "
+                "frame; %d of %d frames lie outside the longest static segment (%s) and are posed in their own "
+                "camera frame (flagged 'camera moving')", motion.decision, reason, len(res.info["moving_frames"]),
+                len(sel), f"scan frames {seg[0]}-{seg[1]}" if seg else "none")
+    info["sfm_refused"] = reason
+    return "static", f"{why}; SfM could not pose it ({reason}): the static path (world = camera frame)", res, info
+
+
+def _need_K(K: np.ndarray | None, session: Session, camera: str) -> np.ndarray:
+    if K is None:  # photos of several sizes have no one K to guess; the static path needs one
+        raise InputError(f"camera '{camera}' of {session.root} has no intrinsics and no one image size; pass "
+                         "--intrinsics fx,fy,cx,cy (pixels)")
+    return K
 
 
 def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], w: ScanWriter,
