@@ -320,7 +320,7 @@ def _poses_by_motion(cfg: ReconstructConfig, session: Session, camera: str, sel:
             raise PoseRefusal(f"SfM posed {posed} of {len(sel)} frames (< 50%)")
         return src, why, res, info
     except PoseRefusal as e:
-        reason = str(e).split("; ")[0]
+        reason = _first_clause(str(e))
     res = static_poses(len(sel), _need_K(K, session, camera), motion, reason)
     seg = motion.longest
     log.warning("the camera moves (%s) but SfM could not pose it (%s): the static path instead, world = the camera "
@@ -329,6 +329,16 @@ def _poses_by_motion(cfg: ReconstructConfig, session: Session, camera: str, sel:
                 len(sel), f"scan frames {seg[0]}-{seg[1]}" if seg else "none")
     info["sfm_refused"] = reason
     return "static", f"{why}; SfM could not pose it ({reason}): the static path (world = camera frame)", res, info
+
+
+def _first_clause(message: str) -> str:
+    """The part of ``message`` before its first '; ' outside parentheses (a refusal's cause, without its advice)."""
+    depth = 0
+    for i, ch in enumerate(message):
+        depth += (ch == "(") - (ch == ")")
+        if depth == 0 and message.startswith("; ", i):
+            return message[:i]
+    return message
 
 
 def _need_K(K: np.ndarray | None, session: Session, camera: str) -> np.ndarray:
