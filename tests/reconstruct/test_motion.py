@@ -58,15 +58,48 @@ def test_a_static_camera_is_static_and_a_handheld_one_moving():
     assert m.evidence["seconds_per_sample"] < 0.5
 
 
-def test_a_camera_that_moves_then_stays_still_is_partly_moving_with_the_still_segment():
-    """Frames 0-5 from the handheld camera (moving), 6-15 from the static one: the jump at 5->6 is motion too."""
-    hh, st = _capture(camera_path="handheld"), _capture()
-    frames = _rgb(hh, range(6)) + _rgb(st, range(6, 16))
+STOP = 6  # the partly moving camera: handheld for frames 0-5, then held still at frame 6's pose
+
+
+@pytest.fixture(scope="module")
+def partly(tmp_path_factory) -> tuple[list[np.ndarray], np.ndarray]:
+    """16 rendered frames (160x120) of the handheld camera that stops at frame STOP; its cam_from_world [16, 4, 4]."""
+    from hoicap.capture.synthetic.config import SyntheticConfig
+    from hoicap.capture.synthetic.recorder import RenderContext
+
+    ctx = RenderContext(SyntheticConfig(scene="pour", camera_path="handheld", frames=16, seed=31, **SIZE))
+    cfw = ctx.cfw[0].copy()
+    cfw[STOP:] = cfw[STOP]
+    ctx.cfw[0] = cfw
+    return [ctx.render_frame(f)["views"]["cam0"]["rgb"] for f in range(16)], cfw
+
+
+def _rotation_deg(a: np.ndarray, b: np.ndarray) -> float:
+    r = a[:3, :3].T @ b[:3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))))
+
+
+def test_a_camera_that_moves_then_stays_still_is_partly_moving_with_the_still_segment(partly):
+    frames, cfw = partly
+    moves = [not np.allclose(cfw[k + 1], cfw[k]) for k in range(15)]
+    assert moves == [True] * STOP + [False] * (15 - STOP)  # the truth the decision must find
     m = camera_motion(lambda k: frames[k], 16)
     assert m.decision == "partly moving"
-    assert m.segments == [(6, 15)] and m.longest == (6, 15)
-    assert m.static_mask().tolist() == [False] * 6 + [True] * 10
-    assert m.as_info()["static_frames"] == 10 and "6-15" in m.why()
+    assert m.segments == [(STOP, 15)] and m.longest == (STOP, 15)
+    assert m.static_mask().tolist() == [False] * STOP + [True] * (16 - STOP)
+    assert m.as_info()["static_frames"] == 16 - STOP and f"{STOP}-15" in m.why()
+
+
+def test_a_partly_moving_camera_is_posed_by_sfm_where_it_can(tmp_path, partly):
+    frames, cfw = partly
+    root = write_session(tmp_path / "session", frames, None)
+    scan = Scan.read(run(root, tmp_path / "scan", NO_DEPTH))
+    src, info = _poses(scan)
+    assert src == "sfm" and info["camera_motion"]["decision"] == "partly moving" and info["posed_frames"] == 16
+    assert info["camera_motion"]["static_segments"] == [[STOP, 15]]
+    T = scan.cam_from_world  # relative rotations against the truth, from the frame the camera stops at
+    errs = [_rotation_deg(T[k] @ invert_pose(T[STOP]), cfw[k] @ invert_pose(cfw[STOP])) for k in range(16)]
+    assert max(errs) < 3.0, errs
 
 
 def test_a_slow_pan_whose_every_step_is_small_is_not_static():
