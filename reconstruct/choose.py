@@ -48,7 +48,7 @@ def choose_poses(cfg: ReconstructConfig, session: Session, camera: str, motion: 
     if cam.has_depth:
         return "rgbd-odometry", "one RGB-D camera without poses: Open3D RGB-D odometry with a pose graph"
     if motion is not None and motion.decision == "static":
-        return "static", f"one RGB camera that does not move ({motion.why()}): world = the camera frame"
+        return "static", f"one RGB camera, static ({motion.why()}): world = the camera frame"
     if motion is not None:
         return "sfm", (f"one RGB camera, {motion.decision} ({motion.why()}): SfM (pycolmap); the static path where "
                        "SfM cannot pose it")

@@ -25,9 +25,11 @@ def reconstruct_command(
                                                                   "back to the frame size; 0 = dense at full "
                                                                   "resolution (slow on a CPU: minutes per 1080p "
                                                                   "frame).")] = DEPTH_MAX_SIZE,
-    poses: Annotated[str, typer.Option(help="Pose source: auto, sfm (pycolmap), rgbd-odometry (Open3D), rig "
-                                            "(static calibrated cameras: world = rig frame), session (the input's "
-                                            "own poses).")] = "auto",
+    poses: Annotated[str, typer.Option(help="Pose source: auto (one RGB camera: static or moving, decided from "
+                                            "the frames before SfM; SfM, else the camera frame as the world), sfm "
+                                            "(pycolmap), rgbd-odometry (Open3D), rig (static cameras: world = rig "
+                                            "frame, or the camera frame of one uncalibrated camera), session (the "
+                                            "input's own poses).")] = "auto",
     masks: Annotated[str, typer.Option(help="Label maps for the points: 'none', a folder of <frame>.png label maps "
                                             "(or a scan whose mask stage ran), or 'gt' = a synthetic session's "
                                             "GROUND-TRUTH masks, for evaluation only.")] = "none",
