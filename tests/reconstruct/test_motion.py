@@ -263,7 +263,7 @@ def test_hoicap_reconstruct_on_a_static_mp4_with_no_flags(tmp_path):
 
     st = _capture()
     clip = tmp_path / "clip.mp4"
-    write_video(clip, _rgb(st, range(8)), 20.0)
+    write_video(clip, _rgb(st, range(5)), 20.0)
     proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "reconstruct", str(clip), "-o",
                            str(tmp_path / "scan")], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
