@@ -293,3 +293,14 @@ def test_real_clips_static_tabletops_and_a_handheld_phone(name, want):
                                                             "homography_residual_px_median", "seconds_per_sample")})
     assert m.decision == want
     assert e["seconds_per_sample"] < 1.0
+
+
+def test_the_fallback_names_the_refusal_without_its_advice():
+    from hoicap.reconstruct.pipeline import _first_clause
+
+    assert _first_clause("SfM registered no model from 3 keyframes (too little texture; see x/colmap.log); more "
+                         "overlap helps; a static camera ...") == ("SfM registered no model from 3 keyframes (too "
+                                                                   "little texture; see x/colmap.log)")
+    assert _first_clause("SfM registered 4 of 16 keyframes (25% < 50%); see /x") == "SfM registered 4 of 16 " \
+                                                                                     "keyframes (25% < 50%)"
+    assert _first_clause("no advice") == "no advice"
