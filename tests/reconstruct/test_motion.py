@@ -213,7 +213,6 @@ def test_a_moving_camera_goes_to_sfm_and_is_posed(tmp_path):
         assert np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))) < 2.0
 
 
-@pytest.mark.slow
 def test_when_sfm_cannot_pose_a_moving_camera_the_static_path_takes_over(tmp_path):
     """A camera that only turns (frames shifted: no parallax) and a 3-frame handheld clip: never an SfM error."""
     st, hh = _capture(), _capture(camera_path="handheld")
@@ -255,7 +254,6 @@ def test_requested_poses_skip_the_decision(tmp_path):
     assert src == "rig" and "camera_motion" not in info and np.allclose(scan.K, provisional_K(160, 120))
 
 
-@pytest.mark.slow
 def test_hoicap_reconstruct_on_a_static_mp4_with_no_flags(tmp_path):
     """`hoicap reconstruct clip.mp4` on a static RGB video: refused before ("the camera does not move ... no
     parallax for SfM"); now static poses, hand-lift depth and one intrinsics warning, exit 0."""
