@@ -98,10 +98,16 @@ STAGE_PROBES = (
 
 
 @contextlib.contextmanager
-def _native_stderr_silenced() -> Iterator[None]:
-    """Silence file descriptor 2 (C++ libraries such as MediaPipe/TFLite log there when probed)."""
-    sys.stderr.flush()
-    saved = os.dup(2)
+def native_stderr_silenced() -> Iterator[None]:
+    """Silence file descriptor 2 for the duration: C++ libraries such as MediaPipe/TFLite write absl/glog
+    warnings there when they start, which environment variables do not silence. Python exceptions still
+    propagate (and are printed after the descriptor is restored); without a real descriptor 2 it does nothing."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        yield
+        return
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, 2)
@@ -118,7 +124,7 @@ def backend_report() -> list[Backend]:
     seen: set[str] = set()
     for module, func in STAGE_PROBES:
         try:
-            with _native_stderr_silenced():
+            with native_stderr_silenced():
                 entries = getattr(importlib.import_module(module), func)()
                 gc.collect()  # models a probe opened log on release: release them while silenced
         except Exception as e:  # noqa: BLE001 - a broken probe is itself worth reporting

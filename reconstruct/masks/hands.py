@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import contextlib
 import importlib.util
-from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from hoicap.env import native_stderr_silenced
 from hoicap.errors import MissingDependencyError
 from hoicap.reconstruct.masks.config import HandConfig
 
@@ -70,32 +69,6 @@ def import_mediapipe_hands() -> tuple[Any, Any]:
     return solution_base, mp_hands
 
 
-@contextlib.contextmanager
-def native_stderr_quiet() -> Iterator[None]:
-    """Send file descriptor 2 to /dev/null for the duration: MediaPipe's C++ graph writes absl/glog warnings
-    there when it starts and on its first image ("All log messages before absl::InitializeLog() ...",
-    "Feedback manager requires a model with a single signature ...", "Using NORM_RECT without IMAGE_DIMENSIONS
-    ..."), which environment variables do not silence. Python exceptions still propagate (and are printed after
-    the descriptor is restored)."""
-    import os
-    import sys
-
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError):  # no real descriptor 2 (an embedding host): nothing to quiet
-        yield
-        return
-    null = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(null, 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(null)
-
-
 def _hands_class() -> Any:
     """``mp.solutions.hands.Hands`` with a calculator-option setter that works with protobuf >= 5 as well
     (MediaPipe 0.10.21 reads ``FieldDescriptor.label``, which newer protobuf removed)."""
@@ -133,21 +106,18 @@ class MediaPipeHands:
         os.environ.setdefault("GLOG_minloglevel", "2")
         logging.getLogger("absl").setLevel(logging.ERROR)
         self.cfg = cfg
-        with native_stderr_quiet():
+        with native_stderr_silenced():
             self._hands = _hands_class()(static_image_mode=static, max_num_hands=2,
                                          model_complexity=cfg.model_complexity,
                                          min_detection_confidence=cfg.min_detection_confidence,
                                          min_tracking_confidence=cfg.min_tracking_confidence)
-        self._started = False
 
     def detect(self, rgb: np.ndarray) -> list[Detection]:
         """Hands in an RGB uint8 image [H, W, 3]."""
         H, W = rgb.shape[:2]
-        if not self._started:  # the graph's first image prints its start-up warnings
-            with native_stderr_quiet():
-                res = self._hands.process(np.ascontiguousarray(rgb))
-            self._started = True
-        else:
+        # the graph starts its TFLite models lazily (the landmark model on the first image with a palm, which may
+        # be frame 50), and each prints to descriptor 2 as it starts; its errors come back as Python exceptions
+        with native_stderr_silenced():
             res = self._hands.process(np.ascontiguousarray(rgb))
         out: list[Detection] = []
         for lm, wl, hd in zip(res.multi_hand_landmarks or [], res.multi_hand_world_landmarks or [],

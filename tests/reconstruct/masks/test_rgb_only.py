@@ -167,7 +167,6 @@ def test_mediapipe_import_prints_no_protobuf_noise() -> None:
 def test_mediapipe_graph_start_is_quiet_and_still_detects() -> None:
     """The C++ graph's start-up warnings (absl/glog on descriptor 2) are kept out of the user's log, while a
     hand in a real photo is still found and stderr works again afterwards."""
-    pytest.importorskip("mediapipe")
     from hoicap.reconstruct.masks.hands import mediapipe_available
 
     photo = Path(__file__).resolve().parents[3] / ".." / "shared" / "data" / "real" / "hands" / "hamer_test1.jpg"
@@ -176,7 +175,8 @@ def test_mediapipe_graph_start_is_quiet_and_still_detects() -> None:
     code = ("import sys; from hoicap.io import read_rgb; from hoicap.reconstruct.masks.config import HandConfig; "
             "from hoicap.reconstruct.masks.hands import MediaPipeHands; "
             f"h = MediaPipeHands(HandConfig(), static=True); n = len(h.detect(read_rgb({str(photo)!r}))); "
-            "h.detect(read_rgb(" + repr(str(photo)) + ")); print('hands', n); sys.stderr.write('after\\n')")
+            "[h.detect(read_rgb(" + repr(str(photo)) + ")) for _ in range(4)]; print('hands', n); "
+            "sys.stderr.write('after\\n')")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-1000:]
     assert "hands 0" not in proc.stdout and "hands" in proc.stdout
