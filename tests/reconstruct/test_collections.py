@@ -178,7 +178,9 @@ def test_cli_fox_photos_of_two_sizes_register_with_a_camera_each(tmp_path):
     for im in rec.images.values():
         k = int(im.name[:6])
         f = rec.cameras[im.camera_id].calibration_matrix()[0, 0]
-        assert abs(f / focal[k] - 1) < 0.03, (im.name, f, focal[k])
+        # SfM's focal of one of 13 real photos varies by a few per cent from run to run (threads; 3.3 % once in
+        # a CI dry run); one camera shared by both sizes would be 25-33 % off on a third of them
+        assert abs(f / focal[k] - 1) < 0.05, (im.name, f, focal[k])
 
 
 def test_unmatchable_photos_name_the_matching_option(tmp_path):
