@@ -18,8 +18,7 @@ Hand-lift gives metric depth on the hands only. The objects get depth from what 
 Confidence, in [0, 1] on the object's pixels:
 
 * standing: ``plane quality x (0.5 + 0.5 x clean foot columns / mask columns) x min(1, cos(ray, normal) / 0.2)``,
-  plane quality = orientation weight (edges 1.0, prior 0.8) x height weight (touches or hands confirmed by
-  touches 0.95, hands alone 0.55) x
+  plane quality = orientation weight (edges 1.0, prior 0.8) x height weight (touches 0.95, hands 0.55) x
   ``exp(-rmse / 0.05 m)``;
 * held: ``0.85 x`` the median hand confidence where the object touches the hand.
 
@@ -53,7 +52,7 @@ HELD_WEIGHT = 0.85
 #: plane quality = orientation weight x height weight x exp(-rmse / 5 cm); a height from the hands alone keeps
 #: every object below the 0.5 cut (hands that hover cannot be told from hands that rest)
 ORIENTATION_WEIGHT = {"edges": 1.0, "prior": 0.8}
-OFFSET_WEIGHT = {"touches": 0.95, "hands+touches": 0.95, "hands": 0.55}
+OFFSET_WEIGHT = {"touches": 0.95, "hands": 0.55}
 RMSE_SCALE_M = 0.05
 
 
@@ -76,7 +75,7 @@ class TablePlane:
 
     @property
     def quality(self) -> float:
-        """[0, 1]: orientation weight (edges 1, prior 0.8) x height weight (touches / hands+touches 0.95, hands 0.55) x
+        """[0, 1]: orientation weight (edges 1, prior 0.8) x height weight (touches 0.95, hands 0.55) x
         exp(-rmse / 5 cm); 'known': exp(-rmse / 5 cm)."""
         if self.source == "known":  # given, not fitted (a calibration, the ground truth)
             return float(np.exp(-self.rmse_m / RMSE_SCALE_M))
@@ -386,12 +385,6 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
         d, offset = d_touch, "touches"
         tt = np.asarray(touch)
         rmse = float(np.sqrt(np.mean(np.square(tt[np.abs(tt - d) <= cfg.touch_tol_m] - d))))
-    elif d_touch is not None and abs(d_touch - d) <= cfg.contact_tol_m:
-        # the touched objects' feet stand where the hands are lowest: the hands rest on the table, and two
-        # independent readings of its height agree (the hands' own height alone cannot tell resting from hovering)
-        offset = "hands+touches"
-        info["offset"] = (f"the hands' lowest points, confirmed by {len(touch)} touched objects' feet (within "
-                          f"{abs(d_touch - d) * 1000:.0f} mm): the hands rest on the table")
     else:
         info["offset"] = "the hands' lowest points (1st percentile of their heights)"
     source = f"{orient}+{offset}"

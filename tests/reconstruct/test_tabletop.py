@@ -83,15 +83,6 @@ def test_plane_from_synthetic_contacts_is_the_true_plane():
     p3 = tt.fit_table([tt.FrameContacts(c.hand, [], np.zeros((0, 4))) for c in contacts], K, TableConfig())
     assert p3.source == "prior+hands" and "prior" in p3.info["orientation"] and p3.quality < p2.quality
     assert tt.fit_table([tt.FrameContacts(np.zeros((0, 3)), [], np.zeros((0, 4)))], K, TableConfig()) is None
-    # hands that rest on the table (their lowest points on it) and touches whose feet agree: the height is
-    # confirmed by both, and the plane passes the 0.5 cut that the hands alone do not
-    resting = []
-    for c in contacts:
-        h = c.hand @ n + d  # heights above the table
-        resting.append(tt.FrameContacts(c.hand - np.outer(h.min() - rng.uniform(0, 0.002), n), c.touches, c.edges))
-    p4 = tt.fit_table(resting, K, TableConfig())
-    assert p4.source == "edges+hands+touches" and "rest on the table" in p4.info["offset"]
-    assert abs(p4.offset - d) < 0.005 and p4.quality >= 0.5 > p2.quality
 
 
 def test_plane_from_gt_hands_on_a_synthetic_static_scene(pour):
@@ -237,8 +228,7 @@ def test_cli_hand_lift_places_objects_with_their_labels(tmp_path, monkeypatch, c
     scan = Scan.read(tmp_path / "scan")
     stage = scan.stages["depth"]
     assert stage.config["objects"] == "table" and "table plane" in stage.inputs["confidence_meaning"]
-    assert stage.info["table"]["source"] in {f"{o}+{h}" for o in ("edges", "prior")
-                                             for h in ("touches", "hands", "hands+touches")}
+    assert stage.info["table"]["source"] in ("edges+touches", "edges+hands", "prior+touches", "prior+hands")
     objects = {k for k, v in s.gt.label_names.items() if k >= FIRST_OBJECT_LABEL}
     with_obj = 0
     for k in range(len(scan)):
