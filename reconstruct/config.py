@@ -299,8 +299,10 @@ class LearnedConfig:
 class TableConfig:
     """The table plane and object placement of ``depth.objects = 'table'`` (hand-lift; docs/reconstruct.md)."""
 
-    #: hand pixels with at least this confidence are used as contact candidates
-    min_hand_confidence: float = 0.3
+    #: hand pixels with at least this confidence are used as contact candidates (low: the plane fit is robust,
+    #: and hand-lift's confidence is strict; on bench_tabletop 0.15 keeps standing objects in 11 of 15 runs,
+    #: 0.3 in 6, with the same object error)
+    min_hand_confidence: float = 0.15
     #: hand points sampled per hand and frame for the plane fit
     points_per_hand: int = 64
     #: a hand point within this of the plane touches it (m)
