@@ -83,13 +83,11 @@ def progress(items: Iterable[T], description: str, total: int | None = None, eve
     import time
 
     every = every or (max(1, total // 10) if total else 10)
-    log, t0, n = get_logger("progress"), time.perf_counter(), 0
+    t0 = time.perf_counter()
     for n, item in enumerate(items, 1):
         yield item
         if n % every == 0 or n == total:
-            dt = (time.perf_counter() - t0) / n
-            left = f", about {_eta(dt * (total - n))} left" if total and n < total else ""
-            log.info("%s: %d/%s, %.2f s each%s", description, n, total or "?", dt, left)
+            _line(description, n, total, (time.perf_counter() - t0) / n)
 
 
 def _bar(description: str, total: int | None, file: TextIO | None) -> Any:
@@ -127,6 +125,15 @@ def watch(description: str, total: int | None, count: Callable[[], int], interva
         return
     bar = _bar(description, total, file)
     task = bar.add_task(description, total=total)
+    with bar, _polled(count, interval_s, lambda done: bar.update(task, completed=min(done, total) if total
+                                                                 else done)):
+        yield
+
+
+@contextlib.contextmanager
+def _polled(count: Callable[[], int], interval_s: float, update: Callable[[int], None]) -> Iterator[None]:
+    """Call ``update(count())`` every ``interval_s`` seconds in a thread while the body runs (a ``count`` that
+    raises, e.g. on a busy database or a file not there yet, is tried again at the next tick)."""
     stop = threading.Event()
 
     def poll() -> None:
@@ -135,16 +142,21 @@ def watch(description: str, total: int | None, count: Callable[[], int], interva
                 done = count()
             except Exception:  # noqa: BLE001 - a busy database, a file not there yet: try again
                 continue
-            bar.update(task, completed=min(done, total) if total else done)
+            update(done)
 
     thread = threading.Thread(target=poll, daemon=True)
-    with bar:
-        thread.start()
-        try:
-            yield
-        finally:
-            stop.set()
-            thread.join()
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+
+
+def _line(description: str, done: int, total: int | None, seconds_each: float) -> None:
+    """One progress line without a terminal (``hoicap.progress``): done/total, seconds per item, time left."""
+    left = f", about {_eta(seconds_each * (total - done))} left" if total and done < total else ""
+    get_logger("progress").info("%s: %d/%s, %.2f s each%s", description, done, total or "?", seconds_each, left)
 
 
 @contextlib.contextmanager
@@ -154,28 +166,16 @@ def _watch_lines(description: str, total: int | None, count: Callable[[], int], 
     is done or ``every_s`` seconds passed with progress, with the seconds per item and the time left."""
     import time
 
-    log, t0 = get_logger("progress"), time.perf_counter()
-    stop = threading.Event()
+    t0 = time.perf_counter()
     state = {"logged": 0, "at": t0}
+    step = max(1, (total or 10) // 10)
 
-    def poll() -> None:
-        step = max(1, (total or 10) // 10)
-        while not stop.wait(interval_s):
-            try:
-                done = min(count(), total) if total else count()
-            except Exception:  # noqa: BLE001 - a busy database, a file not there yet: try again
-                continue
-            now = time.perf_counter()
-            if done > state["logged"] and (done - state["logged"] >= step or now - state["at"] >= every_s):
-                dt = (now - t0) / done
-                left = f", about {_eta(dt * (total - done))} left" if total and done < total else ""
-                log.info("%s: %d/%s, %.2f s each%s", description, done, total or "?", dt, left)
-                state["logged"], state["at"] = done, now
+    def update(done: int) -> None:
+        done = min(done, total) if total else done
+        now = time.perf_counter()
+        if done > state["logged"] and (done - state["logged"] >= step or now - state["at"] >= every_s):
+            _line(description, done, total, (now - t0) / done)
+            state["logged"], state["at"] = done, now
 
-    thread = threading.Thread(target=poll, daemon=True)
-    thread.start()
-    try:
+    with _polled(count, interval_s, update):
         yield
-    finally:
-        stop.set()
-        thread.join()

@@ -129,8 +129,6 @@ def _check_session_frames(obj: Any) -> None:
                           f"lists them, `hoicap session repair {obj.root}` keeps the complete frames")
 
 
-
-
 def _mount_stages() -> None:
     """Mount the stage commands (each stage module imports its heavy dependencies only when a command runs)."""
     from hoicap.capture.cli import app as capture_app

@@ -49,6 +49,7 @@ FRAMES_FILE = "frames.npz"
 #: deflate level of the per-frame points files (~50k points each): 1 writes ~2.5x faster than numpy's 6
 POINTS_NPZ_LEVEL: int | None = 1
 
+
 class StageRecord(Strict):
     """One stage's entry in the manifest."""
 

@@ -180,16 +180,6 @@ def lift_hand(hand: Hand, K: np.ndarray) -> Lift | None:
     return Lift(rays * cam[:, 2:3], float(np.sqrt(np.mean(res[keep] ** 2))), rmse_all, size, int(keep.sum()))
 
 
-#: relative reprojection RMSE (of the hand's pixel size) at which the plain-PnP confidence falls to 1/e
-REL_RMSE_SCALE = FIT_SCALE
-
-
-def lift_confidence(rmse_px: float, hand: Hand) -> float:
-    """Fit part of the confidence: ``exp(-(rmse / hand size px) / 0.1) x score`` (resolution-free)."""
-    size = float(np.ptp(np.asarray(hand.uv, np.float64), axis=0).max())
-    return float(np.exp(-(rmse_px / max(size, 1.0)) / FIT_SCALE) * hand.score)
-
-
 def confidence(score: float, fit: float, se: float, depth_m: float) -> float:
     """Confidence in [0, 1] of a lifted hand: ``score x exp(-fit / FIT_SCALE) x exp(-se x depth / DEPTH_SCALE_M)``.
 
@@ -288,12 +278,20 @@ def constant_size(local_xyz: np.ndarray) -> np.ndarray:
 @dataclass
 class HandTrack:
     """Lifted hands of a clip: joints [F, 2, 21, 3] camera frame (m; hand 0 left, 1 right, NaN = absent),
-    confidence [F, 2] (0 = absent), the raw (unsmoothed) joints, and per-hand numbers for the manifest."""
+    confidence [F, 2] (0 = absent), the raw (unsmoothed) joints, each lift's fit [F, 2] (inlier reprojection
+    RMSE / hand size, NaN = no lift), and per-hand numbers for the manifest."""
 
     joints: np.ndarray
     confidence: np.ndarray
     raw_joints: np.ndarray
+    fits: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def median_fit(self) -> float:
+        """Median fit over all lifted hands of the clip (0 when none was lifted)."""
+        f = self.fits[np.isfinite(self.fits)]
+        return float(np.median(f)) if len(f) else 0.0
 
 
 def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np.ndarray, t_s: np.ndarray,
@@ -336,7 +334,7 @@ def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np
                       "depth_se_median": round(float(np.median(se[present])), 4),
                       "depth_median_m": round(float(np.median(zs[present])), 4),
                       "confidence_median": round(float(np.median(conf[present, h])), 3)}
-    return HandTrack(joints, conf, raw, info)
+    return HandTrack(joints, conf, raw, fits, info)
 
 
 # -- densify: capsules around the bones ---------------------------------------------------------------
@@ -574,13 +572,6 @@ def _per_image(folder: Path) -> bool:
         return False
 
 
-def _median_fit(l2: np.ndarray, l3: np.ndarray, sc: np.ndarray, K: np.ndarray) -> float:
-    """Median fit of the hands in a clip's landmarks (0 when there are none)."""
-    fits = [lf.fit for k, h in zip(*np.nonzero(np.isfinite(l2[..., 0, 0])), strict=True)
-            if (lf := lift_hand(Hand("x", l2[k, h], l3[k, h]), K)) is not None]
-    return float(np.median(fits)) if fits else 0.0
-
-
 def same_sides(new: tuple[np.ndarray, np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.ndarray, np.ndarray]
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``new`` landmarks (2D [F, 2, 21, 2], 3D, scores) with their left/right slots swapped, per frame, where
@@ -621,7 +612,7 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
     source, why, track = "mask stage (landmarks.npz)", "", None
     if got is not None:
         track = track_hands(*got, K, t_s)
-        fit, per_image = _median_fit(*got, K), _per_image(landmarks)
+        fit, per_image = track.median_fit, _per_image(landmarks)  # the fit does not change with the size
         if fit > REUSE_MAX_FIT or per_image:
             reason = (f"the mask folder's landmarks fit their 3D shape to {fit:.1%} (> {REUSE_MAX_FIT:.0%})"
                       if fit > REUSE_MAX_FIT else "the mask folder's landmarks were detected image by image "

@@ -30,6 +30,7 @@ import numpy as np
 
 from hoicap.errors import InputError
 from hoicap.reconstruct.config import SweepConfig
+from hoicap.reconstruct.depth.resized import scale_K
 
 
 def _rect_rotation(src_from_ref: np.ndarray) -> tuple[np.ndarray, float]:
@@ -62,7 +63,7 @@ class _Pair:
                  src_from_ref: np.ndarray, s: float) -> None:
         self.Rr, self.B = _rect_rotation(src_from_ref)
         self.ref, self.src = _scaled_img(ref, s), _scaled_img(src, s)
-        self.K, self.Ks = _scaled_K(K, s), _scaled_K(K_src, s)
+        self.K, self.Ks = scale_K(K, s, s), scale_K(K_src, s, s)
         self.R = src_from_ref[:3, :3]
         self.f = float(self.K[0, 0] + self.K[1, 1]) / 2  # rectified focal length (pixels)
 
@@ -165,13 +166,6 @@ def _scaled_img(rgb: np.ndarray, s: float) -> np.ndarray:
         return rgb
     return cv2.resize(rgb, (max(1, round(rgb.shape[1] * s)), max(1, round(rgb.shape[0] * s))),
                       interpolation=cv2.INTER_AREA)
-
-
-def _scaled_K(K: np.ndarray, s: float) -> np.ndarray:
-    Ks = np.asarray(K, dtype=np.float64).copy()
-    Ks[:2, :2] *= s
-    Ks[:2, 2] = (Ks[:2, 2] + 0.5) * s - 0.5
-    return Ks
 
 
 def _fuse(deps: list[np.ndarray], seen: list[np.ndarray], fb: list[float], cfg: SweepConfig

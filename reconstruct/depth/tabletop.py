@@ -119,12 +119,14 @@ class Touch:
     confidence: float
 
 
-def touches(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray, cfg: TableConfig) -> dict[int, Touch]:
-    """The objects that a hand with depth touches in one frame (depth, conf, labels [H, W])."""
+def _touching(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray, cfg: TableConfig
+              ) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    """(label, object mask, the hand pixels touching it) of each object that a hand with depth (confidence >=
+    ``min_hand_confidence``) touches in one frame (depth, conf, labels [H, W]): at least 3 hand pixels within
+    ``touch_fraction`` of the image diagonal."""
     hand = np.isin(labels, list(HAND_LABELS)) & np.isfinite(depth) & (conf >= cfg.min_hand_confidence)
-    out: dict[int, Touch] = {}
     if not hand.any():
-        return out
+        return
     px = _touch_px(labels.shape, cfg)
     near_hand = _dilate(hand, px)
     for o in np.unique(labels[labels >= FIRST_OBJECT_LABEL]):
@@ -132,10 +134,14 @@ def touches(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray, cfg: TableC
         if not (obj & near_hand).any():
             continue
         at = hand & _dilate(obj, px)
-        if at.sum() < 3:
-            continue
-        out[int(o)] = Touch(int(o), float(np.median(depth[at])), float(np.median(conf[at])))
-    return out
+        if at.sum() >= 3:
+            yield int(o), obj, at
+
+
+def touches(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray, cfg: TableConfig) -> dict[int, Touch]:
+    """The objects that a hand with depth touches in one frame (depth, conf, labels [H, W])."""
+    return {o: Touch(o, float(np.median(depth[at])), float(np.median(conf[at])))
+            for o, _, at in _touching(depth, conf, labels, cfg)}
 
 
 def foot_columns(obj: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -232,17 +238,10 @@ def frame_contacts(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | Non
     feet: list[TouchFoot] = []
     edges = []
     if labels is not None:
-        hand = np.isin(labels, list(HAND_LABELS)) & ok
-        px = _touch_px(labels.shape, cfg)
-        near_hand = _dilate(hand, px) if hand.any() else hand
-        for o in np.unique(labels[labels >= FIRST_OBJECT_LABEL]):
-            obj = labels == o
-            edges.append(side_edges(obj, labels))
-            if not (obj & near_hand).any():
-                continue
-            at = hand & _dilate(obj, px)
+        edges = [side_edges(labels == o, labels) for o in np.unique(labels[labels >= FIRST_OBJECT_LABEL])]
+        for _, obj, at in _touching(depth, conf, labels, cfg):
             cols, v, clean = foot_columns(obj, labels)
-            if at.sum() < 3 or clean.sum() < 2:
+            if clean.sum() < 2:
                 continue
             vv, uu = np.nonzero(at)
             X = rays(K, uu.astype(float), vv.astype(float)) * depth[vv, uu][:, None]

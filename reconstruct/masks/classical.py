@@ -614,14 +614,11 @@ class ClassicalTracker:
     @staticmethod
     def _given_hands(frames: Frames, landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                                      dict[str, Any]]:
-        """Landmarks given by the caller (float [F, 2, 21, 2] px) as the tracker's hands (3D unknown: NaN)."""
-        from hoicap.errors import InputError
+        """Landmarks given by the caller (float [F, 2, 21, 2] px, shape checked by :func:`track_clip`) as the
+        tracker's hands (3D unknown: NaN)."""
         from hoicap.reconstruct.masks.result import empty_landmarks
 
         lm = np.asarray(landmarks, np.float32)
-        if lm.shape != (frames.n, 2, 21, 2):
-            raise InputError(f"given hand landmarks must be [{frames.n}, 2, 21, 2] (frames, left/right, joints, "
-                             f"xy px), got {list(lm.shape)}")
         l2, l3, sc = empty_landmarks(frames.n)
         seen = np.isfinite(lm).all(axis=(2, 3))
         l2[seen] = lm[seen]

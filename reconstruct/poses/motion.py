@@ -230,8 +230,7 @@ def camera_motion(read_rgb: Callable[[int], np.ndarray], n: int, labels: LabelSo
             runs.append(run)
             run, drift = [j], np.zeros(2)
     runs.append(run)
-    joined = runs
-    segments = [(idx[r[0]], idx[r[-1]]) for r in joined if len(r) >= 2]
+    segments = [(idx[r[0]], idx[r[-1]]) for r in runs if len(r) >= 2]
     static = np.zeros(n, bool)
     for a, b in segments:
         static[a:b + 1] = True
