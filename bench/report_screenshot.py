@@ -9,12 +9,14 @@ chromium``). Exit code 1 when the page reports a JavaScript error or never marks
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from pathlib import Path
 
-from hoicap.condition.report import READY_TITLE, REPORT_FILE, chromium_render, write_report
+from hoicap.condition.report import REPORT_FILE, write_report
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "condition"))
+from chromium import chromium_render, page_state  # noqa: E402 - the tests' headless-Chromium harness
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -33,14 +35,12 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     dom = chromium_render(args.scan / REPORT_FILE, screenshot=args.out, window=(w, h), fragment=args.view)
     print(f"chromium (dump-dom + screenshot): {time.perf_counter() - t0:.2f} s -> {args.out}")
-    ready = 'data-report-ready="1"' in dom and f"<title>{READY_TITLE}</title>" in dom
-    errors = re.search(r'<div id="js-errors">(.*?)</div>', dom, re.S)
-    status = re.search(r'<p id="viewer-status"[^>]*>(.*?)</p>', dom, re.S)
-    print(f"ready marker: {ready}; viewer: {status.group(1) if status else '?'}")
-    if errors and errors.group(1).strip():
-        print(f"JavaScript errors:\n{errors.group(1).strip()}")
+    state = page_state(dom)
+    print(f"ready marker: {state.ready}; viewer: {state.status or '?'}")
+    if state.errors:
+        print(f"JavaScript errors:\n{state.errors}")
         return 1
-    return 0 if ready else 1
+    return 0 if state.ready else 1
 
 
 if __name__ == "__main__":

@@ -32,19 +32,23 @@ from typing import Any
 import numpy as np
 
 from hoicap import io as hio
-from hoicap.errors import FormatError, InputError, MissingDependencyError, NotFoundError
-from hoicap.formats.scan import Scan
+from hoicap.errors import InputError, MissingDependencyError
+from hoicap.formats.scan import (  # noqa: F401 - the condition index's names, re-exported for its readers
+    CONDITION_INDEX,
+    CONDITIONS_DIR,
+    INDEX_FORMAT,
+    INDEX_VERSION,
+    Scan,
+    ScanImages,
+    open_scan,
+    read_condition_index,
+)
 from hoicap.geometry import invert_pose, project_points
 from hoicap.log import get_logger, progress
 
 log = get_logger("export")
 
 TARGETS = ("colmap", "nerfstudio", "ply", "das")
-CONDITIONS_DIR = "conditions"
-CONDITION_INDEX = "index.json"
-INDEX_FORMAT = "hoicap.condition-index"
-#: 2 (this hoicap): ``skipped`` lists {name, reason, scan_frames, clip_frames}; 1 listed clip names
-INDEX_VERSION = 2
 EXPORT_FILE = "hoicap_export.json"
 
 #: OpenCV camera axes (x right, y down, z forward) -> OpenGL/Blender (x right, y up, z backwards):
@@ -52,112 +56,12 @@ EXPORT_FILE = "hoicap_export.json"
 OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
-# -- reading a scan and what lies beside it -----------------------------------------------------------
-def open_scan(scan_root: str | Path) -> Scan:
-    """Read the scan at ``scan_root`` (one clear error when it is not a scan folder)."""
-    root = Path(scan_root)
-    if not root.exists():
-        raise NotFoundError(root, "scan folder")
-    if not (root / "manifest.json").is_file():
-        raise InputError(f"{root} is not a scan (no manifest.json); give the folder `hoicap reconstruct` or "
-                         "`hoicap scan` wrote")
-    return Scan.read(root)
-
-
-def posed_mask(scan: Scan) -> np.ndarray:
-    """bool [F]: frames with a (finite) ``cam_from_world``."""
-    return np.all(np.isfinite(scan.cam_from_world.reshape(len(scan), -1)), axis=1)
-
-
-def has_points(scan: Scan, i: int) -> bool:
-    return (scan.root / "points" / f"{scan.frame_names[i]}.npz").is_file()
-
-
-class ScanImages:
-    """RGB frames of a scan, read from the session it was made from (a scan holds no RGB of its own).
-
-    The session is ``manifest.input.session`` (a bare video recorded into ``SCAN/session``) or
-    ``manifest.input.path`` (a session folder), else ``SCAN/session``; scan frame ``i`` is session frame
-    ``stages.frames.inputs.session_frames[i]``. ``available`` is False (with ``why``) when none is found.
-    """
-
-    def __init__(self, scan: Scan) -> None:
-        self.scan = scan
-        self.session: Any = None
-        self.why = ""
-        self._frames: list[int] = []
-        from hoicap.formats.session import Session
-
-        inp = scan.doc.input
-        candidates = [inp.get("session"), inp.get("path") if inp.get("kind") == "session" else None,
-                      str(scan.root / "session")]
-        for c in [Path(c) for c in candidates if c]:
-            if (c / "session.json").is_file():
-                try:
-                    s = Session.read(c)
-                    cam = s.camera(scan.doc.camera)
-                except (FormatError, InputError, NotFoundError, ValueError) as e:
-                    self.why = f"session {c} cannot be read: {e}"
-                    continue
-                if (cam.width, cam.height) != scan.image_size:
-                    self.why = f"session {c} camera '{cam.name}' is {cam.width}x{cam.height}, the scan " \
-                               f"{scan.image_size[0]}x{scan.image_size[1]}"
-                    continue
-                self.session, self.camera = s, cam
-                break
-        else:
-            looked = ", ".join(str(c) for c in candidates if c)
-            self.why = self.why or f"the scan's source session is not found (looked in: {looked})"
-        frames_stage = scan.stages.get("frames")
-        sel = frames_stage.inputs.get("session_frames") if frames_stage else None
-        if isinstance(sel, list) and len(sel) == len(scan):
-            self._frames = [int(k) for k in sel]
-        else:
-            self._frames = [int(n) if n.isdigit() else i for i, n in enumerate(scan.frame_names)]
-
-    @property
-    def available(self) -> bool:
-        return self.session is not None
-
-    @property
-    def dist(self) -> list[float]:
-        """OpenCV distortion of the scan's camera as the session records it ([] = none / unknown)."""
-        return [float(d) for d in self.camera.dist] if self.available else []
-
-    def rgb(self, i: int) -> np.ndarray | None:
-        """RGB uint8 [H, W, 3] of scan frame ``i``, or None without a session."""
-        if not self.available:
-            return None
-        return self.session.rgb(self.camera.name, self._frames[i])
-
-
-def read_condition_index(scan_root: str | Path) -> list[dict[str, Any]] | None:
-    """The clips of ``SCAN/conditions/index.json`` (name, file, scan_frames, flags), or None when absent."""
-    from hoicap.formats._check import check_header
-
-    path = Path(scan_root) / CONDITIONS_DIR / CONDITION_INDEX
-    if not path.is_file():
-        return None
-    doc = hio.read_json(path)
-    check_header(path, doc, INDEX_FORMAT, INDEX_VERSION)
-    clips = doc.get("clips")
-    if not isinstance(clips, list) or any(not isinstance(c, dict) or "name" not in c or "file" not in c
-                                          for c in clips):
-        raise FormatError(path, "expected a list of {name, file, scan_frames, flags}", "clips")
-    for i, c in enumerate(clips):  # exports name their files after a clip: a name is a plain file stem
-        if not isinstance(c["name"], str) or not c["name"] or c["name"] != Path(c["name"]).name \
-                or c["name"] in (".", "..") or "\x00" in c["name"]:
-            raise FormatError(path, f"clip name {c['name']!r} is not a file name", f"clips.{i}.name")
-        hio.inside(path.parent, c["file"], f"clips.{i}.file", path)
-    return clips
-
-
 def sample_points(scan: Scan, frames: list[int], max_points: int, seed: int = 0,
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A seeded subsample of the points of ``frames``: xyz float64 [N, 3], colours uint8 [N, 3], frame index
     int64 [N]. Each frame contributes at most ``ceil(max_points / len(frames))`` points."""
     rng = np.random.default_rng(seed)
-    with_pts = [i for i in frames if has_points(scan, i)]
+    with_pts = [i for i in frames if scan.has_points(i)]
     quota = -(-max_points // max(len(with_pts), 1))
     xyz, rgb, idx = [], [], []
     for i in with_pts:
@@ -203,7 +107,7 @@ def _export_record(scan: Scan, to: str, **extra: Any) -> dict[str, Any]:
 
 
 def _posed_frames(scan: Scan, to: str) -> list[int]:
-    frames = [int(i) for i in np.flatnonzero(posed_mask(scan))]
+    frames = [int(i) for i in np.flatnonzero(scan.posed)]
     if not frames:
         raise InputError(f"{scan.root}: no frame has a camera pose, so there is nothing to export to {to}; "
                          "run the poses stage (`hoicap reconstruct --poses ...`)")
@@ -269,7 +173,7 @@ def _colmap(scan: Scan, tmp: Path, *, max_points: int, seed: int, binary: bool, 
     hio.atomic_write_json(tmp / EXPORT_FILE, _export_record(
         scan, "colmap", model="sparse/0", binary=binary, camera_model=model, images=len(frames),
         points3D=int(rec.num_points3D()), images_folder="images" if wrote_images else None,
-        unposed_frames=[scan.frame_names[i] for i in np.flatnonzero(~posed_mask(scan))],
+        unposed_frames=[scan.frame_names[i] for i in np.flatnonzero(~scan.posed)],
         pixel_convention="COLMAP: pixel centres at i + 0.5 (hoicap K's cx, cy + 0.5)"))
     log.info("colmap: %d images, %d points3D -> %s", len(frames), rec.num_points3D(), model_dir)
 
@@ -310,7 +214,7 @@ def _nerfstudio(scan: Scan, tmp: Path, *, max_points: int, seed: int) -> None:
     hio.atomic_write_json(tmp / "transforms.json", doc)
     hio.atomic_write_json(tmp / EXPORT_FILE, _export_record(
         scan, "nerfstudio", frames=len(frames), points=len(xyz),
-        unposed_frames=[scan.frame_names[i] for i in np.flatnonzero(~posed_mask(scan))],
+        unposed_frames=[scan.frame_names[i] for i in np.flatnonzero(~scan.posed)],
         convention="transform_matrix = world_from_cam with OpenGL axes (y up, z backwards): "
                    "inv(cam_from_world) @ diag(1, -1, -1, 1); cx, cy = hoicap K + 0.5 (pixel centres at i + 0.5)"))
     log.info("nerfstudio: %d frames, %d init points -> %s", len(frames), len(xyz), tmp)
@@ -345,7 +249,7 @@ def write_ply(path: str | Path, xyz: np.ndarray, rgb: np.ndarray, confidence: np
 def export_ply_frames(scan: Scan, folder: Path, frames: list[int] | None = None) -> dict[int, Path]:
     """One PLY per frame with points (``folder/<frame>.ply``); returns {frame index: path}."""
     names = {str(k): v for k, v in scan.label_names.items()}
-    todo = [i for i in (range(len(scan)) if frames is None else frames) if has_points(scan, i)]
+    todo = [i for i in (range(len(scan)) if frames is None else frames) if scan.has_points(i)]
     out = {}
     for i in progress(todo, "ply"):
         p = scan.points(i)

@@ -220,6 +220,15 @@ class Scan:
             return None
         return hio.depth_from_png(hio.read_gray(d)), hio.confidence_from_png(hio.read_gray(c))
 
+    @property
+    def posed(self) -> np.ndarray:
+        """bool [F]: frames with a (finite) ``cam_from_world``."""
+        return np.all(np.isfinite(self.cam_from_world.reshape(len(self), -1)), axis=1)
+
+    def has_points(self, i: int) -> bool:
+        """Whether frame ``i`` has a points file (the points stage wrote it)."""
+        return (self.root / "points" / f"{self._name(i)}.npz").is_file()
+
     def summary(self) -> dict[str, Any]:
         """What ``hoicap inspect`` shows: frames, stages with configs, points per frame, labels."""
         posed = int(np.isfinite(self.cam_from_world[:, 0, 0]).sum())
@@ -262,6 +271,101 @@ class Scan:
             elif rec.status == "running":
                 out.append(f"stage '{name}' did not finish (killed, or still running)")
         return out
+
+
+def open_scan(scan_root: str | Path) -> Scan:
+    """Read the scan at ``scan_root`` (one clear error when it is not a scan folder)."""
+    root = Path(scan_root)
+    if not root.exists():
+        raise NotFoundError(root, "scan folder")
+    if not (root / MANIFEST_FILE).is_file():
+        raise InputError(f"{root} is not a scan (no manifest.json); give the folder `hoicap reconstruct` or "
+                         "`hoicap scan` wrote")
+    return Scan.read(root)
+
+
+class ScanImages:
+    """RGB frames of a scan, read from the session it was made from (a scan holds no RGB of its own).
+
+    The session is ``manifest.input.session`` (a bare video recorded into ``SCAN/session``) or
+    ``manifest.input.path`` (a session folder), else ``SCAN/session``; scan frame ``i`` is session frame
+    ``stages.frames.inputs.session_frames[i]``. ``available`` is False (with ``why``) when none is found.
+    """
+    def __init__(self, scan: Scan) -> None:
+        self.scan = scan
+        self.session: Any = None
+        self.why = ""
+        self._frames: list[int] = []
+        from hoicap.formats.session import Session
+
+        inp = scan.doc.input
+        candidates = [inp.get("session"), inp.get("path") if inp.get("kind") == "session" else None,
+                      str(scan.root / "session")]
+        for c in [Path(c) for c in candidates if c]:
+            if (c / "session.json").is_file():
+                try:
+                    s = Session.read(c)
+                    cam = s.camera(scan.doc.camera)
+                except (FormatError, InputError, NotFoundError, ValueError) as e:
+                    self.why = f"session {c} cannot be read: {e}"
+                    continue
+                if (cam.width, cam.height) != scan.image_size:
+                    self.why = f"session {c} camera '{cam.name}' is {cam.width}x{cam.height}, the scan " \
+                               f"{scan.image_size[0]}x{scan.image_size[1]}"
+                    continue
+                self.session, self.camera = s, cam
+                break
+        else:
+            looked = ", ".join(str(c) for c in candidates if c)
+            self.why = self.why or f"the scan's source session is not found (looked in: {looked})"
+        frames_stage = scan.stages.get("frames")
+        sel = frames_stage.inputs.get("session_frames") if frames_stage else None
+        if isinstance(sel, list) and len(sel) == len(scan):
+            self._frames = [int(k) for k in sel]
+        else:
+            self._frames = [int(n) if n.isdigit() else i for i, n in enumerate(scan.frame_names)]
+
+    @property
+    def available(self) -> bool:
+        return self.session is not None
+
+    @property
+    def dist(self) -> list[float]:
+        """OpenCV distortion of the scan's camera as the session records it ([] = none / unknown)."""
+        return [float(d) for d in self.camera.dist] if self.available else []
+
+    def rgb(self, i: int) -> np.ndarray | None:
+        """RGB uint8 [H, W, 3] of scan frame ``i``, or None without a session."""
+        if not self.available:
+            return None
+        return self.session.rgb(self.camera.name, self._frames[i])
+
+
+#: ``SCAN/conditions/index.json``: the condition clips the condition stage built from the scan
+CONDITIONS_DIR = "conditions"
+CONDITION_INDEX = "index.json"
+INDEX_FORMAT = "hoicap.condition-index"
+#: 2 (this hoicap): ``skipped`` lists {name, reason, scan_frames, clip_frames}; 1 listed clip names
+INDEX_VERSION = 2
+
+
+def read_condition_index(scan_root: str | Path) -> list[dict[str, Any]] | None:
+    """The clips of ``SCAN/conditions/index.json`` (name, file, scan_frames, flags), or None when absent."""
+    path = Path(scan_root) / CONDITIONS_DIR / CONDITION_INDEX
+    if not path.is_file():
+        return None
+    doc = hio.read_json(path)
+    check_header(path, doc, INDEX_FORMAT, INDEX_VERSION)
+    clips = doc.get("clips")
+    if not isinstance(clips, list) or any(not isinstance(c, dict) or "name" not in c or "file" not in c
+                                          for c in clips):
+        raise FormatError(path, "expected a list of {name, file, scan_frames, flags}", "clips")
+    for i, c in enumerate(clips):  # exports name their files after a clip: a name is a plain file stem
+        if not isinstance(c["name"], str) or not c["name"] or c["name"] != Path(c["name"]).name \
+                or c["name"] in (".", "..") or "\x00" in c["name"]:
+            raise FormatError(path, f"clip name {c['name']!r} is not a file name", f"clips.{i}.name")
+        hio.inside(path.parent, c["file"], f"clips.{i}.file", path)
+    return clips
 
 
 #: a scan's derived outputs, which a fresh scan (``--overwrite``) removes (``session`` is re-recorded instead)

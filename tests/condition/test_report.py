@@ -11,10 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hoicap.condition.report import READY_TITLE, chromium_render, find_chromium, write_report
+from hoicap.condition.report import write_report
 from hoicap.formats.scan import Scan
 from hoicap.video import write_video
 
+from .chromium import chromium_render, find_chromium, page_state
 from .test_export import N_FRAMES, add_clips, make_scan
 
 
@@ -104,15 +105,13 @@ def test_rewriting_replaces_the_report(full_scan: Path) -> None:
 def test_page_scripts_run_in_headless_chromium(which: str, request: pytest.FixtureRequest) -> None:
     root = request.getfixturevalue(which)
     dom = chromium_render(write_report(root, viewer_frames=2), window=(1280, 1600))
-    errors = re.search(r'<div id="js-errors">(.*?)</div>', dom, re.S)
-    assert errors is not None and errors.group(1).strip() == ""
-    assert 'data-report-ready="1"' in dom and f"<title>{READY_TITLE}</title>" in dom
-    drawn = re.search(r'data-drawn="(\d+)"', dom)
+    state = page_state(dom)
+    assert state.errors == "" and state.ready
     if which == "full_scan":
         # frame 0's camera is the viewer's start: all its points project inside the image, nearly all are drawn
-        assert drawn is not None and int(drawn.group(1)) > 0.9 * 300
+        assert state.drawn is not None and state.drawn > 0.9 * 300
     else:
-        assert drawn is None and "no frame has points" in dom
+        assert state.drawn is None and "no frame has points" in dom
 
 
 def test_an_unreadable_clip_is_reported_not_fatal(full_scan: Path) -> None:
