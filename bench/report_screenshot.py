@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from hoicap.condition.report import REPORT_FILE, write_report
+from hoicap.errors import HoicapError
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "condition"))
 from chromium import chromium_render, page_state  # noqa: E402 - the tests' headless-Chromium harness
@@ -29,7 +30,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.write or not (args.scan / REPORT_FILE).is_file():
         t0 = time.perf_counter()
-        write_report(args.scan)
+        try:
+            write_report(args.scan)
+        except HoicapError as e:  # not a scan, or a broken one: one line, exit 2
+            print(f"error: {e}", file=sys.stderr)
+            return 2
         print(f"write_report: {time.perf_counter() - t0:.2f} s")
     w, h = (int(v) for v in args.size.lower().split("x"))
     t0 = time.perf_counter()

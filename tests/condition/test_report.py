@@ -5,6 +5,8 @@ from __future__ import annotations
 import base64
 import json
 import re
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -12,11 +14,16 @@ import numpy as np
 import pytest
 
 from hoicap.condition.report import write_report
+from hoicap.condition.report.page import template
+from hoicap.conventions import CONDITION_POINTS
+from hoicap.errors import InputError, NotFoundError
 from hoicap.formats.scan import Scan
 from hoicap.video import write_video
 
 from .chromium import chromium_render, find_chromium, page_state
-from .test_export import N_FRAMES, add_clips, make_scan
+from .test_export import N_FRAMES, UNPOSED, add_clips, make_scan
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
@@ -118,3 +125,59 @@ def test_an_unreadable_clip_is_reported_not_fatal(full_scan: Path) -> None:
     (full_scan / "conditions" / "clip_000.npz").write_bytes(b"truncated")
     page = write_report(full_scan, ply=False).read_text()
     assert "<h3>clip_000</h3><p><b>cannot be read</b>" in page and "truncated or corrupt" in page
+
+
+def test_the_page_inlines_its_packaged_templates(full_scan: Path) -> None:
+    page = write_report(full_scan, ply=False).read_text()
+    css, js = template("report.css"), template("report.js")
+    assert f"<style>\n{css}</style>" in page and f"<script>\n{js}</script></body></html>" in page
+    assert "window.addEventListener(\"error\"" in page.split("</head>")[0]  # the error hook runs before the rest
+    assert page.endswith("</html>") and "${" not in page  # every placeholder filled
+    assert f"(of {CONDITION_POINTS})" in page and f"its {CONDITION_POINTS:,} points projected" in page
+
+
+def test_the_report_reads_the_scan_through_its_format(full_scan: Path) -> None:
+    """Scan access is hoicap.formats.scan's; the exporter is imported only to write the PLY downloads."""
+    code = ("import sys; from hoicap.condition.report import write_report; write_report(sys.argv[1], ply=False); "
+            "print('exporter imported:', 'hoicap.condition.export' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", code, str(full_scan)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip().splitlines()[-1] == "exporter imported: False"
+
+
+def test_scan_format_says_which_frames_are_posed_and_have_points(full_scan: Path, bare_scan: Path) -> None:
+    full, bare = Scan.read(full_scan), Scan.read(bare_scan)
+    np.testing.assert_array_equal(full.posed, np.arange(N_FRAMES) != UNPOSED)
+    assert full.posed.dtype == bool and not bare.posed.any()
+    assert all(full.has_points(i) for i in range(N_FRAMES)) and not any(bare.has_points(i) for i in range(N_FRAMES))
+    (full_scan / "points" / f"{full.frame_names[1]}.npz").unlink()
+    assert not full.has_points(1) and full.has_points(2)
+    with pytest.raises(InputError, match="out of range"):
+        full.has_points(N_FRAMES)
+
+
+def test_a_folder_that_is_not_a_scan_is_one_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(NotFoundError):
+        write_report(tmp_path / "missing")
+    with pytest.raises(InputError, match="is not a scan"):
+        write_report(tmp_path)
+
+
+def _screenshot_script(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "bench" / "report_screenshot.py"), *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.skipif(find_chromium() is None, reason="needs Chromium (apt-get install -y chromium)")
+def test_the_screenshot_script_writes_and_checks_a_report(full_scan: Path, tmp_path: Path) -> None:
+    png = tmp_path / "shot.png"
+    res = _screenshot_script(str(full_scan), "--write", "--out", str(png), "--size", "800x600")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "ready marker: True" in res.stdout and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_screenshot_script_rejects_a_folder_that_is_not_a_scan(tmp_path: Path) -> None:
+    res = _screenshot_script(str(tmp_path), "--out", str(tmp_path / "x.png"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip().splitlines() == [f"error: {tmp_path} is not a scan (no manifest.json); give the "
+                                               "folder `hoicap reconstruct` or `hoicap scan` wrote"]

@@ -30,3 +30,5 @@ def test_wheel_maps_stage_folders_to_subpackages(tmp_path):
             rel = sub.relative_to(ROOT).as_posix()
             assert f"hoicap/{rel}" in names, rel
     assert not any(n.startswith(("capture/", "tests/", "fixtures/")) for n in names)
+    for name in ("report.html", "report.css", "report.js"):  # package data: the scan report's page templates
+        assert f"hoicap/condition/report/templates/{name}" in names, name
