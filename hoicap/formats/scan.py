@@ -10,6 +10,9 @@ Layout (docs/formats.md has every field)::
       masks/<frame>.png          uint8 label map (written by the mask stage)
       depth/<frame>.png          uint16 mm, confidence/<frame>.png uint8 (written by the depth stage)
       sfm/                       COLMAP model when SfM ran, with pycolmap's log
+      conditions/index.json      the condition clips built from the scan (:func:`read_condition_index`)
+
+The RGB frames are the source session's (:class:`ScanImages` finds it).
 
 Per-frame files are written atomically one by one; the manifest records which
 stages finished, and from which inputs (each record's ``fingerprint``), so a
