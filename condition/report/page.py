@@ -35,10 +35,10 @@ class Assets:
     images_available: bool  # RGB from the scan's session
     images_why: str  # why not
     clips: list[dict[str, Any]] | None  # the condition index's entries (None: no index)
+    canvas: tuple[int, int]  # the 3D viewer's canvas (W, H) in pixels
     clip_info: list[dict[str, Any]] = field(default_factory=list)  # per readable clip, from its sheet
     clip_errors: list[tuple[str, str]] = field(default_factory=list)  # (clip name, why it cannot be read)
     ply_links: dict[int, str] = field(default_factory=dict)  # {frame index: relative link}
-    canvas: tuple[int, int] = (960, 720)  # viewer canvas (W, H)
 
 
 def template(name: str) -> str:

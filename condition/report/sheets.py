@@ -12,6 +12,9 @@ from hoicap import io as hio
 from hoicap.condition.report.colors import palette
 from hoicap.formats.scan import Scan, ScanImages
 
+#: the 2D condition map videos drawn as extra rows of a clip's sheet (``conditions/<clip>_<kind>.mp4``)
+CLIP_MAPS = ("normals", "skeleton", "tracking")
+
 
 def _resize(img: np.ndarray, size: tuple[int, int], nearest: bool = False) -> np.ndarray:
     import cv2
@@ -121,6 +124,21 @@ def scan_sheet(scan: Scan, images: ScanImages, columns: int, path: Path) -> dict
     return {"frames": [scan.frame_names[i] for i in frames], "masks": any_mask}
 
 
+def _clip_mask_tile(seg: np.ndarray | None, mask: np.ndarray | None, rgb: np.ndarray | None, rgb_tile: np.ndarray,
+                    scan_size: tuple[int, int], ts: tuple[int, int]) -> np.ndarray:
+    """A clip frame's masks tile of size ``ts``: its segmentation map ``seg`` over its RGB, else the scan's label
+    ``mask`` (the clip frame being a plain resize of the scan frame, ``scan_size``) over ``rgb``, else a
+    placeholder. ``rgb_tile``: the frame's RGB tile (``rgb`` at ``ts``)."""
+    if seg is not None:
+        s_t = _resize(seg, ts)
+        base = rgb_tile.astype(np.float32) if rgb is not None else np.zeros_like(s_t, np.float32)
+        ink = (s_t.astype(int).sum(axis=2) > 60)[..., None]
+        return np.where(ink, 0.45 * base + 0.55 * s_t, 0.35 * base).astype(np.uint8)
+    if mask is not None:
+        return _resize(_mask_overlay(_resize(rgb, scan_size) if rgb is not None else None, mask), ts, nearest=True)
+    return _placeholder(ts, "no mask")
+
+
 def clip_sheet(scan: Scan, images: ScanImages, entry: dict[str, Any], columns: int, path: Path) -> dict[str, Any]:
     """Write the sheet of the condition clip of index ``entry`` to ``path``; returns what the page says of the
     clip (frames, fps, size, prompt, real points min/median/max, flags, reference, the maps drawn).
@@ -156,23 +174,15 @@ def clip_sheet(scan: Scan, images: ScanImages, entry: dict[str, Any], columns: i
             rgb = _resize(r, (W, H)) if r is not None else None
         rgb_row.append(_resize(rgb, ts) if rgb is not None else _placeholder(ts, "no RGB"))
         m = scan.masks(sf) if sf is not None and same_aspect else None
-        if seg is not None and t < len(seg):
-            s_t = _resize(seg[t], ts)
-            base = rgb_row[-1].astype(np.float32) if rgb is not None else np.zeros_like(s_t, np.float32)
-            ink = (s_t.astype(int).sum(axis=2) > 60)[..., None]
-            mask_row.append(np.where(ink, 0.45 * base + 0.55 * s_t, 0.35 * base).astype(np.uint8))
-        elif m is not None:
-            mask_row.append(_resize(_mask_overlay(_resize(rgb, scan.image_size) if rgb is not None else None, m), ts,
-                                    nearest=True))
-        else:
-            mask_row.append(_placeholder(ts, "no mask"))
+        mask_row.append(_clip_mask_tile(seg[t] if seg is not None and t < len(seg) else None, m, rgb, rgb_row[-1],
+                                        scan.image_size, ts))
         keep = clip.labels[t] != 0
         pts_row.append(_points_overlay(rgb_row[-1] if rgb is not None else None, ts, _scale_K(clip.K, (W, H), ts),
                                        clip.cam_from_world[t], world[t][keep], clip.labels[t][keep],
                                        clip.colors[t][keep]))
     rows = [("RGB", rgb_row), ("masks", mask_row), ("points", pts_row)]
     maps = []
-    for kind in ("normals", "skeleton", "tracking"):  # the 2D condition maps the builder wrote beside the clip
+    for kind in CLIP_MAPS:  # the 2D condition maps the builder wrote beside the clip
         v = clip_video(scan.root / "conditions" / f"{entry['name']}_{kind}.mp4")
         if v is not None:
             rows.append((kind, [_resize(v[t], ts) if t < len(v) else _placeholder(ts, "missing") for t in picks]))
