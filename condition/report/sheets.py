@@ -10,6 +10,7 @@ import numpy as np
 
 from hoicap import io as hio
 from hoicap.condition.report.colors import palette
+from hoicap.condition.report.stats import even
 from hoicap.formats.scan import Scan, ScanImages
 
 #: the 2D condition map videos drawn as extra rows of a clip's sheet (``conditions/<clip>_<kind>.mp4``)
@@ -90,10 +91,6 @@ def _compose_sheet(rows: list[tuple[str, list[np.ndarray]]], captions: list[str]
 def _tile_size(image_size: tuple[int, int], columns: int, width: int = 1180) -> tuple[int, int]:
     tw = max(64, min(4 * image_size[0], (width - 86) // columns - 2))  # small images are enlarged to be seen
     return tw, max(1, round(tw * image_size[1] / image_size[0]))
-
-
-def even(n: int, k: int) -> list[int]:
-    return sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, k))}) if n else []
 
 
 def scan_sheet(scan: Scan, images: ScanImages, columns: int, path: Path) -> dict[str, Any]:

@@ -35,3 +35,8 @@ def frame_stats(scan: Scan) -> list[dict[str, Any]]:
 def with_points(stats: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The rows of :func:`frame_stats` whose frame has a points file."""
     return [r for r in stats if r["points"] is not None]
+
+
+def even(n: int, k: int) -> list[int]:
+    """At most ``k`` evenly spaced indices of ``range(n)``, first and last included, sorted and unique."""
+    return sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n, k))}) if n else []

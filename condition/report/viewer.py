@@ -11,7 +11,7 @@ import numpy as np
 
 from hoicap import io as hio
 from hoicap.condition.report.colors import palette
-from hoicap.condition.report.sheets import even
+from hoicap.condition.report.stats import even
 from hoicap.formats.scan import Scan
 
 #: the viewer canvas's width in CSS pixels (its height follows the image's aspect ratio, at most 720)

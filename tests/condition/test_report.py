@@ -15,6 +15,7 @@ import pytest
 
 from hoicap.condition.report import write_report
 from hoicap.condition.report.page import template
+from hoicap.condition.report.stats import even
 from hoicap.conventions import CONDITION_POINTS
 from hoicap.errors import InputError, NotFoundError
 from hoicap.formats.scan import Scan
@@ -181,3 +182,9 @@ def test_the_screenshot_script_rejects_a_folder_that_is_not_a_scan(tmp_path: Pat
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert res.stderr.strip().splitlines() == [f"error: {tmp_path} is not a scan (no manifest.json); give the "
                                                "folder `hoicap reconstruct` or `hoicap scan` wrote"]
+
+
+def test_even_picks_spread_over_the_frames_ends_included() -> None:
+    assert even(10, 4) == [0, 3, 6, 9]
+    assert even(3, 8) == [0, 1, 2]  # fewer frames than columns: every frame once
+    assert even(1, 8) == [0] and even(0, 8) == []
