@@ -6,7 +6,7 @@ so that new subfolders of a stage are picked up without editing a list.
 
 from setuptools import find_packages, setup
 
-STAGES = ("capture", "reconstruct", "condition", "generate", "evaluate")
+STAGES = ("capture", "reconstruct", "condition", "generate", "evaluate", "batch")
 
 packages = find_packages(include=["hoicap", "hoicap.*"])
 package_dir = {"hoicap": "hoicap"}

@@ -39,9 +39,10 @@ SMALL_FILE_BYTES = 64 << 10
 INDEX_SUFFIXES = (".json", ".csv", ".txt")
 #: marker file and ``format`` of each output kind
 KINDS = {"scan": ("manifest.json", "hoicap.scan"), "session": ("session.json", "hoicap.session"),
-         "masks": ("quality.json", "hoicap.masks"), "export": ("hoicap_export.json", "hoicap.export")}
+         "masks": ("quality.json", "hoicap.masks"), "export": ("hoicap_export.json", "hoicap.export"),
+         "batch": ("batch.json", "hoicap.batch")}
 #: how messages name each kind
-KIND_NAMES = {"scan": "scan", "session": "session", "masks": "mask folder", "export": "export"}
+KIND_NAMES = {"scan": "scan", "session": "session", "masks": "mask folder", "export": "export", "batch": "batch folder"}
 
 
 # -- what an input is -------------------------------------------------------------------------------

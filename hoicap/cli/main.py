@@ -131,6 +131,7 @@ def _check_session_frames(obj: Any) -> None:
 
 def _mount_stages() -> None:
     """Mount the stage commands (each stage module imports its heavy dependencies only when a command runs)."""
+    from hoicap.batch.cli import app as batch_app
     from hoicap.capture.cli import app as capture_app
     from hoicap.capture.cli_sources import calibrate_app, register, session_app
     from hoicap.condition.cli import condition_command, scan_command
@@ -154,6 +155,7 @@ def _mount_stages() -> None:
     train_app.command("generator")(train_generator_command)
     app.add_typer(train_app, name="train")
     app.command("evaluate")(evaluate_command)
+    app.add_typer(batch_app, name="batch")
 
 
 _mount_stages()
