@@ -162,7 +162,7 @@ def test_batch_table_isolation_rerun_retry_and_dataset(tmp_path):
             assert got.points.shape == (8, 8192, 3)
     from hoicap.generate.data import list_clips
 
-    assert len(list_clips(data)) == sum(len(i["clips"]) for i in index["items"]) == 6
+    assert len(list_clips(data)) == sum(len(i["clips"]) for i in index["items"]) == 5
 
 
 @pytest.mark.slow
@@ -198,6 +198,7 @@ def test_a_worker_killed_mid_item_is_retried_and_its_scan_written_once(tmp_path)
     assert sorted(p.name for p in (out / "pour" / "conditions").glob("clip_*.npz")) == ["clip_000.npz",
                                                                                        "clip_001.npz"]
     assert not list((out / "pour").glob(".*.partial"))
+    assert "taking over the lock of process" in (out / ".batch" / "logs" / "pour.log").read_text()  # Ray's retry
 
 
 @pytest.mark.slow

@@ -1,6 +1,6 @@
 """A stage never imports a later stage; the formats never import a stage.
 
-Order: capture < reconstruct < condition < generate; evaluate stands apart (it
+Order: capture < reconstruct < condition < generate < batch; evaluate stands apart (it
 may read condition packages through the spine). The CLI (hoicap/cli) mounts
 the stages and is exempt.
 """
@@ -11,7 +11,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-ORDER = ["capture", "reconstruct", "condition", "generate"]
+ORDER = ["capture", "reconstruct", "condition", "generate", "batch"]
 STAGES = [*ORDER, "evaluate"]
 
 
