@@ -48,6 +48,8 @@ def batch_scan_command(
                                                                          "frames.")] = None,
     clip_frames: Annotated[int | None, typer.Option("--clip-frames", help="Every item: frames per clip.")] = None,
     size: Annotated[str | None, typer.Option(help="Every item: clip image size WxH.")] = None,
+    report: Annotated[bool | None, typer.Option("--report/--no-report", help="Every item: write its "
+                                                                             "report.html (default: yes).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar; the log only.")] = False,
 ) -> None:
     """Scan every input through `hoicap scan`'s code, one Ray task each; rerun to resume (done items skipped).
@@ -59,7 +61,7 @@ def batch_scan_command(
     from hoicap.batch.runner import run_batch
 
     defaults = {"depth": depth, "poses": poses, "masks": masks, "objects": objects, "hands": hands,
-                "max_frames": max_frames, "clip_frames": clip_frames, "size": size}
+                "max_frames": max_frames, "clip_frames": clip_frames, "size": size, "report": report}
     cfg = BatchConfig(address=address, cpus_per_item=cpus_per_item, gpus_per_item=gpus_per_item, workers=workers,
                       max_retries=max_retries, timeout_s=timeout, retry_failed=retry_failed)
     result = run_batch(inputs, output, defaults, cfg, quiet=quiet)

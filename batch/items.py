@@ -22,7 +22,7 @@ VIDEO_EXTS = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", 
 OPTION_TYPES: dict[str, type] = {
     "object": str, "intrinsics": str, "prompt": str, "depth": str, "poses": str, "masks": str, "objects": str,
     "hands": str, "mirrored": bool, "max_frames": int, "fps": float, "input_fps": float, "clip_frames": int,
-    "clip_fps": float, "stride": int, "size": str,
+    "clip_fps": float, "stride": int, "size": str, "report": bool,
 }
 #: separator of several prompts in a manifest's ``object`` cell (``;`` is used inside point prompts)
 PROMPT_SEP = "|"

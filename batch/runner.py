@@ -105,7 +105,7 @@ def scan_arguments(options: dict[str, Any]) -> dict[str, Any]:
     if "clip_frames" in o or "stride" in o:
         cond["stride"] = o.get("stride", o.get("clip_frames"))
     prompts = tuple(p.strip() for p in str(o.get("object", "")).split(PROMPT_SEP) if p.strip())
-    opts = {k: o[k] for k in ("masks", "objects", "hands", "mirrored") if k in o}
+    opts = {k: o[k] for k in ("masks", "objects", "hands", "mirrored", "report") if k in o}
     return {"reconstruct": reconstruct_overrides(depth=o.get("depth"), poses=o.get("poses"), fps=o.get("fps"),
                                                  max_frames=o.get("max_frames")),
             "condition": ConditionConfig.from_dict(cond), "options": ScanOptions(prompts=prompts, **opts),
