@@ -145,6 +145,8 @@ def scan_one(item: dict[str, Any], out: str, attempt: int) -> dict[str, Any]:
         error = first if isinstance(e, HoicapError) and first else f"{type(e).__name__}: {first}".rstrip(": ")
         return table.row(**base, status=table.FAILED, error=error, seconds=round(time.perf_counter() - t0, 2))
     finally:
+        for name in ("", "progress"):
+            get_logger(name).removeHandler(handler)
         handler.close()
     return table.row(**base, status=table.DONE, seconds=round(time.perf_counter() - t0, 2),
                      **{f"seconds_{k}": v for k, v in s.seconds.items() if k in table.STAGES},
@@ -162,9 +164,26 @@ def _ray() -> Any:
     return ray
 
 
+def _check_reachable(address: str) -> None:
+    """A ``host:port`` or ``ray://host:port`` address that nothing answers is one line at once (Ray itself would
+    retry for minutes)."""
+    hostport = address.removeprefix("ray://")
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError(f"--address {address!r}: give auto, HOST:PORT (the head's GCS port, 6379 by default) or "
+                         "ray://HOST:10001 (Ray Client)")
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as e:
+        raise InputError(f"no Ray cluster answers at {address} ({e.strerror or e}); start one there with "
+                         "`ray start --head`, or leave --address out for a local Ray") from None
+
+
 def _start_ray(ray: Any, cfg: BatchConfig) -> None:
     if ray.is_initialized():
         return
+    if cfg.address not in (None, "auto", "local"):
+        _check_reachable(cfg.address)
     kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING}
     if cfg.address is None:
         cpus = (cfg.workers * cfg.cpus_per_item) if cfg.workers else (os.cpu_count() or 1)

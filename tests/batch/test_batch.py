@@ -211,3 +211,12 @@ def test_an_item_over_its_timeout_is_stopped_and_fails(tmp_path):
     (row,) = read_table(tmp_path / "out")
     assert proc.returncode == 1 and "failed slow: timed out after 2 s" in proc.stdout
     assert row["status"] == "failed" and time.monotonic() - t < 60
+
+
+def test_an_address_where_no_cluster_answers_is_one_line_at_once(tmp_path):
+    lst = tmp_path / "l.txt"
+    lst.write_text(f"{FIXTURE}\n")
+    t = time.monotonic()
+    proc = hoicap_cli("batch", "scan", str(lst), "-o", str(tmp_path / "out"), "--address", "127.0.0.1:1")
+    assert proc.returncode == 1 and "no Ray cluster answers at 127.0.0.1:1" in proc.stderr
+    assert len(proc.stderr.splitlines()) == 1 and time.monotonic() - t < 60
