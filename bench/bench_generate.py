@@ -1,5 +1,8 @@
 """Benchmark of the bundled generator on held-out synthetic clips: the numbers in docs/generate.md.
 
+The measures are :mod:`hoicap.evaluate.metrics.motion` (hand positions, distances, frame scores); this script
+generates the videos, tracks their hands with the mask stage and tabulates.
+
     python bench/bench_generate.py --data /tmp/gen/eval [--weights DIR] [--steps 20] [--json out.json]
 
 ``--data`` holds condition clips made by ``python -m hoicap.generate.prepare`` (seeds never used in training
@@ -59,7 +62,7 @@ video whose hands stay where the reference has them from one whose hands move. A
 video.
 
 Swaps scored against a ground-truth video (``--follow-gt DIR``): for each swap pair the *follow* clip of A
-and B (:func:`hoicap.generate.data.prepare_follow`, rendered on demand at A's clip size into DIR: A's
+and B (:func:`hoicap.generate.prepare.prepare_follow`, rendered on demand at A's clip size into DIR: A's
 scene, A's hands where B's are in the image with B's grasps, A's objects still, frame 0 A's own) is what the
 swap should produce. The swap's video, the video from A's own condition, from no condition and the reference
 frozen are scored against it over frames 1..48: full-frame PSNR/SSIM and ``follow_psnr_hands_*``, the PSNR over
@@ -98,7 +101,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-CHANGE_THR = 30.0
+from hoicap.evaluate.metrics.motion import (
+    change_centroids,
+    change_energy,
+    distances_to,
+    frame_scores,
+    hand_centroids_from_points,
+    hand_motion,
+    mask_centroids,
+    nanstat,
+)
+
 MASK_SCALE = 3  # the mask stage tracks the 96x64 videos upscaled this many times (bicubic)
 MASK_MIN_PIXELS = 4  # an instance smaller than this on frame 0 (upscaled pixels) gets no prompt
 
@@ -212,58 +225,6 @@ def tracked_hand_centroids(video: np.ndarray, ref: np.ndarray, prompts: list, an
     return out
 
 
-def mask_centroids(masks: np.ndarray) -> np.ndarray:
-    """Per frame centroid of the hand labels (1, 2) of label maps [T, h, w]; NaN when none: [T, 2]."""
-    out = np.full((len(masks), 2), np.nan)
-    for t, m in enumerate(masks):
-        ys, xs = np.nonzero(np.isin(m, (1, 2)))
-        if len(xs):
-            out[t] = (xs.mean(), ys.mean())
-    return out
-
-
-def _nanstat(f, d: np.ndarray) -> float:
-    return float(f(d)) if np.isfinite(d).any() else float("nan")
-
-
-def distances_to(tracked: np.ndarray, to: np.ndarray, away: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Per-frame distances of ``tracked`` centroids [T, 2] to ``to`` and to ``away`` (NaN where either is NaN),
-    and the fraction of the frames with both where ``tracked`` is closer to ``to`` (NaN when none)."""
-    d_to = np.linalg.norm(tracked - to, axis=1)
-    d_away = np.linalg.norm(tracked - away, axis=1)
-    both = np.isfinite(d_to) & np.isfinite(d_away)
-    return d_to, d_away, float((d_to[both] < d_away[both]).mean()) if both.any() else float("nan")
-
-
-def hand_motion(cents: np.ndarray, sel: slice) -> float:
-    """Mean distance (frames ``sel``) of the hand centroid from its frame-0 position: how far the hands move."""
-    return _nanstat(np.nanmean, np.linalg.norm(cents[sel] - cents[:1], axis=1))
-
-
-def hand_centroids_from_points(uv: np.ndarray, labels: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Per frame centroid (pixels of ``size``) of projected hand points (labels 1, 2); NaN when none: [T, 2]."""
-    w, h = size
-    out = np.full((uv.shape[0], 2), np.nan)
-    for t in range(uv.shape[0]):
-        m = np.isin(labels[t], (1, 2)) & (uv[t, :, 0] >= 0) & (uv[t, :, 0] < 1) & (uv[t, :, 1] >= 0) & \
-            (uv[t, :, 1] < 1)
-        if m.any():
-            out[t] = uv[t, m].mean(0) * (w, h) - 0.5
-    return out
-
-
-def change_centroids(video: np.ndarray, thr: float = CHANGE_THR) -> np.ndarray:
-    """Proxy hand detector: per frame the centroid of the pixels that differ from frame 0 by more than ``thr``
-    (RGB distance, 0-255); NaN when fewer than 3 pixels: [T, 2]."""
-    d = np.linalg.norm(video.astype(np.float64) - video[:1].astype(np.float64), axis=-1)
-    out = np.full((len(video), 2), np.nan)
-    for t in range(len(video)):
-        ys, xs = np.nonzero(d[t] > thr)
-        if len(xs) >= 3:
-            out[t] = (xs.mean(), ys.mean())
-    return out
-
-
 def hand_masks(c, size: tuple[int, int]) -> np.ndarray:
     """Projected hand points (labels 1, 2) of a clip splatted into [T, h, w] bool, dilated 2 pixels."""
     from hoicap.generate.data import splat_mask
@@ -272,29 +233,7 @@ def hand_masks(c, size: tuple[int, int]) -> np.ndarray:
     return splat_mask(c.uv, labels, size, dilate=2) > 0
 
 
-def change_energy(video: np.ndarray, inside: np.ndarray, outside: np.ndarray) -> float:
-    """Mean change from frame 0 (RGB distance) over the pixels in ``inside`` and not in ``outside``."""
-    d = np.linalg.norm(video.astype(np.float64) - video[:1].astype(np.float64), axis=-1)
-    m = inside & ~outside
-    return float(d[m].mean()) if m.any() else float("nan")
-
-
-def frame_scores(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> dict[str, float]:
-    from hoicap.evaluate.metrics.pixel import psnr, ssim
-
-    p = torch.from_numpy(pred).permute(0, 3, 1, 2).double()
-    g = torch.from_numpy(gt).permute(0, 3, 1, 2).double()
-    m = torch.from_numpy(mask > 0)[:, None]
-    keep = m.flatten(1).any(1)
-    masked = psnr(p * m, g * m, m)[keep]
-    return {"psnr": float(psnr(p, g).mean()), "ssim": float(ssim(p.float(), g.float()).mean()),
-            "psnr_masked": float(masked.mean()) if len(masked) else float("nan")}
-
-
-def main(argv: list[str] | None = None) -> dict:
-    from hoicap.generate.data import load_clip_tensors
-    from hoicap.generate.sample import generate_frames, load_bundled
-
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, required=True, help="folder of held-out condition clips")
     ap.add_argument("--weights", type=Path, default=None, help="model folder (default: the bundled weights)")
@@ -324,264 +263,288 @@ def main(argv: list[str] | None = None) -> dict:
                     help="also measure hand positions with the classical mask tracker (see above)")
     ap.add_argument("--mask-prompt", choices=("mask", "box"), default="mask",
                     help="frame-0 segmentation of the prompts: the GT mask (default) or the tracker's GrabCut")
-    a = ap.parse_args(argv)
-    torch.set_num_threads(a.threads)
-    knobs = {"guidance": a.guidance, "control_scale": a.control_scale, "eta": a.eta}  # the sampler's, every video
-    if a.mask_stage:
-        from hoicap.log import get_logger
+    return ap.parse_args(argv)
 
-        get_logger("masks").setLevel(logging.WARNING)
-    model = load_bundled(a.weights)
-    cfg = model.cfg
-    size = (cfg.width, cfg.height)
-    paths = sorted(a.data.glob("*.npz"))[:a.limit]
-    rows, seconds, mask_seconds = [], [], []
-    own_frames: dict[Path, np.ndarray] = {}  # per clip: the video from its own condition (generated once)
-    none_frames: dict[Path, np.ndarray] = {}  # per clip: from no condition
-    tensors = {}
-    gt_label_maps: dict[Path, np.ndarray] = {}  # per clip: GT label maps at model size [T, h, w]
-    prompts: dict[Path, tuple[list, dict | None]] = {}
-    sel = slice(8, None)  # after the first tubelet: the reference's own hands have had time to move
-    mask_gt: dict[Path, np.ndarray] = {}  # per clip: tracked hands on its GT video, distance to its points [41]
 
-    def track(video: np.ndarray, p: Path) -> np.ndarray:
+SEL = slice(8, None)  # frames scored: after the first tubelet, the reference's own hands have had time to move
+
+
+def _means(rows: list[dict], skip: tuple[str, ...]) -> dict:
+    """The nan-mean over ``rows`` of every key but ``skip``."""
+    return {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0] if k not in skip}
+
+
+class Bench:
+    """The held-out clips, the model and what has been generated and tracked so far (each video made once)."""
+
+    def __init__(self, a: argparse.Namespace) -> None:
+        from hoicap.generate.checkpoint import load_bundled
+
+        self.a = a
+        self.knobs = {"steps": a.steps, "seed": a.seed, "guidance": a.guidance, "control_scale": a.control_scale,
+                      "eta": a.eta, "show_progress": False}  # the sampler's, every video
+        self.model = load_bundled(a.weights)
+        self.cfg = self.model.cfg
+        self.size = (self.cfg.width, self.cfg.height)
+        self.paths = sorted(a.data.glob("*.npz"))[:a.limit]
+        self.rows: list[dict] = []
+        self.seconds: list[float] = []
+        self.mask_seconds: list[float] = []
+        self.own_frames: dict[Path, np.ndarray] = {}  # per clip: the video from its own condition
+        self.none_frames: dict[Path, np.ndarray] = {}  # per clip: from no condition
+        self.tensors: dict = {}
+        self.gt_label_maps: dict[Path, np.ndarray] = {}  # per clip: GT label maps at model size [T, h, w]
+        self.prompts: dict[Path, tuple[list, dict | None]] = {}
+        self.mask_gt: dict[Path, np.ndarray] = {}  # per clip: tracked hands on its GT video, distance to its points
+        self.cents: dict[Path, np.ndarray] = {}  # per clip: its projected hand points' centroids [T, 2]
+
+    def generate(self, ref: np.ndarray, cond) -> np.ndarray:
+        from hoicap.generate.pipeline import generate_frames
+
+        return generate_frames(self.model, ref, cond, **self.knobs)
+
+    def own(self, p: Path) -> np.ndarray:
+        if p not in self.own_frames:
+            self.own_frames[p] = self.generate(self.tensors[p].video[0], self.tensors[p])
+        return self.own_frames[p]
+
+    def none(self, p: Path) -> np.ndarray:
+        if p not in self.none_frames:
+            self.none_frames[p] = self.generate(self.tensors[p].video[0], None)
+        return self.none_frames[p]
+
+    def track(self, video: np.ndarray, p: Path) -> np.ndarray:
         t0 = time.monotonic()
-        out = tracked_hand_centroids(video, tensors[p].video[0], *prompts[p])
-        mask_seconds.append(time.monotonic() - t0)
+        out = tracked_hand_centroids(video, self.tensors[p].video[0], *self.prompts[p])
+        self.mask_seconds.append(time.monotonic() - t0)
         return out
 
-    for p in paths:
-        c = load_clip_tensors(p, size, cfg.frames, points=8192)
-        tensors[p] = c
-        masks = gt_label_maps[p] = gt_masks(p, size, cfg.frames)
+    # -- every clip: its own condition, none, the reference frozen -------------------------------------------------
+    def load_clip(self, p: Path) -> dict:
+        """Read a clip, its GT masks and prompts; the mask stage's floor on its GT video. Returns its row."""
+        from hoicap.generate.data import load_clip_tensors
+
+        c = self.tensors[p] = load_clip_tensors(p, self.size, self.cfg.frames, points=8192)
+        masks = self.gt_label_maps[p] = gt_masks(p, self.size, self.cfg.frames)
+        own = self.cents[p] = hand_centroids_from_points(c.uv, c.labels, self.size)
         row = {"clip": p.stem, "preset": p.stem.split("_")[0]}
-        own = hand_centroids_from_points(c.uv, c.labels, size)
-        if a.mask_stage:
-            ps, anchors = reference_prompts(p, size)
-            prompts[p] = (ps, anchors if a.mask_prompt == "mask" else None)
-            tracked = track(c.video, p)
-            mask_gt[p] = np.linalg.norm(tracked[sel] - own[sel], axis=1)
-            row["mask_gt_px"] = _nanstat(np.nanmean, mask_gt[p])
-            row["mask_motion_gt_px"] = hand_motion(tracked, sel)
-            row["gt_mask_vs_points_px"] = _nanstat(np.nanmean, np.linalg.norm(mask_centroids(masks)[sel] - own[sel],
-                                                                              axis=1))
-        if not a.clips:
-            continue
+        if self.a.mask_stage:
+            ps, anchors = reference_prompts(p, self.size)
+            self.prompts[p] = (ps, anchors if self.a.mask_prompt == "mask" else None)
+            tracked = self.track(c.video, p)
+            self.mask_gt[p] = np.linalg.norm(tracked[SEL] - own[SEL], axis=1)
+            row["mask_gt_px"] = nanstat(np.nanmean, self.mask_gt[p])
+            row["mask_motion_gt_px"] = hand_motion(tracked, SEL)
+            row["gt_mask_vs_points_px"] = nanstat(np.nanmean, np.linalg.norm(mask_centroids(masks)[SEL] - own[SEL],
+                                                                             axis=1))
+        return row
+
+    def score_clip(self, p: Path, row: dict) -> dict:
+        """Generate the clip conditioned and not, score both and the frozen reference against its GT."""
+        c, masks = self.tensors[p], self.gt_label_maps[p]
         strip_rows = [c.video[::12]]
         for mode in ("cond", "none"):
             t0 = time.monotonic()
-            frames = generate_frames(model, c.video[0], c if mode == "cond" else None, steps=a.steps, seed=a.seed,
-                                     **knobs, show_progress=False)
-            seconds.append(time.monotonic() - t0) if mode == "cond" else None
-            (own_frames if mode == "cond" else none_frames)[p] = frames  # reused by the swaps and variants
+            frames = self.own(p) if mode == "cond" else self.none(p)
+            self.seconds.append(time.monotonic() - t0) if mode == "cond" else None
             for k, v in frame_scores(frames[1:], c.video[1:], masks[1:]).items():
                 row[f"{k}_{mode}"] = v
-            if a.mask_stage:
-                tracked = track(frames, p)
-                row[f"mask_{mode}_px"] = _nanstat(np.nanmean, np.linalg.norm(tracked[sel] - own[sel], axis=1))
-                row[f"mask_motion_{mode}_px"] = hand_motion(tracked, sel)
+            if self.a.mask_stage:
+                tracked = self.track(frames, p)
+                row[f"mask_{mode}_px"] = nanstat(np.nanmean, np.linalg.norm(tracked[SEL] - self.cents[p][SEL], axis=1))
+                row[f"mask_motion_{mode}_px"] = hand_motion(tracked, SEL)
             strip_rows.append(frames[::12])
-        copy = np.repeat(c.video[:1], cfg.frames - 1, axis=0)  # trivial baseline: the reference, frozen
+        copy = np.repeat(c.video[:1], self.cfg.frames - 1, axis=0)  # trivial baseline: the reference, frozen
         for k, v in frame_scores(copy, c.video[1:], masks[1:]).items():
             row[f"{k}_refcopy"] = v
-        rows.append(row)
-        print(json.dumps(row), flush=True)
-        if a.strips:
+        if self.a.strips:
             from hoicap import io as hio
 
-            hio.write_rgb(a.strips / f"{p.stem}.png", np.concatenate([np.concatenate(list(r), 1) for r in strip_rows]))
+            hio.write_rgb(self.a.strips / f"{p.stem}.png",
+                          np.concatenate([np.concatenate(list(r), 1) for r in strip_rows]))
+        return row
 
-    def mean(key: str, sel=lambda r: True) -> float:
-        vals = [r[key] for r in rows if sel(r) and np.isfinite(r[key])]
-        return float(np.mean(vals)) if vals else float("nan")
+    def clip_summary(self) -> dict:
+        rows = self.rows
 
-    summary: dict = {"clips": len(rows), "steps": a.steps, "guidance": a.guidance, "control_scale": a.control_scale,
-                     "eta": a.eta, "size": list(size),
-                     "seconds_per_clip": float(np.mean(seconds)) if seconds else None}
-    for name, pick in (("all", lambda r: True), ("held_out_seeds", lambda r: r["preset"] != "handover"),
-                       ("handover", lambda r: r["preset"] == "handover")):
-        summary[name] = {f"{m}_{mode}": mean(f"{m}_{mode}", pick) for m in ("psnr", "ssim", "psnr_masked")
-                         for mode in ("cond", "none", "refcopy")}
-        summary[name]["masked_psnr_gain_db"] = summary[name]["psnr_masked_cond"] - summary[name]["psnr_masked_none"]
-        if a.mask_stage:  # tracked hands vs the clip's own projected hand points (px of 96x64, frames 8..48)
-            for k in ("mask_cond_px", "mask_none_px", "mask_gt_px", "gt_mask_vs_points_px", "mask_motion_cond_px",
-                      "mask_motion_none_px", "mask_motion_gt_px"):
-                summary[name][k] = mean(k, pick)
-            summary[name]["mask_cond_closer_than_none"] = int(sum(r["mask_cond_px"] < r["mask_none_px"]
-                                                                  for r in rows if pick(r)))
+        def mean(key: str, pick) -> float:
+            vals = [r[key] for r in rows if pick(r) and np.isfinite(r[key])]
+            return float(np.mean(vals)) if vals else float("nan")
 
-    # motion swap: A's reference with the condition of another clip B whose hands move differently from A's
-    cents = {p: hand_centroids_from_points(tensors[p].uv, tensors[p].labels, size) for p in paths}
+        a = self.a
+        summary: dict = {"clips": len(rows), "steps": a.steps, "guidance": a.guidance,
+                         "control_scale": a.control_scale, "eta": a.eta, "size": list(self.size),
+                         "seconds_per_clip": float(np.mean(self.seconds)) if self.seconds else None}
+        for name, pick in (("all", lambda r: True), ("held_out_seeds", lambda r: r["preset"] != "handover"),
+                           ("handover", lambda r: r["preset"] == "handover")):
+            s = summary[name] = {f"{m}_{mode}": mean(f"{m}_{mode}", pick) for m in ("psnr", "ssim", "psnr_masked")
+                                 for mode in ("cond", "none", "refcopy")}
+            s["masked_psnr_gain_db"] = s["psnr_masked_cond"] - s["psnr_masked_none"]
+            if a.mask_stage:  # tracked hands vs the clip's own projected hand points (px of 96x64, frames 8..48)
+                for k in ("mask_cond_px", "mask_none_px", "mask_gt_px", "gt_mask_vs_points_px", "mask_motion_cond_px",
+                          "mask_motion_none_px", "mask_motion_gt_px"):
+                    s[k] = mean(k, pick)
+                s["mask_cond_closer_than_none"] = int(sum(r["mask_cond_px"] < r["mask_none_px"]
+                                                          for r in rows if pick(r)))
+        return summary
 
-    def apart(pa: Path, pb: Path) -> float:
-        d = np.linalg.norm(cents[pa][8:] - cents[pb][8:], axis=1)
+    # -- motion swaps: A's reference with the condition of another clip B --------------------------------------
+    def apart(self, pa: Path, pb: Path) -> float:
+        d = np.linalg.norm(self.cents[pa][8:] - self.cents[pb][8:], axis=1)
         return float(np.nanmean(d)) if np.isfinite(d).any() else -1.0
 
-    def start_gap(pa: Path, pb: Path) -> float:
-        d = np.linalg.norm(np.nanmean(cents[pa][:2], axis=0) - np.nanmean(cents[pb][:2], axis=0))
+    def start_gap(self, pa: Path, pb: Path) -> float:
+        ca, cb = self.cents[pa], self.cents[pb]
+        d = np.linalg.norm(np.nanmean(ca[:2], axis=0) - np.nanmean(cb[:2], axis=0))
         return float(d) if np.isfinite(d) else np.inf
 
-    def follow_scores(pa: Path, pb: Path, frames: np.ndarray) -> dict:
+    def swap_pairs(self) -> dict[str, list[tuple[Path, Path]]]:
+        """"motion_swap": B's hands start where A's do (frame-0 hand centroids within --swap-start-px) and then go
+        elsewhere, the farthest such B; "motion_swap_far": the farthest B whatever its start (the hands must jump
+        at frame 1)."""
+        paths, a = self.paths, self.a
+        near = [(pa, max(nb, key=lambda pb: self.apart(pa, pb))) for pa in paths
+                if (nb := [pb for pb in paths if pb != pa and self.start_gap(pa, pb) <= a.swap_start_px])]
+        far = [(pa, max((pb for pb in paths if pb != pa), key=lambda pb: self.apart(pa, pb))) for pa in paths]
+        near = sorted(near, key=lambda ab: -self.apart(*ab))[:a.swaps]
+        return {"motion_swap": near, "motion_swap_far": far[::max(1, len(far) // max(1, a.swaps))][:a.swaps]}
+
+    def follow_scores(self, pa: Path, pb: Path, frames: np.ndarray) -> dict:
         """The swap's video, A's own-condition video and the no-condition video against the follow clip's GT
         (A's scene with B's hand motion), full frame and over the hands of either (see the module docstring)."""
-        from hoicap.generate.data import prepare_follow
+        from hoicap.generate.data import load_clip_tensors
+        from hoicap.generate.prepare import prepare_follow
 
         def key(q: Path) -> tuple[str, int]:
             preset, seed = q.stem.rsplit("_", 1)
             return preset, int(seed)
 
-        w, h = tensors[pa].image_size  # rendered as A's clip was
-        fp = prepare_follow(a.follow_gt, [(key(pa), key(pb))], size=f"{w}x{h}", cache_dir=a.cache)[0]
-        fc = load_clip_tensors(fp, size, cfg.frames, points=8192)
-        region = np.isin(gt_masks(fp, size, cfg.frames), (1, 2)) | np.isin(gt_label_maps[pa], (1, 2))
-        A = tensors[pa]
-        if pa not in own_frames:
-            own_frames[pa] = generate_frames(model, A.video[0], A, steps=a.steps, seed=a.seed,
-                                             **knobs, show_progress=False)
-        if pa not in none_frames:
-            none_frames[pa] = generate_frames(model, A.video[0], None, steps=a.steps, seed=a.seed,
-                                              **knobs, show_progress=False)
+        A, size, T = self.tensors[pa], self.size, self.cfg.frames
+        w, h = A.image_size  # rendered as A's clip was
+        fp = prepare_follow(self.a.follow_gt, [(key(pa), key(pb))], size=f"{w}x{h}", cache_dir=self.a.cache)[0]
+        fc = load_clip_tensors(fp, size, T, points=8192)
+        region = np.isin(gt_masks(fp, size, T), (1, 2)) | np.isin(self.gt_label_maps[pa], (1, 2))
+        own, none = self.own(pa), self.none(pa)
         r = {}
         # the follow clip's own condition (A's hands and objects, B's hand motion): the swap's motion in a
         # condition that describes A's scene
-        fcond = generate_frames(model, A.video[0], fc, steps=a.steps, seed=a.seed, **knobs, show_progress=False)
+        fcond = self.generate(A.video[0], fc)
         fcents = hand_centroids_from_points(fc.uv, fc.labels, size)
-        if a.mask_stage:  # the tracker on the ideal answer: can it tell that the hands went to B's places?
-            m_b, m_a, closer = distances_to(track(fc.video, pa)[sel], cents[pb][sel], cents[pa][sel])
-            r.update({"follow_gt_mask_to_condition_px": _nanstat(np.nanmean, m_b),
-                      "follow_gt_mask_to_original_px": _nanstat(np.nanmean, m_a)})
-            tracked = track(fcond, pa)
-            m_b, m_a, closer = distances_to(tracked[sel], fcents[sel], cents[pa][sel])
-            r.update({"follow_cond_mask_to_condition_px": _nanstat(np.nanmean, m_b),
-                      "follow_cond_mask_to_original_px": _nanstat(np.nanmean, m_a),
-                      "follow_cond_mask_motion_px": hand_motion(tracked, sel),
-                      "follow_cond_points_motion_px": hand_motion(fcents, sel)})
-        for mode, video in (("swap", frames), ("own", own_frames[pa]), ("none", none_frames[pa]),
-                            ("followcond", fcond), ("refcopy", np.repeat(A.video[:1], cfg.frames, axis=0))):
+        if self.a.mask_stage:  # the tracker on the ideal answer: can it tell that the hands went to B's places?
+            m_b, m_a, _ = distances_to(self.track(fc.video, pa)[SEL], self.cents[pb][SEL], self.cents[pa][SEL])
+            r.update({"follow_gt_mask_to_condition_px": nanstat(np.nanmean, m_b),
+                      "follow_gt_mask_to_original_px": nanstat(np.nanmean, m_a)})
+            tracked = self.track(fcond, pa)
+            m_b, m_a, _ = distances_to(tracked[SEL], fcents[SEL], self.cents[pa][SEL])
+            r.update({"follow_cond_mask_to_condition_px": nanstat(np.nanmean, m_b),
+                      "follow_cond_mask_to_original_px": nanstat(np.nanmean, m_a),
+                      "follow_cond_mask_motion_px": hand_motion(tracked, SEL),
+                      "follow_cond_points_motion_px": hand_motion(fcents, SEL)})
+        for mode, video in (("swap", frames), ("own", own), ("none", none), ("followcond", fcond),
+                            ("refcopy", np.repeat(A.video[:1], T, axis=0))):
             for k, v in frame_scores(video[1:], fc.video[1:], region[1:]).items():
                 r[f"follow_{k.replace('masked', 'hands')}_{mode}"] = v
         return r
 
-    def swap(pa: Path, pb: Path) -> dict:
-        A, B = tensors[pa], tensors[pb]
-        frames = generate_frames(model, A.video[0], B, steps=a.steps, seed=a.seed, **knobs,
-                                 show_progress=False)
+    def swap(self, pa: Path, pb: Path) -> dict:
+        A, B = self.tensors[pa], self.tensors[pb]
+        frames = self.generate(A.video[0], B)
         gen = change_centroids(frames)
-        ca, cb = cents[pa], cents[pb]
-        proxy = change_centroids(A.video)
-        d_b = np.linalg.norm(gen[sel] - cb[sel], axis=1)
-        d_a = np.linalg.norm(gen[sel] - ca[sel], axis=1)
-        d_ab = np.linalg.norm(ca[sel] - cb[sel], axis=1)
-        d_proxy = np.linalg.norm(proxy[sel] - ca[sel], axis=1)
-        ha, hb = hand_masks(A, size)[sel], hand_masks(B, size)[sel]
-        r = {"ref": pa.stem, "condition": pb.stem, "start_gap_px": start_gap(pa, pb),
+        ca, cb = self.cents[pa], self.cents[pb]
+        d_b = np.linalg.norm(gen[SEL] - cb[SEL], axis=1)
+        d_a = np.linalg.norm(gen[SEL] - ca[SEL], axis=1)
+        d_ab = np.linalg.norm(ca[SEL] - cb[SEL], axis=1)
+        d_proxy = np.linalg.norm(change_centroids(A.video)[SEL] - ca[SEL], axis=1)
+        ha, hb = hand_masks(A, self.size)[SEL], hand_masks(B, self.size)[SEL]
+        r = {"ref": pa.stem, "condition": pb.stem, "start_gap_px": self.start_gap(pa, pb),
              "to_condition_px": float(np.nanmean(d_b)),
              "to_original_px": float(np.nanmean(d_a)), "condition_vs_original_px": float(np.nanmean(d_ab)),
              "proxy_error_on_gt_px": float(np.nanmean(d_proxy)),
-             "energy_in_condition_hands": change_energy(frames[sel], hb, ha),
-             "energy_in_original_hands": change_energy(frames[sel], ha, hb),
-             "gt_energy_in_condition_hands": change_energy(A.video[sel], hb, ha),
-             "gt_energy_in_original_hands": change_energy(A.video[sel], ha, hb)}
-        if a.mask_stage:
-            tracked = track(frames, pa)
-            m_b, m_a, closer = distances_to(tracked[sel], cb[sel], ca[sel])
-            r.update({"mask_to_condition_px": _nanstat(np.nanmean, m_b),
-                      "mask_to_original_px": _nanstat(np.nanmean, m_a),
-                      "mask_to_condition_median_px": _nanstat(np.nanmedian, m_b),
-                      "mask_to_original_median_px": _nanstat(np.nanmedian, m_a),
+             "energy_in_condition_hands": change_energy(frames[SEL], hb, ha),
+             "energy_in_original_hands": change_energy(frames[SEL], ha, hb),
+             "gt_energy_in_condition_hands": change_energy(A.video[SEL], hb, ha),
+             "gt_energy_in_original_hands": change_energy(A.video[SEL], ha, hb)}
+        if self.a.mask_stage:
+            tracked = self.track(frames, pa)
+            m_b, m_a, closer = distances_to(tracked[SEL], cb[SEL], ca[SEL])
+            r.update({"mask_to_condition_px": nanstat(np.nanmean, m_b),
+                      "mask_to_original_px": nanstat(np.nanmean, m_a),
+                      "mask_to_condition_median_px": nanstat(np.nanmedian, m_b),
+                      "mask_to_original_median_px": nanstat(np.nanmedian, m_a),
                       "mask_frames_closer_to_condition": closer,
-                      "mask_frames_tracked": float(np.isfinite(tracked[sel, 0]).mean()),
-                      "mask_motion_px": hand_motion(tracked, sel),
-                      "condition_points_motion_px": hand_motion(cb, sel),
-                      "mask_error_on_gt_px": _nanstat(np.nanmean, mask_gt[pa])})
-        if a.follow_gt is not None:
-            r.update(follow_scores(pa, pb, frames))
+                      "mask_frames_tracked": float(np.isfinite(tracked[SEL, 0]).mean()),
+                      "mask_motion_px": hand_motion(tracked, SEL),
+                      "condition_points_motion_px": hand_motion(cb, SEL),
+                      "mask_error_on_gt_px": nanstat(np.nanmean, self.mask_gt[pa])})
+        if self.a.follow_gt is not None:
+            r.update(self.follow_scores(pa, pb, frames))
         print(json.dumps(r), flush=True)
         return r
 
-    def summarise(swap_rows: list[dict]) -> dict:
-        ms = {k: float(np.nanmean([r[k] for r in swap_rows])) for k in swap_rows[0] if k not in ("ref", "condition")}
+    def summarise_swaps(self, swap_rows: list[dict]) -> dict:
+        def count(key: str, other: str) -> int:
+            return int(sum(r[key] < r[other] for r in swap_rows))
+
+        ms = _means(swap_rows, ("ref", "condition"))
         ms["pairs"] = len(swap_rows)
-        ms["closer_to_condition"] = int(sum(r["to_condition_px"] < r["to_original_px"] for r in swap_rows))
-        if a.mask_stage:
+        ms["closer_to_condition"] = count("to_condition_px", "to_original_px")
+        if self.a.mask_stage:
             for k in ("mask_to_condition_px", "mask_to_original_px"):
-                ms[f"{k}_median_over_pairs"] = _nanstat(np.nanmedian, np.array([r[k] for r in swap_rows]))
-            ms["mask_closer_to_condition"] = int(sum(r["mask_to_condition_px"] < r["mask_to_original_px"]
-                                                     for r in swap_rows))
-        if a.follow_gt is not None:
-            if a.mask_stage:
-                ms["follow_gt_mask_closer_to_condition"] = int(sum(r["follow_gt_mask_to_condition_px"] <
-                                                                   r["follow_gt_mask_to_original_px"]
-                                                                   for r in swap_rows))
-                ms["follow_cond_mask_closer_to_condition"] = int(sum(r["follow_cond_mask_to_condition_px"] <
-                                                                     r["follow_cond_mask_to_original_px"]
-                                                                     for r in swap_rows))
+                ms[f"{k}_median_over_pairs"] = nanstat(np.nanmedian, np.array([r[k] for r in swap_rows]))
+            ms["mask_closer_to_condition"] = count("mask_to_condition_px", "mask_to_original_px")
+        if self.a.follow_gt is not None:
+            if self.a.mask_stage:
+                for k in ("follow_gt_mask", "follow_cond_mask"):
+                    ms[f"{k}_closer_to_condition"] = count(f"{k}_to_condition_px", f"{k}_to_original_px")
             for other in ("own", "none", "refcopy"):
-                ms[f"follow_hands_better_than_{other}"] = int(sum(r["follow_psnr_hands_swap"] >
-                                                                  r[f"follow_psnr_hands_{other}"] for r in swap_rows))
+                ms[f"follow_hands_better_than_{other}"] = count(f"follow_psnr_hands_{other}", "follow_psnr_hands_swap")
         return ms
 
-    # "transfer": B's hands start where A's do (frame-0 hand centroids within --swap-start-px) and then go
-    # elsewhere, the farthest such B; "far": the farthest B whatever its start (the hands must jump at frame 1)
-    pair_sets = {
-        "motion_swap": [(pa, max(near, key=lambda pb: apart(pa, pb))) for pa in paths
-                        if (near := [pb for pb in paths if pb != pa and start_gap(pa, pb) <= a.swap_start_px])],
-        "motion_swap_far": [(pa, max((pb for pb in paths if pb != pa), key=lambda pb: apart(pa, pb)))
-                            for pa in paths],
-    }
-    swaps: dict[str, list[dict]] = {}
-    for key, pairs in pair_sets.items():
-        pairs = sorted(pairs, key=lambda ab: -apart(*ab)) if key == "motion_swap" else pairs
-        picked = pairs[:a.swaps] if key == "motion_swap" else pairs[::max(1, len(pairs) // max(1, a.swaps))][:a.swaps]
-        swaps[key] = [swap(pa, pb) for pa, pb in picked]
-        if swaps[key]:
-            summary[key] = summarise(swaps[key])
-    # foreign motions WITH a ground-truth video: the clip's own reference, another motion's condition
-    cases: dict[str, list[tuple[Path, str, object, np.ndarray]]] = {"motion_warp": [], "motion_variant": []}
-    if a.warps:
-        for p in paths:
-            for wname, fn in BENCH_WARPS.items():
-                w = fn(cfg.frames)
-                cases["motion_warp"].append((p, wname, warp_tensors(tensors[p], w), gt_label_maps[p][w]))
-    if a.variants is not None:
-        by_stem = {p.stem: p for p in paths}
-        for vp in sorted(a.variants.glob("*_m*.npz")):
-            base = by_stem.get(vp.stem.rsplit("_m", 1)[0])
-            if base is not None:
-                cases["motion_variant"].append((base, vp.stem, load_clip_tensors(vp, size, cfg.frames, points=8192),
-                                                gt_masks(vp, size, cfg.frames)))
-    for key, todo in ((k, v) for k, v in cases.items() if v):
-        follow_rows = []
-        for p, other, cw, wmasks in todo:
-            c = tensors[p]
-            if p not in own_frames:  # the clip's own condition: what ignoring the other motion would give
-                own_frames[p] = generate_frames(model, c.video[0], c, steps=a.steps, seed=a.seed,
-                                                **knobs, show_progress=False)
-            frames = generate_frames(model, c.video[0], cw, steps=a.steps, seed=a.seed, **knobs,
-                                     show_progress=False)
-            r = {"clip": p.stem, "other": other, "preset": p.stem.split("_")[0]}
-            for mode, video in (("other", frames), ("own", own_frames[p])):
-                for k, v in frame_scores(video[1:], cw.video[1:], wmasks[1:]).items():
-                    r[f"{k}_{mode}"] = v
-            if a.mask_stage:
-                target = hand_centroids_from_points(cw.uv, cw.labels, size)
-                m_w, m_o, closer = distances_to(track(frames, p)[sel], target[sel], cents[p][sel])
-                r.update({"mask_to_other_px": _nanstat(np.nanmean, m_w), "mask_to_own_px": _nanstat(np.nanmean, m_o),
-                          "mask_frames_closer_to_other": closer,
-                          "other_vs_own_points_px": _nanstat(np.nanmean, np.linalg.norm(target[sel] - cents[p][sel],
-                                                                                        axis=1))})
-            follow_rows.append(r)
-            print(json.dumps(r), flush=True)
-        swaps[key] = follow_rows
-        mw: dict = {"pairs": len(follow_rows)}
-        for k in follow_rows[0]:
-            if k not in ("clip", "other", "preset"):
-                mw[k] = float(np.nanmean([r[k] for r in follow_rows]))
+    # -- foreign motions with a ground-truth video: the clip's own reference, another motion's condition ---------
+    def foreign_cases(self) -> dict[str, list[tuple]]:
+        """``motion_warp``: each clip on the fixed time lines; ``motion_variant``: its motion variants in
+        --variants. Each case: (clip, other motion's name, its ClipTensors, its GT label maps)."""
+        from hoicap.generate.data import load_clip_tensors
+
+        cases: dict[str, list[tuple]] = {"motion_warp": [], "motion_variant": []}
+        if self.a.warps:
+            for p in self.paths:
+                for wname, fn in BENCH_WARPS.items():
+                    w = fn(self.cfg.frames)
+                    cases["motion_warp"].append((p, wname, warp_tensors(self.tensors[p], w), self.gt_label_maps[p][w]))
+        if self.a.variants is not None:
+            by_stem = {p.stem: p for p in self.paths}
+            for vp in sorted(self.a.variants.glob("*_m*.npz")):
+                base = by_stem.get(vp.stem.rsplit("_m", 1)[0])
+                if base is not None:
+                    cases["motion_variant"].append((base, vp.stem, load_clip_tensors(vp, self.size, self.cfg.frames,
+                                                                                     points=8192),
+                                                    gt_masks(vp, self.size, self.cfg.frames)))
+        return cases
+
+    def foreign(self, p: Path, other: str, cw, wmasks: np.ndarray) -> dict:
+        """One case: the video from the other motion's condition and from the clip's own, against the other's GT."""
+        frames = self.generate(self.tensors[p].video[0], cw)
+        r = {"clip": p.stem, "other": other, "preset": p.stem.split("_")[0]}
+        for mode, video in (("other", frames), ("own", self.own(p))):
+            for k, v in frame_scores(video[1:], cw.video[1:], wmasks[1:]).items():
+                r[f"{k}_{mode}"] = v
+        if self.a.mask_stage:
+            target = hand_centroids_from_points(cw.uv, cw.labels, self.size)
+            m_w, m_o, closer = distances_to(self.track(frames, p)[SEL], target[SEL], self.cents[p][SEL])
+            r.update({"mask_to_other_px": nanstat(np.nanmean, m_w), "mask_to_own_px": nanstat(np.nanmean, m_o),
+                      "mask_frames_closer_to_other": closer,
+                      "other_vs_own_points_px": nanstat(np.nanmean, np.linalg.norm(target[SEL] - self.cents[p][SEL],
+                                                                                   axis=1))})
+        print(json.dumps(r), flush=True)
+        return r
+
+    def summarise_foreign(self, key: str, rows: list[dict]) -> dict:
+        mw: dict = {"pairs": len(rows), **_means(rows, ("clip", "other", "preset"))}
         mw["masked_psnr_gain_over_own_db"] = mw["psnr_masked_other"] - mw["psnr_masked_own"]
-        mw["psnr_masked_better_than_own"] = int(sum(r["psnr_masked_other"] > r["psnr_masked_own"]
-                                                    for r in follow_rows))
-        if a.mask_stage:
-            mw["mask_closer_to_other"] = int(sum(r["mask_to_other_px"] < r["mask_to_own_px"] for r in follow_rows))
+        mw["psnr_masked_better_than_own"] = int(sum(r["psnr_masked_other"] > r["psnr_masked_own"] for r in rows))
+        if self.a.mask_stage:
+            mw["mask_closer_to_other"] = int(sum(r["mask_to_other_px"] < r["mask_to_own_px"] for r in rows))
         if key == "motion_warp":
             groups = {w: (lambda r, w=w: r["other"] == w) for w in BENCH_WARPS}
         else:  # by preset, and by the kind of variant (odd k: other destinations, even k: wandering hands)
@@ -592,29 +555,28 @@ def main(argv: list[str] | None = None) -> dict:
                       "destination": lambda r: not wanders(int(r["other"].rsplit("_m", 1)[1])),
                       "wander": lambda r: wanders(int(r["other"].rsplit("_m", 1)[1]))}
         for g, pick in groups.items():
-            sub = [r for r in follow_rows if pick(r)]
+            sub = [r for r in rows if pick(r)]
             if sub:
-                mw[g] = {k: float(np.nanmean([r[k] for r in sub])) for k in sub[0]
-                         if k not in ("clip", "other", "preset")}
-                mw[g]["pairs"] = len(sub)
-                if a.mask_stage:
+                mw[g] = {**_means(sub, ("clip", "other", "preset")), "pairs": len(sub)}
+                if self.a.mask_stage:
                     mw[g]["mask_closer_to_other"] = int(sum(r["mask_to_other_px"] < r["mask_to_own_px"] for r in sub))
-        summary[key] = mw
-    if a.mask_stage:
-        summary["mask_stage"] = {"scale": MASK_SCALE, "prompt": a.mask_prompt,
-                                 "seconds_per_video": float(np.mean(mask_seconds)) if mask_seconds else None}
-    print(json.dumps(summary, indent=2))
-    if a.mask_stage and rows:
+        return mw
+
+
+def report(summary: dict, swaps: dict, mask_stage: bool, follow_gt: bool, n_clips: int) -> None:
+    """The summary lines docs/generate.md quotes."""
+    size = summary["size"]
+    if mask_stage and n_clips:
         al = summary["all"]
         print(f"mask stage, own hands (px of {size[0]}x{size[1]}, frames 8..48): conditioned {al['mask_cond_px']:.2f}, "
               f"no condition {al['mask_none_px']:.2f}, GT floor {al['mask_gt_px']:.2f} "
               f"(GT mask vs points {al['gt_mask_vs_points_px']:.2f}); conditioned closer in "
-              f"{al['mask_cond_closer_than_none']}/{len(rows)} clips; tracked hands move from frame 0 by "
+              f"{al['mask_cond_closer_than_none']}/{n_clips} clips; tracked hands move from frame 0 by "
               f"{al['mask_motion_cond_px']:.2f} (conditioned), {al['mask_motion_none_px']:.2f} (no condition), "
               f"{al['mask_motion_gt_px']:.2f} (GT)")
-    if a.mask_stage:
-        for key in (k for k in ("motion_swap", "motion_swap_far") if swaps.get(k)):
-            ms = summary[key]
+    for key in (k for k in ("motion_swap", "motion_swap_far") if swaps.get(k)):
+        ms = summary[key]
+        if mask_stage:
             print(f"mask stage, {key}: to condition B {ms['mask_to_condition_px']:.2f} px (median over pairs "
                   f"{ms['mask_to_condition_px_median_over_pairs']:.2f}), to original A {ms['mask_to_original_px']:.2f} "
                   f"({ms['mask_to_original_px_median_over_pairs']:.2f}); closer to B in "
@@ -623,34 +585,67 @@ def main(argv: list[str] | None = None) -> dict:
                   f"GT floor {ms['mask_error_on_gt_px']:.2f} px; "
                   f"proxy: {ms['to_condition_px']:.2f} vs {ms['to_original_px']:.2f}, "
                   f"{ms['closer_to_condition']}/{ms['pairs']}")
-    for key in (k for k in ("motion_swap", "motion_swap_far") if swaps.get(k) and a.follow_gt is not None):
-        ms = summary[key]
-        print(f"{key} vs the follow GT (A's scene, B's hands), PSNR over the hands: swap "
-              f"{ms['follow_psnr_hands_swap']:.2f} dB, A's own condition {ms['follow_psnr_hands_own']:.2f}, none "
-              f"{ms['follow_psnr_hands_none']:.2f}, reference frozen {ms['follow_psnr_hands_refcopy']:.2f}; swap "
-              f"better than own in {ms['follow_hands_better_than_own']}/{ms['pairs']}, than none in "
-              f"{ms['follow_hands_better_than_none']}/{ms['pairs']}, than frozen in "
-              f"{ms['follow_hands_better_than_refcopy']}/{ms['pairs']}"
-              + (f"; the mask stage on the follow GT itself: closer to B in "
-                 f"{ms['follow_gt_mask_closer_to_condition']}/{ms['pairs']}" if a.mask_stage else ""))
-        print(f"{key}, the follow clip's own condition (A's hands and objects on B's hand path): PSNR over the hands "
-              f"{ms['follow_psnr_hands_followcond']:.2f} dB"
-              + (f"; mask stage {ms['follow_cond_mask_to_condition_px']:.2f} px to its hand points vs "
-                 f"{ms['follow_cond_mask_to_original_px']:.2f} to A's, closer in "
-                 f"{ms['follow_cond_mask_closer_to_condition']}/{ms['pairs']}; tracked motion "
-                 f"{ms['follow_cond_mask_motion_px']:.1f} px (its points {ms['follow_cond_points_motion_px']:.1f})"
-                 if a.mask_stage else ""))
+    for key in (k for k in ("motion_swap", "motion_swap_far") if swaps.get(k) and follow_gt):
+        report_follow(key, summary[key], mask_stage)
     for key in (k for k in ("motion_warp", "motion_variant") if k in summary):
         mw = summary[key]
         line = (f"{key} ({mw['pairs']} cases): masked PSNR vs the other motion's GT {mw['psnr_masked_other']:.2f} dB "
                 f"from its condition, {mw['psnr_masked_own']:.2f} from the clip's own "
                 f"({mw['psnr_masked_better_than_own']}/{mw['pairs']} better)")
-        if a.mask_stage:
+        if mask_stage:
             line += (f"; tracked hands to the other motion's points {mw['mask_to_other_px']:.2f} px, to the own "
                      f"{mw['mask_to_own_px']:.2f} (closer to the other in {mw['mask_closer_to_other']}/{mw['pairs']})")
         print(line)
+
+
+def report_follow(key: str, ms: dict, mask_stage: bool) -> None:
+    print(f"{key} vs the follow GT (A's scene, B's hands), PSNR over the hands: swap "
+          f"{ms['follow_psnr_hands_swap']:.2f} dB, A's own condition {ms['follow_psnr_hands_own']:.2f}, none "
+          f"{ms['follow_psnr_hands_none']:.2f}, reference frozen {ms['follow_psnr_hands_refcopy']:.2f}; swap "
+          f"better than own in {ms['follow_hands_better_than_own']}/{ms['pairs']}, than none in "
+          f"{ms['follow_hands_better_than_none']}/{ms['pairs']}, than frozen in "
+          f"{ms['follow_hands_better_than_refcopy']}/{ms['pairs']}"
+          + (f"; the mask stage on the follow GT itself: closer to B in "
+             f"{ms['follow_gt_mask_closer_to_condition']}/{ms['pairs']}" if mask_stage else ""))
+    print(f"{key}, the follow clip's own condition (A's hands and objects on B's hand path): PSNR over the hands "
+          f"{ms['follow_psnr_hands_followcond']:.2f} dB"
+          + (f"; mask stage {ms['follow_cond_mask_to_condition_px']:.2f} px to its hand points vs "
+             f"{ms['follow_cond_mask_to_original_px']:.2f} to A's, closer in "
+             f"{ms['follow_cond_mask_closer_to_condition']}/{ms['pairs']}; tracked motion "
+             f"{ms['follow_cond_mask_motion_px']:.1f} px (its points {ms['follow_cond_points_motion_px']:.1f})"
+             if mask_stage else ""))
+
+
+def main(argv: list[str] | None = None) -> dict:
+    a = parse_args(argv)
+    torch.set_num_threads(a.threads)
+    if a.mask_stage:
+        from hoicap.log import get_logger
+
+        get_logger("masks").setLevel(logging.WARNING)
+    bench = Bench(a)
+    for p in bench.paths:
+        row = bench.load_clip(p)
+        if a.clips:
+            bench.rows.append(bench.score_clip(p, row))
+            print(json.dumps(row), flush=True)
+    summary = bench.clip_summary()
+    swaps: dict[str, list[dict]] = {}
+    for key, pairs in bench.swap_pairs().items():
+        swaps[key] = [bench.swap(pa, pb) for pa, pb in pairs]
+        if swaps[key]:
+            summary[key] = bench.summarise_swaps(swaps[key])
+    for key, todo in ((k, v) for k, v in bench.foreign_cases().items() if v):
+        swaps[key] = [bench.foreign(*case) for case in todo]
+        summary[key] = bench.summarise_foreign(key, swaps[key])
+    if a.mask_stage:
+        summary["mask_stage"] = {"scale": MASK_SCALE, "prompt": a.mask_prompt,
+                                 "seconds_per_video": float(np.mean(bench.mask_seconds)) if bench.mask_seconds
+                                 else None}
+    print(json.dumps(summary, indent=2))
+    report(summary, swaps, a.mask_stage, a.follow_gt is not None, len(bench.rows))
     if a.json:
-        a.json.write_text(json.dumps({"summary": summary, "clips": rows, **swaps}, indent=2))
+        a.json.write_text(json.dumps({"summary": summary, "clips": bench.rows, **swaps}, indent=2))
     return summary
 
 

@@ -4,8 +4,7 @@ A backend turns a batch of clips into flow-matching targets and predicts velocit
 
 * ``targets(batch) -> (x0, ctx, weight)``: the clean signal ``x0`` (tokens or latents), what conditions every
   step (the reference), and the per-element loss weight ``1 + mask``;
-* ``condition(batch) -> cond``: the point condition on the model's token/latent grid (ControlNet side); the
-  batch's frame 0 must be the reference the video is generated from (the bundled warp prior reads it);
+* ``condition(batch) -> cond``: the point condition on the model's token/latent grid (ControlNet side);
 * ``velocity(x, t, ctx, cond=None, control_scale=1.0)``: the flow velocity ``eps - x0`` at ``x = (1-t) x0 + t eps``;
   ``cond=None`` is the base alone;
 * ``decode(x0, ctx) -> frames`` [B, T, 3, H, W] in [-1, 1];
@@ -107,8 +106,7 @@ class BundledBackend:
         return x0, patchify_ref(ref, self.cfg), weight
 
     def condition(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        return self.model.control.condition_tokens(batch["points"], batch["labels"], batch["uv"],
-                                                   batch["video"][:, 0])
+        return self.model.control.condition_tokens(batch["points"], batch["labels"], batch["uv"])
 
     def velocity(self, x: torch.Tensor, t: torch.Tensor, ctx: torch.Tensor, cond: torch.Tensor | None = None,
                  control_scale: float = 1.0) -> torch.Tensor:

@@ -20,9 +20,6 @@ embedding of the points that project into it (using the clip's K and cam_from_wo
 cross-attends to the point tokens of the frames its tubelet spans. :func:`dense_layout` adds where the points
 are inside each cell: a ``dense_sub`` x ``dense_sub`` map per source frame (and for the reference) of learned
 per-point channels and occupancy, so a token knows which of its pixels a hand covers in each of its frames.
-With ``warp_prior``, :func:`warp_prior` adds what the hands and objects look like there: the reference's pixels
-under each instance's frame-0 points, moved frame by frame with the instance's projected centroid, laid out
-like the output tubelets.
 
 ControlNet (:class:`ControlNet`): trainable copies of the base's input layer and first ``control_blocks``
 blocks; the resampled point tokens enter through a zero-initialised linear; after copy ``i`` a zero-initialised
@@ -64,8 +61,6 @@ class ModelConfig:
     max_labels: int = 16  #: label ids 0..max_labels-1 (higher ids are clipped)
     dense_sub: int = 4  #: dense layout: sub-cells per token side (0 = off), each patch/dense_sub pixels
     dense_dim: int = 8  #: dense layout: learned per-point channels splatted into the sub-cells
-    warp_prior: bool = False  #: ControlNet also reads the reference moved along each instance's points
-    warp_dilate: int = 1  #: warp prior: frame-0 footprints grown by this many pixels
 
     def __post_init__(self) -> None:
         from hoicap.errors import InputError
@@ -408,53 +403,6 @@ class DenseLayout(nn.Module):
         return dense_layout(self.feat(point_emb), uv, valid, grid, frame_index, self.sub)
 
 
-def warp_prior(ref: torch.Tensor, uv: torch.Tensor, labels: torch.Tensor, dilate: int = 1
-               ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The reference moved along the condition: every instance's frame-0 pixels shifted, frame by frame, by the
-    2D motion of its points' projected centroid.
-
-    ``ref`` [B, 3, H, W] in [-1, 1]; ``uv`` [B, T, P, 2] projections as fractions of the image; ``labels``
-    [B, T, P] (0 = unused). An instance's frame-0 footprint is the pixels its frame-0 points fall in, dilated by
-    ``dilate`` pixels; in frame t it is moved (bilinearly) by the centroid's shift from frame 0 to t, in pixels.
-    Objects (labels >= 3) are pasted first, the hands over them. Returns ``delta`` [B, T, 3, H, W], the moved
-    reference minus the reference where a footprint lands (0 elsewhere), and ``cover`` [B, T, 1, H, W] in
-    {0, 1}. Frame 0 gives ``delta = 0`` and the frame-0 footprints. Translation only: a hand that turns or
-    closes is moved, not reshaped; points carry no correspondence between frames, so the centroid is the
-    motion that can be read off them.
-    """
-    B, _, H, W = ref.shape
-    T = uv.shape[1]
-    ok = (labels > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < 1) & (uv[..., 1] >= 0) & (uv[..., 1] < 1)
-    px = uv * uv.new_tensor([W, H])  # pixels
-    cell = px[:, 0, :, 1].long().clamp(0, H - 1) * W + px[:, 0, :, 0].long().clamp(0, W - 1)  # frame 0 [B, P]
-    moved = ref[:, None].expand(B, T, 3, H, W).clone()
-    cover = ref.new_zeros(B, T, 1, H, W)
-    ys, xs = torch.meshgrid(torch.arange(H, device=ref.device, dtype=ref.dtype),
-                            torch.arange(W, device=ref.device, dtype=ref.dtype), indexing="ij")
-    present = sorted(int(v) for v in torch.unique(labels[ok]).tolist())
-    for lab in [v for v in present if v >= 3] + [v for v in present if v < 3]:
-        sel = ok & (labels == lab)
-        n = sel.sum(-1).to(ref.dtype)  # [B, T]
-        centre = (px * sel[..., None]).sum(-2) / n.clamp(min=1)[..., None]  # [B, T, 2]
-        fp = ref.new_zeros(B, H * W)
-        fp.scatter_add_(1, torch.where(sel[:, 0], cell, 0), sel[:, 0].to(ref.dtype))
-        fp = (fp.reshape(B, 1, H, W) > 0).to(ref.dtype)
-        if dilate:
-            fp = F.max_pool2d(fp, 2 * dilate + 1, stride=1, padding=dilate)
-        shift = centre - centre[:, :1]  # [B, T, 2] pixels
-        live = (n > 0) & (n[:, :1] > 0)  # the instance is seen in frame 0 and in frame t
-        gx = (xs[None, None] - shift[..., 0, None, None] + 0.5) / W * 2 - 1
-        gy = (ys[None, None] - shift[..., 1, None, None] + 0.5) / H * 2 - 1
-        src = torch.cat([ref * fp, fp], dim=1)[:, None].expand(B, T, 4, H, W).reshape(B * T, 4, H, W)
-        out = F.grid_sample(src, torch.stack([gx, gy], -1).reshape(B * T, H, W, 2), mode="bilinear",
-                            padding_mode="zeros", align_corners=False).reshape(B, T, 4, H, W)
-        m = out[:, :, 3:]
-        hit = (m > 0.5) & live[..., None, None, None]
-        moved = torch.where(hit, out[:, :, :3] / m.clamp(min=1e-6), moved)
-        cover = torch.maximum(cover, hit.to(ref.dtype))
-    return (moved - ref[:, None]) * cover, cover
-
-
 class ControlNet(nn.Module):
     """Trainable copies of the base's embedding and first N blocks, zero-initialised in and out projections."""
 
@@ -467,41 +415,22 @@ class ControlNet(nn.Module):
         self.resample = GridResampler(cfg.point_dim, cfg.grid, tubelet_frames(cfg.frames, cfg.tpatch, False))
         self.dense = DenseLayout(cfg.point_dim, cfg.dense_dim, cfg.dense_sub, cfg.tpatch)
         self.cond_in = nn.Linear(cfg.point_dim + self.dense.out_dim, cfg.dim)
-        self.warp_dim = cfg.tpatch * cfg.patch * cfg.patch * 4 if cfg.warp_prior else 0
-        self.warp_in = nn.Linear(self.warp_dim, cfg.dim, bias=False) if cfg.warp_prior else None
         self.outs = nn.ModuleList(nn.Linear(cfg.dim, cfg.dim) for _ in range(cfg.control_blocks))
-        for m in [self.cond_in, self.warp_in, *self.outs]:
-            if m is None:
-                continue
+        for m in [self.cond_in, *self.outs]:
             nn.init.zeros_(m.weight)
-            if m.bias is not None:
-                nn.init.zeros_(m.bias)
+            nn.init.zeros_(m.bias)
 
-    def condition_tokens(self, xyz: torch.Tensor, labels: torch.Tensor, uv: torch.Tensor,
-                         ref: torch.Tensor | None = None) -> torch.Tensor:
+    def condition_tokens(self, xyz: torch.Tensor, labels: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
         """Points [B, T, P, 3], labels [B, T, P], projections [B, T, P, 2] -> grid tokens
-        [B, N, point_dim + dense out_dim (+ warp_dim)]: the resampled point tokens, the dense layout and, with
-        ``warp_prior``, the reference ``ref`` [B, 3, H, W] moved along the points (:func:`warp_prior`, patched
-        like the output: per token its 8 frames of delta RGB and cover)."""
+        [B, N, point_dim + dense out_dim]: the resampled point tokens and the dense layout."""
         emb, tokens = self.points(xyz, labels)
         valid = labels > 0
         grid = self.resample(emb, tokens, uv, valid)
-        parts = [grid, self.dense(emb, uv, valid, self.cfg.grid, self.resample.frame_index)]
-        if self.warp_dim:
-            if ref is None:
-                raise ValueError("this ControlNet reads the warp prior: condition_tokens needs the reference")
-            delta, cover = warp_prior(ref, uv, labels, self.cfg.warp_dilate)
-            parts.append(patchify(torch.cat([delta, cover], dim=2), self.cfg))
-        return torch.cat(parts, dim=-1)
+        return torch.cat([grid, self.dense(emb, uv, valid, self.cfg.grid, self.resample.frame_index)], dim=-1)
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, ref: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
         h, c = self.embed(x, t, ref)
-        if self.warp_in is not None:  # its own zero-initialised linear: adding it leaves a trained net exact
-            # contiguous slices: a strided input changes the matmul's rounding
-            h = h + self.cond_in(cond[..., :-self.warp_dim].contiguous())
-            h = h + self.warp_in(cond[..., -self.warp_dim:].contiguous())
-        else:
-            h = h + self.cond_in(cond)
+        h = h + self.cond_in(cond)
         out = []
         for block, proj in zip(self.blocks, self.outs, strict=True):
             h = block(h, c)
@@ -524,32 +453,6 @@ class ControlledDiT(nn.Module):
     def reset_control(self) -> None:
         """Re-copy the ControlNet from the (trained) base, zero projections: start of stage 2."""
         self.control = ControlNet(self.base, self.cfg)
-
-    def grown(self, control_blocks: int | None = None, warp_prior: bool | None = None) -> ControlledDiT:
-        """This model with a ControlNet of ``control_blocks`` (>= its own) copied blocks and/or with the warp
-        prior (:func:`warp_prior`) added to its inputs: the trained ControlNet kept, each new block copied from
-        the base's block of the same index with a zero output projection, the warp prior's input linear zero,
-        so the grown model computes exactly what this one does until the new parts train."""
-        import dataclasses
-
-        from hoicap.errors import InputError
-
-        blocks = self.cfg.control_blocks if control_blocks is None else control_blocks
-        warp = self.cfg.warp_prior if warp_prior is None else warp_prior
-        if blocks < self.cfg.control_blocks:
-            raise InputError(f"--control-blocks {blocks}: the ControlNet has {self.cfg.control_blocks} "
-                             "trained blocks; it can grow, not shrink")
-        if self.cfg.warp_prior and not warp:
-            raise InputError("the ControlNet was trained with the warp prior, which cannot be taken away; leave out "
-                             "--no-warp-prior")
-        cfg = dataclasses.replace(self.cfg, control_blocks=blocks, warp_prior=warp)  # validates <= depth
-        new = ControlledDiT(cfg)
-        new.base.load_state_dict(self.base.state_dict())
-        new.reset_control()  # copies of the base's blocks 0..N-1, zero projections
-        missing, unexpected = new.control.load_state_dict(self.control.state_dict(), strict=False)
-        assert not unexpected and all(k.split(".")[0] in ("blocks", "outs", "warp_in") for k in missing), (
-            missing, unexpected)
-        return new.train(self.training)
 
     def velocity(self, x: torch.Tensor, t: torch.Tensor, ref: torch.Tensor, cond: torch.Tensor | None = None,
                  control_scale: float = 1.0) -> torch.Tensor:

@@ -2,8 +2,7 @@
 
 Objective (rectified flow): ``x_t = (1 - t) x0 + t eps`` with ``t`` logit-normal (a ``t_uniform`` fraction of
 each batch uniform on [0, 1]), target velocity ``eps - x0``. In stage ``control`` a ``time_warp`` fraction of the
-clips is replayed on another time line, video and condition alike (:func:`time_warp`), and a ``ref_shift``
-fraction gets a reference from a later frame of the clip (:func:`shift_reference`).
+clips is replayed on another time line, video and condition alike (:func:`time_warp`).
 A backend with ``x0_loss = True`` (the bundled x-predicting model) is scored in x0 space: the velocity error
 times ``min(t, 0.05..)``, i.e. the error of ``x_t - t v``; CogVideoX (v-prediction) in velocity space. The
 squared error is weighted per element by ``1 + mask`` in stage ``control`` (mask = projected hand/object
@@ -19,10 +18,10 @@ comes first, and saves.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,68 +31,14 @@ import torch
 from hoicap import io as hio
 from hoicap.config import as_dict
 from hoicap.errors import InputError
-from hoicap.generate.backend import Backend, collate, resolve_device, to_device
-from hoicap.generate.data import PER_FRAME, ClipTensors
-from hoicap.log import get_logger
+from hoicap.generate.backend import Backend, BundledBackend, collate, resolve_device, to_device
+from hoicap.generate.checkpoint import export_weights, load_bundled, load_weights
+from hoicap.generate.config import STAGES, TrainConfig
+from hoicap.generate.data import PER_FRAME, ClipTensors, list_clips, load_clip_tensors
+from hoicap.generate.model import T_MIN, ControlledDiT, ModelConfig
+from hoicap.log import get_logger, progress
 
 log = get_logger("generate")
-
-STAGES = ("base", "control")
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """One training stage."""
-
-    stage: str = "base"  #: base or control
-    steps: int = 100_000  #: optimiser steps at most
-    minutes: float = 30.0  #: wall-clock budget of this run (a resumed run gets its own)
-    batch: int = 4
-    lr: float = 3e-4
-    warmup: int = 50
-    weight_decay: float = 0.0
-    points: int = 1024  #: points per frame per training step (a random subset; sampling uses all 8192)
-    t_uniform: float = 0.0  #: fraction of each batch whose flow time is uniform on [0, 1], the rest logit-normal
-    ref_shift: float = 0.0  #: stage control: fraction of each batch whose reference is another frame of the clip
-    time_warp: float = 0.0  #: stage control: fraction of each batch replayed on a random time line (same frame 0)
-    save_every_s: float = 120.0
-    seed: int = 0
-    threads: int = 0  #: torch threads, 0 = torch's default
-    device: str = "cpu"  #: auto, cpu, cuda or cuda:N (noise and batches are drawn on the CPU, so a seed means the same)
-    keep_control: bool = False  #: stage control on a folder's trained base: keep the model's ControlNet (a fine-tune)
-
-    def __post_init__(self) -> None:
-        if self.stage not in STAGES:
-            raise InputError(f"--stage must be one of {', '.join(STAGES)}, got {self.stage!r}")
-        if self.batch < 1 or self.steps < 1 or self.lr <= 0 or self.minutes <= 0:
-            raise InputError("--batch, --steps, --lr and --minutes must be positive")
-        if not 0.0 <= self.t_uniform <= 1.0:
-            raise InputError(f"--t-uniform must be in [0, 1], got {self.t_uniform}")
-        if not 0.0 <= self.ref_shift <= 1.0:
-            raise InputError(f"--ref-shift must be in [0, 1], got {self.ref_shift}")
-        if not 0.0 <= self.time_warp <= 1.0:
-            raise InputError(f"--time-warp must be in [0, 1], got {self.time_warp}")
-
-
-def shift_reference(batch: dict[str, torch.Tensor], frac: float, rng: np.random.Generator
-                    ) -> dict[str, torch.Tensor]:
-    """Give a ``frac`` fraction of the batch's clips a reference that disagrees with their condition.
-
-    The reference (frame 0 of ``video`` [B, T, 3, H, W]) of each picked clip is replaced by a random later frame
-    of the same clip (static camera: same scene, hands and objects elsewhere); frames 1.., the targets, and the
-    condition stay. Without it every training reference shows the hands where the condition's frame 0 puts
-    them, and the ControlNet learns to keep the reference's hands; with it the hands must go where the points
-    say (the motion-swap measure in docs/generate.md; 774 steps at 0.5 cost 2.6 dB of masked gain and did not
-    help the swaps, so the shipped recipe leaves it at 0). Returns a new batch; the input is not changed.
-    """
-    if frac <= 0:
-        return batch
-    video = batch["video"].clone()
-    B, T = video.shape[:2]
-    for b in np.flatnonzero(rng.random(B) < frac):
-        video[b, 0] = video[b, int(rng.integers(1, T))]
-    return dict(batch, video=video)
-
 
 WARP_SPEEDS = (0.0, 0.5, 1.0, 1.5, 2.0, -1.0)  #: frames of the clip per output frame, one per segment
 WARP_SEGMENTS = 4
@@ -164,8 +109,6 @@ def flow_loss(backend: Backend, batch: dict[str, torch.Tensor], stage: str, gen:
     w = weight if stage == "control" else torch.ones_like(weight)
     err = (v - (eps - x0)) ** 2
     if getattr(backend, "x0_loss", False):
-        from hoicap.generate.model import T_MIN
-
         err = err * tt.clamp(min=T_MIN) ** 2
     return (err * w).sum() / w.sum()
 
@@ -224,37 +167,11 @@ def save_checkpoint(out: Path, stage: str, backend: Backend, opt: torch.optim.Op
     plot_losses(out / f"loss_{stage}.png", state["losses"], f"stage {stage}: {state['step']} steps")
 
 
-def load_weights(model: torch.nn.Module, path: Path, strict: bool = True, prefix: str | None = None) -> None:
-    """Load safetensors weights into ``model`` (never unpickles); ``prefix`` loads only the keys under it
-    (``"base."``: a trained base into a model whose ControlNet has another shape)."""
-    from safetensors.torch import load_file
-
-    from hoicap.errors import FormatError
-
-    try:
-        sd = load_file(str(path))
-    except Exception as e:  # SafetensorError, OSError
-        raise FormatError(path, f"cannot be read as safetensors ({e})") from None
-    if prefix is not None:
-        model = model.get_submodule(prefix.rstrip("."))
-        sd = {k[len(prefix):]: v for k, v in sd.items() if k.startswith(prefix)}
-    try:
-        missing, unexpected = model.load_state_dict(sd, strict=False)
-    except RuntimeError as e:  # a tensor of another shape
-        first = str(e).split("\n\t")[1] if "\n\t" in str(e) else str(e)
-        raise FormatError(path, f"does not fit the model ({first.strip()})") from None
-    if strict and (missing or unexpected):
-        raise FormatError(path, f"does not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
-
-
-def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str | Path,
-          on_step: Callable[[int, float], None] | None = None) -> dict[str, Any]:
-    """Run (or resume) one stage on ``clips``; returns the final state (step, losses, seconds)."""
-    out = Path(out)
-    if not clips:
-        raise InputError("no training clips")
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+def _start(backend: Backend, cfg: TrainConfig, out: Path
+           ) -> tuple[dict[str, Any], list[torch.nn.Parameter], torch.optim.Optimizer, torch.device]:
+    """The state, trainable parameters, optimiser and device of a stage: resumed from ``out``'s checkpoint, or new
+    (stage control on ``out``'s trained base: that base, the ControlNet re-copied from it unless
+    ``keep_control``)."""
     stage = cfg.stage
     state: dict[str, Any] = {"stage": stage, "step": 0, "losses": [], "seconds": 0.0, "config": as_dict(cfg)}
     ckpt = out / f"{stage}.safetensors"
@@ -279,6 +196,21 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
         opt.load_state_dict(torch.load(out / f"{stage}_optim.pt", weights_only=True, map_location=device))
         state = hio.read_json(out / f"{stage}_state.json")
         log.info("resuming stage %s at step %d", stage, state["step"])
+    return state, params, opt, device
+
+
+def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str | Path,
+          on_step: Callable[[int, float], None] | None = None) -> dict[str, Any]:
+    """Run (or resume) one stage on ``clips``; returns the final state (step, losses, seconds)."""
+    out = Path(out)
+    if not clips:
+        raise InputError("no training clips")
+    if cfg.stage not in STAGES:
+        raise InputError(f"train runs one stage ({', '.join(STAGES)}); --stage both is train_bundled's")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    stage = cfg.stage
+    state, params, opt, device = _start(backend, cfg, out)
     rng = np.random.default_rng(cfg.seed + state["step"])
     gen = torch.Generator().manual_seed(cfg.seed * 7919 + state["step"])
     backend.model.train()
@@ -292,7 +224,6 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
         batch = collate([clips[i] for i in pick], cfg.points, rng)
         if stage == "control":
             batch = time_warp(batch, cfg.time_warp, rng)
-            batch = shift_reference(batch, cfg.ref_shift, rng)
         batch = to_device(batch, device)
         if hasattr(backend, "extend_batch"):  # what the backend needs beyond the clips' tensors (CogVideoX: T5 text)
             batch = backend.extend_batch(batch, [clips[i] for i in pick])
@@ -319,22 +250,6 @@ def train(backend: Backend, clips: list[ClipTensors], cfg: TrainConfig, out: str
     return state
 
 
-def export_weights(model: torch.nn.Module, cfg: Any, out_dir: str | Path, meta: dict[str, Any]) -> Path:
-    """Write ``model.safetensors`` (float32) + ``config.json`` (model config and training record) into ``out_dir``."""
-    from safetensors.torch import save_file
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().float().cpu().contiguous() for k, v in model.state_dict().items()}
-    tmp = out_dir / ".model.safetensors.tmp"
-    save_file(tensors, str(tmp))
-    tmp.chmod(0o644)  # an ordinary, readable file (it ships in the wheel)
-    tmp.replace(out_dir / "model.safetensors")
-    hio.atomic_write_json(out_dir / "config.json", {"format": "hoicap.generator", "schema_version": 1,
-                                                    "model": as_dict(cfg), "training": meta})
-    return out_dir / "model.safetensors"
-
-
 def state_summary(out: Path) -> dict[str, Any]:
     """Steps, seconds and final mean loss of each finished stage in a training folder."""
     summary = {}
@@ -345,3 +260,84 @@ def state_summary(out: Path) -> dict[str, Any]:
             summary[stage] = {"steps": s["step"], "seconds": round(s["seconds"], 1),
                               "loss_last50": round(float(np.mean(s["losses"][-50:])), 5)}
     return summary
+
+
+def _load_clips(paths: list[Path], size: tuple[int, int], frames: int, points: int) -> list[ClipTensors]:
+    """Condition clips at model size ``(w, h)``, ``max(points, 2048)`` points kept per frame."""
+    return [load_clip_tensors(p, size, frames, points=max(points, 2048), seed=i)
+            for i, p in enumerate(progress(paths, "loading clips"))]
+
+
+def train_bundled(data: str | Path, output: str | Path, config: TrainConfig, *, init: str | Path | None = None,
+                  export: str | Path | None = None, max_clips: int | None = None,
+                  model_cfg: ModelConfig | None = None) -> dict[str, Any]:
+    """``hoicap train generator``: load the clips in ``data``, run ``config``'s stage(s) in ``output``,
+    optionally export the weights to ``export``; returns :func:`state_summary`.
+
+    ``init``: a weights folder (model.safetensors + config.json, e.g. the bundled ``generate/weights``) the model
+    starts from, with its config, when the training folder holds no checkpoint of the stage yet (a fine-tune; a
+    folder that holds one resumes it). Stage base then fine-tunes its base; stage control fine-tunes its
+    ControlNet, on the folder's trained base when there is one (``both``: the base, then the ControlNet on it),
+    where a run without ``init`` re-copies the ControlNet from that base. ``model_cfg``: the size of a new model
+    (default: the shipped one's)."""
+    resolve_device(config.device)  # a bad --device fails before the clips load
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    output = Path(output)
+    start = load_bundled(init) if init is not None else None
+    if start is not None and model_cfg is not None and model_cfg != start.cfg:
+        raise InputError(f"--init {init} holds a model of another config than the one asked for")
+    cfg = start.cfg if start is not None else (model_cfg or ModelConfig())
+    clips = _load_clips(list_clips(data)[:max_clips], (cfg.width, cfg.height), cfg.frames, config.points)
+    log.info("training on %d clips from %s", len(clips), data)
+    torch.manual_seed(config.seed)
+    backend = BundledBackend(start.train() if start is not None else ControlledDiT(cfg))
+    stages = STAGES if config.stage == "both" else (config.stage,)
+    for s in stages:
+        train(backend, clips, dataclasses.replace(config, stage=s, minutes=config.minutes / len(stages),
+                                                  keep_control=start is not None), output)
+    summary = state_summary(output)
+    if export is not None:
+        if "control" not in summary:
+            raise InputError("--export needs a trained control stage in the training folder")
+        export_weights(backend.model, cfg, export, {"data": str(data), "clips": len(clips), "stages": summary,
+                                                    **({"init": str(init)} if init is not None else {})})
+    return summary
+
+
+def train_cogvideox(data: str | Path, output: str | Path, config: TrainConfig, *,
+                    cogvideox: str | Path | None = None, blocks: int | None = 18, dtype: str = "auto",
+                    cache_latents: bool = True, export: str | Path | None = None,
+                    max_clips: int | None = None) -> dict[str, Any]:
+    """``hoicap train generator --backend cogvideox``: train (or resume) a ControlNet of ``blocks`` copied blocks
+    around the frozen CogVideoX-5B-I2V in the diffusers folder ``cogvideox`` on the condition clips in ``data``
+    (loaded at the model's 720x480, 49 frames), with the bundled model's trainer; ``export`` gets
+    ``controlnet.safetensors`` + ``controlnet.json`` for ``hoicap generate --backend cogvideox --controlnet``.
+    ``cache_latents``: encode each clip's video once into ``output/latents/`` (reused on resume) and keep only
+    the latents in memory (:func:`hoicap.generate.cogvideox.load_clips_latent_cached`)."""
+    from hoicap.generate.cogvideox import build_backend, load_clips_latent_cached, resolve_dtype, save_control
+
+    if config.stage == "base":
+        raise InputError("--backend cogvideox trains the ControlNet only (--stage control): CogVideoX's base is "
+                         "pretrained and stays frozen")
+    if cache_latents and config.time_warp > 0:
+        raise InputError("--time-warp replays the clips' videos, which cached latents cannot: add "
+                         "--no-cache-latents (the videos then stay in memory, ~120 MB per clip)")
+    dev = resolve_device(config.device)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    paths = list_clips(data)[:max_clips]
+    torch.manual_seed(config.seed)
+    backend, geo = build_backend(cogvideox, None, num_blocks=blocks, dtype=resolve_dtype(dtype, dev))
+    if cache_latents:
+        backend.vae.to(dev)  # the encoding runs where the model will
+        clips = load_clips_latent_cached(backend, paths, geo, Path(output) / "latents",
+                                         points=max(config.points, 2048), seed=config.seed)
+    else:
+        clips = _load_clips(paths, (geo.width, geo.height), geo.frames, config.points)
+    log.info("training a CogVideoX ControlNet (%s blocks) on %d clips from %s at %dx%d", blocks or "all",
+             len(clips), data, geo.width, geo.height)
+    train(backend, clips, dataclasses.replace(config, stage="control", device=str(dev)), output)
+    if export is not None:
+        save_control(backend.control, export)
+    return state_summary(Path(output))

@@ -93,7 +93,7 @@ STAGE_PROBES = (
     ("hoicap.reconstruct", "backends_status"),
     ("hoicap.reconstruct.masks", "backends_status"),
     ("hoicap.evaluate", "feature_networks_status"),
-    ("hoicap.generate.sample", "backends_status"),
+    ("hoicap.generate.pipeline", "backends_status"),
 )
 
 

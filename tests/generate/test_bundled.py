@@ -12,8 +12,10 @@ import torch
 from hoicap.evaluate.metrics.pixel import psnr
 from hoicap.formats.condition import ConditionClip
 from hoicap.formats.gt import GroundTruth
-from hoicap.generate.data import load_clip_tensors, prepare_synthetic
-from hoicap.generate.sample import bundled_weights_path, generate_frames, load_bundled
+from hoicap.generate.checkpoint import bundled_weights_path, load_bundled
+from hoicap.generate.data import load_clip_tensors
+from hoicap.generate.pipeline import generate_frames
+from hoicap.generate.prepare import prepare_synthetic
 
 SEED = 9100  # training used seeds 0..47 (and scans of 1000..1009), the bench 9000..9005
 

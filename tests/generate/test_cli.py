@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import shutil
 from pathlib import Path
 
@@ -14,10 +13,10 @@ from typer.testing import CliRunner
 
 from hoicap import io as hio
 from hoicap.errors import InputError, NotFoundError
+from hoicap.generate.checkpoint import export_weights, load_bundled
 from hoicap.generate.cli import generate_command, train_generator_command
 from hoicap.generate.model import ControlledDiT
-from hoicap.generate.sample import crop_box, generator_status, load_bundled
-from hoicap.generate.train import export_weights
+from hoicap.generate.pipeline import crop_box, generator_status
 from hoicap.video import read_video
 
 from .conftest import make_clip
@@ -71,7 +70,7 @@ def test_generate_conditioned_unconditioned_and_beside(clip_dir: Path, tiny_weig
 
 
 def test_guidance_and_seed(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> None:
-    from hoicap.generate.sample import generate_video
+    from hoicap.generate.pipeline import generate_video
 
     model = load_bundled(tiny_weights)
     ref, cond = clip_dir / "a_000.png", clip_dir / "a_000.npz"
@@ -114,10 +113,10 @@ def test_generate_errors(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> 
 
 
 def test_train_cli_resumes_and_exports(clip_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import hoicap.generate.sample as sample
+    import hoicap.generate.train as train
 
-    real = sample.train_bundled
-    monkeypatch.setattr(sample, "train_bundled", lambda *a, **k: real(*a, model_cfg=TINY, **k))
+    real = train.train_bundled
+    monkeypatch.setattr(train, "train_bundled", lambda *a, **k: real(*a, model_cfg=TINY, **k))
     out = tmp_path / "run"
     r = run("train", "--data", clip_dir, "-o", out, "--stage", "both", "--steps", 2, "--batch", 1, "--points", 64)
     assert r.exit_code == 0, r.output
@@ -187,27 +186,52 @@ def test_train_cli_init_fine_tunes_the_base_then_its_controlnet(clip_dir: Path, 
     assert max(float((init[k] - both[k]).abs().max()) for k in outs) < 1e-5
 
 
-def test_train_cli_init_grows_the_controlnet(clip_dir: Path, tiny_weights: Path, tmp_path: Path) -> None:
-    """--control-blocks with --init: the exported model has the grown ControlNet (the base untouched), a rerun
-    with the same options resumes it, and a ControlNet deeper than the base is one error."""
-    from safetensors.torch import load_file
+def test_train_help_shows_the_recipe_options_with_the_configs_defaults() -> None:
+    """`train generator --help` lists what the shipped recipe and a user need, with TrainConfig's defaults; the
+    dropped experiments (--ref-shift, --warp-prior, --control-blocks: research/generate/) are gone and refused."""
+    from hoicap.generate.config import TrainConfig
 
-    args = ("train", "--data", clip_dir, "-o", tmp_path / "run", "--stage", "control", "--batch", 1, "--points", 64,
-            "--init", tiny_weights, "--control-blocks", TINY.depth, "--export", tmp_path / "w")
-    r = run(*args, "--steps", 1)
-    assert r.exit_code == 0, r.output
-    cfg = load_bundled(tmp_path / "w").cfg
-    assert cfg.control_blocks == TINY.depth and cfg == dataclasses.replace(TINY, control_blocks=TINY.depth)
-    before, after = load_file(str(tiny_weights / "model.safetensors")), load_file(str(tmp_path / "w" /
-                                                                                    "model.safetensors"))
-    assert all(torch.equal(before[k], after[k]) for k in before if k.startswith("base."))
-    assert any(k.startswith(f"control.blocks.{TINY.depth - 1}.") for k in after)  # the new block is saved
-    r = run(*args, "--steps", 2)
-    assert r.exit_code == 0, r.output
-    assert hio.read_json(tmp_path / "run" / "control_state.json")["step"] == 2  # resumed, not restarted
-    r = run("train", "--data", clip_dir, "-o", tmp_path / "run2", "--stage", "control", "--init", tiny_weights,
-            "--control-blocks", TINY.depth + 1)
-    assert isinstance(r.exception, InputError) and "control_blocks" in str(r.exception)
+    r = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "200"})
+    assert r.exit_code == 0
+    for opt in ("--data", "--output", "--stage", "--minutes", "--steps", "--batch", "--lr", "--points", "--threads",
+                "--seed", "--t-uniform", "--time-warp", "--device", "--max-clips", "--export", "--init",
+                "--backend", "--cogvideox", "--blocks", "--dtype", "--cache-latents"):
+        assert opt in r.output, opt
+    for gone in ("--ref-shift", "--warp-prior", "--control-blocks"):
+        assert gone not in r.output, gone
+        r2 = run("train", "--data", ".", "-o", "x", gone, *(["1"] if gone != "--warp-prior" else []))
+        assert r2.exit_code == 2 and "No such option" in r2.output, gone
+    tc = TrainConfig()
+    params = {p.name: p.default for p in typer.main.get_command(app).commands["train"].params}
+    for name in ("steps", "minutes", "points", "seed", "t_uniform", "time_warp"):
+        assert params[name] == getattr(tc, name), name
+    assert "default 4;" in r.output and "default 0.0003;" in r.output  # TrainConfig's batch and lr
+
+
+def test_weights_of_a_dropped_experiment_are_refused_in_one_line(tiny_weights: Path, tmp_path: Path) -> None:
+    """A config.json written while the warp prior existed: warp_prior false (and its warp_dilate) loads as
+    before, warp_prior true is one FormatError naming research/."""
+    from hoicap.errors import FormatError
+
+    doc = hio.read_json(tiny_weights / "config.json")
+    for flag in (False, True):
+        d = tmp_path / str(flag)
+        d.mkdir()
+        shutil.copy(tiny_weights / "model.safetensors", d / "model.safetensors")
+        hio.atomic_write_json(d / "config.json", dict(doc, model=dict(doc["model"], warp_prior=flag, warp_dilate=1)))
+        if flag:
+            with pytest.raises(FormatError, match="research/generate"):
+                load_bundled(d)
+        else:
+            assert load_bundled(d).cfg == TINY
+
+
+def test_the_shipped_config_loads_and_records_no_machine_path() -> None:
+    from hoicap.generate.checkpoint import WEIGHTS_DIR
+
+    doc = hio.read_json(WEIGHTS_DIR / "config.json")
+    assert "/tmp" not in str(doc) and doc["training"]["stages"]["control"]["steps"] == 16028
+    assert load_bundled().cfg.control_blocks == 2
 
 
 def test_generator_status() -> None:

@@ -94,7 +94,7 @@ def test_generate_cogvideox_follows_the_trained_controlnet(cog: dict[str, Path])
     assert cond.shape == base.shape == (FRAMES, H, W, 3)
     assert np.abs(cond.astype(int) - base.astype(int)).mean() > 0.5  # the trained ControlNet changes the video
     from hoicap.generate.cogvideox import build_backend
-    from hoicap.generate.sample import generate_frames_cogvideox, prepare_inputs
+    from hoicap.generate.pipeline import generate_frames_cogvideox, prepare_inputs
 
     be, geo = build_backend(cog["folder"], cog["controlnet"])
     prep = prepare_inputs(cog["clip"].with_suffix(".png"), None, geo)
@@ -107,7 +107,7 @@ def test_generate_cogvideox_in_bfloat16_stays_close_to_float32(cog: dict[str, Pa
     """bfloat16 (base, VAE, T5 and the copied blocks; the new layers and the flow in float32) runs end to end and
     lands far closer to the float32 video of its seed than another seed does."""
     from hoicap.generate.cogvideox import build_backend
-    from hoicap.generate.sample import generate_frames_cogvideox, prepare_inputs
+    from hoicap.generate.pipeline import generate_frames_cogvideox, prepare_inputs
 
     out = {}
     for name, dtype, seed in [("f32", torch.float32, 0), ("bf16", torch.bfloat16, 0), ("f32_seed1", torch.float32, 1)]:

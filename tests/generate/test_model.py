@@ -24,7 +24,6 @@ from hoicap.generate.train import (
     TrainConfig,
     flow_loss,
     random_time_warp,
-    shift_reference,
     time_warp,
     train,
 )
@@ -183,24 +182,6 @@ def test_flow_time_mixture_and_its_checks(clip_dir) -> None:
         TrainConfig(t_uniform=1.5)
 
 
-def test_shifted_reference_is_a_later_frame_of_the_same_clip(clip_dir) -> None:
-    batch = tiny_batch(clip_dir)
-    video = batch["video"].clone()
-    assert shift_reference(batch, 0.0, np.random.default_rng(0)) is batch
-    out = shift_reference(batch, 1.0, np.random.default_rng(0))
-    assert torch.equal(batch["video"], video)  # the input batch is not changed
-    assert torch.equal(out["video"][:, 1:], video[:, 1:])  # the targets stay
-    for name in ("points", "labels", "uv", "mask"):
-        assert out[name] is batch[name]  # and so does the condition
-    for b in range(video.shape[0]):  # every reference is now one of its own clip's later frames
-        match = [t for t in range(1, video.shape[1]) if torch.equal(out["video"][b, 0], video[b, t])]
-        assert match and not torch.equal(out["video"][b, 0], video[b, 0])
-    be = BundledBackend(ControlledDiT(TINY))
-    assert not torch.equal(be.targets(out)[1], be.targets(batch)[1])  # the model's context is the new reference
-    with pytest.raises(InputError, match="ref-shift"):
-        TrainConfig(ref_shift=-0.1)
-
-
 def test_random_time_warps_start_at_the_reference_and_play_at_the_listed_speeds() -> None:
     rng = np.random.default_rng(0)
     seen: set[int] = set()
@@ -257,7 +238,8 @@ def test_training_applies_the_time_warp(clip_dir, tmp_path) -> None:
 
 def test_trained_base_loads_into_a_controlnet_of_another_shape(clip_dir, tmp_path) -> None:
     from hoicap.errors import FormatError
-    from hoicap.generate.train import load_weights, save_checkpoint
+    from hoicap.generate.checkpoint import load_weights
+    from hoicap.generate.train import save_checkpoint
 
     torch.manual_seed(0)
     old_cfg = ModelConfig(**{**TINY.__dict__, "dense_sub": 0})
@@ -284,10 +266,10 @@ def test_device_names_resolve_or_fail_with_one_line() -> None:
     if not torch.cuda.is_available():
         with pytest.raises(InputError, match="no CUDA GPU"):
             resolve_device("cuda")
-    from hoicap.generate.sample import train_bundled
+    from hoicap.generate.train import train_bundled
 
     with pytest.raises(InputError, match="--device"):  # before any clip is read
-        train_bundled("/nonexistent", "/nonexistent-out", device="tpu")
+        train_bundled("/nonexistent", "/nonexistent-out", TrainConfig(device="tpu"))
 
 
 def test_every_tensor_of_a_training_step_follows_the_model_device(clip_dir) -> None:
@@ -301,7 +283,7 @@ def test_every_tensor_of_a_training_step_follows_the_model_device(clip_dir) -> N
     loss = flow_loss(be, batch, "control", torch.Generator().manual_seed(0), 0.5)
     assert loss.device.type == "meta" and loss.dim() == 0
     x0, ctx, _ = be.targets(batch)
-    from hoicap.generate.sample import sample
+    from hoicap.generate.scheduler import sample
 
     out = sample(be, ctx, tuple(x0.shape), be.condition(batch), steps=2, guidance=2.0, show_progress=False)
     assert out.device.type == "meta" and out.shape == x0.shape
@@ -309,7 +291,7 @@ def test_every_tensor_of_a_training_step_follows_the_model_device(clip_dir) -> N
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU")
 def test_cuda_step_and_sample_match_the_cpu(clip_dir, tmp_path) -> None:
-    from hoicap.generate.sample import generate_frames
+    from hoicap.generate.pipeline import generate_frames
 
     torch.manual_seed(0)
     model = ControlledDiT(TINY)
@@ -350,7 +332,7 @@ class _KnownFlow:
 @pytest.mark.parametrize("steps", [5, 20, 40])  # 40: the last steps run below t_min
 @pytest.mark.parametrize("eta", [0.0, 0.5, 1.0])
 def test_sampler_lands_on_the_clean_signal_of_an_exact_flow(steps: int, eta: float) -> None:
-    from hoicap.generate.sample import sample
+    from hoicap.generate.scheduler import sample
 
     x0 = torch.randn(2, 6, 5, generator=torch.Generator().manual_seed(3))
     out = sample(_KnownFlow(x0), None, tuple(x0.shape), steps=steps, eta=eta, seed=1, show_progress=False)
@@ -358,7 +340,7 @@ def test_sampler_lands_on_the_clean_signal_of_an_exact_flow(steps: int, eta: flo
 
 
 def test_stochastic_sampling_is_seeded_and_differs_from_euler(clip_dir) -> None:
-    from hoicap.generate.sample import sample
+    from hoicap.generate.scheduler import sample
 
     torch.manual_seed(0)
     model = ControlledDiT(TINY).eval()
@@ -391,31 +373,3 @@ def test_control_scale_zero_is_the_base_and_scales_the_injection(clip_dir) -> No
         assert torch.equal(be.velocity(x, t, ctx, cond, 0.0), base)
         assert not torch.allclose(be.velocity(x, t, ctx, cond, 1.0), base, atol=1e-4)
         assert not torch.allclose(be.velocity(x, t, ctx, cond, 2.0), be.velocity(x, t, ctx, cond, 1.0), atol=1e-4)
-
-
-def test_a_grown_controlnet_computes_exactly_what_it_grew_from(clip_dir) -> None:
-    cfg = ModelConfig(**{**TINY.__dict__, "depth": 3, "control_blocks": 1})
-    torch.manual_seed(0)
-    model = ControlledDiT(cfg).eval()
-    with torch.no_grad():
-        for p in model.parameters():  # a "trained" model: no zero projection left
-            p.add_(0.05 * torch.randn_like(p))
-    big = model.grown(3)
-    assert big.cfg.control_blocks == 3 and len(big.control.blocks) == 3 and not big.training
-    batch = tiny_batch(clip_dir, cfg)
-    be, be_big = BundledBackend(model), BundledBackend(big)
-    x0, ctx, _ = be.targets(batch)
-    x, t = torch.randn_like(x0), torch.tensor([0.3, 0.8])
-    with torch.no_grad():
-        v_big = be_big.velocity(x, t, ctx, be_big.condition(batch))
-        assert torch.equal(v_big, be.velocity(x, t, ctx, be.condition(batch)))
-        for i in (1, 2):  # the new blocks: copies of the base's, their projections zero
-            assert all(torch.equal(a, b) for a, b in zip(big.control.blocks[i].parameters(),
-                                                         model.base.blocks[i].parameters(), strict=True))
-            assert big.control.outs[i].weight.abs().max() == 0
-    kept = dict(model.control.state_dict())
-    assert all(torch.equal(v, big.control.state_dict()[k]) for k, v in kept.items())  # the trained ControlNet kept
-    with pytest.raises(InputError, match="grow"):
-        big.grown(2)
-    with pytest.raises(InputError):
-        model.grown(4)  # deeper than the base

@@ -1,8 +1,7 @@
-"""Training clips made by ``hoicap scan`` itself (generate.data.prepare_scans) and the GT box prompts."""
+"""The dataset recipes (generate.prepare): clips made by ``hoicap scan`` itself, motion variants, follow clips,
+and the GT box prompts."""
 
 from __future__ import annotations
-
-import shutil
 
 import cv2
 import numpy as np
@@ -11,7 +10,8 @@ import pytest
 import hoicap
 from hoicap.condition.gt_eval import gt_box_prompts
 from hoicap.formats.condition import ConditionClip
-from hoicap.generate.data import list_clips, load_clip_tensors, prepare_scans, project_clip
+from hoicap.generate.data import list_clips, load_clip_tensors, project_clip
+from hoicap.generate.prepare import prepare_scans
 
 
 def test_gt_box_prompts_enclose_every_instance(synthetic_session) -> None:
@@ -60,7 +60,7 @@ def test_scanned_training_clips_are_real_scans_and_resume(synthetic_session, syn
 
 
 def test_motion_variant_clips_share_the_reference_and_move_elsewhere(synthetic_cache_dir, tmp_path) -> None:
-    from hoicap.generate.data import prepare_synthetic
+    from hoicap.generate.prepare import prepare_synthetic
 
     out = prepare_synthetic(tmp_path, ("slide",), [2], frames=9, size="48x32", cache_dir=synthetic_cache_dir,
                             motions=(0, 1))
@@ -76,10 +76,9 @@ def test_motion_variant_clips_share_the_reference_and_move_elsewhere(synthetic_c
 def test_follow_clips_start_from_the_scenes_own_frame_0_and_carry_the_other_clips_hands(synthetic_cache_dir,
                                                                                      tmp_path) -> None:
     """prepare_follow: reference and frame 0 are A's own, frames 1.. and the condition are A's scene with B's hand
-    motion (B's hand points' projections), A's objects still; pairs from follow_pairs cross presets."""
+    motion (B's hand points' projections), A's objects still."""
     from hoicap import io as hio
-    from hoicap.generate.data import follow_name, prepare_follow, prepare_synthetic
-    from hoicap.generate.prepare import follow_pairs
+    from hoicap.generate.prepare import follow_name, prepare_follow, prepare_synthetic
 
     kw = dict(frames=9, size="48x32", cache_dir=synthetic_cache_dir)
     a, b = prepare_synthetic(tmp_path / "own", ("slide",), [3], **kw)[0], \
@@ -98,33 +97,18 @@ def test_follow_clips_start_from_the_scenes_own_frame_0_and_carry_the_other_clip
     still = [tf.uv[t][tf.labels[t] >= 3].mean(0) for t in (0, 8)]  # the objects' points stay (resampled each frame)
     assert np.linalg.norm((still[1] - still[0]) * [48, 32]) < 0.3
     assert ConditionClip.read(out[0]).prompt.startswith("move the hands as in bimanual:5")
-    pairs = follow_pairs(("lift", "pour", "slide"), 4, 10)
-    assert len(pairs) == 12 and all(pa[0] != pb[0] and pb[1] < 10 for pa, pb in pairs)
-    assert pairs == follow_pairs(("lift", "pour", "slide"), 4, 10)  # seeded
-    # the same pair as the swap poses it: B's own condition, the follow clip's reference and video
-    from hoicap.errors import NotFoundError
-    from hoicap.generate.data import prepare_swaps, swap_name
-
-    pair = [(("slide", 3), ("bimanual", 5))]
-    with pytest.raises(NotFoundError, match="bimanual_00005"):
-        prepare_swaps(tmp_path / "f", pair)  # B's clip is not there yet
-    for suf in (".npz", ".png", ".mp4"):
-        shutil.copyfile(b.with_suffix(suf), tmp_path / "f" / b.with_suffix(suf).name)
-    sw = prepare_swaps(tmp_path / "f", pair)
-    assert sw == [tmp_path / "f" / f"{swap_name(*pair[0])}.npz"]
-    ts = load_clip_tensors(sw[0], (48, 32), 9)
-    assert np.array_equal(ts.points, tb.points) and np.array_equal(ts.uv, tb.uv)  # B's condition, B's camera
-    assert np.array_equal(ts.video, tf.video)  # the follow clip's video: A's frame 0, A's hands on B's path
-    assert np.array_equal(hio.read_rgb(sw[0].with_suffix(".png")), hio.read_rgb(a.with_suffix(".png")))
-    assert ConditionClip.read(sw[0]).provenance["swap"]["video"] == out[0].name
-    mtime = sw[0].stat().st_mtime_ns
-    assert prepare_swaps(tmp_path / "f", pair) == sw and sw[0].stat().st_mtime_ns == mtime  # done: skipped
+    mtime = out[0].stat().st_mtime_ns
+    assert prepare_follow(tmp_path / "f", [(("slide", 3), ("bimanual", 5))], **kw) == out
+    assert out[0].stat().st_mtime_ns == mtime  # done: skipped
 
 
-def test_follow_swaps_need_follow_seeds(tmp_path, capsys) -> None:
+def test_prepare_has_no_follow_training_options(tmp_path, capsys) -> None:
+    """--follow-seeds and --follow-swaps (training on follow clips and swap pairs, tried and dropped) moved to
+    research/generate/; prepare refuses them before writing anything."""
     from hoicap.generate.prepare import main
 
-    with pytest.raises(SystemExit) as e:
-        main([str(tmp_path / "out"), "--follow-swaps"])
-    assert e.value.code == 2 and "--follow-seeds" in capsys.readouterr().err
-    assert not (tmp_path / "out").exists()  # refused before anything is written
+    for opt in ("--follow-seeds", "--follow-swaps"):
+        with pytest.raises(SystemExit) as e:
+            main([str(tmp_path / "out"), opt, "4"] if opt == "--follow-seeds" else [str(tmp_path / "out"), opt])
+        assert e.value.code == 2 and opt in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
