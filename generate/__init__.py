@@ -1,1 +1,7 @@
-"""Generate stage: the point-cloud-ControlNet image-to-video generator."""
+"""Generate stage: the point-cloud-ControlNet image-to-video generator.
+
+Model (:mod:`~hoicap.generate.model`, :mod:`~hoicap.generate.cogvideox`), sampler
+(:mod:`~hoicap.generate.scheduler`), pipeline (:mod:`~hoicap.generate.pipeline`), weights
+(:mod:`~hoicap.generate.checkpoint`), training (:mod:`~hoicap.generate.config`, :mod:`~hoicap.generate.train`),
+data (:mod:`~hoicap.generate.data`) and dataset recipes (:mod:`~hoicap.generate.prepare`); docs/generate.md.
+"""

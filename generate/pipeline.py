@@ -198,13 +198,12 @@ def generate_video(ref: str | Path, output: str | Path, condition: str | Path | 
         model = (model or load_bundled(weights)).to(dev)
         prep = prepare_inputs(ref, condition, model.cfg, use_condition)
         size = (model.cfg.width, model.cfg.height)
-        t0 = time.monotonic()
         frames = generate_frames(model, prep.ref, prep.clip, **sampling)
     else:
         prep, size, frames = _cogvideox_frames(ref, condition, dev, use_condition, cogvideox, controlnet, dtype,
                                                prompt, **sampling)
-    log.info("generated %d frames in %.1f s (%s, %s, %s)", len(frames), time.monotonic() - t0, backend,
-             "conditioned" if prep.clip is not None else "base alone", dev)
+    log.info("generated %d frames in %.1f s, loading included (%s, %s, %s)", len(frames), time.monotonic() - t0,
+             backend, "conditioned" if prep.clip is not None else "base alone", dev)
     w, h = prep.out_size
     if (w, h) != size:
         frames = np.stack([cv2.resize(f, (w, h), interpolation=cv2.INTER_CUBIC) for f in frames])

@@ -14,6 +14,10 @@ Checkpoints (resumable, in ``OUT``): ``{stage}.safetensors`` (all model weights;
 optimiser state, read back with ``torch.load(weights_only=True)``), ``{stage}_state.json`` (step, loss
 history, config) and ``loss_{stage}.png``. Training stops at ``steps`` or when ``minutes`` run out, whichever
 comes first, and saves.
+
+Drivers (what ``hoicap train generator`` calls, with one :class:`~hoicap.generate.config.TrainConfig`):
+:func:`train_bundled` (load the clips, base then control, export the weights) and :func:`train_cogvideox`
+(a ControlNet around the frozen CogVideoX-5B-I2V).
 """
 
 from __future__ import annotations
