@@ -35,8 +35,8 @@ def bench_scan(kind: str, frames: int, size: str, work: Path) -> dict:
     import hoicap
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.condition.gt_eval import evaluate_scan_clips
-    from hoicap.condition.scan import ScanOptions, run_scan
     from hoicap.formats.scan import Scan
+    from hoicap.pipeline.scan import ScanOptions, run_scan
 
     opts = {"rgbd": dict(scene="pour", cameras=1, depth=True),
             "rig": dict(scene="pour", cameras=4, depth=False),

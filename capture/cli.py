@@ -7,9 +7,10 @@ from typing import Annotated
 
 import typer
 
+from hoicap.cli.options import ConfigOptions, config_options
+
 app = typer.Typer(help="Record a session: synthetic renders with ground truth, files, V4L2 webcams, DepthAI OAK.",
                   no_args_is_help=True)
-
 
 
 @app.callback()
@@ -18,9 +19,16 @@ def _capture() -> None:
 
 
 _SCENES = "lift, pour, slide, handover, bimanual, charuco"
+#: the synthetic options that set SyntheticConfig fields (named: the synthetic package is heavy to import, so
+#: the defaults below are literals that tests/spine/test_cli_defaults.py checks against the dataclass)
+SYNTHETIC = ConfigOptions("hoicap.capture.synthetic.config:SyntheticConfig", {
+    "scene": "scene", "cameras": "cameras", "camera_path": "camera_path", "frames": "frames", "fps": "fps",
+    "size": ("width", "height"), "depth": "depth", "fov": "hfov_deg", "shadows": "shadows", "seed": "seed",
+    "motion": "motion", "follow": "follow", "gt_points": "gt_points", "rgb_format": "rgb_format"})
 
 
 @app.command("synthetic")
+@config_options(SYNTHETIC)
 def synthetic(
     output: Annotated[Path, typer.Option("--output", "-o", help="Session folder to write (created).")],
     scene: Annotated[str, typer.Option(help=f"Scripted interaction preset: {_SCENES}.")] = "pour",
@@ -61,12 +69,8 @@ def synthetic(
     cam_from_world, 21 hand joints (3D and 2D), object poses, labelled surface points, masks and
     noise-free depth (see docs/capture-synthetic.md).
     """
-    from hoicap.capture.synthetic import SyntheticConfig, parse_distortion, parse_size, record
+    from hoicap.capture.synthetic import SyntheticConfig, parse_distortion, record
 
-    w, h = parse_size(size)
-    cfg = SyntheticConfig(scene=scene, cameras=cameras, camera_path=camera_path, frames=frames, fps=fps, width=w,
-                          height=h, depth=depth, distortion=parse_distortion(distortion), hfov_deg=fov,
-                          shadows=shadows, seed=seed, motion=motion, follow=follow, gt_points=gt_points,
-                          rgb_format=rgb_format)
+    cfg = SyntheticConfig(**SYNTHETIC.overrides(locals()), distortion=parse_distortion(distortion))
     out = record(cfg, output, overwrite=overwrite, preview=preview, workers=workers)
     typer.echo(str(out))

@@ -8,6 +8,9 @@ from typing import Annotated, Any
 
 import typer
 
+from hoicap.cli.options import ConfigOptions, config_options
+from hoicap.config import parse_size
+
 Output = Annotated[Path, typer.Option("--output", "-o", help="Session folder to write (created).")]
 Duration = Annotated[float | None, typer.Option(
     help="Stop after this many seconds (wall clock for devices, timestamps for files).")]
@@ -94,7 +97,7 @@ def v4l2_command(
 
     w = h = None
     if size:
-        w, h = _parse_size(size)
+        w, h = parse_size(size)
     src = V4L2Source(device, width=w, height=h, fps=fps, pixel_format=pixel_format, exposure=exposure,
                      white_balance=white_balance, K=parse_intrinsics(intrinsics))
     result = record(src, output, duration_s=duration, max_frames=frames, fps=fps,
@@ -119,24 +122,12 @@ def oak_command(
     from hoicap.capture.record import record
     from hoicap.capture.sources.oak import OakSource, find_devices
 
-    w, h = _parse_size(size)
+    w, h = parse_size(size)
     infos = find_devices(serial or None)
     sources = [OakSource(device_info=i, width=w, height=h, fps=fps, depth=depth, imu=imu) for i in infos]
     result = record(sources, output, duration_s=duration, max_frames=frames,
                     take=_take(task, objects, operator, take, notes), overwrite=overwrite, rgb_format=rgb_format)
     _finish(result, preview)
-
-
-def _parse_size(size: str) -> tuple[int, int]:
-    from hoicap.errors import InputError
-
-    try:
-        w, h = (int(v) for v in size.lower().split("x"))
-    except ValueError:
-        raise InputError(f"size {size!r} is not WIDTHxHEIGHT, e.g. 1280x720") from None
-    if w <= 0 or h <= 0:
-        raise InputError(f"size {size!r} must be positive")
-    return w, h
 
 
 def register(app: typer.Typer) -> None:
@@ -216,14 +207,21 @@ MarkerMm = Annotated[float, typer.Option("--marker-mm", help="ArUco marker side 
 Dictionary = Annotated[str, typer.Option(help="ArUco dictionary, e.g. DICT_5X5_100.")]
 
 
+#: the board options that set BoardSpec fields (named: the calibration module is heavy to import, so the defaults
+#: are literals that tests/spine/test_cli_defaults.py checks against the dataclass)
+BOARD = ConfigOptions("hoicap.capture.calibration:BoardSpec", {
+    "squares": ("squares_x", "squares_y"), "square_mm": "square_mm", "marker_mm": "marker_mm",
+    "dictionary": "dictionary"})
+
+
 def _spec(squares: str, square_mm: float, marker_mm: float, dictionary: str) -> Any:
     from hoicap.capture.calibration import BoardSpec
 
-    sx, sy = _parse_size(squares)
-    return BoardSpec(sx, sy, square_mm, marker_mm, dictionary)
+    return BoardSpec(**BOARD.overrides(locals()))
 
 
 @calibrate_app.command("board")
+@config_options(BOARD)
 def calibrate_board(
     output: Annotated[Path, typer.Option("--output", "-o", help="board.png or board.pdf to write.")],
     squares: Squares = "7x5", square_mm: SquareMm = 50.0, marker_mm: MarkerMm = 37.0,
@@ -237,6 +235,7 @@ def calibrate_board(
 
 
 @calibrate_app.command("intrinsics")
+@config_options(BOARD)
 def calibrate_intrinsics_cmd(
     session: Annotated[Path, typer.Argument(help="Session with the board moved through each camera's view.")],
     camera: Annotated[list[str] | None, typer.Option(help="Camera(s) to calibrate; default: all.")] = None,
@@ -256,6 +255,7 @@ def calibrate_intrinsics_cmd(
 
 
 @calibrate_app.command("rig")
+@config_options(BOARD)
 def calibrate_rig_cmd(
     session: Annotated[Path, typer.Argument(help="Session of a synchronised rig with the board in view.")],
     squares: Squares = "7x5", square_mm: SquareMm = 50.0, marker_mm: MarkerMm = 37.0,

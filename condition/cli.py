@@ -1,62 +1,27 @@
-"""``hoicap scan`` and ``hoicap condition`` (mounted by hoicap/cli/main.py)."""
+"""``hoicap condition`` (mounted by hoicap/cli/main.py) and the condition stage's options, which ``hoicap scan``
+(:mod:`hoicap.pipeline.cli`) shares: :func:`condition_options` writes them once, defaults read from
+:class:`~hoicap.condition.build.ConditionConfig`."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
-from hoicap.reconstruct.config import DEPTH_MAX_SIZE
+from hoicap.cli.options import EXPANDED, ConfigOptions, config_file, config_options, expand
+from hoicap.condition.config import ConditionConfig
+from hoicap.config import format_size, replace
+
+_C = ConditionConfig()
+#: which option sets which ConditionConfig field (stride and prompt have CLI-only defaults: None = derived)
+CONDITION = ConfigOptions(ConditionConfig, {
+    "clip_fps": "fps", "clip_frames": "frames", "size": ("width", "height"), "resize": "resize",
+    "orientation": "orientation", "min_confidence": "min_confidence", "confidence_mode": "confidence_mode",
+    "percentile": "confidence_percentile", "max_points": "max_points", "seed": "seed", "maps": "maps",
+    "labels": "labels"})
 
 Size = Annotated[str, typer.Option("--size", help="Clip image size WxH in pixels (HVG-3D: 720x480).")]
-
-
-def _size(text: str) -> tuple[int, int]:
-    from hoicap.errors import InputError
-
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise InputError(f"--size must be WxH in pixels (e.g. 720x480), got {text!r}") from None
-    return w, h
-
-
-def _condition_config(clip_fps: float, clip_frames: int, stride: int | None, size: str, resize: str,
-                      min_confidence: float, confidence_mode: str, percentile: float, max_points: int, seed: int,
-                      maps: bool, prompt: str | None, labels: str, config: Path | None, ctx: Any = None,
-                      orientation: str = "auto") -> Any:
-    import json
-
-    from hoicap.condition.build import ConditionConfig
-    from hoicap.config import cli_overrides, replace
-    from hoicap.errors import InputError
-
-    cfg = ConditionConfig()
-    if config:
-        try:
-            cfg = ConditionConfig.from_dict(json.loads(config.read_text()))
-        except (InputError, json.JSONDecodeError) as e:
-            raise InputError(f"{config}: {e}") from None
-    w, h = _size(size)
-    changes = cli_overrides({
-        "clip_fps": ("fps", clip_fps), "clip_frames": ("frames", clip_frames), "size": ("width", w),
-        "resize": ("resize", resize), "min_confidence": ("min_confidence", min_confidence),
-        "confidence_mode": ("confidence_mode", confidence_mode), "percentile": ("confidence_percentile", percentile),
-        "max_points": ("max_points", max_points), "seed": ("seed", seed), "maps": ("maps", maps),
-        "labels": ("labels", labels), "orientation": ("orientation", orientation)}, ctx, from_file=config is not None)
-    if "width" in changes:
-        changes["height"] = h
-    if prompt is not None:
-        changes["prompt"] = prompt
-    if stride is not None:
-        changes["stride"] = stride
-    elif config is None or "frames" in changes:
-        changes["stride"] = changes.get("frames", cfg.frames)  # default: no overlap
-    return replace(cfg, **changes)
-
-
-# options shared by both commands
 ClipFps = Annotated[float, typer.Option("--clip-fps", help="Clip frame rate (Hz); frames are resampled by "
                                         "timestamps.")]
 ClipFrames = Annotated[int, typer.Option("--clip-frames", help="Frames per clip (the first is the reference).")]
@@ -83,110 +48,49 @@ Wait = Annotated[bool, typer.Option("--wait", help="When another hoicap run is w
                                     "wait for it to finish instead of refusing.")]
 
 
-def scan_command(
+@config_options(CONDITION)
+def condition_options(
     ctx: typer.Context,
-    input: Annotated[Path, typer.Argument(help="A video file, an image folder, an RGB-D folder (TUM, 7-Scenes, "
-                                               "TACO egocentric) or a session folder.")],
-    output: Annotated[Path | None, typer.Option("--output", "-o", help="Scan folder (default ./<input name>_scan); "
-                                                "a rerun resumes it.")] = None,
-    depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned.")
-                     ] = "auto",
-    poses: Annotated[str, typer.Option(help="Pose source: auto, sfm, rgbd-odometry, rig, session.")] = "auto",
-    masks: Annotated[str, typer.Option(help="Masks: auto (= classical), classical, sam2, none, a folder of "
-                                            "<frame>.png label maps, or gt (a synthetic session's ground truth; "
-                                            "evaluation only).")] = "auto",
-    object: Annotated[list[str] | None, typer.Option(
-        "--object", help="Prompt (repeatable): name:x0,y0,x1,y1@F (a box on scan frame F) or name:x,y;x,y@F. "
-        "left_hand / right_hand prompt a hand.")] = None,
-    objects: Annotated[str, typer.Option(help="Objects: auto (prompts plus automatic discovery), prompt (only "
-                                              "--object), none (hands only).")] = "auto",
-    hands: Annotated[str, typer.Option(help="Hands: mediapipe (the hand landmarker), prompt (only --object "
-                                            "left_hand/right_hand), off.")] = "mediapipe",
-    mirrored: Annotated[bool, typer.Option(help="Mirrored (selfie) video, for MediaPipe's handedness.")] = False,
-    fps: Annotated[float | None, typer.Option(help="Resample the scan's frames to this rate (Hz); default: the "
-                                                   "clip fps when the input is faster, else every frame.")] = None,
-    max_frames: Annotated[int | None, typer.Option("--max-frames", help="At most this many scan frames.")] = None,
-    camera: Annotated[str | None, typer.Option(help="Camera of a rig (default: the first, the reference).")] = None,
-    intrinsics: Annotated[str | None, typer.Option(help="For a bare video / image folder: 'fx,fy,cx,cy' (pixels) "
-                                                        "or a file holding K.")] = None,
-    input_fps: Annotated[float | None, typer.Option("--input-fps", help="Frame rate of an image folder without "
-                                                                         "timestamps (Hz); without it the folder "
-                                                                         "is a photo collection (name order).")
-                         ] = None,
-    device: Annotated[str, typer.Option(help="Plane-sweep device: auto, cpu, cuda.")] = "auto",
-    depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs on the images resized to "
-                                                                  "this long side (pixels); 0 = dense at full "
-                                                                  "resolution (slow on a CPU).")] = DEPTH_MAX_SIZE,
-    clip_fps: ClipFps = 20.0,
-    clip_frames: ClipFrames = 49,
+    clip_fps: ClipFps = _C.fps,
+    clip_frames: ClipFrames = _C.frames,
     stride: Stride = None,
-    size: Size = "720x480",
-    resize: Resize = "crop",
-    orientation: Orientation = "auto",
-    min_confidence: MinConf = 0.5,
-    confidence_mode: ConfMode = "absolute",
-    percentile: Percentile = 50.0,
-    max_points: MaxPoints = 50_000,
-    seed: Seed = 0,
-    maps: Maps = True,
+    size: Size = format_size(_C.width, _C.height),
+    resize: Resize = _C.resize,
+    orientation: Orientation = _C.orientation,
+    min_confidence: MinConf = _C.min_confidence,
+    confidence_mode: ConfMode = _C.confidence_mode,
+    percentile: Percentile = _C.confidence_percentile,
+    max_points: MaxPoints = _C.max_points,
+    seed: Seed = _C.seed,
+    maps: Maps = _C.maps,
     prompt: Prompt = None,
-    labels: Labels = "all",
+    labels: Labels = _C.labels,
     config: Config = None,
-    report: Annotated[bool, typer.Option("--report/--no-report", help="Write SCAN/report.html.")] = True,
-    sam2_checkpoint: Annotated[Path | None, typer.Option(help="--masks sam2: the checkpoint (.pt).")] = None,
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Redo every stage (and re-record the session of "
-                                                                 "a bare video); only a scan folder is replaced.")
-                         ] = False,
-    wait: Wait = False,
-) -> None:
-    """Input -> masks -> poses, depth, points -> HVG-3D condition clips (+ report.html), resumable.
-
-    Writes SCAN/session (for a bare video or folder), masks/, manifest.json, points/, depth/, sfm/,
-    conditions/clip_NNN.{npz,png,mp4} with the 2D condition maps, and report.html. Prints a summary.
-    """
-    from hoicap.capture.sources.files import parse_intrinsics
-    from hoicap.condition.scan import ScanOptions, reconstruct_overrides, run_scan
-
-    ccfg = _condition_config(clip_fps, clip_frames, stride, size, resize, min_confidence, confidence_mode,
-                             percentile, max_points, seed, maps, prompt, labels, config, ctx, orientation)
-    # the points stage keeps what the condition stage may want: in percentile mode it must not cut at 0.5
-    rmin = 0.0 if confidence_mode == "percentile" else min_confidence
-    overrides = reconstruct_overrides(depth=depth, poses=poses, fps=fps, max_frames=max_frames, camera=camera,
-                                      min_confidence=rmin, max_points=max_points, device=device,
-                                      depth_size=depth_size)
-    opts = ScanOptions(masks=masks, prompts=tuple(object or ()), objects=objects, hands=hands, mirrored=mirrored,
-                       sam2_checkpoint=str(sam2_checkpoint) if sam2_checkpoint else None, report=report)
-    summary = run_scan(input, output, reconstruct=overrides, condition=ccfg, options=opts,
-                       intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps, overwrite=overwrite,
-                       wait=wait)
-    typer.echo("\n".join(summary.lines()))
+) -> ConditionConfig:
+    """The condition stage's options -> its config: ``--config``'s file (or the defaults), then the options
+    (with a file, only those typed on the command line)."""
+    cfg = config_file(ConditionConfig, config)
+    values = {k: v for k, v in locals().items() if k in CONDITION.keys}
+    changes = CONDITION.overrides(values, ctx, from_file=config is not None)
+    if prompt is not None:
+        changes["prompt"] = prompt
+    if stride is not None:
+        changes["stride"] = stride
+    elif config is None or "frames" in changes:
+        changes["stride"] = changes.get("frames", cfg.frames)  # default: no overlap
+    return replace(cfg, **changes)
 
 
+@expand("condition", condition_options)
 def condition_command(
     ctx: typer.Context,
     scan: Annotated[Path, typer.Argument(help="A scan folder whose points stage finished (hoicap reconstruct).")],
-    clip_fps: ClipFps = 20.0,
-    clip_frames: ClipFrames = 49,
-    stride: Stride = None,
-    size: Size = "720x480",
-    resize: Resize = "crop",
-    orientation: Orientation = "auto",
-    min_confidence: MinConf = 0.5,
-    confidence_mode: ConfMode = "absolute",
-    percentile: Percentile = 50.0,
-    max_points: MaxPoints = 50_000,
-    seed: Seed = 0,
-    maps: Maps = True,
-    prompt: Prompt = None,
-    labels: Labels = "all",
-    config: Config = None,
+    condition: ConditionConfig = EXPANDED,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Redo every clip.")] = False,
     wait: Wait = False,
 ) -> None:
     """The condition stage alone: a scan's points -> SCAN/conditions/clip_NNN.npz (+ reference, video, maps)."""
     from hoicap.condition.build import build_clips
 
-    ccfg = _condition_config(clip_fps, clip_frames, stride, size, resize, min_confidence, confidence_mode,
-                             percentile, max_points, seed, maps, prompt, labels, config, ctx, orientation)
-    for p in build_clips(scan, ccfg, overwrite=overwrite, wait=wait):
+    for p in build_clips(scan, condition, overwrite=overwrite, wait=wait):
         typer.echo(str(p))

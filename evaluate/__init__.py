@@ -21,6 +21,11 @@ def feature_networks_status() -> list[dict[str, Any]]:
     return status()
 
 
+def probes() -> list[dict[str, Any]]:
+    """For ``hoicap env``: :func:`feature_networks_status`."""
+    return feature_networks_status()
+
+
 def __getattr__(name: str) -> Any:
     if name in ("Evaluator", "evaluate_dirs", "METRICS"):
         from hoicap.evaluate import runner
@@ -29,4 +34,4 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(name)
 
 
-__all__ = ["feature_networks_status", "Evaluator", "evaluate_dirs", "METRICS"]
+__all__ = ["feature_networks_status", "probes", "Evaluator", "evaluate_dirs", "METRICS"]

@@ -4,11 +4,14 @@ hloc's presets are plain dicts that silently ignore a misspelt key; hoicap's are
 frozen dataclasses, and these helpers turn JSON / CLI input into them with an
 error that names the unknown key and lists the known ones. Nested configs are
 found from the field's default (or default factory), so no registry is needed.
+:func:`parse_size` is the one ``WxH`` parser. How CLI options map onto these
+configs (and keep their defaults) is :mod:`hoicap.cli.options`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import re
 from typing import Any, TypeVar
 
 from hoicap.errors import InputError
@@ -64,16 +67,20 @@ def replace(cfg: C, **changes: Any) -> C:
     return dataclasses.replace(cfg, **top)  # type: ignore[type-var]
 
 
-def cli_overrides(options: dict[str, tuple[str, Any]], ctx: Any = None, from_file: bool = False) -> dict[str, Any]:
-    """Dotted config overrides from CLI options ``{param name: (config key, value)}``.
+def parse_size(text: str, option: str = "--size") -> tuple[int, int]:
+    """``"720x480"`` (``WIDTHxHEIGHT``, pixels, ``x`` or ``X``) -> (720, 480); each side > 0.
 
-    Without a config file every option applies (its default included). With one (``from_file``), only the
-    options typed on the command line (or set through the environment) override the file; the others keep
-    the file's values instead of resetting them to the CLI's defaults. ``ctx``: the command's
-    ``typer.Context`` (None, e.g. from Python: every option applies).
+    The one parser of image sizes; ``option`` names the option in the error.
     """
-    if not from_file or ctx is None:
-        return {key: value for key, value in options.values()}
-    typed = ("COMMANDLINE", "ENVIRONMENT", "PROMPT")
-    return {key: value for name, (key, value) in options.items()
-            if getattr(ctx.get_parameter_source(name), "name", None) in typed}
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
+    if not m:
+        raise InputError(f"{option} must be WIDTHxHEIGHT (two whole numbers, e.g. 720x480); got {text!r}")
+    w, h = int(m.group(1)), int(m.group(2))
+    if w <= 0 or h <= 0:
+        raise InputError(f"{option} {text!r}: width and height must be positive")
+    return w, h
+
+
+def format_size(width: int, height: int) -> str:
+    """(720, 480) -> ``"720x480"`` (what :func:`parse_size` reads)."""
+    return f"{width}x{height}"

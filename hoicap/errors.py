@@ -60,3 +60,17 @@ class MissingDependencyError(HoicapError, ImportError):
 
 class DeviceError(HoicapError, RuntimeError):
     """A capture device is missing, busy or failed."""
+
+
+def one_line(e: BaseException) -> str:
+    """The error as one line for a user: a hoicap error's own message, another's prefixed by its type; a full
+    disk says what to do (``hoicap`` prints this; a batch runner records it per item)."""
+    import errno
+
+    if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+        where = f" writing {e.filename}" if e.filename else ""
+        return (f"the disk is full{where} ({e.strerror}); free some space and rerun the same command: finished "
+                "work is kept (writes are atomic) and the run resumes")
+    text = str(e).strip() or type(e).__name__
+    first = text.splitlines()[0]
+    return first if isinstance(e, HoicapError) else f"{type(e).__name__}: {first}"

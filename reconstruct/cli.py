@@ -1,4 +1,8 @@
-"""``hoicap reconstruct INPUT -o SCAN``: the reconstruct stage alone (the lead mounts ``reconstruct_command``)."""
+"""``hoicap reconstruct INPUT -o SCAN``: the reconstruct stage alone (mounted by hoicap/cli/main.py).
+
+Option defaults are read from :class:`~hoicap.reconstruct.config.ReconstructConfig` by name; :data:`RECONSTRUCT`
+says which option sets which field (``tests/spine/test_cli_defaults.py`` checks they agree).
+"""
 
 from __future__ import annotations
 
@@ -7,10 +11,19 @@ from typing import Annotated
 
 import typer
 
-from hoicap.reconstruct.config import DEPTH_MAX_SIZE, SfmConfig
+from hoicap.cli.options import ConfigOptions, config_file, config_options
+from hoicap.reconstruct.config import ReconstructConfig, SfmConfig
+
+_R = ReconstructConfig()
+RECONSTRUCT = ConfigOptions(ReconstructConfig, {
+    "depth": "depth.source", "poses": "poses.source", "masks": "masks", "fps": "frames.fps",
+    "max_frames": "frames.max_frames", "camera": "camera", "min_confidence": "points.min_confidence",
+    "max_points": "points.max_points", "device": "depth.sweep.device", "depth_size": "depth.max_size",
+    "matching": "poses.sfm.matching"})
 
 
-def reconstruct_command(
+@config_options(RECONSTRUCT)
+def reconstruct_command(  # a long signature (every option documented), a short body
     ctx: typer.Context,
     input: Annotated[Path, typer.Argument(help="A session folder, a video, an image folder, or an RGB-D folder "
                                                "(TUM, 7-Scenes, TACO egocentric). Non-sessions are recorded into "
@@ -19,31 +32,31 @@ def reconstruct_command(
                                                                  "holds a scan of the same frames).")],
     depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned, "
                                             "none (poses only). auto picks per input and records why in the "
-                                            "manifest.")] = "auto",
+                                            "manifest.")] = _R.depth.source,
     depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs run on the images resized "
                                                                   "to this long side (pixels), the depth brought "
                                                                   "back to the frame size; 0 = dense at full "
                                                                   "resolution (slow on a CPU: minutes per 1080p "
-                                                                  "frame).")] = DEPTH_MAX_SIZE,
+                                                                  "frame).")] = _R.depth.max_size,
     poses: Annotated[str, typer.Option(help="Pose source: auto (one RGB camera: static or moving, decided from "
                                             "the frames before SfM; SfM, else the camera frame as the world), sfm "
                                             "(pycolmap), rgbd-odometry (Open3D), rig (static cameras: world = rig "
                                             "frame, or the camera frame of one uncalibrated camera), session (the "
-                                            "input's own poses).")] = "auto",
+                                            "input's own poses).")] = _R.poses.source,
     masks: Annotated[str, typer.Option(help="Label maps for the points: 'none', a folder of <frame>.png label maps "
                                             "(or a scan whose mask stage ran), or 'gt' = a synthetic session's "
-                                            "GROUND-TRUTH masks, for evaluation only.")] = "none",
+                                            "GROUND-TRUTH masks, for evaluation only.")] = _R.masks,
     fps: Annotated[float | None, typer.Option(help="Resample the frames to this rate (Hz) by timestamps; default: "
-                                                   "every frame.")] = None,
+                                                   "every frame.")] = _R.frames.fps,
     max_frames: Annotated[int | None, typer.Option("--max-frames", help="At most this many frames (after "
-                                                                         "resampling).")] = None,
+                                                                         "resampling).")] = _R.frames.max_frames,
     matching: Annotated[str, typer.Option(help=f"SfM feature matching: auto (exhaustive up to "
                                                f"{SfmConfig.exhaustive_max} images; above, sequential for a video, "
                                                "retrieval for a photo collection), sequential, exhaustive (every "
                                                "pair), retrieval (unordered photos: each with its "
-                                               f"{SfmConfig.retrieval_pairs} most similar).")] = "auto",
+                                               f"{SfmConfig.retrieval_pairs} most similar).")] = _R.poses.sfm.matching,
     camera: Annotated[str | None, typer.Option(help="Camera whose frames the scan holds (default: the first, the "
-                                                    "rig's reference).")] = None,
+                                                    "rig's reference).")] = _R.camera,
     intrinsics: Annotated[str | None, typer.Option(help="For a bare video / image folder: 'fx,fy,cx,cy' in pixels "
                                                         "or a file holding K.")] = None,
     input_fps: Annotated[float | None, typer.Option("--input-fps", help="Frame rate of an image folder whose names "
@@ -53,10 +66,11 @@ def reconstruct_command(
                                                                          "differ).")] = None,
     min_confidence: Annotated[float, typer.Option("--min-confidence", help="Keep points with confidence >= this "
                                                                              "(every source's confidence is in "
-                                                                             "[0, 1]).")] = 0.5,
+                                                                             "[0, 1]).")] = _R.points.min_confidence,
     max_points: Annotated[int, typer.Option("--max-points", help="Points per frame at most (labelled first).")
-                          ] = 50_000,
-    device: Annotated[str, typer.Option(help="Plane-sweep device: auto (CUDA when present), cpu, cuda.")] = "auto",
+                          ] = _R.points.max_points,
+    device: Annotated[str, typer.Option(help="Plane-sweep device: auto (CUDA when present), cpu, cuda.")
+                      ] = _R.depth.sweep.device,
     config: Annotated[Path | None, typer.Option(help="A JSON file with a full ReconstructConfig (nested keys; "
                                                      "unknown keys are an error); options typed on the command "
                                                      "line override it.")] = None,
@@ -72,26 +86,12 @@ def reconstruct_command(
     frames.npz (cam_from_world per frame, NaN = not posed), depth/ and confidence/ (uint16 mm, uint8),
     masks/ (with --masks), points/<frame>.npz, and sfm/ (COLMAP model and pycolmap's log) when SfM ran.
     """
-    import json
-
     from hoicap.capture.sources.files import parse_intrinsics
-    from hoicap.config import cli_overrides
-    from hoicap.errors import InputError
-    from hoicap.reconstruct.config import ReconstructConfig, from_dict, replace
+    from hoicap.reconstruct.config import replace
     from hoicap.reconstruct.pipeline import run
 
-    cfg = ReconstructConfig()
-    if config:
-        try:
-            cfg = from_dict(ReconstructConfig, json.loads(config.read_text()))
-        except InputError as e:
-            raise InputError(f"{config}: {e}") from None
-    cfg = replace(cfg, **cli_overrides({
-        "depth": ("depth.source", depth), "poses": ("poses.source", poses), "masks": ("masks", masks),
-        "fps": ("frames.fps", fps), "max_frames": ("frames.max_frames", max_frames), "camera": ("camera", camera),
-        "min_confidence": ("points.min_confidence", min_confidence), "max_points": ("points.max_points", max_points),
-        "device": ("depth.sweep.device", device), "depth_size": ("depth.max_size", depth_size),
-        "matching": ("poses.sfm.matching", matching)}, ctx, from_file=config is not None))
+    cfg = replace(config_file(ReconstructConfig, config), **RECONSTRUCT.overrides(locals(), ctx,
+                                                                                  from_file=config is not None))
     out = run(input, output, cfg, overwrite=overwrite, intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps,
               wait=wait)
     typer.echo(str(out))

@@ -2,24 +2,13 @@
 
 from __future__ import annotations
 
-import re
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from hoicap.capture.synthetic.camera import DISTORTION
 from hoicap.capture.synthetic.presets import PRESETS
+from hoicap.config import parse_size  # noqa: F401 - the one WxH parser, re-exported for the synthetic API
 from hoicap.errors import InputError
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"320x240"`` -> (320, 240)."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
-    if not m:
-        raise InputError(f"--size must be WIDTHxHEIGHT in pixels, e.g. 320x240; got {text!r}")
-    w, h = int(m.group(1)), int(m.group(2))
-    if not (16 <= w <= 4096 and 16 <= h <= 4096):
-        raise InputError(f"--size {w}x{h} is out of range; each side must be 16..4096 pixels")
-    return w, h
 
 
 def parse_distortion(text: str) -> list[float]:

@@ -16,7 +16,7 @@ from typing import Annotated, Any
 
 import typer
 
-from hoicap.errors import HoicapError
+from hoicap.errors import HoicapError, one_line
 from hoicap.log import get_logger, setup_logging
 
 app = typer.Typer(
@@ -59,7 +59,7 @@ def env_command(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Versions, devices, and which optional backends and weights are available (with how to enable the rest)."""
-    from hoicap.env import report
+    from hoicap.cli.env import report
 
     rep = report()
     if as_json:
@@ -133,10 +133,11 @@ def _mount_stages() -> None:
     """Mount the stage commands (each stage module imports its heavy dependencies only when a command runs)."""
     from hoicap.capture.cli import app as capture_app
     from hoicap.capture.cli_sources import calibrate_app, register, session_app
-    from hoicap.condition.cli import condition_command, scan_command
+    from hoicap.condition.cli import condition_command
     from hoicap.condition.export_cli import export_command
     from hoicap.evaluate.cli import evaluate_command
     from hoicap.generate.cli import generate_command, train_generator_command
+    from hoicap.pipeline.cli import scan_command
     from hoicap.reconstruct.cli import reconstruct_command
     from hoicap.reconstruct.masks.cli import masks_command
 
@@ -186,18 +187,6 @@ def _print_summary(summary: dict[str, Any], indent: int = 0) -> None:
             typer.echo(f"{pad}{key}: {json.dumps(value, default=str) if not isinstance(value, str) else value}")
 
 
-def _one_line(e: BaseException) -> str:
-    import errno
-
-    if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
-        where = f" writing {e.filename}" if e.filename else ""
-        return (f"the disk is full{where} ({e.strerror}); free some space and rerun the same command: finished "
-                "work is kept (writes are atomic) and the run resumes")
-    text = str(e).strip() or type(e).__name__
-    first = text.splitlines()[0]
-    return first if isinstance(e, HoicapError) else f"{type(e).__name__}: {first}"
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 1 error, 2 usage error, 130 interrupted)."""
     try:
@@ -220,7 +209,7 @@ def _report(e: BaseException, internal: bool) -> None:
     log = get_logger()
     if _state["verbose"]:
         traceback.print_exception(type(e), e, e.__traceback__, file=sys.stderr)
-    msg = _one_line(e)
+    msg = one_line(e)
     if internal:
         msg += "  (unexpected: rerun with --verbose for the traceback, and please report it)"
     if log.handlers:

@@ -127,7 +127,7 @@ def test_scan_bad_input_is_one_clear_line(tmp_path, case):
         inp, want = FIXTURES / "pour_rgbd_1cam", "the masks are empty: 0 hand/object pixels"
         extra = ["--masks", "none", *CLIP]
     else:
-        inp, want = FIXTURES / "pour_rgbd_1cam", "--size must be WxH"
+        inp, want = FIXTURES / "pour_rgbd_1cam", "--size must be WIDTHxHEIGHT"
         extra = ["--size", "720"]
     proc = hoicap_cli("scan", str(inp), "-o", str(out), "--no-report", *extra)
     assert proc.returncode != 0

@@ -58,7 +58,7 @@ def test_inspect_valid(tmp_path, maker):
     assert f"kind: {maker}" in human
 
 
-def test_inspect_invalid_exits_nonzero_with_one_line(tmp_path):
+def test_inspect_invalid_exits_nonzero_withone_line(tmp_path):
     path = make_clip().write(tmp_path / "clip.npz")
     path.write_bytes(path.read_bytes()[:500])
     proc = run("inspect", str(path), check_rc=1)
@@ -80,9 +80,9 @@ def test_usage_error_exit_code():
 def test_disk_full_is_one_line_that_says_what_to_do():
     import errno
 
-    from hoicap.cli.main import _one_line
+    from hoicap.errors import one_line
 
-    msg = _one_line(OSError(errno.ENOSPC, "No space left on device", "/data/scan/points/000012.npz"))
+    msg = one_line(OSError(errno.ENOSPC, "No space left on device", "/data/scan/points/000012.npz"))
     assert "disk is full writing /data/scan/points/000012.npz" in msg and "rerun" in msg
     assert "\n" not in msg
-    assert _one_line(OSError(errno.EACCES, "Permission denied")).startswith("PermissionError")
+    assert one_line(OSError(errno.EACCES, "Permission denied")).startswith("PermissionError")

@@ -46,20 +46,48 @@ def test_dotted_replace():
 def test_cli_overrides_keep_the_config_file_values_of_options_not_typed():
     from typer.testing import CliRunner
 
-    from hoicap.config import cli_overrides
+    from hoicap.cli.options import ConfigOptions
 
+    @dataclass(frozen=True)
+    class Clip:
+        fps: float = 20.0
+        frames: int = 49
+        width: int = 720
+        height: int = 480
+
+    opts = ConfigOptions(Clip, {"fps": "fps", "frames": "frames", "size": ("width", "height")})
     app = typer.Typer()
     seen = {}
 
     @app.command()
-    def cmd(ctx: typer.Context, fps: float = 20.0, frames: int = 49, config: bool = False) -> None:
-        seen.update(cli_overrides({"fps": ("clip.fps", fps), "frames": ("clip.frames", frames)}, ctx,
-                                  from_file=config))
+    def cmd(ctx: typer.Context, fps: float = 20.0, frames: int = 49, size: str = "720x480",
+            config: bool = False) -> None:
+        seen.update(opts.overrides({"fps": fps, "frames": frames, "size": size}, ctx, from_file=config))
 
     assert CliRunner().invoke(app, ["--fps", "10"]).exit_code == 0
-    assert seen == {"clip.fps": 10.0, "clip.frames": 49}  # no file: every option, defaults included
+    # no file: every option, defaults included; a WxH option sets its two fields
+    assert seen == {"fps": 10.0, "frames": 49, "width": 720, "height": 480}
     seen.clear()
-    assert CliRunner().invoke(app, ["--fps", "10", "--config"]).exit_code == 0
-    assert seen == {"clip.fps": 10.0}  # with a file: only what was typed
+    assert CliRunner().invoke(app, ["--fps", "10", "--size", "64x48", "--config"]).exit_code == 0
+    assert seen == {"fps": 10.0, "width": 64, "height": 48}  # with a file: only what was typed
     # called from Python (no command line): everything applies
-    assert cli_overrides({"fps": ("clip.fps", 5.0)}, from_file=True) == {"clip.fps": 5.0}
+    assert opts.overrides({"fps": 5.0, "frames": 3, "size": "8x8"}, from_file=True) == {
+        "fps": 5.0, "frames": 3, "width": 8, "height": 8}
+    assert opts.default("size") == "720x480" and opts.default("fps") == 20.0
+
+
+@pytest.mark.parametrize("text, want", [("720x480", (720, 480)), (" 64 X 48 ", (64, 48))])
+def test_parse_size_reads_wxh(text, want):
+    from hoicap.config import format_size, parse_size
+
+    assert parse_size(text) == want
+    assert parse_size(format_size(*want)) == want
+
+
+@pytest.mark.parametrize("text", ["big", "720x", "720x480x3", "-5x4", "0x480", "7.5x4"])
+def test_parse_size_refuses_what_is_not_wxh_in_one_line(text):
+    from hoicap.config import parse_size
+
+    with pytest.raises(InputError, match=r"^--clip-size .*(WIDTHxHEIGHT|positive)") as e:
+        parse_size(text, "--clip-size")
+    assert "\n" not in str(e.value)

@@ -1,8 +1,9 @@
-"""A stage never imports a later stage; the formats never import a stage.
+"""A stage never imports a later stage; the spine never imports a stage; nothing but the CLI imports the pipeline.
 
 Order: capture < reconstruct < condition < generate; evaluate stands apart (it
-may read condition packages through the spine). The CLI (hoicap/cli) mounts
-the stages and is exempt.
+may read condition packages through the spine). The pipeline (pipeline/, hoicap.pipeline) chains the stages:
+it may import every one, and no stage imports it. The CLI (hoicap/cli) mounts the stages' commands and
+collects their probes for ``hoicap env``: the one part of the spine that imports them.
 """
 
 from __future__ import annotations
@@ -13,9 +14,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 ORDER = ["capture", "reconstruct", "condition", "generate"]
 STAGES = [*ORDER, "evaluate"]
+PIPELINE = "pipeline"
 
 
 def _allowed(stage: str) -> set[str]:
+    if stage == PIPELINE:
+        return {*STAGES, PIPELINE}
     if stage == "evaluate":
         return {"evaluate"}
     return set(ORDER[: ORDER.index(stage) + 1])
@@ -32,23 +36,23 @@ def _imported_stages(path: Path) -> set[str]:
             names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
         for name in names:
             parts = name.split(".")
-            if parts[0] == "hoicap" and len(parts) > 1 and parts[1] in STAGES:
+            if parts[0] == "hoicap" and len(parts) > 1 and parts[1] in (*STAGES, PIPELINE):
                 found.add(parts[1])
-            elif parts[0] in STAGES:  # a bare `import capture` would also be a layering breach
+            elif parts[0] in (*STAGES, PIPELINE):  # a bare `import capture` would also be a layering breach
                 found.add(parts[0])
     return found
 
 
 def violations() -> list[str]:
     bad = []
-    for stage in STAGES:
+    for stage in (*STAGES, PIPELINE):
         for path in (ROOT / stage).rglob("*.py"):
             extra = _imported_stages(path) - _allowed(stage)
             if extra:
                 bad.append(f"{path.relative_to(ROOT)} imports later/other stages {sorted(extra)}")
     for path in (ROOT / "hoicap").rglob("*.py"):
-        if "cli" in path.relative_to(ROOT / "hoicap").parts or path.name == "env.py":
-            continue  # the CLI mounts every stage; env probes them for availability
+        if path.relative_to(ROOT / "hoicap").parts[0] == "cli":
+            continue  # the CLI mounts every stage's commands and collects their probes
         extra = _imported_stages(path)
         if extra:
             bad.append(f"{path.relative_to(ROOT)} (spine) imports stages {sorted(extra)}")
@@ -64,10 +68,15 @@ def test_the_check_catches_a_breach(tmp_path, monkeypatch):
     fake.mkdir()
     (fake / "bad.py").write_text("from hoicap.reconstruct import x\nimport hoicap.generate.model\n")
     assert _imported_stages(fake / "bad.py") == {"reconstruct", "generate"}
+    (fake / "chain.py").write_text("from hoicap.pipeline.scan import run_scan\n")  # a stage calling the pipeline
+    assert _imported_stages(fake / "chain.py") == {"pipeline"}
     monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path, raising=False)
     globals()["ROOT"] = tmp_path
     try:
         (tmp_path / "hoicap").mkdir()
-        assert any("capture/bad.py" in v for v in violations())
+        (tmp_path / "hoicap" / "env.py").write_text("import hoicap.reconstruct\n")  # no file is exempt by name
+        found = violations()
+        assert any("capture/bad.py" in v for v in found) and any("capture/chain.py" in v for v in found)
+        assert any("hoicap/env.py" in v for v in found)
     finally:
         globals()["ROOT"] = Path(__file__).resolve().parents[2]

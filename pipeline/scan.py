@@ -1,5 +1,7 @@
-"""``hoicap scan``: input -> session -> masks -> reconstruct (poses, depth, points) -> condition clips -> report.
+"""The scan pipeline: input -> session -> masks -> reconstruct (poses, depth, points) -> condition clips -> report.
 
+:func:`run_scan` is what ``hoicap scan`` runs (it raises); :func:`scan_item` runs one input of a batch and
+returns its summary, the seconds each stage took and its error as one line instead of raising.
 Every stage records itself in ``SCAN/manifest.json``; a rerun skips what finished with the same configuration,
 a killed scan resumes, ``overwrite`` starts afresh. See docs/scan.md.
 """
@@ -8,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -16,99 +18,13 @@ import numpy as np
 
 from hoicap.condition.build import ConditionConfig, build_clips
 from hoicap.config import replace
-from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS
-from hoicap.errors import InputError, NotFoundError
-from hoicap.formats.scan import MANIFEST_FILE, Scan, ScanWriter, clear_scan
+from hoicap.errors import InputError, NotFoundError, one_line
+from hoicap.formats.scan import MANIFEST_FILE, ScanWriter, clear_scan
 from hoicap.log import get_logger
+from hoicap.pipeline.options import MASK_TRACKERS, ScanOptions
+from hoicap.pipeline.summary import ScanSummary, summarise
 
 log = get_logger("scan")
-MASK_TRACKERS = ("auto", "classical", "sam2")
-
-
-@dataclass(frozen=True)
-class ScanOptions:
-    """What ``hoicap scan`` chooses beyond the stage configs."""
-
-    #: auto (= classical), classical, sam2, gt (a synthetic session's ground truth: evaluation only), none,
-    #: or a folder of <frame>.png label maps from another tool
-    masks: str = "auto"
-    #: prompts for the mask stage, "name:x0,y0,x1,y1@F" or "name:x,y;x,y@F" (F = scan frame index)
-    prompts: tuple[str, ...] = ()
-    #: objects: "auto" (the prompts plus automatic discovery), "prompt" (only the prompts), "none" (hands only)
-    objects: str = "auto"
-    #: hands: "mediapipe" (the hand landmarker), "prompt" (only hands given as prompts), "off"
-    hands: str = "mediapipe"
-    #: mirrored (selfie) video for MediaPipe's handedness
-    mirrored: bool = False
-    #: sam2 checkpoint (default: the first sam2*.pt in ~/.cache/hoicap/weights)
-    sam2_checkpoint: str | None = None
-    report: bool = True
-
-    def __post_init__(self) -> None:
-        """Check every option before any work (a bad prompt must not wait for the video to be recorded)."""
-        from hoicap.reconstruct.masks.prompts import parse_prompt
-
-        if self.objects not in ("auto", "prompt", "none"):
-            raise InputError(f"--objects must be auto, prompt or none, got {self.objects!r}")
-        if self.hands not in ("mediapipe", "prompt", "off"):
-            raise InputError(f"--hands must be mediapipe, prompt or off, got {self.hands!r}")
-        if self.masks not in (*MASK_TRACKERS, "gt", "none") and not Path(self.masks).is_dir():
-            raise InputError(f"--masks must be auto, classical, sam2, none, gt or a folder of <frame>.png label "
-                             f"maps; {self.masks!r} is none of these (no such folder)")
-        if self.prompts and self.masks not in MASK_TRACKERS:
-            raise InputError(f"--object prompts need a mask tracker (--masks auto, classical or sam2), not "
-                             f"--masks {self.masks}")
-        for text in self.prompts:
-            p = parse_prompt(text)
-            if p.frame < 0:
-                raise InputError(f"prompt {text!r}: the frame index @{p.frame} is negative; @F counts scan frames "
-                                 "from 0")
-            if p.box is not None and (p.box[2] <= p.box[0] or p.box[3] <= p.box[1]):
-                raise InputError(f"prompt {text!r}: the box needs x1 > x0 and y1 > y0 (name:x0,y0,x1,y1@F, "
-                                 "pixels, top-left then bottom-right)")
-            if any(v < 0 for v in (p.box or ()) + tuple(c for pt in p.points for c in pt)):
-                raise InputError(f"prompt {text!r}: pixel coordinates must be >= 0")
-
-
-@dataclass
-class ScanSummary:
-    """What ``hoicap scan`` prints at the end."""
-
-    root: Path
-    frames: int
-    posed: int
-    #: median number of hand/object points (label > 0) over the frames that have any (None when none has)
-    points_per_frame: int | None
-    clips: list[Path]
-    warnings: list[str]
-    seconds: dict[str, float]
-    #: frames with any point (background included)
-    frames_with_points: int = 0
-    #: frames with hand points (labels 1, 2) and with object points (labels >= 3)
-    frames_with_hands: int = 0
-    frames_with_objects: int = 0
-    #: median number of background points (label 0) over the frames with points files (None: none)
-    background_per_frame: int | None = None
-    #: the pose path the poses stage took and why (its ``inputs["why"]``), when it says
-    pose_path: str = ""
-
-    def lines(self) -> list[str]:
-        ppf = "-" if self.points_per_frame is None else f"{self.points_per_frame:,}"
-        bg = "" if not self.background_per_frame else f" (background, not in clips: {self.background_per_frame:,})"
-        out = [f"scan: {self.root}",
-               f"  frames {self.frames}, posed {self.posed}, with points {self.frames_with_points}, with hand points "
-               f"{self.frames_with_hands}, with object points {self.frames_with_objects}",
-               f"  median hand/object points per frame with points {ppf}{bg}"]
-        if self.pose_path:
-            out.append(f"  poses: {self.pose_path}")
-        out += [f"  condition clips {len(self.clips)}: " + (", ".join(p.name for p in self.clips) or "none"),
-                "  seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in self.seconds.items())]
-        if (self.root / "report.html").is_file():
-            out.append(f"  report: {self.root / 'report.html'}")
-        out += [f"  warning: {w}" for w in self.warnings]
-        return out
-
-
 def default_output(input: str | Path) -> Path:
     """``./<input name>_scan`` in the working directory."""
     p = Path(input)
@@ -126,12 +42,13 @@ def _mask_config(opts: ScanOptions, backend: str) -> dict[str, Any]:
 def run_scan(input: str | Path, out: str | Path | None = None, *, reconstruct: dict[str, Any] | None = None,
              condition: ConditionConfig | dict[str, Any] | None = None, options: ScanOptions | None = None,
              intrinsics: np.ndarray | None = None, input_fps: float | None = None, overwrite: bool = False,
-             wait: bool = False) -> ScanSummary:
+             wait: bool = False, seconds: dict[str, float] | None = None) -> ScanSummary:
     """Scan ``input`` (video, image folder, RGB-D folder, session) into ``out`` (default ``./<name>_scan``).
 
     ``reconstruct``: dotted overrides of :class:`hoicap.reconstruct.config.ReconstructConfig`
     (``{"depth.source": "sensor", ...}``); ``condition``: the condition stage's config. ``out`` must be absent,
     empty or a scan, outside the input (:mod:`hoicap.outdir`); one writer at a time (``wait``: wait for the other).
+    ``seconds``, when given, receives each stage's wall time as it finishes (also those before a failure).
     """
     from hoicap.outdir import writing
     from hoicap.reconstruct.config import ReconstructConfig
@@ -144,14 +61,48 @@ def run_scan(input: str | Path, out: str | Path | None = None, *, reconstruct: d
     if not Path(input).exists():
         raise NotFoundError(Path(input), "input", "give a video, an image folder, an RGB-D folder or a session")
     with writing(out, "scan", [input], wait=wait, allowed=SCAN_LEFTOVERS) as out:
-        return _run(input, out, rcfg, ccfg, opts, intrinsics, input_fps, overwrite)
+        return _run(input, out, rcfg, ccfg, opts, intrinsics, input_fps, overwrite, {} if seconds is None
+                    else seconds)
+
+
+@dataclass
+class ItemResult:
+    """One input scanned by :func:`scan_item`: its summary, or the error that stopped it (one line)."""
+
+    input: str
+    out: Path
+    #: None when the scan failed
+    summary: ScanSummary | None = None
+    #: the error as ``hoicap`` prints it (one line, cause and fix); "" when the scan finished
+    error: str = ""
+    #: wall time of each stage that finished (input, masks, reconstruct, condition, report), seconds
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.summary is not None
+
+
+def scan_item(input: str | Path, out: str | Path | None = None, **kwargs: Any) -> ItemResult:
+    """:func:`run_scan` for a batch runner: never raises for a bad input or a failed stage (interrupts do).
+
+    ``kwargs`` are :func:`run_scan`'s. The scan folder keeps what finished, so a rerun resumes the item.
+    """
+    out = Path(out) if out is not None else default_output(input)
+    seconds: dict[str, float] = {}
+    try:
+        summary = run_scan(input, out, seconds=seconds, **kwargs)
+    except Exception as e:  # noqa: BLE001 - one item's failure is its result, the batch goes on
+        log.debug("scan of %s failed", input, exc_info=True)
+        return ItemResult(str(input), out, None, one_line(e), {k: round(v, 2) for k, v in seconds.items()})
+    return ItemResult(str(input), out, summary, "", dict(summary.seconds))
 
 
 def _run(input: str | Path, out: Path, rcfg: Any, ccfg: ConditionConfig, opts: ScanOptions,
-         intrinsics: np.ndarray | None, input_fps: float | None, overwrite: bool) -> ScanSummary:
+         intrinsics: np.ndarray | None, input_fps: float | None, overwrite: bool, seconds: dict[str, float]
+         ) -> ScanSummary:
     if overwrite:
         clear_scan(out)
-    seconds: dict[str, float] = {}
     try:
         clips = _stages(input, out, rcfg, ccfg, opts, intrinsics, input_fps, overwrite, seconds)
     except Exception as e:
@@ -290,54 +241,6 @@ def _masks_stage(w: ScanWriter, session: Any, camera: str, sel: list[int], names
     w.begin_outputs("masks")
     track.save(w.folder("masks"))
     track.write_to_scan(w)
-
-
-def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanSummary:
-    """The summary of a finished scan: frames, poses, hand/object points per frame (not the background's)."""
-    scan = Scan.read(root)
-    posed = int(np.isfinite(scan.cam_from_world[:, 0, 0]).sum())
-    counts, background = [], []
-    hands = objects = with_points = 0
-    for i, n in enumerate(scan.frame_names):
-        if (root / "points" / f"{n}.npz").is_file():
-            lab = scan.points(i).labels
-            k = int((lab > 0).sum())
-            with_points += bool(len(lab))
-            background.append(int((lab == 0).sum()))
-            hands += bool(np.isin(lab, list(HAND_LABELS)).any())
-            objects += bool((lab >= FIRST_OBJECT_LABEL).any())
-            if k:
-                counts.append(k)
-    warnings = []
-    if posed < len(scan):
-        warnings.append(f"{len(scan) - posed} of {len(scan)} frames have no camera pose")
-    if scan.doc.flags:
-        warnings.append(f"{len(scan.doc.flags)} frames flagged (see manifest.json 'flags')")
-    rec = scan.stages.get("condition")
-    for name, flags in (rec.info.get("flagged_clips", {}) if rec else {}).items():
-        warnings.append(f"{name}: {', '.join(sorted(flags))}")
-    for s in (rec.info.get("skipped", []) if rec else []):
-        if isinstance(s, dict) and s.get("scan_frames"):
-            warnings.append(f"not in any clip: scan frames {s['scan_frames'][0]}..{s['scan_frames'][1]} "
-                            f"({s.get('reason', '?')})")
-    if len(counts) < len(scan):
-        warnings.append(f"{len(scan) - len(counts)} of {len(scan)} frames have no hand or object point")
-    return ScanSummary(root, len(scan), posed, int(np.median(counts)) if counts else None, clips, warnings,
-                       {k: round(v, 2) for k, v in seconds.items()}, with_points, hands, objects,
-                       int(np.median(background)) if background else None, _pose_path(scan))
-
-
-def _pose_path(scan: Scan) -> str:
-    """One line on the pose path: the poses stage's source and its ``why`` (and the camera-motion decision)."""
-    rec = scan.stages.get("poses")
-    if rec is None:
-        return ""
-    source = rec.inputs.get("source") or rec.config.get("source", "")
-    why = rec.inputs.get("why", "")
-    motion = rec.info.get("camera_motion")
-    decision = motion.get("decision") if isinstance(motion, dict) else None
-    text = str(source) + (f", camera motion: {decision}" if decision else "")
-    return text + (f" ({why})" if why else "")
 
 
 def reconstruct_overrides(**kw: Any) -> dict[str, Any]:
