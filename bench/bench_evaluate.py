@@ -216,10 +216,12 @@ def main() -> None:
     ap.add_argument("--hoicap", action="append", help="hoicap executable(s) for --memory (default: this one)")
     ap.add_argument("--metrics", default="l1,psnr,ssim,st_ssim,gmsd_t", help="metrics for --memory")
     a = ap.parse_args()
+    from hoicap.config import parse_size
+
     if a.memory:
         import sys
 
-        W, H = (int(v) for v in (a.size or "320x240").split("x"))
+        W, H = parse_size(a.size or "320x240")
         exes = a.hoicap or [str(Path(sys.executable).with_name("hoicap"))]
         frames = 1500 if a.frames == 49 else a.frames
         print(json.dumps(bench_memory(exes, frames, H, W, a.metrics), indent=2))
@@ -229,7 +231,7 @@ def main() -> None:
         res["ssim"] = bench_ssim(a.repeats)
         print(json.dumps(res, indent=2), flush=True)
     if not a.skip_eval:
-        W, H = (int(v) for v in (a.size or "720x480").split("x"))
+        W, H = parse_size(a.size or "720x480")
         res["evaluation"] = bench_eval(a.clips, a.frames, H, W)
         res["evaluation"]["load_average_at_end"] = os.getloadavg()
         print(json.dumps(res["evaluation"], indent=2))

@@ -98,6 +98,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hoicap.conventions import CONDITION_POINTS
+
 CHANGE_THR = 30.0
 MASK_SCALE = 3  # the mask stage tracks the 96x64 videos upscaled this many times (bicubic)
 MASK_MIN_PIXELS = 4  # an instance smaller than this on frame 0 (upscaled pixels) gets no prompt
@@ -351,7 +353,7 @@ def main(argv: list[str] | None = None) -> dict:
         return out
 
     for p in paths:
-        c = load_clip_tensors(p, size, cfg.frames, points=8192)
+        c = load_clip_tensors(p, size, cfg.frames, points=CONDITION_POINTS)
         tensors[p] = c
         masks = gt_label_maps[p] = gt_masks(p, size, cfg.frames)
         row = {"clip": p.stem, "preset": p.stem.split("_")[0]}
@@ -432,7 +434,7 @@ def main(argv: list[str] | None = None) -> dict:
 
         w, h = tensors[pa].image_size  # rendered as A's clip was
         fp = prepare_follow(a.follow_gt, [(key(pa), key(pb))], size=f"{w}x{h}", cache_dir=a.cache)[0]
-        fc = load_clip_tensors(fp, size, cfg.frames, points=8192)
+        fc = load_clip_tensors(fp, size, cfg.frames, points=CONDITION_POINTS)
         region = np.isin(gt_masks(fp, size, cfg.frames), (1, 2)) | np.isin(gt_label_maps[pa], (1, 2))
         A = tensors[pa]
         if pa not in own_frames:
@@ -548,7 +550,8 @@ def main(argv: list[str] | None = None) -> dict:
         for vp in sorted(a.variants.glob("*_m*.npz")):
             base = by_stem.get(vp.stem.rsplit("_m", 1)[0])
             if base is not None:
-                cases["motion_variant"].append((base, vp.stem, load_clip_tensors(vp, size, cfg.frames, points=8192),
+                cases["motion_variant"].append((base, vp.stem,
+                                                load_clip_tensors(vp, size, cfg.frames, points=CONDITION_POINTS),
                                                 gt_masks(vp, size, cfg.frames)))
     for key, todo in ((k, v) for k, v in cases.items() if v):
         follow_rows = []

@@ -232,7 +232,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=49)
     ap.add_argument("--skip-real", action="store_true")
     a = ap.parse_args()
-    size = tuple(int(v) for v in a.size.split("x"))
+    from hoicap.config import parse_size
+
+    size = parse_size(a.size)
     print(f"noise model: {__import__('hoicap.reconstruct.depth.handlift', fromlist=['x']).LandmarkNoise()}")
     for path in a.paths.split(","):
         rows = []

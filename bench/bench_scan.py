@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hoicap.conventions import CONDITION_POINTS
+
 
 def prompts_from_gt(session_root: Path) -> list[str]:
     import hoicap
@@ -80,15 +82,15 @@ def bench_fps(repeats: int) -> dict:
     ours, theirs = [], []
     for _ in range(repeats):
         t = time.perf_counter()
-        idx = farthest_points(pts, 8192, height=ConditionConfig().fps_height, start=0)
+        idx = farthest_points(pts, CONDITION_POINTS, height=ConditionConfig().fps_height, start=0)
         ours.append(time.perf_counter() - t)
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
         t = time.perf_counter()
-        pc.farthest_point_down_sample(8192)
+        pc.farthest_point_down_sample(CONDITION_POINTS)
         theirs.append(time.perf_counter() - t)
-    assert len(np.unique(idx)) == 8192
+    assert len(np.unique(idx)) == CONDITION_POINTS
     a, b = statistics.median(ours), statistics.median(theirs)
-    return {"points": len(pts), "samples": 8192, "fpsample_ms": round(a * 1000, 1),
+    return {"points": len(pts), "samples": CONDITION_POINTS, "fpsample_ms": round(a * 1000, 1),
             "open3d_legacy_ms": round(b * 1000, 1), "speedup": round(b / a, 1)}
 
 

@@ -14,6 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from hoicap.conventions import CONFIDENCE_THRESHOLD
 from hoicap.errors import InputError, NotFoundError
 from hoicap.log import get_logger
 
@@ -114,7 +115,7 @@ class ScanFrames:
         if d is None:
             return None
         depth, conf = d
-        return np.where(conf >= 0.5, depth, np.nan)
+        return np.where(conf >= CONFIDENCE_THRESHOLD, depth, np.nan)
 
     def landmarks(self, i: int) -> np.ndarray | None:
         return None if self._landmarks is None else self._landmarks[i]
@@ -133,7 +134,7 @@ class ScanFrames:
             return (f"no frame has a camera pose (poses: {src}); a static camera needs --poses rig, a moving one "
                     "a pose source that registers its frames")
         rec = scan.stages.get("points")
-        cut = float(rec.config.get("min_confidence", 0.5)) if rec is not None else 0.5
+        cut = float(rec.config.get("min_confidence", CONFIDENCE_THRESHOLD)) if rec is not None else CONFIDENCE_THRESHOLD
         idx = np.unique(np.linspace(0, F - 1, min(F, max_frames)).round().astype(int))
         masked = with_depth = confident = 0
         conf_of_masked: list[np.ndarray] = []

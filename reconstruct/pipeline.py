@@ -8,6 +8,7 @@ Sub-stages recorded in the manifest, each skipped when it finished before with t
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +49,48 @@ def run(input: str | Path, out: str | Path, config: ReconstructConfig | dict[str
 SCAN_LEFTOVERS = ("session",)
 
 
+@dataclass
+class _Job:
+    """What every sub-stage of one reconstruct run reads: the input, the frames kept, the scan being written."""
+
+    session: Session
+    camera: str
+    cfg: ReconstructConfig
+    sel: list[int]
+    w: ScanWriter
+    out: Path
+    #: the camera's intrinsics guess (None: it has K) and how it was guessed
+    K_guess: np.ndarray | None
+    K_how: str | None
+    labels: LabelSource = field(default_factory=NoLabels)
+
+    @property
+    def cam(self) -> Any:
+        return self.session.camera(self.camera)
+
+
 def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, intrinsics: np.ndarray | None,
          input_fps: float | None) -> Path:
+    """frames -> masks -> poses -> depth -> points, each skipped when current (see the module docstring)."""
+    job = _open(input, out, cfg, overwrite, intrinsics, input_fps)
+    cam, sel, w = job.cam, job.sel, job.w
+    ts = job.session.timestamps_ns(job.camera)[sel]
+    rerun = _stage(w, "frames", {"frames": as_dict(job.cfg.frames), "camera": job.camera}, overwrite,
+                   lambda: ({"session_frames": sel, "fps_out": None if cam.collection else _fps(ts)},
+                            {"source_frames": job.session.num_frames(job.camera), "kept": len(sel)}), None)
+    # the stages after the labels read them: their fingerprints follow the masks' (the scan's or this one's)
+    upstream = ["frames"]
+    rerun = _masks(job, rerun)
+    if not isinstance(job.labels, NoLabels):
+        upstream.append("masks")
+    rerun, pose_src = _poses(job, rerun, upstream)
+    _depth_and_points(job, rerun, pose_src)
+    return out
+
+
+def _open(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, intrinsics: np.ndarray | None,
+          input_fps: float | None) -> _Job:
+    """Open (or record) the input, check it, choose the frames and open the scan writer."""
     out.mkdir(parents=True, exist_ok=True)
     session, input_rec = open_input(input, out, K=intrinsics, fps=input_fps, overwrite=overwrite)
     camera = cfg.camera or session.camera_names[0]
@@ -72,35 +113,39 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
     names = [f"{i:06d}" for i in sel]
     ts = session.timestamps_ns(camera)[sel]
     check_frames(session, camera, sel)
-
     w = _open_writer(out, names, ts, cam, input_rec, overwrite, K_guess)
-    rerun = overwrite
-    rerun = _stage(w, "frames", {"frames": as_dict(cfg.frames), "camera": camera}, rerun,
-                   lambda: ({"session_frames": sel, "fps_out": None if cam.collection else _fps(ts)},
-                            {"source_frames": session.num_frames(camera), "kept": len(sel)}), None)
-    # the stages after the labels read them: their fingerprints follow the masks' (the scan's or this one's)
-    upstream = ["frames"]
+    return _Job(session, camera, cfg, sel, w, out, K_guess, K_how)
 
-    labels = _labels(cfg, session, camera, sel, names, (cam.width, cam.height), w)
-    if not isinstance(labels, NoLabels) and not (isinstance(labels, FolderLabels) and labels.root == out / "masks"):
-        def masks() -> tuple[dict, dict]:
-            w.set_label_names(labels.label_names)
-            n = 0
-            for k in range(len(sel)):
-                m = labels.labels_for_frame(k)
-                if m is not None:
-                    w.write_mask(k, m)
-                    n += 1
-            return dict(labels.description), {"frames_with_masks": n}
-        folder = isinstance(labels, FolderLabels)
-        rerun = _stage(w, "masks", {"masks": cfg.masks}, rerun, masks, ["frames"],
-                       path_identity(labels.root) if folder else None, ("masks",))
-    if not isinstance(labels, NoLabels):
-        upstream.append("masks")
 
-    from hoicap.reconstruct.choose import choose_depth, choose_poses, needs_camera_motion
+def _masks(job: _Job, rerun: bool) -> bool:
+    """The label source (``job.labels``); given masks (a folder, ``gt``) are copied into the scan."""
+    session, camera, sel, w, out = job.session, job.camera, job.sel, job.w, job.out
+    cam = job.cam
+    labels = job.labels = _labels(job.cfg, session, camera, sel, w.doc.frame_names, (cam.width, cam.height), w)
+    if isinstance(labels, NoLabels) or (isinstance(labels, FolderLabels) and labels.root == out / "masks"):
+        return rerun
+
+    def masks() -> tuple[dict, dict]:
+        w.set_label_names(labels.label_names)
+        n = 0
+        for k in range(len(sel)):
+            m = labels.labels_for_frame(k)
+            if m is not None:
+                w.write_mask(k, m)
+                n += 1
+        return dict(labels.description), {"frames_with_masks": n}
+    folder = isinstance(labels, FolderLabels)
+    return _stage(w, "masks", {"masks": job.cfg.masks}, rerun, masks, ["frames"],
+                  path_identity(labels.root) if folder else None, ("masks",))
+
+
+def _poses(job: _Job, rerun: bool, upstream: list[str]) -> tuple[bool, str]:
+    """The poses sub-stage; returns (whether later stages rerun, the pose source used)."""
+    from hoicap.reconstruct.choose import choose_poses, needs_camera_motion
     from hoicap.reconstruct.poses.motion import MotionConfig
 
+    cfg, session, camera, sel, w, out, labels = job.cfg, job.session, job.camera, job.sel, job.w, job.out, job.labels
+    cam, K_how = job.cam, job.K_how
     by_motion = needs_camera_motion(cfg, session, camera)
     if by_motion:  # decided inside the stage (a resumed scan does not measure it again)
         pose_src, pose_why = "auto", "one RGB camera: static or moving, from the frames"
@@ -109,7 +154,7 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
     else:
         pose_src, pose_why = choose_poses(cfg, session, camera)
         pose_config = {"source": pose_src, "requested": cfg.poses.source, **_pose_cfg(cfg, pose_src)}
-    K0 = cam.intrinsics if cam.K is not None else K_guess
+    K0 = cam.intrinsics if cam.K is not None else job.K_guess
 
     def poses() -> tuple[dict, dict]:
         src, why, res, extra = pose_src, pose_why, None, {}
@@ -133,8 +178,14 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
             w.flag(int(k), MOVING_FLAG)
         return {"source": src, "why": why}, {**res.info, **extra, "posed_frames": posed, "frames": len(sel)}
     rerun = _stage(w, "poses", pose_config, rerun, poses, upstream)
-    pose_src = w.doc.stages["poses"].inputs.get("source", pose_src)  # the source used (also when skipped)
+    return rerun, w.doc.stages["poses"].inputs.get("source", pose_src)  # the source used (also when skipped)
 
+
+def _depth_and_points(job: _Job, rerun: bool, pose_src: str) -> None:
+    """The depth sub-stage (source chosen for the poses used), then the points."""
+    from hoicap.reconstruct.choose import choose_depth
+
+    cfg, session, camera, sel, w, labels = job.cfg, job.session, job.camera, job.sel, job.w, job.labels
     depth_src, depth_why = choose_depth(cfg, session, camera, pose_src)
 
     def depth() -> tuple[dict, dict]:
@@ -160,7 +211,6 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
         info["seconds_per_frame"] = round((time.perf_counter() - t0) / max(len(sel), 1), 4)
         return {"masks": labels.description, "consistency": mode, "consistency_why": why}, info
     _stage(w, "points", as_dict(cfg.points), rerun, points, ["depth"], outputs=("points",))
-    return out
 
 
 # -- helpers ---------------------------------------------------------------------------------------

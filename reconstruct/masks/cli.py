@@ -7,7 +7,16 @@ from typing import Annotated
 
 import typer
 
+from hoicap.cli.options import ConfigOptions, config_options
+from hoicap.reconstruct.masks.config import MaskConfig
 
+_M = MaskConfig()
+#: the options that set MaskConfig fields (defaults read from it; --auto-objects sets objects.mode both/prompt)
+MASKS = ConfigOptions(MaskConfig, {"backend": "backend", "hands": "hands.detector", "mirrored": "hands.mirrored",
+                                   "work_size": "work_size"})
+
+
+@config_options(MASKS)
 def masks_command(
     input: Annotated[Path, typer.Argument(help="Session folder (or a video file) whose frames to segment.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Folder to write: <frame>.png label maps "
@@ -15,7 +24,7 @@ def masks_command(
                                          "quality.json.")],
     backend: Annotated[str, typer.Option(help="classical (offline default: optical flow + GrabCut + MediaPipe "
                                          "hands), sam2 (the sam2 video predictor, needs a checkpoint), import "
-                                         "(masks from another tool, see --masks-from).")] = "classical",
+                                         "(masks from another tool, see --masks-from).")] = _M.backend,
     object: Annotated[list[str] | None, typer.Option(
         "--object", help="Prompt an object (repeatable): name:x0,y0,x1,y1@F (a box in pixels on frame F) or "
         "name:x,y;x,y@F (points). The names left_hand / right_hand prompt a hand.")] = None,
@@ -25,11 +34,12 @@ def masks_command(
         "--auto-objects/--no-auto-objects", help="Also find objects automatically: regions in contact with a "
         "hand that move with it (optical flow), or stand on the table next to it (depth + RANSAC plane).")] = True,
     hands: Annotated[str, typer.Option(help="Hand source: mediapipe (the hand landmarker, when installed), "
-                                       "prompt (only hands given with --object left_hand:...), off.")] = "mediapipe",
+                                       "prompt (only hands given with --object left_hand:...), off.")
+                     ] = _M.hands.detector,
     mirrored: Annotated[bool, typer.Option(help="The video is mirrored (selfie camera); MediaPipe's handedness "
-                                           "assumes so.")] = False,
+                                           "assumes so.")] = _M.hands.mirrored,
     work_size: Annotated[int, typer.Option(help="Long image side (px) the tracker works at; masks are written "
-                                           "at full size.")] = 640,
+                                           "at full size.")] = _M.work_size,
     masks_from: Annotated[Path | None, typer.Option(
         help="--backend import: a folder of <frame>.png label maps, or one folder of binary <frame>.png masks "
         "per object (SAMURAI style).")] = None,
@@ -43,7 +53,6 @@ def masks_command(
     from hoicap.errors import InputError
     from hoicap.log import get_logger
     from hoicap.reconstruct.masks.api import clip_from_session, clip_from_video, track_clip
-    from hoicap.reconstruct.masks.config import MaskConfig
     from hoicap.reconstruct.masks.preview import write_preview
 
     log = get_logger("masks")

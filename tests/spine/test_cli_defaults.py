@@ -21,7 +21,7 @@ def test_the_walk_sees_the_stage_commands():
     from hoicap.cli.options import _commands
 
     mapped = {name for name, cb in _commands(app) if getattr(cb, "config_options", ())}
-    assert {"scan", "condition", "reconstruct", "capture synthetic", "calibrate board", "calibrate intrinsics",
+    assert {"scan", "condition", "reconstruct", "masks", "capture synthetic", "calibrate board", "calibrate intrinsics",
             "calibrate rig"} <= mapped, mapped
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-STAGES = ("capture", "reconstruct", "condition", "generate", "evaluate")
+STAGES = ("capture", "reconstruct", "condition", "generate", "evaluate", "pipeline")  # the pipeline is mapped alike
 
 
 @pytest.mark.slow
