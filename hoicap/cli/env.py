@@ -10,11 +10,14 @@ from __future__ import annotations
 import gc
 import importlib
 import importlib.metadata as md
+import json
 import os
 import platform
 import sys
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Annotated, Any
+
+import typer
 
 from hoicap.env import hf_cache_dir, hoicap_weights_dir, native_stderr_silenced, torch_hub_dir
 
@@ -22,8 +25,9 @@ CORE_PACKAGES = ("numpy", "torch", "pycolmap", "open3d", "opencv-contrib-python-
                  "scikit-image", "av", "fpsample")
 IMPORT_NAMES = {"opencv-contrib-python-headless": "cv2", "scikit-image": "skimage"}
 
-#: the stage packages whose ``probes()`` the report calls (a stage without one has nothing optional)
-STAGES = ("capture", "reconstruct", "condition", "generate", "evaluate")
+#: the stage packages whose ``probes()`` the report calls, in the order it lists them (a stage without one has
+#: nothing optional to report)
+STAGES = ("capture", "reconstruct", "condition", "evaluate", "generate")
 
 
 @dataclass
@@ -113,3 +117,31 @@ def report() -> dict[str, Any]:
         "caches": {"huggingface": str(hf_cache_dir()), "torch_hub": str(torch_hub_dir()),
                    "hoicap_weights": str(hoicap_weights_dir())},
     }
+
+
+def env_command(
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """Versions, devices, and which optional backends and weights are available (with how to enable the rest)."""
+    rep = report()
+    if as_json:
+        typer.echo(json.dumps(rep, indent=2))
+        return
+    typer.echo(f"hoicap {rep['hoicap']}  Python {rep['python']}  {rep['platform']}  CPUs: {rep['cpus']}")
+    dev = rep["devices"]
+    typer.echo(f"torch CUDA available: {'yes' if dev.get('torch_cuda') else 'no'}"
+               + (f" ({', '.join(dev['cuda_devices'])})" if dev.get("cuda_devices") else ""))
+    typer.echo("\npackages:")
+    for name, e in rep["packages"].items():
+        state = "ok" if e["imports"] else ("not installed" if e["version"] is None else f"FAILS: {e.get('error')}")
+        typer.echo(f"  {name:32s} {e['version'] or '-':14s} {state}")
+    typer.echo("\noptional backends and weights:")
+    for b in rep["backends"]:
+        typer.echo(f"  [{'yes' if b['available'] else ' no'}] {b['name']}  (used by: {b['used_by']})")
+        if b["available"] and b["where"]:
+            typer.echo(f"        found: {b['where']}")
+        elif not b["available"]:
+            if b["where"]:
+                typer.echo(f"        note: {b['where']}")
+            typer.echo(f"        enable: {b['enable']}")
+    typer.echo("\ncaches searched: " + ", ".join(f"{k}={v}" for k, v in rep["caches"].items()))

@@ -16,6 +16,7 @@ from typing import Annotated, Any
 
 import typer
 
+from hoicap.cli.env import env_command
 from hoicap.errors import HoicapError, one_line
 from hoicap.log import get_logger, setup_logging
 
@@ -54,35 +55,7 @@ def _root(
     setup_logging(verbose=verbose, quiet=quiet)
 
 
-@app.command("env")
-def env_command(
-    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
-) -> None:
-    """Versions, devices, and which optional backends and weights are available (with how to enable the rest)."""
-    from hoicap.cli.env import report
-
-    rep = report()
-    if as_json:
-        typer.echo(json.dumps(rep, indent=2))
-        return
-    typer.echo(f"hoicap {rep['hoicap']}  Python {rep['python']}  {rep['platform']}  CPUs: {rep['cpus']}")
-    dev = rep["devices"]
-    typer.echo(f"torch CUDA available: {'yes' if dev.get('torch_cuda') else 'no'}"
-               + (f" ({', '.join(dev['cuda_devices'])})" if dev.get("cuda_devices") else ""))
-    typer.echo("\npackages:")
-    for name, e in rep["packages"].items():
-        state = "ok" if e["imports"] else ("not installed" if e["version"] is None else f"FAILS: {e.get('error')}")
-        typer.echo(f"  {name:32s} {e['version'] or '-':14s} {state}")
-    typer.echo("\noptional backends and weights:")
-    for b in rep["backends"]:
-        typer.echo(f"  [{'yes' if b['available'] else ' no'}] {b['name']}  (used by: {b['used_by']})")
-        if b["available"] and b["where"]:
-            typer.echo(f"        found: {b['where']}")
-        elif not b["available"]:
-            if b["where"]:
-                typer.echo(f"        note: {b['where']}")
-            typer.echo(f"        enable: {b['enable']}")
-    typer.echo("\ncaches searched: " + ", ".join(f"{k}={v}" for k, v in rep["caches"].items()))
+app.command("env")(env_command)  # the environment report: hoicap/cli/env.py
 
 
 @app.command("inspect")
