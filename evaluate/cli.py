@@ -1,7 +1,7 @@
 """``hoicap evaluate``: the TACO-style table (HVG-3D supplement Tab. S1) for a folder of generated clips.
 
-The lead's CLI registers :func:`evaluate_command` with ``app.command("evaluate")(evaluate_command)``. Heavy
-modules (torch, the feature networks) are imported inside the function so ``hoicap --help`` stays fast.
+hoicap/cli/main.py mounts :func:`evaluate_command`. Heavy modules (torch, the feature networks) are imported
+inside the function so ``hoicap --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -11,7 +11,14 @@ from typing import Annotated
 
 import typer
 
+from hoicap.cli.options import ConfigOptions, config_options
 
+#: options whose defaults are evaluate_dirs' (named: the runner imports torch; the literals below are checked
+#: against it by tests/spine/test_cli_defaults.py)
+EVALUATE = ConfigOptions("hoicap.evaluate.runner:evaluate_dirs", {"resize": "resize", "device": "device"})
+
+
+@config_options(EVALUATE)
 def evaluate_command(
     pred: Annotated[Path, typer.Option("--pred", help="Folder of generated clips: NAME.mp4 videos or NAME/ frame "
                                        "folders (000000.png ...).")],

@@ -10,6 +10,7 @@ take the condition stage's): the block is written once, as a function that build
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 import json
@@ -34,17 +35,18 @@ class ConfigOptions:
     """Parameters of a command that set fields of ``config``: ``{parameter: dotted key}``.
 
     A ``(width key, height key)`` pair maps a ``WxH`` text option (``--size 720x480``) onto two fields.
-    ``config`` may be given as ``"module:Name"``, imported only when a default is asked for: a stage whose
-    config module is heavy to import keeps ``hoicap --help`` fast (its signature's defaults are then literals,
-    checked by :func:`drifted_defaults`).
+    ``config`` may also be a function whose keyword defaults are the configuration (a stage without a config
+    dataclass, e.g. ``evaluate_dirs``). Either may be given as ``"module:Name"``, imported only when a default
+    is asked for: a stage whose module is heavy to import keeps ``hoicap --help`` fast (its signature's
+    defaults are then literals, checked by :func:`drifted_defaults`).
     """
 
-    config: type | str
+    config: type | Callable[..., Any] | str
     keys: Mapping[str, str | tuple[str, str]]
 
     @property
-    def cls(self) -> type:
-        """The config dataclass (imported now when given by name)."""
+    def cls(self) -> Any:
+        """The config dataclass or function (imported now when given by name)."""
         if isinstance(self.config, str):
             import importlib
 
@@ -59,6 +61,8 @@ class ConfigOptions:
     def default(self, param: str) -> Any:
         """The dataclass default of the field(s) ``param`` sets (a pair as ``WxH`` text)."""
         key = self.keys[param]
+        if not dataclasses.is_dataclass(self.cls):
+            return inspect.signature(self.cls).parameters[str(key)].default
         cfg = self.cls()
         if isinstance(key, tuple):
             return format_size(*(_get(cfg, k) for k in key))

@@ -21,8 +21,8 @@ def test_the_walk_sees_the_stage_commands():
     from hoicap.cli.options import _commands
 
     mapped = {name for name, cb in _commands(app) if getattr(cb, "config_options", ())}
-    assert {"scan", "condition", "reconstruct", "masks", "capture synthetic", "calibrate board", "calibrate intrinsics",
-            "calibrate rig"} <= mapped, mapped
+    assert {"scan", "condition", "reconstruct", "masks", "evaluate", "capture synthetic", "calibrate board",
+            "calibrate intrinsics", "calibrate rig"} <= mapped, mapped
 
 
 @dataclass(frozen=True)
@@ -88,6 +88,16 @@ def test_expand_puts_a_shared_block_in_place_and_hands_the_built_config():
     assert helptext.index("--fps") < helptext.index("--size") < helptext.index("--last")
     assert "--clip" not in helptext
     assert drifted_defaults(toy) == []  # the block's mapping travels with the command
+
+
+def test_a_function_s_keyword_defaults_can_be_the_config():
+    def run(clips: str, device: str = "auto", resize: str = "none") -> None:
+        """A stage entry point without a config dataclass."""
+
+    opts = ConfigOptions(run, {"device": "device", "resize": "resize"})
+    assert (opts.default("device"), opts.default("resize")) == ("auto", "none")
+    named = ConfigOptions("hoicap.evaluate.runner:evaluate_dirs", {"device": "device"})
+    assert named.name == "evaluate_dirs" and named.default("device") == "auto"
 
 
 def test_expand_needs_a_context_parameter():
