@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from hoicap.condition.build import ConditionConfig, build_clips
+from hoicap.condition.build import build_clips
+from hoicap.condition.config import ConditionConfig
 from hoicap.config import replace
 from hoicap.errors import InputError, NotFoundError, one_line
 from hoicap.formats.scan import MANIFEST_FILE, ScanWriter, clear_scan
@@ -25,6 +26,8 @@ from hoicap.pipeline.options import MASK_TRACKERS, ScanOptions
 from hoicap.pipeline.summary import ScanSummary, summarise
 
 log = get_logger("scan")
+
+
 def default_output(input: str | Path) -> Path:
     """``./<input name>_scan`` in the working directory."""
     p = Path(input)

@@ -187,3 +187,19 @@ def test_condition_config_file_is_not_reset_by_cli_defaults(tmp_path):
     p = clip.params
     assert (p["frames"], p["stride"], p["width"], p["height"], p["fps"], p["maps"], p["seed"]) == \
         (6, 3, 96, 64, 10.0, False, 3)
+
+
+def test_scan_config_file_cut_and_cap_reach_the_points_stage(tmp_path):
+    """``hoicap scan --config``: the file's min_confidence and max_points are the points stage's too (before, the
+    points stage kept the CLI defaults, 0.5 and 50,000, so a lower cut in the file could not take effect)."""
+    cfg = tmp_path / "cond.json"
+    cfg.write_text('{"frames": 4, "stride": 4, "width": 96, "height": 64, "maps": false, "min_confidence": 0.2, '
+                   '"max_points": 9000}')
+    out = tmp_path / "scan"
+    proc = hoicap_cli("scan", str(FIXTURES / "pour_rgbd_1cam"), "-o", str(out), "--masks", "gt", "--max-frames", "4",
+                      "--no-report", "--config", str(cfg))
+    assert proc.returncode == 0, proc.stderr
+    points = Scan.read(out).stages["points"].config
+    assert (points["min_confidence"], points["max_points"]) == (0.2, 9000)
+    clip = ConditionClip.read(out / "conditions" / "clip_000.npz")
+    assert (clip.params["min_confidence"], clip.params["max_points"], clip.params["frames"]) == (0.2, 9000, 4)
