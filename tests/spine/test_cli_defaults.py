@@ -35,6 +35,25 @@ class Clip:
 CLIP = ConfigOptions(Clip, {"fps": "fps", "size": ("width", "height")})
 
 
+def test_cli_overrides_keep_the_config_file_values_of_options_not_typed():
+    toy = typer.Typer()
+    seen = {}
+
+    @toy.command()
+    def cmd(ctx: typer.Context, fps: float = 20.0, size: str = "720x480", config: bool = False) -> None:
+        seen.update(CLIP.overrides({"fps": fps, "size": size}, ctx, from_file=config))
+
+    assert CliRunner().invoke(toy, ["--fps", "10"]).exit_code == 0
+    # no file: every option, defaults included; a WxH option sets its two fields
+    assert seen == {"fps": 10.0, "width": 720, "height": 480}
+    seen.clear()
+    assert CliRunner().invoke(toy, ["--size", "64x48", "--config"]).exit_code == 0
+    assert seen == {"width": 64, "height": 48}  # with a file: only what was typed
+    # called from Python (no command line): everything applies
+    assert CLIP.overrides({"fps": 5.0, "size": "8x8"}, from_file=True) == {"fps": 5.0, "width": 8, "height": 8}
+    assert CLIP.default("size") == "720x480" and CLIP.default("fps") == 20.0
+
+
 def test_a_literal_that_drifts_is_caught():
     toy = typer.Typer()
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import pytest
-import typer
 
 from hoicap.config import as_dict, from_dict, replace
 from hoicap.errors import InputError
@@ -41,39 +40,6 @@ def test_dotted_replace():
     assert cfg == Outer(name="y", inner=Inner(window=3))
     with pytest.raises(InputError, match="unknown option 'iner'"):
         replace(Outer(), **{"iner.window": 3})
-
-
-def test_cli_overrides_keep_the_config_file_values_of_options_not_typed():
-    from typer.testing import CliRunner
-
-    from hoicap.cli.options import ConfigOptions
-
-    @dataclass(frozen=True)
-    class Clip:
-        fps: float = 20.0
-        frames: int = 49
-        width: int = 720
-        height: int = 480
-
-    opts = ConfigOptions(Clip, {"fps": "fps", "frames": "frames", "size": ("width", "height")})
-    app = typer.Typer()
-    seen = {}
-
-    @app.command()
-    def cmd(ctx: typer.Context, fps: float = 20.0, frames: int = 49, size: str = "720x480",
-            config: bool = False) -> None:
-        seen.update(opts.overrides({"fps": fps, "frames": frames, "size": size}, ctx, from_file=config))
-
-    assert CliRunner().invoke(app, ["--fps", "10"]).exit_code == 0
-    # no file: every option, defaults included; a WxH option sets its two fields
-    assert seen == {"fps": 10.0, "frames": 49, "width": 720, "height": 480}
-    seen.clear()
-    assert CliRunner().invoke(app, ["--fps", "10", "--size", "64x48", "--config"]).exit_code == 0
-    assert seen == {"fps": 10.0, "width": 64, "height": 48}  # with a file: only what was typed
-    # called from Python (no command line): everything applies
-    assert opts.overrides({"fps": 5.0, "frames": 3, "size": "8x8"}, from_file=True) == {
-        "fps": 5.0, "frames": 3, "width": 8, "height": 8}
-    assert opts.default("size") == "720x480" and opts.default("fps") == 20.0
 
 
 @pytest.mark.parametrize("text, want", [("720x480", (720, 480)), (" 64 X 48 ", (64, 48))])
