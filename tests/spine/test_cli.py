@@ -58,7 +58,7 @@ def test_inspect_valid(tmp_path, maker):
     assert f"kind: {maker}" in human
 
 
-def test_inspect_invalid_exits_nonzero_withone_line(tmp_path):
+def test_inspect_invalid_exits_nonzero_with_one_line(tmp_path):
     path = make_clip().write(tmp_path / "clip.npz")
     path.write_bytes(path.read_bytes()[:500])
     proc = run("inspect", str(path), check_rc=1)
