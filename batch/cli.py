@@ -8,13 +8,18 @@ from typing import Annotated
 import typer
 
 from hoicap.batch.runner import BatchConfig
+from hoicap.cli.options import ConfigOptions, config_options
 
 app = typer.Typer(help="Many inputs at once on Ray (a local Ray, or a cluster with --address): scan them into a "
                   "results table, gather their clips into a training set.", no_args_is_help=True)
 _B = BatchConfig()
+BATCH = ConfigOptions(BatchConfig, {"address": "address", "workers": "workers", "cpus_per_item": "cpus_per_item",
+                                    "gpus_per_item": "gpus_per_item", "max_retries": "max_retries",
+                                    "timeout": "timeout_s", "retry_failed": "retry_failed"})
 
 
 @app.command("scan")
+@config_options(BATCH)
 def batch_scan_command(
     inputs: Annotated[Path, typer.Argument(help="A folder (each video and subfolder in it is an item), a text "
                                                 "file of paths (one per line), or a CSV/Parquet manifest: an "

@@ -14,7 +14,6 @@ import logging
 import os
 import socket
 import time
-import traceback
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -89,16 +88,17 @@ class BatchResult:
 
 # -- one item (runs in a Ray worker) ---------------------------------------------------------------
 def scan_arguments(options: dict[str, Any]) -> dict[str, Any]:
-    """An item's options -> keyword arguments of :func:`hoicap.condition.scan.run_scan` (raises InputError)."""
+    """An item's options -> keyword arguments of :func:`hoicap.pipeline.scan.run_scan` (raises InputError)."""
     from hoicap.capture.sources.files import parse_intrinsics
-    from hoicap.condition.build import ConditionConfig
-    from hoicap.condition.cli import _size
-    from hoicap.condition.scan import ScanOptions, reconstruct_overrides
+    from hoicap.condition.config import ConditionConfig
+    from hoicap.config import parse_size
+    from hoicap.pipeline.cli import RECONSTRUCT
+    from hoicap.pipeline.options import ScanOptions
 
     o = dict(options)
     cond: dict[str, Any] = {}
     if "size" in o:
-        cond["width"], cond["height"] = _size(o["size"])
+        cond["width"], cond["height"] = parse_size(o["size"], "size")
     for key, name in (("clip_frames", "frames"), ("clip_fps", "fps"), ("prompt", "prompt")):
         if key in o:
             cond[name] = o[key]
@@ -106,8 +106,7 @@ def scan_arguments(options: dict[str, Any]) -> dict[str, Any]:
         cond["stride"] = o.get("stride", o.get("clip_frames"))
     prompts = tuple(p.strip() for p in str(o.get("object", "")).split(PROMPT_SEP) if p.strip())
     opts = {k: o[k] for k in ("masks", "objects", "hands", "mirrored", "report") if k in o}
-    return {"reconstruct": reconstruct_overrides(depth=o.get("depth"), poses=o.get("poses"), fps=o.get("fps"),
-                                                 max_frames=o.get("max_frames")),
+    return {"reconstruct": {RECONSTRUCT.keys[k]: o[k] for k in ("depth", "poses", "fps", "max_frames") if k in o},
             "condition": ConditionConfig.from_dict(cond), "options": ScanOptions(prompts=prompts, **opts),
             "intrinsics": parse_intrinsics(o.get("intrinsics")), "input_fps": o.get("input_fps")}
 
@@ -129,27 +128,27 @@ def _item_logging(path: Path) -> logging.Handler:
 
 def scan_one(item: dict[str, Any], out: str, attempt: int) -> dict[str, Any]:
     """Scan one item into ``out/<id>`` and return its table row; its errors become the row's ``error``."""
-    from hoicap.condition.scan import run_scan
+    from hoicap.pipeline.scan import scan_item
 
     root = Path(out)
     handler = _item_logging(root / LOGS / f"{item['id']}.log")
-    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     t0 = time.perf_counter()
     base = {"id": item["id"], "input": item["input"], "fingerprint": item["fingerprint"], "attempt": attempt,
-            "started": started, "output": str(root / item["id"]), "host": socket.gethostname()}
+            "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "output": str(root / item["id"]), "host": socket.gethostname()}
     try:
-        s = run_scan(item["input"], root / item["id"], **scan_arguments(item["options"]), overwrite=item["fresh"])
-    except Exception as e:  # noqa: BLE001 - any error of one item fails that item only
-        get_logger("batch").error("%s", traceback.format_exc())
-        first = (str(e).strip().splitlines() or [""])[0]
-        error = first if isinstance(e, HoicapError) and first else f"{type(e).__name__}: {first}".rstrip(": ")
-        return table.row(**base, status=table.FAILED, error=error, seconds=round(time.perf_counter() - t0, 2))
+        res = scan_item(item["input"], root / item["id"], **scan_arguments(item["options"]),
+                        overwrite=item["fresh"])
     finally:
         for name in ("", "progress"):
             get_logger(name).removeHandler(handler)
         handler.close()
-    return table.row(**base, status=table.DONE, seconds=round(time.perf_counter() - t0, 2),
-                     **{f"seconds_{k}": v for k, v in s.seconds.items() if k in table.STAGES},
+    times = {f"seconds_{k}": v for k, v in res.seconds.items() if k in table.STAGES}
+    s = res.summary
+    if s is None:
+        return table.row(**base, status=table.FAILED, error=res.error, seconds=round(time.perf_counter() - t0, 2),
+                         **times)
+    return table.row(**base, status=table.DONE, seconds=round(time.perf_counter() - t0, 2), **times,
                      frames=s.frames, posed=s.posed, frames_with_hands=s.frames_with_hands,
                      frames_with_objects=s.frames_with_objects, points_per_frame=s.points_per_frame,
                      clips=len(s.clips), flags=" | ".join(s.warnings))

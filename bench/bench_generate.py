@@ -101,6 +101,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hoicap.conventions import CONDITION_POINTS
 from hoicap.evaluate.metrics.motion import (
     change_centroids,
     change_energy,
@@ -324,7 +325,7 @@ class Bench:
         """Read a clip, its GT masks and prompts; the mask stage's floor on its GT video. Returns its row."""
         from hoicap.generate.data import load_clip_tensors
 
-        c = self.tensors[p] = load_clip_tensors(p, self.size, self.cfg.frames, points=8192)
+        c = self.tensors[p] = load_clip_tensors(p, self.size, self.cfg.frames, points=CONDITION_POINTS)
         masks = self.gt_label_maps[p] = gt_masks(p, self.size, self.cfg.frames)
         own = self.cents[p] = hand_centroids_from_points(c.uv, c.labels, self.size)
         row = {"clip": p.stem, "preset": p.stem.split("_")[0]}
@@ -422,7 +423,7 @@ class Bench:
         A, size, T = self.tensors[pa], self.size, self.cfg.frames
         w, h = A.image_size  # rendered as A's clip was
         fp = prepare_follow(self.a.follow_gt, [(key(pa), key(pb))], size=f"{w}x{h}", cache_dir=self.a.cache)[0]
-        fc = load_clip_tensors(fp, size, T, points=8192)
+        fc = load_clip_tensors(fp, size, T, points=CONDITION_POINTS)
         region = np.isin(gt_masks(fp, size, T), (1, 2)) | np.isin(self.gt_label_maps[pa], (1, 2))
         own, none = self.own(pa), self.none(pa)
         r = {}
@@ -518,7 +519,7 @@ class Bench:
                 base = by_stem.get(vp.stem.rsplit("_m", 1)[0])
                 if base is not None:
                     cases["motion_variant"].append((base, vp.stem, load_clip_tensors(vp, self.size, self.cfg.frames,
-                                                                                     points=8192),
+                                                                                     points=CONDITION_POINTS),
                                                     gt_masks(vp, self.size, self.cfg.frames)))
         return cases
 

@@ -5,3 +5,14 @@ Model (:mod:`~hoicap.generate.model`, :mod:`~hoicap.generate.cogvideox`), sample
 (:mod:`~hoicap.generate.checkpoint`), training (:mod:`~hoicap.generate.config`, :mod:`~hoicap.generate.train`),
 data (:mod:`~hoicap.generate.data`) and dataset recipes (:mod:`~hoicap.generate.prepare`); docs/generate.md.
 """
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def probes() -> list[dict[str, Any]]:
+    """For ``hoicap env``: which generator backends can run here (:func:`hoicap.generate.pipeline.backends_status`)."""
+    from hoicap.generate.pipeline import backends_status
+
+    return backends_status()

@@ -16,7 +16,8 @@ from typing import Annotated, Any
 
 import typer
 
-from hoicap.errors import HoicapError
+from hoicap.cli.env import env_command
+from hoicap.errors import HoicapError, one_line
 from hoicap.log import get_logger, setup_logging
 
 app = typer.Typer(
@@ -54,35 +55,7 @@ def _root(
     setup_logging(verbose=verbose, quiet=quiet)
 
 
-@app.command("env")
-def env_command(
-    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
-) -> None:
-    """Versions, devices, and which optional backends and weights are available (with how to enable the rest)."""
-    from hoicap.env import report
-
-    rep = report()
-    if as_json:
-        typer.echo(json.dumps(rep, indent=2))
-        return
-    typer.echo(f"hoicap {rep['hoicap']}  Python {rep['python']}  {rep['platform']}  CPUs: {rep['cpus']}")
-    dev = rep["devices"]
-    typer.echo(f"torch CUDA available: {'yes' if dev.get('torch_cuda') else 'no'}"
-               + (f" ({', '.join(dev['cuda_devices'])})" if dev.get("cuda_devices") else ""))
-    typer.echo("\npackages:")
-    for name, e in rep["packages"].items():
-        state = "ok" if e["imports"] else ("not installed" if e["version"] is None else f"FAILS: {e.get('error')}")
-        typer.echo(f"  {name:32s} {e['version'] or '-':14s} {state}")
-    typer.echo("\noptional backends and weights:")
-    for b in rep["backends"]:
-        typer.echo(f"  [{'yes' if b['available'] else ' no'}] {b['name']}  (used by: {b['used_by']})")
-        if b["available"] and b["where"]:
-            typer.echo(f"        found: {b['where']}")
-        elif not b["available"]:
-            if b["where"]:
-                typer.echo(f"        note: {b['where']}")
-            typer.echo(f"        enable: {b['enable']}")
-    typer.echo("\ncaches searched: " + ", ".join(f"{k}={v}" for k, v in rep["caches"].items()))
+app.command("env")(env_command)  # the environment report: hoicap/cli/env.py
 
 
 @app.command("inspect")
@@ -134,10 +107,11 @@ def _mount_stages() -> None:
     from hoicap.batch.cli import app as batch_app
     from hoicap.capture.cli import app as capture_app
     from hoicap.capture.cli_sources import calibrate_app, register, session_app
-    from hoicap.condition.cli import condition_command, scan_command
+    from hoicap.condition.cli import condition_command
     from hoicap.condition.export_cli import export_command
     from hoicap.evaluate.cli import evaluate_command
     from hoicap.generate.cli import generate_command, train_generator_command
+    from hoicap.pipeline.cli import scan_command
     from hoicap.reconstruct.cli import reconstruct_command
     from hoicap.reconstruct.masks.cli import masks_command
 
@@ -188,18 +162,6 @@ def _print_summary(summary: dict[str, Any], indent: int = 0) -> None:
             typer.echo(f"{pad}{key}: {json.dumps(value, default=str) if not isinstance(value, str) else value}")
 
 
-def _one_line(e: BaseException) -> str:
-    import errno
-
-    if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
-        where = f" writing {e.filename}" if e.filename else ""
-        return (f"the disk is full{where} ({e.strerror}); free some space and rerun the same command: finished "
-                "work is kept (writes are atomic) and the run resumes")
-    text = str(e).strip() or type(e).__name__
-    first = text.splitlines()[0]
-    return first if isinstance(e, HoicapError) else f"{type(e).__name__}: {first}"
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 1 error, 2 usage error, 130 interrupted)."""
     try:
@@ -222,7 +184,7 @@ def _report(e: BaseException, internal: bool) -> None:
     log = get_logger()
     if _state["verbose"]:
         traceback.print_exception(type(e), e, e.__traceback__, file=sys.stderr)
-    msg = _one_line(e)
+    msg = one_line(e)
     if internal:
         msg += "  (unexpected: rerun with --verbose for the traceback, and please report it)"
     if log.handlers:

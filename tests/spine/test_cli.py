@@ -80,9 +80,9 @@ def test_usage_error_exit_code():
 def test_disk_full_is_one_line_that_says_what_to_do():
     import errno
 
-    from hoicap.cli.main import _one_line
+    from hoicap.errors import one_line
 
-    msg = _one_line(OSError(errno.ENOSPC, "No space left on device", "/data/scan/points/000012.npz"))
+    msg = one_line(OSError(errno.ENOSPC, "No space left on device", "/data/scan/points/000012.npz"))
     assert "disk is full writing /data/scan/points/000012.npz" in msg and "rerun" in msg
     assert "\n" not in msg
-    assert _one_line(OSError(errno.EACCES, "Permission denied")).startswith("PermissionError")
+    assert one_line(OSError(errno.EACCES, "Permission denied")).startswith("PermissionError")

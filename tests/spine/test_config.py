@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import pytest
-import typer
 
 from hoicap.config import as_dict, from_dict, replace
 from hoicap.errors import InputError
@@ -43,23 +42,18 @@ def test_dotted_replace():
         replace(Outer(), **{"iner.window": 3})
 
 
-def test_cli_overrides_keep_the_config_file_values_of_options_not_typed():
-    from typer.testing import CliRunner
+@pytest.mark.parametrize("text, want", [("720x480", (720, 480)), (" 64 X 48 ", (64, 48))])
+def test_parse_size_reads_wxh(text, want):
+    from hoicap.config import format_size, parse_size
 
-    from hoicap.config import cli_overrides
+    assert parse_size(text) == want
+    assert parse_size(format_size(*want)) == want
 
-    app = typer.Typer()
-    seen = {}
 
-    @app.command()
-    def cmd(ctx: typer.Context, fps: float = 20.0, frames: int = 49, config: bool = False) -> None:
-        seen.update(cli_overrides({"fps": ("clip.fps", fps), "frames": ("clip.frames", frames)}, ctx,
-                                  from_file=config))
+@pytest.mark.parametrize("text", ["big", "720x", "720x480x3", "-5x4", "0x480", "7.5x4"])
+def test_parse_size_refuses_what_is_not_wxh_in_one_line(text):
+    from hoicap.config import parse_size
 
-    assert CliRunner().invoke(app, ["--fps", "10"]).exit_code == 0
-    assert seen == {"clip.fps": 10.0, "clip.frames": 49}  # no file: every option, defaults included
-    seen.clear()
-    assert CliRunner().invoke(app, ["--fps", "10", "--config"]).exit_code == 0
-    assert seen == {"clip.fps": 10.0}  # with a file: only what was typed
-    # called from Python (no command line): everything applies
-    assert cli_overrides({"fps": ("clip.fps", 5.0)}, from_file=True) == {"clip.fps": 5.0}
+    with pytest.raises(InputError, match=r"^--clip-size .*(WIDTHxHEIGHT|positive)") as e:
+        parse_size(text, "--clip-size")
+    assert "\n" not in str(e.value)
