@@ -9,7 +9,7 @@ import hoicap
 from hoicap.errors import InputError
 from hoicap.reconstruct.masks import track, track_clip
 from hoicap.reconstruct.masks.api import clip_from_session
-from hoicap.reconstruct.masks.config import HandConfig
+from hoicap.reconstruct.masks.config import HandConfig, MaskConfig
 from hoicap.reconstruct.masks.evaluation import gt_prompts, score_track
 from hoicap.reconstruct.masks.hands import Detection, HandIdentities, landmark_mask
 from hoicap.reconstruct.masks.metrics import region_similarity
@@ -126,7 +126,7 @@ def _frames(images: list[np.ndarray]):
 
 
 def test_background_plate_static_and_moving_camera() -> None:
-    from hoicap.reconstruct.masks.classical import _on_plate, background_plate
+    from hoicap.reconstruct.masks.tracker.plate import _on_plate, background_plate
 
     rng = np.random.default_rng(0)
     scene = rng.integers(0, 256, (60, 120, 3), dtype=np.uint8)
@@ -150,7 +150,7 @@ def test_background_plate_static_and_moving_camera() -> None:
 
 
 def test_joint_refinement_area_limits() -> None:
-    from hoicap.reconstruct.masks.classical import colour_hist, refine_joint
+    from hoicap.reconstruct.masks.tracker.colour import colour_hist, refine_joint
 
     rgb = np.zeros((80, 120, 3), np.uint8)
     rgb[20:60, 10:110] = (200, 150, 120)  # one skin-coloured bar: two same-coloured hands touching
@@ -181,7 +181,8 @@ def test_tracking_is_deterministic(pour) -> None:
 
 
 def test_hand_grows_back_to_its_largest_area_with_depth() -> None:
-    from hoicap.reconstruct.masks.classical import _hand_area_limits, colour_hist, refine_joint
+    from hoicap.reconstruct.masks.tracker.colour import colour_hist, refine_joint
+    from hoicap.reconstruct.masks.tracker.propagate import _hand_area_limits
 
     assert _hand_area_limits(100.0) == (80.0, 136.0)  # without depth: no doubling in one frame
     assert _hand_area_limits(100.0, 900.0) == (80.0, 900.0)  # with depth: back to its largest area at once
@@ -202,13 +203,13 @@ def test_hand_grows_back_to_its_largest_area_with_depth() -> None:
 
 
 def test_tracker_applies_the_depth_only_rules_only_with_depth(pour, monkeypatch) -> None:
-    import hoicap.reconstruct.masks.classical as classical
+    import hoicap.reconstruct.masks.tracker.propagate as propagate
 
     calls, taken = [], []
-    limits, take = classical._hand_area_limits, classical._taken
-    monkeypatch.setattr(classical, "_hand_area_limits", lambda prev, largest=None: calls.append(largest)
+    limits, take = propagate._hand_area_limits, propagate._taken
+    monkeypatch.setattr(propagate, "_hand_area_limits", lambda prev, largest=None: calls.append(largest)
                         or limits(prev, largest))
-    monkeypatch.setattr(classical, "_taken", lambda *a: taken.append(a[5]) or take(*a))
+    monkeypatch.setattr(propagate, "_taken", lambda *a: taken.append(a[5]) or take(*a))
     for depth in (True, False):
         calls.clear()
         taken.clear()
@@ -222,7 +223,7 @@ def test_tracker_applies_the_depth_only_rules_only_with_depth(pour, monkeypatch)
 
 
 def test_redetection_takes_back_a_grown_instance_only_with_depth() -> None:
-    from hoicap.reconstruct.masks.classical import _taken
+    from hoicap.reconstruct.masks.tracker.propagate import _taken
 
     forbid = np.zeros((40, 60), bool)
     forbid[0, :] = True
@@ -248,11 +249,11 @@ def test_redetection_takes_back_a_grown_instance_only_with_depth() -> None:
 
 
 def test_backward_redetection_keeps_off_what_the_forward_sweep_tracked(pour, monkeypatch) -> None:
-    import hoicap.reconstruct.masks.classical as classical
+    import hoicap.reconstruct.masks.tracker.propagate as propagate
 
     seen = []
-    take = classical._taken
-    monkeypatch.setattr(classical, "_taken", lambda *a: seen.append((a[4], a[6])) or take(*a))
+    take = propagate._taken
+    monkeypatch.setattr(propagate, "_taken", lambda *a: seen.append((a[4], a[6])) or take(*a))
     prompts = gt_prompts(pour, hands=True)
     last = pour.num_frames() - 1
     late = [p for p in gt_prompts(pour, frame=last, hands=False)][:1]  # one object prompted on the last frame
@@ -264,35 +265,36 @@ def test_backward_redetection_keeps_off_what_the_forward_sweep_tracked(pour, mon
 
 
 def test_a_hand_is_found_again_from_its_fingertips(pour, monkeypatch) -> None:
-    import hoicap.reconstruct.masks.classical as classical
-    from hoicap.reconstruct.masks.classical import ClassicalTracker, colour_hist
+    import hoicap.reconstruct.masks.tracker.propagate as propagate
+    from hoicap.reconstruct.masks.tracker.colour import colour_hist
+    from hoicap.reconstruct.masks.tracker.state import _Reference, _TrackState
 
     rgb = np.full((120, 160, 3), 90, np.uint8)
     rgb[::2, ::2] = (40, 120, 200)
     rgb[50:60, 70:85] = (200, 150, 120)  # 150 px of skin: the fingertips of a hand of 1000 px
     skin = np.zeros((120, 160), bool)
     skin[50:60, 70:85] = True
-    st = {"ref": {"area": 1000}, "centre": (77.0, 55.0)}
-    tracker = ClassicalTracker(classical.MaskConfig())
-    args = (rgb, colour_hist(rgb, skin), st, np.zeros((120, 160), bool), np.ones((120, 160), bool))
-    found = tracker._redetect_colour(*args, min_frac=classical._FOUND_HAND)
+    st = _TrackState(ref=_Reference(1000, np.zeros((30, 32), np.float32)), centre=(77.0, 55.0))
+    band = MaskConfig().band
+    args = (rgb, colour_hist(rgb, skin), st, np.zeros((120, 160), bool), band, np.ones((120, 160), bool))
+    found = propagate.redetect_colour(*args, min_frac=propagate._FOUND_HAND)
     assert found is not None and (found & skin).sum() >= 0.9 * skin.sum()
-    assert tracker._redetect_colour(*args, min_frac=classical._FOUND_OBJECT) is None  # an object: too small a piece
-    assert tracker._redetect_colour(*args) is None  # the default is the objects' fraction
+    assert propagate.redetect_colour(*args, min_frac=propagate._FOUND_OBJECT) is None  # an object: too small a piece
+    assert propagate.redetect_colour(*args) is None  # the default is the objects' fraction
     # the tracker asks for the hands' fraction for hands and the objects' for objects
     seen = []
-    real = ClassicalTracker._redetect_colour
-    monkeypatch.setattr(ClassicalTracker, "_redetect_colour", lambda self, rgb, model, st, forbid, above=None,
-                        motion=None, min_frac=classical._FOUND_OBJECT: seen.append((st["ref"]["area"], min_frac))
-                        or real(self, rgb, model, st, forbid, above, motion, min_frac))
-    monkeypatch.setattr(classical, "_FOUND_HAND", 0.123)
+    real = propagate.redetect_colour
+    monkeypatch.setattr(propagate, "redetect_colour", lambda rgb, model, st, forbid, band, above=None, motion=None,
+                        min_frac=propagate._FOUND_OBJECT: seen.append((st.ref.area, min_frac))
+                        or real(rgb, model, st, forbid, band, above, motion, min_frac))
+    monkeypatch.setattr(propagate, "_FOUND_HAND", 0.123)
     cfg = {"objects": {"mode": "prompt", "lost_ratio": 2.0}, "hands": {"detector": "prompt"}}  # search every frame
     track_clip(clip_from_session(pour, use_depth=False), cfg, gt_prompts(pour, hands=True))
     assert {f for _, f in seen} == {0.123, 0.3}
 
 
 def test_table_plane_is_deterministic() -> None:
-    from hoicap.reconstruct.masks.classical import ransac_plane
+    from hoicap.reconstruct.masks.tracker.plane import ransac_plane
 
     rng = np.random.default_rng(0)
     pts = rng.uniform(-1, 1, size=(20000, 3))

@@ -114,8 +114,8 @@ def test_cli_masks_on_a_real_clip_finds_a_non_skin_object_where_the_hands_are(tm
     video = REAL / "hoi-video" / "02_cups.mp4"
     if not video.is_file():
         pytest.skip(f"{video} is absent")
-    from hoicap.reconstruct.masks.classical import colour_hist
     from hoicap.reconstruct.masks.result import MaskTrack
+    from hoicap.reconstruct.masks.tracker.colour import colour_hist
     from hoicap.video import VideoReader
 
     out = tmp_path / "masks"

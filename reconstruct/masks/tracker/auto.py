@@ -1,0 +1,335 @@
+"""Automatic objects: regions in contact with a hand that move with it (flow) or stand on the table next to it
+(depth), each tracked through the clip as soon as it is found."""
+
+from __future__ import annotations
+
+import collections
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from hoicap.conventions import LABEL_LEFT_HAND, LABEL_RIGHT_HAND
+from hoicap.log import get_logger
+from hoicap.reconstruct.masks.config import HandConfig
+from hoicap.reconstruct.masks.hands import landmark_mask
+from hoicap.reconstruct.masks.tracker.colour import _bin_index, colour_hist, grabcut_refine
+from hoicap.reconstruct.masks.tracker.flow import FlowCache, Frames
+from hoicap.reconstruct.masks.tracker.plane import _above_table
+from hoicap.reconstruct.masks.tracker.plate import _on_plate, _shadow
+from hoicap.reconstruct.masks.tracker.propagate import track_all
+from hoicap.reconstruct.masks.tracker.regions import _disc, _distance, _largest, _within
+from hoicap.reconstruct.masks.tracker.state import _Clip, _Instance
+
+log = get_logger("masks")
+
+#: an automatic object without depth: at most this fraction of its pixels may be coloured like the hand, and at
+#: least half of them must lie farther than ``_SLIVER`` px (work size) from it
+_SKIN_MAX, _SLIVER = 0.35, 6.0
+#: ... and, tracked through the clip, show apart from the hands on at least this many frames
+_APART_FRAMES = 3
+#: ... and match the background plate in at most this fraction of its tracked pixels (a table patch: nearly all)
+_PLATE_OBJECT = 0.85
+#: ... and lie on the forearms beyond the wrists in at most this fraction of its tracked pixels (the sleeve)
+_ARM_MAX = 0.15
+#: the forearm beyond a hand's wrist, in palm lengths (wrist to middle MCP): how far and how wide
+_FOREARM_LENGTH, _FOREARM_WIDTH = 4.0, 1.2
+
+
+def _forearms(landmarks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Pixels (bool [h, w]) of the forearms beyond the wrists of the hands seen on a frame (landmarks [2, 21, 2]
+    px, NaN = not seen): a band from each wrist away from its middle MCP, where the arm or sleeve is."""
+    m = np.zeros(shape, np.uint8)
+    for xy in landmarks:
+        if not np.isfinite(xy).all():
+            continue
+        palm = max(4.0, float(np.linalg.norm(xy[9] - xy[0])))
+        d = (xy[0] - xy[9]) / palm
+        a = np.round(xy[0] + 0.3 * palm * d).astype(np.int32)
+        b = np.round(xy[0] + _FOREARM_LENGTH * palm * d).astype(np.int32)
+        cv2.line(m, tuple(a), tuple(b), 1, max(1, int(round(_FOREARM_WIDTH * palm))))
+    return m.astype(bool)
+
+
+def _drawn_hands(hc: HandConfig, landmarks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The landmark drawings (bool [h, w]) of the hands seen on a frame (landmarks [2, 21, 2] px at work size,
+    NaN = not seen)."""
+    out = np.zeros(shape, bool)
+    for xy in landmarks:
+        if np.isfinite(xy).all():
+            out |= landmark_mask(xy, shape, hc.finger_width, 1.0, hc.wrist_length, hc.wrist_width).astype(bool)
+    return out
+
+
+def _moves_on(frames: Frames, flows: FlowCache, comp: np.ndarray, i: int, steps: int, speed: float) -> bool:
+    """Whether the region ``comp`` of frame ``i`` keeps moving (relative to the background) over the next
+    two frames: most of it, carried by the flow, still moves faster than ``speed``."""
+    m = comp.astype(np.uint8)
+    for j in range(i + 1, min(frames.n - 1, i + 3)):
+        m = flows.warp(m, j - 1, j)
+        if m.sum() < 0.3 * comp.sum():
+            return False
+        f = flows.flow(j, j + 1)
+        rel = np.linalg.norm(f - np.median(f.reshape(-1, 2), axis=0), axis=2)
+        if np.median(rel[m > 0]) < speed:
+            return False
+    return True
+
+
+def _stands_apart(hc: HandConfig, tracked: np.ndarray, maps: np.ndarray, label: int, landmarks: np.ndarray | None,
+                  min_px: float) -> bool:
+    """Whether an automatic object (``label`` in the label maps ``tracked`` [F, h, w]) shows apart from the
+    hands on at least ``_APART_FRAMES`` frames: at least half of its pixels farther than 2 x ``_SLIVER`` px
+    from the hand masks of ``maps`` and their landmark drawings. An object held or moved by a hand does
+    (it stood somewhere before, it is put down, or it is larger than the hand's edge); a strip of the
+    hand's shaded edge or its shadow, moving with it all along, never does."""
+    apart = 0
+    shape = tracked.shape[1:]
+    for j in range(len(tracked)):
+        obj = tracked[j] == label
+        if obj.sum() < min_px:
+            continue
+        hands = (maps[j] == LABEL_LEFT_HAND) | (maps[j] == LABEL_RIGHT_HAND)
+        if landmarks is not None:
+            hands |= _drawn_hands(hc, landmarks[j], shape)
+        if float(np.mean(_distance(hands)[obj] > 2 * _SLIVER)) >= 0.5:
+            apart += 1
+            if apart >= _APART_FRAMES:
+                return True
+    return False
+
+
+@dataclass
+class _Look:
+    """One frame searched for objects: the candidate pixels and what the component tests read."""
+
+    i: int
+    hands: np.ndarray
+    #: pixels near the hands (a candidate must touch them)
+    near: np.ndarray
+    #: the flow to the next frame relative to the background's (px [h, w, 2]), the hands' median of it
+    rel: np.ndarray
+    hand_v: np.ndarray
+    hand_speed: float
+    hand_area: int
+    #: pixels coloured more like the hands than like their surroundings
+    skin: np.ndarray
+    #: distance (px) to the hands (and their landmark drawings, without depth)
+    hand_dist: np.ndarray
+    use_depth: bool
+    cand: np.ndarray
+    why: str
+    #: without depth, on a static camera: pixels that do not look like the background plate
+    off_plate: np.ndarray | None
+
+
+class _AutoObjects:
+    """The automatic object search of one clip; ``rejected`` counts why candidates were refused."""
+
+    def __init__(self, clip: _Clip) -> None:
+        self.clip, self.cfg, self.plate = clip, clip.cfg, clip.plate
+        self.rejected: collections.Counter[str] = collections.Counter()
+        self._skin_models: tuple[np.ndarray, np.ndarray] | None = None  # this clip's, made on first use
+
+    def find(self, maps: np.ndarray, depth: Callable[[int], np.ndarray | None] | None, K: np.ndarray | None,
+             first_label: int, landmarks: np.ndarray | None = None) -> tuple[list[tuple[_Instance, str]], np.ndarray]:
+        """Regions in contact with a hand that move with it (flow), or stand on the table next to it (depth).
+
+        Without depth, on a static camera's background plate, a candidate must also not look like the plate
+        (the table's texture the flow slid over, a shadow) and lie off the forearm: the band beyond each
+        hand's wrist (``landmarks`` [F, 2, 21, 2] at work size) is the arm or the sleeve, not an object.
+        Returns the objects found (with why) and ``maps`` [F, h, w] with them tracked through the clip."""
+        cfg, frames = self.cfg.objects, self.clip.frames
+        min_px = cfg.min_area * frames.h * frames.w
+        found: list[tuple[_Instance, str]] = []
+        claimed = maps.copy()
+        label = first_label
+        plane = None
+        step = 1 if depth is not None else max(1, cfg.search_every)
+        for i in range(0, frames.n - 1, step):
+            if len(found) >= cfg.max_auto:
+                break
+            look, plane = self._look(i, maps, claimed, depth, K, plane, landmarks)
+            if look is None:
+                continue
+            cand = cv2.morphologyEx(look.cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(2))
+            n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
+            for k in range(1, n):
+                m, why_not = self._candidate(look, cc, stats[k], k, claimed, bool(found), first_label, min_px)
+                if m is None:
+                    self.rejected[why_not] += 1
+                    continue
+                name = f"object_{label - first_label + 1}"
+                inst = _Instance(label, name, {i: (m, None)}, auto=True)
+                # track it through the clip now, so later candidates that are this object are not taken again
+                tracked = track_all(self.clip, [inst], claimed)
+                why_not = "" if look.use_depth else self._tracked_not_object(tracked, maps, label, landmarks, min_px)
+                if why_not:
+                    self.rejected[why_not] += 1
+                    continue
+                found.append((inst, look.why))
+                claimed = tracked
+                label += 1
+                if len(found) >= cfg.max_auto:
+                    break
+        return found, claimed
+
+    def _look(self, i: int, maps: np.ndarray, claimed: np.ndarray, depth: Callable[[int], np.ndarray | None] | None,
+              K: np.ndarray | None, plane: np.ndarray | None, landmarks: np.ndarray | None
+              ) -> tuple[_Look | None, np.ndarray | None]:
+        """Frame ``i``'s candidate pixels (None without a hand, or a still one without depth) and the table
+        plane (fitted on the first frame with depth, then kept)."""
+        cfg, frames = self.cfg.objects, self.clip.frames
+        hands = (maps[i] == LABEL_LEFT_HAND) | (maps[i] == LABEL_RIGHT_HAND)
+        if not hands.any():
+            return None, plane
+        near = _within(hands, max(3, int(0.03 * max(frames.w, frames.h))))
+        f = self.clip.flows.flow(i, i + 1)
+        rel = f - np.median(f.reshape(-1, 2), axis=0)  # motion relative to the background (camera motion)
+        hand_v = np.median(rel[hands], axis=0)
+        hand_speed = float(np.linalg.norm(hand_v))
+        idx = _bin_index(frames.rgb(i))
+        skin = colour_hist(frames.rgb(i), hands)[idx] > colour_hist(frames.rgb(i), ~near)[idx]
+        hand_dist = _distance(hands)
+        use_depth = False
+        d = depth(i) if depth is not None else None
+        if d is not None and K is not None:
+            above, _, plane = _above_table(d, K, frames, cfg.plane_distance, cfg.min_height, plane)
+            if above is not None:
+                cand = above & (claimed[i] == 0) & ~hands
+                why = "stands above the table plane next to the hand (depth, RANSAC)"
+                use_depth = True
+        off_plate = None
+        if not use_depth:
+            if hand_speed < 1.0:  # a still hand moves nothing
+                return None, plane
+            cand = (np.linalg.norm(rel, axis=2) > 0.4 * hand_speed) & (claimed[i] == 0)
+            why = "in contact with the hand and moving with it (optical flow)"
+            if self.plate is not None:
+                off_plate = ~_on_plate(frames.rgb(i), self.plate)
+                cand &= off_plate
+                why += ", not the background plate"
+            if landmarks is not None:
+                cand &= ~_forearms(landmarks[i], (frames.h, frames.w))
+                drawn = _drawn_hands(self.cfg.hands, landmarks[i], (frames.h, frames.w))
+                cand &= ~_within(drawn, max(2, self.cfg.band // 2))
+                hand_dist = _distance(hands | drawn)
+        return _Look(i, hands, near, rel, hand_v, hand_speed, int(hands.sum()), skin, hand_dist, use_depth, cand,
+                     why, off_plate), plane
+
+    def _candidate(self, look: _Look, cc: np.ndarray, stats: np.ndarray, k: int, claimed: np.ndarray, after: bool,
+                   first_label: int, min_px: float) -> tuple[np.ndarray | None, str]:
+        """Component ``k`` of the candidates (``stats``: its row of connectedComponentsWithStats) as an object's
+        first mask, refined; or None and why it is none. ``after``: objects were found before."""
+        frames, i = self.clip.frames, look.i
+        area = stats[cv2.CC_STAT_AREA]
+        if area < min_px or area > min(0.25 * frames.h * frames.w, 3 * look.hand_area):
+            return None, "size"
+        x, y, bw, bh = stats[:4]
+        edges = (x == 0) + (y == 0) + (x + bw >= frames.w) + (y + bh >= frames.h)
+        if edges >= 2 or (edges and not look.use_depth):
+            return None, "enters from the border"  # background or an arm, not an object in the hand
+        comp = cc == k
+        if not (comp & look.near).any():
+            return None, "not touching a hand"
+        if after and (comp & cv2.dilate((claimed[i] >= first_label).astype(np.uint8), _disc(3)) > 0).any():
+            return None, "a piece of an object found before"  # touches an object found before: a piece of it
+        if float(np.mean(look.skin[comp])) > (0.5 if look.use_depth else _SKIN_MAX):
+            return None, "skin-coloured"  # coloured like the hand: a part of it the hand mask missed, or the arm
+        if not look.use_depth:
+            why_not = self._not_carried(look, comp)
+            if why_not:
+                return None, why_not
+        m = grabcut_refine(frames.rgb(i), comp, self.cfg.band, max(1, self.cfg.grabcut_iters), None, claimed[i] > 0)
+        m, why_not = self._refined_object(look, m, min_px)
+        return (None, why_not) if why_not else (m, "")
+
+    def _not_carried(self, look: _Look, comp: np.ndarray) -> str:
+        """Without depth: why the component ``comp`` (bool [h, w]) is not carried along by the hand, or ""."""
+        frames, flows, i = self.clip.frames, self.clip.flows, look.i
+        v = np.median(look.rel[comp], axis=0)
+        cos = float(v @ look.hand_v / (np.linalg.norm(v) * look.hand_speed + 1e-9))
+        ratio = float(np.linalg.norm(v) / (look.hand_speed + 1e-9))
+        if cos < 0.7 or not 0.4 <= ratio <= 2.5:
+            return "does not move with the hand"
+        diff = cv2.absdiff(frames.gray(i), frames.gray(i + 1))
+        if float(np.mean(diff[comp])) < 10.0:
+            return "the image does not change"  # the image does not change there: flow bled over from the hand
+        if not _moves_on(frames, flows, comp, i, 2 * look.hand_speed, 0.4 * look.hand_speed):
+            return "does not move on"  # a flicker of the flow, not an object carried along
+        return ""
+
+    def _refined_object(self, look: _Look, m: np.ndarray, min_px: float) -> tuple[np.ndarray, str]:
+        """The refined first mask ``m`` (bool [h, w]) cut to the off-plate pixels (on a static camera), and why
+        it is no object, or ""."""
+        frames = self.clip.frames
+        if look.off_plate is not None:
+            m &= look.off_plate
+            m = _largest(m) if m.any() else m
+            if m.any() and float(np.mean(_shadow(frames.rgb(look.i), self.plate)[m])) > 0.5:
+                return m, "a shadow"  # the plate darkened: the shadow of the hand or of what it carries
+        if m.sum() < min_px or (not look.use_depth and float(np.mean(look.skin[m])) > _SKIN_MAX):
+            return m, "refined: too small or skin-coloured"
+        if not look.use_depth:
+            ys, xs = np.nonzero(m)
+            if ys.min() == 0 or xs.min() == 0 or ys.max() == frames.h - 1 or xs.max() == frames.w - 1:
+                return m, "refined: reaches the border"  # the arm or the sleeve the refinement followed out of view
+            if float(np.mean(look.hand_dist[m] > _SLIVER)) < 0.5:
+                return m, "a sliver along the hand"  # the hand's own edge (mixed pixels, its shadowed side)
+        return m, ""
+
+    def _tracked_not_object(self, tracked: np.ndarray, maps: np.ndarray, label: int, landmarks: np.ndarray | None,
+                            min_px: float) -> str:
+        """Without depth: why the object ``label``, tracked through the clip (``tracked`` [F, h, w]), is none."""
+        if not _stands_apart(self.cfg.hands, tracked, maps, label, landmarks, min_px):
+            return "never apart from the hand"  # the hand's own edge or its shadow, which moves with it all along
+        return self._tracked_unlike_object(tracked, maps, label, landmarks)
+
+    def _tracked_unlike_object(self, tracked: np.ndarray, maps: np.ndarray, label: int,
+                               landmarks: np.ndarray | None = None) -> str:
+        """Why an automatic object tracked through the clip (``label`` in ``tracked`` [F, h, w]) is no object, or
+        "": over every 4th frame, most of its pixels coloured like the clip's hands (the skin model of all hand
+        masks, against everything else: fingertips the detector missed), or, on a static camera, most of its
+        pixels matching the background plate (a patch of the table the flow slid over), or touching the image border
+        on most frames or lying along the forearms beyond the wrists (``landmarks`` [F, 2, 21, 2] px at work
+        size; more than ``_ARM_MAX`` of its pixels): the sleeve or the clothes the flow followed from the arm."""
+        frames = self.clip.frames
+        sample = [j for j in range(0, frames.n, 4) if (tracked[j] == label).any()]
+        if not sample:
+            return "empty when tracked"
+        skin_model, rest_model = self._skin(maps)
+        skin_px = plate_px = total = border = arm_px = 0
+        for j in sample:
+            obj = tracked[j] == label
+            border += int(obj[0].any() or obj[-1].any() or obj[:, 0].any() or obj[:, -1].any())
+            if landmarks is not None:
+                arm_px += int((obj & _forearms(landmarks[j], obj.shape)).sum())
+            rgb = frames.rgb(j)
+            idx = _bin_index(rgb[obj])
+            skin_px += int((skin_model[idx] > rest_model[idx]).sum())
+            if self.plate is not None:
+                plate_px += int(_on_plate(rgb, self.plate)[obj].sum())
+            total += int(obj.sum())
+        if skin_px > _SKIN_MAX * total:
+            return "tracked: skin-coloured"
+        if border > 0.5 * len(sample):
+            return "tracked: enters from the border"  # the arm, the sleeve, the clothes
+        if arm_px > _ARM_MAX * total:
+            return "tracked: along the forearm"
+        log.debug("automatic object %d: skin %.2f, plate %.2f", label, skin_px / total, plate_px / total)
+        if plate_px > _PLATE_OBJECT * total:
+            return "tracked: mostly the background plate"
+        return ""
+
+    def _skin(self, maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The clip's skin model (the colours of every 4th frame's hand masks) and the model of the rest."""
+        if self._skin_models is None:
+            frames = self.clip.frames
+            hand_px = [(frames.rgb(j), (maps[j] == LABEL_LEFT_HAND) | (maps[j] == LABEL_RIGHT_HAND))
+                       for j in range(0, frames.n, 4)]
+            skin = np.concatenate([im[m] for im, m in hand_px]) if hand_px else np.zeros((0, 3), np.uint8)
+            rest = np.concatenate([im[~m][::7] for im, m in hand_px]) if hand_px else np.zeros((0, 3), np.uint8)
+            self._skin_models = (colour_hist(skin[None], np.ones((1, len(skin)), bool)),
+                                 colour_hist(rest[None], np.ones((1, len(rest)), bool)))
+        return self._skin_models
