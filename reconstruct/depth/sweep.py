@@ -251,6 +251,174 @@ def _neighbours(ys: Any, xs: Any, H: int, W: int, pos: Any, dy: int, dx: int) ->
     return torch.where(q >= 0, q, torch.arange(len(ys), device=ys.device))
 
 
+class _Pixels:
+    """The pixels PatchMatch refines: flat indices ``flat`` [P] of an H x W image, their rows and columns, and
+    every pixel's index in the subset (``pos`` [H * W], -1 outside)."""
+
+    def __init__(self, flat: np.ndarray, H: int, W: int, dev: Any) -> None:
+        import torch
+
+        self.H, self.W, self.P = H, W, len(flat)
+        idx = torch.as_tensor(flat, dtype=torch.int64, device=dev)
+        self.ys, self.xs = idx // W, idx % W
+        self.pos = torch.full((H * W,), -1, dtype=torch.int64, device=dev)
+        self.pos[idx] = torch.arange(self.P, device=dev)
+
+    def at(self, img: Any, dy: int = 0, dx: int = 0) -> Any:
+        """``img`` [..., H, W] at the subset's pixels moved by (dy, dx) (clamped at the edges): [..., P]."""
+        H, W = self.H, self.W
+        q = (self.ys + dy).clamp(0, H - 1) * W + (self.xs + dx).clamp(0, W - 1)
+        return img.reshape(*img.shape[:-2], H * W)[..., q]
+
+
+class _PmWindow:
+    """The reference windows: (2 * ``cfg.pm_half`` + 1)^2 px sampled every 2nd pixel around each pixel, their
+    bilateral weights and normalised grey levels, and each window pixel's ray offset from the centre ray."""
+
+    def __init__(self, ref_rgb: np.ndarray, K: np.ndarray, cfg: SweepConfig, px: _Pixels, dev: Any) -> None:
+        import torch
+
+        ref = _gray(ref_rgb, dev)[0, 0]
+        half, stride = cfg.pm_half, 2
+        offs = [(oy, ox) for oy in range(-half, half + 1, stride) for ox in range(-half, half + 1, stride)]
+        S = len(offs)
+        refp = torch.stack([px.at(ref, oy, ox) for oy, ox in offs])  # [S, P]
+        # bilateral weights (colour similarity to the centre pixel): a window straddling a hand's edge matches
+        # the hand, not the table texture behind it
+        colf = torch.from_numpy(ref_rgb.astype(np.float32) / 255.0).to(dev).permute(2, 0, 1)
+        col = px.at(colf)
+        wts = torch.stack([torch.exp(-(px.at(colf, oy, ox) - col).abs().sum(0) / cfg.pm_color_sigma)
+                           for oy, ox in offs]) if cfg.pm_color_sigma > 0 else torch.ones_like(refp)
+        self.wts = wts / wts.sum(0, keepdim=True)
+        refp = refp - (self.wts * refp).sum(0)
+        rn = (self.wts * refp * refp).sum(0).sqrt()
+        refp = refp / rn.clamp(min=1e-6)
+        self.textured = rn > 0.004
+        # the window pixels' rays are the centre ray plus a constant offset (ox / fx, oy / fy, 0)
+        self.ax = torch.tensor([ox / K[0, 0] for _, ox in offs], dtype=torch.float32, device=dev)[:, None]
+        self.ay = torch.tensor([oy / K[1, 1] for oy, _ in offs], dtype=torch.float32, device=dev)[:, None]
+        self.wr = self.wts * refp
+        n_side = len(range(-half, half + 1, stride))
+        self.corners = [0, n_side - 1, S - n_side, S - 1]  # the window's corners: a plane maps it to a convex shape
+
+
+def _pm_view(rgb: np.ndarray, Ks: np.ndarray, T: np.ndarray, rays: Any, win: _PmWindow, dev: Any) -> tuple:
+    """A source view (RGB, intrinsics, ``T`` src_from_ref) as PatchMatch samples it: its grey image and the
+    coefficients that map a window point at depth z to (z A_u + b_u) / (z A_z + b_z) in grid_sample's [-1, 1]
+    units; also R @ rays [3, P] and (fx, fy)."""
+    import torch
+
+    gray = _gray(rgb, dev)
+    Hs, Ws = gray.shape[-2:]
+    R = torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev)
+    Rr = R @ rays  # [3, P]
+    su, sv = 2.0 / (Ws - 1), 2.0 / (Hs - 1)
+    rows = [Rr[i][None] + float(R[i, 0]) * win.ax + float(R[i, 1]) * win.ay for i in range(3)]  # R @ window ray
+    t = [float(v) for v in T[:3, 3]]
+    fx, fy, cx, cy = (float(v) for v in (Ks[0, 0], Ks[1, 1], Ks[0, 2], Ks[1, 2]))
+    Au = rows[0] * (fx * su) + rows[2] * (cx * su - 1)
+    Av = rows[1] * (fy * sv) + rows[2] * (cy * sv - 1)
+    bu, bv = t[0] * fx * su + t[2] * (cx * su - 1), t[1] * fy * sv + t[2] * (cy * sv - 1)
+    return gray, Au, Av, rows[2], bu, bv, t[2], Rr, (fx, fy)
+
+
+def _pm_cost(win: _PmWindow, views: list[tuple], rays: Any, best_of: int, D: Any, N: Any) -> Any:
+    """The cost [P] of the planes (depth ``D`` [P] along the rays [3, P], normal ``N`` [3, P]): 1 - NCC of the
+    window warped into each view by the plane's homography, 2.5 where it leaves the view or either side is
+    untextured; the mean of the ``best_of`` lowest over the views."""
+    import torch
+    import torch.nn.functional as F
+
+    nr = (N * rays).sum(0)
+    nrq = (nr[None] + N[0][None] * win.ax + N[1][None] * win.ay).clamp(max=-1e-4)
+    z = (D * nr)[None] / nrq  # depth of the plane on each window ray, [S, P]
+    cs = []
+    corners, wts = win.corners, win.wts
+    for gray, Au, Av, Az, bu, bv, bz, _, _ in views:
+        zs = z * Az + bz
+        izs = 1.0 / zs.clamp(min=1e-6)
+        gu, gv = (z * Au + bu) * izs, (z * Av + bv) * izs
+        bad = ((gu[corners].abs() > 1) | (gv[corners].abs() > 1) | (zs[corners] <= 0)).any(0)
+        smp = F.grid_sample(gray, torch.stack([gu, gv], -1)[None], mode="bilinear", padding_mode="zeros",
+                            align_corners=True)[0, 0]
+        m = (wts * smp).sum(0)
+        sn = ((wts * smp * smp).sum(0) - m * m).clamp(min=0).sqrt()
+        c = 1 - ((win.wr * smp).sum(0) / sn.clamp(min=1e-6)).clamp(-1, 1)  # refp has zero weighted mean
+        cs.append(c.masked_fill(bad | (sn < 0.004) | ~win.textured, 2.5))
+    if len(cs) == 1:
+        return cs[0]
+    c = torch.stack(cs)
+    k = max(1, min(best_of, c.shape[0]))
+    return torch.topk(c, k, dim=0, largest=False).values.mean(0)
+
+
+def _pm_search(cost: Callable[[Any, Any], Any], px: _Pixels, rays: Any, d0: Any, lo: float, hi: float,
+               cfg: SweepConfig, gen: Any, dev: Any) -> tuple[Any, Any, Any]:
+    """PatchMatch from the depths ``d0`` [P] (NaN / <= 0: random in inverse depth within [lo, hi]) facing the
+    camera: ``cfg.pm_iterations`` rounds of propagation from the neighbours at ``cfg.pm_distances`` px in 4
+    directions and random perturbation (depth +-10 %, normal, halving each round; drawn from ``gen``). Depth
+    [P], normals [3, P], cost [P]."""
+    import torch
+
+    P = px.P
+
+    def rand(*shape: int) -> Any:
+        return torch.rand(shape, generator=gen).to(dev)
+
+    def randn(*shape: int) -> Any:
+        return torch.randn(shape, generator=gen).to(dev)
+
+    def face(N: Any) -> Any:  # unit normals pointing at the camera
+        N = N / N.norm(dim=0, keepdim=True).clamp(min=1e-9)
+        return N * torch.where((N * rays).sum(0) > 0, -1.0, 1.0)
+
+    rnd = 1.0 / (1.0 / hi + rand(P) * (1.0 / lo - 1.0 / hi))
+    D = torch.where(torch.isfinite(d0) & (d0 > 0), d0, rnd)
+    N = face(-rays)
+    C = cost(D, N)
+
+    def consider(D2: Any, N2: Any) -> None:
+        nonlocal D, N, C
+        C2 = cost(D2, N2)
+        b = C2 < C
+        D, N, C = torch.where(b, D2, D), torch.where(b[None], N2, N), torch.where(b, C2, C)
+
+    consider(rnd, face(-rays + 0.5 * randn(3, P)))
+    steps = [(dy, dx) for dist in cfg.pm_distances for dy, dx in ((dist, 0), (-dist, 0), (0, dist), (0, -dist))]
+    nbrs = {s: _neighbours(px.ys, px.xs, px.H, px.W, px.pos, *s) for s in steps}
+    for it in range(cfg.pm_iterations):
+        for s in steps:
+            q = nbrs[s]
+            Dq, Nq, rq_ = D[q], N[:, q], rays[:, q]
+            Dp = Dq * (Nq * rq_).sum(0) / (Nq * rays).sum(0).clamp(max=-1e-4)  # q's plane on p's ray
+            consider(torch.where((Dp > 0.8 * lo) & (Dp < 1.25 * hi), Dp, D), Nq)
+        sc = 0.5 ** it
+        dd = torch.exp((rand(P) * 2 - 1) * 0.1 * sc)
+        consider(D * dd, N)
+        consider(D, face(N + 0.6 * sc * randn(3, P)))
+        consider(D * dd, face(N + 0.6 * sc * randn(3, P)))
+    return D, N, C
+
+
+def _pm_ambiguity(cost: Callable[[Any, Any], Any], D: Any, N: Any, view: tuple, T: np.ndarray, px_shift: float,
+                  dev: Any) -> Any:
+    """The cost [P] of the same planes moved along the rays by ~``px_shift`` pixels of parallax in the first
+    source ``view`` (``T`` its src_from_ref), nearer or farther, the lower: a flat cost (stripes along the
+    epipolar lines, no texture) is not a match however low it is."""
+    import torch
+
+    Rr, (fx, fy) = view[7], view[8]
+    tt = torch.as_tensor(T[:3, 3], dtype=torch.float32, device=dev)[:, None]
+
+    def uv(Z: Any) -> Any:
+        Xs = Z[None] * Rr + tt
+        return torch.stack([Xs[0] / Xs[2].clamp(min=1e-6) * fx, Xs[1] / Xs[2].clamp(min=1e-6) * fy])
+
+    shift = (uv(D * 1.01) - uv(D)).norm(dim=0) / 0.01  # pixels per unit relative depth change
+    delta = (px_shift / shift.clamp(min=1e-6)).clamp(0.002, 0.2)
+    return torch.minimum(cost(D * (1 + delta), N), cost(D * (1 - delta), N))
+
+
 def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
                depth0: np.ndarray, cfg: SweepConfig, depth_range: tuple[float, float] | None = None,
                best_of: int = 1, region: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -265,8 +433,9 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
     cost [H, W] (2.5 = no textured view) and the cost of the same plane moved by ``cfg.pm_ambiguity_px``
     pixels of parallax (nearer or farther, the lower) [H, W].
     """
+    import functools
+
     import torch
-    import torch.nn.functional as F
 
     dev = _device(cfg.device)
     lo, hi = depth_range or (cfg.min_depth, cfg.max_depth)
@@ -277,128 +446,15 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
     if len(flat) == 0:
         return out_d.reshape(H, W), out_c.reshape(H, W), out_a.reshape(H, W)
     gen = torch.Generator(device="cpu").manual_seed(0)
-    P = len(flat)
-
-    def rand(*shape: int) -> Any:
-        return torch.rand(shape, generator=gen).to(dev)
-
-    def randn(*shape: int) -> Any:
-        return torch.randn(shape, generator=gen).to(dev)
-
     with torch.no_grad():
-        idx = torch.as_tensor(flat, dtype=torch.int64, device=dev)
-        ys, xs = idx // W, idx % W
-        pos = torch.full((H * W,), -1, dtype=torch.int64, device=dev)
-        pos[idx] = torch.arange(P, device=dev)
-
-        def at(img: Any, dy: int = 0, dx: int = 0) -> Any:  # img [..., H, W] at the subset's pixels + (dy, dx)
-            q = (ys + dy).clamp(0, H - 1) * W + (xs + dx).clamp(0, W - 1)
-            return img.reshape(*img.shape[:-2], H * W)[..., q]
-
-        ref = _gray(ref_rgb, dev)[0, 0]
-        rays = at(_rays(K, H, W, dev).permute(2, 0, 1))  # [3, P]
-        half, stride = cfg.pm_half, 2
-        offs = [(oy, ox) for oy in range(-half, half + 1, stride) for ox in range(-half, half + 1, stride)]
-        S = len(offs)
-        refp = torch.stack([at(ref, oy, ox) for oy, ox in offs])  # [S, P]
-        # bilateral weights (colour similarity to the centre pixel): a window straddling a hand's edge matches
-        # the hand, not the table texture behind it
-        colf = torch.from_numpy(ref_rgb.astype(np.float32) / 255.0).to(dev).permute(2, 0, 1)
-        col = at(colf)
-        wts = torch.stack([torch.exp(-(at(colf, oy, ox) - col).abs().sum(0) / cfg.pm_color_sigma)
-                           for oy, ox in offs]) if cfg.pm_color_sigma > 0 else torch.ones_like(refp)
-        wts = wts / wts.sum(0, keepdim=True)
-        refp = refp - (wts * refp).sum(0)
-        rn = (wts * refp * refp).sum(0).sqrt()
-        refp = refp / rn.clamp(min=1e-6)
-        textured = rn > 0.004
-        # the window pixels' rays are the centre ray plus a constant offset (ox / fx, oy / fy, 0)
-        ax = torch.tensor([ox / K[0, 0] for _, ox in offs], dtype=torch.float32, device=dev)[:, None]
-        ay = torch.tensor([oy / K[1, 1] for oy, _ in offs], dtype=torch.float32, device=dev)[:, None]
-        wr = wts * refp
-        n_side = len(range(-half, half + 1, stride))
-        corners = [0, n_side - 1, S - n_side, S - 1]  # the window's corners: a plane maps it to a convex shape
-        views = []
-        for rgb, Ks, T in sources:
-            gray = _gray(rgb, dev)
-            Hs, Ws = gray.shape[-2:]
-            R = torch.as_tensor(T[:3, :3], dtype=torch.float32, device=dev)
-            Rr = R @ rays  # [3, P]
-            # a window point at depth z maps to (z A_u + b_u) / (z A_z + b_z) in grid_sample's [-1, 1] units
-            su, sv = 2.0 / (Ws - 1), 2.0 / (Hs - 1)
-            rows = [Rr[i][None] + float(R[i, 0]) * ax + float(R[i, 1]) * ay for i in range(3)]  # R @ window ray
-            t = [float(v) for v in T[:3, 3]]
-            fx, fy, cx, cy = (float(v) for v in (Ks[0, 0], Ks[1, 1], Ks[0, 2], Ks[1, 2]))
-            Au = rows[0] * (fx * su) + rows[2] * (cx * su - 1)
-            Av = rows[1] * (fy * sv) + rows[2] * (cy * sv - 1)
-            bu, bv = t[0] * fx * su + t[2] * (cx * su - 1), t[1] * fy * sv + t[2] * (cy * sv - 1)
-            views.append((gray, Au, Av, rows[2], bu, bv, t[2], Rr, (fx, fy)))
-
-        def cost(D: Any, N: Any) -> Any:
-            nr = (N * rays).sum(0)
-            nrq = (nr[None] + N[0][None] * ax + N[1][None] * ay).clamp(max=-1e-4)
-            z = (D * nr)[None] / nrq  # depth of the plane on each window ray, [S, P]
-            cs = []
-            for gray, Au, Av, Az, bu, bv, bz, _, _ in views:
-                zs = z * Az + bz
-                izs = 1.0 / zs.clamp(min=1e-6)
-                gu, gv = (z * Au + bu) * izs, (z * Av + bv) * izs
-                bad = ((gu[corners].abs() > 1) | (gv[corners].abs() > 1) | (zs[corners] <= 0)).any(0)
-                smp = F.grid_sample(gray, torch.stack([gu, gv], -1)[None], mode="bilinear", padding_mode="zeros",
-                                    align_corners=True)[0, 0]
-                m = (wts * smp).sum(0)
-                sn = ((wts * smp * smp).sum(0) - m * m).clamp(min=0).sqrt()
-                c = 1 - ((wr * smp).sum(0) / sn.clamp(min=1e-6)).clamp(-1, 1)  # refp has zero weighted mean
-                cs.append(c.masked_fill(bad | (sn < 0.004) | ~textured, 2.5))
-            if len(cs) == 1:
-                return cs[0]
-            c = torch.stack(cs)
-            k = max(1, min(best_of, c.shape[0]))
-            return torch.topk(c, k, dim=0, largest=False).values.mean(0)
-
-        def face(N: Any) -> Any:  # unit normals pointing at the camera
-            N = N / N.norm(dim=0, keepdim=True).clamp(min=1e-9)
-            return N * torch.where((N * rays).sum(0) > 0, -1.0, 1.0)
-
-        rnd = 1.0 / (1.0 / hi + rand(P) * (1.0 / lo - 1.0 / hi))
+        px = _Pixels(flat, H, W, dev)
+        rays = px.at(_rays(K, H, W, dev).permute(2, 0, 1))  # [3, P]
+        win = _PmWindow(ref_rgb, K, cfg, px, dev)
+        views = [_pm_view(rgb, Ks, T, rays, win, dev) for rgb, Ks, T in sources]
+        cost = functools.partial(_pm_cost, win, views, rays, best_of)
         d0 = torch.as_tensor(np.asarray(depth0, np.float32).reshape(-1)[flat], device=dev)
-        D = torch.where(torch.isfinite(d0) & (d0 > 0), d0, rnd)
-        N = face(-rays)
-        C = cost(D, N)
-
-        def consider(D2: Any, N2: Any) -> None:
-            nonlocal D, N, C
-            C2 = cost(D2, N2)
-            b = C2 < C
-            D, N, C = torch.where(b, D2, D), torch.where(b[None], N2, N), torch.where(b, C2, C)
-
-        consider(rnd, face(-rays + 0.5 * randn(3, P)))
-        steps = [(dy, dx) for dist in cfg.pm_distances for dy, dx in ((dist, 0), (-dist, 0), (0, dist), (0, -dist))]
-        nbrs = {s: _neighbours(ys, xs, H, W, pos, *s) for s in steps}
-        for it in range(cfg.pm_iterations):
-            for s in steps:
-                q = nbrs[s]
-                Dq, Nq, rq_ = D[q], N[:, q], rays[:, q]
-                Dp = Dq * (Nq * rq_).sum(0) / (Nq * rays).sum(0).clamp(max=-1e-4)  # q's plane on p's ray
-                consider(torch.where((Dp > 0.8 * lo) & (Dp < 1.25 * hi), Dp, D), Nq)
-            sc = 0.5 ** it
-            dd = torch.exp((rand(P) * 2 - 1) * 0.1 * sc)
-            consider(D * dd, N)
-            consider(D, face(N + 0.6 * sc * randn(3, P)))
-            consider(D * dd, face(N + 0.6 * sc * randn(3, P)))
-        # ambiguity: the cost of the same plane moved along the rays by ~cfg.pm_ambiguity_px pixels of
-        # parallax in the first source view; a flat cost (stripes along the epipolar lines, no texture) is
-        # not a match however low it is
-        Rr, (fx, fy) = views[0][7], views[0][8]
-        tt = torch.as_tensor(sources[0][2][:3, 3], dtype=torch.float32, device=dev)[:, None]
-
-        def uv(Z: Any) -> Any:
-            Xs = Z[None] * Rr + tt
-            return torch.stack([Xs[0] / Xs[2].clamp(min=1e-6) * fx, Xs[1] / Xs[2].clamp(min=1e-6) * fy])
-
-        shift = (uv(D * 1.01) - uv(D)).norm(dim=0) / 0.01  # pixels per unit relative depth change
-        delta = (cfg.pm_ambiguity_px / shift.clamp(min=1e-6)).clamp(0.002, 0.2)
-        C_alt = torch.minimum(cost(D * (1 + delta), N), cost(D * (1 - delta), N))
+        D, N, C = _pm_search(cost, px, rays, d0, lo, hi, cfg, gen, dev)
+        C_alt = _pm_ambiguity(cost, D, N, views[0], sources[0][2], cfg.pm_ambiguity_px, dev)
         out_d[flat], out_c[flat], out_a[flat] = (x.cpu().numpy() for x in (D, C, C_alt))
         return out_d.reshape(H, W), out_c.reshape(H, W), out_a.reshape(H, W)
 

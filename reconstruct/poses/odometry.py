@@ -162,26 +162,34 @@ def _track_to_model(images: list[tuple[np.ndarray, np.ndarray]], Ks: np.ndarray,
     return np.stack(world_from_cam), info
 
 
-def _keyframe_graph(images: list[tuple[np.ndarray, np.ndarray]], Ks: np.ndarray,
-                    cfg: OdometryConfig) -> tuple[np.ndarray, dict[str, Any]]:
-    """Frame-to-frame and frame-to-keyframe hybrid RGB-D odometry, loop closures and a pose graph:
-    ``world_from_cam`` [F, 4, 4] of the RGB-D ``images`` (intrinsics ``Ks`` at their size) and what was measured."""
-    import open3d as o3d
+class _PairOdometry:
+    """Open3D's hybrid (depth + intensity) RGB-D odometry between two frames, its results bounded."""
 
-    H, W = images[0][1].shape
-    intr = o3d.camera.PinholeCameraIntrinsic(W, H, Ks[0, 0], Ks[1, 1], Ks[0, 2], Ks[1, 2])
-    option = o3d.pipelines.odometry.OdometryOption()
-    option.depth_max = cfg.max_depth
-    option.depth_diff_max = cfg.depth_diff_max
-    jac = o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm()
+    def __init__(self, Ks: np.ndarray, W: int, H: int, cfg: OdometryConfig) -> None:
+        import open3d as o3d
 
-    def rgbd(rgb: np.ndarray, d: np.ndarray) -> Any:
+        self.cfg = cfg
+        self.intr = o3d.camera.PinholeCameraIntrinsic(W, H, Ks[0, 0], Ks[1, 1], Ks[0, 2], Ks[1, 2])
+        self.option = o3d.pipelines.odometry.OdometryOption()
+        self.option.depth_max = cfg.max_depth
+        self.option.depth_diff_max = cfg.depth_diff_max
+        self.jac = o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm()
+
+    def rgbd(self, rgb: np.ndarray, d: np.ndarray) -> Any:
+        """Open3D's RGBD image of RGB uint8 [H, W, 3] and depth float32 [H, W] (m)."""
+        import open3d as o3d
+
         return o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(rgb), o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=cfg.max_depth,
+            o3d.geometry.Image(rgb), o3d.geometry.Image(d), depth_scale=1.0, depth_trunc=self.cfg.max_depth,
             convert_rgb_to_intensity=True)
 
-    def odo(a: Any, b: Any, init: np.ndarray, sequential: bool = False) -> tuple[bool, np.ndarray, np.ndarray]:
-        ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(a, b, intr, init, jac, option)
+    def __call__(self, a: Any, b: Any, init: np.ndarray, sequential: bool = False
+                 ) -> tuple[bool, np.ndarray, np.ndarray]:
+        """Success, the transformation [4, 4] mapping ``a``'s points into ``b``'s, and its information [6, 6]."""
+        import open3d as o3d
+
+        cfg = self.cfg
+        ok, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(a, b, self.intr, init, self.jac, self.option)
         T = rigid(np.asarray(T))
         # a 'success' that moves far from its initialisation diverged (e.g. into a wrong basin); between
         # consecutive frames the motion itself is bounded too, else a wrong step feeds the constant-velocity
@@ -191,19 +199,29 @@ def _keyframe_graph(images: list[tuple[np.ndarray, np.ndarray]], Ks: np.ndarray,
             ok = False
         return bool(ok), T, np.asarray(info)
 
+
+def _keyframe_graph(images: list[tuple[np.ndarray, np.ndarray]], Ks: np.ndarray,
+                    cfg: OdometryConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    """Frame-to-frame and frame-to-keyframe hybrid RGB-D odometry, loop closures and a pose graph:
+    ``world_from_cam`` [F, 4, 4] of the RGB-D ``images`` (intrinsics ``Ks`` at their size) and what was measured."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    H, W = images[0][1].shape
+    odo = _PairOdometry(Ks, W, H, cfg)
     n = len(images)
-    images = [rgbd(*im) for im in images]
-    graph = o3d.pipelines.registration.PoseGraph()
+    rgbd = [odo.rgbd(*im) for im in images]
+    graph = reg.PoseGraph()
     world_from_cam = [np.eye(4)]
-    graph.nodes.append(o3d.pipelines.registration.PoseGraphNode(np.eye(4)))
+    graph.nodes.append(reg.PoseGraphNode(np.eye(4)))
     keyframes = [0]
     edges = {"sequential": 0, "keyframe": 0, "keyframe_rejected": 0, "loop": 0, "failed": 0}
     velocity = np.eye(4)
     for i in progress(range(1, n), "odometry", total=n - 1):
         # frame-to-frame, initialised with constant velocity (trans maps frame i's points into frame i-1's)
-        ok, T, info = odo(images[i], images[i - 1], invert_pose(velocity), sequential=True)
+        ok, T, info = odo(rgbd[i], rgbd[i - 1], invert_pose(velocity), sequential=True)
         if not ok:
-            ok, T, info = odo(images[i], images[i - 1], np.eye(4), sequential=True)
+            ok, T, info = odo(rgbd[i], rgbd[i - 1], np.eye(4), sequential=True)
         if not ok:
             edges["failed"] += 1
             T, info = invert_pose(velocity), np.eye(6) * 1e-3
@@ -211,55 +229,83 @@ def _keyframe_graph(images: list[tuple[np.ndarray, np.ndarray]], Ks: np.ndarray,
         velocity = invert_pose(T)
         kf = keyframes[-1]
         if kf != i - 1:  # frame to keyframe: a longer baseline, less drift
-            init_k = compose(invert_pose(world_from_cam[kf]), pose)
-            ok_k, T_k, info_k = odo(images[i], images[kf], init_k)
-            corr = invert_pose(init_k) @ T_k  # it refines the chain's drift: a large change is a wrong basin
-            if ok_k and _moves_more(corr, cfg.keyframe_max_correction, 3.0):
-                ok_k = False
-                edges["keyframe_rejected"] += 1
-            if ok_k:
-                pose = compose(world_from_cam[kf], T_k)
-                graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(i, kf, T_k, info_k, uncertain=False))
-                edges["keyframe"] += 1
+            pose = _keyframe_edge(odo, rgbd, graph, edges, world_from_cam[kf], pose, i, kf)
         world_from_cam.append(pose)
-        graph.nodes.append(o3d.pipelines.registration.PoseGraphNode(pose))
-        graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(i, i - 1, T, info, uncertain=False))
+        graph.nodes.append(reg.PoseGraphNode(pose))
+        graph.edges.append(reg.PoseGraphEdge(i, i - 1, T, info, uncertain=False))
         edges["sequential"] += 1
         rel = invert_pose(world_from_cam[kf]) @ pose
         if np.linalg.norm(rel[:3, 3]) > cfg.keyframe_translation or _angle_deg(rel) > cfg.keyframe_rotation_deg:
-            # loop closures: older keyframes near this pose
-            cands = []
-            for j in keyframes[:-cfg.loop_min_gap] if len(keyframes) > cfg.loop_min_gap else []:
-                rel_j = compose(invert_pose(world_from_cam[j]), pose)
-                dist, ang = float(np.linalg.norm(rel_j[:3, 3])), _angle_deg(rel_j)
-                if dist <= cfg.loop_radius and ang <= cfg.loop_angle_deg:
-                    cands.append((dist / cfg.loop_radius + ang / cfg.loop_angle_deg, j, rel_j))
-            for _, j, rel_j in sorted(cands, key=lambda c: c[0])[:cfg.loop_max]:
-                ok_l, T_l, info_l = odo(images[i], images[j], rel_j)
-                corr = invert_pose(rel_j) @ T_l  # how far the loop moves the odometry's estimate
-                small = not _moves_more(corr, cfg.loop_max_correction, 3.0)
-                if ok_l and small and _fitness(info_l, W * H) >= cfg.min_fitness:
-                    graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(i, j, T_l, info_l, uncertain=True))
-                    edges["loop"] += 1
+            _loop_edges(odo, rgbd, graph, edges, world_from_cam, keyframes, pose, i, W * H)
             keyframes.append(i)
-    criteria = o3d.pipelines.registration.GlobalOptimizationConvergenceCriteria()
-    opt = o3d.pipelines.registration.GlobalOptimizationOption(max_correspondence_distance=0.03,
-                                                              edge_prune_threshold=0.25, reference_node=0)
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        o3d.pipelines.registration.global_optimization(
-            graph, o3d.pipelines.registration.GlobalOptimizationLevenbergMarquardt(), criteria, opt)
-    Wc = np.stack([np.asarray(node.pose) for node in graph.nodes])
-    chained = np.stack(world_from_cam)
-    path = float(np.linalg.norm(np.diff(chained[:, :3, 3], axis=0), axis=1).sum())
-    moved = float(np.linalg.norm(Wc[:, :3, 3] - chained[:, :3, 3], axis=1).max())
-    graph_state = "optimised"
-    if not np.isfinite(Wc).all() or moved > 0.2 + 0.1 * path:  # the optimisation diverged: keep the odometry
-        log.warning("pose-graph optimisation moved a camera by %.2f m (path %.2f m): rejected, keeping the "
-                    "odometry chain", moved, path)
-        Wc, graph_state = chained, "rejected (diverged)"
+    Wc, graph_state, moved = _optimise(graph, np.stack(world_from_cam))
     info = {"failed": edges["failed"], "keyframes": len(keyframes), "edges": edges, "pose_graph": graph_state,
             "max_graph_correction_m": round(moved, 4)}
     return Wc, info
+
+
+def _keyframe_edge(odo: _PairOdometry, rgbd: list[Any], graph: Any, edges: dict[str, int], kf_pose: np.ndarray,
+                   pose: np.ndarray, i: int, kf: int) -> np.ndarray:
+    """Frame ``i`` registered to keyframe ``kf`` (world_from_cam ``kf_pose``) from the chain's ``pose``: the
+    refined pose, with its edge added to ``graph``, or ``pose`` when the registration failed or moved it by more
+    than ``keyframe_max_correction`` (a wrong basin)."""
+    import open3d as o3d
+
+    init_k = compose(invert_pose(kf_pose), pose)
+    ok_k, T_k, info_k = odo(rgbd[i], rgbd[kf], init_k)
+    corr = invert_pose(init_k) @ T_k  # it refines the chain's drift: a large change is a wrong basin
+    if ok_k and _moves_more(corr, odo.cfg.keyframe_max_correction, 3.0):
+        ok_k = False
+        edges["keyframe_rejected"] += 1
+    if not ok_k:
+        return pose
+    graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(i, kf, T_k, info_k, uncertain=False))
+    edges["keyframe"] += 1
+    return compose(kf_pose, T_k)
+
+
+def _loop_edges(odo: _PairOdometry, rgbd: list[Any], graph: Any, edges: dict[str, int],
+                world_from_cam: list[np.ndarray], keyframes: list[int], pose: np.ndarray, i: int, pixels: int) -> None:
+    """Loop closures of the new keyframe ``i`` (at ``pose``): up to ``loop_max`` older keyframes near it,
+    registered and added to ``graph`` as uncertain edges when the registration moves the estimate little and
+    covers ``min_fitness`` of the ``pixels``."""
+    import open3d as o3d
+
+    cfg = odo.cfg
+    cands = []
+    for j in keyframes[:-cfg.loop_min_gap] if len(keyframes) > cfg.loop_min_gap else []:
+        rel_j = compose(invert_pose(world_from_cam[j]), pose)
+        dist, ang = float(np.linalg.norm(rel_j[:3, 3])), _angle_deg(rel_j)
+        if dist <= cfg.loop_radius and ang <= cfg.loop_angle_deg:
+            cands.append((dist / cfg.loop_radius + ang / cfg.loop_angle_deg, j, rel_j))
+    for _, j, rel_j in sorted(cands, key=lambda c: c[0])[:cfg.loop_max]:
+        ok_l, T_l, info_l = odo(rgbd[i], rgbd[j], rel_j)
+        corr = invert_pose(rel_j) @ T_l  # how far the loop moves the odometry's estimate
+        small = not _moves_more(corr, cfg.loop_max_correction, 3.0)
+        if ok_l and small and _fitness(info_l, pixels) >= cfg.min_fitness:
+            graph.edges.append(o3d.pipelines.registration.PoseGraphEdge(i, j, T_l, info_l, uncertain=True))
+            edges["loop"] += 1
+
+
+def _optimise(graph: Any, chained: np.ndarray) -> tuple[np.ndarray, str, float]:
+    """Levenberg-Marquardt on the pose graph: world_from_cam [F, 4, 4], "optimised" or (when it moved a camera by
+    more than 0.2 m + 10 % of the path of the odometry chain ``chained`` [F, 4, 4], which is kept) "rejected
+    (diverged)", and the largest move (m)."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    criteria = reg.GlobalOptimizationConvergenceCriteria()
+    opt = reg.GlobalOptimizationOption(max_correspondence_distance=0.03, edge_prune_threshold=0.25, reference_node=0)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(), criteria, opt)
+    Wc = np.stack([np.asarray(node.pose) for node in graph.nodes])
+    path = float(np.linalg.norm(np.diff(chained[:, :3, 3], axis=0), axis=1).sum())
+    moved = float(np.linalg.norm(Wc[:, :3, 3] - chained[:, :3, 3], axis=1).max())
+    if not np.isfinite(Wc).all() or moved > 0.2 + 0.1 * path:  # the optimisation diverged: keep the odometry
+        log.warning("pose-graph optimisation moved a camera by %.2f m (path %.2f m): rejected, keeping the "
+                    "odometry chain", moved, path)
+        return chained, "rejected (diverged)", moved
+    return Wc, "optimised", moved
 
 
 def _fitness(info: np.ndarray, pixels: int) -> float:

@@ -12,6 +12,7 @@ import os
 import shutil
 import sys
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -192,13 +193,77 @@ def _verified(db_path: Path, pairs: list[tuple[str, str]], min_inliers: int = 15
         db.close()
 
 
+@dataclass
+class _SfmRun:
+    """One SfM of a scan: its inputs, the keyframes chosen and the images written for pycolmap."""
+
+    session: Session
+    camera: str
+    frames: list[int]
+    workdir: Path
+    cfg: SfmConfig
+    labels: LabelSource
+    cam: Any
+    #: the camera's intrinsics [3, 3] (None: unknown)
+    K: np.ndarray | None
+    #: the photos differ in size: a camera per photo
+    mixed: bool
+    #: indices into ``frames`` of the keyframes, and how they were chosen
+    keys: list[int]
+    kinfo: dict[str, Any]
+    #: per keyframe: its full size (W, H) and the scale of the image SfM matches on (one value unless the photos
+    #: differ in size)
+    sizes: dict[int, tuple[int, int]] = field(default_factory=dict)
+    scale: dict[int, float] = field(default_factory=dict)
+    names: list[str] = field(default_factory=list)
+
+    @property
+    def s(self) -> float:
+        """The first keyframe's matching scale (the shared camera's)."""
+        return self.scale[self.keys[0]]
+
+    @property
+    def log_path(self) -> Path:
+        return self.workdir / "colmap.log"
+
+    @property
+    def threads(self) -> int:
+        return self.cfg.threads or os.cpu_count() or 2
+
+
 def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, cfg: SfmConfig,
               fcfg: FramesConfig, labels: LabelSource | None = None) -> PoseResult:
     """Poses of the scan's ``frames`` (session indices) by SfM; raises :class:`PoseRefusal` when impossible."""
-    import cv2
-    import pycolmap
+    run = _keyframes(session, camera, frames, workdir, cfg, fcfg, labels or NoLabels())
+    _write_images(run, fcfg)
+    rec, matching, loop_info, refit = _reconstruct(run)
+    if rec is None:
+        raise PoseRefusal(f"SfM registered no model from {len(run.keys)} keyframes (too little texture, overlap or "
+                          f"parallax; see {run.log_path}); " + _hint(run.cam.collection, matching))
+    rec.write(workdir / "model")
+    registered = {im.name: im for im in rec.images.values() if im.has_pose}
+    info = _model_info(run, rec, registered, matching, loop_info, refit)
+    key_of = {f"{frames[k]:06d}.png": k for k in run.keys}
+    K_full, cam_model, s = _scan_K(run, rec, registered, key_of, info)
+    T = np.full((len(frames), 4, 4), np.nan)
+    for name, im in registered.items():
+        M = np.eye(4)
+        M[:3] = im.cam_from_world().matrix()
+        T[key_of[name]] = M
+    _check_parallax(T, key_of, rec, cfg, info)
+    if run.cam.has_depth:
+        _make_metric(run, rec, registered, key_of, s, T, info)
+    info.setdefault("scale", "arbitrary (SfM); align with Sim(3) or a metric source")
+    # PnP with the shared camera for frames SfM did not register (none for photos of several sizes)
+    info["pnp_registered"] = 0 if run.mixed else _register_rest(session, camera, frames, run.keys, T, rec, registered,
+                                                                key_of, s, K_full, cam_model, run.labels)
+    return PoseResult(T, K_full if cfg.intrinsics != "fixed" else run.K, info)
 
-    labels = labels or NoLabels()
+
+def _keyframes(session: Session, camera: str, frames: list[int], workdir: Path, cfg: SfmConfig,
+               fcfg: FramesConfig, labels: LabelSource) -> _SfmRun:
+    """The inputs checked and the keyframes chosen (every photo of a collection); refuses a camera that does not
+    move."""
     n = len(frames)
     if n < 2:
         raise PoseRefusal(f"SfM needs at least 2 frames, the input has {n}; " + ALTERNATIVES)
@@ -218,152 +283,202 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         if kinfo["motion_px"] < 0.5 * max(n - 1, 1) and kinfo["motion_px"] < 5.0:
             raise PoseRefusal(f"the camera does not move (median background motion {kinfo['motion_px']} px over {n} "
                               f"frames): no parallax for SfM; " + ALTERNATIVES)
-    if workdir.exists():
-        shutil.rmtree(workdir)
-    img_dir, mask_dir = workdir / "images", workdir / "masks"
-    sizes = {k: session.frame_size(camera, frames[k]) for k in keys}
-    #: per keyframe: the scale of the image SfM matches on (one value unless the photos differ in size)
-    scale = {k: min(1.0, fcfg.match_size / max(sizes[k])) for k in keys}
-    s = scale[keys[0]]
-    names = []
-    for k in progress(keys, "SfM images", total=len(keys)):
+    return _SfmRun(session, camera, frames, workdir, cfg, labels, cam, K, mixed, keys, kinfo)
+
+
+def _write_images(run: _SfmRun, fcfg: FramesConfig) -> None:
+    """The keyframes at matching size into ``workdir/images`` (a fresh ``workdir``), and with
+    ``sfm.mask_dynamic`` their masks of the static scene into ``workdir/masks``."""
+    import cv2
+
+    session, camera, frames = run.session, run.camera, run.frames
+    if run.workdir.exists():
+        shutil.rmtree(run.workdir)
+    img_dir, mask_dir = run.workdir / "images", run.workdir / "masks"
+    run.sizes = {k: session.frame_size(camera, frames[k]) for k in run.keys}
+    run.scale = {k: min(1.0, fcfg.match_size / max(run.sizes[k])) for k in run.keys}
+    for k in progress(run.keys, "SfM images", total=len(run.keys)):
         rgb = session.rgb(camera, frames[k])
         name = f"{frames[k]:06d}.png"
-        small = cv2.resize(rgb, None, fx=scale[k], fy=scale[k], interpolation=cv2.INTER_AREA) if scale[k] < 1 else rgb
+        sk = run.scale[k]
+        small = cv2.resize(rgb, None, fx=sk, fy=sk, interpolation=cv2.INTER_AREA) if sk < 1 else rgb
         hio.write_rgb(img_dir / name, small)
-        if cfg.mask_dynamic:
-            dyn = dynamic_mask(rgb, labels.labels_for_frame(k))
+        if run.cfg.mask_dynamic:
+            dyn = dynamic_mask(rgb, run.labels.labels_for_frame(k))
             keep = cv2.resize((~dyn).astype(np.uint8) * 255, (small.shape[1], small.shape[0]),
                               interpolation=cv2.INTER_NEAREST)
             hio.write_gray(mask_dir / f"{name}.png", keep.astype(np.uint8))
-        names.append(name)
+        run.names.append(name)
+
+
+def _reconstruct(run: _SfmRun) -> tuple[Any, str, dict[str, int] | None, dict[str, Any] | None]:
+    """Features, matching and incremental mapping, pycolmap's log into ``workdir/colmap.log``: the largest model
+    (None: none), the matching used, the loop / retrieval pairs verified and the focal-length refit."""
+    import pycolmap
+
+    cfg, workdir = run.cfg, run.workdir
     db = workdir / "database.db"
     reader = pycolmap.ImageReaderOptions()
     if cfg.intrinsics != "shared":
-        reader.camera_model, reader.camera_params = _camera_params(K, cam.dist, s)
+        reader.camera_model, reader.camera_params = _camera_params(run.K, run.cam.dist, run.s)
     if cfg.mask_dynamic:
-        reader.mask_path = str(mask_dir)
+        reader.mask_path = str(workdir / "masks")
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.sift.max_num_features = cfg.max_features
-    threads = cfg.threads or os.cpu_count() or 2
-    extraction.num_threads = threads
+    extraction.num_threads = run.threads
     match_opts = pycolmap.FeatureMatchingOptions()
-    match_opts.num_threads = threads
+    match_opts.num_threads = run.threads
+    nk = len(run.keys)
     matching = cfg.matching if cfg.matching != "auto" else (
-        "exhaustive" if len(keys) <= cfg.exhaustive_max else "retrieval" if cam.collection else "sequential")
-    loop_info: dict[str, int] | None = None
+        "exhaustive" if nk <= cfg.exhaustive_max else "retrieval" if run.cam.collection else "sequential")
     pycolmap.set_random_seed(cfg.seed)
-    log_path = workdir / "colmap.log"
     # a camera per photo when the photos differ in size, one shared camera when they do not
-    camera_mode = pycolmap.CameraMode.PER_IMAGE if mixed else pycolmap.CameraMode.SINGLE
-    nk = len(keys)
-
-    blocks = max(2, -(-nk // 8))  # exhaustive matching in blocks of this many images: about 64 progress steps
-    with redirect_native_log(log_path) as terminal:
-        with watch("SfM features", nk, _log_count(log_path, r"Processed file \["), file=terminal):
-            pycolmap.extract_features(db, img_dir, image_names=names, camera_mode=camera_mode,
+    camera_mode = pycolmap.CameraMode.PER_IMAGE if run.mixed else pycolmap.CameraMode.SINGLE
+    with redirect_native_log(run.log_path) as terminal:
+        with watch("SfM features", nk, _log_count(run.log_path, r"Processed file \["), file=terminal):
+            pycolmap.extract_features(db, workdir / "images", image_names=run.names, camera_mode=camera_mode,
                                       reader_options=reader, extraction_options=extraction,
                                       device=pycolmap.Device.cpu)
-        if matching == "exhaustive":
-            exhaustive = pycolmap.ExhaustivePairingOptions()
-            exhaustive.block_size = blocks
-            with watch("SfM matching (exhaustive, blocks)", (-(-nk // blocks)) ** 2, _log_count(log_path, BLOCK_LINE),
-                       file=terminal):
-                pycolmap.match_exhaustive(db, matching_options=match_opts, pairing_options=exhaustive,
-                                          device=pycolmap.Device.cpu)
-        elif matching == "retrieval":  # unordered photos: each matched with its most similar ones
-            if cfg.vocab_tree:
-                pairing = pycolmap.VocabTreePairingOptions()
-                pairing.vocab_tree_path = cfg.vocab_tree
-                pairing.num_images = cfg.retrieval_pairs
-                with watch("SfM matching (vocabulary tree)", nk, _log_count(log_path, IMAGE_LINE), file=terminal):
-                    pycolmap.match_vocabtree(db, matching_options=match_opts, pairing_options=pairing,
-                                             device=pycolmap.Device.cpu)
-            else:
-                similar = loop_candidates(db, 0, cfg.retrieval_pairs, cfg.seed)
-                pairs = workdir / "retrieval_pairs.txt"
-                pairs.write_text("".join(f"{a} {b}\n" for a, b in similar))
-                with watch("SfM matching (retrieval, blocks)", -(-len(similar) // 50), _log_count(log_path, BLOCK_LINE),
-                           file=terminal):
-                    pycolmap.match_image_pairs(db, matching_options=match_opts, device=pycolmap.Device.cpu,
-                                               pairing_options=pycolmap.ImportedPairingOptions(
-                                                   match_list_path=str(pairs), block_size=50))
-                loop_info = {"candidates": len(similar), "verified": _verified(db, similar)}
-        else:
-            pairing = pycolmap.SequentialPairingOptions()
-            pairing.overlap = cfg.overlap
-            if cfg.vocab_tree:
-                pairing.loop_detection = True
-                pairing.vocab_tree_path = cfg.vocab_tree
-            with watch("SfM matching (sequential)", nk, _log_count(log_path, IMAGE_LINE), file=terminal):
-                pycolmap.match_sequential(db, matching_options=match_opts, pairing_options=pairing,
-                                          device=pycolmap.Device.cpu)
-            if not cfg.vocab_tree and cfg.loop_pairs > 0:
-                loops = loop_candidates(db, cfg.overlap, cfg.loop_pairs, cfg.seed)
-                if loops:
-                    pairs = workdir / "loop_pairs.txt"
-                    pairs.write_text("".join(f"{a} {b}\n" for a, b in loops))
-                    imported = pycolmap.ImportedPairingOptions(match_list_path=str(pairs), block_size=50)
-                    with watch("SfM loop pairs (blocks)", -(-len(loops) // 50), _log_count(log_path, BLOCK_LINE),
-                               file=terminal):
-                        pycolmap.match_image_pairs(db, matching_options=match_opts, pairing_options=imported,
-                                                   device=pycolmap.Device.cpu)
-                loop_info = {"candidates": len(loops), "verified": _verified(db, loops)}
-
-        def mapping(refine: bool, model_dir: Path) -> Any:
-            opts = pycolmap.IncrementalPipelineOptions()
-            opts.random_seed = cfg.seed
-            opts.num_threads = threads
-            opts.min_model_size = 3
-            opts.multiple_models = False
-            opts.ba_refine_focal_length = refine
-            opts.ba_refine_extra_params = refine
-            opts.ba_refine_principal_point = False
-            registered = [0]  # the initial pair registers two images, each next image one
-
-            def initial_pair() -> None:
-                registered[0] = max(registered[0], 2)
-
-            def next_image() -> None:
-                registered[0] += 1
-
-            with watch("SfM mapping (images registered)", nk, lambda: registered[0], file=terminal):
-                models = pycolmap.incremental_mapping(db, img_dir, model_dir, opts,
-                                                      initial_image_pair_callback=initial_pair,
-                                                      next_image_callback=next_image)
-            return max(models.values(), key=lambda r: r.num_reg_images()) if models else None
-
-        rec = mapping(cfg.intrinsics != "fixed", workdir / "model")
+        loop_info = _match(run, db, matching, match_opts, terminal)
+        rec = _mapping(run, db, cfg.intrinsics != "fixed", workdir / "model", terminal)
         refit = None
         if rec is not None and cfg.intrinsics == "known":
-            focal = float(next(iter(rec.cameras.values())).calibration_matrix()[0, 0]) / s
-            change = abs(focal / float(K[0, 0]) - 1.0)
-            if change > cfg.max_focal_change:
-                # a nearly planar scene lets BA trade focal length for depth: map again with K held
-                fixed = mapping(False, workdir / "model_fixed_k")
-                refit = {"refined_focal_px": round(focal, 2), "given_focal_px": round(float(K[0, 0]), 2),
-                         "refined_reprojection_px": round(float(rec.compute_mean_reprojection_error()), 4),
-                         "refined_registered": int(rec.num_reg_images()), "kept": "refined"}
-                if fixed is not None:
-                    refit["fixed_reprojection_px"] = round(float(fixed.compute_mean_reprojection_error()), 4)
-                    refit["fixed_registered"] = int(fixed.num_reg_images())
-                    if (fixed.num_reg_images() >= rec.num_reg_images()
-                            and refit["fixed_reprojection_px"] <= refit["refined_reprojection_px"]):
-                        rec, refit["kept"] = fixed, "fixed"
-                log.warning("SfM refined the focal length by %.0f%% (%.1f -> %.1f px); mapped again with K fixed, "
-                            "kept the %s model", 100 * change, K[0, 0], focal, refit["kept"])
-    if rec is None:
-        raise PoseRefusal(f"SfM registered no model from {len(keys)} keyframes (too little texture, overlap or "
-                          f"parallax; see {log_path}); " + _hint(cam.collection, matching))
-    rec.write(workdir / "model")
-    registered = {im.name: im for im in rec.images.values() if im.has_pose}
+            rec, refit = _refit_focal(run, db, rec, terminal)
+    return rec, matching, loop_info, refit
+
+
+def _match(run: _SfmRun, db: Path, matching: str, match_opts: Any, terminal: TextIO) -> dict[str, int] | None:
+    """Match the keyframes' features (``matching``: exhaustive, retrieval or sequential); the loop / retrieval
+    pairs' candidates and how many were verified (None when none were looked for)."""
+    import pycolmap
+
+    nk = len(run.keys)
+    if matching == "exhaustive":
+        blocks = max(2, -(-nk // 8))  # exhaustive matching in blocks of this many images: about 64 progress steps
+        exhaustive = pycolmap.ExhaustivePairingOptions()
+        exhaustive.block_size = blocks
+        with watch("SfM matching (exhaustive, blocks)", (-(-nk // blocks)) ** 2, _log_count(run.log_path, BLOCK_LINE),
+                   file=terminal):
+            pycolmap.match_exhaustive(db, matching_options=match_opts, pairing_options=exhaustive,
+                                      device=pycolmap.Device.cpu)
+        return None
+    if matching == "retrieval":  # unordered photos: each matched with its most similar ones
+        return _match_retrieval(run, db, match_opts, terminal)
+    cfg = run.cfg
+    pairing = pycolmap.SequentialPairingOptions()
+    pairing.overlap = cfg.overlap
+    if cfg.vocab_tree:
+        pairing.loop_detection = True
+        pairing.vocab_tree_path = cfg.vocab_tree
+    with watch("SfM matching (sequential)", nk, _log_count(run.log_path, IMAGE_LINE), file=terminal):
+        pycolmap.match_sequential(db, matching_options=match_opts, pairing_options=pairing,
+                                  device=pycolmap.Device.cpu)
+    if cfg.vocab_tree or cfg.loop_pairs <= 0:
+        return None
+    loops = loop_candidates(db, cfg.overlap, cfg.loop_pairs, cfg.seed)
+    if loops:
+        _match_pairs(run, db, match_opts, loops, "loop_pairs.txt", "SfM loop pairs (blocks)", terminal)
+    return {"candidates": len(loops), "verified": _verified(db, loops)}
+
+
+def _match_retrieval(run: _SfmRun, db: Path, match_opts: Any, terminal: TextIO) -> dict[str, int] | None:
+    """Unordered photos: each matched with its ``sfm.retrieval_pairs`` most similar ones (the vocabulary tree, or
+    the clip's own bag of words)."""
+    import pycolmap
+
+    cfg = run.cfg
+    if cfg.vocab_tree:
+        pairing = pycolmap.VocabTreePairingOptions()
+        pairing.vocab_tree_path = cfg.vocab_tree
+        pairing.num_images = cfg.retrieval_pairs
+        with watch("SfM matching (vocabulary tree)", len(run.keys), _log_count(run.log_path, IMAGE_LINE),
+                   file=terminal):
+            pycolmap.match_vocabtree(db, matching_options=match_opts, pairing_options=pairing,
+                                     device=pycolmap.Device.cpu)
+        return None
+    similar = loop_candidates(db, 0, cfg.retrieval_pairs, cfg.seed)
+    _match_pairs(run, db, match_opts, similar, "retrieval_pairs.txt", "SfM matching (retrieval, blocks)", terminal)
+    return {"candidates": len(similar), "verified": _verified(db, similar)}
+
+
+def _match_pairs(run: _SfmRun, db: Path, match_opts: Any, pairs: list[tuple[str, str]], file: str, what: str,
+                 terminal: TextIO) -> None:
+    """Match the image-name ``pairs`` (written to ``workdir/file``), in blocks of 50."""
+    import pycolmap
+
+    path = run.workdir / file
+    path.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+    imported = pycolmap.ImportedPairingOptions(match_list_path=str(path), block_size=50)
+    with watch(what, -(-len(pairs) // 50), _log_count(run.log_path, BLOCK_LINE), file=terminal):
+        pycolmap.match_image_pairs(db, matching_options=match_opts, pairing_options=imported,
+                                   device=pycolmap.Device.cpu)
+
+
+def _mapping(run: _SfmRun, db: Path, refine: bool, model_dir: Path, terminal: TextIO) -> Any:
+    """Incremental mapping + BA (intrinsics refined when ``refine``): the model with the most registered images,
+    or None."""
+    import pycolmap
+
+    cfg = run.cfg
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.random_seed = cfg.seed
+    opts.num_threads = run.threads
+    opts.min_model_size = 3
+    opts.multiple_models = False
+    opts.ba_refine_focal_length = refine
+    opts.ba_refine_extra_params = refine
+    opts.ba_refine_principal_point = False
+    registered = [0]  # the initial pair registers two images, each next image one
+
+    def initial_pair() -> None:
+        registered[0] = max(registered[0], 2)
+
+    def next_image() -> None:
+        registered[0] += 1
+
+    with watch("SfM mapping (images registered)", len(run.keys), lambda: registered[0], file=terminal):
+        models = pycolmap.incremental_mapping(db, run.workdir / "images", model_dir, opts,
+                                              initial_image_pair_callback=initial_pair,
+                                              next_image_callback=next_image)
+    return max(models.values(), key=lambda r: r.num_reg_images()) if models else None
+
+
+def _refit_focal(run: _SfmRun, db: Path, rec: Any, terminal: TextIO) -> tuple[Any, dict[str, Any] | None]:
+    """Known K that BA changed by more than ``sfm.max_focal_change``: a nearly planar scene lets BA trade focal
+    length for depth, so map again with K held; the model kept (the fixed one when it registers as many images
+    at no larger reprojection error) and what was compared (None: no refit)."""
+    focal = float(next(iter(rec.cameras.values())).calibration_matrix()[0, 0]) / run.s
+    K = run.K
+    change = abs(focal / float(K[0, 0]) - 1.0)  # type: ignore[index]
+    if change <= run.cfg.max_focal_change:
+        return rec, None
+    fixed = _mapping(run, db, False, run.workdir / "model_fixed_k", terminal)
+    refit = {"refined_focal_px": round(focal, 2), "given_focal_px": round(float(K[0, 0]), 2),  # type: ignore[index]
+             "refined_reprojection_px": round(float(rec.compute_mean_reprojection_error()), 4),
+             "refined_registered": int(rec.num_reg_images()), "kept": "refined"}
+    if fixed is not None:
+        refit["fixed_reprojection_px"] = round(float(fixed.compute_mean_reprojection_error()), 4)
+        refit["fixed_registered"] = int(fixed.num_reg_images())
+        if (fixed.num_reg_images() >= rec.num_reg_images()
+                and refit["fixed_reprojection_px"] <= refit["refined_reprojection_px"]):
+            rec, refit["kept"] = fixed, "fixed"
+    log.warning("SfM refined the focal length by %.0f%% (%.1f -> %.1f px); mapped again with K fixed, "
+                "kept the %s model", 100 * change, K[0, 0], focal, refit["kept"])  # type: ignore[index]
+    return rec, refit
+
+
+def _model_info(run: _SfmRun, rec: Any, registered: dict[str, Any], matching: str,
+                loop_info: dict[str, int] | None, refit: dict[str, Any] | None) -> dict[str, Any]:
+    """What the model holds (the stage's info); warns below 40 % of the keyframes registered and refuses below
+    ``sfm.min_registered_fraction``."""
+    cfg, keys = run.cfg, run.keys
     frac = len(registered) / len(keys)
     info: dict[str, Any] = {
         "keyframes": len(keys), "registered_keyframes": len(registered), "registered_fraction": round(frac, 4),
         "mean_reprojection_error_px": round(float(rec.compute_mean_reprojection_error()), 4),
         "mean_track_length": round(float(rec.compute_mean_track_length()), 3),
-        "points3D": int(rec.num_points3D()), "matching": matching, "match_scale": round(s, 4),
-        "log": str(log_path), "model": str(workdir / "model"), "blurry_frames": kinfo["blurry"],
+        "points3D": int(rec.num_points3D()), "matching": matching, "match_scale": round(run.s, 4),
+        "log": str(run.log_path), "model": str(run.workdir / "model"), "blurry_frames": run.kinfo["blurry"],
         "loop_detection": (None if matching != "sequential" else "vocab tree" if cfg.vocab_tree else
                            f"clip bag of words ({cfg.loop_pairs} per keyframe)" if cfg.loop_pairs else "off"),
         "loop_pairs": loop_info,
@@ -373,50 +488,57 @@ def sfm_poses(session: Session, camera: str, frames: list[int], workdir: Path, c
         log.warning("SfM registered only %d of %d keyframes (%.0f%%)", len(registered), len(keys), 100 * frac)
     if frac < cfg.min_registered_fraction:
         raise PoseRefusal(f"SfM registered {len(registered)} of {len(keys)} keyframes ({100 * frac:.0f}% < "
-                          f"{100 * cfg.min_registered_fraction:.0f}%); see {log_path}; "
-                          + _hint(cam.collection, matching))
-    key_of = {f"{frames[k]:06d}.png": k for k in keys}
-    # the scan's K: the shared camera's; with a camera per photo, the first registered photo's (the others are
-    # in sfm/model)
+                          f"{100 * cfg.min_registered_fraction:.0f}%); see {run.log_path}; "
+                          + _hint(run.cam.collection, matching))
+    return info
+
+
+def _scan_K(run: _SfmRun, rec: Any, registered: dict[str, Any], key_of: dict[str, int], info: dict[str, Any]
+            ) -> tuple[np.ndarray, Any, float]:
+    """The scan's K at full size [3, 3]: the shared camera's; with a camera per photo, the first registered
+    photo's (the others are in sfm/model). Also that camera's pycolmap model and its photo's matching scale."""
     first = min(registered, key=lambda name: key_of[name])
     cam_model = rec.cameras[registered[first].camera_id]
-    s = scale[key_of[first]]
+    s = run.scale[key_of[first]]
     Ks = np.asarray(cam_model.calibration_matrix(), dtype=np.float64)
     K_full = Ks.copy()
     K_full[:2] /= s
     K_full[0, 2] = (Ks[0, 2] + 0.5) / s - 0.5
     K_full[1, 2] = (Ks[1, 2] + 0.5) / s - 0.5
-    info["cameras"] = (f"one per photo ({len(set(sizes.values()))} sizes; scan K = photo "
-                       f"{frames[key_of[first]]}'s, each photo's in {workdir / 'model'})" if mixed else "one shared")
-    T = np.full((n, 4, 4), np.nan)
-    for name, im in registered.items():
-        M = np.eye(4)
-        M[:3] = im.cam_from_world().matrix()
-        T[key_of[name]] = M
-    # parallax: spread of the camera centres relative to the scene depth
-    centres = np.array([-(T[k][:3, :3].T @ T[k][:3, 3]) for k in key_of.values() if np.isfinite(T[k, 0, 0])])
+    info["cameras"] = (f"one per photo ({len(set(run.sizes.values()))} sizes; scan K = photo "
+                       f"{run.frames[key_of[first]]}'s, each photo's in {run.workdir / 'model'})" if run.mixed
+                       else "one shared")
+    return K_full, cam_model, s
+
+
+def _check_parallax(T: np.ndarray, key_of: dict[str, int], rec: Any, cfg: SfmConfig, info: dict[str, Any]) -> None:
+    """The spread of the registered camera centres relative to the scene depth into ``info["parallax"]``;
+    refuses below ``sfm.min_parallax``."""
+    posed = [k for k in key_of.values() if np.isfinite(T[k, 0, 0])]
+    centres = np.array([-(T[k][:3, :3].T @ T[k][:3, 3]) for k in posed])
     pts = np.array([p.xyz for p in rec.points3D.values()])
-    depth = np.median([np.median((pts - c) @ T[k][2, :3]) for c, k in
-                       zip(centres, [k for k in key_of.values() if np.isfinite(T[k, 0, 0])], strict=True)])
+    depth = np.median([np.median((pts - c) @ T[k][2, :3]) for c, k in zip(centres, posed, strict=True)])
     spread = float(np.linalg.norm(centres - centres.mean(0), axis=1).max())
     info["parallax"] = round(spread / max(float(depth), 1e-9), 5)
     if info["parallax"] < cfg.min_parallax:
         raise PoseRefusal(f"SfM camera centres spread {info['parallax']:.4f} x the scene depth (< {cfg.min_parallax})"
                           ": too little parallax for reliable poses; " + ALTERNATIVES)
-    if cam.has_depth:
-        scale, used = _metric_scale(session, camera, frames, rec, registered, key_of, s)
-        if scale is not None:
-            rec.transform(pycolmap.Sim3d(scale, pycolmap.Rotation3d(), np.zeros(3)))
-            rec.write(workdir / "model")
-            for k in key_of.values():
-                if np.isfinite(T[k, 0, 0]):
-                    T[k, :3, 3] *= scale
-            info["scale"] = f"metric: SfM scaled by {scale:.6g} (median sensor depth / SfM depth of {used} points)"
-    info.setdefault("scale", "arbitrary (SfM); align with Sim(3) or a metric source")
-    # PnP with the shared camera for frames SfM did not register (none for photos of several sizes)
-    info["pnp_registered"] = 0 if mixed else _register_rest(session, camera, frames, keys, T, rec, registered, key_of,
-                                                            s, K_full, cam_model, labels)
-    return PoseResult(T, K_full if cfg.intrinsics != "fixed" else K, info)
+
+
+def _make_metric(run: _SfmRun, rec: Any, registered: dict[str, Any], key_of: dict[str, int], s: float,
+                 T: np.ndarray, info: dict[str, Any]) -> None:
+    """With sensor depth: the model and the poses ``T`` (in place) scaled to metres, when enough points tell."""
+    import pycolmap
+
+    scale, used = _metric_scale(run.session, run.camera, run.frames, rec, registered, key_of, s)
+    if scale is None:
+        return
+    rec.transform(pycolmap.Sim3d(scale, pycolmap.Rotation3d(), np.zeros(3)))
+    rec.write(run.workdir / "model")
+    for k in key_of.values():
+        if np.isfinite(T[k, 0, 0]):
+            T[k, :3, 3] *= scale
+    info["scale"] = f"metric: SfM scaled by {scale:.6g} (median sensor depth / SfM depth of {used} points)"
 
 
 def _metric_scale(session: Session, camera: str, frames: list[int], rec: Any, registered: dict[str, Any],
