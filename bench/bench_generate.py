@@ -172,11 +172,11 @@ def gt_anchors(masks: dict[str, np.ndarray] | None):
         return
     orig = ClassicalTracker._prompt_mask
 
-    def prompt_mask(self, frames, p, forbid):
+    def prompt_mask(self, clip, p, forbid):
         m = masks.get(p.name)
-        if p.frame == 0 and m is not None and m.shape == (frames.h, frames.w):
+        if p.frame == 0 and m is not None and m.shape == (clip.frames.h, clip.frames.w):
             return m.copy()
-        return orig(self, frames, p, forbid)
+        return orig(self, clip, p, forbid)
 
     ClassicalTracker._prompt_mask = prompt_mask
     try:

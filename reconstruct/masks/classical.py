@@ -24,15 +24,23 @@ from hoicap.reconstruct.masks.config import MaskConfig
 from hoicap.reconstruct.masks.hands import HandIdentities, MediaPipeHands, landmark_mask, mediapipe_available
 from hoicap.reconstruct.masks.prompts import Prompt
 from hoicap.reconstruct.masks.tracker.auto import _AutoObjects
-from hoicap.reconstruct.masks.tracker.colour import grabcut_box, grabcut_points, grabcut_refine
+from hoicap.reconstruct.masks.tracker.colour import (
+    colour_hist,
+    grabcut_box,
+    grabcut_points,
+    grabcut_refine,
+    refine_joint,
+)
 from hoicap.reconstruct.masks.tracker.flow import FlowCache, Frames
-from hoicap.reconstruct.masks.tracker.plane import _above_table
+from hoicap.reconstruct.masks.tracker.plane import _above_table, ransac_plane
 from hoicap.reconstruct.masks.tracker.plate import _PLATE_OWN, _on_plate, background_plate
 from hoicap.reconstruct.masks.tracker.propagate import track_all
 from hoicap.reconstruct.masks.tracker.regions import _disc, _holes, _largest, _within
 from hoicap.reconstruct.masks.tracker.state import _Clip, _Instance
 
-__all__ = ["ClassicalTracker", "Frames"]
+#: the tracker and the public pieces callers used to import from here
+__all__ = ["ClassicalTracker", "FlowCache", "Frames", "background_plate", "colour_hist", "grabcut_box",
+           "grabcut_points", "grabcut_refine", "ransac_plane", "refine_joint"]
 
 log = get_logger("masks")
 
