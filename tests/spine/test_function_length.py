@@ -1,7 +1,8 @@
 """No function body over 80 lines: a long function is split into named steps (docs/development.md).
 
 The signature does not count (a typer command documents every option in it); the docstring does. KNOWN lists
-the functions that were longer when the rule came; each may only shrink, and leaves the list once split.
+the functions that were longer when the rule came; each may only shrink, and leaves the list once split (all
+were split in the same change: the list is empty).
 """
 
 from __future__ import annotations
@@ -13,14 +14,7 @@ ROOT = Path(__file__).resolve().parents[2]
 LIMIT = 80
 FOLDERS = ("hoicap", "capture", "reconstruct", "condition", "generate", "evaluate", "pipeline", "batch", "bench")
 #: "path:function" -> body lines when the rule came in (2026-12-22)
-KNOWN = {
-    "capture/record.py:_run": 101,
-    "reconstruct/depth/sweep.py:patchmatch": 147,
-    "reconstruct/masks/classical.py:_track_all": 224,
-    "reconstruct/masks/classical.py:_auto_objects": 128,
-    "reconstruct/poses/odometry.py:_keyframe_graph": 96,
-    "reconstruct/poses/sfm.py:sfm_poses": 223,
-}
+KNOWN: dict[str, int] = {}
 
 
 def body_lengths(path: Path) -> dict[str, int]:
