@@ -377,7 +377,11 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
     offset = "hands"
     touch = [o for t in (t for c in contacts for t in c.touches) if (o := _touch_offset(t, n, K)) is not None]
     info["touches"] = len(touch)
+    if touch:  # the touches' readings of the camera's height above the table (m): their spread
+        info["touch_offsets_m"] = [round(float(x), 4) for x in np.percentile(touch, [5, 50, 95])]
     d_touch = _lowest_supported(np.asarray(touch), cfg.touch_tol_m, max(2, int(np.ceil(0.2 * len(touch)))))
+    if d_touch is not None:  # how many of the touches agree with it (the rest read other heights)
+        info["touch_support"] = round(float(np.mean(np.abs(np.asarray(touch) - d_touch) <= cfg.touch_tol_m)), 3)
     if d_touch is not None and d_touch > d + cfg.contact_tol_m:
         # the touched objects stand below the hands' lowest points: the hands hovered, never rested
         info["hover_m"] = round(d_touch - d, 4)
@@ -386,8 +390,21 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
         rmse = float(np.sqrt(np.mean(np.square(tt[np.abs(tt - d) <= cfg.touch_tol_m] - d))))
     else:
         info["offset"] = "the hands' lowest points (1st percentile of their heights)"
+    info["hands_above_mm"] = _lowest_per_frame_mm(P @ n + d, frame_of)
     source = f"{orient}+{offset}"
     return TablePlane(n, d, source, rmse, int(on.sum()), n_frames, info)
+
+
+def _lowest_per_frame_mm(heights: np.ndarray, frame_of: np.ndarray) -> list[float]:
+    """How far above the plane the hands come down on each frame: the 5th, 50th and 95th percentile over the
+    frames of each frame's lowest hand-point height (mm; ``heights`` [N] m of the sampled hand points, their
+    frame index ``frame_of`` [N]). Hands that rest give a low median; hands that hover, or a height that is
+    off, a high one; a wide spread is hand-lift's depth noise."""
+    order = np.argsort(frame_of, kind="stable")
+    f, h = frame_of[order], heights[order]
+    starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
+    lowest = np.minimum.reduceat(h, starts)
+    return [round(float(x) * 1000, 1) for x in np.percentile(lowest, [5, 50, 95])]
 
 
 def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None, K: np.ndarray,

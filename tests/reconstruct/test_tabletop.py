@@ -75,6 +75,12 @@ def test_plane_from_synthetic_contacts_is_the_true_plane():
     assert plane.source == "edges+touches"  # the hands hovered: the touched object's foot set the height
     assert np.degrees(np.arccos(plane.normal @ n)) < 1.0
     assert abs(plane.offset - d) < 0.01
+    # the evidence, for the manifest: the touches' readings of the height, and how far the hands came down
+    lo, mid, hi = plane.info["touch_offsets_m"]
+    assert lo <= mid <= hi and abs(mid - d) < 0.01 and plane.info["touch_support"] > 0.9
+    hover = 0.04 + 0.03 * np.sin(np.arange(20) / 3)  # each frame's lowest hand point is at least this high
+    lo, mid, hi = plane.info["hands_above_mm"]
+    assert lo <= mid <= hi and 5.0 < mid < 80.0 and lo > 1000 * hover.min() - 10
     # without the touches, the hands' lowest points bound the table from above
     no_touch = [tt.FrameContacts(c.hand, [], c.edges) for c in contacts]
     p2 = tt.fit_table(no_touch, K, TableConfig())
