@@ -22,6 +22,7 @@ import numpy as np
 
 from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS, LABEL_LEFT_HAND, LABEL_RIGHT_HAND
 from hoicap.log import get_logger, progress
+from hoicap.reconstruct.masks.auto_checks import body_behind_wrists
 from hoicap.reconstruct.masks.config import MaskConfig
 from hoicap.reconstruct.masks.hands import HandIdentities, MediaPipeHands, landmark_mask, mediapipe_available
 from hoicap.reconstruct.masks.prompts import Prompt
@@ -1143,6 +1144,8 @@ class ClassicalTracker:
             return "tracked: enters from the border"  # the arm, the sleeve, the clothes
         if arm_px > _ARM_MAX * total:
             return "tracked: along the forearm"
+        if landmarks is not None and body_behind_wrists(tracked, maps, label, landmarks, sample):
+            return "tracked: the body behind the wrists"  # the torso, a sleeve, the lap
         log.debug("automatic object %d: skin %.2f, plate %.2f", label, skin_px / total, plate_px / total)
         if plate_px > _PLATE_OBJECT * total:
             return "tracked: mostly the background plate"
