@@ -12,6 +12,7 @@ import numpy as np
 
 from hoicap.conventions import LABEL_LEFT_HAND, LABEL_RIGHT_HAND
 from hoicap.log import get_logger
+from hoicap.reconstruct.masks.auto_checks import body_behind_wrists
 from hoicap.reconstruct.masks.config import HandConfig
 from hoicap.reconstruct.masks.hands import landmark_mask
 from hoicap.reconstruct.masks.tracker.colour import _bin_index, colour_hist, grabcut_refine
@@ -317,6 +318,8 @@ class _AutoObjects:
             return "tracked: enters from the border"  # the arm, the sleeve, the clothes
         if arm_px > _ARM_MAX * total:
             return "tracked: along the forearm"
+        if landmarks is not None and body_behind_wrists(tracked, maps, label, landmarks, sample):
+            return "tracked: the body behind the wrists"  # the torso, a sleeve, the lap
         log.debug("automatic object %d: skin %.2f, plate %.2f", label, skin_px / total, plate_px / total)
         if plate_px > _PLATE_OBJECT * total:
             return "tracked: mostly the background plate"
