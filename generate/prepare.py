@@ -171,7 +171,8 @@ def prepare_scans(out_dir: str | Path, presets: tuple[str, ...], seeds: range | 
     import hoicap
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.condition.gt_eval import gt_box_prompts
-    from hoicap.condition.scan import ScanOptions, run_scan
+    from hoicap.pipeline.options import ScanOptions
+    from hoicap.pipeline.scan import run_scan
 
     out_dir = Path(out_dir)
     work = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="hoicap-scans-"))

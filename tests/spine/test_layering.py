@@ -18,6 +18,10 @@ ORDER = ["capture", "reconstruct", "condition", "generate"]
 STAGES = [*ORDER, "evaluate"]
 PIPELINE = "pipeline"
 BATCH = "batch"
+#: the one file of a stage that may run the pipeline: the generator's training-data recipe
+#: (``python -m hoicap.generate.prepare --scan-seeds``) makes clips by scanning synthetic captures with
+#: ``run_scan``, as a user would; the generator itself (model, sampler, training) never imports it
+RECIPES = {"generate/prepare.py": {PIPELINE}}
 #: the folders above the stages and what each may import
 ABOVE = {PIPELINE: {*STAGES, PIPELINE}, BATCH: {*STAGES, PIPELINE, BATCH}}
 
@@ -52,7 +56,7 @@ def violations() -> list[str]:
     bad = []
     for stage in (*STAGES, *ABOVE):
         for path in (ROOT / stage).rglob("*.py"):
-            extra = _imported_stages(path) - _allowed(stage)
+            extra = _imported_stages(path) - _allowed(stage) - RECIPES.get(path.relative_to(ROOT).as_posix(), set())
             if extra:
                 bad.append(f"{path.relative_to(ROOT)} imports later/other stages {sorted(extra)}")
     for path in (ROOT / "hoicap").rglob("*.py"):
