@@ -89,8 +89,8 @@ def scan_command(
                                                "TACO egocentric) or a session folder.")],
     output: Annotated[Path | None, typer.Option("--output", "-o", help="Scan folder (default ./<input name>_scan); "
                                                 "a rerun resumes it.")] = None,
-    depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned.")
-                     ] = "auto",
+    depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned, "
+                                            "import.")] = "auto",
     poses: Annotated[str, typer.Option(help="Pose source: auto, sfm, rgbd-odometry, rig, session.")] = "auto",
     masks: Annotated[str, typer.Option(help="Masks: auto (= classical), classical, sam2, none, a folder of "
                                             "<frame>.png label maps, or gt (a synthetic session's ground truth; "
@@ -114,6 +114,12 @@ def scan_command(
                                                                          "is a photo collection (name order).")
                          ] = None,
     device: Annotated[str, typer.Option(help="Plane-sweep device: auto, cpu, cuda.")] = "auto",
+    depth_from: Annotated[str | None, typer.Option("--depth-from", help="--depth import: a folder of per-frame "
+                                                                        "depth from any model (.png mm, .npy, "
+                                                                        ".npz); implies --depth import.")] = None,
+    depth_kind: Annotated[str | None, typer.Option("--depth-kind", help="What --depth-from holds: metric, relative "
+                                                                        "or inverse-relative (default metric).")
+                          ] = None,
     depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs on the images resized to "
                                                                   "this long side (pixels); 0 = dense at full "
                                                                   "resolution (slow on a CPU).")] = DEPTH_MAX_SIZE,
@@ -153,7 +159,7 @@ def scan_command(
     rmin = 0.0 if confidence_mode == "percentile" else min_confidence
     overrides = reconstruct_overrides(depth=depth, poses=poses, fps=fps, max_frames=max_frames, camera=camera,
                                       min_confidence=rmin, max_points=max_points, device=device,
-                                      depth_size=depth_size)
+                                      depth_size=depth_size, depth_from=depth_from, depth_kind=depth_kind)
     opts = ScanOptions(masks=masks, prompts=tuple(object or ()), objects=objects, hands=hands, mirrored=mirrored,
                        sam2_checkpoint=str(sam2_checkpoint) if sam2_checkpoint else None, report=report)
     summary = run_scan(input, output, reconstruct=overrides, condition=ccfg, options=opts,

@@ -344,7 +344,8 @@ def reconstruct_overrides(**kw: Any) -> dict[str, Any]:
     """CLI values -> dotted ReconstructConfig overrides (None = keep the default)."""
     keys = {"depth": "depth.source", "poses": "poses.source", "fps": "frames.fps", "max_frames": "frames.max_frames",
             "camera": "camera", "min_confidence": "points.min_confidence", "max_points": "points.max_points",
-            "device": "depth.sweep.device", "depth_size": "depth.max_size"}
+            "device": "depth.sweep.device", "depth_size": "depth.max_size", "depth_from": "depth.imported.folder",
+            "depth_kind": "depth.imported.kind"}
     return {keys[k]: v for k, v in kw.items() if v is not None}
 
 

@@ -76,6 +76,8 @@ def choose_depth(cfg: ReconstructConfig, session: Session, camera: str, pose_sou
         return "none", mixed
     if req != "auto":
         return req, "requested"
+    if cfg.depth.imported.folder:
+        return "import", f"--depth-from {cfg.depth.imported.folder}: the given maps ({cfg.depth.imported.kind})"
     if cam.has_depth:
         return "sensor", "the session has a depth stream"
     if _is_rig(session):

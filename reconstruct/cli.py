@@ -18,8 +18,17 @@ def reconstruct_command(
     output: Annotated[Path, typer.Option("--output", "-o", help="Scan folder to write (created; resumed when it "
                                                                  "holds a scan of the same frames).")],
     depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned, "
-                                            "none (poses only). auto picks per input and records why in the "
-                                            "manifest.")] = "auto",
+                                            "import (--depth-from), none (poses only). auto picks per input and "
+                                            "records why in the manifest.")] = "auto",
+    depth_from: Annotated[str, typer.Option("--depth-from", help="--depth import: a folder of per-frame depth from "
+                                                                 "any model (<frame>.png uint16 mm, .npy m or model "
+                                                                 "values, .npz; optional confidence/); implies "
+                                                                 "--depth import under auto.")] = "",
+    depth_kind: Annotated[str, typer.Option("--depth-kind", help="What --depth-from holds: metric (m), relative "
+                                                                 "(depth up to scale) or inverse-relative (affine-"
+                                                                 "invariant inverse depth, e.g. Depth Anything V2); "
+                                                                 "one scale (+ shift) per clip is fitted to the "
+                                                                 "scan's metric clues.")] = "metric",
     depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs run on the images resized "
                                                                   "to this long side (pixels), the depth brought "
                                                                   "back to the frame size; 0 = dense at full "
@@ -91,7 +100,8 @@ def reconstruct_command(
         "fps": ("frames.fps", fps), "max_frames": ("frames.max_frames", max_frames), "camera": ("camera", camera),
         "min_confidence": ("points.min_confidence", min_confidence), "max_points": ("points.max_points", max_points),
         "device": ("depth.sweep.device", device), "depth_size": ("depth.max_size", depth_size),
-        "matching": ("poses.sfm.matching", matching)}, ctx, from_file=config is not None))
+        "matching": ("poses.sfm.matching", matching), "depth_from": ("depth.imported.folder", depth_from),
+        "depth_kind": ("depth.imported.kind", depth_kind)}, ctx, from_file=config is not None))
     out = run(input, output, cfg, overwrite=overwrite, intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps,
               wait=wait)
     typer.echo(str(out))

@@ -13,7 +13,12 @@ from hoicap.conventions import CONFIDENCE_THRESHOLD, MAX_POINTS_PER_FRAME
 from hoicap.errors import InputError
 
 POSE_SOURCES = ("auto", "sfm", "rgbd-odometry", "rig", "session")
-DEPTH_SOURCES = ("auto", "sensor", "rig-mvs", "video-mvs", "hand-lift", "learned", "sfm-points", "none")
+DEPTH_SOURCES = ("auto", "sensor", "rig-mvs", "video-mvs", "hand-lift", "learned", "import", "sfm-points", "none")
+#: what imported / learned depth holds: metric depth (m), depth up to one scale, affine-invariant inverse depth
+DEPTH_KINDS = ("metric", "relative", "inverse-relative")
+#: where the per-clip metric fit takes its clues from
+FIT_CLUES = ("sensor", "sfm", "hand-lift")
+FIT_MODELS = ("auto", "scale", "scale-shift", "none")
 SFM_MATCHING = ("auto", "sequential", "exhaustive", "retrieval")
 #: image-based depth (rig-mvs, video-mvs) runs with the long side at most this (pixels) by default
 DEPTH_MAX_SIZE = 640
@@ -296,6 +301,61 @@ class LearnedConfig:
 
 
 @dataclass(frozen=True)
+class MetricFitConfig:
+    """One scale (+ shift, for inverse-relative depth) per clip fitted to the scan's metric clues
+    (:mod:`hoicap.reconstruct.depth.metric_fit`; imported and learned depth)."""
+
+    #: 'auto' (inverse-relative: 'scale-shift'; relative, and metric when there are clues: 'scale'; metric without
+    #: clues: 'none'), 'scale' (y = a p), 'scale-shift' (y = a p + b), 'none' (as given: metric depth only);
+    #: y = 1/z for inverse-relative depth, z otherwise; p the model's value
+    model: str = "auto"
+    #: the clues used when the scan has them: the session's depth, the SfM points, hand-lift hand depth
+    clues: tuple[str, ...] = FIT_CLUES
+    #: per-frame correction of the clip's map (log depth ratio to the frame's clues), smoothed by a Gaussian of
+    #: this sigma (seconds) and shrunk towards none by ``frame_prior`` frames' worth of evidence; 0 = one map
+    smooth_s: float = 0.0
+    frame_prior: float = 1.0
+    #: scale-shift: a Gaussian prior b ~ N(0, (shift_prior_sd x the clues' median y)^2) on the shift, for fits
+    #: that only hands determine (their depths span a narrow range; each clue counts as one observation); 0 = none
+    shift_prior_sd: float = 0.5
+    #: hand-lift pixels with at least this confidence are clues; each hand-frame weighs its confidence in total
+    hand_min_confidence: float = 0.3
+    #: at most this many clue samples per frame and source (a regular subsample)
+    samples_per_frame: int = 1500
+    #: confidence: exp(-ln2 x e / residual_half), e = the frame's median relative clue residual (else the clip's)
+    residual_half: float = 0.07
+    #: confidence 0 within ``edge_px`` pixels of a relative depth jump larger than this (0 = off): blurred model
+    #: depth mixes foreground and background there
+    edge_tol: float = 0.05
+    edge_px: int = 2
+
+    def __post_init__(self) -> None:
+        _check_choice("depth.fit.model", self.model, FIT_MODELS)
+        for c in self.clues:
+            _check_choice("depth.fit.clues", c, FIT_CLUES)
+        if min(self.smooth_s, self.frame_prior, self.shift_prior_sd, self.edge_tol, self.edge_px) < 0:
+            raise InputError("depth.fit.smooth_s, frame_prior, shift_prior_sd, edge_tol and edge_px must be >= 0")
+        if not 0 <= self.hand_min_confidence <= 1 or self.residual_half <= 0 or self.samples_per_frame < 10:
+            raise InputError("depth.fit.hand_min_confidence must be in [0, 1], residual_half > 0, "
+                             "samples_per_frame >= 10")
+
+
+@dataclass(frozen=True)
+class ImportDepthConfig:
+    """``--depth import``: per-frame depth from another model's output (:mod:`hoicap.reconstruct.depth.imported`)."""
+
+    #: the folder: <frame>.png (uint16 mm), .npy (float, m for metric) or .npz ('depth', optional 'confidence');
+    #: optional confidence in FOLDER/confidence/<same name>; frames matched by the number in the name, else order
+    folder: str = ""
+    #: 'metric' (m), 'relative' (depth up to one scale) or 'inverse-relative' (affine-invariant inverse depth,
+    #: e.g. Depth Anything V2's relative output)
+    kind: str = "metric"
+
+    def __post_init__(self) -> None:
+        _check_choice("--depth-kind", self.kind, DEPTH_KINDS)
+
+
+@dataclass(frozen=True)
 class TableConfig:
     """The table plane and object placement of ``depth.objects = 'table'`` (hand-lift; docs/reconstruct.md)."""
 
@@ -360,6 +420,10 @@ class DepthConfig:
     #: "Objects without depth"), 'none' gives depth to the hands only
     objects: str = "table"
     table: TableConfig = field(default_factory=TableConfig)
+    #: --depth import: the folder and what it holds
+    imported: ImportDepthConfig = field(default_factory=ImportDepthConfig)
+    #: the per-clip metric fit of imported and learned depth
+    fit: MetricFitConfig = field(default_factory=MetricFitConfig)
 
     def __post_init__(self) -> None:
         _check_choice("--depth", self.source, DEPTH_SOURCES)

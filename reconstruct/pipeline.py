@@ -151,7 +151,7 @@ def _run(input: str | Path, out: Path, cfg: ReconstructConfig, overwrite: bool, 
             meaning = f"hands: {meaning}; {MEANING}"
         return {"source": depth_src, "why": depth_why, "confidence_meaning": meaning}, info
     rerun = _stage(w, "depth", {"source": depth_src, "requested": cfg.depth.source, **_depth_cfg(cfg, depth_src)},
-                   rerun, depth, ["poses"], outputs=("depth", "confidence"))
+                   rerun, depth, ["poses"], _depth_inputs(cfg, depth_src), outputs=("depth", "confidence"))
 
     def points() -> tuple[dict, dict]:
         mode, why = _consistency_mode(cfg, session, camera, depth_src, pose_src)
@@ -278,10 +278,17 @@ def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
         return {"sweep": as_dict(cfg.depth.sweep), "max_size": cfg.depth.max_size}
     if src == "learned":
         return {"learned": as_dict(cfg.depth.learned)}
+    if src == "import":
+        return {"imported": as_dict(cfg.depth.imported), "fit": as_dict(cfg.depth.fit)}
     if src == "hand-lift":
         return {"objects": cfg.depth.objects, **({"table": as_dict(cfg.depth.table)} if cfg.depth.objects == "table"
                                                  else {})}
     return {}
+
+
+def _depth_inputs(cfg: ReconstructConfig, src: str) -> Any:
+    """What the depth stage reads besides the scan: the imported folder's identity (a changed file reruns it)."""
+    return path_identity(Path(cfg.depth.imported.folder)) if src == "import" and cfg.depth.imported.folder else None
 
 
 def _run_poses(src: str, cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], out: Path,
@@ -411,6 +418,10 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
 
             it, placed = place_on_table(it, labels.labels_for_frame, np.asarray(w.doc.K), w.cam_from_world,
                                         cfg.depth.table, info)
+    elif src == "import":
+        from hoicap.reconstruct.depth.imported import imported_depth
+
+        it = imported_depth(session, camera, sel, cfg.depth, w, labels, info)
     elif src == "learned":
         from hoicap.reconstruct.depth.learned import learned_depth
 

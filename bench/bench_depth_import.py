@@ -1,0 +1,146 @@
+"""Benchmark of ``--depth import`` with the per-clip metric fit (a measurement, not a test).
+
+Synthetic one-camera RGB captures (static, and hand-held moving: SfM poses), presets with hands and objects,
+seeds no test uses (default 501). No depth model runs here: a stand-in
+(:func:`hoicap.reconstruct.depth.imported.simulate_model_output`) passes the rendered depth through a random map
+(inverse-relative: ``d = alpha / z + beta`` drawn per clip; metric: ``(1 + e) z``, e ~ N(0, 5 %)), a per-frame
+jitter of that map (2 %), Gaussian noise (1 % of the median) and a 1 px blur, and writes it as ``.npy``
+(relative) or 16-bit PNG mm (metric). The masks folder holds the GT label maps and GT hand landmarks with
+MediaPipe-sized noise (:class:`hoicap.reconstruct.depth.handlift.LandmarkNoise`): hand-lift gives the metric
+clue (a static camera has no other), SfM points the shape for a moving one. Per run: the median distance (mm)
+of the clip's hand / object points (confidence >= 0.5) to the GT surface (after the scan-to-GT alignment:
+the first pose for a static camera, Sim(3) on the camera centres for a moving one), the fitted depth's scale
+error on the labelled pixels (median of fitted / true depth of the noise-free map, times the metres per scan
+unit the hand clues measured when the scan has SfM units), the fit's residual and seconds per frame.
+
+Usage: ``python bench/bench_depth_import.py [--presets pour,lift] [--paths static,handheld] [--seed 501]
+[--kinds inverse-relative,metric] [--frames 49] [--size 320x240] [--smooth 0]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def prepare(cap: Path, root: Path, kind: str, seed: int) -> tuple[Path, Path, dict]:
+    """The masks folder (GT labels + noisy GT landmarks) and the stand-in depth folder of capture ``cap``."""
+    import cv2
+
+    from hoicap.formats.session import Session
+    from hoicap.reconstruct.depth import handlift as hl
+    from hoicap.reconstruct.depth.imported import simulate_model_output
+    from hoicap.reconstruct.masks.result import MaskTrack
+
+    s = Session.read(cap)
+    gt, F = s.gt, s.num_frames("cam0")
+    l2, l3, sc = hl.gt_landmarks(gt, "cam0", list(range(F)), hl.LandmarkNoise(), seed=seed)
+    maps = np.stack([gt.masks("cam0", k) for k in range(F)]).astype(np.uint8)
+    masks = root / "masks"
+    MaskTrack(maps, dict(gt.label_names), [f"{k:06d}" for k in range(F)], l2.astype(np.float32),
+              l3.astype(np.float32), sc.astype(np.float32), [{} for _ in range(F)], {}).save(masks)
+    depth = [gt.depth("cam0", k) for k in range(F)]
+    out, truth = simulate_model_output(depth, kind, seed=seed)
+    folder = root / "depth"
+    folder.mkdir()
+    for k, d in enumerate(out):
+        if kind == "metric":
+            cv2.imwrite(str(folder / f"{k:06d}.png"), np.clip(np.rint(d * 1000), 0, 65535).astype(np.uint16))
+        else:
+            np.save(folder / f"frame_{k:04d}.npy", d)
+    return masks, folder, truth
+
+
+def measure(cap: Path, scan_dir: Path, kind: str, truth: dict) -> dict:
+    """Median hand / object point distances to the GT surface (mm), scale error (%), fit residual."""
+    from hoicap.formats.scan import Scan
+    from hoicap.formats.session import Session
+    from hoicap.geometry import transform_points
+    from hoicap.reconstruct.gt_eval import gt_from_scan
+    from hoicap.reconstruct.metrics import surface_distance
+
+    s, scan = Session.read(cap), Scan.read(scan_dir)
+    gt = s.gt
+    sel = [int(n) for n in scan.frame_names]
+    T, _ = gt_from_scan(scan, gt.cam_from_world("cam0")[sel])
+    dist: dict[str, list[np.ndarray]] = {"hands": [], "objects": []}
+    for k, i in enumerate(sel):
+        p = scan.points(k)
+        ok = p.confidence >= 0.5
+        xyz, lab = transform_points(T, p.xyz[ok]), p.labels[ok]
+        g, gl = gt.points(i)
+        gn = gt.normals(i)
+        for lv in np.unique(lab):
+            if lv == 0 or not (gl == lv).any():
+                continue
+            d = surface_distance(xyz[lab == lv], g[gl == lv], gn[gl == lv])
+            dist["hands" if lv in (1, 2) else "objects"].append(d)
+    fit = scan.stages["depth"].info["metric_fit"]
+    a, b, mf = fit["a"], fit["b"], fit.get("metric_factor", 1.0)
+    ratios, obj = [], []
+    for i in sel:  # the fitted map on the noise-free model values vs the truth, labelled pixels
+        z = gt.depth("cam0", i)
+        on = (gt.masks("cam0", i) > 0) & np.isfinite(z)
+        if not on.any():
+            continue
+        zt = z[on]
+        if kind == "inverse-relative":
+            zhat = 1.0 / (a * (truth["alpha"] / zt + truth["beta"]) + b)
+        else:
+            zhat = a * truth["alpha"] * zt
+        ratios.append(zhat * mf / zt)
+        obj.append(gt.masks("cam0", i)[on] >= 3)
+    r, o = np.concatenate(ratios), np.concatenate(obj)
+    med = {k: float(np.median(np.concatenate(v))) * 1000 if v else float("nan") for k, v in dist.items()}
+    return {"hands_mm": med["hands"], "objects_mm": med["objects"], "scale_err_pct": (float(np.median(r)) - 1) * 100,
+            "scale_err_hands_pct": (float(np.median(r[~o])) - 1) * 100 if (~o).any() else float("nan"),
+            "scale_err_objects_pct": (float(np.median(r[o])) - 1) * 100 if o.any() else float("nan"),
+            "residual": fit["residual_median_rel"], "units": fit["units"][:24],
+            "seconds_per_frame": scan.stages["depth"].info["seconds_per_frame"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", default="pour,lift")
+    ap.add_argument("--paths", default="static,handheld")
+    ap.add_argument("--kinds", default="inverse-relative,metric")
+    ap.add_argument("--seed", type=int, default=501)
+    ap.add_argument("--frames", type=int, default=49)
+    ap.add_argument("--size", default="320x240")
+    ap.add_argument("--smooth", type=float, default=None, help="depth.fit.smooth_s (default: the config's)")
+    args = ap.parse_args()
+    from hoicap.capture.synthetic.cache import cached_capture
+    from hoicap.reconstruct.pipeline import run
+
+    rows = []
+    for path in args.paths.split(","):
+        for preset in args.presets.split(","):
+            cap = cached_capture(preset, cameras=1, camera_path=path, frames=args.frames, size=args.size,
+                                 seed=args.seed)
+            for kind in args.kinds.split(","):
+                with tempfile.TemporaryDirectory(prefix="bench-import-") as tmp:
+                    masks, folder, truth = prepare(cap, Path(tmp), kind, args.seed)
+                    cfg: dict = {"masks": str(masks), "depth": {"source": "import", "imported": {
+                        "folder": str(folder), "kind": kind}}}
+                    if args.smooth is not None:
+                        cfg["depth"]["fit"] = {"smooth_s": args.smooth}
+                    t0 = time.perf_counter()
+                    run(cap, Path(tmp) / "scan", cfg)
+                    row = {"path": path, "preset": preset, "kind": kind, **measure(cap, Path(tmp) / "scan", kind,
+                                                                                   truth),
+                           "run_s": round(time.perf_counter() - t0, 1)}
+                rows.append(row)
+                print({k: round(v, 3) if isinstance(v, float) else v for k, v in row.items()}, flush=True)
+    for key in ("hands_mm", "objects_mm"):
+        vals = [r[key] for r in rows if np.isfinite(r[key])]
+        print(f"{key}: median {np.median(vals):.2f}, max {np.max(vals):.2f} over {len(vals)} runs")
+    print(f"|scale error| %: median {np.median([abs(r['scale_err_pct']) for r in rows]):.2f}, "
+          f"max {np.max([abs(r['scale_err_pct']) for r in rows]):.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,392 @@
+"""One metric map per clip for relative (or slightly wrong metric) depth, fitted robustly to the scan's clues.
+
+A model's value ``p`` per pixel (imported maps, Depth Anything) becomes depth by one map for the whole clip:
+``y = a p (+ b)``, ``y = 1/z`` for inverse-relative depth (affine-invariant, as Depth Anything V2 relative), ``y
+= z`` for depth up to scale (and metric depth with a small scale error). The clues (:class:`Clue`) are metric
+or scan-unit depth samples of some frames' pixels:
+
+- ``sensor``: the session's depth (metric);
+- ``sfm``: the SfM points projected into each posed frame (the scan's units: metric only when SfM was scaled
+  by a sensor; samples on hand / object masks dropped: the points lie behind them);
+- ``hand-lift``: the hand-lift depth on the hand masks (metric: MediaPipe's world landmarks + PnP,
+  :mod:`hoicap.reconstruct.depth.handlift`), its pixels with confidence >= ``hand_min_confidence``.
+
+Each clue (one source, one frame, one hand) weighs its confidence in total, however many pixels it has, so a
+big hand does not outvote a small one; a hand is fitted as one sample (its median value and depth,
+:data:`AGGREGATED`). The fit minimises the relative residual ``(a p + b) / y - 1`` by
+iteratively reweighted least squares (Cauchy weights at 2.5 robust standard deviations); a Gaussian prior
+``b ~ N(0, (shift_prior_sd x median y)^2)`` keeps the shift finite where the clues do not determine it.
+Units: the depth must be in the poses' units
+(the points stage puts it into the world with them). With scan-unit clues (SfM of an RGB video: arbitrary
+scale) the map is fitted to them and the metric clues only measure the factor from scan units to metres
+(recorded, not applied); otherwise the map is fitted to the metric clues and the depth is metric.
+Optionally (``smooth_s`` > 0) each frame gets a correction of the clip's map: its clues' median log depth
+ratio, Gaussian-smoothed over time and shrunk towards none by ``frame_prior`` frames' worth of evidence.
+
+Confidence of the fitted depth, per pixel (:meth:`ClipFit.confidence`): ``exp(-ln 2 x sqrt(e^2 + u^2) /
+residual_half)``, ``e`` the frame's median relative clue residual after the fit (the clip's where the frame has
+no clue), ``u`` the map's relative standard error at the pixel's model value (from the fit's covariance, each
+clue one observation: low where the clues are, growing away from their depths when only hands over a narrow
+depth range determine the shift), 0 within ``edge_px`` pixels of a relative depth jump above ``edge_tol`` (a
+blurred map mixes foreground and background).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hoicap.conventions import HAND_LABELS
+from hoicap.errors import InputError, MissingDependencyError
+from hoicap.log import get_logger
+from hoicap.reconstruct.config import MetricFitConfig
+
+log = get_logger("reconstruct")
+
+
+#: clues fitted as one sample each (their median model value and depth): a lifted hand's depth is right as a
+#: whole, while its shape (capsules around the bones) differs from the true surface pixel by pixel, and would
+#: tilt the shift
+AGGREGATED = ("hand-lift",)
+
+
+@dataclass(frozen=True)
+class Clue:
+    """Depth samples of one frame from one source: pixel rows ``v`` and columns ``u`` [N] (int), depth ``z``
+    [N] (m when ``metric``, else the scan's units) and the clue's total ``weight``."""
+
+    source: str
+    metric: bool
+    k: int
+    v: np.ndarray
+    u: np.ndarray
+    z: np.ndarray
+    weight: float = 1.0
+
+
+def resolve_model(kind: str, cfg: MetricFitConfig, has_clues: bool) -> str:
+    """The fit model ('scale', 'scale-shift' or 'none') for depth of ``kind`` under ``cfg.model``."""
+    if cfg.model != "auto":
+        if cfg.model == "none" and kind != "metric":
+            raise InputError(f"depth.fit.model=none keeps the depth as given: only for metric depth, not {kind!r}")
+        return cfg.model
+    if kind == "inverse-relative":
+        return "scale-shift"
+    if kind == "relative":
+        return "scale"
+    return "scale" if has_clues else "none"
+
+
+def _subsample(n: int, m: int) -> np.ndarray:
+    return np.arange(n) if n <= m else np.linspace(0, n - 1, m).astype(int)
+
+
+def sensor_clues(depths: Callable[[int], np.ndarray], F: int, m: int) -> list[Clue]:
+    """``sensor``: every frame's valid depth pixels (m), a regular subsample of at most ``m``."""
+    out = []
+    for k in range(F):
+        d = depths(k)
+        v, u = np.nonzero(np.isfinite(d) & (d > 0))
+        s = _subsample(len(v), m)
+        if len(s) >= 10:
+            out.append(Clue("sensor", True, k, v[s], u[s], d[v[s], u[s]].astype(np.float64)))
+    return out
+
+
+def sfm_clues(points: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray, size: tuple[int, int],
+              labels: Callable[[int], np.ndarray | None], metric: bool, m: int) -> list[Clue]:
+    """``sfm``: the SfM points [P, 3] projected into each posed frame (``size`` = (W, H)); samples on labelled
+    pixels (hands, objects: in front of the static points) dropped."""
+    from hoicap.geometry import project_points
+
+    W, H = size
+    out = []
+    for k, T in enumerate(cam_from_world):
+        if not np.isfinite(T).all():
+            continue
+        uv, z = project_points(np.asarray(K), T, points)
+        u, v = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+        ok = (z > 0) & (u >= 0) & (v >= 0) & (u < W) & (v < H)
+        u, v, z = u[ok], v[ok], z[ok]
+        lab = labels(k)
+        if lab is not None:
+            free = lab[v, u] == 0
+            u, v, z = u[free], v[free], z[free]
+        s = _subsample(len(z), m)
+        if len(s) >= 10:
+            out.append(Clue("sfm", metric, k, v[s], u[s], z[s].astype(np.float64)))
+    return out
+
+
+def hand_clues(frames_depth: Sequence[tuple[np.ndarray, np.ndarray]], labels: Callable[[int], np.ndarray | None],
+               min_confidence: float, m: int) -> list[Clue]:
+    """``hand-lift``: per frame and hand, the hand-lift pixels with confidence >= ``min_confidence`` (the hand's
+    confidence is its clue's weight). Without label maps the frame's lifted pixels are one clue."""
+    out = []
+    for k, (d, c) in enumerate(frames_depth):
+        ok = np.isfinite(d) & (c >= min_confidence)
+        lab = labels(k)
+        parts = [(ok & (lab == h)) for h in HAND_LABELS] if lab is not None else [ok]
+        for part in parts:
+            v, u = np.nonzero(part)
+            s = _subsample(len(v), m)
+            if len(s) >= 10:
+                out.append(Clue("hand-lift", True, k, v[s], u[s], d[v[s], u[s]].astype(np.float64),
+                                float(np.median(c[v[s], u[s]]))))
+    return out
+
+
+def scan_clues(session: Any, camera: str, frames: list[int], writer: Any, labels: Any, cfg: MetricFitConfig
+               ) -> tuple[list[Clue], dict[str, str]]:
+    """Every clue ``cfg.clues`` names that the scan has, and per source why it is missing where it is."""
+    W, H = writer.doc.image_size
+    lab = labels.labels_for_frame
+    clues: list[Clue] = []
+    why: dict[str, str] = {}
+    m = cfg.samples_per_frame
+    if "sensor" in cfg.clues:
+        if session.camera(camera).has_depth:
+            clues += sensor_clues(lambda k: session.depth(camera, frames[k]), len(frames), m)
+        else:
+            why["sensor"] = "the session has no depth stream"
+    if "sfm" in cfg.clues:
+        model = writer.root / "sfm" / "model"
+        if (model / "points3D.bin").is_file():
+            import pycolmap
+
+            rec = pycolmap.Reconstruction(str(model))
+            pts = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
+            scale = str(writer.doc.stages["poses"].info.get("scale", "")) if "poses" in writer.doc.stages else ""
+            clues += sfm_clues(pts, writer.cam_from_world, np.asarray(writer.doc.K), (W, H), lab,
+                               scale.startswith("metric"), m)
+        else:
+            why["sfm"] = "no SfM model (a static camera, or poses not from SfM)"
+    if "hand-lift" in cfg.clues:
+        from hoicap.reconstruct.depth.handlift import hand_lift_depth
+
+        try:
+            lifted = list(hand_lift_depth(session, camera, frames, np.asarray(writer.doc.K), labels=lab,
+                                          landmarks=getattr(labels, "root", writer.root / "masks"),
+                                          frame_names=writer.doc.frame_names))
+        except MissingDependencyError as e:
+            why["hand-lift"] = f"no hand landmarks in the masks and {e}"
+        else:
+            hc = hand_clues(lifted, lab, cfg.hand_min_confidence, m)
+            clues += hc
+            if not hc:
+                why["hand-lift"] = "no hand lifted with enough confidence"
+    return clues, why
+
+
+@dataclass
+class ClipFit:
+    """The clip's map ``y = a p + b`` (``inverse``: y = 1/z), per-frame log-depth corrections and residuals."""
+
+    model: str
+    inverse: bool
+    a: float = 1.0
+    b: float = 0.0
+    #: per scan frame: log depth correction (0 = the clip's map), median relative clue residual (NaN: none)
+    correction: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    residual: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    clip_residual: float = float("nan")
+    #: metres per scan unit measured by the metric clues (1 when the depth is metric)
+    metric_factor: float = 1.0
+    #: covariance of (a[, b]) (each clue one observation); empty: no fit
+    cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def apply(self, k: int, p: np.ndarray) -> np.ndarray:
+        """Depth [H, W] (scan units, NaN where the map gives none) of frame ``k``'s model values ``p`` [H, W]."""
+        if self.model == "none":
+            return np.where(np.isfinite(p) & (p > 0), p, np.nan).astype(np.float32)
+        y = self.a * p.astype(np.float64) + self.b
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = (1.0 / y if self.inverse else y) * np.exp(self.correction[k] if len(self.correction) else 0.0)
+        return np.where(np.isfinite(z) & (y > 1e-9), z, np.nan).astype(np.float32)
+
+    def map_uncertainty(self, p: np.ndarray) -> np.ndarray:
+        """Relative standard error of the fitted depth at model values ``p`` (from :attr:`cov`): small where the
+        clues are, growing away from them when the shift is poorly determined (hands over a narrow depth range)."""
+        if self.cov.size == 0:
+            return np.zeros(p.shape, np.float32)
+        p = p.astype(np.float64)
+        y = np.maximum(np.abs(self.a * p + self.b), 1e-9)
+        v = self.cov[0, 0] * (p / y) ** 2
+        if self.cov.shape[0] == 2:
+            v = v + 2 * self.cov[0, 1] * p / y ** 2 + self.cov[1, 1] / y ** 2
+        return np.sqrt(np.maximum(v, 0)).astype(np.float32)
+
+    def confidence(self, k: int, depth: np.ndarray, cfg: MetricFitConfig, p: np.ndarray | None = None
+                   ) -> np.ndarray:
+        """[H, W] in [0, 1]: ``exp(-ln2 x sqrt(e^2 + u^2) / residual_half)`` (e: frame ``k``'s residual, else the
+        clip's; u: :meth:`map_uncertainty` of the model values ``p``), 0 near depth jumps and where no depth."""
+        e = self.residual[k] if len(self.residual) and np.isfinite(self.residual[k]) else self.clip_residual
+        if not np.isfinite(e):
+            e = np.inf
+        u = self.map_uncertainty(p) if p is not None else np.zeros(depth.shape, np.float32)
+        base = np.exp(-np.log(2) * np.sqrt(e ** 2 + u.astype(np.float64) ** 2) / cfg.residual_half)
+        c = np.where(np.isfinite(depth), base, 0.0).astype(np.float32)
+        if cfg.edge_tol > 0 and cfg.edge_px > 0:
+            c[depth_edges(depth, cfg.edge_tol, cfg.edge_px)] = 0.0
+        return c
+
+
+def depth_edges(depth: np.ndarray, tol: float, px: int) -> np.ndarray:
+    """Pixels within ``px`` of a relative depth jump larger than ``tol``: local max / local min - 1 > tol."""
+    import cv2
+
+    big = np.float32(1e6)
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan).astype(np.float32)
+    ker = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
+    mx = cv2.dilate(np.nan_to_num(d, nan=0.0), ker)
+    mn = cv2.erode(np.nan_to_num(d, nan=big), ker)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        jump = (mx / np.maximum(mn, 1e-9) - 1.0 > tol) & (mn < big)
+    return jump & np.isfinite(d)
+
+
+def _robust_fit(p: np.ndarray, y: np.ndarray, w: np.ndarray, shift: bool, shift_sd: float
+                ) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """(a, b, relative residuals, covariance of (a[, b])) minimising sum w rho((a p + b) / y - 1), Cauchy rho,
+    IRLS. The covariance counts each clue as one observation (``w`` sums to the clues' weights): its pixels'
+    errors are one error (a hand's size), not independent."""
+    X = np.stack([p / y, 1.0 / y], 1) if shift else (p / y)[:, None]
+    ybar = float(np.median(y))
+    rw = np.ones_like(w)
+    coef = np.zeros(X.shape[1])
+    sig = 0.05
+    for _ in range(10):
+        ww = w * rw
+        A = X.T @ (X * ww[:, None])
+        rhs = X.T @ ww
+        if shift and shift_sd > 0:  # the prior in the data's units: (residual sd / prior sd)^2
+            A[1, 1] += (sig / (shift_sd * ybar)) ** 2
+        coef = np.linalg.solve(A + 1e-12 * np.eye(len(A)), rhs)
+        r = X @ coef - 1.0
+        sig = max(1.4826 * _wmedian(np.abs(r - _wmedian(r, w)), w), 0.003)
+        rw = 1.0 / (1.0 + (r / (2.5 * sig)) ** 2)
+    a = float(coef[0])
+    b = float(coef[1]) if shift else 0.0
+    cov = sig ** 2 * np.linalg.inv(A + 1e-12 * np.eye(len(A)))
+    return a, b, X @ coef - 1.0, cov
+
+
+def _wmedian(x: np.ndarray, w: np.ndarray) -> float:
+    o = np.argsort(x)
+    cw = np.cumsum(w[o])
+    return float(x[o][np.searchsorted(cw, 0.5 * cw[-1])]) if len(x) else float("nan")
+
+
+def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kind: str, cfg: MetricFitConfig,
+             t_s: np.ndarray) -> ClipFit:
+    """Fit the clip's map of model values (``values(k)`` [H, W] of scan frame k of F) to ``clues``.
+
+    ``kind``: 'metric', 'relative' or 'inverse-relative'; ``t_s`` [F] the frames' times (s, for the per-frame
+    smoothing). Raises :class:`InputError` when relative depth has no clue to fit to.
+    """
+    model = resolve_model(kind, cfg, bool(clues))
+    inverse = kind == "inverse-relative"
+    fit = ClipFit(model, inverse, correction=np.zeros(F), residual=np.full(F, np.nan))
+    by_src: dict[str, dict[str, Any]] = {}
+    for c in clues:
+        s = by_src.setdefault(c.source, {"frames": set(), "samples": 0, "metric": c.metric})
+        s["frames"].add(c.k)
+        s["samples"] += len(c.z)
+    fit.info = {"kind": kind, "model": model, "clues": {k: {**v, "frames": len(v["frames"])} for k, v in
+                                                        by_src.items()}}
+    if model == "none":
+        fit.info["why"] = "metric depth kept as given (no clues to fit to)" if not clues else "depth.fit.model=none"
+        return fit
+    if not clues:
+        raise InputError(f"--depth-kind {kind}: no metric clue to fit the depth's scale to (no sensor depth, SfM "
+                         "points or lifted hands); give a masks folder with hand landmarks (hoicap masks), record "
+                         "with depth, move the camera (SfM), or import metric depth (--depth-kind metric)")
+    # sample the model's values at every clue's pixels (one read per frame)
+    by_k: dict[int, list[int]] = {}
+    for j, c in enumerate(clues):
+        by_k.setdefault(c.k, []).append(j)
+    pv: list[np.ndarray] = [np.zeros(0)] * len(clues)
+    for k, js in by_k.items():
+        vals = values(k)
+        for j in js:
+            pv[j] = vals[clues[j].v, clues[j].u].astype(np.float64)
+    scan_units = [j for j, c in enumerate(clues) if not c.metric]
+    fit_on = scan_units if scan_units else list(range(len(clues)))
+    p, y, w, kk, js = _stack(clues, pv, fit_on, inverse)
+    if len(p) < (2 if model == "scale-shift" else 1):
+        raise InputError(f"depth fit: {len(p)} usable clue samples: the model gives no value where the clues are")
+    a, b, r, fit.cov = _robust_fit(p, y, w, model == "scale-shift", cfg.shift_prior_sd)
+    fit.a, fit.b = a, b
+    if cfg.smooth_s > 0:  # per-frame corrections of the clip's map, smoothed over time
+        # the log depth ratio clue / fit: (a p + b) / y = 1 + r is z / zhat for inverse depth, zhat / z otherwise
+        lr = np.log1p(np.clip(r, -0.9, 10)) * (1.0 if inverse else -1.0)
+        m, Wk = np.zeros(F), np.zeros(F)
+        for k in np.unique(kk):
+            s = kk == k
+            m[k], Wk[k] = _wmedian(lr[s], w[s]), float(w[s].sum())
+        G = np.exp(-0.5 * ((t_s[:, None] - t_s[None]) / cfg.smooth_s) ** 2)
+        fit.correction = (G @ (Wk * m)) / (G @ Wk + cfg.frame_prior)
+    # residuals after the corrections: relative depth error of every clue sample
+    zhat = (1.0 / np.maximum(a * p + b, 1e-12) if inverse else a * p + b) * np.exp(fit.correction[kk])
+    zc = 1.0 / y if inverse else y
+    rel = np.abs(zhat / zc - 1.0)
+    for k in np.unique(kk):
+        s = kk == k
+        fit.residual[k] = _wmedian(rel[s], w[s])
+    fit.clip_residual = _wmedian(rel, w)
+    srcs = np.array([clues[j].source for j in js])
+    for src in by_src:
+        s = srcs == src
+        if s.any():
+            fit.info["clues"][src]["residual_median_rel"] = round(_wmedian(rel[s], w[s]), 5)
+    if scan_units and len(scan_units) < len(clues):  # metric clues measure metres per scan unit
+        mi = [j for j in range(len(clues)) if clues[j].metric]
+        pm, ym, wm, km, _ = _stack(clues, pv, mi, inverse)
+        zm = (1.0 / np.maximum(a * pm + b, 1e-12) if inverse else a * pm + b) * np.exp(fit.correction[km])
+        ratio = (1.0 / ym if inverse else ym) / zm
+        fit.metric_factor = _wmedian(ratio, wm)
+        fit.info["units"] = (f"the scan's (SfM, arbitrary scale): the depth follows the poses; the metric clues "
+                             f"measure {fit.metric_factor:.4g} m per scan unit (not applied)")
+    elif scan_units:
+        fit.info["units"] = "the scan's (SfM, arbitrary scale): no metric clue to measure metres"
+    else:
+        fit.info["units"] = "metric (m)"
+    fit.info.update({"map": f"{'1/z' if inverse else 'z'} = a p{' + b' if model == 'scale-shift' else ''}",
+                     "a": a, "b": b, "residual_median_rel": round(fit.clip_residual, 5),
+                     "metric_factor": fit.metric_factor, "smooth_s": cfg.smooth_s,
+                     "correction_std": round(float(np.std(fit.correction)), 5),
+                     "frames_with_clues": int(np.isfinite(fit.residual).sum())})
+    if kind == "metric" and not 0.67 < a * fit.metric_factor < 1.5:
+        log.warning("the imported 'metric' depth is %.3g x the clues' depth: relative depth? (--depth-kind "
+                    "relative or inverse-relative)", a * fit.metric_factor)
+    return fit
+
+
+def _stack(clues: list[Clue], pv: list[np.ndarray], idx: list[int], inverse: bool
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(model values p, targets y, per-sample weights, frames, clue indices) of the clues ``idx`` where p is
+    finite (and positive for depth)."""
+    ps, ys, ws, ks, js = [], [], [], [], []
+    for j in idx:
+        c, p = clues[j], pv[j]
+        ok = np.isfinite(p) & np.isfinite(c.z) & (c.z > 0)
+        if not inverse:
+            ok &= p > 0
+        if not ok.any():
+            continue
+        pj, zj = p[ok], c.z[ok]
+        if c.source in AGGREGATED:  # one sample per clue: its median value and depth
+            pj, zj = np.array([np.median(pj)]), np.array([np.median(zj)])
+        ps.append(pj)
+        ys.append(1.0 / zj if inverse else zj)
+        ws.append(np.full(len(pj), c.weight / len(pj)))
+        ks.append(np.full(len(pj), c.k))
+        js.append(np.full(len(pj), j))
+    if not ps:
+        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int)
+    return (np.concatenate(ps), np.concatenate(ys), np.concatenate(ws), np.concatenate(ks), np.concatenate(js))
+

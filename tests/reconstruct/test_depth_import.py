@@ -1,0 +1,203 @@
+"""``--depth import``: outside depth maps read by name or order, the clip's robust metric fit to the scan's
+clues (hand-lift, SfM, sensor), its confidence, and the CLI on an RGB-only capture."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from hoicap.errors import InputError
+from hoicap.formats.scan import Scan
+from hoicap.formats.session import Session
+from hoicap.reconstruct.config import MetricFitConfig
+from hoicap.reconstruct.depth import handlift, imported
+from hoicap.reconstruct.depth.metric_fit import Clue, depth_edges, fit_clip
+
+from .helpers import synthetic
+
+
+def _scene(F: int = 6, H: int = 40, W: int = 60, seed: int = 0) -> list[np.ndarray]:
+    """True depth per frame: a slanted plane 0.6..1.4 m with a box in front at 0.5 m."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(F):
+        z = np.tile(np.linspace(0.6, 1.4, W), (H, 1)) + 0.02 * k
+        x0 = 10 + k + int(rng.integers(0, 3))
+        z[10:25, x0:x0 + 15] = 0.5
+        out.append(z)
+    return out
+
+
+def _clues(z: list[np.ndarray], metric: bool, unit: float = 1.0, noise: float = 0.003, outliers: int = 0,
+           seed: int = 1, source: str = "hand-lift") -> list[Clue]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for k, d in enumerate(z):
+        v, u = np.mgrid[0:d.shape[0]:4, 0:d.shape[1]:4]
+        v, u = v.ravel(), u.ravel()
+        zz = d[v, u] * unit * (1 + rng.normal(0, noise, v.size))
+        zz[:outliers] *= 3.0
+        out.append(Clue(source, metric, k, v, u, zz))
+    return out
+
+
+def test_fit_recovers_an_affine_inverse_map_despite_outliers():
+    z = _scene()
+    alpha, beta = 2.0, 0.7
+    values = [alpha / d + beta for d in z]  # the model's affine-invariant inverse depth
+    fit = fit_clip(lambda k: values[k], _clues(z, True, outliers=8, source="sensor"), len(z), "inverse-relative",
+                   MetricFitConfig(), np.arange(len(z)) * 0.05)
+    assert fit.model == "scale-shift" and fit.info["units"] == "metric (m)"
+    np.testing.assert_allclose([fit.a, fit.b], [1 / alpha, -beta / alpha], rtol=0.01, atol=0.01)
+    for k, d in enumerate(z):
+        assert np.median(np.abs(fit.apply(k, values[k]) / d - 1)) < 0.003
+    assert fit.clip_residual < 0.005 and fit.info["clues"]["sensor"]["frames"] == len(z)
+    c = fit.confidence(0, fit.apply(0, values[0]), MetricFitConfig())
+    assert c.max() > 0.9 and c.min() == 0.0  # high where the clues agree, 0 at the box's edges
+
+
+def test_scan_unit_clues_fit_the_map_and_metric_clues_measure_metres():
+    """SfM points in arbitrary units (here 0.5 per metre) fit the map the poses need; the hands measure 2 m per unit."""
+    z = _scene()
+    values = [3.0 * d for d in z]  # depth up to scale
+    clues = _clues(z, False, unit=0.5, source="sfm") + _clues(z, True, noise=0.02, seed=4)
+    fit = fit_clip(lambda k: values[k], clues, len(z), "relative", MetricFitConfig(), np.arange(len(z)) * 0.05)
+    assert fit.model == "scale" and abs(fit.a - 0.5 / 3.0) < 1e-3
+    assert abs(fit.metric_factor - 2.0) < 0.02 and "not applied" in fit.info["units"]
+
+
+def test_per_frame_smoothing_follows_a_drifting_map():
+    z = _scene(F=20)
+    drift = 1 + 0.05 * np.sin(np.arange(20) / 3.0)  # the model's scale drifts over the clip
+    values = [drift[k] * d for k, d in enumerate(z)]
+    t = np.arange(20) * 0.05
+    one = fit_clip(lambda k: values[k], _clues(z, True), 20, "relative", MetricFitConfig(), t)
+    per = fit_clip(lambda k: values[k], _clues(z, True), 20, "relative",
+                   MetricFitConfig(smooth_s=0.03, frame_prior=0.05), t)
+
+    def err(f):
+        return max(float(np.median(np.abs(f.apply(k, values[k]) / z[k] - 1))) for k in range(20))
+    assert err(per) < 0.01 < err(one)
+
+
+def test_relative_depth_without_clues_is_one_clear_error():
+    with pytest.raises(InputError, match="no metric clue"):
+        fit_clip(lambda k: np.ones((4, 4)), [], 2, "relative", MetricFitConfig(), np.zeros(2))
+    fit = fit_clip(lambda k: np.full((4, 4), 0.8), [], 2, "metric", MetricFitConfig(), np.zeros(2))
+    assert fit.model == "none" and np.allclose(fit.apply(0, np.full((4, 4), 0.8)), 0.8)
+
+
+def test_depth_edges_mark_jumps_only():
+    d = np.full((20, 20), 1.0, np.float32)
+    d[:, 10:] = 0.5
+    e = depth_edges(d, 0.05, 2)
+    assert e[:, 8:12].all() and not e[:, :7].any() and not e[:, 13:].any()
+
+
+def test_files_are_matched_by_number_or_order(tmp_path):
+    names = [tmp_path / f"frame_{i}.npy" for i in range(1, 6)]  # ffmpeg-style 1-based numbers
+    got, how = imported.match_files(names, 5, [0, 2, 4])
+    assert "1-based" in how and [got[k].name for k in range(3)] == ["frame_1.npy", "frame_3.npy", "frame_5.npy"]
+    zero = [tmp_path / f"{i:06d}.png" for i in range(10)]
+    got, how = imported.match_files(zero, 10, [3, 7])
+    assert got[0].name == "000003.png" and got[1].name == "000007.png" and "index" in how
+    plain = [tmp_path / n for n in ("a.npy", "b.npy", "c.npy")]
+    got, how = imported.match_files(plain, 3, [1, 2])
+    assert got[0].name == "b.npy" and "order" in how
+    with pytest.raises(InputError, match="name them by frame index"):
+        imported.match_files(plain, 7, [0, 1])
+
+
+def test_formats_and_confidence_are_read(tmp_path):
+    z = np.full((30, 40), 0.75, np.float32)
+    cv2.imwrite(str(tmp_path / "000000.png"), (z * 1000).astype(np.uint16))
+    np.save(tmp_path / "000001.npy", z[::2, ::2])  # half size: resized to the frame
+    np.savez(tmp_path / "000002.npz", depth=z, confidence=np.full_like(z, 0.3))
+    (tmp_path / "confidence").mkdir()
+    cv2.imwrite(str(tmp_path / "confidence" / "000000.png"), np.full((30, 40), 255, np.uint8))
+    maps = imported.ImportedMaps(tmp_path, 3, [0, 1, 2], (40, 30))
+    for k in range(3):
+        np.testing.assert_allclose(maps.values(k), 0.75, atol=1e-3)
+    assert np.allclose(maps.confidence(0), 1.0) and maps.confidence(1) is None
+    assert np.allclose(maps.confidence(2), 0.3)
+    cv2.imwrite(str(tmp_path / "000001.png"), np.zeros((30, 40), np.uint8))
+    with pytest.raises(InputError, match="16-bit"):
+        imported._read_array(tmp_path / "000001.png")
+    with pytest.raises(InputError, match="aspect"):
+        imported.to_size(np.zeros((30, 30)), 40, 30, "x")
+    with pytest.raises(InputError, match="in \\[0, 1\\]"):
+        imported.check_confidence(np.full((2, 2), 3.0), "x")
+
+
+@pytest.fixture(scope="module")
+def capture():
+    """A static RGB-only capture (no depth stream) with hands and objects."""
+    return synthetic(scene="pour", cameras=1, frames=10, width=320, height=240, seed=23)
+
+
+def _inputs(cap, root, kind: str):
+    """A masks folder (GT labels + noiseless GT landmarks: the hand-lift clue) and a stand-in model's maps."""
+    from hoicap.reconstruct.masks.result import MaskTrack
+
+    s = Session.read(cap)
+    F = s.num_frames("cam0")
+    l2, l3, sc = handlift.gt_landmarks(s.gt, "cam0", list(range(F)), None)
+    maps = np.stack([s.gt.masks("cam0", k) for k in range(F)]).astype(np.uint8)
+    MaskTrack(maps, dict(s.gt.label_names), [f"{k:06d}" for k in range(F)], l2.astype(np.float32),
+              l3.astype(np.float32), sc.astype(np.float32), [{} for _ in range(F)], {}).save(root / "masks")
+    out, truth = imported.simulate_model_output([s.gt.depth("cam0", k) for k in range(F)], kind, seed=5,
+                                                jitter=0.01)
+    (root / "model").mkdir()
+    for k, d in enumerate(out):
+        np.save(root / "model" / f"img{k + 1:03d}.npy", d)  # 1-based names, as a frame dump makes them
+    return root / "masks", root / "model", truth
+
+
+def test_cli_reconstruct_imports_relative_depth_at_metric_scale(tmp_path, capture):
+    """`hoicap reconstruct CAPTURE --masks M --depth-from D --depth-kind inverse-relative`: auto picks import,
+    one scale + shift fitted to the hand-lift clue, the hand points near the GT surface."""
+    from hoicap.reconstruct.gt_eval import evaluate_scan
+
+    masks, model, truth = _inputs(capture, tmp_path, "inverse-relative")
+    out = tmp_path / "scan"
+    proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "reconstruct", str(capture), "-o", str(out),
+                           "--masks", str(masks), "--depth-from", str(model), "--depth-kind", "inverse-relative"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    scan = Scan.read(out)
+    rec = scan.stages["depth"]
+    assert rec.inputs["source"] == "import" and "--depth-from" in rec.inputs["why"]
+    fit = rec.info["metric_fit"]
+    assert fit["model"] == "scale-shift" and fit["units"] == "metric (m)" and "hand-lift" in fit["clues"]
+    assert rec.info["import"]["matched_by"].endswith("(1-based)") and rec.info["import"]["files"] == 10
+    s = Session.read(capture)
+    on = np.isin(s.gt.masks("cam0", 3), [1, 2])
+    zt = s.gt.depth("cam0", 3)[on]
+    zhat = 1.0 / (fit["a"] * (truth["alpha"] / zt + truth["beta"]) + fit["b"])
+    assert abs(np.median(zhat / zt) - 1) < 0.03  # the metric scale on the hands (hand-lift: 1-2 % itself)
+    res = evaluate_scan(scan, s, min_confidence=0.5)
+    # objects away from the hands' depth depend on the shift, which one hand over 10 frames barely determines
+    # (bench/bench_depth_import.py measures them): only the hands are held to the GT here
+    assert res["chamfer_mean_m"]["right_hand"] < 0.01, res
+    d, c = scan.depth(3)
+    assert np.all((c >= 0) & (c <= 1)) and (c[np.isfinite(d)] >= 0.5).mean() > 0.5
+
+
+def test_cli_refuses_bad_import_options_with_one_line(tmp_path, capture):
+    from typer.testing import CliRunner
+
+    from hoicap.cli.main import app
+
+    proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "reconstruct", str(capture), "-o",
+                           str(tmp_path / "a"), "--depth-from", str(tmp_path / "nowhere"), "--depth-kind", "relative"],
+                          capture_output=True, text=True, timeout=600)
+    errors = [ln for ln in proc.stderr.splitlines() if "error" in ln.lower()]
+    assert proc.returncode != 0 and len(errors) == 1 and "not a folder" in errors[0], proc.stderr
+    r = CliRunner().invoke(app, ["reconstruct", str(capture), "-o", str(tmp_path / "b"), "--depth-from",
+                                 str(tmp_path), "--depth-kind", "disparity"])
+    assert r.exit_code != 0 and isinstance(r.exception, InputError)
+    assert "--depth-kind must be one of" in str(r.exception)
