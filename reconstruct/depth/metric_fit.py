@@ -12,8 +12,7 @@ or scan-unit depth samples of some frames' pixels:
   :mod:`hoicap.reconstruct.depth.handlift`), its pixels with confidence >= ``hand_min_confidence``.
 
 Each clue (one source, one frame, one hand) weighs its confidence in total, however many pixels it has, so a
-big hand does not outvote a small one; a hand is fitted as one sample (its median value and depth,
-:data:`AGGREGATED`). The fit minimises the relative residual ``(a p + b) / y - 1`` by
+big hand does not outvote a small one. The fit minimises the relative residual ``(a p + b) / y - 1`` by
 iteratively reweighted least squares (Cauchy weights at 2.5 robust standard deviations); a Gaussian prior
 ``b ~ N(0, (shift_prior_sd x median y)^2)`` keeps the shift finite where the clues do not determine it.
 Units: the depth must be in the poses' units
@@ -45,12 +44,6 @@ from hoicap.log import get_logger
 from hoicap.reconstruct.config import MetricFitConfig
 
 log = get_logger("reconstruct")
-
-
-#: clues fitted as one sample each (their median model value and depth): a lifted hand's depth is right as a
-#: whole, while its shape (capsules around the bones) differs from the true surface pixel by pixel, and would
-#: tilt the shift
-AGGREGATED = ("hand-lift",)
 
 
 @dataclass(frozen=True)
@@ -379,8 +372,6 @@ def _stack(clues: list[Clue], pv: list[np.ndarray], idx: list[int], inverse: boo
         if not ok.any():
             continue
         pj, zj = p[ok], c.z[ok]
-        if c.source in AGGREGATED:  # one sample per clue: its median value and depth
-            pj, zj = np.array([np.median(pj)]), np.array([np.median(zj)])
         ps.append(pj)
         ys.append(1.0 / zj if inverse else zj)
         ws.append(np.full(len(pj), c.weight / len(pj)))

@@ -178,7 +178,7 @@ def test_cli_reconstruct_imports_relative_depth_at_metric_scale(tmp_path, captur
     on = np.isin(s.gt.masks("cam0", 3), [1, 2])
     zt = s.gt.depth("cam0", 3)[on]
     zhat = 1.0 / (fit["a"] * (truth["alpha"] / zt + truth["beta"]) + fit["b"])
-    assert abs(np.median(zhat / zt) - 1) < 0.03  # the metric scale on the hands (hand-lift: 1-2 % itself)
+    assert abs(np.median(zhat / zt) - 1) < 0.02  # the metric scale on the hands (hand-lift: ~1 % itself)
     res = evaluate_scan(scan, s, min_confidence=0.5)
     # objects away from the hands' depth depend on the shift, which one hand over 10 frames barely determines
     # (bench/bench_depth_import.py measures them): only the hands are held to the GT here
