@@ -120,6 +120,8 @@ def scan_command(
     depth_kind: Annotated[str | None, typer.Option("--depth-kind", help="What --depth-from holds: metric, relative "
                                                                         "or inverse-relative (default metric).")
                           ] = None,
+    offline: Annotated[bool, typer.Option("--offline", help="Never try the model hub for learned depth weights "
+                                                           "(as HF_HUB_OFFLINE=1).")] = False,
     depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs on the images resized to "
                                                                   "this long side (pixels); 0 = dense at full "
                                                                   "resolution (slow on a CPU).")] = DEPTH_MAX_SIZE,
@@ -159,7 +161,8 @@ def scan_command(
     rmin = 0.0 if confidence_mode == "percentile" else min_confidence
     overrides = reconstruct_overrides(depth=depth, poses=poses, fps=fps, max_frames=max_frames, camera=camera,
                                       min_confidence=rmin, max_points=max_points, device=device,
-                                      depth_size=depth_size, depth_from=depth_from, depth_kind=depth_kind)
+                                      depth_size=depth_size, depth_from=depth_from, depth_kind=depth_kind,
+                                      offline=offline or None)
     opts = ScanOptions(masks=masks, prompts=tuple(object or ()), objects=objects, hands=hands, mirrored=mirrored,
                        sam2_checkpoint=str(sam2_checkpoint) if sam2_checkpoint else None, report=report)
     summary = run_scan(input, output, reconstruct=overrides, condition=ccfg, options=opts,

@@ -345,7 +345,7 @@ def reconstruct_overrides(**kw: Any) -> dict[str, Any]:
     keys = {"depth": "depth.source", "poses": "poses.source", "fps": "frames.fps", "max_frames": "frames.max_frames",
             "camera": "camera", "min_confidence": "points.min_confidence", "max_points": "points.max_points",
             "device": "depth.sweep.device", "depth_size": "depth.max_size", "depth_from": "depth.imported.folder",
-            "depth_kind": "depth.imported.kind"}
+            "depth_kind": "depth.imported.kind", "offline": "depth.learned.offline"}
     return {keys[k]: v for k, v in kw.items() if v is not None}
 
 

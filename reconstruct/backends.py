@@ -50,15 +50,7 @@ def backends_status() -> list[dict[str, Any]]:
             add("hand-lift", "reconstruct --depth hand-lift (MediaPipe hand landmarks + PnP)", False,
                 f"mediapipe {_version('mediapipe')} is installed but does not run ({type(e).__name__})",
                 MEDIAPIPE_ENABLE)
-    from hoicap.reconstruct.depth.learned import da_enable, find_weights, vggt_enable
+    from hoicap.reconstruct.depth.learned import model_entries
 
-    has_tf = importlib.util.find_spec("transformers") is not None
-    w = find_weights("depth-anything")
-    add("learned: Depth Anything V2", "reconstruct --depth learned (learned.model=depth-anything)",
-        has_tf and w is not None, str(w or ""), ("" if has_tf else "pip install transformers; ") + da_enable())
-    has_vggt = importlib.util.find_spec("vggt") is not None
-    w = find_weights("vggt")
-    add("learned: VGGT", "reconstruct --depth learned (learned.model=vggt)", has_vggt and w is not None,
-        (f"vggt installed, weights {w}" if has_vggt and w else "vggt installed" if has_vggt else str(w or "")),
-        ("vggt is installed; weights missing: " if has_vggt else "") + vggt_enable())
+    out.extend(model_entries())
     return out

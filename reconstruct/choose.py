@@ -82,6 +82,12 @@ def choose_depth(cfg: ReconstructConfig, session: Session, camera: str, pose_sou
         return "sensor", "the session has a depth stream"
     if _is_rig(session):
         return "rig-mvs", f"{len(session.cameras)} synchronised calibrated cameras: plane-sweep stereo per timestep"
+    from hoicap.reconstruct.depth.learned import present
+
+    learned = present(cfg.depth.learned) if not cam.collection else None
+    if learned is not None:
+        return "learned", (f"{cfg.depth.learned.model} weights are here ({learned}): learned depth, one map per "
+                           "clip fitted to the metric clues (hand-lift hands, SfM points)")
     if pose_source == "sfm" and cam.collection:
         return "sfm-points", ("photos posed by SfM: the SfM points each photo sees (seconds); dense: --depth "
                               "video-mvs (minutes per photo on a CPU)")
@@ -93,5 +99,5 @@ def choose_depth(cfg: ReconstructConfig, session: Session, camera: str, pose_sou
     if status["hand-lift"]["available"]:
         return "hand-lift", "one static RGB camera: hand keypoints lifted with MediaPipe + PnP (hands only)"
     raise InputError("one static RGB camera without depth: no depth source applies here (hand-lift needs a working "
-                     f"MediaPipe: {status['hand-lift']['enable']}; learned depth needs SfM or sensor depth to align "
-                     "its scale); record with a depth camera or a second calibrated camera, or move the camera")
+                     f"MediaPipe: {status['hand-lift']['enable']}; learned depth needs a model: `hoicap env` says how "
+                     "to get one); record with a depth camera or a second calibrated camera, or move the camera")

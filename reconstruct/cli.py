@@ -29,6 +29,10 @@ def reconstruct_command(
                                                                  "invariant inverse depth, e.g. Depth Anything V2); "
                                                                  "one scale (+ shift) per clip is fitted to the "
                                                                  "scan's metric clues.")] = "metric",
+    offline: Annotated[bool, typer.Option("--offline", help="Never try the model hub for learned depth weights "
+                                                           "(as HF_HUB_OFFLINE=1); by default a missing model is "
+                                                           "fetched into the Hugging Face cache on first use.")
+                       ] = False,
     depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs run on the images resized "
                                                                   "to this long side (pixels), the depth brought "
                                                                   "back to the frame size; 0 = dense at full "
@@ -101,7 +105,8 @@ def reconstruct_command(
         "min_confidence": ("points.min_confidence", min_confidence), "max_points": ("points.max_points", max_points),
         "device": ("depth.sweep.device", device), "depth_size": ("depth.max_size", depth_size),
         "matching": ("poses.sfm.matching", matching), "depth_from": ("depth.imported.folder", depth_from),
-        "depth_kind": ("depth.imported.kind", depth_kind)}, ctx, from_file=config is not None))
+        "depth_kind": ("depth.imported.kind", depth_kind),
+        "offline": ("depth.learned.offline", offline)}, ctx, from_file=config is not None))
     out = run(input, output, cfg, overwrite=overwrite, intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps,
               wait=wait)
     typer.echo(str(out))

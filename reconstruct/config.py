@@ -275,14 +275,19 @@ class SweepConfig:
 
 @dataclass(frozen=True)
 class LearnedConfig:
-    """Learned depth backends (weights from the user's cache or a path; nothing is downloaded)."""
+    """Learned depth backends (weights from a folder or the Hugging Face cache, fetched on first use when online)."""
 
     #: 'depth-anything' or 'vggt'
     model: str = "depth-anything"
-    #: a local folder with the weights (Hugging Face layout); '' = the standard caches
+    #: a local folder with the weights (Hugging Face layout); '' = the standard caches, fetched when absent
     weights: str = ""
-    #: scale alignment: 'sfm' (SfM points), 'hand' (hand size), 'none' (relative depth)
-    align: str = "sfm"
+    #: the hub repository to use / fetch ('' = the model's default: Depth-Anything-V2-Small-hf, facebook/VGGT-1B)
+    repo: str = ""
+    #: never try the model hub (also with HF_HUB_OFFLINE=1): a missing model is an error naming the command
+    offline: bool = False
+    #: Depth Anything: 'clip' (one map per clip fitted to the scan's metric clues, ``depth.fit``), 'none'
+    #: (relative depth: no points); VGGT: 'clip' = one scale per chunk from the sensor depth / SfM points
+    align: str = "clip"
     #: VGGT confidence (1 + exp(x), >= 1) onto [0, 1]: 'map' (1 - 1/conf = sigmoid(x); 0.5 at conf 2, 0.8 at
     #: VGGT's COLMAP-export threshold 5) or 'percentile' (the pixel's rank among the frame's confidences)
     confidence: str = "map"
@@ -293,7 +298,7 @@ class LearnedConfig:
 
     def __post_init__(self) -> None:
         _check_choice("learned.model", self.model, ("depth-anything", "vggt"))
-        _check_choice("learned.align", self.align, ("sfm", "hand", "none"))
+        _check_choice("learned.align", self.align, ("clip", "none"))
         _check_choice("learned.confidence", self.confidence, ("map", "percentile"))
         _check_choice("learned.device", self.device, ("auto", "cpu", "cuda"))
         if self.chunk < 1:

@@ -277,7 +277,7 @@ def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
     if src in ("rig-mvs", "video-mvs"):
         return {"sweep": as_dict(cfg.depth.sweep), "max_size": cfg.depth.max_size}
     if src == "learned":
-        return {"learned": as_dict(cfg.depth.learned)}
+        return {"learned": as_dict(cfg.depth.learned), "fit": as_dict(cfg.depth.fit)}
     if src == "import":
         return {"imported": as_dict(cfg.depth.imported), "fit": as_dict(cfg.depth.fit)}
     if src == "hand-lift":
@@ -425,7 +425,7 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     elif src == "learned":
         from hoicap.reconstruct.depth.learned import learned_depth
 
-        it = learned_depth(session, camera, sel, cfg.depth.learned, w)
+        it = learned_depth(session, camera, sel, cfg.depth.learned, w, labels=labels, fit_cfg=cfg.depth.fit, info=info)
     else:
         raise InputError(f"unknown depth source {src!r}")
     valid, confs = [], []

@@ -29,13 +29,14 @@ MEANINGS = {
     "hand-lift": "per hand and frame: landmark score x exp(-fit / 0.25) x exp(-se / 0.07), fit = the robust PnP's "
                  "inlier reprojection RMSE / hand pixel size, se = the temporal smoother's relative standard error "
                  "of the hand's depth; only on that hand's mask pixels (docs/reconstruct.md, Hand lift)",
-    "learned": "Depth Anything: exp(-median relative error of the per-frame scale fit / 5 %), the same on every "
-               "pixel; VGGT: its depth_conf 1 + exp(x) mapped to 1 - 1/conf = sigmoid(x) (learned.confidence="
+    "learned": "Depth Anything: as import without a confidence file (the clip's fit to the metric clues, per "
+               "pixel); VGGT: its depth_conf 1 + exp(x) mapped to 1 - 1/conf = sigmoid(x) (learned.confidence="
                "'map'), or its per-frame percentile rank ('percentile')",
-    "import": "the imported folder's confidence when it has one (DIR/confidence or the .npz), else exp(-ln2 x e / "
-              "depth.fit.residual_half) with e the frame's median relative residual to the metric clues after the "
-              "clip's fit (the clip's where the frame has none), 0 within depth.fit.edge_px of a relative depth "
-              "jump above depth.fit.edge_tol",
+    "import": "the imported folder's confidence when it has one (DIR/confidence or the .npz), else exp(-ln2 x "
+              "sqrt(e^2 + u^2) / depth.fit.residual_half), e the frame's median relative residual to the metric "
+              "clues after the clip's fit (the clip's where the frame has none), u the map's relative standard "
+              "error at the pixel's value; 0 within depth.fit.edge_px of a relative depth jump above "
+              "depth.fit.edge_tol",
     "sfm-points": "sparse: the SfM points each photo observes, (1 - 1 / track length) x exp(-reprojection error / "
                   "2 px) (0.5 for two views without error)",
     "none": "no depth: poses only (SfM's sparse points are in sfm/model); no frame gets points",

@@ -1,10 +1,14 @@
-"""``learned`` depth: Depth Anything V2 (transformers) and VGGT (its package), from local weights only.
+"""``learned`` depth: Depth Anything V2 (transformers) and VGGT (its package).
 
-Weights come from the Hugging Face cache or a folder given with ``learned.weights``; nothing is downloaded.
-Depth Anything V2 (relative) predicts affine-invariant inverse depth: it is aligned per frame to metric or
-SfM depth samples (``align='sfm'``: the SfM points; the session's depth when it has one) by a robust
-least-squares fit ``1/z = a * pred + b``. Confidence: ``exp(-|fit residual| / 5 %)`` of the frame's samples'
-median relative error, on every pixel of the frame (a frame-level trust, not a per-pixel one).
+Weights come from a folder (``learned.weights``), the Hugging Face cache, or are fetched into the cache on first
+use when online (``huggingface_hub.snapshot_download``, its progress bars; ``learned.repo`` picks the repository);
+``learned.offline`` / ``--offline`` or ``HF_HUB_OFFLINE=1`` never try, and a missing model is then one line
+naming the command that gets it (:func:`fetch_weights`). :func:`model_entries` is what ``hoicap env`` lists.
+Depth Anything V2 (relative) predicts affine-invariant inverse depth: one map ``1/z = a p + b`` for the whole
+clip is fitted to the scan's metric clues (hand-lift hands, SfM points, sensor depth;
+:mod:`hoicap.reconstruct.depth.metric_fit`). Confidence, per pixel: ``exp(-ln2 x sqrt(e^2 + u^2) / 0.07)``, e
+the frame's median relative clue residual, u the map's standard error at the pixel's value, 0 within 2 px of
+a relative depth jump above 5 % (where the network's output blurs a hand into the table behind it).
 VGGT (``vggt.models.vggt.VGGT``, run on chunks of frames jointly, images resized as its
 ``load_and_preprocess_images``: width 518, height a multiple of 14, centre-cropped to 518) predicts depth up
 to one scale per chunk: it is aligned to the sensor depth / SfM points by a robust median ratio. Its
@@ -14,6 +18,7 @@ or to its percentile rank within the frame (``'percentile'``, as VGGT's own GLB 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -22,18 +27,54 @@ import numpy as np
 
 from hoicap.errors import InputError, MissingDependencyError
 from hoicap.formats.session import Session
-from hoicap.reconstruct.config import LearnedConfig
+from hoicap.log import get_logger
+from hoicap.reconstruct.config import LearnedConfig, MetricFitConfig
+
+log = get_logger("reconstruct")
 
 DA_REPOS = ("depth-anything/Depth-Anything-V2-Small-hf", "depth-anything/Depth-Anything-V2-Base-hf",
             "depth-anything/Depth-Anything-V2-Large-hf")
 VGGT_REPO = "facebook/VGGT-1B"
 
 
-def da_enable() -> str:
+def da_enable(repo: str = DA_REPOS[0]) -> str:
     from hoicap.env import hf_cache_dir
 
-    return (f"huggingface-cli download {DA_REPOS[0]} on a machine with hub access, then copy it into "
-            f"{hf_cache_dir()} (or pass learned.weights=FOLDER)")
+    return (f"hf download {repo} (hoicap fetches it by itself on first use when online and not --offline), or "
+            f"copy a snapshot into {hf_cache_dir()} or pass learned.weights=FOLDER")
+
+
+def hub_offline(offline: bool = False) -> bool:
+    """Whether the model hub must not be tried: ``offline`` (``--offline`` / ``learned.offline``) or
+    ``HF_HUB_OFFLINE`` set to 1 / true / yes / on (read now, not at import)."""
+    return offline or os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def fetch_weights(repo: str, what: str, enable: str, offline: bool = False) -> Path:
+    """The HF cache snapshot of ``repo``; fetched first with ``huggingface_hub.snapshot_download`` (its progress
+    bars, the cache as usual: ``HF_HUB_CACHE`` / ``HF_HOME``, ``HF_ENDPOINT``) when absent, unless offline.
+    Raises :class:`MissingDependencyError` naming ``enable`` (one line) when it is absent and cannot be fetched."""
+    from hoicap.env import hf_cache_dir, hf_model_in_cache
+
+    snap = hf_model_in_cache(repo)
+    if snap is not None:
+        return snap
+    if hub_offline(offline):
+        raise MissingDependencyError(f"{what} ({repo}; offline: not fetched)", enable)
+    try:
+        from huggingface_hub import snapshot_download
+    except ImportError:
+        raise MissingDependencyError(f"{what} (fetching needs huggingface_hub)", "pip install huggingface_hub"
+                                     ) from None
+    log.info("fetching %s from the model hub into %s (first use)", repo, hf_cache_dir())
+    try:
+        path = snapshot_download(repo, cache_dir=str(hf_cache_dir()), endpoint=os.environ.get("HF_ENDPOINT") or None,
+                                 etag_timeout=10)
+    except Exception as e:  # noqa: BLE001 - the hub's errors (network, HTTP, missing repo) are one line for the user
+        reason = " ".join(str(e).split())[:160]
+        raise MissingDependencyError(f"{what} ({repo}: fetching failed: {type(e).__name__}: {reason})", enable
+                                     ) from None
+    return Path(path)
 
 
 VGGT_INSTALL = "pip install git+https://github.com/facebookresearch/vggt"
@@ -42,13 +83,14 @@ VGGT_INSTALL = "pip install git+https://github.com/facebookresearch/vggt"
 def vggt_enable() -> str:
     from hoicap.env import hf_cache_dir
 
-    return (f"{VGGT_INSTALL} (no PyPI release: `pip download vggt` finds none), then put {VGGT_REPO} into "
-            f"{hf_cache_dir()} (`huggingface-cli download {VGGT_REPO}` on a machine with hub access) or pass "
+    return (f"{VGGT_INSTALL} (no PyPI release: `pip download vggt` finds none); weights: `hf download {VGGT_REPO}` "
+            f"(fetched by itself on first use when online and not --offline), a snapshot in {hf_cache_dir()} or "
             "learned.weights=FOLDER")
 
 
-def find_weights(model: str, weights: str = "") -> Path | None:
-    """A local weights folder: ``weights`` when given, else the Hugging Face cache snapshot."""
+def find_weights(model: str, weights: str = "", repo: str = "") -> Path | None:
+    """A local weights folder: ``weights`` when given, else the Hugging Face cache snapshot (of ``repo``, or of
+    any of the model's known repositories)."""
     from hoicap.env import hf_model_in_cache
 
     if weights:
@@ -56,19 +98,73 @@ def find_weights(model: str, weights: str = "") -> Path | None:
         if not p.is_dir():
             raise InputError(f"learned.weights {weights!r} is not a folder with model weights")
         return p
-    repos = DA_REPOS if model == "depth-anything" else (VGGT_REPO,)
+    repos = (repo,) if repo else DA_REPOS if model == "depth-anything" else (VGGT_REPO,)
     return next((s for s in (hf_model_in_cache(r) for r in repos) if s is not None), None)
 
 
-def load_depth_anything(weights: str = "") -> Any:
-    """``AutoModelForDepthEstimation`` from local files; raises :class:`MissingDependencyError` when absent."""
+def weights_path(model: str, weights: str = "", repo: str = "", offline: bool = False) -> Path:
+    """Where the weights are: ``weights``, the cache, or fetched now (:func:`fetch_weights`)."""
+    path = find_weights(model, weights, repo)
+    if path is not None:
+        return path
+    if model == "depth-anything":
+        return fetch_weights(repo or DA_REPOS[0], "Depth Anything V2 weights", da_enable(repo or DA_REPOS[0]),
+                             offline)
+    return fetch_weights(repo or VGGT_REPO, "VGGT weights", vggt_enable(), offline)
+
+
+def present(cfg: LearnedConfig) -> Path | None:
+    """The weights of ``cfg.model`` when they are here (folder or cache) and its package imports, else None:
+    what makes ``--depth auto`` choose learned depth."""
+    import importlib.util
+
+    pkg = "transformers" if cfg.model == "depth-anything" else "vggt"
+    if importlib.util.find_spec(pkg) is None:
+        return None
+    try:
+        return find_weights(cfg.model, cfg.weights, cfg.repo)
+    except InputError:
+        return None
+
+
+def model_entries() -> list[dict[str, Any]]:
+    """What ``hoicap env`` lists per learned model: ``{name, used_by, available, where, enable}``; ``where`` says
+    present (the folder), fetchable (the repository, on first use) or not (offline), ``enable`` how to get it."""
+    import importlib.util
+
+    has_hub = importlib.util.find_spec("huggingface_hub") is not None
+    offline = hub_offline()
+    out = []
+    for name, model, repo, pkg, install, enable in (
+            ("learned: Depth Anything V2", "depth-anything", DA_REPOS[0], "transformers", "pip install transformers",
+             da_enable()),
+            ("learned: VGGT", "vggt", VGGT_REPO, "vggt", VGGT_INSTALL, vggt_enable())):
+        has_pkg = importlib.util.find_spec(pkg) is not None
+        w = find_weights(model)
+        if w is not None:
+            where = f"present: {w}"
+        elif offline:
+            where = "absent; offline (HF_HUB_OFFLINE): never fetched"
+        elif has_hub:
+            where = f"absent; fetchable: {repo} into the HF cache on first use (needs hub access)"
+        else:
+            where = "absent; not fetchable (pip install huggingface_hub)"
+        if not has_pkg:
+            where += f"; {pkg} not installed"
+        out.append({"name": name, "used_by": f"reconstruct --depth learned (learned.model={model})",
+                    "available": has_pkg and w is not None, "where": where,
+                    "enable": "" if has_pkg and w is not None else (f"{install}; " if not has_pkg else "") + enable})
+    return out
+
+
+def load_depth_anything(weights: str = "", repo: str = "", offline: bool = False) -> Any:
+    """``AutoModelForDepthEstimation`` from a folder or the HF cache, fetched on first use when online
+    (:func:`weights_path`); raises :class:`MissingDependencyError` when absent and not fetchable."""
     try:
         from transformers import AutoModelForDepthEstimation
     except ImportError:
         raise MissingDependencyError("transformers (Depth Anything V2)", "pip install transformers") from None
-    path = find_weights("depth-anything", weights)
-    if path is None:
-        raise MissingDependencyError("Depth Anything V2 weights", da_enable())
+    path = weights_path("depth-anything", weights, repo, offline)
     return AutoModelForDepthEstimation.from_pretrained(str(path), local_files_only=True).eval()
 
 
@@ -91,27 +187,6 @@ def relative_inverse_depth(model: Any, rgb: np.ndarray, size: int = 518) -> np.n
     return cv2.resize(pred, (W, H), interpolation=cv2.INTER_LINEAR)
 
 
-def align_inverse_depth(pred: np.ndarray, uv: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, float]:
-    """Fit ``1/z = a * pred + b`` on samples (pixels uv [N, 2], depths z [N]) by iteratively reweighted least
-    squares; returns the aligned depth [H, W] (NaN where not positive) and the samples' median relative error."""
-    if len(z) < 10:
-        raise InputError(f"learned depth: {len(z)} reference depth samples in the frame, need >= 10 to align")
-    u = np.clip(np.rint(uv[:, 0]).astype(int), 0, pred.shape[1] - 1)
-    v = np.clip(np.rint(uv[:, 1]).astype(int), 0, pred.shape[0] - 1)
-    p, y = pred[v, u].astype(np.float64), 1.0 / z
-    w = np.ones_like(y)
-    for _ in range(5):
-        A = np.stack([p, np.ones_like(p)], 1) * w[:, None]
-        a, b = np.linalg.lstsq(A, y * w, rcond=None)[0]
-        r = np.abs(a * p + b - y)
-        w = 1.0 / np.maximum(r / (np.median(r) + 1e-12), 1.0)
-    inv = a * pred + b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        depth = np.where(inv > 1e-6, 1.0 / inv, np.nan).astype(np.float32)
-        rel = np.abs(1.0 / np.maximum(a * p + b, 1e-6) - z) / z
-    return depth, float(np.median(rel))
-
-
 def vggt_confidence(conf: np.ndarray) -> np.ndarray:
     """VGGT's ``1 + exp(x)`` confidence (>= 1) mapped to [0, 1): ``1 - 1 / conf``."""
     c = np.asarray(conf, dtype=np.float64)
@@ -130,16 +205,14 @@ def vggt_confidence_percentile(conf: np.ndarray) -> np.ndarray:
     return (rank / max(len(flat) - 1, 1)).reshape(c.shape).astype(np.float32)
 
 
-def load_vggt(weights: str = "", device: str = "auto") -> Any:
+def load_vggt(weights: str = "", device: str = "auto", offline: bool = False) -> Any:
     """``vggt.models.vggt.VGGT`` from a local folder or the Hugging Face cache (``config.json`` +
     ``model.safetensors`` as ``from_pretrained`` reads, or a bare ``model.pt`` state dict)."""
     try:
         from vggt.models.vggt import VGGT
     except ImportError:
         raise MissingDependencyError("VGGT (the vggt package)", vggt_enable()) from None
-    path = find_weights("vggt", weights)
-    if path is None:
-        raise MissingDependencyError("VGGT weights", vggt_enable())
+    path = weights_path("vggt", weights, offline=offline)
     if (path / "model.pt").is_file() and not (path / "config.json").is_file():
         import torch
 
@@ -244,7 +317,7 @@ def vggt_depth(session: Session, camera: str, frames: list[int], cfg: LearnedCon
                model: Any = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     """Per frame: VGGT depth (chunks of ``cfg.chunk`` frames run jointly), scale-aligned per chunk to the
     sensor depth / SfM points of its frames, and its confidence mapped to [0, 1] (``cfg.confidence``)."""
-    model = model or load_vggt(cfg.weights, cfg.device)
+    model = model or load_vggt(cfg.weights, cfg.device, cfg.offline)
     pts = _sfm_points(writer, cfg)
     for c0 in range(0, len(frames), cfg.chunk):
         ks = list(range(c0, min(len(frames), c0 + cfg.chunk)))
@@ -269,7 +342,7 @@ def vggt_depth(session: Session, camera: str, frames: list[int], cfg: LearnedCon
 
 def _sfm_points(writer: Any, cfg: LearnedConfig) -> np.ndarray | None:
     model_dir = writer.root / "sfm" / "model"
-    if cfg.align == "sfm" and (model_dir / "points3D.bin").is_file():
+    if cfg.align != "none" and (model_dir / "points3D.bin").is_file():
         import pycolmap
 
         return np.array([p.xyz for p in pycolmap.Reconstruction(str(model_dir)).points3D.values()])
@@ -277,19 +350,35 @@ def _sfm_points(writer: Any, cfg: LearnedConfig) -> np.ndarray | None:
 
 
 def learned_depth(session: Session, camera: str, frames: list[int], cfg: LearnedConfig, writer: Any,
-                  model: Any = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """Per frame: aligned learned depth and confidence (Depth Anything V2, or VGGT through its package)."""
+                  model: Any = None, labels: Any = None, fit_cfg: MetricFitConfig | None = None,
+                  info: dict[str, Any] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per frame: learned depth and confidence (Depth Anything V2, or VGGT through its package).
+
+    Depth Anything (affine-invariant inverse depth) runs on every frame first; one map per clip is then fitted
+    to the scan's metric clues (:mod:`hoicap.reconstruct.depth.metric_fit`, ``fit_cfg``; ``labels``: the scan's
+    label source, for the hand-lift clue), recorded in ``info['metric_fit']``; the model's values are held in
+    memory meanwhile (float32, 4 bytes per pixel and frame)."""
     if cfg.model == "vggt":
         yield from vggt_depth(session, camera, frames, cfg, writer, model)
         return
-    model = model or load_depth_anything(cfg.weights)
-    pts = _sfm_points(writer, cfg)
-    for k, i in enumerate(frames):
-        rgb = session.rgb(camera, i)
-        pred = relative_inverse_depth(model, rgb)
-        if cfg.align == "none":
+    from hoicap.log import progress
+    from hoicap.reconstruct.depth.metric_fit import fit_clip, scan_clues
+    from hoicap.reconstruct.labels import NoLabels
+
+    model = model or load_depth_anything(cfg.weights, cfg.repo, cfg.offline)
+    if cfg.align == "none":
+        for i in frames:
+            pred = relative_inverse_depth(model, session.rgb(camera, i))
             yield np.full(pred.shape, np.nan, np.float32), np.zeros(pred.shape, np.float32)
-            continue
-        uv, z = _reference_samples(session, camera, i, k, writer, pts, cfg, rgb.shape[:2])
-        depth, err = align_inverse_depth(pred, uv, z)
-        yield depth, np.full(pred.shape, np.exp(-err / 0.05), np.float32)
+        return
+    fit_cfg = fit_cfg or MetricFitConfig()
+    preds = [relative_inverse_depth(model, session.rgb(camera, i)) for i in
+             progress(frames, "Depth Anything", total=len(frames))]
+    clues, why = scan_clues(session, camera, frames, writer, labels if labels is not None else NoLabels(), fit_cfg)
+    ts = session.timestamps_ns(camera)[frames]
+    fit = fit_clip(lambda k: preds[k], clues, len(frames), "inverse-relative", fit_cfg, (ts - ts[0]) / 1e9)
+    if info is not None:
+        info["metric_fit"] = {**fit.info, **({"missing_clues": why} if why else {})}
+    for k in range(len(frames)):
+        d = fit.apply(k, preds[k])
+        yield d, fit.confidence(k, d, fit_cfg, preds[k])

@@ -29,3 +29,18 @@ def write_session(root: Path, frames: list[np.ndarray], K: np.ndarray | None, de
             w.add_frame("cam0", i * 50_000_000, f, depth=np.full((H, W), 0.8) if depth else None,
                         confidence=np.full((H, W), 0.9) if depth else None)
     return root
+
+
+def gt_masks_folder(session, folder: Path, noise=None, seed: int = 0, info: dict | None = None) -> Path:
+    """A `hoicap masks` folder made from a synthetic session's ground truth: GT label maps + GT hand landmarks
+    (``noise``: :class:`hoicap.reconstruct.depth.handlift.LandmarkNoise`, None = exact)."""
+    from hoicap.reconstruct.depth import handlift
+    from hoicap.reconstruct.masks.result import MaskTrack
+
+    gt = session.gt
+    F = session.num_frames("cam0")
+    l2, l3, sc = handlift.gt_landmarks(gt, "cam0", list(range(F)), noise, seed=seed)
+    maps = np.stack([gt.masks("cam0", k) for k in range(F)]).astype(np.uint8)
+    MaskTrack(maps, dict(gt.label_names), [f"{k:06d}" for k in range(F)], l2.astype(np.float32),
+              l3.astype(np.float32), sc.astype(np.float32), [{} for _ in range(F)], info or {}).save(folder)
+    return folder

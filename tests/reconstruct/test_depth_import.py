@@ -14,10 +14,10 @@ from hoicap.errors import InputError
 from hoicap.formats.scan import Scan
 from hoicap.formats.session import Session
 from hoicap.reconstruct.config import MetricFitConfig
-from hoicap.reconstruct.depth import handlift, imported
+from hoicap.reconstruct.depth import imported
 from hoicap.reconstruct.depth.metric_fit import Clue, depth_edges, fit_clip
 
-from .helpers import synthetic
+from .helpers import gt_masks_folder, synthetic
 
 
 def _scene(F: int = 6, H: int = 40, W: int = 60, seed: int = 0) -> list[np.ndarray]:
@@ -141,14 +141,9 @@ def capture():
 
 def _inputs(cap, root, kind: str):
     """A masks folder (GT labels + noiseless GT landmarks: the hand-lift clue) and a stand-in model's maps."""
-    from hoicap.reconstruct.masks.result import MaskTrack
-
     s = Session.read(cap)
     F = s.num_frames("cam0")
-    l2, l3, sc = handlift.gt_landmarks(s.gt, "cam0", list(range(F)), None)
-    maps = np.stack([s.gt.masks("cam0", k) for k in range(F)]).astype(np.uint8)
-    MaskTrack(maps, dict(s.gt.label_names), [f"{k:06d}" for k in range(F)], l2.astype(np.float32),
-              l3.astype(np.float32), sc.astype(np.float32), [{} for _ in range(F)], {}).save(root / "masks")
+    gt_masks_folder(s, root / "masks")
     out, truth = imported.simulate_model_output([s.gt.depth("cam0", k) for k in range(F)], kind, seed=5,
                                                 jitter=0.01)
     (root / "model").mkdir()

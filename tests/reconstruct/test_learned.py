@@ -1,5 +1,6 @@
-"""learned depth plumbing with a tiny random-config Depth Anything, scale alignment, VGGT confidence mapping,
-and the backend report (no real weights exist here)."""
+"""learned depth plumbing with a tiny random-config Depth Anything (loaded from a folder, or fetched from a
+loopback hub through the real huggingface_hub code), the offline switch, VGGT confidence mapping, the backend
+report and the auto choice (no real weights exist here)."""
 
 from __future__ import annotations
 
@@ -30,20 +31,6 @@ def tiny_da(tmp_path_factory):
     return path
 
 
-def test_alignment_recovers_an_affine_inverse_depth():
-    rng = np.random.default_rng(0)
-    z = rng.uniform(0.5, 1.5, (40, 60))
-    pred = (1.0 / z - 0.2) / 3.0  # the model's output up to the affine map 1/z = 3 pred + 0.2
-    vv, uu = np.mgrid[0:40:3, 0:60:3]
-    uv = np.stack([uu.ravel(), vv.ravel()], 1).astype(float)
-    zs = z[vv.ravel(), uu.ravel()] * (1 + rng.normal(0, 0.002, vv.size))
-    zs[:5] *= 3.0  # a few outliers
-    depth, err = learned.align_inverse_depth(pred.astype(np.float32), uv, zs)
-    assert np.abs(depth - z).max() / z.min() < 0.01 and err < 0.005
-    with pytest.raises(InputError, match="need >= 10"):
-        learned.align_inverse_depth(pred, uv[:3], zs[:3])
-
-
 def test_vggt_confidence_maps_to_unit_interval():
     c = learned.vggt_confidence(np.array([1.0, 2.0, 5.0, 1e9]))
     assert np.allclose(c, [0.0, 0.5, 0.8, 1.0])
@@ -66,7 +53,8 @@ def test_learned_depth_runs_a_local_checkpoint_through_the_pipeline(tmp_path, ti
 def test_missing_weights_are_reported_with_the_enabling_command(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HOME", str(tmp_path / "empty-hf"))
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "empty-hf" / "hub"))
-    with pytest.raises(MissingDependencyError, match="huggingface-cli download depth-anything"):
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    with pytest.raises(MissingDependencyError, match="hf download depth-anything"):
         learned.load_depth_anything()
     status = {b["name"]: b for b in backends_status()}
     assert set(status) >= {"sfm", "rgbd-odometry", "plane-sweep", "hand-lift", "learned: Depth Anything V2",
@@ -151,3 +139,94 @@ def test_vggt_unavailable_is_reported_with_the_enabling_command(tmp_path):
         run(cap, tmp_path / "scan", {"depth": {"source": "learned", "learned": {"model": "vggt"}}})
     b = {b["name"]: b for b in backends_status()}["learned: VGGT"]
     assert not b["available"] and "facebookresearch/vggt" in b["enable"]
+
+
+def _hub_env(monkeypatch, tmp_path, endpoint: str) -> None:
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hf" / "hub"))
+    monkeypatch.setenv("HF_ENDPOINT", endpoint)
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+
+
+def test_weights_are_fetched_on_first_use_then_read_from_the_cache(tmp_path, monkeypatch, tiny_da):
+    from .hub import loopback_hub
+
+    repo = learned.DA_REPOS[0]
+    with loopback_hub({repo: tiny_da}) as (url, requests):
+        _hub_env(monkeypatch, tmp_path, url)
+        assert "fetchable" in {e["name"]: e for e in learned.model_entries()}["learned: Depth Anything V2"]["where"]
+        model = learned.load_depth_anything()
+        assert any("/resolve/" in r for r in requests)
+        snap = tmp_path / "hf" / "hub" / f"models--{repo.replace('/', '--')}" / "snapshots"
+        assert (next(snap.iterdir()) / "model.safetensors").is_file()  # the cache as usual
+        n = len(requests)
+        again = learned.load_depth_anything(offline=True)  # from the cache: the hub is not asked again
+        assert len(requests) == n
+    rgb = np.random.default_rng(0).integers(0, 255, (60, 80, 3), dtype=np.uint8)
+    np.testing.assert_allclose(learned.relative_inverse_depth(model, rgb), learned.relative_inverse_depth(again, rgb))
+    entry = {e["name"]: e for e in learned.model_entries()}["learned: Depth Anything V2"]
+    assert entry["available"] and entry["where"].startswith("present: ") and not entry["enable"]
+
+
+@pytest.mark.parametrize("how", ["env", "flag"])
+def test_offline_never_tries_the_hub(tmp_path, monkeypatch, tiny_da, how):
+    from .hub import loopback_hub
+
+    with loopback_hub({learned.DA_REPOS[0]: tiny_da}) as (url, requests):
+        _hub_env(monkeypatch, tmp_path, url)
+        if how == "env":
+            monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+        with pytest.raises(MissingDependencyError) as e:
+            learned.load_depth_anything(offline=how == "flag")
+        assert requests == []
+    msg = str(e.value)
+    assert "\n" not in msg and "offline" in msg and f"hf download {learned.DA_REPOS[0]}" in msg
+    if how == "env":
+        entry = {e["name"]: e for e in learned.model_entries()}["learned: Depth Anything V2"]
+        assert not entry["available"] and "never fetched" in entry["where"]
+
+
+def test_an_unreachable_hub_is_one_line_naming_the_command(tmp_path, monkeypatch):
+    import socket
+
+    with socket.socket() as sock:  # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    _hub_env(monkeypatch, tmp_path, f"http://127.0.0.1:{port}")
+    with pytest.raises(MissingDependencyError) as e:
+        learned.load_depth_anything()
+    msg = str(e.value)
+    assert "fetching failed" in msg and "hf download" in msg and "\n" not in msg
+
+
+@pytest.mark.slow
+def test_scan_auto_picks_a_fetched_model_and_fits_it_per_clip(tmp_path, monkeypatch, tiny_da):
+    """`hoicap reconstruct CAPTURE --masks M` (--depth auto) on a static RGB capture once a tiny random Depth
+    Anything was fetched into the cache: auto says it uses learned depth and which weights; one map per clip
+    fitted to the hand-lift clue; depth shapes, confidence in [0, 1], timing per frame recorded."""
+    import subprocess
+    import sys
+
+    from hoicap.formats.session import Session
+
+    from .helpers import gt_masks_folder
+    from .hub import loopback_hub
+
+    with loopback_hub({learned.DA_REPOS[0]: tiny_da}) as (url, _):
+        _hub_env(monkeypatch, tmp_path, url)
+        learned.load_depth_anything()  # fetched into the test's cache
+    cap = synthetic(scene="pour", cameras=1, frames=6, width=320, height=240, seed=24)
+    masks = gt_masks_folder(Session.read(cap), tmp_path / "masks")
+    import os
+
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "reconstruct", str(cap), "-o",
+                           str(tmp_path / "scan"), "--masks", str(masks)], capture_output=True, text=True,
+                          timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr
+    scan = Scan.read(tmp_path / "scan")
+    rec = scan.stages["depth"]
+    assert rec.inputs["source"] == "learned" and "weights are here" in rec.inputs["why"]
+    assert rec.info["metric_fit"]["model"] == "scale-shift" and "hand-lift" in rec.info["metric_fit"]["clues"]
+    assert rec.info["seconds_per_frame"] > 0
+    d, c = scan.depth(2)
+    assert d.shape == (240, 320) and np.all((c >= 0) & (c <= 1))
