@@ -13,8 +13,12 @@ the first pose for a static camera, Sim(3) on the camera centres for a moving on
 error on the labelled pixels (median of fitted / true depth of the noise-free map, times the metres per scan
 unit the hand clues measured when the scan has SfM units), the fit's residual and seconds per frame.
 
+Part 2 (``--learned``): a tiny random-config Depth Anything (:func:`hoicap.reconstruct.depth.learned.
+save_tiny_depth_anything`) through ``--depth learned`` end to end on the pour capture: depth shape, confidence
+range and share >= 0.5, seconds per frame (the plumbing: a random network's depth is not measured).
+
 Usage: ``python bench/bench_depth_import.py [--presets pour,lift] [--paths static,handheld] [--seed 501]
-[--kinds inverse-relative,metric] [--frames 49] [--size 320x240] [--smooth 0]``.
+[--kinds inverse-relative,metric] [--frames 49] [--size 320x240] [--smooth 0] [--learned]``.
 """
 
 from __future__ import annotations
@@ -103,6 +107,25 @@ def measure(cap: Path, scan_dir: Path, kind: str, truth: dict) -> dict:
             "seconds_per_frame": scan.stages["depth"].info["seconds_per_frame"]}
 
 
+def learned_run(cap: Path, root: Path, seed: int) -> dict:
+    """A tiny random Depth Anything through ``--depth learned`` end to end: the plumbing's shapes, confidence
+    range and seconds per frame (the model is random: its depth is not measured)."""
+    from hoicap.formats.scan import Scan
+    from hoicap.reconstruct.depth.learned import save_tiny_depth_anything
+    from hoicap.reconstruct.pipeline import run
+
+    masks, _, _ = prepare(cap, root, "metric", seed)
+    weights = save_tiny_depth_anything(root / "tiny-da")
+    scan = Scan.read(run(cap, root / "scan", {"masks": str(masks), "depth": {"source": "learned", "learned": {
+        "weights": str(weights)}}}))
+    d, c = scan.depth(0)
+    conf = np.concatenate([scan.depth(k)[1].ravel() for k in range(len(scan.frame_names))])
+    info = scan.stages["depth"].info
+    return {"depth_shape": list(d.shape), "conf_min": float(conf.min()), "conf_max": float(conf.max()),
+            "conf_ge_0.5": float(np.mean(conf >= 0.5)), "seconds_per_frame": info["seconds_per_frame"],
+            "fit_residual": info["metric_fit"]["residual_median_rel"]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presets", default="pour,lift")
@@ -112,10 +135,18 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=49)
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--smooth", type=float, default=None, help="depth.fit.smooth_s (default: the config's)")
+    ap.add_argument("--learned", action="store_true", help="only part 2: a tiny random Depth Anything end to end")
     args = ap.parse_args()
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.reconstruct.pipeline import run
 
+    if args.learned:
+        for path in args.paths.split(","):
+            cap = cached_capture("pour", cameras=1, camera_path=path, frames=args.frames, size=args.size,
+                                 seed=args.seed)
+            with tempfile.TemporaryDirectory(prefix="bench-learned-") as tmp:
+                print({"path": path, **learned_run(cap, Path(tmp), args.seed)}, flush=True)
+        return
     rows = []
     for path in args.paths.split(","):
         for preset in args.presets.split(","):

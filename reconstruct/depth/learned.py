@@ -5,7 +5,8 @@ use when online (``huggingface_hub.snapshot_download``, its progress bars; ``lea
 ``learned.offline`` / ``--offline`` or ``HF_HUB_OFFLINE=1`` never try, and a missing model is then one line
 naming the command that gets it (:func:`fetch_weights`). :func:`model_entries` is what ``hoicap env`` lists.
 Depth Anything V2 (relative) predicts affine-invariant inverse depth: one map ``1/z = a p + b`` for the whole
-clip is fitted to the scan's metric clues (hand-lift hands, SfM points, sensor depth;
+clip (the metric variants, ``depth_estimation_type='metric'``, predict metres: ``z = a p``) is fitted to the
+scan's metric clues (hand-lift hands, SfM points, sensor depth;
 :mod:`hoicap.reconstruct.depth.metric_fit`). Confidence, per pixel: ``exp(-ln2 x sqrt(e^2 + u^2) / 0.07)``, e
 the frame's median relative clue residual, u the map's standard error at the pixel's value, 0 within 2 px of
 a relative depth jump above 5 % (where the network's output blurs a hand into the table behind it).
@@ -168,8 +169,17 @@ def load_depth_anything(weights: str = "", repo: str = "", offline: bool = False
     return AutoModelForDepthEstimation.from_pretrained(str(path), local_files_only=True).eval()
 
 
+def output_kind(model: Any) -> str:
+    """What a Depth Anything checkpoint predicts: 'inverse-relative' (the relative variants: affine-invariant
+    inverse depth) or 'metric' (the Metric-Indoor / Metric-Outdoor variants, ``depth_estimation_type='metric'``:
+    depth in metres up to ``max_depth``)."""
+    cfg = getattr(model, "config", None)
+    return "metric" if getattr(cfg, "depth_estimation_type", "relative") == "metric" else "inverse-relative"
+
+
 def relative_inverse_depth(model: Any, rgb: np.ndarray, size: int = 518) -> np.ndarray:
-    """Depth Anything's output (relative inverse depth) for RGB uint8 [H, W, 3], resized back to [H, W].
+    """Depth Anything's output (relative inverse depth; metric depth for the metric variants,
+    :func:`output_kind`) for RGB uint8 [H, W, 3], resized back to [H, W].
 
     Preprocessing as the model card: long side ``size`` rounded to a multiple of 14, ImageNet normalisation.
     """
@@ -372,13 +382,30 @@ def learned_depth(session: Session, camera: str, frames: list[int], cfg: Learned
             yield np.full(pred.shape, np.nan, np.float32), np.zeros(pred.shape, np.float32)
         return
     fit_cfg = fit_cfg or MetricFitConfig()
+    kind = output_kind(model)
     preds = [relative_inverse_depth(model, session.rgb(camera, i)) for i in
              progress(frames, "Depth Anything", total=len(frames))]
     clues, why = scan_clues(session, camera, frames, writer, labels if labels is not None else NoLabels(), fit_cfg)
     ts = session.timestamps_ns(camera)[frames]
-    fit = fit_clip(lambda k: preds[k], clues, len(frames), "inverse-relative", fit_cfg, (ts - ts[0]) / 1e9)
+    fit = fit_clip(lambda k: preds[k], clues, len(frames), kind, fit_cfg, (ts - ts[0]) / 1e9)
     if info is not None:
         info["metric_fit"] = {**fit.info, **({"missing_clues": why} if why else {})}
     for k in range(len(frames)):
         d = fit.apply(k, preds[k])
         yield d, fit.confidence(k, d, fit_cfg, preds[k])
+
+
+# -- tests and benchmarks: no real weights are reachable here ------------------------------------------------
+def save_tiny_depth_anything(path: Path, **config: Any) -> Path:
+    """Save a 137k-parameter random-config Depth Anything into ``path`` as a downloaded checkpoint is laid out
+    (config.json + model.safetensors; ``config``: more DepthAnythingConfig fields, e.g.
+    ``depth_estimation_type='metric'``). It exercises the loading, fetching and plumbing, not the accuracy."""
+    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
+
+    bb = Dinov2Config(hidden_size=32, num_hidden_layers=4, num_attention_heads=2, intermediate_size=64,
+                      patch_size=14, image_size=56, out_features=["stage1", "stage2", "stage3", "stage4"],
+                      reshape_hidden_states=False)
+    cfg = DepthAnythingConfig(backbone_config=bb, reassemble_hidden_size=32, neck_hidden_sizes=[8, 16, 32, 32],
+                              fusion_hidden_size=16, head_hidden_size=8, **config)
+    DepthAnythingForDepthEstimation(cfg).save_pretrained(path)
+    return Path(path)

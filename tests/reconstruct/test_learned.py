@@ -18,17 +18,20 @@ from .helpers import synthetic
 
 @pytest.fixture(scope="module")
 def tiny_da(tmp_path_factory):
-    """A 137k-parameter random Depth Anything saved like a downloaded checkpoint (config.json + safetensors)."""
-    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
+    """A tiny random Depth Anything saved like a downloaded checkpoint."""
+    return learned.save_tiny_depth_anything(tmp_path_factory.mktemp("tiny-da"))
 
-    bb = Dinov2Config(hidden_size=32, num_hidden_layers=4, num_attention_heads=2, intermediate_size=64,
-                      patch_size=14, image_size=56, out_features=["stage1", "stage2", "stage3", "stage4"],
-                      reshape_hidden_states=False)
-    cfg = DepthAnythingConfig(backbone_config=bb, reassemble_hidden_size=32, neck_hidden_sizes=[8, 16, 32, 32],
-                              fusion_hidden_size=16, head_hidden_size=8)
-    path = tmp_path_factory.mktemp("tiny-da")
-    DepthAnythingForDepthEstimation(cfg).save_pretrained(path)
-    return path
+
+def test_metric_variants_are_fitted_by_scale_only(tmp_path):
+    """Depth Anything V2 Metric-Indoor/Outdoor (``depth_estimation_type='metric'``) predicts metres: kind metric."""
+    from transformers import AutoModelForDepthEstimation
+
+    rel = AutoModelForDepthEstimation.from_pretrained(str(learned.save_tiny_depth_anything(tmp_path / "rel")))
+    met = AutoModelForDepthEstimation.from_pretrained(str(learned.save_tiny_depth_anything(
+        tmp_path / "met", depth_estimation_type="metric", max_depth=20)))
+    assert learned.output_kind(rel) == "inverse-relative" and learned.output_kind(met) == "metric"
+    d = learned.relative_inverse_depth(met, np.zeros((50, 70, 3), np.uint8))
+    assert d.shape == (50, 70) and np.all((d >= 0) & (d <= 20))
 
 
 def test_vggt_confidence_maps_to_unit_interval():
