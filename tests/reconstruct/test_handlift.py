@@ -16,7 +16,7 @@ from hoicap.geometry import transform_points
 from hoicap.reconstruct.depth import handlift
 from hoicap.reconstruct.pipeline import run
 
-from .helpers import REAL, synthetic
+from .helpers import REAL, gt_masks_folder, synthetic
 
 
 def _gt_detector(session: Session, noise_px: float = 0.0):
@@ -273,15 +273,7 @@ def test_hand_lift_pipeline_puts_points_on_the_hand(tmp_path, static_rgb, monkey
 
 def _mask_folder(session: Session, folder, noise: handlift.LandmarkNoise | None, seed: int = 0, info=None):
     """A `hoicap masks` folder made from the ground truth: GT label maps + landmarks with MediaPipe-sized noise."""
-    from hoicap.reconstruct.masks.result import MaskTrack
-
-    gt = session.gt
-    F = session.num_frames("cam0")
-    l2, l3, sc = handlift.gt_landmarks(gt, "cam0", list(range(F)), noise, seed=seed)
-    maps = np.stack([gt.masks("cam0", k) for k in range(F)]).astype(np.uint8)
-    MaskTrack(maps, dict(gt.label_names), [f"{k:06d}" for k in range(F)], l2.astype(np.float32),
-              l3.astype(np.float32), sc.astype(np.float32), [{} for _ in range(F)], info or {}).save(folder)
-    return folder
+    return gt_masks_folder(session, folder, noise, seed, info)
 
 
 def test_landmarks_that_fit_badly_are_detected_again_with_the_mask_sides(tmp_path, clip, monkeypatch):
