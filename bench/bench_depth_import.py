@@ -100,7 +100,9 @@ def measure(cap: Path, scan_dir: Path, kind: str, truth: dict) -> dict:
         obj.append(gt.masks("cam0", i)[on] >= 3)
     r, o = np.concatenate(ratios), np.concatenate(obj)
     med = {k: float(np.median(np.concatenate(v))) * 1000 if v else float("nan") for k, v in dist.items()}
-    return {"hands_mm": med["hands"], "objects_mm": med["objects"], "scale_err_pct": (float(np.median(r)) - 1) * 100,
+    return {"hands_mm": med["hands"], "objects_mm": med["objects"],
+            "object_points": int(sum(len(v) for v in dist["objects"])),
+            "scale_err_pct": (float(np.median(r)) - 1) * 100,
             "scale_err_hands_pct": (float(np.median(r[~o])) - 1) * 100 if (~o).any() else float("nan"),
             "scale_err_objects_pct": (float(np.median(r[o])) - 1) * 100 if o.any() else float("nan"),
             "residual": fit["residual_median_rel"], "units": fit["units"][:24],

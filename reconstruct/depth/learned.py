@@ -154,7 +154,8 @@ def model_entries() -> list[dict[str, Any]]:
             where += f"; {pkg} not installed"
         out.append({"name": name, "used_by": f"reconstruct --depth learned (learned.model={model})",
                     "available": has_pkg and w is not None, "where": where,
-                    "enable": "" if has_pkg and w is not None else (f"{install}; " if not has_pkg else "") + enable})
+                    "enable": "" if has_pkg and w is not None else
+                    (f"{install}; " if not has_pkg and install not in enable else "") + enable})
     return out
 
 
