@@ -91,6 +91,8 @@ class ScanSummary:
     background_per_frame: int | None = None
     #: the pose path the poses stage took and why (its ``inputs["why"]``), when it says
     pose_path: str = ""
+    #: the depth source the depth stage used and why (``inputs["source"]``, ``inputs["why"]``)
+    depth_path: str = ""
 
     def lines(self) -> list[str]:
         ppf = "-" if self.points_per_frame is None else f"{self.points_per_frame:,}"
@@ -101,6 +103,8 @@ class ScanSummary:
                f"  median hand/object points per frame with points {ppf}{bg}"]
         if self.pose_path:
             out.append(f"  poses: {self.pose_path}")
+        if self.depth_path:
+            out.append(f"  depth: {self.depth_path}")
         out += [f"  condition clips {len(self.clips)}: " + (", ".join(p.name for p in self.clips) or "none"),
                 "  seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in self.seconds.items())]
         if (self.root / "report.html").is_file():
@@ -324,7 +328,16 @@ def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanS
         warnings.append(f"{len(scan) - len(counts)} of {len(scan)} frames have no hand or object point")
     return ScanSummary(root, len(scan), posed, int(np.median(counts)) if counts else None, clips, warnings,
                        {k: round(v, 2) for k, v in seconds.items()}, with_points, hands, objects,
-                       int(np.median(background)) if background else None, _pose_path(scan))
+                       int(np.median(background)) if background else None, _pose_path(scan),
+                       _depth_path(scan))
+
+
+def _depth_path(scan: Scan) -> str:
+    """One line on the depth source: which, and why (e.g. the learned model's weights auto found)."""
+    rec = scan.stages.get("depth")
+    if rec is None or not rec.inputs.get("source"):
+        return ""
+    return f"{rec.inputs['source']} ({rec.inputs.get('why', '')})"
 
 
 def _pose_path(scan: Scan) -> str:

@@ -196,3 +196,17 @@ def test_cli_refuses_bad_import_options_with_one_line(tmp_path, capture):
                                  str(tmp_path), "--depth-kind", "disparity"])
     assert r.exit_code != 0 and isinstance(r.exception, InputError)
     assert "--depth-kind must be one of" in str(r.exception)
+
+
+def test_cli_scan_imports_depth_and_says_which(tmp_path, capture):
+    """`hoicap scan CAPTURE --masks M --depth-from D --depth-kind inverse-relative`: condition clips from the
+    imported depth; the summary names the depth source and why."""
+    masks, model, _ = _inputs(capture, tmp_path, "inverse-relative")
+    out = tmp_path / "scan"
+    proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "scan", str(capture), "-o", str(out), "--masks",
+                           str(masks), "--depth-from", str(model), "--depth-kind", "inverse-relative", "--no-report",
+                           "--no-maps", "--clip-frames", "5"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "depth: import (--depth-from" in proc.stdout
+    assert Scan.read(out).stages["depth"].config["imported"]["kind"] == "inverse-relative"
+    assert sorted(p.name for p in (out / "conditions").glob("clip_*.npz"))
