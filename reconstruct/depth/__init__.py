@@ -34,7 +34,8 @@ MEANINGS = {
                "'map'), or its per-frame percentile rank ('percentile')",
     "import": "the imported folder's confidence when it has one (DIR/confidence or the .npz), else exp(-ln2 x "
               "sqrt(e^2 + u^2) / depth.fit.residual_half), e the frame's median relative residual to the metric "
-              "clues after the clip's fit (the clip's where the frame has none), u the map's relative standard "
+              "clues after the clip's fit (the clip's where the frame has none; 0.5 overall for metric depth kept as "
+              "given without clues), u the map's relative standard "
               "error at the pixel's value; 0 within depth.fit.edge_px of a relative depth jump above "
               "depth.fit.edge_tol",
     "sfm-points": "sparse: the SfM points each photo observes, (1 - 1 / track length) x exp(-reprojection error / "

@@ -24,7 +24,8 @@ ratio, Gaussian-smoothed over time and shrunk towards none by ``frame_prior`` fr
 
 Confidence of the fitted depth, per pixel (:meth:`ClipFit.confidence`): ``exp(-ln 2 x sqrt(e^2 + u^2) /
 residual_half)``, ``e`` the frame's median relative clue residual after the fit (the clip's where the frame has
-no clue), ``u`` the map's relative standard error at the pixel's model value (from the fit's covariance, each
+no clue; ``residual_half``, i.e. 0.5, for metric depth kept as given: unchecked), ``u`` the map's relative
+standard error at the pixel's model value (from the fit's covariance, each
 clue one observation: low where the clues are, growing away from their depths when only hands over a narrow
 depth range determine the shift), 0 within ``edge_px`` pixels of a relative depth jump above ``edge_tol`` (a
 blurred map mixes foreground and background).
@@ -218,7 +219,9 @@ class ClipFit:
         """[H, W] in [0, 1]: ``exp(-ln2 x sqrt(e^2 + u^2) / residual_half)`` (e: frame ``k``'s residual, else the
         clip's; u: :meth:`map_uncertainty` of the model values ``p``), 0 near depth jumps and where no depth."""
         e = self.residual[k] if len(self.residual) and np.isfinite(self.residual[k]) else self.clip_residual
-        if not np.isfinite(e):
+        if self.model == "none":  # metric depth kept as given: nothing checked it
+            e = cfg.residual_half
+        elif not np.isfinite(e):
             e = np.inf
         u = self.map_uncertainty(p) if p is not None else np.zeros(depth.shape, np.float32)
         base = np.exp(-np.log(2) * np.sqrt(e ** 2 + u.astype(np.float64) ** 2) / cfg.residual_half)

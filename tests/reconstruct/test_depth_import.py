@@ -89,6 +89,8 @@ def test_relative_depth_without_clues_is_one_clear_error():
         fit_clip(lambda k: np.ones((4, 4)), [], 2, "relative", MetricFitConfig(), np.zeros(2))
     fit = fit_clip(lambda k: np.full((4, 4), 0.8), [], 2, "metric", MetricFitConfig(), np.zeros(2))
     assert fit.model == "none" and np.allclose(fit.apply(0, np.full((4, 4), 0.8)), 0.8)
+    # unchecked metric depth: confidence 0.5, kept by the default threshold
+    assert np.allclose(fit.confidence(0, np.full((4, 4), 0.8, np.float32), MetricFitConfig()), 0.5)
 
 
 def test_depth_edges_mark_jumps_only():
