@@ -159,15 +159,17 @@ def model_entries() -> list[dict[str, Any]]:
     return out
 
 
-def load_depth_anything(weights: str = "", repo: str = "", offline: bool = False) -> Any:
+def load_depth_anything(weights: str = "", repo: str = "", offline: bool = False, device: str = "auto") -> Any:
     """``AutoModelForDepthEstimation`` from a folder or the HF cache, fetched on first use when online
-    (:func:`weights_path`); raises :class:`MissingDependencyError` when absent and not fetchable."""
+    (:func:`weights_path`), on ``device`` ('auto': CUDA when present); raises :class:`MissingDependencyError`
+    when absent and not fetchable."""
     try:
         from transformers import AutoModelForDepthEstimation
     except ImportError:
         raise MissingDependencyError("transformers (Depth Anything V2)", "pip install transformers") from None
     path = weights_path("depth-anything", weights, repo, offline)
-    return AutoModelForDepthEstimation.from_pretrained(str(path), local_files_only=True).eval()
+    return AutoModelForDepthEstimation.from_pretrained(str(path), local_files_only=True).eval().to(
+        _torch_device(device))
 
 
 def output_kind(model: Any) -> str:
@@ -192,9 +194,10 @@ def relative_inverse_depth(model: Any, rgb: np.ndarray, size: int = 518) -> np.n
     h, w = max(14, round(H * s / 14) * 14), max(14, round(W * s / 14) * 14)
     x = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_CUBIC).astype(np.float32) / 255.0
     x = (x - np.array([0.485, 0.456, 0.406], np.float32)) / np.array([0.229, 0.224, 0.225], np.float32)
+    dev = next(iter(model.parameters())).device
     with torch.no_grad():
-        out = model(pixel_values=torch.from_numpy(x).permute(2, 0, 1)[None]).predicted_depth
-    pred = out[0].float().numpy()
+        out = model(pixel_values=torch.from_numpy(x).permute(2, 0, 1)[None].to(dev)).predicted_depth
+    pred = out[0].float().cpu().numpy()
     return cv2.resize(pred, (W, H), interpolation=cv2.INTER_LINEAR)
 
 
@@ -376,7 +379,7 @@ def learned_depth(session: Session, camera: str, frames: list[int], cfg: Learned
     from hoicap.reconstruct.depth.metric_fit import fit_clip, scan_clues
     from hoicap.reconstruct.labels import NoLabels
 
-    model = model or load_depth_anything(cfg.weights, cfg.repo, cfg.offline)
+    model = model or load_depth_anything(cfg.weights, cfg.repo, cfg.offline, cfg.device)
     if cfg.align == "none":
         for i in frames:
             pred = relative_inverse_depth(model, session.rgb(camera, i))
