@@ -12,7 +12,7 @@ the frame's median relative clue residual, u the map's standard error at the pix
 a relative depth jump above 5 % (where the network's output blurs a hand into the table behind it).
 VGGT (``vggt.models.vggt.VGGT``, run on chunks of frames jointly, images resized as its
 ``load_and_preprocess_images``: width 518, height a multiple of 14, centre-cropped to 518) predicts depth up
-to one scale per chunk: it is aligned to the sensor depth / SfM points by a robust median ratio. Its
+to one scale per chunk: each chunk's scale is fitted to its frames' metric clues as Depth Anything's map. Its
 confidence ``1 + exp(x)`` (>= 1) maps to ``1 - 1 / conf = sigmoid(x)`` in [0, 1) (``learned.confidence='map'``),
 or to its percentile rank within the frame (``'percentile'``, as VGGT's own GLB export filters).
 """
@@ -296,71 +296,42 @@ def vggt_run(model: Any, frames: list[np.ndarray], device: Any = None) -> tuple[
     return d, np.maximum(c, 1.0)
 
 
-def align_scale(pred: np.ndarray, z: np.ndarray) -> tuple[float, float]:
-    """Scale ``s`` with ``z ~ s * pred`` for samples of a prediction and reference depths [N] (median of
-    ratios, then the mean of those within 3 MADs) and the samples' median relative error after it."""
-    p, z = np.asarray(pred, np.float64), np.asarray(z, np.float64)
-    ok = np.isfinite(p) & (p > 0) & np.isfinite(z) & (z > 0)
-    if ok.sum() < 10:
-        raise InputError(f"learned depth: {int(ok.sum())} reference depth samples, need >= 10 to align the scale")
-    r = z[ok] / p[ok]
-    med = np.median(r)
-    mad = np.median(np.abs(r - med)) + 1e-12
-    s = float(np.mean(r[np.abs(r - med) <= 3 * mad]))
-    return s, float(np.median(np.abs(s * p[ok] - z[ok]) / z[ok]))
-
-
-def _reference_samples(session: Session, camera: str, i: int, k: int, writer: Any, pts: np.ndarray | None,
-                       cfg: LearnedConfig, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Metric (sensor) or SfM depth samples (pixels uv [N, 2], depth z [N]) of scan frame k to align to."""
-    from hoicap.geometry import project_points
-
-    if session.camera(camera).has_depth:
-        d = session.depth(camera, i)
-        vv, uu = np.nonzero(np.isfinite(d))
-        return np.stack([uu, vv], 1).astype(float), d[vv, uu].astype(float)
-    if pts is not None and np.isfinite(writer.cam_from_world[k]).all():
-        uv, z = project_points(np.asarray(writer.doc.K), writer.cam_from_world[k], pts)
-        ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 1] >= 0) & (uv[:, 0] < shape[1]) & (uv[:, 1] < shape[0])
-        return uv[ok], z[ok]
-    raise InputError(f"learned depth with align={cfg.align!r} needs SfM points or sensor depth for frame {i}; "
-                     "use --poses sfm, or learned.align='none' for relative depth")
-
-
 def vggt_depth(session: Session, camera: str, frames: list[int], cfg: LearnedConfig, writer: Any,
-               model: Any = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """Per frame: VGGT depth (chunks of ``cfg.chunk`` frames run jointly), scale-aligned per chunk to the
-    sensor depth / SfM points of its frames, and its confidence mapped to [0, 1] (``cfg.confidence``)."""
+               model: Any = None, labels: Any = None, fit_cfg: MetricFitConfig | None = None,
+               info: dict[str, Any] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per frame: VGGT depth (chunks of ``cfg.chunk`` frames run jointly; each chunk has its own scale), one
+    scale per chunk fitted to the chunk's metric clues (:mod:`hoicap.reconstruct.depth.metric_fit`, kind
+    'relative'; per chunk in ``info['metric_fit']['chunks']``), and its confidence mapped to [0, 1]
+    (``cfg.confidence``)."""
+    from dataclasses import replace as dc_replace
+
+    from hoicap.reconstruct.depth.metric_fit import fit_clip, scan_clues
+    from hoicap.reconstruct.labels import NoLabels
+
     model = model or load_vggt(cfg.weights, cfg.device, cfg.offline)
-    pts = _sfm_points(writer, cfg)
+    fit_cfg = fit_cfg or MetricFitConfig()
+    clues, why = ([], {}) if cfg.align == "none" else scan_clues(
+        session, camera, frames, writer, labels if labels is not None else NoLabels(), fit_cfg)
+    ts = session.timestamps_ns(camera)[frames]
+    t_s = (ts - ts[0]) / 1e9
+    chunks = []
     for c0 in range(0, len(frames), cfg.chunk):
         ks = list(range(c0, min(len(frames), c0 + cfg.chunk)))
-        rgbs = [session.rgb(camera, frames[k]) for k in ks]
-        depth, conf = vggt_run(model, rgbs)
+        depth, conf = vggt_run(model, [session.rgb(camera, frames[k]) for k in ks])
         if cfg.align == "none":
-            s = np.nan  # relative depth only: no metric points
+            depth = depth * np.nan  # relative depth only: no metric points
         else:
-            p, z = [], []
-            for j, k in enumerate(ks):
-                uv, zk = _reference_samples(session, camera, frames[k], k, writer, pts, cfg, rgbs[0].shape[:2])
-                u = np.clip(np.rint(uv[:, 0]).astype(int), 0, depth.shape[2] - 1)
-                v = np.clip(np.rint(uv[:, 1]).astype(int), 0, depth.shape[1] - 1)
-                p.append(depth[j][v, u])
-                z.append(zk)
-            s, _ = align_scale(np.concatenate(p), np.concatenate(z))
+            mine = [dc_replace(c, k=c.k - c0) for c in clues if c0 <= c.k < c0 + len(ks)]
+            fit = fit_clip(lambda j, d=depth: d[j], mine, len(ks), "relative", fit_cfg, t_s[ks])
+            depth = np.stack([fit.apply(j, depth[j]) for j in range(len(ks))])
+            chunks.append({"frames": [c0, ks[-1]], "a": fit.a, "residual_median_rel": fit.info.get(
+                "residual_median_rel"), "units": fit.info.get("units"), "clues": fit.info["clues"]})
         for j in range(len(ks)):
             c01 = vggt_confidence(conf[j]) if cfg.confidence == "map" else vggt_confidence_percentile(conf[j])
-            d = (depth[j] * s).astype(np.float32)
-            yield d, np.where(np.isfinite(d), c01, 0.0).astype(np.float32)
-
-
-def _sfm_points(writer: Any, cfg: LearnedConfig) -> np.ndarray | None:
-    model_dir = writer.root / "sfm" / "model"
-    if cfg.align != "none" and (model_dir / "points3D.bin").is_file():
-        import pycolmap
-
-        return np.array([p.xyz for p in pycolmap.Reconstruction(str(model_dir)).points3D.values()])
-    return None
+            yield depth[j], np.where(np.isfinite(depth[j]), c01, 0.0).astype(np.float32)
+    if info is not None and chunks:
+        info["metric_fit"] = {"kind": "relative", "model": "scale", "map": "z = a p, one a per chunk",
+                              "chunks": chunks, **({"missing_clues": why} if why else {})}
 
 
 def learned_depth(session: Session, camera: str, frames: list[int], cfg: LearnedConfig, writer: Any,
@@ -373,7 +344,7 @@ def learned_depth(session: Session, camera: str, frames: list[int], cfg: Learned
     label source, for the hand-lift clue), recorded in ``info['metric_fit']``; the model's values are held in
     memory meanwhile (float32, 4 bytes per pixel and frame)."""
     if cfg.model == "vggt":
-        yield from vggt_depth(session, camera, frames, cfg, writer, model)
+        yield from vggt_depth(session, camera, frames, cfg, writer, model, labels, fit_cfg, info)
         return
     from hoicap.log import progress
     from hoicap.reconstruct.depth.metric_fit import fit_clip, scan_clues

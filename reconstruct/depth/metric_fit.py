@@ -248,8 +248,8 @@ def depth_edges(depth: np.ndarray, tol: float, px: int) -> np.ndarray:
 def _robust_fit(p: np.ndarray, y: np.ndarray, w: np.ndarray, shift: bool, shift_sd: float
                 ) -> tuple[float, float, np.ndarray, np.ndarray]:
     """(a, b, relative residuals, covariance of (a[, b])) minimising sum w rho((a p + b) / y - 1), Cauchy rho,
-    IRLS. The covariance counts each clue as one observation (``w`` sums to the clues' weights): its pixels'
-    errors are one error (a hand's size), not independent."""
+    IRLS; a scale alone (no shift) is the weighted median of y / p. The covariance counts each clue as one
+    observation (``w`` sums to the clues' weights): its pixels' errors are one error (a hand's size)."""
     X = np.stack([p / y, 1.0 / y], 1) if shift else (p / y)[:, None]
     ybar = float(np.median(y))
     rw = np.ones_like(w)
@@ -265,6 +265,9 @@ def _robust_fit(p: np.ndarray, y: np.ndarray, w: np.ndarray, shift: bool, shift_
         r = X @ coef - 1.0
         sig = max(1.4826 * _wmedian(np.abs(r - _wmedian(r, w)), w), 0.003)
         rw = 1.0 / (1.0 + (r / (2.5 * sig)) ** 2)
+    if not shift and (p > 0).any():  # the weighted median ratio: unbiased for symmetric noise in the clues
+        pos = p > 0                  # (least squares on (a p) / y - 1 is biased low by their variance)
+        coef = np.array([_wmedian(y[pos] / p[pos], w[pos])])
     a = float(coef[0])
     b = float(coef[1]) if shift else 0.0
     cov = sig ** 2 * np.linalg.inv(A + 1e-12 * np.eye(len(A)))

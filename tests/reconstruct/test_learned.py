@@ -110,15 +110,22 @@ def test_vggt_runner_aligns_scale_and_maps_confidence(tmp_path, mode):
     from types import SimpleNamespace
 
     from hoicap.formats.session import Session
-    from hoicap.reconstruct.config import LearnedConfig
+    from hoicap.reconstruct.config import LearnedConfig, MetricFitConfig
 
     cap = synthetic(scene="pour", cameras=1, frames=3, width=160, height=120, depth=True, seed=1)
     s = Session.read(cap)
     gt = [s.gt.depth("cam0", i) for i in range(3)]
     fake = _FakeVGGT(list(gt))
-    writer = SimpleNamespace(root=tmp_path)  # no SfM model: the sensor depth gives the scale
+    # a scan writer's view without an SfM model: the sensor depth is the clue that gives each chunk its scale (the
+    # fake returns the GT / 4; the simulated sensor reads ~0.7 % nearer than the GT)
+    writer = SimpleNamespace(root=tmp_path, cam_from_world=np.tile(np.eye(4), (3, 1, 1)), doc=SimpleNamespace(
+        image_size=[160, 120], K=s.camera("cam0").intrinsics.tolist(), stages={},
+        frame_names=["000000", "000001", "000002"]))
+    info: dict = {}
     out = list(learned.learned_depth(s, "cam0", [0, 1, 2], LearnedConfig(model="vggt", chunk=2, confidence=mode),
-                                     writer, model=fake))
+                                     writer, model=fake, fit_cfg=MetricFitConfig(clues=("sensor",)), info=info))
+    chunks = info["metric_fit"]["chunks"]
+    assert [c["frames"] for c in chunks] == [[0, 1], [2, 2]] and all(abs(c["a"] - 4) < 0.04 for c in chunks), chunks
     assert fake.calls == [(2, 3, 392, 518), (1, 3, 392, 518)]  # chunks of 2 frames, VGGT's input size
     for (d, c), g in zip(out, gt, strict=True):
         ok = np.isfinite(g)
