@@ -286,7 +286,7 @@ class LearnedConfig:
     #: never try the model hub (also with HF_HUB_OFFLINE=1): a missing model is an error naming the command
     offline: bool = False
     #: Depth Anything: 'clip' (one map per clip fitted to the scan's metric clues, ``depth.fit``), 'none'
-    #: (relative depth: no points); VGGT: 'clip' = one scale per chunk from the sensor depth / SfM points
+    #: (relative depth: no points); VGGT: 'clip' = one scale per chunk fitted to the chunk's clues
     align: str = "clip"
     #: VGGT confidence (1 + exp(x), >= 1) onto [0, 1]: 'map' (1 - 1/conf = sigmoid(x); 0.5 at conf 2, 0.8 at
     #: VGGT's COLMAP-export threshold 5) or 'percentile' (the pixel's rank among the frame's confidences)
