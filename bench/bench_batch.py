@@ -32,9 +32,12 @@ def manifest(path: Path, n: int, frames: int, clip_frames: int) -> Path:
     return path
 
 
-def hoicap(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "hoicap.cli.main", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+def hoicap(*args: str, log: Path | None = None) -> subprocess.Popen:
+    """``hoicap ARGS`` in a subprocess; its output into ``log`` (``.out`` / ``.err``: a pipe nobody reads
+    would fill and block the driver), else discarded."""
+    out = open(log.with_suffix(".out"), "w") if log else subprocess.DEVNULL  # noqa: SIM115 - closed with the run
+    err = open(log.with_suffix(".err"), "w") if log else subprocess.DEVNULL  # noqa: SIM115
+    return subprocess.Popen([sys.executable, "-m", "hoicap.cli.main", *args], stdout=out, stderr=err, text=True)
 
 
 def rss_mb(pid: int) -> float | None:
@@ -50,7 +53,8 @@ def rss_mb(pid: int) -> float | None:
 def run_batch(items: Path, out: Path, workers: int, kill_after: float | None = None) -> dict:
     """One ``hoicap batch scan`` run; its wall time, the driver's RSS samples (MB), killed or not."""
     t = time.perf_counter()
-    proc = hoicap("batch", "scan", str(items), "-o", str(out), "--workers", str(workers), "--quiet")
+    log = out.parent / f"{out.name}-{time.monotonic_ns()}.log"
+    proc = hoicap("batch", "scan", str(items), "-o", str(out), "--workers", str(workers), "--quiet", log=log)
     samples: list[float] = []
     killed = False
     while proc.poll() is None:
@@ -63,7 +67,7 @@ def run_batch(items: Path, out: Path, workers: int, kill_after: float | None = N
         time.sleep(0.5)
     proc.wait()
     return {"seconds": time.perf_counter() - t, "rss_mb": samples, "killed": killed, "rc": proc.returncode,
-            "stdout": proc.stdout.read() if proc.stdout else ""}
+            "stdout": log.with_suffix(".out").read_text(), "stderr": log.with_suffix(".err").read_text()}
 
 
 def throughput(n: int) -> None:
@@ -99,6 +103,8 @@ def scale(n: int, kill_after: float) -> None:
         first = run_batch(items, out, 2, kill_after=kill_after)
         journal = out / ".batch" / "journal.jsonl"
         done_at_kill = len(journal.read_text().splitlines()) if journal.is_file() else 0
+        if not first["killed"]:
+            print(f"the first run ended by itself (rc {first['rc']}) before the kill: {first['stderr'][-500:]}")
         print(f"driver killed after {first['seconds']:.0f} s with {done_at_kill} of {n} items in the journal; its RSS "
               f"{min(first['rss_mb']):.0f}..{max(first['rss_mb']):.0f} MB", flush=True)
         second = run_batch(items, out, 2)

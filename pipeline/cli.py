@@ -23,7 +23,8 @@ _S = ScanOptions()
 #: the scan's options that set ReconstructConfig fields (--min-confidence and --max-points: the condition stage's)
 RECONSTRUCT = ConfigOptions(ReconstructConfig, {
     "depth": "depth.source", "poses": "poses.source", "fps": "frames.fps", "max_frames": "frames.max_frames",
-    "camera": "camera", "device": "depth.sweep.device", "depth_size": "depth.max_size"})
+    "camera": "camera", "device": "depth.sweep.device", "depth_size": "depth.max_size",
+    "depth_from": "depth.imported.folder", "depth_kind": "depth.imported.kind", "offline": "depth.learned.offline"})
 SCAN = ConfigOptions(ScanOptions, {"masks": "masks", "objects": "objects", "hands": "hands", "mirrored": "mirrored",
                                    "report": "report"})
 
@@ -36,8 +37,8 @@ def scan_command(
                                                "TACO egocentric) or a session folder.")],
     output: Annotated[Path | None, typer.Option("--output", "-o", help="Scan folder (default ./<input name>_scan); "
                                                 "a rerun resumes it.")] = None,
-    depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned.")
-                     ] = _R.depth.source,
+    depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned, "
+                                            "import.")] = _R.depth.source,
     poses: Annotated[str, typer.Option(help="Pose source: auto, sfm, rgbd-odometry, rig, session.")] = _R.poses.source,
     masks: Annotated[str, typer.Option(help="Masks: auto (= classical), classical, sam2, none, a folder of "
                                             "<frame>.png label maps, or gt (a synthetic session's ground truth; "
@@ -67,6 +68,13 @@ def scan_command(
     depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs on the images resized to "
                                                                   "this long side (pixels); 0 = dense at full "
                                                                   "resolution (slow on a CPU).")] = _R.depth.max_size,
+    depth_from: Annotated[str, typer.Option("--depth-from", help="--depth import: a folder of per-frame depth from "
+                                                                 "any model (.png mm, .npy, .npz); implies --depth "
+                                                                 "import.")] = _R.depth.imported.folder,
+    depth_kind: Annotated[str, typer.Option("--depth-kind", help="What --depth-from holds: metric, relative or "
+                                                                 "inverse-relative.")] = _R.depth.imported.kind,
+    offline: Annotated[bool, typer.Option("--offline", help="Never try the model hub for learned depth weights "
+                                                           "(as HF_HUB_OFFLINE=1).")] = _R.depth.learned.offline,
     condition: ConditionConfig = EXPANDED,
     report: Annotated[bool, typer.Option("--report/--no-report", help="Write SCAN/report.html.")] = _S.report,
     sam2_checkpoint: Annotated[Path | None, typer.Option(help="--masks sam2: the checkpoint (.pt).")] = None,

@@ -244,13 +244,3 @@ def _masks_stage(w: ScanWriter, session: Any, camera: str, sel: list[int], names
     w.begin_outputs("masks")
     track.save(w.folder("masks"))
     track.write_to_scan(w)
-
-
-def reconstruct_overrides(**kw: Any) -> dict[str, Any]:
-    """CLI values -> dotted ReconstructConfig overrides (None = keep the default)."""
-    keys = {"depth": "depth.source", "poses": "poses.source", "fps": "frames.fps", "max_frames": "frames.max_frames",
-            "camera": "camera", "min_confidence": "points.min_confidence", "max_points": "points.max_points",
-            "device": "depth.sweep.device", "depth_size": "depth.max_size"}
-    return {keys[k]: v for k, v in kw.items() if v is not None}
-
-

@@ -19,7 +19,8 @@ RECONSTRUCT = ConfigOptions(ReconstructConfig, {
     "depth": "depth.source", "poses": "poses.source", "masks": "masks", "fps": "frames.fps",
     "max_frames": "frames.max_frames", "camera": "camera", "min_confidence": "points.min_confidence",
     "max_points": "points.max_points", "device": "depth.sweep.device", "depth_size": "depth.max_size",
-    "matching": "poses.sfm.matching"})
+    "matching": "poses.sfm.matching", "depth_from": "depth.imported.folder", "depth_kind": "depth.imported.kind",
+    "offline": "depth.learned.offline"})
 
 
 @config_options(RECONSTRUCT)
@@ -31,8 +32,22 @@ def reconstruct_command(  # a long signature (every option documented), a short 
     output: Annotated[Path, typer.Option("--output", "-o", help="Scan folder to write (created; resumed when it "
                                                                  "holds a scan of the same frames).")],
     depth: Annotated[str, typer.Option(help="Depth source: auto, sensor, rig-mvs, video-mvs, hand-lift, learned, "
-                                            "none (poses only). auto picks per input and records why in the "
-                                            "manifest.")] = _R.depth.source,
+                                            "import (--depth-from), none (poses only). auto picks per input and "
+                                            "records why in the manifest.")] = _R.depth.source,
+    depth_from: Annotated[str, typer.Option("--depth-from", help="--depth import: a folder of per-frame depth from "
+                                                                 "any model (<frame>.png uint16 mm, .npy m or model "
+                                                                 "values, .npz; optional confidence/); implies "
+                                                                 "--depth import under auto.")
+                          ] = _R.depth.imported.folder,
+    depth_kind: Annotated[str, typer.Option("--depth-kind", help="What --depth-from holds: metric (m), relative "
+                                                                 "(depth up to scale) or inverse-relative (affine-"
+                                                                 "invariant inverse depth, e.g. Depth Anything V2); "
+                                                                 "one scale (+ shift) per clip is fitted to the "
+                                                                 "scan's metric clues.")] = _R.depth.imported.kind,
+    offline: Annotated[bool, typer.Option("--offline", help="Never try the model hub for learned depth weights "
+                                                           "(as HF_HUB_OFFLINE=1); by default a missing model is "
+                                                           "fetched into the Hugging Face cache on first use.")
+                       ] = _R.depth.learned.offline,
     depth_size: Annotated[int, typer.Option("--depth-size", help="rig-mvs / video-mvs run on the images resized "
                                                                   "to this long side (pixels), the depth brought "
                                                                   "back to the frame size; 0 = dense at full "

@@ -1,5 +1,6 @@
-"""learned depth plumbing with a tiny random-config Depth Anything, scale alignment, VGGT confidence mapping,
-and the backend report (no real weights exist here)."""
+"""learned depth plumbing with a tiny random-config Depth Anything (loaded from a folder, or fetched from a
+loopback hub through the real huggingface_hub code), the offline switch, VGGT confidence mapping, the backend
+report and the auto choice (no real weights exist here)."""
 
 from __future__ import annotations
 
@@ -17,31 +18,20 @@ from .helpers import synthetic
 
 @pytest.fixture(scope="module")
 def tiny_da(tmp_path_factory):
-    """A 137k-parameter random Depth Anything saved like a downloaded checkpoint (config.json + safetensors)."""
-    from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
-
-    bb = Dinov2Config(hidden_size=32, num_hidden_layers=4, num_attention_heads=2, intermediate_size=64,
-                      patch_size=14, image_size=56, out_features=["stage1", "stage2", "stage3", "stage4"],
-                      reshape_hidden_states=False)
-    cfg = DepthAnythingConfig(backbone_config=bb, reassemble_hidden_size=32, neck_hidden_sizes=[8, 16, 32, 32],
-                              fusion_hidden_size=16, head_hidden_size=8)
-    path = tmp_path_factory.mktemp("tiny-da")
-    DepthAnythingForDepthEstimation(cfg).save_pretrained(path)
-    return path
+    """A tiny random Depth Anything saved like a downloaded checkpoint."""
+    return learned.save_tiny_depth_anything(tmp_path_factory.mktemp("tiny-da"))
 
 
-def test_alignment_recovers_an_affine_inverse_depth():
-    rng = np.random.default_rng(0)
-    z = rng.uniform(0.5, 1.5, (40, 60))
-    pred = (1.0 / z - 0.2) / 3.0  # the model's output up to the affine map 1/z = 3 pred + 0.2
-    vv, uu = np.mgrid[0:40:3, 0:60:3]
-    uv = np.stack([uu.ravel(), vv.ravel()], 1).astype(float)
-    zs = z[vv.ravel(), uu.ravel()] * (1 + rng.normal(0, 0.002, vv.size))
-    zs[:5] *= 3.0  # a few outliers
-    depth, err = learned.align_inverse_depth(pred.astype(np.float32), uv, zs)
-    assert np.abs(depth - z).max() / z.min() < 0.01 and err < 0.005
-    with pytest.raises(InputError, match="need >= 10"):
-        learned.align_inverse_depth(pred, uv[:3], zs[:3])
+def test_metric_variants_are_fitted_by_scale_only(tmp_path):
+    """Depth Anything V2 Metric-Indoor/Outdoor (``depth_estimation_type='metric'``) predicts metres: kind metric."""
+    from transformers import AutoModelForDepthEstimation
+
+    rel = AutoModelForDepthEstimation.from_pretrained(str(learned.save_tiny_depth_anything(tmp_path / "rel")))
+    met = AutoModelForDepthEstimation.from_pretrained(str(learned.save_tiny_depth_anything(
+        tmp_path / "met", depth_estimation_type="metric", max_depth=20)))
+    assert learned.output_kind(rel) == "inverse-relative" and learned.output_kind(met) == "metric"
+    d = learned.relative_inverse_depth(met, np.zeros((50, 70, 3), np.uint8))
+    assert d.shape == (50, 70) and np.all((d >= 0) & (d <= 20))
 
 
 def test_vggt_confidence_maps_to_unit_interval():
@@ -66,7 +56,8 @@ def test_learned_depth_runs_a_local_checkpoint_through_the_pipeline(tmp_path, ti
 def test_missing_weights_are_reported_with_the_enabling_command(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HOME", str(tmp_path / "empty-hf"))
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "empty-hf" / "hub"))
-    with pytest.raises(MissingDependencyError, match="huggingface-cli download depth-anything"):
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    with pytest.raises(MissingDependencyError, match="hf download depth-anything"):
         learned.load_depth_anything()
     status = {b["name"]: b for b in backends_status()}
     assert set(status) >= {"sfm", "rgbd-odometry", "plane-sweep", "hand-lift", "learned: Depth Anything V2",
@@ -119,15 +110,22 @@ def test_vggt_runner_aligns_scale_and_maps_confidence(tmp_path, mode):
     from types import SimpleNamespace
 
     from hoicap.formats.session import Session
-    from hoicap.reconstruct.config import LearnedConfig
+    from hoicap.reconstruct.config import LearnedConfig, MetricFitConfig
 
     cap = synthetic(scene="pour", cameras=1, frames=3, width=160, height=120, depth=True, seed=1)
     s = Session.read(cap)
     gt = [s.gt.depth("cam0", i) for i in range(3)]
     fake = _FakeVGGT(list(gt))
-    writer = SimpleNamespace(root=tmp_path)  # no SfM model: the sensor depth gives the scale
+    # a scan writer's view without an SfM model: the sensor depth is the clue that gives each chunk its scale (the
+    # fake returns the GT / 4; the simulated sensor reads ~0.7 % nearer than the GT)
+    writer = SimpleNamespace(root=tmp_path, cam_from_world=np.tile(np.eye(4), (3, 1, 1)), doc=SimpleNamespace(
+        image_size=[160, 120], K=s.camera("cam0").intrinsics.tolist(), stages={},
+        frame_names=["000000", "000001", "000002"]))
+    info: dict = {}
     out = list(learned.learned_depth(s, "cam0", [0, 1, 2], LearnedConfig(model="vggt", chunk=2, confidence=mode),
-                                     writer, model=fake))
+                                     writer, model=fake, fit_cfg=MetricFitConfig(clues=("sensor",)), info=info))
+    chunks = info["metric_fit"]["chunks"]
+    assert [c["frames"] for c in chunks] == [[0, 1], [2, 2]] and all(abs(c["a"] - 4) < 0.04 for c in chunks), chunks
     assert fake.calls == [(2, 3, 392, 518), (1, 3, 392, 518)]  # chunks of 2 frames, VGGT's input size
     for (d, c), g in zip(out, gt, strict=True):
         ok = np.isfinite(g)
@@ -151,3 +149,94 @@ def test_vggt_unavailable_is_reported_with_the_enabling_command(tmp_path):
         run(cap, tmp_path / "scan", {"depth": {"source": "learned", "learned": {"model": "vggt"}}})
     b = {b["name"]: b for b in backends_status()}["learned: VGGT"]
     assert not b["available"] and "facebookresearch/vggt" in b["enable"]
+
+
+def _hub_env(monkeypatch, tmp_path, endpoint: str) -> None:
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hf" / "hub"))
+    monkeypatch.setenv("HF_ENDPOINT", endpoint)
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+
+
+def test_weights_are_fetched_on_first_use_then_read_from_the_cache(tmp_path, monkeypatch, tiny_da):
+    from .hub import loopback_hub
+
+    repo = learned.DA_REPOS[0]
+    with loopback_hub({repo: tiny_da}) as (url, requests):
+        _hub_env(monkeypatch, tmp_path, url)
+        assert "fetchable" in {e["name"]: e for e in learned.model_entries()}["learned: Depth Anything V2"]["where"]
+        model = learned.load_depth_anything()
+        assert any("/resolve/" in r for r in requests)
+        snap = tmp_path / "hf" / "hub" / f"models--{repo.replace('/', '--')}" / "snapshots"
+        assert (next(snap.iterdir()) / "model.safetensors").is_file()  # the cache as usual
+        n = len(requests)
+        again = learned.load_depth_anything(offline=True)  # from the cache: the hub is not asked again
+        assert len(requests) == n
+    rgb = np.random.default_rng(0).integers(0, 255, (60, 80, 3), dtype=np.uint8)
+    np.testing.assert_allclose(learned.relative_inverse_depth(model, rgb), learned.relative_inverse_depth(again, rgb))
+    entry = {e["name"]: e for e in learned.model_entries()}["learned: Depth Anything V2"]
+    assert entry["available"] and entry["where"].startswith("present: ") and not entry["enable"]
+
+
+@pytest.mark.parametrize("how", ["env", "flag"])
+def test_offline_never_tries_the_hub(tmp_path, monkeypatch, tiny_da, how):
+    from .hub import loopback_hub
+
+    with loopback_hub({learned.DA_REPOS[0]: tiny_da}) as (url, requests):
+        _hub_env(monkeypatch, tmp_path, url)
+        if how == "env":
+            monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+        with pytest.raises(MissingDependencyError) as e:
+            learned.load_depth_anything(offline=how == "flag")
+        assert requests == []
+    msg = str(e.value)
+    assert "\n" not in msg and "offline" in msg and f"hf download {learned.DA_REPOS[0]}" in msg
+    if how == "env":
+        entry = {e["name"]: e for e in learned.model_entries()}["learned: Depth Anything V2"]
+        assert not entry["available"] and "never fetched" in entry["where"]
+
+
+def test_an_unreachable_hub_is_one_line_naming_the_command(tmp_path, monkeypatch):
+    import socket
+
+    with socket.socket() as sock:  # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    _hub_env(monkeypatch, tmp_path, f"http://127.0.0.1:{port}")
+    with pytest.raises(MissingDependencyError) as e:
+        learned.load_depth_anything()
+    msg = str(e.value)
+    assert "fetching failed" in msg and "hf download" in msg and "\n" not in msg
+
+
+@pytest.mark.slow
+def test_scan_auto_picks_a_fetched_model_and_fits_it_per_clip(tmp_path, monkeypatch, tiny_da):
+    """`hoicap reconstruct CAPTURE --masks M` (--depth auto) on a static RGB capture once a tiny random Depth
+    Anything was fetched into the cache: auto says it uses learned depth and which weights; one map per clip
+    fitted to the hand-lift clue; depth shapes, confidence in [0, 1], timing per frame recorded."""
+    import subprocess
+    import sys
+
+    from hoicap.formats.session import Session
+
+    from .helpers import gt_masks_folder
+    from .hub import loopback_hub
+
+    with loopback_hub({learned.DA_REPOS[0]: tiny_da}) as (url, _):
+        _hub_env(monkeypatch, tmp_path, url)
+        learned.load_depth_anything()  # fetched into the test's cache
+    cap = synthetic(scene="pour", cameras=1, frames=6, width=320, height=240, seed=24)
+    masks = gt_masks_folder(Session.read(cap), tmp_path / "masks")
+    import os
+
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "reconstruct", str(cap), "-o",
+                           str(tmp_path / "scan"), "--masks", str(masks)], capture_output=True, text=True,
+                          timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr
+    scan = Scan.read(tmp_path / "scan")
+    rec = scan.stages["depth"]
+    assert rec.inputs["source"] == "learned" and "weights are here" in rec.inputs["why"]
+    assert rec.info["metric_fit"]["model"] == "scale-shift" and "hand-lift" in rec.info["metric_fit"]["clues"]
+    assert rec.info["seconds_per_frame"] > 0
+    d, c = scan.depth(2)
+    assert d.shape == (240, 320) and np.all((c >= 0) & (c <= 1))
