@@ -58,7 +58,7 @@ def run_batch(items: Path, out: Path, workers: int, kill_after: float | None = N
     samples: list[float] = []
     killed = False
     while proc.poll() is None:
-        if (m := rss_mb(proc.pid)) is not None:
+        if (m := rss_mb(proc.pid)):
             samples.append(m)
         if kill_after is not None and time.perf_counter() - t > kill_after:
             proc.send_signal(signal.SIGKILL)
@@ -110,12 +110,13 @@ def scale(n: int, kill_after: float) -> None:
         second = run_batch(items, out, 2)
         rows = [json.loads(line) for line in journal.read_text().splitlines()]
         ids = [r["id"] for r in rows]
-        rss = second["rss_mb"]
+        rss = first["rss_mb"] if len(first["rss_mb"]) > len(second["rss_mb"]) else second["rss_mb"]
         q = max(1, len(rss) // 4)
         print(f"resumed: {second['seconds']:.0f} s, rc {second['rc']}; journal {len(rows)} attempts of {len(set(ids))} "
               f"items ({sum(r['status'] == 'done' for r in rows)} done); items written twice: "
               f"{len(ids) - len(set(ids))}")
-        print(f"driver RSS (MB): first quarter median {statistics.median(rss[:q]):.0f}, last quarter median "
+        print(f"driver RSS (MB, the longer run, {len(rss)} samples at 2 Hz): first quarter median "
+              f"{statistics.median(rss[:q]):.0f}, last quarter median "
               f"{statistics.median(rss[-q:]):.0f}, max {max(rss):.0f}")
         print(f"throughput while resumed: {60 * (n - done_at_kill) / second['seconds']:.1f} items/min")
 

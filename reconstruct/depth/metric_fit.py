@@ -304,15 +304,7 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
         raise InputError(f"--depth-kind {kind}: no metric clue to fit the depth's scale to (no sensor depth, SfM "
                          "points or lifted hands); give a masks folder with hand landmarks (hoicap masks), record "
                          "with depth, move the camera (SfM), or import metric depth (--depth-kind metric)")
-    # sample the model's values at every clue's pixels (one read per frame)
-    by_k: dict[int, list[int]] = {}
-    for j, c in enumerate(clues):
-        by_k.setdefault(c.k, []).append(j)
-    pv: list[np.ndarray] = [np.zeros(0)] * len(clues)
-    for k, js in by_k.items():
-        vals = values(k)
-        for j in js:
-            pv[j] = vals[clues[j].v, clues[j].u].astype(np.float64)
+    pv = _sample_clues(values, clues)
     scan_units = [j for j, c in enumerate(clues) if not c.metric]
     fit_on = scan_units if scan_units else list(range(len(clues)))
     p, y, w, kk, js = _stack(clues, pv, fit_on, inverse)
@@ -363,6 +355,19 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
         log.warning("the imported 'metric' depth is %.3g x the clues' depth: relative depth? (--depth-kind "
                     "relative or inverse-relative)", a * fit.metric_factor)
     return fit
+
+
+def _sample_clues(values: Callable[[int], np.ndarray], clues: list[Clue]) -> list[np.ndarray]:
+    """The model's values at every clue's pixels (float64, one array per clue; one read of each frame)."""
+    by_k: dict[int, list[int]] = {}
+    for j, c in enumerate(clues):
+        by_k.setdefault(c.k, []).append(j)
+    pv: list[np.ndarray] = [np.zeros(0)] * len(clues)
+    for k, js in by_k.items():
+        vals = values(k)
+        for j in js:
+            pv[j] = vals[clues[j].v, clues[j].u].astype(np.float64)
+    return pv
 
 
 def _stack(clues: list[Clue], pv: list[np.ndarray], idx: list[int], inverse: bool

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-STAGES = ("capture", "reconstruct", "condition", "generate", "evaluate", "pipeline")  # the pipeline is mapped alike
+STAGES = ("capture", "reconstruct", "condition", "generate", "evaluate", "pipeline", "batch")  # mapped alike
 
 
 @pytest.mark.slow
