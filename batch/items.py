@@ -79,9 +79,10 @@ def _from_table(path: Path) -> list[Item]:
     rows = _rows_of_table(path)
     if not rows:
         raise InputError(f"{path}: the manifest has no rows; give one row per input with an 'input' column")
-    first = 2 if path.suffix.lower() == ".csv" else 1
+    is_csv = path.suffix.lower() == ".csv"
+    first = 2 if is_csv else 1
     for n, r in enumerate(rows, first):
-        if None in r or None in r.values():
+        if is_csv and (None in r or None in r.values()):  # csv.DictReader's marks of a ragged row
             raise InputError(f"{path} row {n}: {'more' if None in r else 'fewer'} cells than the header has "
                              'columns; quote a cell that holds commas (a prompt: "mug:10,20,30,40@0")')
     columns = set(rows[0])

@@ -66,6 +66,17 @@ def test_items_from_a_folder_a_list_and_a_manifest(tmp_path):
     assert (item.id, item.options) == ("take1", {"object": "mug:1,2,3,4@0", "max_frames": 12, "mirrored": True})
 
 
+def test_items_from_a_parquet_manifest(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    pq.write_table(pa.table({"input": ["a.mp4", "b.mp4"], "id": ["take1", None], "max_frames": [12, None],
+                             "mirrored": [True, False]}), tmp_path / "m.parquet")
+    a, b = find_items(tmp_path / "m.parquet")
+    assert (a.id, a.input, a.options) == ("take1", str(tmp_path / "a.mp4"), {"max_frames": 12, "mirrored": True})
+    assert (b.id, b.options) == ("b", {"mirrored": False})
+
+
 @pytest.mark.parametrize("text, message", [
     ("path,id\na.mp4,x\n", "needs an 'input' column"),
     ("input,colour\na.mp4,red\n", "unknown column colour"),
