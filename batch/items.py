@@ -14,10 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hoicap.capture.sources.files import VIDEO_EXTS  # the videos an INPUTS folder's items are (others ignored)
 from hoicap.errors import InputError, NotFoundError
 
-#: video files taken from an INPUTS folder (other files there are ignored)
-VIDEO_EXTS = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".ts")
 #: per-item options a manifest may set (its other columns are an error), with their types; see docs/batch.md
 OPTION_TYPES: dict[str, type] = {
     "object": str, "intrinsics": str, "prompt": str, "depth": str, "poses": str, "masks": str, "objects": str,
@@ -127,8 +126,8 @@ def _from_folder(path: Path) -> list[Item]:
             continue
         items.append(Item(id=_id_from(p), input=str(p), origin=str(path)))
     if not items:
-        raise InputError(f"{path} holds no video ({', '.join(VIDEO_EXTS)}) and no folder to scan; give a folder "
-                         "of inputs, a text file of paths or a CSV/Parquet manifest")
+        raise InputError(f"{path} holds no video ({', '.join(sorted(VIDEO_EXTS))}) and no folder to scan; give a "
+                         "folder of inputs, a text file of paths or a CSV/Parquet manifest")
     return items
 
 

@@ -26,8 +26,6 @@ from hoicap.log import get_logger
 
 log = get_logger("batch")
 LOGS = Path(".batch") / "logs"
-#: the batch folder's marker (``hoicap.outdir`` kind "batch")
-MARKER = "batch.json"
 #: seconds between rewrites of the tables while the batch runs
 TABLE_EVERY_S = 5.0
 INSTALL = "pip install 'hoicap[batch]'"  # Ray and pyarrow
@@ -335,7 +333,7 @@ def run_batch(inputs: str | Path, out: str | Path, defaults: dict[str, Any] | No
     :data:`hoicap.batch.items.OPTION_TYPES`).
     """
     from hoicap.io import atomic_write_json
-    from hoicap.outdir import OutputLock, check_output
+    from hoicap.outdir import KINDS, OutputLock, check_output
 
     cfg = cfg or BatchConfig()
     defaults = {k: v for k, v in (defaults or {}).items() if v is not None}
@@ -344,8 +342,9 @@ def run_batch(inputs: str | Path, out: str | Path, defaults: dict[str, Any] | No
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     with OutputLock(out):
-        if not (out / MARKER).is_file():
-            atomic_write_json(out / MARKER, {"format": "hoicap.batch", "inputs": str(Path(inputs).resolve())})
+        marker, fmt = KINDS["batch"]
+        if not (out / marker).is_file():
+            atomic_write_json(out / marker, {"format": fmt, "inputs": str(Path(inputs).resolve())})
         journal = table.Journal(out)
         latest = journal.latest()
         todo, kept = _plan(items, defaults, out, latest, cfg)

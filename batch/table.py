@@ -76,13 +76,15 @@ class Journal:
             return f.read(1) == b"\n"
 
 
+def _cast(column: str, value: Any) -> Any:
+    """A cell as its column's type (int, float or str); None (or CSV's empty cell) stays None."""
+    if value is None or value == "":
+        return None
+    return int(value) if column in _INT else float(value) if column in _FLOAT else str(value)
+
+
 def _typed(rows: list[dict[str, Any]]) -> dict[str, list[Any]]:
-    cols: dict[str, list[Any]] = {c: [] for c in COLUMNS}
-    for r in rows:
-        for c in COLUMNS:
-            v = r.get(c)
-            cols[c].append(None if v is None else int(v) if c in _INT else float(v) if c in _FLOAT else str(v))
-    return cols
+    return {c: [_cast(c, r.get(c)) for r in rows] for c in COLUMNS}
 
 
 def write_tables(out: Path, rows: list[dict[str, Any]]) -> list[Path]:
@@ -117,8 +119,4 @@ def read_table(out: Path) -> list[dict[str, Any]]:
 
         return [row(**r) for r in pq.read_table(out / TABLE).to_pylist()]
     with (out / TABLE_CSV).open(newline="") as f:
-        rows = []
-        for r in csv.DictReader(f):
-            rows.append(row(**{c: (None if v == "" else int(v) if c in _INT else float(v) if c in _FLOAT else v)
-                               for c, v in r.items()}))
-        return rows
+        return [row(**{c: _cast(c, v) for c, v in r.items()}) for r in csv.DictReader(f)]

@@ -89,7 +89,7 @@ def test_a_bad_manifest_is_one_line(tmp_path, text, message):
     with pytest.raises(InputError, match=message):
         find_items(tmp_path / "m.csv")
     proc = hoicap_cli("batch", "scan", str(tmp_path / "m.csv"), "-o", str(tmp_path / "out"))
-    assert proc.returncode == 1 and message.split("'")[0] in proc.stderr and len(proc.stderr.splitlines()) == 1
+    assert proc.returncode == 1 and message in proc.stderr and len(proc.stderr.splitlines()) == 1
     assert not (tmp_path / "out").exists()
 
 
