@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -180,7 +181,12 @@ def test_mediapipe_graph_start_is_quiet_and_still_detects() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-1000:]
     assert "hands 0" not in proc.stdout and "hands" in proc.stdout
-    # TFLite's one "INFO: Created TensorFlow Lite XNNPACK delegate" line comes from a graph thread at any time
-    # (racy to silence without hiding hoicap's own stderr); everything else is kept off
-    rest = [ln for ln in proc.stderr.splitlines() if ln.strip() and "XNNPACK delegate" not in ln]
+    # TFLite's one "INFO: Created TensorFlow Lite XNNPACK delegate for CPU." line comes from a graph thread at any
+    # time (racy to silence without hiding hoicap's own stderr), its two writes sometimes around our own line
+    # ("INFO: after"); that one message is taken out, once, and everything else must be off
+    text = proc.stderr
+    if "XNNPACK delegate" in text:
+        text = re.sub(r"Created TensorFlow Lite XNNPACK delegate for CPU\.?", "", text, count=1)
+        text = text.replace("INFO: ", "", 1)
+    rest = [ln for ln in text.splitlines() if ln.strip()]
     assert rest == ["after"], proc.stderr[-2000:]
