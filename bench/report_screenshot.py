@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from hoicap.condition.report import REPORT_FILE, write_report
+from hoicap.config import parse_size
 from hoicap.errors import HoicapError
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "condition"))
@@ -36,7 +37,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
         print(f"write_report: {time.perf_counter() - t0:.2f} s")
-    w, h = (int(v) for v in args.size.lower().split("x"))
+    try:
+        w, h = parse_size(args.size)
+    except HoicapError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     dom = chromium_render(args.scan / REPORT_FILE, screenshot=args.out, window=(w, h), fragment=args.view)
     print(f"chromium (dump-dom + screenshot): {time.perf_counter() - t0:.2f} s -> {args.out}")

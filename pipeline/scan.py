@@ -203,11 +203,11 @@ def _scan_fps(rcfg: Any, ccfg: ConditionConfig, session: Any, camera: str) -> An
 
 def _writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: dict, provisional_K: Any
             ) -> ScanWriter:
+    from hoicap.reconstruct.pipeline import check_same_frames
+
     if (out / MANIFEST_FILE).is_file():
         w = ScanWriter.open(out)
-        if w.doc.frame_names != names or w.doc.camera != cam.name:
-            raise InputError(f"{out} holds a scan of other frames (or another camera); pass --overwrite to "
-                             "replace it, or choose another output folder")
+        check_same_frames(out, w.doc.frame_names, w.doc.camera, names, cam.name)
         w.doc.input = input_rec  # the stages' fingerprints start from the input's
         return w
     K = cam.intrinsics if cam.K is not None else provisional_K(cam.width, cam.height)

@@ -241,6 +241,19 @@ def check_frames(session: Session, camera: str, sel: list[int]) -> None:
         log.warning("%d of %d frames are black; they get no points", black, len(sel))
 
 
+def check_same_frames(out: Path, had: list[str], had_camera: str, names: list[str], camera: str) -> None:
+    """Refuse to reuse a scan made of other frames, saying what differs and why it may (a scan's frames are the
+    input's frames at ``--fps``/``--max-frames``; a new hoicap version can choose the rate differently)."""
+    if had == names and had_camera == camera:
+        return
+    def _span(n: list[str]) -> str:
+        return f"{len(n)} frames ({n[0]}..{n[-1]})" if n else "no frames"
+    what = (f"camera '{had_camera}', not '{camera}'" if had_camera != camera else
+            f"{_span(had)} where this run takes {_span(names)}")
+    raise InputError(f"{out} holds a scan of {what} (another --fps, --max-frames, input or hoicap version "
+                     "picks other frames); pass --overwrite to replace it, or choose another output folder")
+
+
 def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_rec: dict, overwrite: bool,
                  K_guess: np.ndarray | None = None) -> ScanWriter:
     """Reopen the scan in ``out`` (its input record updated: the stages' fingerprints start from it), or start
@@ -250,9 +263,7 @@ def _open_writer(out: Path, names: list[str], ts: np.ndarray, cam: Any, input_re
 
     if (out / MANIFEST_FILE).is_file() and not overwrite:
         w = ScanWriter.open(out)
-        if w.doc.frame_names != names or w.doc.camera != cam.name:
-            raise InputError(f"{out} holds a scan of other frames (or another camera); pass --overwrite to "
-                             "replace it, or choose another output folder")
+        check_same_frames(out, w.doc.frame_names, w.doc.camera, names, cam.name)
         if w.doc.input.get("fingerprint") != input_rec.get("fingerprint"):
             log.info("the input differs from the one %s was made from (%s): its stages rerun", out,
                      w.doc.input.get("path", "?"))

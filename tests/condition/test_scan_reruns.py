@@ -103,6 +103,19 @@ def test_another_input_into_the_same_folder_reruns_every_stage(sessions, tmp_pat
         np.testing.assert_array_equal(scan.points(i).xyz, Scan.read(ref).points(i).xyz)
 
 
+def test_a_scan_of_other_frames_is_refused_saying_what_differs(sessions, tmp_path):
+    """A rerun that picks other frames (here --max-frames; also --fps or a version with another rate) says how
+    many frames each has and which options change them, and leaves the earlier scan as it was."""
+    a, _ = sessions
+    out = tmp_path / "scan"
+    _ok(hoicap_cli("scan", str(a), "-o", str(out), *FAST, "--max-frames", "4"))
+    before = (out / "manifest.json").read_bytes()
+    _one_error(hoicap_cli("scan", str(a), "-o", str(out), *FAST, "--max-frames", "5"),
+               "holds a scan of 4 frames (000000..000003) where this run takes 5 frames (000000..000004) "
+               "(another --fps, --max-frames, input or hoicap version picks other frames); pass --overwrite")
+    assert (out / "manifest.json").read_bytes() == before
+
+
 @pytest.mark.slow  # several hoicap processes (each a few seconds of start-up on a shared CPU)
 def test_changed_masks_rerun_the_points_after_them(sessions, tmp_path):
     """A mask folder whose maps changed reruns the masks, poses, depth and points stages (not 'done before')."""

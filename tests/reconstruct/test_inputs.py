@@ -58,7 +58,8 @@ def test_other_scan_in_output_refused(tmp_path):
     a = write_session(tmp_path / "a", [_texture(0), _texture(1)], K=K, depth=True)
     b = write_session(tmp_path / "b", [_texture(0), _texture(1), _texture(2)], K=K, depth=True)
     run(a, tmp_path / "scan", {"poses": {"source": "rig"}})
-    with pytest.raises(InputError, match="holds a scan of other frames"):
+    with pytest.raises(InputError, match=r"holds a scan of 2 frames \(000000\.\.000001\) where this run takes "
+                       r"3 frames \(000000\.\.000002\) \(another --fps, --max-frames"):
         run(b, tmp_path / "scan", {"poses": {"source": "rig"}})
 
 
