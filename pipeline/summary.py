@@ -71,7 +71,7 @@ def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanS
             objects += bool((lab >= FIRST_OBJECT_LABEL).any())
             if k:
                 counts.append(k)
-    warnings = []
+    warnings = [f"input: {w}" for w in scan.doc.input.get("warnings", [])]
     if posed < len(scan):
         warnings.append(f"{len(scan) - posed} of {len(scan)} frames have no camera pose")
     if scan.doc.flags:

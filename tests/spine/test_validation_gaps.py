@@ -185,6 +185,11 @@ def test_truncated_mp4_is_recorded_with_a_warning_in_the_session(tmp_path):
     assert "truncated" in proc.stdout + proc.stderr
     full = run("capture", "file", tmp_path / "v.mp4", "-o", tmp_path / "full", check_rc=0)
     assert "warnings" not in json.loads((tmp_path / "full" / "session.json").read_text())["source"], full.stderr
+    from hoicap.reconstruct.inputs import open_input
+
+    _, rec = open_input(fast, tmp_path / "scan")  # a scan keeps the recording's warning in its input record
+    assert rec["warnings"] == warnings
+    assert "warnings" not in open_input(tmp_path / "v.mp4", tmp_path / "scan2")[1]
 
 
 def test_every_torch_load_refuses_pickled_code():
