@@ -7,8 +7,9 @@ The rules every writing command follows (docs/scan.md "Output folders"):
 * an output equal to, or inside, an input is refused (``reconstruct TUM -o TUM`` would replace the dataset's
   own ``depth/``);
 * one writer per output folder: :class:`OutputLock` holds ``OUT/.hoicap.lock`` (the holder's PID, host and
-  command); a second run refuses with one line, or waits with ``--wait``; the lock of a dead process on this host
-  is taken over.
+  command), its mtime refreshed every ``HEARTBEAT_S``; a second run refuses with one line, or waits with
+  ``--wait``; the lock of a dead process on this host, or one whose heartbeat stopped ``STALE_S`` ago on another
+  host (a dead cluster node), is taken over.
 
 Fingerprints (:func:`path_identity`, :func:`digest`) say what a stage read, so a rerun reuses a stage only when
 its inputs are the same.
@@ -23,6 +24,7 @@ import json
 import os
 import socket
 import sys
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -125,6 +127,7 @@ def check_output(out: str | Path, kind: str, inputs: Iterable[str | Path] = (), 
 
 # -- one writer per folder ------------------------------------------------------------------------
 _HELD: dict[Path, int] = {}
+_BEATS: dict[Path, threading.Event] = {}  # the heartbeat of each lock this process holds
 
 
 def _alive(pid: int) -> bool:
@@ -147,18 +150,51 @@ def _read_lock(path: Path) -> dict[str, Any] | None:
     return doc if isinstance(doc, dict) else {}
 
 
+#: seconds between a holder's refreshes of its lock file's mtime (a heartbeat other hosts can see)
+HEARTBEAT_S = 30.0
+#: a lock from another host whose heartbeat is older than this (s) belongs to a run that is gone (a dead node)
+STALE_S = 300.0
+
+
+def _heartbeat(path: Path, every_s: float, stop: threading.Event) -> None:
+    """Touch ``path`` every ``every_s`` seconds until ``stop`` is set (a daemon thread per held lock)."""
+    while not stop.wait(every_s):
+        with contextlib.suppress(OSError):
+            os.utime(path)
+
+
 class OutputLock:
     """``with OutputLock(out, wait=False):`` one writer per output folder, across processes and hosts.
 
-    Re-entrant in one process (``scan`` holds the lock its reconstruct and condition stages take again).
+    Re-entrant in one process (``scan`` holds the lock its reconstruct and condition stages take again). The
+    holder refreshes the lock file's mtime every ``heartbeat_s`` seconds; a lock whose holder is gone is taken
+    over with a warning: on this host when its PID no longer runs, from another host (a cluster node that died)
+    when its heartbeat is older than ``stale_s`` seconds.
     """
 
-    def __init__(self, out: str | Path, wait: bool = False, poll_s: float = 0.5, beside: bool = False) -> None:
+    def __init__(self, out: str | Path, wait: bool = False, poll_s: float = 0.5, beside: bool = False,
+                 heartbeat_s: float = HEARTBEAT_S, stale_s: float = STALE_S) -> None:
         """``beside``: the lock file is ``.NAME.hoicap.lock`` next to ``out``, for a folder swapped in whole."""
         self.root = Path(out).resolve()
         self.path = self.root.parent / f".{self.root.name}{LOCK_FILE}" if beside else self.root / LOCK_FILE
         self.wait = wait
         self.poll_s = poll_s
+        self.heartbeat_s = heartbeat_s
+        self.stale_s = stale_s
+
+    def _gone(self, holder: dict[str, Any], host: str) -> str | None:
+        """Why the holder of an existing lock is gone (None: it may still run)."""
+        try:
+            age = time.time() - self.path.stat().st_mtime
+        except FileNotFoundError:
+            return "released"
+        if not holder:
+            return "an unreadable lock" if age > 10 else None
+        if holder.get("host") == host and isinstance(holder.get("pid"), int):
+            return None if _alive(holder["pid"]) else "no longer running"
+        if age > self.stale_s:
+            return f"silent for {age:.0f} s (its heartbeat is every {self.heartbeat_s:g} s)"
+        return None
 
     def _try(self) -> dict[str, Any] | None:
         """Take the lock; returns None when taken, else the holder's record."""
@@ -170,12 +206,10 @@ class OutputLock:
             holder = _read_lock(self.path)
             if holder is None:
                 return self._try()  # released between the two calls
-            stale = (holder.get("host") == me["host"] and isinstance(holder.get("pid"), int)
-                     and not _alive(holder["pid"]))
-            garbage = not holder and time.time() - self.path.stat().st_mtime > 10
-            if stale or garbage:
-                log.warning("%s: taking over the lock of process %s on %s, which is no longer running", self.root,
-                            holder.get("pid", "?"), holder.get("host", "?"))
+            why = self._gone(holder, me["host"])
+            if why is not None:
+                log.warning("%s: taking over the lock of process %s on %s (%s)", self.root,
+                            holder.get("pid", "?"), holder.get("host", "?"), why)
                 with contextlib.suppress(FileNotFoundError):
                     os.unlink(self.path)
                 return self._try()
@@ -201,12 +235,16 @@ class OutputLock:
                 waited = True
             time.sleep(self.poll_s)
         _HELD[self.root] = 1
+        _BEATS[self.root] = stop = threading.Event()
+        threading.Thread(target=_heartbeat, args=(self.path, self.heartbeat_s, stop), daemon=True,
+                         name=f"hoicap-lock-heartbeat {self.root.name}").start()
         return self
 
     def __exit__(self, *exc: Any) -> None:
         _HELD[self.root] -= 1
         if _HELD[self.root] == 0:
             del _HELD[self.root]
+            _BEATS.pop(self.root).set()
             holder = _read_lock(self.path)
             if holder and holder.get("pid") == os.getpid():
                 with contextlib.suppress(FileNotFoundError):

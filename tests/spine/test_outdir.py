@@ -8,6 +8,7 @@ import select
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -51,6 +52,27 @@ def test_a_second_writer_refuses_waits_or_takes_over_a_dead_ones_lock(tmp_path):
         assert short.stdout is not None  # what the holder printed just before it let go is there already
         assert select.select([short.stdout], [], [], 0)[0] and short.stdout.readline().strip() == "releasing"
     assert short.wait() == 0
+
+
+def test_a_lock_from_another_host_is_taken_over_only_when_its_heartbeat_stopped(tmp_path, caplog):
+    """A cluster node that died leaves its lock: refused while its mtime is fresh (the holder may run),
+    taken over once it is older than ``stale_s``; a holder's heartbeat keeps its own lock fresh."""
+    out = tmp_path / "scan"
+    out.mkdir()
+    lock = out / LOCK_FILE
+    lock.write_text(json.dumps({"pid": 4242, "host": "node-7.cluster", "since": "2026-12-22T00:00:00+00:00"}))
+    with pytest.raises(InputError, match="being written by process 4242 on node-7.cluster"), \
+            OutputLock(out, stale_s=300):
+        pass
+    old = time.time() - 400
+    os.utime(lock, (old, old))
+    with caplog.at_level("WARNING"), OutputLock(out, stale_s=300, heartbeat_s=0.05):
+        assert json.loads(lock.read_text())["pid"] == os.getpid()
+        assert "taking over the lock of process 4242 on node-7.cluster (silent for 400 s" in caplog.text
+        os.utime(lock, (old, old))
+        time.sleep(0.5)
+        assert time.time() - lock.stat().st_mtime < 5  # the heartbeat refreshed it
+    assert not lock.exists()
 
 
 def test_output_rules(tmp_path):
