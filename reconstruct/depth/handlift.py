@@ -1,7 +1,8 @@
 """``hand-lift``: metric hand depth from one RGB camera (static or moving) with known intrinsics.
 
 1. 21 hand landmarks per hand: 2D pixels and 3D hand-centred metric coordinates (MediaPipe's world landmarks),
-   from the mask stage's ``SCAN/masks/landmarks.npz`` when the scan has it, else from a detector;
+   from the mask stage's ``SCAN/masks/landmarks.npz`` when the scan has it, else from a detector (both, fused,
+   when the mask folder's were detected image by image or fit badly: :func:`track_hands` ``also``);
 2. a robust PnP (OpenCV SQPnP on all joints, then Levenberg-Marquardt refits on the palm and the finger
    joints that agree with the last fit) places the metric hand in the camera;
    every joint is then put on its own 2D landmark's ray at the depth the fit gives it, so the hand
@@ -294,17 +295,12 @@ class HandTrack:
         return float(np.median(f)) if len(f) else 0.0
 
 
-def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np.ndarray, t_s: np.ndarray,
-                smooth: bool = True) -> HandTrack:
-    """Lift, smooth and score both hands over a clip.
-
-    ``uv`` [F, 2, 21, 2] px, ``local_xyz`` [F, 2, 21, 3] m (hand-centred), ``scores`` [F, 2] (NaN = absent),
-    ``K`` [3, 3], ``t_s`` [F] frame times in seconds. ``smooth=False`` keeps each frame's own depth.
-    """
+def _lift_all(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each frame's own lift of both hands: camera-frame joints [F, 2, 21, 3] (m), fits [F, 2] and the scores
+    [F, 2] used (1 where none is given); NaN where a hand is absent or its lift failed."""
     F = len(uv)
-    raw = np.full((F, 2, 21, 3), np.nan)
-    fits = np.full((F, 2), np.nan)
-    local_xyz = constant_size(local_xyz) if smooth else local_xyz
+    raw, fits, used = np.full((F, 2, 21, 3), np.nan), np.full((F, 2), np.nan), np.full((F, 2), np.nan)
     for k in range(F):
         for h in range(2):
             if not np.isfinite(uv[k, h]).all():
@@ -312,7 +308,31 @@ def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np
             s = float(scores[k, h]) if np.isfinite(scores[k, h]) else 1.0
             lf = lift_hand(Hand("left" if h == 0 else "right", uv[k, h], local_xyz[k, h], s), K)
             if lf is not None:
-                raw[k, h], fits[k, h] = lf.joints, lf.fit
+                raw[k, h], fits[k, h], used[k, h] = lf.joints, lf.fit, s
+    return raw, fits, used
+
+
+def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np.ndarray, t_s: np.ndarray,
+                smooth: bool = True, also: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> HandTrack:
+    """Lift, smooth and score both hands over a clip.
+
+    ``uv`` [F, 2, 21, 2] px, ``local_xyz`` [F, 2, 21, 3] m (hand-centred), ``scores`` [F, 2] (NaN = absent),
+    ``K`` [3, 3], ``t_s`` [F] frame times in seconds. ``smooth=False`` keeps each frame's own depth.
+    ``also``: a second detection of the same frames (2D, 3D, scores in the same left/right slots, e.g. MediaPipe
+    again at another resolution or mode): both sets' depths are measurements of the smoother (each with its own
+    fit as its error, so the surer one weighs more), and each frame keeps the joints, fit and score of the lift
+    that fits better, rescaled to the fused depth. Two detections of one image err largely independently (on
+    02_cups the mask stage's and the full-resolution video mode's palm depths differ by 8 % (median), about
+    sqrt 2 x either's scatter about the track), so the fused depth is surer than either.
+    """
+    F = len(uv)
+    sets = [(uv, local_xyz, scores)] + ([also] if also is not None else [])
+    lifts = [_lift_all(a, constant_size(b) if smooth else b, c, K) for a, b, c in sets]
+    raw, fits, used = (np.array(x, copy=True) for x in lifts[0])
+    for other in lifts[1:]:  # per frame and hand, the better-fitting lift is the one shown
+        better = np.isfinite(other[1]) & ~(np.nan_to_num(fits, nan=np.inf) <= other[1])
+        raw[better], fits[better], used[better] = other[0][better], other[1][better], other[2][better]
+    scores = used
     joints, conf = raw.copy(), np.zeros((F, 2))
     info: dict[str, Any] = {}
     for h, name in enumerate(("left", "right")):
@@ -322,19 +342,40 @@ def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np
         if not present.any():
             continue
         sig = np.maximum(np.nan_to_num(fits[:, h], nan=LONE_SE), SIGMA_FLOOR)
-        zs, se = smooth_depths(t_s, z, sig) if smooth else (z, sig)
+        zs, se = _smooth_sets(t_s, [lf[0][:, h] for lf in lifts], [lf[1][:, h] for lf in lifts]) if smooth \
+            else (z, sig)
         jump = np.abs(z / zs - 1)
         if smooth:
             joints[:, h] = raw[:, h] * (zs / z)[:, None, None]  # about the camera centre: projections unchanged
         sc = np.where(np.isfinite(scores[:, h]), scores[:, h], 1.0)
         conf[:, h] = [confidence(sc[k], fits[k, h], se[k], zs[k]) if present[k] else 0.0 for k in range(F)]
-        info[name] = {"frames": int(present.sum()), "detected": int(np.isfinite(uv[:, h, 0, 0]).sum()),
+        detected = np.any([np.isfinite(x[0][:, h, 0, 0]) for x in sets], axis=0)
+        info[name] = {"frames": int(present.sum()), "detected": int(detected.sum()),
+                      **({"lifted_twice": int(np.all([np.isfinite(lf[1][:, h]) for lf in lifts], 0).sum())}
+                         if len(lifts) > 1 else {}),
                       "fit_median": round(float(np.nanmedian(fits[:, h])), 4),
                       "depth_jump_median": round(float(np.median(jump[present])), 4),
                       "depth_se_median": round(float(np.median(se[present])), 4),
                       "depth_median_m": round(float(np.median(zs[present])), 4),
                       "confidence_median": round(float(np.median(conf[present, h])), 3)}
     return HandTrack(joints, conf, raw, fits, info)
+
+
+def _smooth_sets(t_s: np.ndarray, joints: list[np.ndarray], fits: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`smooth_depths` of one hand's palm depth from one or more lifts of the same frames (``joints``
+    [F, 21, 3] each, ``fits`` [F] each: every lift is a measurement at its frame's time): smoothed depths [F]
+    and relative standard errors [F], NaN on frames no lift has."""
+    F = len(t_s)
+    z = np.concatenate([j[:, list(PALM), 2].mean(1) for j in joints])
+    sig = np.concatenate([np.maximum(np.nan_to_num(f, nan=LONE_SE), SIGMA_FLOOR) for f in fits])
+    t = np.tile(np.asarray(t_s, np.float64), len(joints))
+    order = np.argsort(t, kind="stable")
+    zs_all, se_all = smooth_depths(t[order], z[order], sig[order])
+    zs, se = np.full(F, np.nan), np.full(F, np.nan)
+    for pos, i in enumerate(order):  # the measurements of one frame share one posterior (no time between them)
+        if np.isfinite(zs_all[pos]):
+            zs[i % F], se[i % F] = zs_all[pos], se_all[pos]
+    return zs, se
 
 
 # -- densify: capsules around the bones ---------------------------------------------------------------
@@ -621,16 +662,14 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
                 det = detector or mediapipe_detector()
             except MissingDependencyError:
                 why = f"{reason}; MediaPipe cannot run here to detect them again: used as they are"
-            else:  # detected again at full resolution in video mode; the set whose lift is surer is kept
+            else:  # detected again at full resolution in video mode: both sets are lifted and their depths fused
                 again = same_sides(detect_clip(session, camera, frames, det), got)
-                other = track_hands(*again, K, t_s)
-                a, b = float(track.confidence.sum()), float(other.confidence.sum())
-                keep = b > a
-                why = (f"{reason}: detected again at full resolution (left/right from the mask folder); summed "
-                       f"confidence {a:.1f} (mask folder) vs {b:.1f} (again): kept the "
-                       f"{'new detections' if keep else 'mask folder'}")
-                if keep:
-                    source, got, track = ("detector" if detector is not None else "MediaPipe"), again, other
+                a = float(track.confidence.sum())
+                track = track_hands(*got, K, t_s, also=again)
+                why = (f"{reason}: detected again at full resolution (left/right from the mask folder) and both "
+                       f"sets' depths fused; summed confidence {a:.1f} (mask folder alone) -> "
+                       f"{float(track.confidence.sum()):.1f} (fused)")
+                source = f"mask stage (landmarks.npz) + {'detector' if detector is not None else 'MediaPipe'}"
     if got is None:
         det = detector or mediapipe_detector()
         source = "detector" if detector is not None else "MediaPipe"

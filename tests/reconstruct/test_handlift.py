@@ -293,10 +293,12 @@ def test_landmarks_that_fit_badly_are_detected_again_with_the_mask_sides(tmp_pat
     labels = lambda k: s.gt.masks("cam0", k)  # noqa: E731
     out = list(handlift.hand_lift_depth(s, "cam0", list(range(F)), s.camera("cam0").intrinsics, labels=labels,
                                         landmarks=masks, info=info))
-    assert calls and info["landmarks"] == "MediaPipe" and "detected again" in info["landmarks_why"]
+    assert calls and info["landmarks"] == "mask stage (landmarks.npz) + MediaPipe"
+    assert "detected again" in info["landmarks_why"] and "fused" in info["landmarks_why"]
+    assert all(v["lifted_twice"] > 0 for v in info["hands"].values())
     np.testing.assert_allclose(np.nan_to_num(info["track"].raw_joints[..., :2]), np.nan_to_num(
         handlift.track_hands(l2, l3, sc, s.camera("cam0").intrinsics, _times(s), smooth=False).raw_joints[..., :2]),
-        atol=1e-6)  # back in the mask folder's (= the GT's) slots
+        atol=1e-6)  # back in the mask folder's (= the GT's) slots; the exact lifts fit better and are shown
     frames_with = sum(bool(np.isfinite(d).any()) for d, _ in out)
     assert frames_with >= 0.95 * sum(np.isin(s.gt.masks("cam0", k), [1, 2]).sum() >= 30 for k in range(F))
     # landmarks that fit, but detected image by image (the mask stage's hands.video_mode = false): again
@@ -399,3 +401,66 @@ def test_lift_confidence_does_not_depend_on_the_resolution(static_rgb):
     # the documented scales: a 25 % fit alone, or a 5 cm depth error alone, costs a factor 1/e
     assert handlift.confidence(1.0, 0.25, 0.0, 0.5) == pytest.approx(np.exp(-1))
     assert handlift.confidence(1.0, 0.0, 0.05, 1.0) == pytest.approx(np.exp(-1))
+
+
+def test_two_detections_of_the_same_frames_are_fused_into_a_surer_depth(clip):
+    """Two independent noisy detections of one clip (as the mask stage's and MediaPipe's again at full resolution):
+    the fused track's depth is nearer the truth than one detection's alone (over three pairs of noise draws; the
+    landmarks' common errors, which no second detection removes, keep it from sqrt 2), its standard error is
+    smaller, and each frame shows the better-fitting lift."""
+    s = Session.read(clip)
+    F, K, t = s.num_frames("cam0"), s.camera("cam0").intrinsics, _times(s)
+    noise = handlift.LandmarkNoise(uv_rel=0.04, scale_bias=0.0)  # far, small hands; no per-track size bias
+    z_true = _true_joints(s)[:, :, list(handlift.PALM), 2].mean(2)
+
+    def err(tr):
+        z = tr.joints[:, :, list(handlift.PALM), 2].mean(2)
+        ok = np.isfinite(z) & np.isfinite(z_true)
+        return float(np.sqrt(np.mean(np.log(z[ok] / z_true[ok]) ** 2)))
+
+    def se(tr):
+        return float(np.median([v["depth_se_median"] for v in tr.info.values()]))
+
+    singles, fused = [], []
+    for pair in range(3):
+        a, b = (handlift.gt_landmarks(s.gt, "cam0", list(range(F)), noise, seed=100 + 2 * pair + i) for i in (0, 1))
+        one, two = handlift.track_hands(*a, K, t), handlift.track_hands(*b, K, t)
+        both = handlift.track_hands(*a, K, t, also=b)
+        singles += [err(one), err(two)]
+        fused.append(err(both))
+        assert se(both) < min(se(one), se(two))
+        assert np.nanmax(np.abs(both.fits - np.fmin(one.fits, two.fits))) < 1e-9  # the better fit, frame by frame
+        assert (np.isfinite(both.fits) == (np.isfinite(one.fits) | np.isfinite(two.fits))).all()
+    assert np.mean(fused) < 0.9 * np.mean(singles), (singles, fused)
+
+
+def test_reconstruct_cli_fuses_the_mask_folder_landmarks_with_a_second_detection(tmp_path, clip, monkeypatch):
+    """`hoicap reconstruct SESSION --masks FOLDER --poses rig --depth hand-lift` on a mask folder whose landmarks
+    were detected image by image (the mask stage's default): MediaPipe runs again (here: a second noise draw of
+    the GT landmarks, with left/right called the other way), both sets are fused, the manifest says so, and the
+    hand points cover nearly every hand-frame with a surer summed confidence than the mask folder's alone."""
+    from typer.testing import CliRunner
+
+    from hoicap.cli.main import app
+
+    s = Session.read(clip)
+    F = s.num_frames("cam0")
+    noise = handlift.LandmarkNoise(uv_rel=0.04)
+    per_image = {"config": {"hands": {"detector": "mediapipe", "video_mode": False}}}
+    masks = _mask_folder(s, tmp_path / "masks", noise, seed=31, info=per_image)
+    l2, l3, sc = handlift.gt_landmarks(s.gt, "cam0", list(range(F)), noise, seed=32)
+    monkeypatch.setattr(handlift, "mediapipe_detector",
+                        lambda: handlift.replay_detector(l2[:, ::-1], l3[:, ::-1], sc[:, ::-1]))
+    out = tmp_path / "scan"
+    r = CliRunner().invoke(app, ["reconstruct", str(clip), "-o", str(out), "--masks", str(masks), "--poses", "rig",
+                                 "--depth", "hand-lift"])
+    assert r.exit_code == 0, r.output
+    scan = Scan.read(out)
+    info = scan.stages["depth"].info["hand_lift"]
+    assert info["landmarks"] == "mask stage (landmarks.npz) + MediaPipe", info
+    before, after = (float(x) for x in info["landmarks_why"].split("summed confidence ")[1].replace(
+        " (mask folder alone) -> ", " ").split(" (fused)")[0].split())
+    assert after > before
+    hand_frames = [k for k in range(F) if np.isin(s.gt.masks("cam0", k), [1, 2]).sum() >= 30]
+    with_points = [k for k in hand_frames if np.isin(scan.points(k).labels, [1, 2]).any()]
+    assert len(with_points) >= 0.95 * len(hand_frames), (len(with_points), len(hand_frames))
