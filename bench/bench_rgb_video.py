@@ -21,8 +21,9 @@
    simulated (the synthetic runs of part 1).
 
 Usage: ``python bench/bench_rgb_video.py [--presets lift,pour] [--seed 301] [--paths static,handheld]
-[--size 480x360] [--frames 49] [--skip-real]``. Runs on the CPU; on a loaded machine the timings are upper
-bounds.
+[--size 480x360] [--frames 49] [--skip-real] [--noise-seeds 5] [--fuse]`` (``--fuse``: two independent
+landmark draws per capture fused, as hand-lift fuses the mask folder's landmarks with MediaPipe's again).
+Runs on the CPU; on a loaded machine the timings are upper bounds.
 """
 
 from __future__ import annotations
@@ -86,10 +87,12 @@ def old_track(l2: np.ndarray, l3: np.ndarray, sc: np.ndarray, K: np.ndarray) -> 
     return J, C
 
 
-def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frames: int, noise_seeds: int = 5
-                  ) -> dict | None:
+def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frames: int, noise_seeds: int = 5,
+                  fuse: bool = False) -> dict | None:
     """One capture, ``noise_seeds`` draws of the landmark noise (each with its own per-track size bias): the
-    medians over all hand-frames of all draws."""
+    medians over all hand-frames of all draws. ``fuse``: "new" is the track of each draw fused with a second,
+    independent draw (``track_hands(also=...)``, as hand-lift does with the mask folder's landmarks and
+    MediaPipe's again)."""
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.formats.session import Session
     from hoicap.geometry import invert_pose, transform_points
@@ -109,7 +112,8 @@ def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frame
             return None
         stats.append(lift_stats(l2, l3, sc, K, t_s))
         t0 = time.perf_counter()
-        new = hl.track_hands(l2, l3, sc, K, t_s)
+        also = hl.gt_landmarks(gt, "cam0", sel, hl.LandmarkNoise(), seed=1000 * seed + 500 + ns) if fuse else None
+        new = hl.track_hands(l2, l3, sc, K, t_s, also=also)
         acc["new"]["t"] += time.perf_counter() - t0
         old_J, old_C = old_track(l2, l3, sc, K)
         for name, (J, C) in {"new": (new.joints, new.confidence), "old": (old_J, old_C)}.items():
@@ -231,6 +235,8 @@ def main() -> None:
     ap.add_argument("--size", default="480x360")
     ap.add_argument("--frames", type=int, default=49)
     ap.add_argument("--skip-real", action="store_true")
+    ap.add_argument("--noise-seeds", type=int, default=5, help="landmark-noise draws per capture")
+    ap.add_argument("--fuse", action="store_true", help="'new' fuses each draw with a second, independent draw")
     a = ap.parse_args()
     from hoicap.config import parse_size
 
@@ -239,7 +245,7 @@ def main() -> None:
     for path in a.paths.split(","):
         rows = []
         for scene in a.presets.split(","):
-            r = synthetic_run(scene, path, a.seed, size, a.frames)  # type: ignore[arg-type]
+            r = synthetic_run(scene, path, a.seed, size, a.frames, a.noise_seeds, a.fuse)  # type: ignore[arg-type]
             if r is None:
                 print(f"{path:8s} {scene:9s} no hand in view; skipped")
                 continue
