@@ -8,7 +8,9 @@
    measured without mask errors). Per preset: the median distance (mm) of the hand points (confidence >= 0.5)
    to the ground-truth hand surface (:func:`hoicap.reconstruct.metrics.surface_distance`: to the tangent
    plane of the nearest surface sample, the samples being a few mm apart), the median depth error on those
-   pixels against the rendered depth, the share of hand-frames (a hand with >= 30 px of mask and landmarks)
+   pixels against the rendered depth, the median 3D error of the lifted joints against the GT joints (a surface
+   distance can shrink when a hand sits too deep: its points then meet the back of the GT hand), the share of
+   hand-frames (a hand with >= 30 px of mask and landmarks)
    that keep hand points, and seconds per frame of lift + smoothing + rasterising; the baseline in the same
    run is the previous hand-lift (plain PnP on all joints, no smoothing, confidence
    ``exp(-(RMSE / hand size) / 0.1) x score``).
@@ -104,7 +106,9 @@ def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frame
     gt, cam = s.gt, s.camera("cam0")
     K, sel = cam.intrinsics, list(range(s.num_frames("cam0")))
     t_s = (s.timestamps_ns("cam0") - s.timestamps_ns("cam0")[0]) / 1e9
-    acc: dict = {m: {"errs": [], "derrs": [], "kept": 0, "visible": 0, "t": 0.0} for m in ("new", "old")}
+    acc: dict = {m: {"errs": [], "derrs": [], "jerrs": [], "kept": 0, "visible": 0, "t": 0.0} for m in ("new", "old")}
+    cfw = gt.cam_from_world("cam0")
+    true_j = np.stack([np.stack([transform_points(cfw[k], gt.hand_joints(k)[h]) for h in range(2)]) for k in sel])
     stats = []
     for ns in range(noise_seeds):
         l2, l3, sc = hl.gt_landmarks(gt, "cam0", sel, hl.LandmarkNoise(), seed=1000 * seed + ns)
@@ -134,6 +138,7 @@ def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frame
                     if not on.any():
                         continue
                     a["kept"] += 1
+                    a["jerrs"].append(float(np.median(np.linalg.norm(J[k, h] - true_j[k, h], axis=-1))))
                     v, u = np.nonzero(on)
                     z = d[v, u]
                     xyz = np.c_[(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z]
@@ -147,6 +152,7 @@ def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frame
     for name, a in acc.items():
         res[name] = {"median_mm": 1000 * float(np.median(a["errs"])) if a["errs"] else float("nan"),
                      "depth_mm": 1000 * float(np.median(a["derrs"])) if a["derrs"] else float("nan"),
+                     "joint_mm": 1000 * float(np.median(a["jerrs"])) if a["jerrs"] else float("nan"),
                      "coverage": a["kept"] / max(a["visible"], 1), "hand_frames": a["visible"],
                      "s_per_frame": a["t"] / (len(sel) * noise_seeds)}
     return res
@@ -251,7 +257,8 @@ def main() -> None:
                 continue
             rows.append(r)
             st = r["stats"]
-            print(f"{path:8s} {scene:9s} new: {r['new']['median_mm']:5.1f} mm (depth {r['new']['depth_mm']:5.1f} mm), "
+            print(f"{path:8s} {scene:9s} new: {r['new']['median_mm']:5.1f} mm (depth {r['new']['depth_mm']:5.1f} mm, "
+                  f"joints {r['new']['joint_mm']:5.1f} mm), "
                   f"coverage {r['new']['coverage']:.1%} "
                   f"of {r['new']['hand_frames']} hand-frames, {r['new']['s_per_frame']:.4f} s/frame | old: "
                   f"{r['old']['median_mm']:5.1f} mm (depth {r['old']['depth_mm']:5.1f}), coverage "
