@@ -59,6 +59,14 @@ def prepare(cap: Path, root: Path, kind: str, seed: int) -> tuple[Path, Path, di
     return masks, folder, truth
 
 
+def known_sizes(cap: Path, every: bool) -> list[str]:
+    """``NAME=METRES`` of the capture's first object (or of every one): its height from the ground truth."""
+    import json
+
+    objects = json.loads((cap / "gt" / "gt.json").read_text())["objects"]
+    return [f"{o['name']}={o['height_m']:.4f}" for o in objects[:None if every else 1]]
+
+
 def measure(cap: Path, scan_dir: Path, kind: str, truth: dict) -> dict:
     """Median hand / object point distances to the GT surface (mm), scale error (%), fit residual."""
     from hoicap.formats.scan import Scan
@@ -106,6 +114,8 @@ def measure(cap: Path, scan_dir: Path, kind: str, truth: dict) -> dict:
             "scale_err_hands_pct": (float(np.median(r[~o])) - 1) * 100 if (~o).any() else float("nan"),
             "scale_err_objects_pct": (float(np.median(r[o])) - 1) * 100 if o.any() else float("nan"),
             "residual": fit["residual_median_rel"], "units": fit["units"][:24],
+            "walls": fit["clues"].get("table-walls", {}).get("estimates", 0),
+            "sizes": {k: v["measured_m"] for k, v in fit["clues"].get("object-size", {}).get("objects", {}).items()},
             "seconds_per_frame": scan.stages["depth"].info["seconds_per_frame"]}
 
 
@@ -137,6 +147,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=49)
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--smooth", type=float, default=None, help="depth.fit.smooth_s (default: the config's)")
+    ap.add_argument("--object-size", default="none", choices=("none", "one", "all"),
+                    help="give the GT height of no object, the first one, or every one (depth.fit.object_sizes)")
+    ap.add_argument("--no-walls", action="store_true", help="without the table-walls clue")
     ap.add_argument("--learned", action="store_true", help="only part 2: a tiny random Depth Anything end to end")
     args = ap.parse_args()
     from hoicap.capture.synthetic.cache import cached_capture
@@ -159,8 +172,15 @@ def main() -> None:
                     masks, folder, truth = prepare(cap, Path(tmp), kind, args.seed)
                     cfg: dict = {"masks": str(masks), "depth": {"source": "import", "imported": {
                         "folder": str(folder), "kind": kind}}}
+                    fit: dict = {}
                     if args.smooth is not None:
-                        cfg["depth"]["fit"] = {"smooth_s": args.smooth}
+                        fit["smooth_s"] = args.smooth
+                    if args.object_size != "none":
+                        fit["object_sizes"] = known_sizes(cap, args.object_size == "all")
+                    if args.no_walls:
+                        fit["clues"] = ("sensor", "sfm", "hand-lift", "object-size")
+                    if fit:
+                        cfg["depth"]["fit"] = fit
                     t0 = time.perf_counter()
                     run(cap, Path(tmp) / "scan", cfg)
                     row = {"path": path, "preset": preset, "kind": kind, **measure(cap, Path(tmp) / "scan", kind,

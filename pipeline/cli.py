@@ -15,7 +15,7 @@ import typer
 from hoicap.cli.options import EXPANDED, ConfigOptions, config_options, expand
 from hoicap.condition.cli import Wait, condition_options
 from hoicap.condition.config import ConditionConfig
-from hoicap.pipeline.options import ScanOptions
+from hoicap.pipeline.options import ScanOptions, check_object_sizes
 from hoicap.reconstruct.config import ReconstructConfig
 
 _R = ReconstructConfig()
@@ -46,6 +46,10 @@ def scan_command(
     object: Annotated[list[str] | None, typer.Option(
         "--object", help="Prompt (repeatable): name:x0,y0,x1,y1@F (a box on scan frame F) or name:x,y;x,y@F. "
         "left_hand / right_hand prompt a hand.")] = None,
+    object_size: Annotated[list[str] | None, typer.Option(
+        "--object-size", help="A known object height (repeatable): NAME=METRES, the object standing on the table, "
+        "from the table to its highest point, e.g. mug=0.095; a clue for imported / learned depth's metric fit. "
+        "NAME: an --object prompt's or the --masks folder's.")] = None,
     objects: Annotated[str, typer.Option(help="Objects: auto (prompts plus automatic discovery), prompt (only "
                                               "--object), none (hands only).")] = _S.objects,
     hands: Annotated[str, typer.Option(help="Hands: mediapipe (the hand landmarker), prompt (only --object "
@@ -97,6 +101,8 @@ def scan_command(
                  "points.max_points": condition.max_points}
     opts = ScanOptions(**SCAN.overrides(locals()), prompts=tuple(object or ()),
                        sam2_checkpoint=str(sam2_checkpoint) if sam2_checkpoint else None)
+    if object_size:
+        overrides["depth.fit.object_sizes"] = check_object_sizes(tuple(object_size), opts)
     summary = run_scan(input, output, reconstruct=overrides, condition=condition, options=opts,
                        intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps, overwrite=overwrite,
                        wait=wait)

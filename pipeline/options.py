@@ -53,3 +53,33 @@ class ScanOptions:
                                  "pixels, top-left then bottom-right)")
             if any(v < 0 for v in (p.box or ()) + tuple(c for pt in p.points for c in pt)):
                 raise InputError(f"prompt {text!r}: pixel coordinates must be >= 0")
+
+
+def check_object_sizes(sizes: tuple[str, ...], opts: ScanOptions) -> tuple[str, ...]:
+    """``--object-size NAME=METRES`` items, checked before anything runs: the format, and that NAME is an object
+    the scan will know (an ``--object`` prompt's name, or the names of a ``--masks`` folder that has them; ``gt``
+    masks are checked when the depth is fitted)."""
+    from hoicap.reconstruct.config import parse_object_sizes
+    from hoicap.reconstruct.labels import FolderLabels
+    from hoicap.reconstruct.masks.prompts import parse_prompt
+
+    names = parse_object_sizes(sizes)
+    if opts.masks == "none":
+        raise InputError("--object-size needs object masks (--masks auto, classical, sam2, a folder or gt), not "
+                         "--masks none")
+    if opts.masks in MASK_TRACKERS:
+        known = {parse_prompt(t).name for t in opts.prompts}
+        where = f"the --object prompts name {', '.join(sorted(known))}" if known else "no --object prompt names it"
+    elif opts.masks != "gt":
+        folder = FolderLabels(opts.masks, [], (0, 0))
+        known = {n for k, n in folder.label_names.items() if k >= 3}
+        where = f"the masks in {opts.masks} name {', '.join(sorted(known)) or 'no object'}"
+        if not known:
+            return sizes  # a bare folder of label maps: its objects are label_<k>, checked at the fit
+    else:
+        return sizes
+    for name in names:
+        if name not in known:
+            raise InputError(f"--object-size {name}: no object of that name ({where}); give the name of an "
+                             f"object the scan will have, e.g. --object {name}:x0,y0,x1,y1@0")
+    return sizes

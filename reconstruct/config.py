@@ -16,8 +16,8 @@ POSE_SOURCES = ("auto", "sfm", "rgbd-odometry", "rig", "session")
 DEPTH_SOURCES = ("auto", "sensor", "rig-mvs", "video-mvs", "hand-lift", "learned", "import", "sfm-points", "none")
 #: what imported / learned depth holds: metric depth (m), depth up to one scale, affine-invariant inverse depth
 DEPTH_KINDS = ("metric", "relative", "inverse-relative")
-#: where the per-clip metric fit takes its clues from
-FIT_CLUES = ("sensor", "sfm", "hand-lift")
+#: where the per-clip metric fit takes its clues from (docs/reconstruct.md, "Learned and imported depth")
+FIT_CLUES = ("sensor", "sfm", "hand-lift", "table-walls", "object-size")
 FIT_MODELS = ("auto", "scale", "scale-shift", "none")
 SFM_MATCHING = ("auto", "sequential", "exhaustive", "retrieval")
 #: image-based depth (rig-mvs, video-mvs) runs with the long side at most this (pixels) by default
@@ -305,6 +305,24 @@ class LearnedConfig:
             raise InputError(f"learned.chunk must be >= 1, got {self.chunk}")
 
 
+def parse_object_sizes(items: tuple[str, ...] | list[str]) -> dict[str, float]:
+    """``{name: height (m)}`` of ``--object-size NAME=METRES`` items; a bad item is one clear error."""
+    out: dict[str, float] = {}
+    for text in items:
+        name, sep, value = str(text).partition("=")
+        try:
+            metres = float(value)
+        except ValueError:
+            metres = float("nan")
+        if not sep or not name.strip() or not 0.005 <= metres <= 5.0:
+            raise InputError(f"--object-size {text!r}: write NAME=METRES, the object's height standing on the table "
+                             "in metres (0.005 to 5), e.g. mug=0.095")
+        if name.strip() in out:
+            raise InputError(f"--object-size: {name.strip()!r} is given twice")
+        out[name.strip()] = metres
+    return out
+
+
 @dataclass(frozen=True)
 class MetricFitConfig:
     """One scale (+ shift, for inverse-relative depth) per clip fitted to the scan's metric clues
@@ -333,8 +351,16 @@ class MetricFitConfig:
     #: depth mixes foreground and background there
     edge_tol: float = 0.05
     edge_px: int = 2
+    #: known object heights, 'NAME=METRES' (``--object-size mug=0.095``): the object standing on the table, from
+    #: the table to its highest point; a clue on the frames where it stands clear of the hands (``object-size``)
+    object_sizes: tuple[str, ...] = ()
+    #: an object-size clue's total weight over its frames (one hand in one frame weighs its confidence, <= 1)
+    object_size_weight: float = 10.0
 
     def __post_init__(self) -> None:
+        parse_object_sizes(self.object_sizes)
+        if self.object_size_weight <= 0:
+            raise InputError(f"depth.fit.object_size_weight must be > 0, got {self.object_size_weight}")
         _check_choice("depth.fit.model", self.model, FIT_MODELS)
         for c in self.clues:
             _check_choice("depth.fit.clues", c, FIT_CLUES)

@@ -169,7 +169,7 @@ def imported_depth(session: Session, camera: str, frames: list[int], cfg: DepthC
 
     ``info`` receives ``import`` (folder, kind, files, how matched) and ``metric_fit`` (the fit, its residual
     and clues)."""
-    from hoicap.reconstruct.depth.metric_fit import fit_clip, resolve_model, scan_clues
+    from hoicap.reconstruct.depth.metric_fit import Scene, fit_clip, resolve_model, scan_clues
 
     icfg, fcfg = cfg.imported, cfg.fit
     if not icfg.folder:
@@ -184,7 +184,9 @@ def imported_depth(session: Session, camera: str, frames: list[int], cfg: DepthC
     wants_fit = resolve_model(icfg.kind, fcfg, True) != "none"
     clues, why = scan_clues(session, camera, frames, writer, labels, fcfg) if wants_fit else ([], {})
     ts = session.timestamps_ns(camera)[frames]
-    fit = fit_clip(maps.values, clues, len(frames), icfg.kind, fcfg, (ts - ts[0]) / 1e9)
+    scene = Scene(labels.labels_for_frame, dict(labels.label_names), np.asarray(writer.doc.K))
+    fit = fit_clip(maps.values, clues, len(frames), icfg.kind, fcfg, (ts - ts[0]) / 1e9, scene)
+    why = {**why, **fit.info.pop("missing_clues", {})}
     info["metric_fit"] = {**fit.info, **({"missing_clues": why} if why else {})}
     given = 0
     for k in range(len(frames)):

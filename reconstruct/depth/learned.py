@@ -347,7 +347,7 @@ def learned_depth(session: Session, camera: str, frames: list[int], cfg: Learned
         yield from vggt_depth(session, camera, frames, cfg, writer, model, labels, fit_cfg, info)
         return
     from hoicap.log import progress
-    from hoicap.reconstruct.depth.metric_fit import fit_clip, scan_clues
+    from hoicap.reconstruct.depth.metric_fit import Scene, fit_clip, scan_clues
     from hoicap.reconstruct.labels import NoLabels
 
     model = model or load_depth_anything(cfg.weights, cfg.repo, cfg.offline, cfg.device)
@@ -360,9 +360,12 @@ def learned_depth(session: Session, camera: str, frames: list[int], cfg: Learned
     kind = output_kind(model)
     preds = [relative_inverse_depth(model, session.rgb(camera, i)) for i in
              progress(frames, "Depth Anything", total=len(frames))]
-    clues, why = scan_clues(session, camera, frames, writer, labels if labels is not None else NoLabels(), fit_cfg)
+    labels = labels if labels is not None else NoLabels()
+    clues, why = scan_clues(session, camera, frames, writer, labels, fit_cfg)
     ts = session.timestamps_ns(camera)[frames]
-    fit = fit_clip(lambda k: preds[k], clues, len(frames), kind, fit_cfg, (ts - ts[0]) / 1e9)
+    scene = Scene(labels.labels_for_frame, dict(labels.label_names), np.asarray(writer.doc.K))
+    fit = fit_clip(lambda k: preds[k], clues, len(frames), kind, fit_cfg, (ts - ts[0]) / 1e9, scene)
+    why = {**why, **fit.info.pop("missing_clues", {})}
     if info is not None:
         info["metric_fit"] = {**fit.info, **({"missing_clues": why} if why else {})}
     for k in range(len(frames)):

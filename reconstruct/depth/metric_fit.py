@@ -39,10 +39,10 @@ from typing import Any
 
 import numpy as np
 
-from hoicap.conventions import HAND_LABELS
+from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS
 from hoicap.errors import InputError, MissingDependencyError
 from hoicap.log import get_logger
-from hoicap.reconstruct.config import MetricFitConfig
+from hoicap.reconstruct.config import MetricFitConfig, parse_object_sizes
 
 log = get_logger("reconstruct")
 
@@ -245,11 +245,12 @@ def depth_edges(depth: np.ndarray, tol: float, px: int) -> np.ndarray:
     return jump & np.isfinite(d)
 
 
-def _robust_fit(p: np.ndarray, y: np.ndarray, w: np.ndarray, shift: bool, shift_sd: float
-                ) -> tuple[float, float, np.ndarray, np.ndarray]:
+def _robust_fit(p: np.ndarray, y: np.ndarray, w: np.ndarray, shift: bool, shift_sd: float,
+                ratio: tuple[float, float] | None = None) -> tuple[float, float, np.ndarray, np.ndarray]:
     """(a, b, relative residuals, covariance of (a[, b])) minimising sum w rho((a p + b) / y - 1), Cauchy rho,
     IRLS; a scale alone (no shift) is the weighted median of y / p. The covariance counts each clue as one
-    observation (``w`` sums to the clues' weights): its pixels' errors are one error (a hand's size)."""
+    observation (``w`` sums to the clues' weights): its pixels' errors are one error (a hand's size).
+    ``ratio`` = (c, sd): with a shift, a Gaussian term ``b / a ~ N(c, sd^2)`` (the ``table-walls`` clue)."""
     X = np.stack([p / y, 1.0 / y], 1) if shift else (p / y)[:, None]
     ybar = float(np.median(y))
     rw = np.ones_like(w)
@@ -261,6 +262,11 @@ def _robust_fit(p: np.ndarray, y: np.ndarray, w: np.ndarray, shift: bool, shift_
         rhs = X.T @ ww
         if shift and shift_sd > 0:  # the prior in the data's units: (residual sd / prior sd)^2
             A[1, 1] += (sig / (shift_sd * ybar)) ** 2
+        if shift and ratio is not None:  # b - c a ~ N(0, (a sd)^2), a from the last iteration
+            c, sd = ratio
+            a_now = coef[0] if coef[0] > 0 else _wmedian(y / np.maximum(p + c, 1e-12), w)
+            g = np.array([-c, 1.0])
+            A += (sig / (a_now * sd)) ** 2 * np.outer(g, g)
         coef = np.linalg.solve(A + 1e-12 * np.eye(len(A)), rhs)
         r = X @ coef - 1.0
         sig = max(1.4826 * _wmedian(np.abs(r - _wmedian(r, w)), w), 0.003)
@@ -281,22 +287,17 @@ def _wmedian(x: np.ndarray, w: np.ndarray) -> float:
 
 
 def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kind: str, cfg: MetricFitConfig,
-             t_s: np.ndarray) -> ClipFit:
+             t_s: np.ndarray, scene: Scene | None = None) -> ClipFit:
     """Fit the clip's map of model values (``values(k)`` [H, W] of scan frame k of F) to ``clues``.
 
     ``kind``: 'metric', 'relative' or 'inverse-relative'; ``t_s`` [F] the frames' times (s, for the per-frame
-    smoothing). Raises :class:`InputError` when relative depth has no clue to fit to.
+    smoothing); ``scene``: the label maps and K for the scene clues (``table-walls``, ``object-size``; metric
+    fits only). Raises :class:`InputError` when relative depth has no clue to fit to.
     """
     model = resolve_model(kind, cfg, bool(clues))
     inverse = kind == "inverse-relative"
     fit = ClipFit(model, inverse, correction=np.zeros(F), residual=np.full(F, np.nan))
-    by_src: dict[str, dict[str, Any]] = {}
-    for c in clues:
-        s = by_src.setdefault(c.source, {"frames": set(), "samples": 0, "metric": c.metric})
-        s["frames"].add(c.k)
-        s["samples"] += len(c.z)
-    fit.info = {"kind": kind, "model": model, "clues": {k: {**v, "frames": len(v["frames"])} for k, v in
-                                                        by_src.items()}}
+    fit.info = {"kind": kind, "model": model, "clues": _clue_summary(clues)}
     if model == "none":
         fit.info["why"] = "metric depth kept as given (no clues to fit to)" if not clues else "depth.fit.model=none"
         return fit
@@ -307,11 +308,39 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
     pv = _sample_clues(values, clues)
     scan_units = [j for j, c in enumerate(clues) if not c.metric]
     fit_on = scan_units if scan_units else list(range(len(clues)))
+    missing: dict[str, str] = {}
+    sc = None
+    if scene is not None and not scan_units:
+        sc = scene_clues(values, F, scene, cfg, model, inverse)
+        missing.update(sc.why)
+    elif scene is not None and (cfg.object_sizes or model == "scale-shift"):
+        missing["scene"] = "the SfM points fit the map (scan units): table-walls and object-size are not used"
+    ratio = sc.shift_ratio() if sc is not None and model == "scale-shift" else None
     p, y, w, kk, js = _stack(clues, pv, fit_on, inverse)
     if len(p) < (2 if model == "scale-shift" else 1):
         raise InputError(f"depth fit: {len(p)} usable clue samples: the model gives no value where the clues are")
-    a, b, r, fit.cov = _robust_fit(p, y, w, model == "scale-shift", cfg.shift_prior_sd)
+    a, b, r, fit.cov = _robust_fit(p, y, w, model == "scale-shift", cfg.shift_prior_sd, ratio)
     fit.a, fit.b = a, b
+    sizes: dict[str, dict[str, Any]] = {}
+    if sc is not None and sc.standing and model == "scale-shift" and ratio is None:
+        # a height measured through the map depends on its shift, which hands over a narrow depth band leave
+        # loose: with an error of a few % in the height, the shift goes wrong (bench: objects 13-32 mm off)
+        missing["object-size"] = ("not used: inverse depth's shift is not fixed (no table-walls clue), and a "
+                                  "height measured through the map depends on it")
+        sc.standing.clear()
+    if sc is not None and sc.standing:  # object heights: a fixed point (the measured height follows the map)
+        base = len(clues)
+        for _ in range(OBJECT_ITERATIONS):
+            oc, sizes = object_clues(sc, fit, values, scene.K, cfg, cfg.samples_per_frame)  # type: ignore[union-attr]
+            if not oc:
+                break
+            clues_all, pv_all = clues[:base] + oc, pv[:base] + _sample_clues(values, oc)
+            p, y, w, kk, js = _stack(clues_all, pv_all, list(range(len(clues_all))), inverse)
+            a, b, r, fit.cov = _robust_fit(p, y, w, model == "scale-shift", cfg.shift_prior_sd, ratio)
+            fit.a, fit.b = a, b
+            clues, pv = clues_all, pv_all
+        _, sizes = object_clues(sc, fit, values, scene.K, cfg, 10)  # type: ignore[union-attr]
+        fit.info["clues"] = _clue_summary(clues)
     if cfg.smooth_s > 0:  # per-frame corrections of the clip's map, smoothed over time
         # the log depth ratio clue / fit: (a p + b) / y = 1 + r is z / zhat for inverse depth, zhat / z otherwise
         lr = np.log1p(np.clip(r, -0.9, 10)) * (1.0 if inverse else -1.0)
@@ -330,16 +359,26 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
         fit.residual[k] = _wmedian(rel[s], w[s])
     fit.clip_residual = _wmedian(rel, w)
     srcs = np.array([clues[j].source for j in js])
-    for src in by_src:
+    for src in fit.info["clues"]:
         s = srcs == src
         if s.any():
             fit.info["clues"][src]["residual_median_rel"] = round(_wmedian(rel[s], w[s]), 5)
+    if sizes:
+        fit.info["clues"]["object-size"].update({"weight": cfg.object_size_weight, "objects": sizes})
+    if ratio is not None and sc is not None:
+        fit.info["clues"]["table-walls"] = {
+            "metric": True, "frames": len(sc.tables), "estimates": len(sc.walls), "objects": sc.wall_objects,
+            "shift_ratio": round(ratio[0], 6), "sd": round(ratio[1], 6),
+            "fitted_ratio": round(b / a, 6) if a else None,
+            "residual_sd": round(abs(b / a - ratio[0]) / ratio[1], 3) if a else None}
+    if missing:
+        fit.info["missing_clues"] = missing
     if scan_units and len(scan_units) < len(clues):  # metric clues measure metres per scan unit
         mi = [j for j in range(len(clues)) if clues[j].metric]
         pm, ym, wm, km, _ = _stack(clues, pv, mi, inverse)
         zm = (1.0 / np.maximum(a * pm + b, 1e-12) if inverse else a * pm + b) * np.exp(fit.correction[km])
-        ratio = (1.0 / ym if inverse else ym) / zm
-        fit.metric_factor = _wmedian(ratio, wm)
+        ratio_m = (1.0 / ym if inverse else ym) / zm
+        fit.metric_factor = _wmedian(ratio_m, wm)
         fit.info["units"] = (f"the scan's (SfM, arbitrary scale): the depth follows the poses; the metric clues "
                              f"measure {fit.metric_factor:.4g} m per scan unit (not applied)")
     elif scan_units:
@@ -355,6 +394,20 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
         log.warning("the imported 'metric' depth is %.3g x the clues' depth: relative depth? (--depth-kind "
                     "relative or inverse-relative)", a * fit.metric_factor)
     return fit
+
+
+#: object-size: refits of the fixed point (fit -> measured heights -> clues -> fit)
+OBJECT_ITERATIONS = 4
+
+
+def _clue_summary(clues: list[Clue]) -> dict[str, dict[str, Any]]:
+    """Per source: frames with a clue, samples, whether metric."""
+    by_src: dict[str, dict[str, Any]] = {}
+    for c in clues:
+        s = by_src.setdefault(c.source, {"frames": set(), "samples": 0, "metric": c.metric})
+        s["frames"].add(c.k)
+        s["samples"] += len(c.z)
+    return {k: {**v, "frames": len(v["frames"])} for k, v in by_src.items()}
 
 
 def _sample_clues(values: Callable[[int], np.ndarray], clues: list[Clue]) -> list[np.ndarray]:
@@ -392,3 +445,243 @@ def _stack(clues: list[Clue], pv: list[np.ndarray], idx: list[int], inverse: boo
         return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros(0, int)
     return (np.concatenate(ps), np.concatenate(ys), np.concatenate(ws), np.concatenate(ks), np.concatenate(js))
 
+
+
+# -- clues from the scene's geometry: the table plane, standing objects' walls, known object heights ----------
+@dataclass(frozen=True)
+class Scene:
+    """What the scene clues need: scan frame ``k``'s label map (``labels(k)``: uint8 [H, W] or None), the labels'
+    names ``{label: name}`` and the pinhole K [3, 3] (pixels)."""
+
+    labels: Callable[[int], np.ndarray | None]
+    names: dict[int, str]
+    K: np.ndarray
+
+
+#: the scene clues look at this many scan frames (evenly spaced)
+SCENE_FRAMES = 25
+#: a table pixel fits the frame's plane within this share of the median inverse value (RANSAC inlier)
+TABLE_TOL = 0.01
+#: the scene clues' table: a plane seen from above, its inverse depth growing down the image, rolled at most this
+TABLE_MAX_ROLL_DEG = 30.0
+
+
+def _affine(X: np.ndarray, q: np.ndarray, iters: int = 5) -> np.ndarray:
+    """(A, B, C) minimising the Cauchy-weighted residuals of ``X @ coef - q`` (X [N, 3] = x, y, 1)."""
+    w = np.ones(len(q))
+    coef = np.zeros(3)
+    for _ in range(iters):
+        coef = np.linalg.lstsq(X * w[:, None], q * w, rcond=None)[0]
+        r = X @ coef - q
+        s = max(1.4826 * float(np.median(np.abs(r))), 1e-12)
+        w = np.sqrt(1.0 / (1.0 + (r / (2.5 * s)) ** 2))
+    return coef
+
+
+def table_affine(q: np.ndarray, lab: np.ndarray, xy: tuple[np.ndarray, np.ndarray], rng: np.random.Generator,
+                 iterations: int = 200) -> np.ndarray | None:
+    """(A, B, C) of the table's inverse values ``q ~ A x + B y + C`` [H, W] (x, y normalised image coordinates
+    ``xy``) over the background (label 0), or None. A plane's inverse depth is affine in (x, y) whatever the
+    map's scale and shift; RANSAC keeps the dominant plane whose inverse depth grows down the image (a table
+    seen from above; a wall facing the camera falls away upwards), and at least 30 % of the background."""
+    x, y = xy
+    ok = (lab == 0) & np.isfinite(q)
+    idx = np.flatnonzero(ok.ravel())
+    if len(idx) < 300:
+        return None
+    idx = idx[_subsample(len(idx), 4000)]
+    X = np.stack([x.ravel()[idx], y.ravel()[idx], np.ones(len(idx))], 1)
+    qq = q.ravel()[idx].astype(np.float64)
+    tol = TABLE_TOL * float(np.median(np.abs(qq)))
+    tan = np.tan(np.radians(TABLE_MAX_ROLL_DEG))
+    best: np.ndarray | None = None
+    for _ in range(iterations):
+        i = rng.choice(len(qq), 3, replace=False)
+        try:
+            co = np.linalg.solve(X[i], qq[i])
+        except np.linalg.LinAlgError:
+            continue
+        if co[1] <= 0 or abs(co[0]) > tan * co[1]:
+            continue
+        inl = np.abs(X @ co - qq) < tol
+        if best is None or inl.sum() > best.sum():
+            best = inl
+    if best is None or best.mean() < 0.3:
+        return None
+    return _affine(X[best], qq[best])
+
+
+def _standing(lab: np.ndarray, o: int, min_px: int = 60) -> np.ndarray | None:
+    """Object ``o``'s mask when it stands clear: >= ``min_px`` pixels, no hand within 3 px, off the image border."""
+    import cv2
+
+    m = lab == o
+    if m.sum() < min_px or m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any():
+        return None
+    hand = cv2.dilate(np.isin(lab, list(HAND_LABELS)).astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    return None if (m & hand).any() else m
+
+
+def _erode(m: np.ndarray, px: int) -> np.ndarray:
+    import cv2
+
+    return cv2.erode(m.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)).astype(bool)
+
+
+def wall_shift(q: np.ndarray, m: np.ndarray, xy: tuple[np.ndarray, np.ndarray], T: np.ndarray) -> float | None:
+    """The shift ``c`` (true inverse depth = alpha (q + c)) that makes a standing object's front wall
+    perpendicular to the table: the wall's affine inverse values ``(Aw, Bw, Cw)`` (the mask's middle 40 % of
+    columns, its lower half, 2 px in from its outline) and the table's ``T = (At, Bt, Ct)`` are the planes'
+    normals over their distances once ``c`` is added to the third: ``Aw At + Bw Bt + (Cw + c)(Ct + c) = 0``, the
+    root that puts both planes in front of the camera. None: no such root, or too few wall pixels."""
+    x, y = xy
+    rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
+    if len(rows) < 10 or len(cols) < 6:
+        return None
+    c0, c1 = np.percentile(cols, [30, 70])
+    H, W = m.shape
+    vv, uu = np.mgrid[0:H, 0:W]
+    strip = _erode(m, 2) & (uu >= c0) & (uu <= c1) & (vv >= 0.5 * (rows[0] + rows[-1])) & np.isfinite(q)
+    if strip.sum() < 20:
+        return None
+    Wc = _affine(np.stack([x[strip], y[strip], np.ones(int(strip.sum()))], 1), q[strip].astype(np.float64))
+    roots = np.roots([1.0, Wc[2] + T[2], Wc[2] * T[2] + Wc[0] * T[0] + Wc[1] * T[1]])
+    ok = [float(r.real) for r in roots if abs(r.imag) < 1e-12 and T[2] + r.real > 0 and Wc[2] + r.real > 0]
+    return ok[0] if len(ok) == 1 else None
+
+
+def _top_height(z: np.ndarray, m: np.ndarray, K: np.ndarray, n: np.ndarray, d: float) -> float:
+    """Height (m) of the object's highest point above the table plane ``n . X + d = 0``: the 99.5th percentile of
+    ``n . X + d`` over the mask's pixels 1 px inside its outline (a blurred map mixes the background into the
+    outline), each at its depth ``z`` [H, W] (m) on the ray through its centre. At 320x240: within 0.1 % of the
+    height of a mug, bottle, box or cylinder on noise-free depth; 0.5-4 % off through a map with 1 % noise and a
+    1 px blur (a mug's thin rim: 4 % low); a flat bowl: 6-13 % high."""
+    v, u = np.nonzero(_erode(m, 1) & np.isfinite(z))
+    if len(v) < 10:
+        return float("nan")
+    r = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones(len(u))], 1)
+    return float(np.percentile((r * z[v, u].astype(np.float64)[:, None]) @ n, 99.5) + d)
+
+
+@dataclass
+class SceneClues:
+    """Per scene frame: the table's affine inverse values; the walls' shift estimates; the standing objects."""
+
+    inverse: bool
+    xy: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
+    tables: dict[int, np.ndarray] = field(default_factory=dict)
+    #: per (frame, label): the mask of an object standing clear
+    standing: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+    walls: list[float] = field(default_factory=list)
+    wall_objects: int = 0
+    sizes: dict[int, tuple[str, float]] = field(default_factory=dict)
+    why: dict[str, str] = field(default_factory=dict)
+
+    def shift_ratio(self, min_estimates: int = 3) -> tuple[float, float] | None:
+        """(c, its standard error) from the walls (median, 1.4826 MAD / sqrt(n)); None with fewer estimates."""
+        if len(self.walls) < min_estimates:
+            return None
+        c = np.asarray(self.walls)
+        med = float(np.median(c))
+        return med, max(1.4826 * float(np.median(np.abs(c - med))), 1e-6 * abs(med) + 1e-12) / np.sqrt(len(c))
+
+
+def _inverse_values(p: np.ndarray, inverse: bool) -> np.ndarray:
+    """Values whose affine map is the true inverse depth: ``p`` itself for inverse depth, else 1 / p."""
+    p = p.astype(np.float64)
+    if inverse:
+        return np.where(np.isfinite(p), p, np.nan)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.isfinite(p) & (p > 0), 1.0 / p, np.nan)
+
+
+def scene_clues(values: Callable[[int], np.ndarray], F: int, scene: Scene, cfg: MetricFitConfig, model: str,
+                inverse: bool) -> SceneClues:
+    """The table (per scene frame), the walls' shift estimates (``table-walls``, scale-shift fits only) and the
+    standing objects whose height ``--object-size`` gives (``object-size``); why each is missing where it is."""
+    sizes = parse_object_sizes(cfg.object_sizes) if "object-size" in cfg.clues else {}
+    by_name = {v: k for k, v in scene.names.items() if k >= FIRST_OBJECT_LABEL}
+    unknown = sorted(set(sizes) - set(by_name))
+    if unknown:
+        raise InputError(f"--object-size {unknown[0]}: the scan has no object of that name (its objects: "
+                         f"{', '.join(sorted(by_name)) or 'none'}); name it with --object {unknown[0]}:x0,y0,x1,y1@F")
+    out = SceneClues(inverse, sizes={by_name[n]: (n, s) for n, s in sizes.items()})
+    walls = model == "scale-shift" and "table-walls" in cfg.clues
+    if not walls and not sizes:
+        return out
+    rng = np.random.default_rng(0)
+    seen_wall: set[int] = set()
+    K = np.asarray(scene.K, np.float64)
+    for k in _subsample(F, SCENE_FRAMES):
+        lab = scene.labels(int(k))
+        if lab is None:
+            continue
+        if not out.xy[0].size:
+            H, W = lab.shape
+            vv, uu = np.mgrid[0:H, 0:W]
+            out.xy = ((uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1])
+        q = _inverse_values(values(int(k)), inverse)
+        T = table_affine(q, lab, out.xy, rng)
+        if T is None:
+            continue
+        out.tables[int(k)] = T
+        for o in np.unique(lab[lab >= FIRST_OBJECT_LABEL]):
+            m = _standing(lab, int(o))
+            if m is None:
+                continue
+            if int(o) in out.sizes:
+                out.standing[(int(k), int(o))] = m
+            if walls and (c := wall_shift(q, m, out.xy, T)) is not None:
+                out.walls.append(c)
+                seen_wall.add(int(o))
+    out.wall_objects = len(seen_wall)
+    no_table = "no table plane in the background (no dominant plane whose inverse depth grows down the image)"
+    if walls and out.shift_ratio() is None:
+        out.why["table-walls"] = no_table if not out.tables else (
+            f"{len(out.walls)} wall estimates (standing objects clear of the hands, with a table), fewer than 3")
+    for o, (name, _) in out.sizes.items():
+        if not any(lo == o for _, lo in out.standing):
+            out.why[f"object-size {name}"] = no_table if not out.tables else (
+                f"{name} never stands clear of the hands and the image border on a frame with the table")
+    return out
+
+
+def object_clues(scene: SceneClues, fit: ClipFit, values: Callable[[int], np.ndarray], K: np.ndarray,
+                 cfg: MetricFitConfig, m: int) -> tuple[list[Clue], dict[str, dict[str, Any]]]:
+    """``object-size``: per frame where an object of known height stands clear, its interior pixels at the
+    fitted depth times given / measured height (the table plane and the object's top from the current map
+    ``fit``); each object's clues weigh ``object_size_weight`` in total. Also, per object, the heights measured."""
+    K = np.asarray(K, np.float64)
+    per: dict[int, list[tuple[int, float]]] = {}
+    clues: list[Clue] = []
+    for (k, o), mask in scene.standing.items():
+        T = scene.tables[k]
+        if fit.inverse:
+            alpha, c = fit.a, fit.b / fit.a if fit.a else 0.0
+        else:
+            alpha, c = 1.0 / fit.a, 0.0
+        v3 = np.array([T[0], T[1], T[2] + c])
+        if alpha <= 0 or v3[2] <= 0:
+            continue
+        n, d = -v3 / np.linalg.norm(v3), 1.0 / (alpha * float(np.linalg.norm(v3)))
+        p = values(k)
+        z = fit.apply(k, p)
+        h = _top_height(z, mask, K, n, d)
+        if not np.isfinite(h) or h <= 0:
+            continue
+        per.setdefault(o, []).append((k, h))
+    info: dict[str, dict[str, Any]] = {}
+    for o, hs in per.items():
+        name, size = scene.sizes[o]
+        for k, h in hs:
+            vv, uu = np.nonzero(_erode(scene.standing[(k, o)], 1))
+            s = _subsample(len(vv), m)
+            z = fit.apply(k, values(k))[vv[s], uu[s]].astype(np.float64)
+            ok = np.isfinite(z)
+            if ok.sum() >= 10:
+                clues.append(Clue("object-size", True, k, vv[s][ok], uu[s][ok], z[ok] * size / h,
+                                  cfg.object_size_weight / len(hs)))
+        med = float(np.median([h for _, h in hs]))
+        info[name] = {"given_m": size, "measured_m": round(med, 5), "frames": len(hs),
+                      "residual_rel": round(abs(med / size - 1), 5)}
+    return clues, info

@@ -212,3 +212,95 @@ def test_cli_scan_imports_depth_and_says_which(tmp_path, capture):
     assert "depth: import (--depth-from" in proc.stdout
     assert Scan.read(out).stages["depth"].config["imported"]["kind"] == "inverse-relative"
     assert sorted(p.name for p in (out / "conditions").glob("clip_*.npz"))
+
+
+def _heights(cap) -> dict[str, float]:
+    """Heights (m) of the capture's objects whose ground-truth height is their top's (not a kettle: its lid's
+    knob stands 4 mm above it, nor a bowl: too flat to measure well at 320x240)."""
+    import json
+
+    objects = json.loads((cap / "gt" / "gt.json").read_text())["objects"]
+    return {o["name"]: o["height_m"] for o in objects if o["kind"] in ("mug", "bottle", "box", "cylinder")}
+
+
+def test_object_sizes_are_parsed_with_one_clear_error():
+    from hoicap.reconstruct.config import parse_object_sizes
+
+    assert parse_object_sizes(("mug=0.095", " bottle = 0.23")) == {"mug": 0.095, "bottle": 0.23}
+    for bad in ("mug", "mug=abc", "=0.1", "mug=-1", "mug=12"):
+        with pytest.raises(InputError, match="NAME=METRES"):
+            MetricFitConfig(object_sizes=(bad,))
+    with pytest.raises(InputError, match="twice"):
+        parse_object_sizes(("mug=0.1", "mug=0.2"))
+
+
+def test_standing_walls_fix_the_shift_of_inverse_depth(capture):
+    """``table-walls``: on noise-free affine inverse depth, the table plane and the standing objects' front walls
+    (perpendicular to it only under the right shift) give the map's shift ratio c = b / a = -beta."""
+    from hoicap.reconstruct.depth.metric_fit import Scene, scene_clues
+
+    s = Session.read(capture)
+    F = s.num_frames("cam0")
+    vals, truth = imported.simulate_model_output([s.gt.depth("cam0", k) for k in range(F)], "inverse-relative",
+                                                 seed=3, jitter=0.0, noise=0.0, blur_px=0.0)
+    scene = Scene(lambda k: s.gt.masks("cam0", k), dict(s.gt.label_names), np.asarray(s.gt.K("cam0")))
+    sc = scene_clues(lambda k: vals[k], F, scene, MetricFitConfig(), "scale-shift", True)
+    c, sd = sc.shift_ratio()
+    assert len(sc.tables) == F and sc.wall_objects >= 1
+    # the shift in units of the model's value on the table (alpha / z): within 1 %
+    assert abs(c + truth["beta"]) < 0.01 * truth["alpha"] / 0.7, (c, truth)
+    # not there, not invented: without label maps (no table, no walls) nothing is estimated, and it says why
+    none = scene_clues(lambda k: vals[k], F, Scene(lambda k: None, {}, scene.K), MetricFitConfig(), "scale-shift",
+                       True)
+    assert none.shift_ratio() is None and "table-walls" in none.why
+    with pytest.raises(InputError, match="no object of that name"):
+        scene_clues(lambda k: vals[k], F, scene, MetricFitConfig(object_sizes=("teapot=0.1",)), "scale-shift", True)
+
+
+def test_cli_scan_object_size_fixes_the_metric_scale(tmp_path, capture):
+    """`hoicap scan CAPTURE --masks M --depth import --depth-from D --depth-kind relative --object-size NAME=H`:
+    the known height is a clue with its own weight and residual in the manifest, the fitted scale is the truth's
+    within 1 %, and a wrong height moves it (the clue is used, not only recorded)."""
+    s = Session.read(capture)
+    F = s.num_frames("cam0")
+    masks = gt_masks_folder(s, tmp_path / "masks", noise=None)
+    # noise-free maps: the height measured through them is exact (with noise its 99.5th percentile is biased up,
+    # a few %: bench/bench_depth_import.py measures that)
+    out, truth = imported.simulate_model_output([s.gt.depth("cam0", k) for k in range(F)], "relative", seed=5,
+                                                jitter=0.0, noise=0.0, blur_px=0.0)
+    (tmp_path / "model").mkdir()
+    for k, d in enumerate(out):
+        np.save(tmp_path / "model" / f"{k:06d}.npy", d)
+    name, height = max(_heights(capture).items(), key=lambda kv: kv[1])  # the tallest: most pixels of height
+
+    def scan(folder, *more):
+        proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "scan", str(capture), "-o", str(folder),
+                               "--masks", str(masks), "--depth", "import", "--depth-from", str(tmp_path / "model"),
+                               "--depth-kind", "relative", "--no-report", "--no-maps", "--clip-frames", "5", *more],
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr
+        return Scan.read(folder).stages["depth"].info["metric_fit"]
+
+    def scale_error(fit):  # the fitted depth / true depth on the objects: a * alpha - 1
+        return fit["a"] * truth["alpha"] - 1
+
+    given = scan(tmp_path / "given", "--object-size", f"{name}={height:.4f}")
+    clue = given["clues"]["object-size"]
+    assert clue["metric"] and clue["weight"] == MetricFitConfig().object_size_weight and clue["frames"] >= 1
+    assert clue["objects"][name]["given_m"] == pytest.approx(height, abs=1e-4)
+    assert clue["objects"][name]["residual_rel"] < 0.05 and "residual_median_rel" in clue
+    assert abs(scale_error(given)) < 0.01, given
+    wrong = scan(tmp_path / "wrong", "--object-size", f"{name}={1.2 * height:.4f}")
+    assert scale_error(wrong) > scale_error(given) + 0.02, (wrong["a"], given["a"])
+
+
+def test_cli_refuses_a_bad_object_size_before_anything_runs(tmp_path, capture):
+    masks = gt_masks_folder(Session.read(capture), tmp_path / "masks")
+    for arg, msg in (("teapot=0.1", "--object-size teapot: no object of that name"), ("mug", "NAME=METRES")):
+        out = tmp_path / f"scan_{len(msg)}"
+        proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "scan", str(capture), "-o", str(out),
+                               "--masks", str(masks), "--depth-from", str(tmp_path), "--depth-kind", "relative",
+                               "--object-size", arg], capture_output=True, text=True, timeout=600)
+        errors = [ln for ln in proc.stderr.splitlines() if "error" in ln.lower()]
+        assert proc.returncode != 0 and len(errors) == 1 and msg in errors[0], proc.stderr
+        assert not out.exists()  # refused before the scan folder (or the session) was made
