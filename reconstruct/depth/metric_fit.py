@@ -9,7 +9,13 @@ or scan-unit depth samples of some frames' pixels:
 - ``sfm``: the SfM points projected into each posed frame (the scan's units: metric only when SfM was scaled
   by a sensor; samples on hand / object masks dropped: the points lie behind them);
 - ``hand-lift``: the hand-lift depth on the hand masks (metric: MediaPipe's world landmarks + PnP,
-  :mod:`hoicap.reconstruct.depth.handlift`), its pixels with confidence >= ``hand_min_confidence``.
+  :mod:`hoicap.reconstruct.depth.handlift`), its pixels with confidence >= ``hand_min_confidence``;
+- ``table-walls`` (inverse depth, no SfM clues; :func:`scene_clues`): the table's and the standing objects'
+  front walls' affine inverse values; the walls are perpendicular to the table only under the right shift,
+  which gives a Gaussian term on ``b / a``;
+- ``object-size`` (``--object-size NAME=METRES``): an object's height standing on the table, measured through
+  the current map on the frames where it stands clear; its pixels at the fitted depth x given / measured
+  height, refitted to a fixed point (:func:`object_clues`).
 
 Each clue (one source, one frame, one hand) weighs its confidence in total, however many pixels it has, so a
 big hand does not outvote a small one. The fit minimises the relative residual ``(a p + b) / y - 1`` by
