@@ -252,11 +252,15 @@ def depth_edges(depth: np.ndarray, tol: float, px: int) -> np.ndarray:
 
 
 def _robust_fit(p: np.ndarray, y: np.ndarray, w: np.ndarray, shift: bool, shift_sd: float,
-                ratio: tuple[float, float] | None = None) -> tuple[float, float, np.ndarray, np.ndarray]:
+                ratio: tuple[float, float] | None = None, groups: np.ndarray | None = None
+                ) -> tuple[float, float, np.ndarray, np.ndarray]:
     """(a, b, relative residuals, covariance of (a[, b])) minimising sum w rho((a p + b) / y - 1), Cauchy rho,
     IRLS; a scale alone (no shift) is the weighted median of y / p. The covariance counts each clue as one
     observation (``w`` sums to the clues' weights): its pixels' errors are one error (a hand's size).
-    ``ratio`` = (c, sd): with a shift, a Gaussian term ``b / a ~ N(c, sd^2)`` (the ``table-walls`` clue)."""
+    ``ratio`` = (c, sd): with a shift, a Gaussian term ``b / a ~ N(c, sd^2)`` (the ``table-walls`` clue).
+    ``groups`` [N] (int, e.g. the clue source): the Cauchy weights measure each sample against its group's
+    median and spread, so a source that disagrees with another as a whole (a known height vs the hands) is
+    weighed by its weight, not rejected as an outlier of the other."""
     X = np.stack([p / y, 1.0 / y], 1) if shift else (p / y)[:, None]
     ybar = float(np.median(y))
     rw = np.ones_like(w)
@@ -276,7 +280,14 @@ def _robust_fit(p: np.ndarray, y: np.ndarray, w: np.ndarray, shift: bool, shift_
         coef = np.linalg.solve(A + 1e-12 * np.eye(len(A)), rhs)
         r = X @ coef - 1.0
         sig = max(1.4826 * _wmedian(np.abs(r - _wmedian(r, w)), w), 0.003)
-        rw = 1.0 / (1.0 + (r / (2.5 * sig)) ** 2)
+        if groups is None or len(np.unique(groups)) < 2:
+            rw = 1.0 / (1.0 + (r / (2.5 * sig)) ** 2)
+        else:
+            for g in np.unique(groups):
+                s = groups == g
+                med = _wmedian(r[s], w[s])
+                sg = max(1.4826 * _wmedian(np.abs(r[s] - med), w[s]), 0.003)
+                rw[s] = 1.0 / (1.0 + ((r[s] - med) / (2.5 * sg)) ** 2)
     if not shift and (p > 0).any():  # the weighted median ratio: unbiased for symmetric noise in the clues
         pos = p > 0                  # (least squares on (a p) / y - 1 is biased low by their variance)
         coef = np.array([_wmedian(y[pos] / p[pos], w[pos])])
@@ -342,7 +353,8 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
                 break
             clues_all, pv_all = clues[:base] + oc, pv[:base] + _sample_clues(values, oc)
             p, y, w, kk, js = _stack(clues_all, pv_all, list(range(len(clues_all))), inverse)
-            a, b, r, fit.cov = _robust_fit(p, y, w, model == "scale-shift", cfg.shift_prior_sd, ratio)
+            src = np.array([clues_all[j].source == "object-size" for j in js], int)
+            a, b, r, fit.cov = _robust_fit(p, y, w, model == "scale-shift", cfg.shift_prior_sd, ratio, src)
             fit.a, fit.b = a, b
             clues, pv = clues_all, pv_all
         _, sizes = object_clues(sc, fit, values, scene.K, cfg, 10)  # type: ignore[union-attr]

@@ -304,3 +304,33 @@ def test_cli_refuses_a_bad_object_size_before_anything_runs(tmp_path, capture):
         errors = [ln for ln in proc.stderr.splitlines() if "error" in ln.lower()]
         assert proc.returncode != 0 and len(errors) == 1 and msg in errors[0], proc.stderr
         assert not out.exists()  # refused before the scan folder (or the session) was made
+
+
+def test_a_known_height_needs_the_walls_for_inverse_depth(capture):
+    """Inverse depth without ``table-walls``: a given height is not used (it would move the shift) and the fit
+    says why; with the walls, both are in the fit's clue list and the map is the truth's."""
+    from hoicap.reconstruct.depth.metric_fit import Scene
+
+    s = Session.read(capture)
+    F = s.num_frames("cam0")
+    z = [s.gt.depth("cam0", k) for k in range(F)]
+    vals, truth = imported.simulate_model_output(z, "inverse-relative", seed=3, jitter=0.0, noise=0.0, blur_px=0.0)
+    labels = [s.gt.masks("cam0", k) for k in range(F)]
+    hands = []
+    for k in range(F):
+        v, u = np.nonzero(np.isin(labels[k], [1, 2]))
+        if len(v) >= 10:
+            hands.append(Clue("hand-lift", True, k, v, u, z[k][v, u] * 1.02))  # hands read 2 % far
+    scene = Scene(lambda k: labels[k], dict(s.gt.label_names), np.asarray(s.gt.K("cam0")))
+    name, height = max(_heights(capture).items(), key=lambda kv: kv[1])
+    t = np.arange(F) * 0.05
+    alone = fit_clip(lambda k: vals[k], hands, F, "inverse-relative",
+                     MetricFitConfig(clues=("hand-lift", "object-size"), object_sizes=(f"{name}={height}",)), t, scene)
+    assert "object-size" not in alone.info["clues"] and "not used" in alone.info["missing_clues"]["object-size"]
+    both = fit_clip(lambda k: vals[k], hands, F, "inverse-relative",
+                    MetricFitConfig(object_sizes=(f"{name}={height}",)), t, scene)
+    assert {"table-walls", "object-size"} <= set(both.info["clues"])
+    obj = labels[0] >= 3
+    err = np.median(both.apply(0, vals[0])[obj] / z[0][obj]) - 1
+    err_alone = np.median(alone.apply(0, vals[0])[obj] / z[0][obj]) - 1
+    assert abs(err) < 0.01 < abs(err_alone), (err, err_alone)
