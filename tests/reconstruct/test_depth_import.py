@@ -334,3 +334,16 @@ def test_a_known_height_needs_the_walls_for_inverse_depth(capture):
     err = np.median(both.apply(0, vals[0])[obj] / z[0][obj]) - 1
     err_alone = np.median(alone.apply(0, vals[0])[obj] / z[0][obj]) - 1
     assert abs(err) < 0.01 < abs(err_alone), (err, err_alone)
+
+
+def test_object_size_names_are_checked_against_the_prompts():
+    from hoicap.pipeline.options import ScanOptions, check_object_sizes
+
+    opts = ScanOptions(prompts=("mug:10,10,50,60@0",))
+    assert check_object_sizes(("mug=0.095",), opts) == ("mug=0.095",)
+    with pytest.raises(InputError, match="--object-size cup: no object of that name \\(the --object prompts name mug"):
+        check_object_sizes(("cup=0.1",), opts)
+    with pytest.raises(InputError, match="no --object prompt names it"):
+        check_object_sizes(("cup=0.1",), ScanOptions())
+    with pytest.raises(InputError, match="needs object masks"):
+        check_object_sizes(("cup=0.1",), ScanOptions(masks="none"))
