@@ -87,6 +87,7 @@ def _summary_html(scan: Scan, stats: list[dict[str, Any]], legend: str) -> str:
                                                    if counts else "")),
         ("hand/object points", _labelled_html(stats)),
         ("pose path", _pose_path_html(scan)),
+        *([("depth fit", fit)] if (fit := _depth_fit_html(scan)) else []),
         ("flagged frames", str(len(scan.doc.flags))),
         ("labels", f"<span class='legend'>{legend}</span>" if legend else "none (no masks)"),
         ("sources", _sources_html(scan)),
@@ -229,6 +230,18 @@ def _pose_path_html(scan: Scan) -> str:
     elif motion is not None:
         out += f"<br>camera motion: {_e(_short(motion, 300))}"
     return out
+
+
+def _depth_fit_html(scan: Scan) -> str:
+    """Learned / imported depth's metric fit (``depth.info.metric_fit``): its map, residual and units, and key by
+    key the clues per source and the missing ones; '' when the depth had no fit."""
+    rec = scan.stages.get("depth")
+    fit = rec.info.get("metric_fit") if rec is not None else None
+    if not isinstance(fit, dict) or "clues" not in fit:
+        return ""
+    more = {"clues": fit["clues"], **({"missing clues": fit["missing_clues"]} if fit.get("missing_clues") else {})}
+    return (f"<code>{_e(fit.get('map', fit.get('model', '?')))}</code>, residual "
+            f"{_e(fit.get('residual_median_rel', '—'))}, units {_e(fit.get('units', '?'))}" + _kv_html(more))
 
 
 def _frames_html(scan: Scan, stats: list[dict[str, Any]], ply: dict[int, str]) -> str:

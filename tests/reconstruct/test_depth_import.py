@@ -276,7 +276,7 @@ def test_cli_scan_object_size_fixes_the_metric_scale(tmp_path, capture):
     def scan(folder, *more):
         proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "scan", str(capture), "-o", str(folder),
                                "--masks", str(masks), "--depth", "import", "--depth-from", str(tmp_path / "model"),
-                               "--depth-kind", "relative", "--no-report", "--no-maps", "--clip-frames", "5", *more],
+                               "--depth-kind", "relative", "--no-maps", "--clip-frames", "5", *more],
                               capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr
         return Scan.read(folder).stages["depth"].info["metric_fit"]
@@ -290,6 +290,8 @@ def test_cli_scan_object_size_fixes_the_metric_scale(tmp_path, capture):
     assert clue["objects"][name]["given_m"] == pytest.approx(height, abs=1e-4)
     assert clue["objects"][name]["residual_rel"] < 0.05 and "residual_median_rel" in clue
     assert abs(scale_error(given)) < 0.01, given
+    page = (tmp_path / "given" / "report.html").read_text()  # the report shows the fit's clues
+    assert "depth fit" in page and "object-size" in page and "given_m" in page and "hand-lift" in page
     wrong = scan(tmp_path / "wrong", "--object-size", f"{name}={1.2 * height:.4f}")
     assert scale_error(wrong) > scale_error(given) + 0.02, (wrong["a"], given["a"])
 
