@@ -392,6 +392,18 @@ class TableConfig:
     held_tol_m: float = 0.08
     #: object shape: 'vertical' (a wall standing on its foot) or 'facing' (facing the camera at its foot's depth)
     shape: str = "vertical"
+    #: a hand rests on the table when its points lie in a plane (smallest over middle spread of its 3D points at
+    #: most ``rest_flatness``) within ``rest_angle_deg`` of the table's up normal (from the objects' edges, not
+    #: from the hand's depth) and its image centre moves at most ``rest_move_fraction`` of the image diagonal
+    #: per frame to its previous and next frames (real 03_blocks: a hand lying on the mat 8-19 degrees, 0.1-0.8 %)
+    rest_angle_deg: float = 20.0
+    rest_flatness: float = 0.5
+    rest_move_fraction: float = 0.01
+    #: the resting hands set the table's height when they rest on at least this many frames
+    min_rest_frames: int = 4
+    #: an object point should lie within this of its true place (m): a standing object's confidence carries the
+    #: probability that the table height's uncertainty, propagated to the object's depth, keeps it within this
+    object_tol_m: float = 0.04
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -400,6 +412,11 @@ class TableConfig:
             raise InputError(f"depth.table.min_hand_confidence must be in [0, 1], got {self.min_hand_confidence}")
         if self.contact_tol_m <= 0 or self.touch_tol_m <= 0 or self.held_tol_m <= 0:
             raise InputError("depth.table.contact_tol_m, touch_tol_m and held_tol_m must be > 0 (m)")
+        if not 0 < self.rest_angle_deg <= 90 or not 0 < self.rest_flatness <= 1 or self.rest_move_fraction <= 0:
+            raise InputError("depth.table.rest_angle_deg must be in (0, 90] degrees, rest_flatness in (0, 1], "
+                             "rest_move_fraction > 0")
+        if self.min_rest_frames < 1 or self.object_tol_m <= 0:
+            raise InputError("depth.table.min_rest_frames must be >= 1 and object_tol_m > 0 (m)")
         if self.iterations < 1 or self.points_per_hand < 3 or self.min_edges < 2:
             raise InputError("depth.table.iterations must be >= 1, points_per_hand >= 3, min_edges >= 2")
         if not 0 < self.max_roll_deg <= 90 or not 0 <= self.prior_pitch_deg <= 90:

@@ -64,33 +64,60 @@ class TablePlane:
     normal: np.ndarray
     offset: float
     #: '<orientation>+<offset>': orientation 'edges' (objects' vertical side edges) or 'prior' (a level camera
-    #: pitched ``prior_pitch_deg``); offset 'hands' (the hands' lowest points) or 'touches' (touched objects' feet);
-    #: or 'known' (given: a calibration's, the ground truth's)
+    #: pitched ``prior_pitch_deg``); offset 'hands' (the hands' lowest points), 'touches' (touched objects' feet)
+    #: or 'rests' (hands lying flat and still on the table); or 'known' (given: a calibration's, the ground truth's)
     source: str
     #: RMS distance of the contacts on the plane (m)
     rmse_m: float = 0.0
     contacts: int = 0
     frames: int = 0
     info: dict[str, Any] = field(default_factory=dict)
+    #: standard error of ``offset`` (m) where it is measured ('rests'); None: the categorical height weight
+    height_se_m: float | None = None
+    #: the object tolerance (m) the height weight is the probability of (``TableConfig.object_tol_m``)
+    object_tol_m: float = 0.04
+    #: depth (m) at which :attr:`quality` evaluates the height weight: the table under the image centre
+    ref_depth_m: float | None = None
+
+    def height_weight(self, z: float | None) -> float:
+        """[0, 1]: how far the table height can be trusted for a point at depth ``z`` (m) on it. Measured height
+        (``height_se_m``): the probability that the height's error, carried to the depth (a ray meets the plane
+        at z = offset / cos, so dz = z x d offset / offset), stays within ``object_tol_m``:
+        ``erf(tol x offset / (sqrt 2 x se x z))``; otherwise by source (touches 0.95, hands 0.55) x
+        exp(-rmse / 5 cm)."""
+        if self.height_se_m is not None:
+            if z is None or not np.isfinite(z) or z <= 0:
+                return 0.0
+            from math import erf
+
+            sz = max(self.height_se_m, 1e-6) * z / max(self.offset, 1e-6)
+            return float(erf(self.object_tol_m / (np.sqrt(2.0) * sz)))
+        offset = self.source.partition("+")[2]
+        return float(OFFSET_WEIGHT.get(offset, 0.55) * np.exp(-self.rmse_m / RMSE_SCALE_M))
+
+    @property
+    def orientation_weight(self) -> float:
+        """1 for 'known', else by the orientation's source (edges 1, prior 0.8)."""
+        return 1.0 if self.source == "known" else ORIENTATION_WEIGHT.get(self.source.partition("+")[0], 0.8)
 
     @property
     def quality(self) -> float:
-        """[0, 1]: orientation weight (edges 1, prior 0.8) x height weight (touches 0.95, hands 0.55) x
-        exp(-rmse / 5 cm); 'known': exp(-rmse / 5 cm)."""
+        """[0, 1]: orientation weight (edges 1, prior 0.8) x :meth:`height_weight` at ``ref_depth_m``;
+        'known': exp(-rmse / 5 cm)."""
         if self.source == "known":  # given, not fitted (a calibration, the ground truth)
             return float(np.exp(-self.rmse_m / RMSE_SCALE_M))
-        orient, _, offset = self.source.partition("+")
-        return float(ORIENTATION_WEIGHT.get(orient, 0.8) * OFFSET_WEIGHT.get(offset, 0.55)
-                     * np.exp(-self.rmse_m / RMSE_SCALE_M))
+        return float(self.orientation_weight * self.height_weight(self.ref_depth_m))
 
     def height(self, X: np.ndarray) -> np.ndarray:
         """Signed height above the plane (m) of points X [..., 3]."""
         return np.asarray(X) @ self.normal + self.offset
 
     def as_dict(self) -> dict[str, Any]:
+        se = {} if self.height_se_m is None else {"height_se_m": round(self.height_se_m, 5),
+                                                  "ref_depth_m": round(float(self.ref_depth_m or 0.0), 4)}
         return {"normal": [round(float(v), 5) for v in self.normal], "offset_m": round(self.offset, 5),
                 "source": self.source, "rmse_m": round(self.rmse_m, 5), "contacts": self.contacts,
-                "frames": self.frames, "quality": round(self.quality, 4), **self.info}
+                "frames": self.frames, "quality": round(self.quality, 4), **se, **self.info}
 
 
 def rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -182,13 +209,44 @@ class TouchFoot:
 
 
 @dataclass
+class HandShape:
+    """One hand's 3D shape in one frame, for the resting test: the normal [3] of the plane its points lie in
+    (unit, the smallest axis of their spread), ``flatness`` (smallest over middle axis length, 0 = a flat
+    sheet), its image centre ``uv`` [2] (px), the image diagonal (px) and the median of its points [3] (m)."""
+
+    label: int
+    normal: np.ndarray
+    flatness: float
+    uv: np.ndarray
+    diag: float
+    centre: np.ndarray
+
+
+@dataclass
 class FrameContacts:
     """Plane-fit evidence of one frame: hand points [N, 3] (camera frame, m), touches of objects with a visible
-    foot, and the objects' side edges as image segments [M, 4] (midpoint u, v and unit direction du, dv)."""
+    foot, the objects' side edges as image segments [M, 4] (midpoint u, v and unit direction du, dv) and each
+    hand's shape."""
 
     hand: np.ndarray
     touches: list[TouchFoot]
     edges: np.ndarray
+    shapes: list[HandShape] = field(default_factory=list)
+
+
+def hand_shape(depth: np.ndarray, u: np.ndarray, v: np.ndarray, K: np.ndarray, label: int) -> HandShape | None:
+    """The :class:`HandShape` of a hand seen at pixels (u, v) [N] of ``depth`` [H, W] (m); None under 50
+    pixels. An even sample of 5,000 pixels is enough for the spread."""
+    if len(u) < 50:
+        return None
+    i = np.linspace(0, len(u) - 1, min(len(u), 5000)).astype(int)
+    u, v = u[i].astype(float), v[i].astype(float)
+    X = rays(K, u, v) * depth[v.astype(int), u.astype(int)][:, None]
+    diag = float(np.hypot(*depth.shape[:2]))
+    c = np.median(X, 0)
+    ev, evec = np.linalg.eigh(np.cov((X - X.mean(0)).T))
+    flat = float(np.sqrt(max(ev[0], 0.0) / max(ev[1], 1e-12)))
+    return HandShape(label, evec[:, 0], flat, np.array([u.mean(), v.mean()]), diag, c)
 
 
 def side_edges(obj: np.ndarray, labels: np.ndarray, min_rows: int = 12, max_rms_px: float = 1.0) -> np.ndarray:
@@ -228,6 +286,7 @@ def frame_contacts(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | Non
     clean foot pixels, and the objects' straight side edges."""
     ok = np.isfinite(depth) & (conf >= cfg.min_hand_confidence)
     pts = []
+    shapes: list[HandShape] = []
     for h in (list(HAND_LABELS) if labels is not None else [None]):
         sel = ok & (labels == h) if h is not None else ok
         v, u = np.nonzero(sel)
@@ -235,6 +294,8 @@ def frame_contacts(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | Non
             continue
         i = rng.choice(len(v), min(len(v), cfg.points_per_hand), replace=False)
         pts.append(rays(K, u[i], v[i]) * depth[v[i], u[i]][:, None])
+        if h is not None and (shape := hand_shape(depth, u, v, K, int(h))) is not None:
+            shapes.append(shape)
     feet: list[TouchFoot] = []
     edges = []
     if labels is not None:
@@ -248,7 +309,7 @@ def frame_contacts(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | Non
             Xt = np.median(X, 0)
             feet.append(TouchFoot(Xt * (1 + FINGER_THICKNESS_M / np.linalg.norm(Xt)), cols[clean], v[clean]))
     return FrameContacts(np.concatenate(pts) if pts else np.zeros((0, 3)), feet,
-                         np.concatenate(edges) if edges else np.zeros((0, 4)))
+                         np.concatenate(edges) if edges else np.zeros((0, 4)), shapes)
 
 
 def _orient(n: np.ndarray, d: float) -> tuple[np.ndarray, float]:
@@ -349,6 +410,54 @@ def _lowest_supported(offsets: np.ndarray, tol: float, support: int) -> float | 
     return None
 
 
+def resting(contacts: list[FrameContacts], n: np.ndarray, cfg: TableConfig) -> list[tuple[int, float]]:
+    """(frame, table offset it reads (m)) of each hand lying on the table: flat (``rest_flatness``), its plane
+    within ``rest_angle_deg`` of the table's up normal ``n`` [3] (from the objects' edges, so independent of
+    the hand's depth scale) and still (its image centre within ``rest_move_fraction`` of the image diagonal of
+    where it was on the previous frame and where it is on the next). Its visible surface (the back of the hand)
+    lies a finger's thickness above the table: offset = thickness - n . median point."""
+    cos_max = np.cos(np.radians(cfg.rest_angle_deg))
+    at = [{s.label: s for s in c.shapes} for c in contacts]
+    out = []
+    for k, here in enumerate(at):
+        for h, s in here.items():
+            if s.flatness > cfg.rest_flatness or abs(float(s.normal @ n)) < cos_max:
+                continue
+            near = [at[j].get(h) for j in (k - 1, k + 1) if 0 <= j < len(at)]
+            if len(near) < 2 or any(o is None or np.linalg.norm(o.uv - s.uv) > cfg.rest_move_fraction * s.diag
+                                    for o in near):
+                continue
+            out.append((k, FINGER_THICKNESS_M - float(s.centre @ n)))
+    return out
+
+
+def _episodes(frames: np.ndarray, gap: int = 3) -> int:
+    """How many runs of nearby frames (``frames`` [N] indices; apart by at most ``gap``) there are: readings in
+    one run share the hand-lift track's error, so a run counts as one measurement."""
+    f = np.unique(frames)
+    return int(1 + np.sum(np.diff(f) > gap)) if len(f) else 0
+
+
+#: the resting reading's own systematic error (m): the hand's thickness under its visible surface (palm 2.2 cm,
+#: fingers 1.4 cm: +-4 mm about the finger's 1.8 cm) and the capsules' fit to the real hand
+REST_SYSTEMATIC_M = 0.005
+
+
+def rest_offset(readings: list[tuple[int, float]]) -> tuple[float, float, dict[str, Any]]:
+    """The table offset (m) from resting hands' readings (frame, offset), its standard error (m) and the
+    evidence: the median; the error from the readings' robust spread (1.4826 x MAD) over the square root of
+    the number of independent runs of frames (:func:`_episodes`) less one (few runs measure their own spread
+    poorly; one run: the spread itself), with :data:`REST_SYSTEMATIC_M` added in quadrature."""
+    f = np.array([k for k, _ in readings])
+    r = np.array([o for _, o in readings])
+    med = float(np.median(r))
+    spread = 1.4826 * float(np.median(np.abs(r - med)))
+    runs = _episodes(f)
+    se = float(np.hypot(spread / np.sqrt(max(1, runs - 1)), REST_SYSTEMATIC_M))
+    return med, se, {"rest_frames": int(len(np.unique(f))), "rest_runs": runs,
+                     "rest_offsets_m": [round(float(x), 4) for x in np.percentile(r, [5, 50, 95])]}
+
+
 def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) -> TablePlane | None:
     """The clip's table plane from per-frame evidence (see the module docstring); None without hands."""
     rng = np.random.default_rng(cfg.seed)
@@ -382,7 +491,22 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
     d_touch = _lowest_supported(np.asarray(touch), cfg.touch_tol_m, max(2, int(np.ceil(0.2 * len(touch)))))
     if d_touch is not None:  # how many of the touches agree with it (the rest read other heights)
         info["touch_support"] = round(float(np.mean(np.abs(np.asarray(touch) - d_touch) <= cfg.touch_tol_m)), 3)
-    if d_touch is not None and d_touch > d + cfg.contact_tol_m:
+    rests = resting(contacts, n, cfg) if orient == "edges" else []  # a prior normal cannot test a hand's
+    info["rest_frames"] = len({k for k, _ in rests})
+    se: float | None = None
+    if info["rest_frames"] >= cfg.min_rest_frames:  # hands lying on the table: its height, with an error
+        d_rest, se, rest_info = rest_offset(rests)
+        info.update(rest_info)
+        info["offset"] = (f"hands lying flat and still on the table on {rest_info['rest_frames']} frames "
+                          f"({rest_info['rest_runs']} runs): their median reading")
+        # the hands must not go through the table: how far below it they reach on the lowest tenth of the frames
+        # is hand-lift's depth error between frames, which the resting frames' spread may not show (few runs)
+        below = max(0.0, -float(np.quantile(_lowest_per_frame(P @ n + d_rest, frame_of), 0.1)))
+        se = float(np.hypot(se, below))
+        info["hands_below_m"] = round(below, 4)
+        d, offset = d_rest, "rests"
+        rmse = 1.4826 * float(np.median(np.abs(np.array([o for _, o in rests]) - d)))
+    elif d_touch is not None and d_touch > d + cfg.contact_tol_m:
         # the touched objects stand below the hands' lowest points: the hands hovered, never rested
         info["hover_m"] = round(d_touch - d, 4)
         d, offset = d_touch, "touches"
@@ -392,18 +516,27 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
         info["offset"] = "the hands' lowest points (1st percentile of their heights)"
     info["hands_above_mm"] = _lowest_per_frame_mm(P @ n + d, frame_of)
     source = f"{orient}+{offset}"
-    return TablePlane(n, d, source, rmse, int(on.sum()), n_frames, info)
+    r = np.linalg.inv(np.asarray(K, np.float64)) @ [K[0, 2], K[1, 2], 1.0]
+    den = float(r @ n)
+    ref = -d / den if den < -1e-6 else None  # the table's depth under the image centre
+    return TablePlane(n, d, source, rmse, int(on.sum()), n_frames, info, se, cfg.object_tol_m, ref)
+
+
+def _lowest_per_frame(heights: np.ndarray, frame_of: np.ndarray) -> np.ndarray:
+    """Each frame's lowest hand-point height (m) [F'] from the sampled hand points' heights [N] and their frame
+    index ``frame_of`` [N]."""
+    order = np.argsort(frame_of, kind="stable")
+    f, h = frame_of[order], heights[order]
+    starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
+    return np.minimum.reduceat(h, starts)
 
 
 def _lowest_per_frame_mm(heights: np.ndarray, frame_of: np.ndarray) -> list[float]:
     """How far above the plane the hands come down on each frame: the 5th, 50th and 95th percentile over the
-    frames of each frame's lowest hand-point height (mm; ``heights`` [N] m of the sampled hand points, their
-    frame index ``frame_of`` [N]). Hands that rest give a low median; hands that hover, or a height that is
-    off, a high one; a wide spread is hand-lift's depth noise."""
-    order = np.argsort(frame_of, kind="stable")
-    f, h = frame_of[order], heights[order]
-    starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
-    lowest = np.minimum.reduceat(h, starts)
+    frames of each frame's lowest hand-point height (mm; see :func:`_lowest_per_frame`). Hands that rest give
+    a low median; hands that hover, or a height that is off, a high one; a wide spread is hand-lift's depth
+    noise."""
+    lowest = _lowest_per_frame(heights, frame_of)
     return [round(float(x) * 1000, 1) for x in np.percentile(lowest, [5, 50, 95])]
 
 
@@ -447,7 +580,8 @@ def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None
             z = foot_z[col_of]
         rn = rays(K, cols[good].astype(float), v_foot[good].astype(float))
         cos = np.median(np.abs(rn @ plane.normal) / np.linalg.norm(rn, axis=1))
-        c = plane.quality * (0.5 + 0.5 * good.sum() / len(cols)) * min(1.0, float(cos) / 0.2)
+        q = plane.quality if plane.source == "known" else plane.orientation_weight * plane.height_weight(z_stand)
+        c = q * (0.5 + 0.5 * good.sum() / len(cols)) * min(1.0, float(cos) / 0.2)
         depth[v_all, u_all] = z.astype(np.float32)
         conf[v_all, u_all] = np.float32(c)
         counts["standing"] += 1

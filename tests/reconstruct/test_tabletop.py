@@ -234,7 +234,8 @@ def test_cli_hand_lift_places_objects_with_their_labels(tmp_path, monkeypatch, c
     scan = Scan.read(tmp_path / "scan")
     stage = scan.stages["depth"]
     assert stage.config["objects"] == "table" and "table plane" in stage.inputs["confidence_meaning"]
-    assert stage.info["table"]["source"] in ("edges+touches", "edges+hands", "prior+touches", "prior+hands")
+    assert stage.info["table"]["source"] in ("edges+touches", "edges+hands", "edges+rests", "prior+touches",
+                                             "prior+hands")
     objects = {k for k, v in s.gt.label_names.items() if k >= FIRST_OBJECT_LABEL}
     with_obj = 0
     for k in range(len(scan)):
@@ -260,3 +261,87 @@ def test_a_moving_camera_gets_no_table_and_says_why():
     assert placed and len(got) == 2 and info["table"]["source"].startswith("prior")
     assert sum(info["objects_placed"][k] for k in ("standing", "held")) == 2
     assert all(np.isfinite(dk[lab == 3]).all() for dk, _ in got)
+
+
+def _flat_scene(rest_noise_m: float, through_m: float = 0.0) -> tuple[list[tt.FrameContacts], np.ndarray, float]:
+    """20 frames over a table 0.5 m below a camera pitched 40 degrees: 12 object side edges give the vertical;
+    on frames 0-7 and 12-19 a hand lies flat and still on the table (its visible surface a finger's thickness
+    above it, its reading off by ``rest_noise_m`` per run), moving 6 cm higher on frames 8-11. Hand points
+    go ``through_m`` below the table on half of the frames (a hand-lift depth error between frames)."""
+    rng = np.random.default_rng(3)
+    pitch = np.radians(40.0)
+    n = np.array([0.0, -np.cos(pitch), -np.sin(pitch)])
+    d = 0.5
+    fwd = np.cross(n, [1.0, 0, 0])
+    fwd = fwd if fwd[2] > 0 else -fwd
+
+    def on_table(x: float, y: float, h: float = 0.0) -> np.ndarray:
+        return -d * n + x * np.array([1.0, 0, 0]) + y * fwd + h * n
+
+    edges = []
+    for x in (-0.15, -0.05, 0.05, 0.15, 0.2, -0.2):
+        for dx in (-0.02, 0.02):
+            a, b = _project(np.array([on_table(x + dx, 0.7, 0.01), on_table(x + dx, 0.7, 0.08)]))
+            v = (b - a) / np.linalg.norm(b - a)
+            edges.append([*(a + b) / 2, *(v if v[1] > 0 else -v)])
+    contacts = []
+    for k in range(20):
+        run_off = rest_noise_m * (1 if k < 10 else -1)
+        h = tt.FINGER_THICKNESS_M + (0.06 if 8 <= k < 12 else 0.0) + run_off
+        hand = np.array([on_table(rng.uniform(-0.04, 0.04), 0.6 + rng.uniform(-0.04, 0.04), h - 0.008)
+                         for _ in range(60)])
+        if k % 2 and through_m:
+            hand[:5] -= (through_m + h) * n  # a few points of the frame's hand under the table
+        centre = on_table(0.0, 0.6, h)
+        uv = _project(centre[None])[0] + (30.0 * (k - 7) if 8 <= k < 12 else 0.0)  # the hovering hand moves
+        shape = tt.HandShape(2, n + rng.normal(0, 0.02, 3), 0.2, uv, 400.0, centre)
+        contacts.append(tt.FrameContacts(hand, [], np.asarray(edges), [shape]))
+    return contacts, n, d
+
+
+def test_hands_lying_flat_and_still_set_the_table_height_with_an_honest_error():
+    contacts, n, d = _flat_scene(rest_noise_m=0.003)
+    plane = tt.fit_table(contacts, K, TableConfig())
+    # the first and last frames (one neighbour) and the moving frames and their neighbours do not rest
+    assert plane.source == "edges+rests" and plane.info["rest_frames"] == 12 and plane.info["rest_runs"] == 2
+    assert abs(plane.offset - d) < 0.006 and plane.height_se_m < 0.01
+    assert plane.quality > 0.9  # measured and consistent: a good plane passes 0.5
+    # the error carried to an object's depth: the same plane is less sure of a far object than of a near one
+    assert plane.height_weight(0.6) > plane.height_weight(1.5) > plane.height_weight(3.0)
+    from math import erf
+    assert plane.height_weight(1.0) == pytest.approx(erf(0.04 * plane.offset / (np.sqrt(2) * plane.height_se_m)))
+    # resting readings that disagree between the runs by 6 cm: unsure, below the cut
+    unsure = tt.fit_table(_flat_scene(rest_noise_m=0.03)[0], K, TableConfig())
+    assert unsure.source == "edges+rests" and unsure.height_se_m > 0.02 and unsure.quality < 0.5
+    # hands that go 8 cm through the resting table on half the frames: hand-lift's depth disagrees with itself
+    through = tt.fit_table(_flat_scene(rest_noise_m=0.003, through_m=0.08)[0], K, TableConfig())
+    assert through.info["hands_below_m"] > 0.05 and through.quality < 0.5
+    # a hand that is not flat, or tilted against the table, or moving, is not resting
+    for change in ({"flatness": 0.8}, {"normal": np.array([1.0, 0.0, 0.0])}):
+        c2 = [tt.FrameContacts(c.hand, [], c.edges, [tt.HandShape(**{**vars(c.shapes[0]), **change})])
+              for c in contacts]
+        assert tt.fit_table(c2, K, TableConfig()).source == "edges+hands"
+    moving = [tt.FrameContacts(c.hand, [], c.edges, [tt.HandShape(**{**vars(c.shapes[0]),
+                                                                     "uv": c.shapes[0].uv + [10.0 * k, 0]})])
+              for k, c in enumerate(contacts)]
+    assert tt.fit_table(moving, K, TableConfig()).source == "edges+hands"
+    with pytest.raises(Exception, match="rest_angle_deg"):
+        TableConfig(rest_angle_deg=0.0)
+
+
+def test_a_standing_objects_confidence_carries_the_heights_error_to_its_depth():
+    """Two objects on a measured plane: the farther one's confidence is lower by its height weight."""
+    p = np.radians(40.0)
+    plane = tt.TablePlane(np.array([0.0, -np.cos(p), -np.sin(p)]), 0.5, "edges+rests", height_se_m=0.02)
+    lab = np.zeros((240, 320), np.uint8)
+    lab[150:200, 60:100] = 3  # near (low in the image)
+    lab[60:90, 200:240] = 4  # far
+    d, c, n = tt.place_objects(np.full((240, 320), np.nan, np.float32), np.zeros((240, 320), np.float32), lab, K,
+                               plane, TableConfig())
+    assert n["standing"] == 2
+    z3, z4 = float(np.nanmedian(d[199, 60:100])), float(np.nanmedian(d[89, 200:240]))
+    assert z4 > z3
+    r = tt.rays(K, np.array([80.0]), np.array([199.0]))[0]
+    graze = min(1.0, float(abs(r / np.linalg.norm(r)) @ -plane.normal) / 0.2)
+    assert c[170, 80] == pytest.approx(plane.height_weight(z3) * graze, rel=0.02)
+    assert c[75, 220] < c[170, 80]
