@@ -51,9 +51,13 @@ FINGER_THICKNESS_M = 0.018
 HELD_WEIGHT = 0.85
 #: plane quality = orientation weight x height weight x exp(-rmse / 5 cm); a height from the hands alone keeps
 #: every object below the 0.5 cut (hands that hover cannot be told from hands that rest)
-ORIENTATION_WEIGHT = {"edges": 1.0, "prior": 0.8}
+ORIENTATION_WEIGHT = {"edges": 1.0, "palms": 0.9, "prior": 0.8}
 OFFSET_WEIGHT = {"touches": 0.95, "hands": 0.55}
 RMSE_SCALE_M = 0.05
+#: the edges' orientation stands unless the resting palms' normal is farther from it than this (degrees; the
+#: palms' own median scatters by a few degrees) and reads a more consistent height (real 03_blocks: 17 degrees,
+#: the edges' roll of 15 degrees at the limit; its cubes, seen from above, show few vertical sides)
+PALMS_DISAGREE_DEG = 5.0
 
 
 @dataclass(frozen=True)
@@ -417,18 +421,52 @@ def resting(contacts: list[FrameContacts], n: np.ndarray, cfg: TableConfig) -> l
     where it was on the previous frame and where it is on the next). Its visible surface (the back of the hand)
     lies a finger's thickness above the table: offset = thickness - n . median point."""
     cos_max = np.cos(np.radians(cfg.rest_angle_deg))
+    return [(k, FINGER_THICKNESS_M - float(s.centre @ n)) for k, s in _still(contacts, cfg)
+            if abs(float(s.normal @ n)) >= cos_max]
+
+
+def _still(contacts: list[FrameContacts], cfg: TableConfig) -> Iterator[tuple[int, HandShape]]:
+    """(frame, shape) of each flat hand (``rest_flatness``) whose image centre stays within
+    ``rest_move_fraction`` of the image diagonal of where it is on the previous and the next frame."""
     at = [{s.label: s for s in c.shapes} for c in contacts]
-    out = []
     for k, here in enumerate(at):
         for h, s in here.items():
-            if s.flatness > cfg.rest_flatness or abs(float(s.normal @ n)) < cos_max:
+            if s.flatness > cfg.rest_flatness:
                 continue
             near = [at[j].get(h) for j in (k - 1, k + 1) if 0 <= j < len(at)]
-            if len(near) < 2 or any(o is None or np.linalg.norm(o.uv - s.uv) > cfg.rest_move_fraction * s.diag
-                                    for o in near):
-                continue
-            out.append((k, FINGER_THICKNESS_M - float(s.centre @ n)))
-    return out
+            if len(near) == 2 and all(o is not None and np.linalg.norm(o.uv - s.uv) <= cfg.rest_move_fraction * s.diag
+                                      for o in near):
+                yield k, s
+
+
+def palms_up(contacts: list[FrameContacts], n: np.ndarray, cfg: TableConfig) -> tuple[np.ndarray, int] | None:
+    """The up normal [3] of the flat, still hands (:func:`_still`; their median normal, turned to ``n``'s side,
+    a plausible table: :func:`_plausible`) and on how many frames; None on fewer than ``min_rest_frames``. A
+    hand-lift hand's orientation comes from the landmarks' shape (PnP), not from its depth's scale."""
+    got = [(k, s.normal * (1.0 if s.normal @ n >= 0 else -1.0)) for k, s in _still(contacts, cfg)]
+    if len({k for k, _ in got}) < cfg.min_rest_frames:
+        return None
+    m = np.median(np.array([v for _, v in got]), 0)
+    m /= np.linalg.norm(m) + 1e-12
+    return (m, len({k for k, _ in got})) if _plausible(m, cfg) else None
+
+
+def _rest_height(contacts: list[FrameContacts], n: np.ndarray, P: np.ndarray, frame_of: np.ndarray,
+                 cfg: TableConfig) -> tuple[float, float, dict[str, Any], float] | None:
+    """The table offset (m) that the resting hands (:func:`resting`) read under the up normal ``n`` [3], its
+    standard error (m), the evidence and the readings' robust spread (m); None on fewer than
+    ``min_rest_frames`` resting frames. The hands must not go through the table: how far below it they reach
+    on the lowest tenth of the frames (the sampled hand points P [N, 3] of frames ``frame_of`` [N]) is
+    hand-lift's depth error between frames, which the resting frames alone may not show; it is added to the
+    error in quadrature."""
+    rests = resting(contacts, n, cfg)
+    if len({k for k, _ in rests}) < cfg.min_rest_frames:
+        return None
+    d, se, info = rest_offset(rests)
+    below = max(0.0, -float(np.quantile(_lowest_per_frame(P @ n + d, frame_of), 0.1)))
+    info["hands_below_m"] = round(below, 4)
+    spread = 1.4826 * float(np.median(np.abs(np.array([o for _, o in rests]) - d)))
+    return d, float(np.hypot(se, below)), info, spread
 
 
 def _episodes(frames: np.ndarray, gap: int = 3) -> int:
@@ -478,6 +516,20 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
         n = np.array([0.0, -np.cos(p), -np.sin(p)])
         info["orientation"] = (f"prior: a level camera pitched {cfg.prior_pitch_deg:g} deg down ({n_edges} of "
                                f"{len(edges)} object side edges agreed, fewer than {cfg.min_edges})")
+    rest = _rest_height(contacts, n, P, frame_of, cfg) if orient == "edges" else None  # a prior cannot test palms
+    palm = palms_up(contacts, n, cfg)
+    if palm is not None:
+        n_palm, n_flat = palm
+        angle = float(np.degrees(np.arccos(np.clip(n_palm @ n, -1.0, 1.0))))
+        info["palms_angle_deg"] = round(angle, 2)  # how far the resting palms' normal is from this orientation
+        alt = _rest_height(contacts, n_palm, P, frame_of, cfg)
+        # the orientation under which the resting hands read one height: the palms' where the edges' is a
+        # prior or reads a less consistent one (the true up makes the readings agree wherever the hand lies)
+        if alt is not None and (rest is None or (angle > PALMS_DISAGREE_DEG and alt[1] < rest[1])):
+            info["orientation"] = (f"the normal of hands lying flat and still on {n_flat} frames ({angle:.1f} deg "
+                                   f"from the {orient}'s, whose resting readings "
+                                   f"{'agree less' if rest is not None else 'were not taken'})")
+            n, orient, rest = n_palm, "palms", alt
     # the table lies at or below the hands' lowest points (1 % may be noise below it)
     s_hand = P @ n
     d = -float(np.quantile(s_hand, 0.01))
@@ -491,21 +543,13 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
     d_touch = _lowest_supported(np.asarray(touch), cfg.touch_tol_m, max(2, int(np.ceil(0.2 * len(touch)))))
     if d_touch is not None:  # how many of the touches agree with it (the rest read other heights)
         info["touch_support"] = round(float(np.mean(np.abs(np.asarray(touch) - d_touch) <= cfg.touch_tol_m)), 3)
-    rests = resting(contacts, n, cfg) if orient == "edges" else []  # a prior normal cannot test a hand's
-    info["rest_frames"] = len({k for k, _ in rests})
     se: float | None = None
-    if info["rest_frames"] >= cfg.min_rest_frames:  # hands lying on the table: its height, with an error
-        d_rest, se, rest_info = rest_offset(rests)
+    if rest is not None:  # hands lying on the table: its height, with an error
+        d, se, rest_info, rmse = rest
         info.update(rest_info)
         info["offset"] = (f"hands lying flat and still on the table on {rest_info['rest_frames']} frames "
                           f"({rest_info['rest_runs']} runs): their median reading")
-        # the hands must not go through the table: how far below it they reach on the lowest tenth of the frames
-        # is hand-lift's depth error between frames, which the resting frames' spread may not show (few runs)
-        below = max(0.0, -float(np.quantile(_lowest_per_frame(P @ n + d_rest, frame_of), 0.1)))
-        se = float(np.hypot(se, below))
-        info["hands_below_m"] = round(below, 4)
-        d, offset = d_rest, "rests"
-        rmse = 1.4826 * float(np.median(np.abs(np.array([o for _, o in rests]) - d)))
+        offset = "rests"
     elif d_touch is not None and d_touch > d + cfg.contact_tol_m:
         # the touched objects stand below the hands' lowest points: the hands hovered, never rested
         info["hover_m"] = round(d_touch - d, 4)

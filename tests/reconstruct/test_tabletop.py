@@ -263,11 +263,14 @@ def test_a_moving_camera_gets_no_table_and_says_why():
     assert all(np.isfinite(dk[lab == 3]).all() for dk, _ in got)
 
 
-def _flat_scene(rest_noise_m: float, through_m: float = 0.0) -> tuple[list[tt.FrameContacts], np.ndarray, float]:
+def _flat_scene(rest_noise_m: float, through_m: float = 0.0, edge_roll_deg: float = 0.0, edges: bool = True
+                ) -> tuple[list[tt.FrameContacts], np.ndarray, float]:
     """20 frames over a table 0.5 m below a camera pitched 40 degrees: 12 object side edges give the vertical;
     on frames 0-7 and 12-19 a hand lies flat and still on the table (its visible surface a finger's thickness
     above it, its reading off by ``rest_noise_m`` per run), moving 6 cm higher on frames 8-11. Hand points
-    go ``through_m`` below the table on half of the frames (a hand-lift depth error between frames)."""
+    go ``through_m`` below the table on half of the frames (a hand-lift depth error between frames). The two
+    runs lie 30 cm apart. ``edge_roll_deg``: the edges stand along a vertical rolled by that much (cubes seen
+    from above, whose silhouette sides are not vertical lines); ``edges=False``: none."""
     rng = np.random.default_rng(3)
     pitch = np.radians(40.0)
     n = np.array([0.0, -np.cos(pitch), -np.sin(pitch)])
@@ -278,24 +281,28 @@ def _flat_scene(rest_noise_m: float, through_m: float = 0.0) -> tuple[list[tt.Fr
     def on_table(x: float, y: float, h: float = 0.0) -> np.ndarray:
         return -d * n + x * np.array([1.0, 0, 0]) + y * fwd + h * n
 
-    edges = []
-    for x in (-0.15, -0.05, 0.05, 0.15, 0.2, -0.2):
+    roll = np.radians(edge_roll_deg)
+    up = np.cos(roll) * n + np.sin(roll) * np.array([1.0, 0, 0])
+    segments = []
+    for x in (-0.15, -0.05, 0.05, 0.15, 0.2, -0.2) if edges else ():
         for dx in (-0.02, 0.02):
-            a, b = _project(np.array([on_table(x + dx, 0.7, 0.01), on_table(x + dx, 0.7, 0.08)]))
+            foot = on_table(x + dx, 0.7, 0.01)
+            a, b = _project(np.array([foot, foot + 0.07 * up]))
             v = (b - a) / np.linalg.norm(b - a)
-            edges.append([*(a + b) / 2, *(v if v[1] > 0 else -v)])
+            segments.append([*(a + b) / 2, *(v if v[1] > 0 else -v)])
     contacts = []
     for k in range(20):
+        x0 = -0.15 if k < 10 else 0.15
         run_off = rest_noise_m * (1 if k < 10 else -1)
         h = tt.FINGER_THICKNESS_M + (0.06 if 8 <= k < 12 else 0.0) + run_off
-        hand = np.array([on_table(rng.uniform(-0.04, 0.04), 0.6 + rng.uniform(-0.04, 0.04), h - 0.008)
+        hand = np.array([on_table(x0 + rng.uniform(-0.04, 0.04), 0.6 + rng.uniform(-0.04, 0.04), h - 0.008)
                          for _ in range(60)])
         if k % 2 and through_m:
             hand[:5] -= (through_m + h) * n  # a few points of the frame's hand under the table
-        centre = on_table(0.0, 0.6, h)
+        centre = on_table(x0, 0.6, h)
         uv = _project(centre[None])[0] + (30.0 * (k - 7) if 8 <= k < 12 else 0.0)  # the hovering hand moves
         shape = tt.HandShape(2, n + rng.normal(0, 0.02, 3), 0.2, uv, 400.0, centre)
-        contacts.append(tt.FrameContacts(hand, [], np.asarray(edges), [shape]))
+        contacts.append(tt.FrameContacts(hand, [], np.asarray(segments).reshape(-1, 4), [shape]))
     return contacts, n, d
 
 
@@ -345,3 +352,22 @@ def test_a_standing_objects_confidence_carries_the_heights_error_to_its_depth():
     graze = min(1.0, float(abs(r / np.linalg.norm(r)) @ -plane.normal) / 0.2)
     assert c[170, 80] == pytest.approx(plane.height_weight(z3) * graze, rel=0.02)
     assert c[75, 220] < c[170, 80]
+
+
+def test_the_resting_palms_orient_the_table_where_the_edges_are_wrong_or_missing():
+    """Edges along a vertical rolled 12 degrees (within the plausible 15): the resting readings of the two runs,
+    30 cm apart, disagree under it; the palms' normal makes them agree and replaces it. No edges at all: the
+    palms, not the prior."""
+    contacts, n, d = _flat_scene(rest_noise_m=0.003, edge_roll_deg=12.0)
+    assert tt.up_from_edges(_distinct_edges(contacts), K, TableConfig(), np.random.default_rng(0))[0] is not None
+    plane = tt.fit_table(contacts, K, TableConfig())
+    assert plane.source == "palms+rests" and plane.info["palms_angle_deg"] > 8.0
+    assert np.degrees(np.arccos(plane.normal @ n)) < 3.0 and abs(plane.offset - d) < 0.01 and plane.quality > 0.5
+    prior = tt.fit_table(_flat_scene(rest_noise_m=0.003, edges=False)[0], K, TableConfig())
+    assert prior.source == "palms+rests" and np.degrees(np.arccos(prior.normal @ n)) < 3.0
+    # the true edges stand: the palms agree with them within a few degrees
+    assert tt.fit_table(_flat_scene(rest_noise_m=0.003)[0], K, TableConfig()).source == "edges+rests"
+
+
+def _distinct_edges(contacts: list[tt.FrameContacts]) -> np.ndarray:
+    return tt._distinct(np.concatenate([c.edges for c in contacts]))
