@@ -5,9 +5,12 @@ Hand-lift gives metric depth on the hands only. The objects get depth from what 
 
 1. **Table plane** (once per clip, :func:`fit_table`, camera frame): its *orientation* from the vertical
    vanishing point of standing objects' straight silhouette sides (:func:`up_from_edges`; too few agreeing
-   edges: a level camera pitched ``prior_pitch_deg`` down, source ``prior``); its *height* at or below the
-   hands' lowest points (source ``hands``), moved down to where touched objects' feet say the table is when the
-   hands hovered (source ``touches``: the vertical from the touch point meets the object's foot in the image).
+   edges: a level camera pitched ``prior_pitch_deg`` down, source ``prior``), or from the median normal of
+   hands lying flat and still (:func:`palms_up`, source ``palms``) where there is no edges' vertical or the
+   palms disagree with it and read a more consistent height; its *height* measured by the hands lying flat and
+   still on it (:func:`resting`, source ``rests``, with a standard error), else at or below the hands' lowest
+   points (source ``hands``), moved down to where touched objects' feet say the table is when the hands
+   hovered (source ``touches``: the vertical from the touch point meets the object's foot in the image).
    No hand in any frame: no plane, nothing placed.
 2. **Objects standing on the table** (:func:`place_objects`): each mask column whose lowest pixel has background
    below it is a clean foot; its ray meets the plane; the column's pixels get the depth of a vertical wall
@@ -17,8 +20,10 @@ Hand-lift gives metric depth on the hands only. The objects get depth from what 
 
 Confidence, in [0, 1] on the object's pixels:
 
-* standing: ``plane quality x (0.5 + 0.5 x clean foot columns / mask columns) x min(1, cos(ray, normal) / 0.2)``,
-  plane quality = orientation weight (edges 1.0, prior 0.8) x height weight (touches 0.95, hands 0.55) x
+* standing: ``orientation weight x height weight x (0.5 + 0.5 x clean foot columns / mask columns) x
+  min(1, cos(ray, normal) / 0.2)``; orientation weight edges 1.0, palms 0.9, prior 0.8; height weight
+  (:meth:`TablePlane.height_weight`) of a measured height: the probability that its standard error, carried
+  to the object's depth, keeps it within ``object_tol_m``; else touches 0.95, hands 0.55, x
   ``exp(-rmse / 0.05 m)``;
 * held: ``0.85 x`` the median hand confidence where the object touches the hand.
 
@@ -41,9 +46,10 @@ from hoicap.reconstruct.config import TableConfig
 log = get_logger("reconstruct")
 
 #: what the confidence of placed object pixels means (the depth stage's manifest adds it to hand-lift's)
-MEANING = ("objects standing on a table plane (orientation from the objects' vertical edges or a prior, height from "
-           "the hands' lowest points and touched objects' feet): plane quality x (0.5 + 0.5 x clean-foot fraction) x "
-           "grazing factor; objects held in a hand: 0.85 x the touching hand's confidence")
+MEANING = ("objects standing on a table plane (orientation from the objects' vertical edges, resting palms or a prior, "
+           "height from hands resting on it, the hands' lowest points or touched objects' feet): orientation weight "
+           "x height weight (a measured height: P(its error at the object's depth <= object_tol_m)) x (0.5 + 0.5 x "
+           "clean-foot fraction) x grazing factor; objects held in a hand: 0.85 x the touching hand's confidence")
 #: the hand's visible surface lies about a finger's thickness in front of what it touches (m; twice the hand-lift
 #: capsules' mean finger radius of ~9 mm): touch points and held objects are moved back along the ray by it
 FINGER_THICKNESS_M = 0.018
