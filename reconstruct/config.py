@@ -395,10 +395,11 @@ class TableConfig:
     #: a hand rests on the table when its points lie in a plane (smallest over middle spread of its 3D points at
     #: most ``rest_flatness``) within ``rest_angle_deg`` of the table's up normal (from the objects' edges, not
     #: from the hand's depth) and its image centre moves at most ``rest_move_fraction`` of the image diagonal
-    #: per frame to its previous and next frames (real 03_blocks: a hand lying on the mat 8-19 degrees, 0.1-0.8 %)
+    #: per frame to its previous and next frames (real 03_blocks: a hand lying on the mat 8-19 degrees from the
+    #: palms' median, 0.1-0.8 % of the diagonal per frame; 0.5 % and 1 % give the same height there within 5 mm)
     rest_angle_deg: float = 20.0
     rest_flatness: float = 0.5
-    rest_move_fraction: float = 0.01
+    rest_move_fraction: float = 0.005
     #: the resting hands set the table's height when they rest on at least this many frames
     min_rest_frames: int = 4
     #: an object point should lie within this of its true place (m): a standing object's confidence carries the

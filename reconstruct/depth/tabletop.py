@@ -535,6 +535,8 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
             info["orientation"] = (f"the normal of hands lying flat and still on {n_flat} frames ({angle:.1f} deg "
                                    f"from the {orient}'s, whose resting readings "
                                    f"{'agree less' if rest is not None else 'were not taken'})")
+            if rest is not None:  # what the edges' vertical would have given
+                info["edges_height_se_m"] = round(rest[1], 4)
             n, orient, rest = n_palm, "palms", alt
     # the table lies at or below the hands' lowest points (1 % may be noise below it)
     s_hand = P @ n

@@ -362,6 +362,7 @@ def test_the_resting_palms_orient_the_table_where_the_edges_are_wrong_or_missing
     assert tt.up_from_edges(_distinct_edges(contacts), K, TableConfig(), np.random.default_rng(0))[0] is not None
     plane = tt.fit_table(contacts, K, TableConfig())
     assert plane.source == "palms+rests" and plane.info["palms_angle_deg"] > 8.0
+    assert plane.info["edges_height_se_m"] > plane.height_se_m  # the edges' vertical read a less consistent one
     assert np.degrees(np.arccos(plane.normal @ n)) < 3.0 and abs(plane.offset - d) < 0.01 and plane.quality > 0.5
     prior = tt.fit_table(_flat_scene(rest_noise_m=0.003, edges=False)[0], K, TableConfig())
     assert prior.source == "palms+rests" and np.degrees(np.arccos(prior.normal @ n)) < 3.0
