@@ -5,9 +5,12 @@ Hand-lift gives metric depth on the hands only. The objects get depth from what 
 
 1. **Table plane** (once per clip, :func:`fit_table`, camera frame): its *orientation* from the vertical
    vanishing point of standing objects' straight silhouette sides (:func:`up_from_edges`; too few agreeing
-   edges: a level camera pitched ``prior_pitch_deg`` down, source ``prior``); its *height* at or below the
-   hands' lowest points (source ``hands``), moved down to where touched objects' feet say the table is when the
-   hands hovered (source ``touches``: the vertical from the touch point meets the object's foot in the image).
+   edges: a level camera pitched ``prior_pitch_deg`` down, source ``prior``), or from the median normal of
+   hands lying flat and still (:func:`palms_up`, source ``palms``) where there is no edges' vertical or the
+   palms disagree with it and read a more consistent height; its *height* measured by the hands lying flat and
+   still on it (:func:`resting`, source ``rests``, with a standard error), else at or below the hands' lowest
+   points (source ``hands``), moved down to where touched objects' feet say the table is when the hands
+   hovered (source ``touches``: the vertical from the touch point meets the object's foot in the image).
    No hand in any frame: no plane, nothing placed.
 2. **Objects standing on the table** (:func:`place_objects`): each mask column whose lowest pixel has background
    below it is a clean foot; its ray meets the plane; the column's pixels get the depth of a vertical wall
@@ -17,8 +20,10 @@ Hand-lift gives metric depth on the hands only. The objects get depth from what 
 
 Confidence, in [0, 1] on the object's pixels:
 
-* standing: ``plane quality x (0.5 + 0.5 x clean foot columns / mask columns) x min(1, cos(ray, normal) / 0.2)``,
-  plane quality = orientation weight (edges 1.0, prior 0.8) x height weight (touches 0.95, hands 0.55) x
+* standing: ``orientation weight x height weight x (0.5 + 0.5 x clean foot columns / mask columns) x
+  min(1, cos(ray, normal) / 0.2)``; orientation weight edges 1.0, palms 0.9, prior 0.8; height weight
+  (:meth:`TablePlane.height_weight`) of a measured height: the probability that its standard error, carried
+  to the object's depth, keeps it within ``object_tol_m``; else touches 0.95, hands 0.55, x
   ``exp(-rmse / 0.05 m)``;
 * held: ``0.85 x`` the median hand confidence where the object touches the hand.
 
@@ -41,9 +46,10 @@ from hoicap.reconstruct.config import TableConfig
 log = get_logger("reconstruct")
 
 #: what the confidence of placed object pixels means (the depth stage's manifest adds it to hand-lift's)
-MEANING = ("objects standing on a table plane (orientation from the objects' vertical edges or a prior, height from "
-           "the hands' lowest points and touched objects' feet): plane quality x (0.5 + 0.5 x clean-foot fraction) x "
-           "grazing factor; objects held in a hand: 0.85 x the touching hand's confidence")
+MEANING = ("objects standing on a table plane (orientation from the objects' vertical edges, resting palms or a prior, "
+           "height from hands resting on it, the hands' lowest points or touched objects' feet): orientation weight "
+           "x height weight (a measured height: P(its error at the object's depth <= object_tol_m)) x (0.5 + 0.5 x "
+           "clean-foot fraction) x grazing factor; objects held in a hand: 0.85 x the touching hand's confidence")
 #: the hand's visible surface lies about a finger's thickness in front of what it touches (m; twice the hand-lift
 #: capsules' mean finger radius of ~9 mm): touch points and held objects are moved back along the ray by it
 FINGER_THICKNESS_M = 0.018
@@ -51,9 +57,13 @@ FINGER_THICKNESS_M = 0.018
 HELD_WEIGHT = 0.85
 #: plane quality = orientation weight x height weight x exp(-rmse / 5 cm); a height from the hands alone keeps
 #: every object below the 0.5 cut (hands that hover cannot be told from hands that rest)
-ORIENTATION_WEIGHT = {"edges": 1.0, "prior": 0.8}
+ORIENTATION_WEIGHT = {"edges": 1.0, "palms": 0.9, "prior": 0.8}
 OFFSET_WEIGHT = {"touches": 0.95, "hands": 0.55}
 RMSE_SCALE_M = 0.05
+#: the edges' orientation stands unless the resting palms' normal is farther from it than this (degrees; the
+#: palms' own median scatters by a few degrees) and reads a more consistent height (real 03_blocks: 17 degrees,
+#: the edges' roll of 15 degrees at the limit; its cubes, seen from above, show few vertical sides)
+PALMS_DISAGREE_DEG = 5.0
 
 
 @dataclass(frozen=True)
@@ -64,33 +74,60 @@ class TablePlane:
     normal: np.ndarray
     offset: float
     #: '<orientation>+<offset>': orientation 'edges' (objects' vertical side edges) or 'prior' (a level camera
-    #: pitched ``prior_pitch_deg``); offset 'hands' (the hands' lowest points) or 'touches' (touched objects' feet);
-    #: or 'known' (given: a calibration's, the ground truth's)
+    #: pitched ``prior_pitch_deg``); offset 'hands' (the hands' lowest points), 'touches' (touched objects' feet)
+    #: or 'rests' (hands lying flat and still on the table); or 'known' (given: a calibration's, the ground truth's)
     source: str
     #: RMS distance of the contacts on the plane (m)
     rmse_m: float = 0.0
     contacts: int = 0
     frames: int = 0
     info: dict[str, Any] = field(default_factory=dict)
+    #: standard error of ``offset`` (m) where it is measured ('rests'); None: the categorical height weight
+    height_se_m: float | None = None
+    #: the object tolerance (m) the height weight is the probability of (``TableConfig.object_tol_m``)
+    object_tol_m: float = 0.04
+    #: depth (m) at which :attr:`quality` evaluates the height weight: the table under the image centre
+    ref_depth_m: float | None = None
+
+    def height_weight(self, z: float | None) -> float:
+        """[0, 1]: how far the table height can be trusted for a point at depth ``z`` (m) on it. Measured height
+        (``height_se_m``): the probability that the height's error, carried to the depth (a ray meets the plane
+        at z = offset / cos, so dz = z x d offset / offset), stays within ``object_tol_m``:
+        ``erf(tol x offset / (sqrt 2 x se x z))``; otherwise by source (touches 0.95, hands 0.55) x
+        exp(-rmse / 5 cm)."""
+        if self.height_se_m is not None:
+            if z is None or not np.isfinite(z) or z <= 0:
+                return 0.0
+            from math import erf
+
+            sz = max(self.height_se_m, 1e-6) * z / max(self.offset, 1e-6)
+            return float(erf(self.object_tol_m / (np.sqrt(2.0) * sz)))
+        offset = self.source.partition("+")[2]
+        return float(OFFSET_WEIGHT.get(offset, 0.55) * np.exp(-self.rmse_m / RMSE_SCALE_M))
+
+    @property
+    def orientation_weight(self) -> float:
+        """1 for 'known', else by the orientation's source (edges 1, prior 0.8)."""
+        return 1.0 if self.source == "known" else ORIENTATION_WEIGHT.get(self.source.partition("+")[0], 0.8)
 
     @property
     def quality(self) -> float:
-        """[0, 1]: orientation weight (edges 1, prior 0.8) x height weight (touches 0.95, hands 0.55) x
-        exp(-rmse / 5 cm); 'known': exp(-rmse / 5 cm)."""
+        """[0, 1]: orientation weight (edges 1, prior 0.8) x :meth:`height_weight` at ``ref_depth_m``;
+        'known': exp(-rmse / 5 cm)."""
         if self.source == "known":  # given, not fitted (a calibration, the ground truth)
             return float(np.exp(-self.rmse_m / RMSE_SCALE_M))
-        orient, _, offset = self.source.partition("+")
-        return float(ORIENTATION_WEIGHT.get(orient, 0.8) * OFFSET_WEIGHT.get(offset, 0.55)
-                     * np.exp(-self.rmse_m / RMSE_SCALE_M))
+        return float(self.orientation_weight * self.height_weight(self.ref_depth_m))
 
     def height(self, X: np.ndarray) -> np.ndarray:
         """Signed height above the plane (m) of points X [..., 3]."""
         return np.asarray(X) @ self.normal + self.offset
 
     def as_dict(self) -> dict[str, Any]:
+        se = {} if self.height_se_m is None else {"height_se_m": round(self.height_se_m, 5),
+                                                  "ref_depth_m": round(float(self.ref_depth_m or 0.0), 4)}
         return {"normal": [round(float(v), 5) for v in self.normal], "offset_m": round(self.offset, 5),
                 "source": self.source, "rmse_m": round(self.rmse_m, 5), "contacts": self.contacts,
-                "frames": self.frames, "quality": round(self.quality, 4), **self.info}
+                "frames": self.frames, "quality": round(self.quality, 4), **se, **self.info}
 
 
 def rays(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -182,13 +219,44 @@ class TouchFoot:
 
 
 @dataclass
+class HandShape:
+    """One hand's 3D shape in one frame, for the resting test: the normal [3] of the plane its points lie in
+    (unit, the smallest axis of their spread), ``flatness`` (smallest over middle axis length, 0 = a flat
+    sheet), its image centre ``uv`` [2] (px), the image diagonal (px) and the median of its points [3] (m)."""
+
+    label: int
+    normal: np.ndarray
+    flatness: float
+    uv: np.ndarray
+    diag: float
+    centre: np.ndarray
+
+
+@dataclass
 class FrameContacts:
     """Plane-fit evidence of one frame: hand points [N, 3] (camera frame, m), touches of objects with a visible
-    foot, and the objects' side edges as image segments [M, 4] (midpoint u, v and unit direction du, dv)."""
+    foot, the objects' side edges as image segments [M, 4] (midpoint u, v and unit direction du, dv) and each
+    hand's shape."""
 
     hand: np.ndarray
     touches: list[TouchFoot]
     edges: np.ndarray
+    shapes: list[HandShape] = field(default_factory=list)
+
+
+def hand_shape(depth: np.ndarray, u: np.ndarray, v: np.ndarray, K: np.ndarray, label: int) -> HandShape | None:
+    """The :class:`HandShape` of a hand seen at pixels (u, v) [N] of ``depth`` [H, W] (m); None under 50
+    pixels. An even sample of 5,000 pixels is enough for the spread."""
+    if len(u) < 50:
+        return None
+    i = np.linspace(0, len(u) - 1, min(len(u), 5000)).astype(int)
+    u, v = u[i].astype(float), v[i].astype(float)
+    X = rays(K, u, v) * depth[v.astype(int), u.astype(int)][:, None]
+    diag = float(np.hypot(*depth.shape[:2]))
+    c = np.median(X, 0)
+    ev, evec = np.linalg.eigh(np.cov((X - X.mean(0)).T))
+    flat = float(np.sqrt(max(ev[0], 0.0) / max(ev[1], 1e-12)))
+    return HandShape(label, evec[:, 0], flat, np.array([u.mean(), v.mean()]), diag, c)
 
 
 def side_edges(obj: np.ndarray, labels: np.ndarray, min_rows: int = 12, max_rms_px: float = 1.0) -> np.ndarray:
@@ -228,6 +296,7 @@ def frame_contacts(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | Non
     clean foot pixels, and the objects' straight side edges."""
     ok = np.isfinite(depth) & (conf >= cfg.min_hand_confidence)
     pts = []
+    shapes: list[HandShape] = []
     for h in (list(HAND_LABELS) if labels is not None else [None]):
         sel = ok & (labels == h) if h is not None else ok
         v, u = np.nonzero(sel)
@@ -235,6 +304,8 @@ def frame_contacts(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | Non
             continue
         i = rng.choice(len(v), min(len(v), cfg.points_per_hand), replace=False)
         pts.append(rays(K, u[i], v[i]) * depth[v[i], u[i]][:, None])
+        if h is not None and (shape := hand_shape(depth, u, v, K, int(h))) is not None:
+            shapes.append(shape)
     feet: list[TouchFoot] = []
     edges = []
     if labels is not None:
@@ -248,7 +319,7 @@ def frame_contacts(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | Non
             Xt = np.median(X, 0)
             feet.append(TouchFoot(Xt * (1 + FINGER_THICKNESS_M / np.linalg.norm(Xt)), cols[clean], v[clean]))
     return FrameContacts(np.concatenate(pts) if pts else np.zeros((0, 3)), feet,
-                         np.concatenate(edges) if edges else np.zeros((0, 4)))
+                         np.concatenate(edges) if edges else np.zeros((0, 4)), shapes)
 
 
 def _orient(n: np.ndarray, d: float) -> tuple[np.ndarray, float]:
@@ -349,6 +420,88 @@ def _lowest_supported(offsets: np.ndarray, tol: float, support: int) -> float | 
     return None
 
 
+def resting(contacts: list[FrameContacts], n: np.ndarray, cfg: TableConfig) -> list[tuple[int, float]]:
+    """(frame, table offset it reads (m)) of each hand lying on the table: flat (``rest_flatness``), its plane
+    within ``rest_angle_deg`` of the table's up normal ``n`` [3] (from the objects' edges, so independent of
+    the hand's depth scale) and still (its image centre within ``rest_move_fraction`` of the image diagonal of
+    where it was on the previous frame and where it is on the next). Its visible surface (the back of the hand)
+    lies a finger's thickness above the table: offset = thickness - n . median point."""
+    cos_max = np.cos(np.radians(cfg.rest_angle_deg))
+    return [(k, FINGER_THICKNESS_M - float(s.centre @ n)) for k, s in _still(contacts, cfg)
+            if abs(float(s.normal @ n)) >= cos_max]
+
+
+def _still(contacts: list[FrameContacts], cfg: TableConfig) -> Iterator[tuple[int, HandShape]]:
+    """(frame, shape) of each flat hand (``rest_flatness``) whose image centre stays within
+    ``rest_move_fraction`` of the image diagonal of where it is on the previous and the next frame."""
+    at = [{s.label: s for s in c.shapes} for c in contacts]
+    for k, here in enumerate(at):
+        for h, s in here.items():
+            if s.flatness > cfg.rest_flatness:
+                continue
+            near = [at[j].get(h) for j in (k - 1, k + 1) if 0 <= j < len(at)]
+            if len(near) == 2 and all(o is not None and np.linalg.norm(o.uv - s.uv) <= cfg.rest_move_fraction * s.diag
+                                      for o in near):
+                yield k, s
+
+
+def palms_up(contacts: list[FrameContacts], n: np.ndarray, cfg: TableConfig) -> tuple[np.ndarray, int] | None:
+    """The up normal [3] of the flat, still hands (:func:`_still`; their median normal, turned to ``n``'s side,
+    a plausible table: :func:`_plausible`) and on how many frames; None on fewer than ``min_rest_frames``. A
+    hand-lift hand's orientation comes from the landmarks' shape (PnP), not from its depth's scale."""
+    got = [(k, s.normal * (1.0 if s.normal @ n >= 0 else -1.0)) for k, s in _still(contacts, cfg)]
+    if len({k for k, _ in got}) < cfg.min_rest_frames:
+        return None
+    m = np.median(np.array([v for _, v in got]), 0)
+    m /= np.linalg.norm(m) + 1e-12
+    return (m, len({k for k, _ in got})) if _plausible(m, cfg) else None
+
+
+def _rest_height(contacts: list[FrameContacts], n: np.ndarray, P: np.ndarray, frame_of: np.ndarray,
+                 cfg: TableConfig) -> tuple[float, float, dict[str, Any], float] | None:
+    """The table offset (m) that the resting hands (:func:`resting`) read under the up normal ``n`` [3], its
+    standard error (m), the evidence and the readings' robust spread (m); None on fewer than
+    ``min_rest_frames`` resting frames. The hands must not go through the table: how far below it they reach
+    on the lowest tenth of the frames (the sampled hand points P [N, 3] of frames ``frame_of`` [N]) is
+    hand-lift's depth error between frames, which the resting frames alone may not show; it is added to the
+    error in quadrature."""
+    rests = resting(contacts, n, cfg)
+    if len({k for k, _ in rests}) < cfg.min_rest_frames:
+        return None
+    d, se, info = rest_offset(rests)
+    below = max(0.0, -float(np.quantile(_lowest_per_frame(P @ n + d, frame_of), 0.1)))
+    info["hands_below_m"] = round(below, 4)
+    spread = 1.4826 * float(np.median(np.abs(np.array([o for _, o in rests]) - d)))
+    return d, float(np.hypot(se, below)), info, spread
+
+
+def _episodes(frames: np.ndarray, gap: int = 3) -> int:
+    """How many runs of nearby frames (``frames`` [N] indices; apart by at most ``gap``) there are: readings in
+    one run share the hand-lift track's error, so a run counts as one measurement."""
+    f = np.unique(frames)
+    return int(1 + np.sum(np.diff(f) > gap)) if len(f) else 0
+
+
+#: the resting reading's own systematic error (m): the hand's thickness under its visible surface (palm 2.2 cm,
+#: fingers 1.4 cm: +-4 mm about the finger's 1.8 cm) and the capsules' fit to the real hand
+REST_SYSTEMATIC_M = 0.005
+
+
+def rest_offset(readings: list[tuple[int, float]]) -> tuple[float, float, dict[str, Any]]:
+    """The table offset (m) from resting hands' readings (frame, offset), its standard error (m) and the
+    evidence: the median; the error from the readings' robust spread (1.4826 x MAD) over the square root of
+    the number of independent runs of frames (:func:`_episodes`) less one (few runs measure their own spread
+    poorly; one run: the spread itself), with :data:`REST_SYSTEMATIC_M` added in quadrature."""
+    f = np.array([k for k, _ in readings])
+    r = np.array([o for _, o in readings])
+    med = float(np.median(r))
+    spread = 1.4826 * float(np.median(np.abs(r - med)))
+    runs = _episodes(f)
+    se = float(np.hypot(spread / np.sqrt(max(1, runs - 1)), REST_SYSTEMATIC_M))
+    return med, se, {"rest_frames": int(len(np.unique(f))), "rest_runs": runs,
+                     "rest_offsets_m": [round(float(x), 4) for x in np.percentile(r, [5, 50, 95])]}
+
+
 def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) -> TablePlane | None:
     """The clip's table plane from per-frame evidence (see the module docstring); None without hands."""
     rng = np.random.default_rng(cfg.seed)
@@ -369,6 +522,22 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
         n = np.array([0.0, -np.cos(p), -np.sin(p)])
         info["orientation"] = (f"prior: a level camera pitched {cfg.prior_pitch_deg:g} deg down ({n_edges} of "
                                f"{len(edges)} object side edges agreed, fewer than {cfg.min_edges})")
+    rest = _rest_height(contacts, n, P, frame_of, cfg) if orient == "edges" else None  # a prior cannot test palms
+    palm = palms_up(contacts, n, cfg)
+    if palm is not None:
+        n_palm, n_flat = palm
+        angle = float(np.degrees(np.arccos(np.clip(n_palm @ n, -1.0, 1.0))))
+        info["palms_angle_deg"] = round(angle, 2)  # how far the resting palms' normal is from this orientation
+        alt = _rest_height(contacts, n_palm, P, frame_of, cfg)
+        # the orientation under which the resting hands read one height: the palms' where the edges' is a
+        # prior or reads a less consistent one (the true up makes the readings agree wherever the hand lies)
+        if alt is not None and (rest is None or (angle > PALMS_DISAGREE_DEG and alt[1] < rest[1])):
+            info["orientation"] = (f"the normal of hands lying flat and still on {n_flat} frames ({angle:.1f} deg "
+                                   f"from the {orient}'s, whose resting readings "
+                                   f"{'agree less' if rest is not None else 'were not taken'})")
+            if rest is not None:  # what the edges' vertical would have given
+                info["edges_height_se_m"] = round(rest[1], 4)
+            n, orient, rest = n_palm, "palms", alt
     # the table lies at or below the hands' lowest points (1 % may be noise below it)
     s_hand = P @ n
     d = -float(np.quantile(s_hand, 0.01))
@@ -382,7 +551,14 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
     d_touch = _lowest_supported(np.asarray(touch), cfg.touch_tol_m, max(2, int(np.ceil(0.2 * len(touch)))))
     if d_touch is not None:  # how many of the touches agree with it (the rest read other heights)
         info["touch_support"] = round(float(np.mean(np.abs(np.asarray(touch) - d_touch) <= cfg.touch_tol_m)), 3)
-    if d_touch is not None and d_touch > d + cfg.contact_tol_m:
+    se: float | None = None
+    if rest is not None:  # hands lying on the table: its height, with an error
+        d, se, rest_info, rmse = rest
+        info.update(rest_info)
+        info["offset"] = (f"hands lying flat and still on the table on {rest_info['rest_frames']} frames "
+                          f"({rest_info['rest_runs']} runs): their median reading")
+        offset = "rests"
+    elif d_touch is not None and d_touch > d + cfg.contact_tol_m:
         # the touched objects stand below the hands' lowest points: the hands hovered, never rested
         info["hover_m"] = round(d_touch - d, 4)
         d, offset = d_touch, "touches"
@@ -392,18 +568,27 @@ def fit_table(contacts: list[FrameContacts], K: np.ndarray, cfg: TableConfig) ->
         info["offset"] = "the hands' lowest points (1st percentile of their heights)"
     info["hands_above_mm"] = _lowest_per_frame_mm(P @ n + d, frame_of)
     source = f"{orient}+{offset}"
-    return TablePlane(n, d, source, rmse, int(on.sum()), n_frames, info)
+    r = np.linalg.inv(np.asarray(K, np.float64)) @ [K[0, 2], K[1, 2], 1.0]
+    den = float(r @ n)
+    ref = -d / den if den < -1e-6 else None  # the table's depth under the image centre
+    return TablePlane(n, d, source, rmse, int(on.sum()), n_frames, info, se, cfg.object_tol_m, ref)
+
+
+def _lowest_per_frame(heights: np.ndarray, frame_of: np.ndarray) -> np.ndarray:
+    """Each frame's lowest hand-point height (m) [F'] from the sampled hand points' heights [N] and their frame
+    index ``frame_of`` [N]."""
+    order = np.argsort(frame_of, kind="stable")
+    f, h = frame_of[order], heights[order]
+    starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
+    return np.minimum.reduceat(h, starts)
 
 
 def _lowest_per_frame_mm(heights: np.ndarray, frame_of: np.ndarray) -> list[float]:
     """How far above the plane the hands come down on each frame: the 5th, 50th and 95th percentile over the
-    frames of each frame's lowest hand-point height (mm; ``heights`` [N] m of the sampled hand points, their
-    frame index ``frame_of`` [N]). Hands that rest give a low median; hands that hover, or a height that is
-    off, a high one; a wide spread is hand-lift's depth noise."""
-    order = np.argsort(frame_of, kind="stable")
-    f, h = frame_of[order], heights[order]
-    starts = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
-    lowest = np.minimum.reduceat(h, starts)
+    frames of each frame's lowest hand-point height (mm; see :func:`_lowest_per_frame`). Hands that rest give
+    a low median; hands that hover, or a height that is off, a high one; a wide spread is hand-lift's depth
+    noise."""
+    lowest = _lowest_per_frame(heights, frame_of)
     return [round(float(x) * 1000, 1) for x in np.percentile(lowest, [5, 50, 95])]
 
 
@@ -447,7 +632,8 @@ def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None
             z = foot_z[col_of]
         rn = rays(K, cols[good].astype(float), v_foot[good].astype(float))
         cos = np.median(np.abs(rn @ plane.normal) / np.linalg.norm(rn, axis=1))
-        c = plane.quality * (0.5 + 0.5 * good.sum() / len(cols)) * min(1.0, float(cos) / 0.2)
+        q = plane.quality if plane.source == "known" else plane.orientation_weight * plane.height_weight(z_stand)
+        c = q * (0.5 + 0.5 * good.sum() / len(cols)) * min(1.0, float(cos) / 0.2)
         depth[v_all, u_all] = z.astype(np.float32)
         conf[v_all, u_all] = np.float32(c)
         counts["standing"] += 1
