@@ -360,15 +360,51 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
         _, sizes = object_clues(sc, fit, values, scene.K, cfg, 10)  # type: ignore[union-attr]
         fit.info["clues"] = _clue_summary(clues)
     if cfg.smooth_s > 0:  # per-frame corrections of the clip's map, smoothed over time
-        # the log depth ratio clue / fit: (a p + b) / y = 1 + r is z / zhat for inverse depth, zhat / z otherwise
-        lr = np.log1p(np.clip(r, -0.9, 10)) * (1.0 if inverse else -1.0)
-        m, Wk = np.zeros(F), np.zeros(F)
-        for k in np.unique(kk):
-            s = kk == k
-            m[k], Wk[k] = _wmedian(lr[s], w[s]), float(w[s].sum())
-        G = np.exp(-0.5 * ((t_s[:, None] - t_s[None]) / cfg.smooth_s) ** 2)
-        fit.correction = (G @ (Wk * m)) / (G @ Wk + cfg.frame_prior)
-    # residuals after the corrections: relative depth error of every clue sample
+        fit.correction = _smoothed_corrections(r, w, kk, inverse, t_s, cfg)
+    _residuals(fit, clues, p, y, w, kk, js)
+    if sizes:
+        fit.info["clues"]["object-size"].update({"weight": cfg.object_size_weight, "objects": sizes})
+    if ratio is not None and sc is not None:
+        fit.info["clues"]["table-walls"] = {
+            "metric": True, "frames": len(sc.tables), "estimates": len(sc.walls), "objects": sc.wall_objects,
+            "shift_ratio": round(ratio[0], 6), "sd": round(ratio[1], 6),
+            "fitted_ratio": round(b / a, 6) if a else None,
+            "residual_sd": round(abs(b / a - ratio[0]) / ratio[1], 3) if a else None}
+    if missing:
+        fit.info["missing_clues"] = missing
+    _units(fit, clues, pv, scan_units)
+    fit.info.update({"map": f"{'1/z' if inverse else 'z'} = a p{' + b' if model == 'scale-shift' else ''}",
+                     "a": a, "b": b, "residual_median_rel": round(fit.clip_residual, 5),
+                     "metric_factor": fit.metric_factor, "smooth_s": cfg.smooth_s,
+                     "correction_std": round(float(np.std(fit.correction)), 5),
+                     "frames_with_clues": int(np.isfinite(fit.residual).sum())})
+    if kind == "metric" and not 0.67 < a * fit.metric_factor < 1.5:
+        log.warning("the imported 'metric' depth is %.3g x the clues' depth: relative depth? (--depth-kind "
+                    "relative or inverse-relative)", a * fit.metric_factor)
+    return fit
+
+
+def _smoothed_corrections(r: np.ndarray, w: np.ndarray, kk: np.ndarray, inverse: bool, t_s: np.ndarray,
+                          cfg: MetricFitConfig) -> np.ndarray:
+    """Per-frame log corrections [F] of the clip's map: each frame's weighted median log ratio clue / fit
+    (``r`` the samples' residuals, ``kk`` their frames), smoothed with a Gaussian of ``cfg.smooth_s`` seconds and
+    pulled to 0 by ``cfg.frame_prior``."""
+    F = len(t_s)
+    # the log depth ratio clue / fit: (a p + b) / y = 1 + r is z / zhat for inverse depth, zhat / z otherwise
+    lr = np.log1p(np.clip(r, -0.9, 10)) * (1.0 if inverse else -1.0)
+    m, Wk = np.zeros(F), np.zeros(F)
+    for k in np.unique(kk):
+        s = kk == k
+        m[k], Wk[k] = _wmedian(lr[s], w[s]), float(w[s].sum())
+    G = np.exp(-0.5 * ((t_s[:, None] - t_s[None]) / cfg.smooth_s) ** 2)
+    return (G @ (Wk * m)) / (G @ Wk + cfg.frame_prior)
+
+
+def _residuals(fit: ClipFit, clues: list[Clue], p: np.ndarray, y: np.ndarray, w: np.ndarray, kk: np.ndarray,
+               js: np.ndarray) -> None:
+    """The relative depth error of every clue sample after the corrections: per frame (``fit.residual``), over
+    the clip (``fit.clip_residual``) and per clue source (``fit.info['clues'][src]``)."""
+    a, b, inverse = fit.a, fit.b, fit.inverse
     zhat = (1.0 / np.maximum(a * p + b, 1e-12) if inverse else a * p + b) * np.exp(fit.correction[kk])
     zc = 1.0 / y if inverse else y
     rel = np.abs(zhat / zc - 1.0)
@@ -381,16 +417,12 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
         s = srcs == src
         if s.any():
             fit.info["clues"][src]["residual_median_rel"] = round(_wmedian(rel[s], w[s]), 5)
-    if sizes:
-        fit.info["clues"]["object-size"].update({"weight": cfg.object_size_weight, "objects": sizes})
-    if ratio is not None and sc is not None:
-        fit.info["clues"]["table-walls"] = {
-            "metric": True, "frames": len(sc.tables), "estimates": len(sc.walls), "objects": sc.wall_objects,
-            "shift_ratio": round(ratio[0], 6), "sd": round(ratio[1], 6),
-            "fitted_ratio": round(b / a, 6) if a else None,
-            "residual_sd": round(abs(b / a - ratio[0]) / ratio[1], 3) if a else None}
-    if missing:
-        fit.info["missing_clues"] = missing
+
+
+def _units(fit: ClipFit, clues: list[Clue], pv: list[np.ndarray], scan_units: list[int]) -> None:
+    """What the fitted depth's unit is; when the fit is in scan units (SfM) and metric clues are there too, the
+    metres per scan unit they measure (``fit.metric_factor``, not applied)."""
+    a, b, inverse = fit.a, fit.b, fit.inverse
     if scan_units and len(scan_units) < len(clues):  # metric clues measure metres per scan unit
         mi = [j for j in range(len(clues)) if clues[j].metric]
         pm, ym, wm, km, _ = _stack(clues, pv, mi, inverse)
@@ -403,15 +435,6 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
         fit.info["units"] = "the scan's (SfM, arbitrary scale): no metric clue to measure metres"
     else:
         fit.info["units"] = "metric (m)"
-    fit.info.update({"map": f"{'1/z' if inverse else 'z'} = a p{' + b' if model == 'scale-shift' else ''}",
-                     "a": a, "b": b, "residual_median_rel": round(fit.clip_residual, 5),
-                     "metric_factor": fit.metric_factor, "smooth_s": cfg.smooth_s,
-                     "correction_std": round(float(np.std(fit.correction)), 5),
-                     "frames_with_clues": int(np.isfinite(fit.residual).sum())})
-    if kind == "metric" and not 0.67 < a * fit.metric_factor < 1.5:
-        log.warning("the imported 'metric' depth is %.3g x the clues' depth: relative depth? (--depth-kind "
-                    "relative or inverse-relative)", a * fit.metric_factor)
-    return fit
 
 
 #: object-size: refits of the fixed point (fit -> measured heights -> clues -> fit)
