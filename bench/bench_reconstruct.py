@@ -2,7 +2,7 @@
 on a 49-frame clip against pycolmap's exhaustive defaults on the same frames.
 
     python bench/bench_reconstruct.py [--out results.json] [--quick]
-    python bench/bench_reconstruct.py --speed [--depth-only] [--depth-methods old,new]   # 640x480 MVS, old vs new
+    python bench/bench_reconstruct.py --speed [--depth-only] [--depth-methods sweep,fast]   # 640x480 MVS
 
 Synthetic captures come from the cache (rendered on first use); real data from ../shared/data/real when
 present. Prints one JSON object.
@@ -62,37 +62,43 @@ def bench_pipeline(name: str, capture: dict[str, Any], config: dict[str, Any], t
             "depth_abs_rel": round(res["depth_abs_rel"], 5),
             "ate": {k: (round(v, 6) if isinstance(v, float) else v) for k, v in res.get("ate", {}).items()},
             "points_per_frame_median": scan.stages["points"].info["points_per_frame_median"],
-            "depth_seconds_per_frame": scan.stages["depth"].info.get("seconds_per_frame")}
+            "depth_seconds_per_frame": scan.stages["depth"].info.get("seconds_per_frame"),
+            "depth_cpu_seconds_per_frame": scan.stages["depth"].info.get("cpu_seconds_per_frame")}
 
 
-#: the depth-speed runs: label -> depth.sweep options (old = the plane sweep + PatchMatch in the dilated masks,
-#: the default before rectified SGBM; new = the default)
-DEPTH_METHODS = {"old (sweep + PatchMatch, region=masks)": {"method": "sweep"}, "new (sgbm)": {"method": "sgbm"}}
+#: the depth-speed runs: name -> depth.sweep options (sweep = the 3-level plane sweep + PatchMatch in the dilated
+#: masks, the rig-mvs default before 'fast'; fast = the 2-level sweep + PatchMatch, the rig-mvs default;
+#: sgbm = rectified SGBM, the video-mvs default)
+DEPTH_METHODS = {"sweep": {"method": "sweep"}, "fast": {"method": "fast"}, "sgbm": {"method": "sgbm"}}
 
 
-def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 8, size: tuple[int, int] = (640, 480),
-                      video: bool = True, methods: tuple[str, ...] = ("old", "new")) -> dict[str, Any]:
-    """MVS at ``size``, old (the plane sweep + PatchMatch in the dilated masks) vs new (rectified SGBM, the
-    default), same run: depth-stage seconds per frame (all frames) and the Chamfer of the labelled points to GT.
-    ``methods``: which of them run ('old', 'new')."""
+def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 0, size: tuple[int, int] = (640, 480),
+                      methods: tuple[str, ...] = ("sweep", "fast"), extra: dict[str, Any] | None = None
+                      ) -> dict[str, Any]:
+    """MVS at ``size`` with each of ``methods`` (names of :data:`DEPTH_METHODS`) in the same run, in the
+    dilated GT masks: depth-stage seconds per frame (wall), the whole run's CPU seconds, and the Chamfer of the
+    labelled points to GT. rig-mvs on a 4-camera rig (``rig_frames`` timesteps); video-mvs on a handheld clip
+    when ``video_frames`` > 0. ``extra``: more depth.sweep options for every method (experiments)."""
     W, H = size
     rig = dict(scene="pour", cameras=4, frames=2, width=W, height=H, seed=5)
     hand = dict(scene="pour", camera_path="handheld", frames=12, width=W, height=H, seed=6)
     out: dict[str, Any] = {}
-    runs = [("rig-mvs (4 cameras)", rig, rig_frames)] + ([("sfm + video-mvs", hand, video_frames)] if video else [])
+    runs = [("rig-mvs (4 cameras)", rig, rig_frames)] + ([("sfm + video-mvs", hand, video_frames)]
+                                                         if video_frames > 0 else [])
     for name, cap, frames in runs:
-        for label, sweep in DEPTH_METHODS.items():
-            if label.split()[0] not in methods:
-                continue
-            t0 = time.perf_counter()
-            r = bench_pipeline(f"{name[:3]}-{sweep['method']}", cap, {"masks": "gt", "frames": {"max_frames": frames},
-                                                                     "depth": {"sweep": sweep}}, tmp)
-            out[f"{name}, {label}"] = {"frames": r["frames"], "depth_seconds_per_frame": r["depth_seconds_per_frame"],
-                                       "chamfer_mean_mm": r["chamfer_mean_mm"],
-                                       "points_per_label_static_frames": r["points_per_label_static_frames"],
-                                       "depth_abs_rel": r["depth_abs_rel"],
-                                       "seconds_total": round(time.perf_counter() - t0, 1)}
-            print(json.dumps({f"{name}, {label}": out[f"{name}, {label}"]}), flush=True)
+        for label in methods:
+            sweep = {**DEPTH_METHODS[label], **(extra or {})}
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = bench_pipeline(f"{name[:3]}-{label}", cap, {"masks": "gt", "frames": {"max_frames": frames},
+                                                           "depth": {"sweep": sweep}}, tmp)
+            key = f"{name}, {label}"
+            out[key] = {"sweep": sweep, "frames": r["frames"], "depth_seconds_per_frame": r["depth_seconds_per_frame"],
+                        "depth_cpu_seconds_per_frame": r["depth_cpu_seconds_per_frame"],
+                        "chamfer_mean_mm": r["chamfer_mean_mm"],
+                        "points_per_label_static_frames": r["points_per_label_static_frames"],
+                        "depth_abs_rel": r["depth_abs_rel"], "seconds_total": round(time.perf_counter() - t0, 1),
+                        "cpu_seconds_total": round(time.process_time() - c0, 1)}
+            print(json.dumps({key: out[key]}), flush=True)
     return out
 
 
@@ -320,8 +326,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="Fewer frames; skip the full fox and 7-Scenes runs.")
     ap.add_argument("--speed", action="store_true", help="Only the 640x480 depth (old vs new) and points timings.")
     ap.add_argument("--depth-only", action="store_true", help="With --speed: skip the points timings.")
-    ap.add_argument("--depth-methods", default="old,new", help="With --speed: which MVS methods run (old, new).")
-    ap.add_argument("--video-frames", type=int, default=8, help="With --speed: video-mvs frames (of 12).")
+    ap.add_argument("--depth-methods", default="sweep,fast",
+                    help=f"With --speed: which MVS methods run, comma-separated ({', '.join(DEPTH_METHODS)}).")
+    ap.add_argument("--rig-frames", type=int, default=1, help="With --speed: rig-mvs timesteps (of 2).")
+    ap.add_argument("--video-frames", type=int, default=0, help="With --speed: video-mvs frames (of 12; 0 = none).")
+    ap.add_argument("--sweep-extra", type=json.loads, default=None,
+                    help='With --speed: more depth.sweep options for every method, JSON, e.g. {"pm_iterations": 3}.')
     args = ap.parse_args()
     import torch
 
@@ -337,8 +347,10 @@ def main() -> None:
     if args.speed:
         if not args.depth_only:
             res["points stage 640x480 RGB-D"] = bench_points_speed()
-        res["depth 640x480, old vs new"] = bench_depth_speed(tmp, video_frames=args.video_frames,
-                                                              methods=tuple(args.depth_methods.split(",")))
+        res["depth 640x480, old vs new"] = bench_depth_speed(tmp, rig_frames=args.rig_frames,
+                                                              video_frames=args.video_frames,
+                                                              methods=tuple(args.depth_methods.split(",")),
+                                                              extra=args.sweep_extra)
         text = json.dumps(res, indent=2)
         print(text)
         if args.out:

@@ -205,6 +205,11 @@ class SweepConfig:
     pm_distances: tuple[int, ...] = (1, 3, 7)
     #: PatchMatch: bilateral window weights exp(-|colour difference|_1 / sigma) (colours in [0, 1]; 0 = off)
     pm_color_sigma: float = 0.15
+    #: method 'fast' (PatchMatch coarse to fine): rounds at 1/2 resolution (window half-size pm_half // 2), then
+    #: full-resolution rounds from those planes with propagation at these distances (pixels, 4 directions each)
+    pm_coarse_rounds: int = 6
+    pm_fine_rounds: int = 2
+    pm_fine_distances: tuple[int, ...] = (1, 2)
     #: rig-mvs: source views are the cameras whose optical axis is within this angle of the reference's (the
     #: nearest one when none is)
     max_view_angle_deg: float = 70.0
@@ -218,9 +223,11 @@ class SweepConfig:
     #: labelled points)
     background: str = "coarse"
     #: 'sgbm' (rectified two-view semi-global matching per source view, fused; OpenCV, ~30x faster on a CPU),
-    #: 'sweep' (the plane sweep + ``refine``; torch, CUDA when present) or 'auto': sgbm for video-mvs (the
-    #: Chamfer to GT holds, measured), sweep for rig-mvs (SGBM finds far fewer hand and mug points across the
-    #: rig's 35-60 degree baselines; docs/reconstruct.md)
+    #: 'sweep' (the plane sweep at 1/4, 1/2 and full resolution + ``refine``; torch, CUDA when present), 'fast'
+    #: (the sweep at 1/4 and 1/2 resolution, PatchMatch at 1/2 then full resolution: ~3x faster than 'sweep', the
+    #: same Chamfer to GT, measured) or 'auto': sgbm for video-mvs (the Chamfer to GT holds, measured), fast for
+    #: rig-mvs (SGBM finds far fewer hand and mug points across the rig's 35-60 degree baselines;
+    #: docs/reconstruct.md)
     method: str = "auto"
     #: sgbm: matching block size (pixels, odd), uniqueness margin (percent)
     sgbm_block: int = 5
@@ -245,7 +252,7 @@ class SweepConfig:
     sgbm_coarse: float = 0.5
 
     def __post_init__(self) -> None:
-        _check_choice("sweep.method", self.method, ("auto", "sgbm", "sweep"))
+        _check_choice("sweep.method", self.method, ("auto", "sgbm", "sweep", "fast"))
         if self.sgbm_block < 1 or self.sgbm_block % 2 == 0:
             raise InputError(f"sweep.sgbm_block must be odd and >= 1, got {self.sgbm_block}")
         if not 0 <= self.sgbm_uniqueness <= 100:
@@ -262,8 +269,13 @@ class SweepConfig:
         _check_choice("sweep.background", self.background, ("coarse", "none"))
         if self.mask_dilate < 0:
             raise InputError(f"sweep.mask_dilate must be >= 0 pixels, got {self.mask_dilate}")
-        if self.pm_iterations < 0 or self.pm_half < 1 or self.pm_cost_half <= 0:
-            raise InputError("sweep.pm_iterations must be >= 0, pm_half >= 1 and pm_cost_half > 0")
+        if min(self.pm_iterations, self.pm_coarse_rounds, self.pm_fine_rounds) < 0 or self.pm_half < 1 \
+                or self.pm_cost_half <= 0:
+            raise InputError("sweep.pm_iterations, pm_coarse_rounds and pm_fine_rounds must be >= 0, pm_half >= 1 "
+                             "and pm_cost_half > 0")
+        if not self.pm_fine_distances or min((*self.pm_distances, *self.pm_fine_distances)) < 1:
+            raise InputError("sweep.pm_distances and pm_fine_distances must be >= 1 pixel (pm_fine_distances: at "
+                             "least one)")
         if not 0 < self.min_depth < self.max_depth:
             raise InputError(f"sweep depth range must satisfy 0 < min < max, got {self.min_depth}..{self.max_depth}")
         if self.planes < 4:

@@ -191,10 +191,11 @@ def _depth_and_points(job: _Job, rerun: bool, pose_src: str) -> None:
     def depth() -> tuple[dict, dict]:
         from hoicap.reconstruct.depth import MEANINGS
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         info = _run_depth(depth_src, cfg, session, camera, sel, w, labels)
         dt = time.perf_counter() - t0
         info["seconds_per_frame"] = round(dt / max(len(sel), 1), 4)
+        info["cpu_seconds_per_frame"] = round((time.process_time() - c0) / max(len(sel), 1), 4)  # all threads
         meaning = MEANINGS[depth_src]
         if depth_src == "hand-lift" and cfg.depth.objects == "table":
             from hoicap.reconstruct.depth.tabletop import MEANING
@@ -427,7 +428,7 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         from hoicap.reconstruct.depth.sweep import resolve_method
 
         info["depth_size"] = [small.width, small.height]
-        info["mvs_method"] = resolve_method(cfg.depth.sweep, src).method  # 'auto' resolved: sgbm or sweep
+        info["mvs_method"] = resolve_method(cfg.depth.sweep, src).method  # 'auto' resolved: sgbm or fast
     if src == "none":
         it: Any = iter(())
     elif src == "sfm-points":

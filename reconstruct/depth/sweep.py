@@ -17,10 +17,17 @@ wide baselines of a workstation rig (adjacent cameras 43-130 degrees apart): a s
 looks sheared between the views, and 1 - NCC of the right depth stays high. With the window following the
 surface plane, the cost of the right depth drops to ~0.05 (measured on the synthetic rig), and the confidence
 is ``exp(-ln 2 * c / pm_cost_half)`` (0.5 at ``c = pm_cost_half``) of that slanted-window cost.
+
+``method='fast'`` (what ``'auto'`` picks for rig-mvs) computes the same quantities for less: the sweep stops at
+1/2 resolution, and PatchMatch runs its rounds on the 1/2-resolution images first, then a couple of rounds at
+full resolution from those planes (:func:`patchmatch_coarse_to_fine`); the confidence is the same function of
+the full-resolution slanted-window cost. On a CPU the box filters are OpenCV's running sums, and every warp is
+the plane-induced homography of the reference pixel's ray (``A + b / z``), with no 3D points formed.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -48,30 +55,31 @@ def _gray(rgb: np.ndarray, device: Any) -> Any:
 
 
 class _View:
-    """A source view prepared for warping: grey image [1, 1, H, W], K [3, 3], src_from_ref [4, 4]."""
+    """A source view prepared for warping: grey image [1, 1, H, W] and, for the reference pixels' rays, the
+    projective map ``p = A + b / z`` of the point at reference depth z into grid_sample's [-1, 1] units
+    (``p[:2] / p[2]``; A [H_ref, W_ref, 3] = G R ray, b [3] = G t, G = the source's pixel-to-grid map @ K)."""
 
-    def __init__(self, gray: Any, K: np.ndarray, src_from_ref: np.ndarray) -> None:
+    def __init__(self, gray: Any, K: np.ndarray, src_from_ref: np.ndarray, rays: Any) -> None:
         import torch
 
         self.gray = gray
-        dev = gray.device
-        self.K = torch.as_tensor(K, dtype=torch.float32, device=dev)
-        self.R = torch.as_tensor(src_from_ref[:3, :3], dtype=torch.float32, device=dev)
-        self.t = torch.as_tensor(src_from_ref[:3, 3], dtype=torch.float32, device=dev)
+        Hs, Ws = gray.shape[-2:]
+        G = np.array([[2.0 / (Ws - 1), 0, -1], [0, 2.0 / (Hs - 1), -1], [0, 0, 1]]) @ np.asarray(K, np.float64)
+        GR = torch.as_tensor(G @ src_from_ref[:3, :3], dtype=torch.float32, device=gray.device)
+        self.A = rays @ GR.T
+        self.b = torch.as_tensor(G @ src_from_ref[:3, 3], dtype=torch.float32, device=gray.device)
 
 
-def _warp(view: _View, rays: Any, depth: Any) -> Any:
-    """Source grey image seen from the reference at per-pixel depths ``depth`` [D, H, W] -> [D, 1, H, W]
-    (NaN where the point falls outside the source image or behind it)."""
+def _warp(view: _View, inv_depth: Any, box: tuple[slice, slice] = (slice(None), slice(None))) -> Any:
+    """Source grey image seen from the reference at per-pixel inverse depths ``inv_depth`` [D, h, w] (1/m) of the
+    reference pixels ``box`` -> [D, 1, h, w] (NaN where the point falls outside the source image or behind it).
+    A plane-induced homography per pixel: no 3D points are formed."""
     import torch
 
-    D, H, W = depth.shape
-    X = rays[None] * depth[..., None]  # [D, H, W, 3] reference camera frame
-    Xs = X @ view.R.T + view.t
-    z = Xs[..., 2:3]
-    uv = (Xs[..., :2] / z.clamp(min=1e-6)) @ view.K[:2, :2].T + view.K[:2, 2]
-    Hs, Ws = view.gray.shape[-2:]
-    grid = uv * torch.tensor([2.0 / (Ws - 1), 2.0 / (Hs - 1)], device=uv.device) - 1  # grid_sample's [-1, 1]
+    D = inv_depth.shape[0]
+    p = torch.addcmul(view.A[box][None], inv_depth[..., None], view.b)  # [D, h, w, 3]
+    z = p[..., 2:3]
+    grid = p[..., :2] / z.clamp(min=1e-9)
     out = torch.nn.functional.grid_sample(view.gray.expand(D, -1, -1, -1), grid, mode="bilinear",
                                           padding_mode="zeros", align_corners=True)
     bad = (z[..., 0] <= 0) | (grid.abs() > 1).any(-1)
@@ -79,10 +87,19 @@ def _warp(view: _View, rays: Any, depth: Any) -> Any:
 
 
 def _blur(x: Any, k: tuple[int, int]) -> Any:
-    """Mean over ``k`` windows of x [B, C, H, W], borders reflected (as kornia's ``box_blur``), as two separable
-    1-D averages (2k instead of k^2 operations per pixel)."""
+    """Mean over ``k`` windows of x [B, C, H, W], borders reflected (as kornia's ``box_blur``): OpenCV's running
+    box filter per image on a CPU (~15x faster than pooling), two separable 1-D averages on a GPU."""
     import torch.nn.functional as F
 
+    if x.device.type == "cpu":
+        import cv2
+        import torch
+
+        a = x.detach().contiguous().reshape(-1, *x.shape[-2:]).numpy()
+        out = np.empty_like(a)
+        for i in range(len(a)):
+            cv2.boxFilter(a[i], -1, (k[1], k[0]), dst=out[i], borderType=cv2.BORDER_REFLECT_101)
+        return torch.from_numpy(out).reshape(x.shape)
     ph, pw = k[0] // 2, k[1] // 2
     x = F.pad(x, (pw, pw, ph, ph), mode="reflect")
     return F.avg_pool2d(F.avg_pool2d(x, (1, k[1]), stride=1), (k[0], 1), stride=1)
@@ -167,14 +184,15 @@ def _bbox(region: np.ndarray | None, margin: int) -> tuple[slice, slice]:
 
 def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
                 cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int | None = None,
-                region: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                region: np.ndarray | None = None, full_res: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Depth (m, NaN = none) and confidence [0, 1] of the reference image [H, W, 3] (intrinsics K [3, 3]) from
     source views ``(rgb, K_src, src_from_ref [4, 4])``.
 
     Coarse to fine: a sweep of ``cfg.planes`` fronto-parallel planes at 1/4 resolution, then per-pixel
     hypotheses (+-2 steps of the level above, 11 of them, at 1/2 resolution; +-1.5 steps, 7 of them, at full
     resolution), then a parabola fit. With ``region`` (bool [H, W]) the full-resolution level runs only on the
-    region's bounding box; the other pixels keep the 1/2-resolution result (upsampled).
+    region's bounding box; the other pixels keep the 1/2-resolution result (upsampled). ``full_res=False``: no
+    full-resolution level (PatchMatch refines the region after it): every pixel gets the 1/2-resolution result.
     """
     import torch
     import torch.nn.functional as F
@@ -189,12 +207,13 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
     with torch.no_grad():
         inv = prev_second = c_best = None
         step = (1.0 / lo - 1.0 / hi) / (cfg.planes - 1)
-        for level, s in enumerate((0.25, 0.5, 1.0)):
+        for level, s in enumerate((0.25, 0.5, 1.0) if full_res else (0.25, 0.5)):
             ref = _gray(_resize(ref_rgb, s), dev)
             h, w = ref.shape[-2:]
-            views = [_View(_gray(_resize(rgb, s), dev), _scaled(Ks, s), T) for rgb, Ks, T in sources]
             rays = _rays(_scaled(K, s), h, w, dev)
+            views = [_View(_gray(_resize(rgb, s), dev), _scaled(Ks, s), T, rays) for rgb, Ks, T in sources]
             win = cfg.window if s == 1 else max(3, cfg.window - 2)
+            sub_box = (slice(None), slice(None))
             if level == 0:
                 hyp = torch.linspace(1.0 / lo, 1.0 / hi, cfg.planes, device=dev)[:, None, None].expand(-1, h, w)
             else:
@@ -206,7 +225,7 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
                     inv_full = inv
                     c_full = F.interpolate(c_best[None, None], size=(h, w), mode="bilinear",
                                            align_corners=False)[0, 0]
-                    ref, rays, inv = ref[..., box[0], box[1]], rays[box], inv[box]
+                    ref, inv, sub_box = ref[..., box[0], box[1]], inv[box], box
                     if inv.numel() == 0:  # an empty region
                         inv, c_best = inv_full[box], c_full[box]
                         break
@@ -214,8 +233,8 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
             costs = []
             stats = _ref_stats(ref, win)
             for chunk in torch.split(hyp, 16):
-                d = 1.0 / chunk
-                costs.append(_aggregate([_ncc_cost(ref, _warp(vw, rays, d), win, stats) for vw in views], best_of))
+                costs.append(_aggregate([_ncc_cost(ref, _warp(vw, chunk, sub_box), win, stats) for vw in views],
+                                        best_of))
             cost = torch.cat(costs)
             c_best, i_best = cost.min(0)
             if level == 0:
@@ -229,8 +248,12 @@ def sweep_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarr
             denom = c0 - 2 * c1 + c2
             sub = torch.where(denom > 1e-6, 0.5 * (c0 - c2) / denom, torch.zeros_like(denom)).clamp(-1, 1)
             inv = hyp.gather(0, jc[None])[0] + sub * (hyp[1] - hyp[0] if level == 0 else step)
-        inv_full[box], c_full[box] = inv, c_best
-        inv, c_best = inv_full, c_full
+        if full_res:
+            inv_full[box], c_full[box] = inv, c_best
+            inv, c_best = inv_full, c_full
+        else:  # the 1/2-resolution result at every pixel
+            inv, c_best = (F.interpolate(x[None, None], size=(H, W), mode="bilinear", align_corners=False)[0, 0]
+                           for x in (inv, c_best))
         second = F.interpolate(prev_second[None, None], size=(H, W), mode="bilinear", align_corners=False)[0, 0]
         ratio = (c_best / second.clamp(min=1e-6)).clamp(0, 1)
         conf = torch.exp(-c_best / cfg.cost_scale) * (1 - ratio).clamp(0, 1).sqrt()
@@ -304,8 +327,8 @@ class _PmWindow:
 
 def _pm_view(rgb: np.ndarray, Ks: np.ndarray, T: np.ndarray, rays: Any, win: _PmWindow, dev: Any) -> tuple:
     """A source view (RGB, intrinsics, ``T`` src_from_ref) as PatchMatch samples it: its grey image and the
-    coefficients that map a window point at depth z to (z A_u + b_u) / (z A_z + b_z) in grid_sample's [-1, 1]
-    units; also R @ rays [3, P] and (fx, fy)."""
+    coefficients that map a window point at depth z to (z A_uv + b_uv) / (z A_z + b_z) in grid_sample's [-1, 1]
+    units (A_uv [2, S, P], b_uv [2, 1, 1], A_z [S, P], b_z); also R @ rays [3, P] and (fx, fy)."""
     import torch
 
     gray = _gray(rgb, dev)
@@ -316,10 +339,10 @@ def _pm_view(rgb: np.ndarray, Ks: np.ndarray, T: np.ndarray, rays: Any, win: _Pm
     rows = [Rr[i][None] + float(R[i, 0]) * win.ax + float(R[i, 1]) * win.ay for i in range(3)]  # R @ window ray
     t = [float(v) for v in T[:3, 3]]
     fx, fy, cx, cy = (float(v) for v in (Ks[0, 0], Ks[1, 1], Ks[0, 2], Ks[1, 2]))
-    Au = rows[0] * (fx * su) + rows[2] * (cx * su - 1)
-    Av = rows[1] * (fy * sv) + rows[2] * (cy * sv - 1)
-    bu, bv = t[0] * fx * su + t[2] * (cx * su - 1), t[1] * fy * sv + t[2] * (cy * sv - 1)
-    return gray, Au, Av, rows[2], bu, bv, t[2], Rr, (fx, fy)
+    Auv = torch.stack([rows[0] * (fx * su) + rows[2] * (cx * su - 1), rows[1] * (fy * sv) + rows[2] * (cy * sv - 1)])
+    buv = torch.tensor([t[0] * fx * su + t[2] * (cx * su - 1), t[1] * fy * sv + t[2] * (cy * sv - 1)],
+                       dtype=torch.float32, device=dev)[:, None, None]
+    return gray, Auv, rows[2], buv, t[2], Rr, (fx, fy)
 
 
 def _pm_cost(win: _PmWindow, views: list[tuple], rays: Any, best_of: int, D: Any, N: Any) -> Any:
@@ -330,19 +353,20 @@ def _pm_cost(win: _PmWindow, views: list[tuple], rays: Any, best_of: int, D: Any
     import torch.nn.functional as F
 
     nr = (N * rays).sum(0)
-    nrq = (nr[None] + N[0][None] * win.ax + N[1][None] * win.ay).clamp(max=-1e-4)
+    # n . (window ray) [S, P]; in place: torch's outer-product broadcast ([1, P] x [S, 1]) is ~6x slower on a CPU
+    nrq = torch.addcmul(nr[None], N[0][None], win.ax).addcmul_(N[1][None], win.ay).clamp_(max=-1e-4)
     z = (D * nr)[None] / nrq  # depth of the plane on each window ray, [S, P]
     cs = []
     corners, wts = win.corners, win.wts
-    for gray, Au, Av, Az, bu, bv, bz, _, _ in views:
+    for gray, Auv, Az, buv, bz, _, _ in views:
         zs = z * Az + bz
-        izs = 1.0 / zs.clamp(min=1e-6)
-        gu, gv = (z * Au + bu) * izs, (z * Av + bv) * izs
-        bad = ((gu[corners].abs() > 1) | (gv[corners].abs() > 1) | (zs[corners] <= 0)).any(0)
-        smp = F.grid_sample(gray, torch.stack([gu, gv], -1)[None], mode="bilinear", padding_mode="zeros",
-                            align_corners=True)[0, 0]
-        m = (wts * smp).sum(0)
-        sn = ((wts * smp * smp).sum(0) - m * m).clamp(min=0).sqrt()
+        # planar [2, S, P] (contiguous elementwise work: twice as fast as [S, P, 2]), viewed as grid_sample's
+        grid = torch.addcmul(buv, z[None], Auv).div_(zs.clamp(min=1e-6)[None]).permute(1, 2, 0)  # [S, P, 2]
+        bad = (grid[corners].abs() > 1).any(-1).any(0) | (zs[corners] <= 0).any(0)
+        smp = F.grid_sample(gray, grid[None], mode="bilinear", padding_mode="zeros", align_corners=True)[0, 0]
+        ws = wts * smp
+        m = ws.sum(0)
+        sn = ((ws * smp).sum(0) - m * m).clamp(min=0).sqrt()
         c = 1 - ((win.wr * smp).sum(0) / sn.clamp(min=1e-6)).clamp(-1, 1)  # refp has zero weighted mean
         cs.append(c.masked_fill(bad | (sn < 0.004) | ~win.textured, 2.5))
     if len(cs) == 1:
@@ -353,11 +377,16 @@ def _pm_cost(win: _PmWindow, views: list[tuple], rays: Any, best_of: int, D: Any
 
 
 def _pm_search(cost: Callable[[Any, Any], Any], px: _Pixels, rays: Any, d0: Any, lo: float, hi: float,
-               cfg: SweepConfig, gen: Any, dev: Any) -> tuple[Any, Any, Any]:
+               cfg: SweepConfig, gen: Any, dev: Any, n0: Any = None, rounds: int | None = None,
+               distances: tuple[int, ...] | None = None) -> tuple[Any, Any, Any]:
     """PatchMatch from the depths ``d0`` [P] (NaN / <= 0: random in inverse depth within [lo, hi]) facing the
     camera: ``cfg.pm_iterations`` rounds of propagation from the neighbours at ``cfg.pm_distances`` px in 4
     directions and random perturbation (depth +-10 %, normal, halving each round; drawn from ``gen``). Depth
-    [P], normals [3, P], cost [P]."""
+    [P], normals [3, P], cost [P].
+
+    ``n0`` [3, P]: start from these planes (a coarser level's; no random restart), ``rounds`` rounds at
+    ``distances`` with the perturbation at the scale the last of ``cfg.pm_iterations`` rounds ended on.
+    """
     import torch
 
     P = px.P
@@ -374,7 +403,7 @@ def _pm_search(cost: Callable[[Any, Any], Any], px: _Pixels, rays: Any, d0: Any,
 
     rnd = 1.0 / (1.0 / hi + rand(P) * (1.0 / lo - 1.0 / hi))
     D = torch.where(torch.isfinite(d0) & (d0 > 0), d0, rnd)
-    N = face(-rays)
+    N = face(-rays) if n0 is None else face(torch.where(torch.isfinite(n0).all(0), n0, -rays))
     C = cost(D, N)
 
     def consider(D2: Any, N2: Any) -> None:
@@ -383,10 +412,13 @@ def _pm_search(cost: Callable[[Any, Any], Any], px: _Pixels, rays: Any, d0: Any,
         b = C2 < C
         D, N, C = torch.where(b, D2, D), torch.where(b[None], N2, N), torch.where(b, C2, C)
 
-    consider(rnd, face(-rays + 0.5 * randn(3, P)))
-    steps = [(dy, dx) for dist in cfg.pm_distances for dy, dx in ((dist, 0), (-dist, 0), (0, dist), (0, -dist))]
+    if n0 is None:
+        consider(rnd, face(-rays + 0.5 * randn(3, P)))
+    steps = [(dy, dx) for dist in distances or cfg.pm_distances
+             for dy, dx in ((dist, 0), (-dist, 0), (0, dist), (0, -dist))]
     nbrs = {s: _neighbours(px.ys, px.xs, px.H, px.W, px.pos, *s) for s in steps}
-    for it in range(cfg.pm_iterations):
+    first = 0 if n0 is None else max(0, cfg.pm_iterations - 1)
+    for it in range(first, first + (cfg.pm_iterations if rounds is None else rounds)):
         for s in steps:
             q = nbrs[s]
             Dq, Nq, rq_ = D[q], N[:, q], rays[:, q]
@@ -407,7 +439,7 @@ def _pm_ambiguity(cost: Callable[[Any, Any], Any], D: Any, N: Any, view: tuple, 
     epipolar lines, no texture) is not a match however low it is."""
     import torch
 
-    Rr, (fx, fy) = view[7], view[8]
+    Rr, (fx, fy) = view[5], view[6]
     tt = torch.as_tensor(T[:3, 3], dtype=torch.float32, device=dev)[:, None]
 
     def uv(Z: Any) -> Any:
@@ -433,6 +465,18 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
     cost [H, W] (2.5 = no textured view) and the cost of the same plane moved by ``cfg.pm_ambiguity_px``
     pixels of parallax (nearer or farther, the lower) [H, W].
     """
+    d, c, a, _ = _patchmatch(ref_rgb, K, sources, depth0, cfg, depth_range, best_of, region)
+    return d, c, a
+
+
+def _patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                depth0: np.ndarray, cfg: SweepConfig, depth_range: tuple[float, float] | None, best_of: int,
+                region: np.ndarray | None, normals0: np.ndarray | None = None, rounds: int | None = None,
+                distances: tuple[int, ...] | None = None, ambiguity: bool = True
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`patchmatch`, also returning the normals [3, H, W] (NaN outside the region); ``normals0``
+    [3, H, W], ``rounds``, ``distances``: see :func:`_pm_search`; ``ambiguity=False``: no uniqueness cost
+    (2.5)."""
     import functools
 
     import torch
@@ -443,8 +487,9 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
     full = region is None or bool(np.all(region))
     flat = np.arange(H * W) if full else np.flatnonzero(region)
     out_d, out_c, out_a = (np.full(H * W, v, np.float32) for v in (np.nan, 2.5, 2.5))
+    out_n = np.full((3, H * W), np.nan, np.float32)
     if len(flat) == 0:
-        return out_d.reshape(H, W), out_c.reshape(H, W), out_a.reshape(H, W)
+        return out_d.reshape(H, W), out_c.reshape(H, W), out_a.reshape(H, W), out_n.reshape(3, H, W)
     gen = torch.Generator(device="cpu").manual_seed(0)
     with torch.no_grad():
         px = _Pixels(flat, H, W, dev)
@@ -453,10 +498,55 @@ def patchmatch(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarra
         views = [_pm_view(rgb, Ks, T, rays, win, dev) for rgb, Ks, T in sources]
         cost = functools.partial(_pm_cost, win, views, rays, best_of)
         d0 = torch.as_tensor(np.asarray(depth0, np.float32).reshape(-1)[flat], device=dev)
-        D, N, C = _pm_search(cost, px, rays, d0, lo, hi, cfg, gen, dev)
-        C_alt = _pm_ambiguity(cost, D, N, views[0], sources[0][2], cfg.pm_ambiguity_px, dev)
-        out_d[flat], out_c[flat], out_a[flat] = (x.cpu().numpy() for x in (D, C, C_alt))
-        return out_d.reshape(H, W), out_c.reshape(H, W), out_a.reshape(H, W)
+        n0 = None if normals0 is None else torch.as_tensor(
+            np.asarray(normals0, np.float32).reshape(3, -1)[:, flat], device=dev)
+        D, N, C = _pm_search(cost, px, rays, d0, lo, hi, cfg, gen, dev, n0, rounds, distances)
+        if ambiguity:
+            out_a[flat] = _pm_ambiguity(cost, D, N, views[0], sources[0][2], cfg.pm_ambiguity_px, dev).cpu().numpy()
+        out_d[flat], out_c[flat] = D.cpu().numpy(), C.cpu().numpy()
+        out_n[:, flat] = N.cpu().numpy()
+        return out_d.reshape(H, W), out_c.reshape(H, W), out_a.reshape(H, W), out_n.reshape(3, H, W)
+
+
+def patchmatch_coarse_to_fine(ref_rgb: np.ndarray, K: np.ndarray,
+                              sources: list[tuple[np.ndarray, np.ndarray, np.ndarray]], depth0: np.ndarray,
+                              cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int = 1,
+                              region: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`patchmatch` in two levels (``method='fast'``): ``cfg.pm_coarse_rounds`` rounds on the images at
+    1/2 resolution (the window half-size halved, so it covers about the same scene patch; the propagation
+    distances reach twice as far; 1/4 of the pixels), then each full-resolution pixel starts from its
+    1/2-resolution pixel's plane (the same plane, met on its own ray) for ``cfg.pm_fine_rounds`` rounds of
+    propagation at ``cfg.pm_fine_distances`` px and perturbation from the scale of the last of
+    ``cfg.pm_iterations`` full-resolution rounds on. Same inputs and outputs as :func:`patchmatch`; 25
+    full-resolution cost evaluations per pixel instead of 64 (defaults)."""
+    import cv2
+
+    H, W = ref_rgb.shape[:2]
+    s = 0.5
+    ref_h = _resize(ref_rgb, s)
+    h, w = ref_h.shape[:2]
+    K_h = _scaled(K, s)
+    src_h = [(_resize(rgb, s), _scaled(Ks, s), T) for rgb, Ks, T in sources]
+    reg_h = None if region is None else cv2.resize(region.astype(np.float32), (w, h),
+                                                   interpolation=cv2.INTER_AREA) > 0  # any pixel of the block
+    d0_h = cv2.resize(np.asarray(depth0, np.float32), (w, h), interpolation=cv2.INTER_NEAREST)
+    cfg_h = dataclasses.replace(cfg, pm_half=max(1, cfg.pm_half // 2), pm_iterations=cfg.pm_coarse_rounds)
+    d_h, _, _, n_h = _patchmatch(ref_h, K_h, src_h, d0_h, cfg_h, depth_range, best_of, reg_h, ambiguity=False)
+    # the full-resolution pixels' parents and their planes n . X = n . X_parent, met on the pixels' own rays
+    from hoicap.geometry import pixel_rays
+
+    py = np.minimum(np.arange(H) // 2, h - 1)[:, None]
+    px_ = np.minimum(np.arange(W) // 2, w - 1)[None, :]
+    ray_h = np.concatenate([pixel_rays(K_h, (w, h)), np.ones((h, w, 1))], -1)  # [h, w, 3] with z = 1
+    X_par = (ray_h * d_h[..., None])[py, px_]  # [H, W, 3]
+    n = np.moveaxis(n_h, 0, -1)[py, px_]  # [H, W, 3]
+    ray = np.concatenate([pixel_rays(K, (W, H)), np.ones((H, W, 1))], -1)
+    nr = (n * ray).sum(-1)
+    d1 = np.where(nr < -1e-4, (n * X_par).sum(-1) / np.minimum(nr, -1e-4), np.nan).astype(np.float32)
+    d, c, a, _ = _patchmatch(ref_rgb, K, sources, d1, cfg, depth_range, best_of, region,
+                             normals0=np.moveaxis(n, -1, 0), rounds=cfg.pm_fine_rounds,
+                             distances=cfg.pm_fine_distances)
+    return d, c, a
 
 
 def mvs_region(labels: np.ndarray | None, cfg: SweepConfig) -> np.ndarray | None:
@@ -480,8 +570,9 @@ def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray
               cfg: SweepConfig, depth_range: tuple[float, float] | None = None, best_of: int | None = None,
               region: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Depth and confidence [0, 1]: rectified SGBM (``cfg.method='sgbm'``, :mod:`.stereo`), or the
-    coarse-to-fine sweep (``'sweep'``; ``'auto'`` here too: :func:`resolve_method` picks per source), refined by
-    PatchMatch when ``cfg.refine`` says so.
+    coarse-to-fine sweep (``'sweep'``; ``'auto'`` here too: :func:`resolve_method` picks per source) refined by
+    PatchMatch when ``cfg.refine`` says so, or (``'fast'``) the sweep without its full-resolution level, refined
+    by :func:`patchmatch_coarse_to_fine`.
 
     ``region`` (bool [H, W], None = every pixel, see :func:`mvs_region`): the full-resolution sweep level and
     PatchMatch run only there; outside it ``cfg.background`` decides: 'coarse' keeps the sweep's
@@ -491,10 +582,12 @@ def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray
         from hoicap.reconstruct.depth.stereo import sgbm_depth
 
         return sgbm_depth(ref_rgb, K, sources, cfg, depth_range, region)
-    d, c = sweep_depth(ref_rgb, K, sources, cfg, depth_range, best_of, region)
+    fast = cfg.method == "fast" and cfg.refine == "patchmatch"
+    d, c = sweep_depth(ref_rgb, K, sources, cfg, depth_range, best_of, region, full_res=not fast)
     if cfg.refine == "patchmatch":
         bo = best_of or max(1, len(sources) // 2)
-        d2, cost, alt = patchmatch(ref_rgb, K, sources, d, cfg, depth_range, bo, region)
+        d2, cost, alt = (patchmatch_coarse_to_fine if fast else patchmatch)(ref_rgb, K, sources, d, cfg, depth_range,
+                                                                           bo, region)
         unique = np.sqrt(np.clip(1.0 - (cost + 0.02) / (alt + 0.02), 0.0, 1.0))  # + 0.02: equal costs near 0 are flat
         conf = (np.exp(-np.log(2.0) * cost / cfg.pm_cost_half) * unique).astype(np.float32)
         conf[cost >= 2.4] = 0.0
@@ -508,12 +601,10 @@ def mvs_depth(ref_rgb: np.ndarray, K: np.ndarray, sources: list[tuple[np.ndarray
 
 
 def resolve_method(cfg: SweepConfig, source: str) -> SweepConfig:
-    """``cfg`` with ``method='auto'`` resolved for ``source``: 'sgbm' for video-mvs, 'sweep' for rig-mvs."""
-    import dataclasses
-
+    """``cfg`` with ``method='auto'`` resolved for ``source``: 'sgbm' for video-mvs, 'fast' for rig-mvs."""
     if cfg.method != "auto":
         return cfg
-    return dataclasses.replace(cfg, method="sgbm" if source == "video-mvs" else "sweep")
+    return dataclasses.replace(cfg, method="sgbm" if source == "video-mvs" else "fast")
 
 
 def select_views(target: Any, cams: list[Any], max_angle_deg: float) -> list[Any]:

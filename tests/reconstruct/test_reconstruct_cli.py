@@ -38,6 +38,7 @@ def test_reconstruct_rig_mvs_in_the_masks_with_progress(tmp_path):
     assert "points: 2/2" in log
     scan = Scan.read(tmp_path / "scan")
     assert scan.stages["depth"].config["sweep"]["region"] == "masks"
+    assert scan.stages["depth"].info["mvs_method"] == "fast"  # what 'auto' (the default) picks for rig-mvs
     s = Session.read(rig)
     gt, lab = s.gt.depth("cam0", 0), s.gt.masks("cam0", 0)
     d, c = scan.depth(0)

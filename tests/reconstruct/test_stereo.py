@@ -201,11 +201,12 @@ def test_reconstruct_cli_video_defaults_to_sgbm(tmp_path):
     assert sum(res["points_moving"].values()) < 0.02 * sum(res["points_static"].values())
 
 
-def test_auto_method_is_sgbm_for_video_and_sweep_for_a_rig():
+def test_auto_method_is_sgbm_for_video_and_fast_for_a_rig():
     from hoicap.reconstruct.depth.sweep import resolve_method
 
     assert SweepConfig().method == "auto"
     assert resolve_method(SweepConfig(), "video-mvs").method == "sgbm"
-    assert resolve_method(SweepConfig(), "rig-mvs").method == "sweep"
+    assert resolve_method(SweepConfig(), "rig-mvs").method == "fast"
+    assert resolve_method(SweepConfig(method="sweep"), "rig-mvs").method == "sweep"
     assert resolve_method(SweepConfig(method="sgbm"), "rig-mvs").method == "sgbm"
     assert resolve_method(SweepConfig(method="sweep"), "video-mvs").method == "sweep"

@@ -151,9 +151,10 @@ def _slanted_pair(texture: np.ndarray, angle_deg: float = 40.0, tilt_deg: float 
     return ref, src, K, T_src @ invert_pose(T_ref), z_ref
 
 
-def test_patchmatch_recovers_a_slanted_plane_across_a_wide_baseline():
+@pytest.mark.parametrize("method", ["sweep", "fast"])
+def test_patchmatch_recovers_a_slanted_plane_across_a_wide_baseline(method):
     """Fronto-parallel windows fail on a 50-degree slant seen 50 degrees apart; PatchMatch's slanted windows
-    find the plane (depth from ray casting, hand-computed)."""
+    find the plane (depth from ray casting, hand-computed), also coarse to fine (``method='fast'``)."""
     import cv2
 
     from hoicap.reconstruct.depth.sweep import mvs_depth
@@ -161,7 +162,7 @@ def test_patchmatch_recovers_a_slanted_plane_across_a_wide_baseline():
     rng = np.random.default_rng(3)
     tex = cv2.resize(rng.integers(0, 255, (96, 96)).astype(np.float32), (768, 768), interpolation=cv2.INTER_CUBIC)
     ref, src, K, T, z = _slanted_pair(tex, angle_deg=50.0, tilt_deg=50.0)
-    cfg = SweepConfig(min_depth=0.4, max_depth=3.0, planes=48)
+    cfg = SweepConfig(min_depth=0.4, max_depth=3.0, planes=48, method=method)
     d_sw, c_sw = sweep_depth(ref, K, [(src, K, T)], cfg)
     d_pm, c_pm = mvs_depth(ref, K, [(src, K, T)], cfg)
     core = (slice(12, -12), slice(20, -20))
@@ -184,3 +185,41 @@ def test_patchmatch_gives_stripes_along_the_baseline_low_confidence():
 
     d, c = mvs_depth(img, K, [(img.copy(), K, T)], SweepConfig(min_depth=0.4, max_depth=2.0, planes=48))
     assert np.mean(c[10:-10, 20:-20] >= 0.5) < 0.05
+
+
+def test_the_fast_sweep_ends_at_half_resolution_and_the_warp_is_the_plane_homography():
+    """``full_res=False`` is the full sweep without its last level: the same where that level is not run; the
+    homography warp of a fronto-parallel plane shifts the right view by the hand-computed disparity."""
+    import torch
+
+    from hoicap.reconstruct.depth.sweep import _gray, _rays, _View, _warp
+
+    left, right, K, T = _plane_pair(z=0.8)
+    cfg = SweepConfig(min_depth=0.4, max_depth=2.0, planes=48)
+    region = np.zeros(left.shape[:2], bool)
+    region[40:50, 60:70] = True
+    d_full, c_full = sweep_depth(left, K, [(right, K, T)], cfg, region=region)
+    d_half, c_half = sweep_depth(left, K, [(right, K, T)], cfg, region=region, full_res=False)
+    far = np.ones_like(region)
+    far[20:70, 40:90] = False  # outside the region's box (+ window margin): both keep the 1/2-resolution level
+    assert np.allclose(d_full[far], d_half[far], equal_nan=True) and np.allclose(c_full[far], c_half[far])
+    core = (slice(10, -10), slice(20, -20))
+    assert np.abs(np.median(d_half[core][c_half[core] >= 0.5]) - 0.8) < 0.004
+    view = _View(_gray(right, torch.device("cpu")), K, T, _rays(K, *left.shape[:2], torch.device("cpu")))
+    warped = _warp(view, torch.full((1, *left.shape[:2]), 1 / 0.8))[0, 0].numpy()
+    ok = np.isfinite(warped)
+    grey = _gray(left, torch.device("cpu"))[0, 0].numpy()
+    # left(u) = right(u - disp): at the true depth the warped right view is the left image, but for the first
+    # disp = 9 columns (outside the right view)
+    disp = round(K[0, 0] * 0.06 / 0.8)
+    assert ok[:, disp + 1:].all() and not ok[:, :disp].any()
+    assert np.abs(warped[ok] - grey[ok]).mean() < 0.01
+
+
+def test_coarse_to_fine_patchmatch_options_are_checked():
+    from hoicap.errors import InputError
+
+    for bad in ({"pm_coarse_rounds": -1}, {"pm_fine_rounds": -1}, {"pm_fine_distances": ()},
+                {"pm_fine_distances": (0, 1)}, {"method": "faster"}):
+        with pytest.raises(InputError, match="sweep"):
+            SweepConfig(**bad)

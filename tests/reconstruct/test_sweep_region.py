@@ -72,14 +72,16 @@ def test_projected_region_lands_where_the_other_camera_sees_it():
 
 
 @pytest.mark.slow
-def test_masked_mvs_against_gt_depth_on_a_synthetic_rig():
+@pytest.mark.parametrize("method", ["sweep", "fast"])
+def test_masked_mvs_against_gt_depth_on_a_synthetic_rig(method):
     """4-camera rig (43 degrees apart), 320x240: in the masks, confident depth is as right as the dense path's
-    (measured on this frame, dense: mug 97.9 %, kettle 98.8 % of the confident pixels within 2 % of GT)."""
+    (measured on this frame, dense: mug 97.9 %, kettle 98.8 % of the confident pixels within 2 % of GT), with the
+    3-level sweep + PatchMatch and coarse to fine (``method='fast'``, the rig-mvs default) alike."""
     s = Session.read(synthetic(scene="pour", cameras=4, frames=1, width=320, height=240, seed=5))
     ref = s.cameras[0]
     srcs = [(s.rgb(c.name, 0), c.intrinsics, c.rig_pose @ invert_pose(ref.rig_pose))
             for c in select_views(ref, s.cameras, 70.0)]
-    cfg = SweepConfig()
+    cfg = SweepConfig(method=method)
     gt, lab = s.gt.depth(ref.name, 0), s.gt.masks(ref.name, 0)
     region = mvs_region(lab, cfg)
     assert 0.05 < region.mean() < 0.3
