@@ -355,25 +355,28 @@ def _pm_cost(win: _PmWindow, views: list[tuple], rays: Any, best_of: int, D: Any
     nr = (N * rays).sum(0)
     # n . (window ray) [S, P]; in place: torch's outer-product broadcast ([1, P] x [S, 1]) is ~6x slower on a CPU
     nrq = torch.addcmul(nr[None], N[0][None], win.ax).addcmul_(N[1][None], win.ay).clamp_(max=-1e-4)
-    z = (D * nr)[None] / nrq  # depth of the plane on each window ray, [S, P]
+    z = nrq.reciprocal_().mul_((D * nr)[None])  # depth of the plane on each window ray, [S, P]
     cs = []
     corners, wts = win.corners, win.wts
     for gray, Auv, Az, buv, bz, _, _ in views:
-        zs = z * Az + bz
+        zs = torch.mul(z, Az).add_(bz)
+        behind = (zs[corners] <= 0).any(0)
+        izs = zs.clamp_(min=1e-6).reciprocal_()
         # planar [2, S, P] (contiguous elementwise work: twice as fast as [S, P, 2]), viewed as grid_sample's
-        grid = torch.addcmul(buv, z[None], Auv).div_(zs.clamp(min=1e-6)[None]).permute(1, 2, 0)  # [S, P, 2]
-        bad = (grid[corners].abs() > 1).any(-1).any(0) | (zs[corners] <= 0).any(0)
+        grid = torch.addcmul(buv, z[None], Auv).mul_(izs[None]).permute(1, 2, 0)  # [S, P, 2]
+        bad = (grid[corners].abs() > 1).any(-1).any(0) | behind
         smp = F.grid_sample(gray, grid[None], mode="bilinear", padding_mode="zeros", align_corners=True)[0, 0]
         ws = wts * smp
         m = ws.sum(0)
-        sn = ((ws * smp).sum(0) - m * m).clamp(min=0).sqrt()
-        c = 1 - ((win.wr * smp).sum(0) / sn.clamp(min=1e-6)).clamp(-1, 1)  # refp has zero weighted mean
-        cs.append(c.masked_fill(bad | (sn < 0.004) | ~win.textured, 2.5))
+        sn = (ws.mul_(smp).sum(0) - m * m).clamp_(min=0).sqrt_()
+        c = 1 - (smp.mul_(win.wr).sum(0) / sn.clamp(min=1e-6)).clamp_(-1, 1)  # refp has zero weighted mean
+        cs.append(c.masked_fill_(bad | (sn < 0.004) | ~win.textured, 2.5))
     if len(cs) == 1:
         return cs[0]
     c = torch.stack(cs)
-    k = max(1, min(best_of, c.shape[0]))
-    return torch.topk(c, k, dim=0, largest=False).values.mean(0)
+    if best_of <= 1:
+        return c.min(0).values
+    return torch.topk(c, min(best_of, c.shape[0]), dim=0, largest=False).values.mean(0)
 
 
 def _pm_search(cost: Callable[[Any, Any], Any], px: _Pixels, rays: Any, d0: Any, lo: float, hi: float,
