@@ -73,24 +73,26 @@ DEPTH_METHODS = {"sweep": {"method": "sweep"}, "fast": {"method": "fast"}, "sgbm
 
 
 def bench_depth_speed(tmp: Path, rig_frames: int = 1, video_frames: int = 0, size: tuple[int, int] = (640, 480),
-                      methods: tuple[str, ...] = ("sweep", "fast"), extra: dict[str, Any] | None = None
-                      ) -> dict[str, Any]:
+                      methods: tuple[str, ...] = ("sweep", "fast"), extra: dict[str, Any] | None = None,
+                      rig_seeds: tuple[int, ...] = (5,)) -> dict[str, Any]:
     """MVS at ``size`` with each of ``methods`` (names of :data:`DEPTH_METHODS`) in the same run, in the
-    dilated GT masks: depth-stage seconds per frame (wall), the whole run's CPU seconds, and the Chamfer of the
-    labelled points to GT. rig-mvs on a 4-camera rig (``rig_frames`` timesteps); video-mvs on a handheld clip
-    when ``video_frames`` > 0. ``extra``: more depth.sweep options for every method (experiments)."""
+    dilated GT masks: depth-stage seconds per frame (wall and CPU), the whole run's CPU seconds, and the
+    Chamfer of the labelled points to GT. rig-mvs on 4-camera rigs (``rig_frames`` timesteps of a capture per
+    seed of ``rig_seeds``; at least 2 rendered); video-mvs on a handheld clip when ``video_frames`` > 0.
+    ``extra``: more depth.sweep options for every method (experiments)."""
     W, H = size
-    rig = dict(scene="pour", cameras=4, frames=2, width=W, height=H, seed=5)
+    rigs = [(f"rig-mvs (4 cameras{'' if seed == 5 else f', seed {seed}'})",
+             dict(scene="pour", cameras=4, frames=max(2, rig_frames), width=W, height=H, seed=seed), rig_frames)
+            for seed in rig_seeds]
     hand = dict(scene="pour", camera_path="handheld", frames=12, width=W, height=H, seed=6)
     out: dict[str, Any] = {}
-    runs = [("rig-mvs (4 cameras)", rig, rig_frames)] + ([("sfm + video-mvs", hand, video_frames)]
-                                                         if video_frames > 0 else [])
+    runs = rigs + ([("sfm + video-mvs", hand, video_frames)] if video_frames > 0 else [])
     for name, cap, frames in runs:
         for label in methods:
             sweep = {**DEPTH_METHODS[label], **(extra or {})}
             t0, c0 = time.perf_counter(), time.process_time()
-            r = bench_pipeline(f"{name[:3]}-{label}", cap, {"masks": "gt", "frames": {"max_frames": frames},
-                                                           "depth": {"sweep": sweep}}, tmp)
+            r = bench_pipeline(f"{name[:3]}{cap['seed']}-{label}", cap,
+                               {"masks": "gt", "frames": {"max_frames": frames}, "depth": {"sweep": sweep}}, tmp)
             key = f"{name}, {label}"
             out[key] = {"sweep": sweep, "frames": r["frames"], "depth_seconds_per_frame": r["depth_seconds_per_frame"],
                         "depth_cpu_seconds_per_frame": r["depth_cpu_seconds_per_frame"],
@@ -328,7 +330,8 @@ def main() -> None:
     ap.add_argument("--depth-only", action="store_true", help="With --speed: skip the points timings.")
     ap.add_argument("--depth-methods", default="sweep,fast",
                     help=f"With --speed: which MVS methods run, comma-separated ({', '.join(DEPTH_METHODS)}).")
-    ap.add_argument("--rig-frames", type=int, default=1, help="With --speed: rig-mvs timesteps (of 2).")
+    ap.add_argument("--rig-frames", type=int, default=1, help="With --speed: rig-mvs timesteps per capture.")
+    ap.add_argument("--rig-seeds", default="5", help="With --speed: synthetic rig captures (seeds, comma-separated).")
     ap.add_argument("--video-frames", type=int, default=0, help="With --speed: video-mvs frames (of 12; 0 = none).")
     ap.add_argument("--sweep-extra", type=json.loads, default=None,
                     help='With --speed: more depth.sweep options for every method, JSON, e.g. {"pm_iterations": 3}.')
@@ -347,10 +350,10 @@ def main() -> None:
     if args.speed:
         if not args.depth_only:
             res["points stage 640x480 RGB-D"] = bench_points_speed()
-        res["depth 640x480, old vs new"] = bench_depth_speed(tmp, rig_frames=args.rig_frames,
-                                                              video_frames=args.video_frames,
-                                                              methods=tuple(args.depth_methods.split(",")),
-                                                              extra=args.sweep_extra)
+        res["depth 640x480, old vs new"] = bench_depth_speed(
+            tmp, rig_frames=args.rig_frames, video_frames=args.video_frames,
+            methods=tuple(args.depth_methods.split(",")), extra=args.sweep_extra,
+            rig_seeds=tuple(int(x) for x in args.rig_seeds.split(",")))
         text = json.dumps(res, indent=2)
         print(text)
         if args.out:
