@@ -191,6 +191,9 @@ class SweepConfig:
     cost_scale: float = 0.25
     #: rig-mvs: geometric check against the nearest camera's own sweep (relative depth tolerance; 0 = off)
     consistency: float = 0.01
+    #: rig-mvs' check with region 'masks': the nearest camera's region is where the reference's (already dilated)
+    #: region lands in it, dilated by this many pixels (8 before; 3 measured as good and ~25 % faster)
+    consistency_dilate: int = 3
     #: 'cpu', 'cuda' or 'auto' (cuda when present)
     device: str = "auto"
     #: refinement after the sweep: 'patchmatch' (slanted windows; needed across wide baselines) or 'none'
@@ -267,8 +270,9 @@ class SweepConfig:
         _check_choice("sweep.refine", self.refine, ("patchmatch", "none"))
         _check_choice("sweep.region", self.region, ("masks", "all"))
         _check_choice("sweep.background", self.background, ("coarse", "none"))
-        if self.mask_dilate < 0:
-            raise InputError(f"sweep.mask_dilate must be >= 0 pixels, got {self.mask_dilate}")
+        if self.mask_dilate < 0 or self.consistency_dilate < 0:
+            raise InputError(f"sweep.mask_dilate and consistency_dilate must be >= 0 pixels, got {self.mask_dilate} "
+                             f"and {self.consistency_dilate}")
         if min(self.pm_iterations, self.pm_coarse_rounds, self.pm_fine_rounds) < 0 or self.pm_half < 1 \
                 or self.pm_cost_half <= 0:
             raise InputError("sweep.pm_iterations, pm_coarse_rounds and pm_fine_rounds must be >= 0, pm_half >= 1 "

@@ -649,7 +649,8 @@ def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig,
     With ``cfg.consistency > 0`` the nearest other camera's depth is swept too, and reference pixels whose 3D
     point that camera sees at a different depth (relative difference > ``cfg.consistency``) get confidence 0.
     ``regions(k)``: where full-resolution MVS runs in frame ``k`` (:func:`mvs_region`; None = everywhere); the
-    nearest camera's region is where the reference's region lands in it (by the reference's depth).
+    nearest camera's region is where the reference's region lands in it (by the reference's depth), dilated by
+    ``cfg.consistency_dilate`` pixels.
     """
     from hoicap.capture.sync import match_frames
     from hoicap.reconstruct.points import consistency
@@ -690,7 +691,7 @@ def rig_mvs(session: Session, camera: str, frames: list[int], cfg: SweepConfig,
         if cfg.consistency > 0:
             reg_n = None if region is None else _project_region(
                 d, region, ref.intrinsics, nearest.intrinsics, nearest.rig_pose @ invert_pose(ref.rig_pose),
-                (nearest.width, nearest.height), cfg.mask_dilate)
+                (nearest.width, nearest.height), cfg.consistency_dilate)
             d_n, c_n = sweep_for(nearest, reg_n)
             d_n = np.where(c_n >= 0.1, d_n, np.nan)
             ok = consistency(d, ref.rig_pose, ref.intrinsics, [(d_n, nearest.rig_pose, nearest.intrinsics)],

@@ -220,6 +220,6 @@ def test_coarse_to_fine_patchmatch_options_are_checked():
     from hoicap.errors import InputError
 
     for bad in ({"pm_coarse_rounds": -1}, {"pm_fine_rounds": -1}, {"pm_fine_distances": ()},
-                {"pm_fine_distances": (0, 1)}, {"method": "faster"}):
+                {"pm_fine_distances": (0, 1)}, {"method": "faster"}, {"consistency_dilate": -1}):
         with pytest.raises(InputError, match="sweep"):
             SweepConfig(**bad)
