@@ -198,7 +198,8 @@ class SweepConfig:
     device: str = "auto"
     #: refinement after the sweep: 'patchmatch' (slanted windows; needed across wide baselines) or 'none'
     refine: str = "patchmatch"
-    #: PatchMatch: rounds, window half-size (pixels; sampled every 2nd pixel), the cost at which confidence is 0.5
+    #: PatchMatch: rounds (method 'fast': its fine rounds perturb at the scale of the last of these), window
+    #: half-size (pixels; sampled every 2nd pixel), the cost at which confidence is 0.5
     pm_iterations: int = 4
     pm_half: int = 4
     pm_cost_half: float = 0.08
