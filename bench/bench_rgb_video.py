@@ -23,8 +23,9 @@
    simulated (the synthetic runs of part 1).
 
 Usage: ``python bench/bench_rgb_video.py [--presets lift,pour] [--seed 301] [--paths static,handheld]
-[--size 480x360] [--frames 49] [--skip-real] [--noise-seeds 5] [--fuse]`` (``--fuse``: two independent
-landmark draws per capture fused, as hand-lift fuses the mask folder's landmarks with MediaPipe's again).
+[--size 480x360] [--frames 49] [--skip-real] [--noise-seeds 5] [--fuse] [--baseline pnp|no-2d]`` (``--fuse``: two
+independent landmark draws per capture fused, as hand-lift fuses the mask folder's landmarks with MediaPipe's
+again; ``--baseline no-2d``: "old" is the current hand-lift without the palms' 2D size in its smoother).
 Runs on the CPU; on a loaded machine the timings are upper bounds.
 """
 
@@ -90,11 +91,12 @@ def old_track(l2: np.ndarray, l3: np.ndarray, sc: np.ndarray, K: np.ndarray) -> 
 
 
 def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frames: int, noise_seeds: int = 5,
-                  fuse: bool = False) -> dict | None:
+                  fuse: bool = False, baseline: str = "pnp") -> dict | None:
     """One capture, ``noise_seeds`` draws of the landmark noise (each with its own per-track size bias): the
     medians over all hand-frames of all draws. ``fuse``: "new" is the track of each draw fused with a second,
     independent draw (``track_hands(also=...)``, as hand-lift does with the mask folder's landmarks and
-    MediaPipe's again)."""
+    MediaPipe's again). ``baseline``: "old" is the previous hand-lift (``pnp``) or this one without the palms' 2D
+    size in the smoother (``no-2d``: ``track_hands(use_2d=False)``, on the same landmarks)."""
     from hoicap.capture.synthetic.cache import cached_capture
     from hoicap.formats.session import Session
     from hoicap.geometry import invert_pose, transform_points
@@ -119,7 +121,11 @@ def synthetic_run(scene: str, path: str, seed: int, size: tuple[int, int], frame
         also = hl.gt_landmarks(gt, "cam0", sel, hl.LandmarkNoise(), seed=1000 * seed + 500 + ns) if fuse else None
         new = hl.track_hands(l2, l3, sc, K, t_s, also=also)
         acc["new"]["t"] += time.perf_counter() - t0
-        old_J, old_C = old_track(l2, l3, sc, K)
+        if baseline == "no-2d":
+            prev = hl.track_hands(l2, l3, sc, K, t_s, also=also, use_2d=False)
+            old_J, old_C = prev.joints, prev.confidence
+        else:
+            old_J, old_C = old_track(l2, l3, sc, K)
         for name, (J, C) in {"new": (new.joints, new.confidence), "old": (old_J, old_C)}.items():
             a = acc[name]
             for k in sel:
@@ -243,6 +249,8 @@ def main() -> None:
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--noise-seeds", type=int, default=5, help="landmark-noise draws per capture")
     ap.add_argument("--fuse", action="store_true", help="'new' fuses each draw with a second, independent draw")
+    ap.add_argument("--baseline", choices=("pnp", "no-2d"), default="pnp",
+                    help="'old': the previous plain-PnP hand-lift, or this one without the palms' 2D size")
     a = ap.parse_args()
     from hoicap.config import parse_size
 
@@ -251,7 +259,8 @@ def main() -> None:
     for path in a.paths.split(","):
         rows = []
         for scene in a.presets.split(","):
-            r = synthetic_run(scene, path, a.seed, size, a.frames, a.noise_seeds, a.fuse)  # type: ignore[arg-type]
+            r = synthetic_run(scene, path, a.seed, size, a.frames, a.noise_seeds, a.fuse,  # type: ignore[arg-type]
+                              a.baseline)
             if r is None:
                 print(f"{path:8s} {scene:9s} no hand in view; skipped")
                 continue
@@ -261,7 +270,8 @@ def main() -> None:
                   f"joints {r['new']['joint_mm']:5.1f} mm), "
                   f"coverage {r['new']['coverage']:.1%} "
                   f"of {r['new']['hand_frames']} hand-frames, {r['new']['s_per_frame']:.4f} s/frame | old: "
-                  f"{r['old']['median_mm']:5.1f} mm (depth {r['old']['depth_mm']:5.1f}), coverage "
+                  f"{r['old']['median_mm']:5.1f} mm (depth {r['old']['depth_mm']:5.1f}, joints "
+                  f"{r['old']['joint_mm']:5.1f}), coverage "
                   f"{r['old']['coverage']:.0%} | simulated noise: uv "
                   f"{st['uv_jitter']:.2%}, fit {st['fit']:.2%}, depth jitter {st['depth_jitter']:.2%}, size sd "
                   f"{st['size_sd']:.1%} jitter {st['size_jitter']:.1%}", flush=True)

@@ -72,6 +72,29 @@ ACCELS = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0)
 NOISE_GAINS = (1.0, 0.25, 0.5, 1.5, 2.0, 3.0)
 #: the acceleration and noise gain are chosen from the track only with at least this many frames
 MIN_FRAMES_TO_TUNE = 8
+#: the palm joints whose 2D image size measures the hand's depth change between frames (:func:`palm_scale`)
+PALM_2D = (0, 5, 9, 13, 17)
+#: random walk (1/sqrt s) of a hand's apparent-size constant (log depth + log palm image size): a rigid palm
+#: moving without turning keeps it ...
+SIZE_WALK = 0.02
+#: ... and its step from one frame to the next, this x the palm's 2D shape change (:func:`palm_scale`): a palm
+#: turning out of the image plane changes its foreshortened log size by about as much as its shape. Fixed, not
+#: chosen by the track's likelihood: MediaPipe's PnP depth errors last for many frames (its 3D hand shape errs
+#: slowly), which a white-noise likelihood would explain away as a walking size constant
+SIZE_PER_CHANGE = 1.0
+#: with the palms' 2D sizes, each lift's PnP depth also has a slow error (log): a mean-reverting process of this
+#: std and time constant (s) (MediaPipe's 3D hand shape errs for many frames at a time, and with it the PnP
+#: depth, while its 2D palm stays consistent). Larger lets a still hand follow its 2D size more closely but
+#: raises every standard error: on the shared real clips 0 / 0.015 / 0.03 give the still hand of 03_blocks a
+#: depth range of +28 / +26 / +23 % (the PnP-only smoother: +43 %) and 02_cups 159 / 155 / 139 of 189 frames
+#: with confident hand points (PnP only: 156)
+PNP_BIAS = 0.015
+PNP_BIAS_S = 1.0
+#: the palm's 2D log size noise per frame (measured from the track) is taken as at least this
+SIZE_NOISE_FLOOR = 0.005
+#: ... and at least this x the palm's 2D shape change from the previous frame (:func:`palm_scale`: for white
+#: landmark noise the 5-point similarity residual is ~3 x the log size's error)
+SIZE_NOISE_PER_CHANGE = 0.3
 
 
 @dataclass(frozen=True)
@@ -191,69 +214,175 @@ def confidence(score: float, fit: float, se: float, depth_m: float) -> float:
 
 
 # -- a hand's track over the clip ------------------------------------------------------------------------
-def smooth_depths(t_s: np.ndarray, z: np.ndarray, sigma: np.ndarray | float = LONE_SE,
-                  accel: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Smoothed depths [F] of one hand's track and their relative standard errors [F] (RTS smoother).
+def palm_scale(uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The image size of the palm per frame and how much its 2D shape changed since the previous frame.
 
-    ``t_s`` frame times (s) [F]; ``z`` per-frame depth (m) [F], NaN where the hand is absent; ``sigma`` each
-    frame's relative depth error (scalar or [F]). A constant-velocity Kalman filter on log depth with white
-    acceleration noise ``accel`` (1/s^2; None: the value of :data:`ACCELS` under which the track is most likely),
-    then the Rauch-Tung-Striebel backward pass: a frame's depth takes from its neighbours as much as their
-    timing and errors warrant (a fast move with exact lifts is followed, a jittery still hand is averaged).
-    ``sigma`` is scaled by the gain of :data:`NOISE_GAINS` that makes the track most likely (a detector
-    that jitters more than its fits say gets its larger error). Robust: frames more than 3 standard deviations (and
-    :data:`OUTLIER_REL`) off the smoothed track count with 10 x their error in a second pass. Gaps are bridged
-    by the motion model, whose uncertainty grows with the gap. The standard error is the smoother's
-    posterior std of log depth (= relative depth error): ``sigma`` for a hand seen in no neighbouring frame.
+    ``uv`` [F, 21, 2] px (NaN = absent). Returns the log RMS distance (log px) of the palm joints
+    :data:`PALM_2D` from their centroid [F], and the residual of the best 2D similarity (shift, rotation, scale)
+    from the previous present frame's palm, as a share of the palm's RMS radius [F] (NaN on the first frame of
+    the track and where absent). A rigid palm moving in depth keeps ``log size + log depth`` (its metric size
+    over the focal length, times its foreshortening) and changes no shape; a palm turning out of the image
+    plane changes both.
     """
-    z, t_s = np.asarray(z, np.float64), np.asarray(t_s, np.float64)
-    sig = np.broadcast_to(np.asarray(sigma, np.float64), z.shape).copy()
-    have = np.flatnonzero(np.isfinite(z) & (z > 0))
-    out, se = np.full(len(z), np.nan), np.full(len(z), np.nan)
+    p = np.asarray(uv, np.float64)[:, list(PALM_2D)]
+    c = p[..., 0] + 1j * p[..., 1]
+    c = c - c.mean(1, keepdims=True)
+    r = np.sqrt(np.mean(np.abs(c) ** 2, 1))  # [F]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        log_size = np.where(np.isfinite(r) & (r > 0), np.log(r), np.nan)
+        unit = c / r[:, None]
+    change = np.full(len(p), np.nan)
+    have = np.flatnonzero(np.isfinite(log_size))
+    for a, b in zip(have[:-1], have[1:], strict=True):  # min over rotations of mean |R a - b|^2 = 2 - 2 |<a, b>|
+        change[b] = np.sqrt(max(2.0 - 2.0 * abs(np.mean(np.conj(unit[a]) * unit[b])), 0.0))
+    return log_size, change
+
+
+def smooth_depths(t_s: np.ndarray, z: np.ndarray, sigma: np.ndarray | float = LONE_SE,
+                  accel: float | None = None, log_size: np.ndarray | None = None,
+                  change: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Smoothed depths [F] of one hand's track and their relative standard errors [F] (Kalman + RTS smoother).
+
+    ``t_s`` frame times (s) [F]; ``z`` per-frame depth (m) [F], or [M, F] for M lifts of the same frames
+    (e.g. two detections), NaN where the hand is absent; ``sigma`` each measurement's relative depth error
+    (scalar or like ``z``). The state is the log depth, its rate and, per lift, the log of the palm's
+    apparent size constant ``c = log depth + log image size`` (:func:`palm_scale`); with ``log_size`` (like
+    ``z``: the palm's log image size, NaN = unused) each frame also measures ``log depth - c`` through the
+    palm's 2D size, which is precise from frame to frame, while the PnP depths fix its level: a hand that
+    keeps its image size keeps its depth. ``c`` walks by :data:`SIZE_WALK` (1/sqrt s) plus, each frame,
+    :data:`SIZE_PER_CHANGE` x the palm's 2D shape ``change`` (like ``z``; a turning hand's foreshortening
+    changes) beyond the change the landmark noise alone makes; the 2D size's
+    own frame-to-frame noise is measured from the track (:data:`SIZE_NOISE_FLOOR` at least, and
+    :data:`SIZE_NOISE_PER_CHANGE` x the frame's ``change``).
+    The log depth moves at constant velocity under white acceleration ``accel`` (1/s^2; None: the value of
+    :data:`ACCELS` under which the track is most likely), ``sigma`` is scaled by the gain of :data:`NOISE_GAINS`
+    that makes the track most likely (both from the PnP depths alone, as without ``log_size``): with the
+    motion and noise fixed, the 2D sizes only add information and the standard error never grows with them.
+    Robust: measurements more than 3 standard deviations (and :data:`OUTLIER_REL`) off the smoothed track count
+    with 10 x their error in a second pass. Gaps are bridged by the motion model, whose uncertainty grows with
+    the gap. The standard error is the posterior std of log depth (= relative depth error): ``sigma`` for a
+    hand seen in no neighbouring frame.
+    """
+    t_s = np.asarray(t_s, np.float64)
+    z = np.atleast_2d(np.asarray(z, np.float64))
+    M, F = z.shape
+    sig = np.broadcast_to(np.asarray(sigma, np.float64), (M, F)).copy()
+    ok = np.isfinite(z) & (z > 0)
+    have = np.flatnonzero(ok.any(0))
+    out, se = np.full(F, np.nan), np.full(F, np.nan)
     if len(have) == 0:
         return out, se
-    x = np.log(z[have])
-    for _ in range(2):
-        tune = len(have) >= MIN_FRAMES_TO_TUNE
+    y = np.where(ok, np.log(np.where(ok, z, 1.0)), np.nan)[:, have]
+    sig = sig[:, have]
+    ys = np.full((M, len(have)), np.nan)
+    sig_s = np.full((M, len(have)), np.inf)
+    walk = np.zeros((M, len(have)))
+    if log_size is not None:
+        ls = np.atleast_2d(np.asarray(log_size, np.float64))[:, have]
+        ch = (np.full(ls.shape, np.nan) if change is None
+              else np.atleast_2d(np.asarray(change, np.float64))[:, have])
+        ys = np.where(np.isfinite(y) & np.isfinite(ls), -ls, np.nan)
+        dt = np.diff(t_s[have], prepend=t_s[have[0]])
+        for j in range(M):
+            on = np.isfinite(ys[j])
+            cj, jit = np.nan_to_num(ch[j], nan=0.0), _jitter(ys[j][on])
+            # a frame's 2D size error: the track's measured jitter, more where the palm's shape jumped
+            sig_s[j] = np.maximum(max(jit, SIZE_NOISE_FLOOR), SIZE_NOISE_PER_CHANGE * cj)
+            # the size constant walks with the shape change beyond what the landmark noise alone makes
+            beyond = np.maximum(cj ** 2 - (jit / SIZE_NOISE_PER_CHANGE) ** 2, 0.0)
+            walk[j] = SIZE_WALK ** 2 * dt + SIZE_PER_CHANGE ** 2 * beyond
+    t = t_s[have]
+    tune = np.isfinite(y).sum() >= MIN_FRAMES_TO_TUNE
+    none = np.full(ys.shape, np.nan)
+    for _ in range(2):  # the motion and the PnP noise are tuned on the PnP depths alone
         grid = [(a, g) for a in ((accel,) if accel is not None else ACCELS if tune else (10.0,))
                 for g in (NOISE_GAINS if tune else (1.0,))]
-        acc, gain = max(grid, key=lambda ag: _rts(t_s[have], x, sig[have] * ag[1], ag[0])[2])
-        m, P, _ = _rts(t_s[have], x, sig[have] * gain, acc)
-        off = np.abs(x - m) > np.maximum(3 * np.sqrt(sig[have] ** 2 + P), OUTLIER_REL)
-        if not off.any():
+        acc, gain = max(grid, key=lambda ag: _kalman(t, y, sig * ag[1], none, sig_s, walk, ag[0])[2])
+        bias = PNP_BIAS if np.isfinite(ys).any() else 0.0
+        m, P, _ = _kalman(t, y, sig * gain, ys, sig_s, walk, acc, bias)
+        j = np.arange(M)
+        if bias:  # a PnP depth measures log depth + its lift's slow error b_j
+            b_m, var_y = m[:, 2 + M + j].T, (P[:, 0, 0][None] + P[:, 2 + M + j, 2 + M + j].T
+                                                + 2 * P[:, 0, 2 + M + j].T)
+        else:
+            b_m, var_y = 0.0, P[:, 0, 0][None]
+        off = np.abs(y - m[:, 0][None] - b_m) > np.maximum(3 * np.sqrt(sig ** 2 + var_y), OUTLIER_REL)
+        var_s = P[:, 0, 0][None] + P[:, 2 + j, 2 + j].T - 2 * P[:, 0, 2 + j].T  # of log depth - c_j
+        off_s = np.abs(ys - (m[:, 0][None] - m[:, 2:2 + M].T)) > np.maximum(3 * np.sqrt(sig_s ** 2 + var_s),
+                                                                           OUTLIER_REL)
+        if not (off.any() or off_s.any()):
             break
-        sig[have[off]] *= 10
-    out[have], se[have] = np.exp(m), np.sqrt(P)
+        sig[off] *= 10
+        sig_s = np.where(off_s, sig_s * 10, sig_s)
+    out[have], se[have] = np.exp(m[:, 0]), np.sqrt(np.maximum(P[:, 0, 0], 0.0))
     return out, se
 
 
-def _rts(t: np.ndarray, x: np.ndarray, sig: np.ndarray, accel: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Constant-velocity Kalman filter + RTS smoother of measurements ``x`` [N] at times ``t`` with std
-    ``sig`` [N]: smoothed means [N] and variances [N] of the position, and the log likelihood of ``x``."""
-    n = len(x)
-    ms, Ps = np.zeros((n, 2)), np.zeros((n, 2, 2))
-    mp, Pp = np.zeros((n, 2)), np.zeros((n, 2, 2))
-    Fs = np.zeros((n, 2, 2))
-    m, P = np.array([x[0], 0.0]), np.diag([sig[0] ** 2 * 100, 1.0])  # velocity prior: 1/s (a hand's pace)
+def _jitter(x: np.ndarray) -> float:
+    """Robust std of the frame-to-frame noise of a sequence [N]: 1.4826 median |2nd difference| / sqrt 6."""
+    x = np.asarray(x, np.float64)
+    return float(1.4826 * np.median(np.abs(np.diff(x, 2))) / np.sqrt(6)) if len(x) >= 3 else 0.0
+
+
+def _kalman(t: np.ndarray, y: np.ndarray, sig: np.ndarray, ys: np.ndarray, sig_s: np.ndarray, walk: np.ndarray,
+            accel: float, bias: float = 0.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """Kalman filter + RTS smoother of the log depth at times ``t`` [N].
+
+    State: [log depth, rate, c_1..c_M] and, with ``bias`` > 0, b_1..b_M: each lift's slowly varying PnP error
+    (log), a mean-reverting process of std ``bias`` and time constant :data:`PNP_BIAS_S`. ``y`` [M, N]
+    log-depth measurements (of log depth + b_j) with std ``sig`` (NaN = none); ``ys`` [M, N] measurements of
+    ``log depth - c_j`` (minus the palm's log image size) with std ``sig_s``; ``walk`` [M, N] the variance
+    ``c_j`` gains before each frame. Returns smoothed means [N, D], covariances [N, D, D] and the log
+    likelihood of the measurements after the first frame.
+    """
+    M, n = y.shape
+    nb = M if bias > 0 else 0
+    d = 2 + M + nb
+    ms, Ps, mp, Pp = np.zeros((n, d)), np.zeros((n, d, d)), np.zeros((n, d)), np.zeros((n, d, d))
+    Fs = np.zeros((n, d, d))
+    x0 = y[:, 0][np.isfinite(y[:, 0])]
+    s0 = sig[:, 0][np.isfinite(y[:, 0])]
+    c0 = [float(np.nanmedian(y[j] - ys[j])) if np.isfinite(y[j] - ys[j]).any() else 0.0 for j in range(M)]
+    m = np.r_[float(x0.mean()) if len(x0) else float(np.nanmean(y)), 0.0, c0, np.zeros(nb)]
+    P = np.diag(np.r_[(float(s0.min()) if len(s0) else LONE_SE) ** 2 * 100, 1.0, np.ones(M), np.full(nb, bias ** 2)])
     ll = 0.0
+    cs, bs = np.arange(2, 2 + M), np.arange(2 + M, d)
     for k in range(n):
         dt = t[k] - t[k - 1] if k else 0.0
-        F = np.array([[1.0, dt], [0.0, 1.0]])
-        Q = accel ** 2 * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
-        m, P = F @ m, F @ P @ F.T + Q
-        mp[k], Pp[k], Fs[k] = m, P, F
-        S = P[0, 0] + sig[k] ** 2
-        if k:
-            ll -= 0.5 * (np.log(S) + (x[k] - m[0]) ** 2 / S)
-        G = P[:, 0] / S
-        m = m + G * (x[k] - m[0])
-        P = P - np.outer(G, P[0])
+        Fm = np.eye(d)
+        Fm[0, 1] = dt
+        Q = np.zeros((d, d))
+        Q[:2, :2] = accel ** 2 * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+        Q[cs, cs] = walk[:, k] if k else 0.0
+        if nb:
+            rho = np.exp(-dt / PNP_BIAS_S)
+            Fm[bs, bs] = rho
+            Q[bs, bs] = bias ** 2 * (1 - rho ** 2)
+        m, P = Fm @ m, Fm @ P @ Fm.T + Q
+        mp[k], Pp[k], Fs[k] = m, P, Fm
+        for j in range(M):  # sequential scalar updates: the PnP depth, then the palm's 2D size
+            for val, sd, other, sign in ((y[j, k], sig[j, k], bs[j] if nb else -1, 1.0),
+                                         (ys[j, k], sig_s[j, k], cs[j], -1.0)):
+                if not np.isfinite(val):
+                    continue
+                Hr = np.zeros(d)
+                Hr[0] = 1.0
+                if other >= 0:
+                    Hr[other] = sign
+                PH = P @ Hr
+                S = Hr @ PH + sd ** 2
+                innov = val - Hr @ m
+                if k:
+                    ll -= 0.5 * (np.log(S) + innov ** 2 / S)
+                G = PH / S
+                m = m + G * innov
+                P = P - np.outer(G, PH)
         ms[k], Ps[k] = m, P
     for k in range(n - 2, -1, -1):
-        C = Ps[k] @ Fs[k + 1].T @ np.linalg.inv(Pp[k + 1])
+        C = np.linalg.solve(Pp[k + 1], Fs[k + 1] @ Ps[k]).T
         ms[k] = ms[k] + C @ (ms[k + 1] - mp[k + 1])
         Ps[k] = Ps[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.T
-    return ms[:, 0], np.maximum(Ps[:, 0, 0], 0.0), float(ll)
+    return ms, Ps, float(ll)
 
 
 def constant_size(local_xyz: np.ndarray) -> np.ndarray:
@@ -313,7 +442,8 @@ def _lift_all(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np.n
 
 
 def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np.ndarray, t_s: np.ndarray,
-                smooth: bool = True, also: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> HandTrack:
+                smooth: bool = True, also: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                use_2d: bool = True) -> HandTrack:
     """Lift, smooth and score both hands over a clip.
 
     ``uv`` [F, 2, 21, 2] px, ``local_xyz`` [F, 2, 21, 3] m (hand-centred), ``scores`` [F, 2] (NaN = absent),
@@ -324,6 +454,8 @@ def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np
     that fits better, rescaled to the fused depth. Two detections of one image err largely independently (on
     02_cups the mask stage's and the full-resolution video mode's palm depths differ by 8 % (median), about
     sqrt 2 x either's scatter about the track), so the fused depth is surer than either.
+    ``use_2d``: the palms' 2D image sizes also measure the depth change between frames (:func:`smooth_depths`
+    ``log_size``); False: the PnP depths alone (the smoother before 2026-12-22).
     """
     F = len(uv)
     sets = [(uv, local_xyz, scores)] + ([also] if also is not None else [])
@@ -342,8 +474,8 @@ def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np
         if not present.any():
             continue
         sig = np.maximum(np.nan_to_num(fits[:, h], nan=LONE_SE), SIGMA_FLOOR)
-        zs, se = _smooth_sets(t_s, [lf[0][:, h] for lf in lifts], [lf[1][:, h] for lf in lifts]) if smooth \
-            else (z, sig)
+        zs, se = _smooth_sets(t_s, [lf[0][:, h] for lf in lifts], [lf[1][:, h] for lf in lifts],
+                              [st[0][:, h] for st in sets] if use_2d else None) if smooth else (z, sig)
         jump = np.abs(z / zs - 1)
         if smooth:
             joints[:, h] = raw[:, h] * (zs / z)[:, None, None]  # about the camera centre: projections unchanged
@@ -361,21 +493,19 @@ def track_hands(uv: np.ndarray, local_xyz: np.ndarray, scores: np.ndarray, K: np
     return HandTrack(joints, conf, raw, fits, info)
 
 
-def _smooth_sets(t_s: np.ndarray, joints: list[np.ndarray], fits: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _smooth_sets(t_s: np.ndarray, joints: list[np.ndarray], fits: list[np.ndarray], uv: list[np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`smooth_depths` of one hand's palm depth from one or more lifts of the same frames (``joints``
-    [F, 21, 3] each, ``fits`` [F] each: every lift is a measurement at its frame's time): smoothed depths [F]
-    and relative standard errors [F], NaN on frames no lift has."""
-    F = len(t_s)
-    z = np.concatenate([j[:, list(PALM), 2].mean(1) for j in joints])
-    sig = np.concatenate([np.maximum(np.nan_to_num(f, nan=LONE_SE), SIGMA_FLOOR) for f in fits])
-    t = np.tile(np.asarray(t_s, np.float64), len(joints))
-    order = np.argsort(t, kind="stable")
-    zs_all, se_all = smooth_depths(t[order], z[order], sig[order])
-    zs, se = np.full(F, np.nan), np.full(F, np.nan)
-    for pos, i in enumerate(order):  # the measurements of one frame share one posterior (no time between them)
-        if np.isfinite(zs_all[pos]):
-            zs[i % F], se[i % F] = zs_all[pos], se_all[pos]
-    return zs, se
+    [F, 21, 3] each, ``fits`` [F] each, ``uv`` [F, 21, 2] each: their 2D landmarks, whose palm size
+    (:func:`palm_scale`) measures the depth change from frame to frame; None: the PnP depths alone): smoothed
+    depths [F] and relative standard errors [F], NaN on frames no lift has."""
+    z = np.stack([j[:, list(PALM), 2].mean(1) for j in joints])
+    sig = np.stack([np.maximum(np.nan_to_num(f, nan=LONE_SE), SIGMA_FLOOR) for f in fits])
+    if uv is None:
+        return smooth_depths(t_s, z, sig)
+    lift_ok = [np.where(np.isfinite(j[:, 0, 0])[:, None, None], u, np.nan) for j, u in zip(joints, uv, strict=True)]
+    ls, ch = (np.stack(a) for a in zip(*(palm_scale(u) for u in lift_ok), strict=True))
+    return smooth_depths(t_s, z, sig, log_size=ls, change=ch)
 
 
 # -- densify: capsules around the bones ---------------------------------------------------------------

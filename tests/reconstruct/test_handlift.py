@@ -464,3 +464,84 @@ def test_reconstruct_cli_fuses_the_mask_folder_landmarks_with_a_second_detection
     hand_frames = [k for k in range(F) if np.isin(s.gt.masks("cam0", k), [1, 2]).sum() >= 30]
     with_points = [k for k in hand_frames if np.isin(scan.points(k).labels, [1, 2]).any()]
     assert len(with_points) >= 0.95 * len(hand_frames), (len(with_points), len(hand_frames))
+
+
+def _hand_at(clip_path, z_of_t, fps: float = 30.0, frames: int = 90, seed: int = 0):
+    """A GT hand shape at depth ``z_of_t(t)`` (m, palm centre) without turning: 2D landmarks with 0.15 px of
+    white noise, world landmarks with a slow per-joint shape error (4 mm, 1 s period: a PnP depth that wanders
+    while the 2D palm keeps its size) and 1 mm of white noise. Returns t [F], uv, local xyz, scores, K."""
+    s = Session.read(clip_path)
+    K = s.camera("cam0").intrinsics
+    J = _true_joints(s)
+    hand = J[np.flatnonzero(np.isfinite(J[:, 1, 0, 0]))[0], 1]
+    base = hand - hand[list(handlift.PALM)].mean(0)
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / fps
+    phase = rng.uniform(0, 2 * np.pi, (21, 3))
+    uv, loc = np.full((frames, 2, 21, 2), np.nan), np.full((frames, 2, 21, 3), np.nan)
+    sc = np.full((frames, 2), np.nan)
+    for k in range(frames):
+        p = (base + [0.0, 0.0, z_of_t(t[k])]) @ K.T
+        uv[k, 1] = p[:, :2] / p[:, 2:] + rng.normal(0, 0.15, (21, 2))
+        loc[k, 1] = base + 0.004 * np.sin(2 * np.pi * t[k] + phase) + rng.normal(0, 0.001, (21, 3))
+        sc[k, 1] = 0.9
+    return t, uv, loc, sc, K
+
+
+def test_a_still_hand_keeps_a_still_depth(clip):
+    """The palm's 2D size pins the depth change between frames: a hand that keeps its image keeps its depth,
+    where the PnP depths alone wander with the world landmarks' shape errors."""
+    spans = {True: [], False: []}
+    for seed in range(3):
+        t, uv, loc, sc, K = _hand_at(clip, lambda t: 0.4, seed=seed)
+        for use in (True, False):
+            z = handlift.track_hands(uv, loc, sc, K, t, use_2d=use).joints[:, 1][:, list(handlift.PALM), 2].mean(1)
+            spans[use].append(np.ptp(z) / 0.4)
+    new, old = np.median(spans[True]), np.median(spans[False])
+    assert old > 0.05, spans  # the PnP-only smoother's depth spans 5+ % of a still hand's distance ...
+    assert new < 0.05 and new < 0.85 * old, spans  # ... the 2D size keeps it stiller
+    # the default path uses the 2D size
+    t, uv, loc, sc, K = _hand_at(clip, lambda t: 0.4, seed=0)
+    z = handlift.track_hands(uv, loc, sc, K, t).joints[:, 1][:, list(handlift.PALM), 2].mean(1)
+    assert np.ptp(z) / 0.4 == pytest.approx(spans[True][0])
+
+
+def test_a_hand_moving_in_depth_is_followed_without_lag(clip):
+    for seed in range(2):
+        t, uv, loc, sc, K = _hand_at(clip, lambda t: 0.35 + 0.1 * t, seed=seed)  # 10 cm/s away from the camera
+        true = 0.35 + 0.1 * t
+        tr = handlift.track_hands(uv, loc, sc, K, t)
+        z = tr.joints[:, 1][:, list(handlift.PALM), 2].mean(1)
+        assert np.max(np.abs(z / true - 1)) < 0.05, seed
+        assert np.polyfit(t, z, 1)[0] == pytest.approx(0.1, rel=0.15)  # the pace, not a lagging average
+        assert (tr.confidence[:, 1] > 0.5).all()
+
+
+def test_palm_scale_measures_size_and_shape_change():
+    rng = np.random.default_rng(3)
+    uv = rng.uniform(100, 200, (1, 21, 2))
+    c = uv[0].mean(0)
+    rot = np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])
+    frames = np.stack([uv[0], (uv[0] - c) @ rot.T * 1.25 + c + 7, (uv[0] - c) * [1.0, 0.7] + c,
+                       np.full((21, 2), np.nan), uv[0]])
+    ls, ch = handlift.palm_scale(frames)
+    assert ls[1] - ls[0] == pytest.approx(np.log(1.25))  # a similarity: the size, no shape change
+    assert np.isnan(ch[0]) and ch[1] == pytest.approx(0.0, abs=1e-9)
+    assert ch[2] > 0.05  # squashed: the palm turned out of the image plane
+    assert np.isnan(ls[3]) and np.isnan(ch[3]) and np.isfinite(ch[4])  # absent frame skipped
+
+
+def test_smoother_with_2d_sizes_never_raises_the_error_without_its_pnp_bias():
+    """With the PnP bias off, the 2D sizes only add measurements: the standard error cannot grow."""
+    t = np.arange(40) / 30.0
+    rng = np.random.default_rng(1)
+    z = 0.5 * np.exp(rng.normal(0, 0.03, 40))
+    ls = np.log(40.0) + rng.normal(0, 0.01, 40)
+    old = handlift.PNP_BIAS
+    try:
+        handlift.PNP_BIAS = 0.0
+        _, se0 = handlift.smooth_depths(t, z, 0.03)
+        _, se1 = handlift.smooth_depths(t, z, 0.03, log_size=ls, change=np.full(40, 0.01))
+    finally:
+        handlift.PNP_BIAS = old
+    assert (se1 <= se0 + 1e-12).all() and np.median(se1) < 0.8 * np.median(se0)
