@@ -10,7 +10,9 @@
 3. over the clip, per hand (left/right identities from the mask stage or the detector), the hand's depth
    (palm centre) is smoothed by a robust constant-velocity Kalman + RTS smoother on log depth
    (:func:`smooth_depths`; its acceleration and noise gain chosen by the track's likelihood, each frame's
-   error from its fit, outlier frames down-weighted, gaps bridged); the joints are rescaled about the camera
+   error from its fit, outlier frames down-weighted, gaps bridged) whose measurements are the PnP depths and
+   the palm's 2D image size (:func:`palm_scale`: precise from frame to frame, so a hand that keeps its image
+   keeps its depth, while the PnP depths fix the level); the joints are rescaled about the camera
    centre, which changes their depth and never their projection;
 4. densified onto a hand surface: capsules around the 20 bones (radii :data:`BONE_RADIUS_M`), intersected
    analytically with each pixel's ray inside each bone's projected box (:func:`render_capsules`; the slow
@@ -22,8 +24,9 @@ Confidence of a hand in a frame (the same on all its pixels, 0 elsewhere; :func:
 ``fit`` the robust fit's reprojection RMSE on its inlier joints over the hand's pixel size (how well the 3D
 hand shape explains the 2D landmarks: MediaPipe reaches 3-7 % on the shared real clips, garbage 20 % and
 more), ``se x depth`` the smoother's standard error of the hand's depth in metres (each frame's relative error
-= its fit, at least 1 %, times the noise gain the track's scatter calls for; shrinking with the neighbouring
-frames that agree). 0.5 is reached at a ~3.5 cm depth standard error with a perfect fit, ~2.5 cm with a 6 % fit.
+= its fit, at least 1 %, times the noise gain the track's scatter calls for, plus a slow PnP error of
+:data:`PNP_BIAS`; shrinking with the neighbouring frames and 2D palm sizes that agree). 0.5 is reached at
+a ~3.5 cm depth standard error with a perfect fit, ~2.5 cm with a 6 % fit.
 """
 
 from __future__ import annotations

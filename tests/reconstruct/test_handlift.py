@@ -531,17 +531,13 @@ def test_palm_scale_measures_size_and_shape_change():
     assert np.isnan(ls[3]) and np.isnan(ch[3]) and np.isfinite(ch[4])  # absent frame skipped
 
 
-def test_smoother_with_2d_sizes_never_raises_the_error_without_its_pnp_bias():
+def test_smoother_with_2d_sizes_never_raises_the_error_without_its_pnp_bias(monkeypatch):
     """With the PnP bias off, the 2D sizes only add measurements: the standard error cannot grow."""
     t = np.arange(40) / 30.0
     rng = np.random.default_rng(1)
     z = 0.5 * np.exp(rng.normal(0, 0.03, 40))
     ls = np.log(40.0) + rng.normal(0, 0.01, 40)
-    old = handlift.PNP_BIAS
-    try:
-        handlift.PNP_BIAS = 0.0
-        _, se0 = handlift.smooth_depths(t, z, 0.03)
-        _, se1 = handlift.smooth_depths(t, z, 0.03, log_size=ls, change=np.full(40, 0.01))
-    finally:
-        handlift.PNP_BIAS = old
+    monkeypatch.setattr(handlift, "PNP_BIAS", 0.0)
+    _, se0 = handlift.smooth_depths(t, z, 0.03)
+    _, se1 = handlift.smooth_depths(t, z, 0.03, log_size=ls, change=np.full(40, 0.01))
     assert (se1 <= se0 + 1e-12).all() and np.median(se1) < 0.8 * np.median(se0)
