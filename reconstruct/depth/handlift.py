@@ -89,7 +89,7 @@ SIZE_PER_CHANGE = 1.0
 #: std and time constant (s) (MediaPipe's 3D hand shape errs for many frames at a time, and with it the PnP
 #: depth, while its 2D palm stays consistent). Larger lets a still hand follow its 2D size more closely but
 #: raises every standard error: on the shared real clips 0 / 0.015 / 0.03 give the still hand of 03_blocks a
-#: depth range of +28 / +26 / +23 % (the PnP-only smoother: +43 %) and 02_cups 159 / 155 / 139 of 189 frames
+#: depth range of +26 / +23 / +21 % (the PnP-only smoother: +43 %) and 02_cups 159 / 155 / 139 of 189 frames
 #: with confident hand points (PnP only: 156)
 PNP_BIAS = 0.015
 PNP_BIAS_S = 1.0
