@@ -325,7 +325,9 @@ def _pose_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
 
 def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
     if src in ("rig-mvs", "video-mvs"):
-        return {"sweep": as_dict(cfg.depth.sweep), "max_size": cfg.depth.max_size}
+        return {"sweep": as_dict(cfg.depth.sweep), "max_size": cfg.depth.max_size,
+                **({"hands": {"hand_lift": "metric factor", "min_confidence": cfg.depth.fit.hand_min_confidence}}
+                   if src == "video-mvs" else {})}
     if src == "learned":
         return {"learned": as_dict(cfg.depth.learned), "fit": as_dict(cfg.depth.fit)}
     if src == "import":
@@ -493,6 +495,10 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     w.save()
     if src == "hand-lift":
         info["hand_lift"] = {k: v for k, v in hand_info.items() if k != "track"}
+    if src == "video-mvs":  # the hands from hand-lift, in SfM's units by the clip's metric factor
+        from hoicap.reconstruct.depth.handscale import scale_hands
+
+        info["hand_scale"] = scale_hands(session, camera, sel, w, labels, cfg.depth.fit)
     return {**info, "valid_fraction_mean": round(float(np.mean(valid)), 4) if valid else 0.0,
             "confidence_mean": round(float(np.mean(confs)), 4) if confs else 0.0}
 
@@ -573,6 +579,8 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
     rng = np.random.default_rng(cfg.points.seed)
     counts, dropped, rejected = [], 0, 0
     views = _other_views(session, camera, sel, scan.cam_from_world) if consistency == "views" else None
+    lifted_hands = bool(scan.stages["depth"].info.get("hand_scale", {}).get("applied")) if "depth" in scan.stages \
+        else False
     for k, i in enumerate(progress(sel, "points", total=len(sel))):
         T = scan.cam_from_world[k]
         dc = scan.depth(k)
@@ -591,6 +599,8 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
                 others = [(*dj, scan.cam_from_world[j], K) for j in range(max(0, k - n), min(len(sel), k + n + 1))
                           if j != k and (dj := scan.depth(j)) is not None]
             keep = consistent_pixels(dc[0], dc[1], T, K, others, cfg.points, require_seen=views is None)
+            if lifted_hands and lab is not None:  # hand-lift's hands move: checked by the lift, not the frames
+                keep |= np.isin(lab, list(HAND_LABELS))
             rejected += int((~keep & (dc[1] >= cfg.points.min_confidence) & np.isfinite(dc[0])).sum())
         cloud, info = frame_points(session.rgb(camera, i), dc[0], dc[1], lab, K, T, cfg.points, dist, keep=keep,
                                    rng=rng)
