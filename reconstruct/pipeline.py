@@ -326,8 +326,7 @@ def _pose_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
 def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
     if src in ("rig-mvs", "video-mvs"):
         return {"sweep": as_dict(cfg.depth.sweep), "max_size": cfg.depth.max_size,
-                **({"hands": {"hand_lift": "metric factor", "min_confidence": cfg.depth.fit.hand_min_confidence}}
-                   if src == "video-mvs" else {})}
+                **({"hands": _hand_scale_cfg(cfg)} if src == "video-mvs" else {})}
     if src == "learned":
         return {"learned": as_dict(cfg.depth.learned), "fit": as_dict(cfg.depth.fit)}
     if src == "import":
@@ -336,6 +335,15 @@ def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
         return {"objects": cfg.depth.objects, **({"table": as_dict(cfg.depth.table)} if cfg.depth.objects == "table"
                                                  else {})}
     return {}
+
+
+def _hand_scale_cfg(cfg: ReconstructConfig) -> dict[str, Any]:
+    """video-mvs: how the hands get hand-lift's depth in SfM's units (:mod:`hoicap.reconstruct.depth.handscale`)."""
+    from hoicap.reconstruct.depth import handscale as hs
+
+    return {"hand_lift": "metric factor", "min_confidence": cfg.depth.fit.hand_min_confidence,
+            "min_clues": hs.MIN_CLUES, "window": hs.WINDOW, "still_rms_m": hs.STILL_RMS_M,
+            "scale_se_half": hs.SCALE_SE_HALF}
 
 
 def _depth_inputs(cfg: ReconstructConfig, src: str) -> Any:

@@ -11,7 +11,7 @@ the robust scale of the metric fit (:func:`hoicap.reconstruct.depth.metric_fit.f
 weighted median of metric / MVS depth, each clue one observation), with its relative standard error ``se``.
 
 With ``m``, the hand pixels get hand-lift's depth divided by ``m`` and the confidence
-``c_lift x 2^-(se / SCALE_SE_HALF)^2`` (a factor known to 10 % halves it, to 4.5 % costs 13 %), MVS keeps
+``c_lift x 2^-(se / SCALE_SE_HALF)^2`` (a factor known to 15 % halves it, to 4.7 % costs 6 %), MVS keeps
 the rest. With fewer than :data:`MIN_CLUES` clues no scale is invented: the depth stays video-MVS's, and one
 warning says why.
 """
@@ -49,9 +49,10 @@ WINDOW = 5
 WINDOW_STEP = 2
 STILL_RMS_M = 0.008
 WINDOW_MAX_SE = 0.15
-#: a relative standard error of the factor of this size halves the hands' confidence (hand-lift's own size prior
-#: is off by a few % per hand: MediaPipe cannot see a hand's true size)
-SCALE_SE_HALF = 0.1
+#: a relative standard error of the factor of this size halves the hands' confidence. MediaPipe's hand-size prior
+#: (off by 3-5 % per hand, not in hand-lift's confidence) cancels in SfM's units, as m is measured on the same
+#: hands: the factor's error takes its place, so an se within that band costs little (4.7 %: 6 %), 15 % halves
+SCALE_SE_HALF = 0.15
 
 
 @dataclass(frozen=True)
