@@ -141,9 +141,13 @@ def test_reconstruct_cli_moving_camera_gives_hand_points_in_gt_metres(tmp_path):
 
     res = evaluate_scan(scan, s, min_confidence=0.5)
     m_true = res["ate"]["scale"]  # GT metres per scan unit (the similarity alignment of the poses)
-    assert info["applied"] and abs(info["metres_per_unit"] / m_true - 1) < 0.08, (info, m_true)
-    assert info["clues_kept"] >= hs.MIN_CLUES and 0 < info["confidence_factor"] <= 1
-    assert res["chamfer_mean_m"]["right_hand"] < 0.02, res["chamfer_mean_m"]
+    assert info["applied"] and info["clues_kept"] >= hs.MIN_CLUES and 0 < info["confidence_factor"] <= 1
+    m_err = abs(info["metres_per_unit"] / m_true - 1)
+    assert m_err < 2 * info["relative_se"] and info["relative_se"] < 0.1, (info, m_true)  # an honest se
+    # the factor's own error moves the hand along its rays by m_err x its depth; beyond that, as hand-lift on a
+    # static camera (its points lie within ~6 mm of the GT surface, docs/reconstruct.md)
+    z = info["hand_lift"]["hands"]["right"]["depth_median_m"]
+    assert res["chamfer_mean_m"]["right_hand"] < 0.008 + m_err * z, (res["chamfer_mean_m"], m_err)
     visible = _hand_frames(s)
     with_hand = [k for k in visible if np.isin(scan.points(k).labels, [1, 2]).any()]
     assert len(with_hand) >= 0.95 * len(visible), (len(with_hand), len(visible))
