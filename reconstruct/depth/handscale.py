@@ -204,10 +204,15 @@ def scale_hands(session: Any, camera: str, frames: list[int], writer: Any, label
                     "masks and %s", e)
         return {"applied": False, "why": f"no hand landmarks: {e}"}
     names = writer.doc.frame_names
+    if not any(len(sp[0]) for sp in sparse):  # a video without hands: nothing to say beyond the info
+        log.info("video-mvs: no hand lifted in any frame; the depth stays video-MVS's")
+        return {"applied": False, "metres_per_unit": None, "why": "no hand lifted in any frame",
+                "hand_lift": {k: v for k, v in hand_info.items() if k != "track"}}
 
-    def read(k: int) -> tuple[np.ndarray, np.ndarray]:
+    def read(k: int) -> Frame:  # the frame's video-MVS depth as written
         d = hio.depth_from_png(hio.read_gray(writer.folder("depth") / f"{names[k]}.png"))
         return d, hio.confidence_from_png(hio.read_gray(writer.folder("confidence") / f"{names[k]}.png"))
+
     def lifted(k: int) -> Frame:
         return _dense(sparse[k], (H, W))
     track = hand_info["track"]

@@ -116,6 +116,34 @@ def test_fused_frame_takes_the_hands_from_the_lift_and_the_rest_from_mvs():
     assert (d[lab != 1] == 2.0).all() and (c[lab != 1] == np.float32(0.7)).all()
 
 
+def test_a_video_without_hands_keeps_its_depth_without_a_warning(tmp_path, caplog):
+    """No hand in the frames (MediaPipe runs and finds none): the MVS maps stay as written, the record says why,
+    and nothing is worth a warning."""
+    from hoicap.formats.scan import ScanWriter
+    from hoicap.reconstruct.labels import NoLabels
+
+    from .helpers import write_session
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (60, 80, 3), dtype=np.uint8) for _ in range(3)]
+    K = np.array([[80.0, 0, 40], [0, 80.0, 30], [0, 0, 1]])
+    s = Session.read(write_session(tmp_path / "session", frames, K))
+    w = ScanWriter.create(tmp_path / "scan", K=K, image_size=(80, 60), frame_names=["0", "1", "2"],
+                          timestamps_ns=s.timestamps_ns("cam0"), input={}, camera="cam0")
+    w.set_poses(np.stack([_pose(0.0, np.array([0.1 * k, 0, 0])) for k in range(3)]))
+    for k in range(3):
+        w.write_depth(k, np.full((60, 80), 2.0, np.float32), np.full((60, 80), 0.9, np.float32))
+    with caplog.at_level(logging.WARNING, logger="hoicap"):
+        info = hs.scale_hands(s, "cam0", [0, 1, 2], w, NoLabels(), MetricFitConfig())
+    assert not info["applied"] and info["metres_per_unit"] is None
+    if "no hand landmarks" in info["why"]:  # MediaPipe cannot run here: that one is said
+        assert len(caplog.records) == 1
+    else:
+        assert info["why"] == "no hand lifted in any frame" and not caplog.records
+    d, c = Scan.read(tmp_path / "scan").depth(1)
+    assert (d == 2.0).all() and np.allclose(c, 0.9, atol=0.003)
+
+
 def _hand_frames(s: Session) -> list[int]:
     return [k for k in range(s.num_frames("cam0")) if np.isin(s.gt.masks("cam0", k), [1, 2]).sum() >= 30]
 
