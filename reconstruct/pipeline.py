@@ -337,7 +337,8 @@ def _pose_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
 
 def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
     if src in ("rig-mvs", "video-mvs"):
-        return {"sweep": as_dict(cfg.depth.sweep), "max_size": cfg.depth.max_size}
+        return {"sweep": as_dict(cfg.depth.sweep), "max_size": cfg.depth.max_size,
+                **({"hands": _hand_scale_cfg(cfg)} if src == "video-mvs" else {})}
     if src == "learned":
         return {"learned": as_dict(cfg.depth.learned), "fit": as_dict(cfg.depth.fit)}
     if src == "import":
@@ -346,6 +347,15 @@ def _depth_cfg(cfg: ReconstructConfig, src: str) -> dict[str, Any]:
         return {"objects": cfg.depth.objects, **({"table": as_dict(cfg.depth.table)} if cfg.depth.objects == "table"
                                                  else {})}
     return {}
+
+
+def _hand_scale_cfg(cfg: ReconstructConfig) -> dict[str, Any]:
+    """video-mvs: how the hands get hand-lift's depth in SfM's units (:mod:`hoicap.reconstruct.depth.handscale`)."""
+    from hoicap.reconstruct.depth import handscale as hs
+
+    return {"hand_lift": "metric factor", "min_confidence": cfg.depth.fit.hand_min_confidence,
+            "min_clues": hs.MIN_CLUES, "window": hs.WINDOW, "still_rms_m": hs.STILL_RMS_M,
+            "scale_se_half": hs.SCALE_SE_HALF}
 
 
 def _depth_inputs(cfg: ReconstructConfig, src: str) -> Any:
@@ -505,6 +515,10 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     w.save()
     if src == "hand-lift":
         info["hand_lift"] = {k: v for k, v in hand_info.items() if k != "track"}
+    if src == "video-mvs":  # the hands from hand-lift, in SfM's units by the clip's metric factor
+        from hoicap.reconstruct.depth.handscale import scale_hands
+
+        info["hand_scale"] = scale_hands(session, camera, sel, w, labels, cfg.depth.fit)
     return {**info, "valid_fraction_mean": round(float(np.mean(valid)), 4) if valid else 0.0,
             "confidence_mean": round(float(np.mean(confs)), 4) if confs else 0.0}
 
@@ -585,6 +599,8 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
     rng = np.random.default_rng(cfg.points.seed)
     counts, dropped, rejected = [], 0, 0
     views = _other_views(session, camera, sel, scan.cam_from_world) if consistency == "views" else None
+    lifted_hands = bool(scan.stages["depth"].info.get("hand_scale", {}).get("applied")) if "depth" in scan.stages \
+        else False
     for k, i in enumerate(progress(sel, "points", total=len(sel))):
         T = scan.cam_from_world[k]
         dc = scan.depth(k)
@@ -603,6 +619,8 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
                 others = [(*dj, scan.cam_from_world[j], K) for j in range(max(0, k - n), min(len(sel), k + n + 1))
                           if j != k and (dj := scan.depth(j)) is not None]
             keep = consistent_pixels(dc[0], dc[1], T, K, others, cfg.points, require_seen=views is None)
+            if lifted_hands and lab is not None:  # hand-lift's hands move: checked by the lift, not the frames
+                keep |= np.isin(lab, list(HAND_LABELS))
             rejected += int((~keep & (dc[1] >= cfg.points.min_confidence) & np.isfinite(dc[0])).sum())
         cloud, info = frame_points(session.rgb(camera, i), dc[0], dc[1], lab, K, T, cfg.points, dist, keep=keep,
                                    rng=rng)
