@@ -437,7 +437,7 @@ def _need_K(K: np.ndarray | None, session: Session, camera: str) -> np.ndarray:
 
 def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], w: ScanWriter,
                labels: LabelSource) -> dict[str, Any]:
-    from hoicap.reconstruct.depth.resized import ResizedSession, scale_K, to_frame_size
+    from hoicap.reconstruct.depth.resized import ResizedSession, to_frame_size
 
     W, H = w.doc.image_size
     # image-based depth on the images resized to depth.max_size (0 = full resolution), brought back to W x H
@@ -461,21 +461,7 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
 
         it = sensor_depth(session, camera, sel)
     elif src in ("rig-mvs", "video-mvs"):
-        from hoicap.reconstruct.depth.sweep import mvs_region, rig_mvs, video_mvs
-
-        def regions(k: int) -> np.ndarray | None:  # MVS only where the points stage keeps points
-            lab = labels.labels_for_frame(k)
-            if lab is not None and lab.shape != (small.height, small.width):  # label maps at the depth size
-                import cv2
-
-                lab = cv2.resize(lab, (small.width, small.height), interpolation=cv2.INTER_NEAREST)
-            return mvs_region(lab, cfg.depth.sweep)
-        if src == "rig-mvs":
-            it = rig_mvs(view, camera, sel, cfg.depth.sweep, regions)  # type: ignore[arg-type]
-        else:
-            K_small = scale_K(np.asarray(w.doc.K), small.width / W, small.height / H)
-            it = video_mvs(view, camera, sel, w.cam_from_world, K_small, cfg.depth.sweep,  # type: ignore[arg-type]
-                           _sfm_depth_ranges(w.root / "sfm" / "model", w.cam_from_world), regions)
+        it = _mvs_depth(src, cfg, view, camera, sel, w, labels)
     elif src == "hand-lift":
         from hoicap.reconstruct.depth.handlift import hand_lift_depth
 
@@ -521,6 +507,30 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
         info["hand_scale"] = scale_hands(session, camera, sel, w, labels, cfg.depth.fit)
     return {**info, "valid_fraction_mean": round(float(np.mean(valid)), 4) if valid else 0.0,
             "confidence_mean": round(float(np.mean(confs)), 4) if confs else 0.0}
+
+
+def _mvs_depth(src: str, cfg: ReconstructConfig, view: Any, camera: str, sel: list[int], w: ScanWriter,
+               labels: LabelSource) -> Any:
+    """Rig-MVS or video-MVS depth and confidence per frame, at ``view``'s (resized) image size, computed only
+    where the points stage keeps points (``depth.sweep.region``)."""
+    from hoicap.reconstruct.depth.resized import scale_K
+    from hoicap.reconstruct.depth.sweep import mvs_region, rig_mvs, video_mvs
+
+    small = view.camera(camera)
+    W, H = w.doc.image_size
+
+    def regions(k: int) -> np.ndarray | None:  # MVS only where the points stage keeps points
+        lab = labels.labels_for_frame(k)
+        if lab is not None and lab.shape != (small.height, small.width):  # label maps at the depth size
+            import cv2
+
+            lab = cv2.resize(lab, (small.width, small.height), interpolation=cv2.INTER_NEAREST)
+        return mvs_region(lab, cfg.depth.sweep)
+    if src == "rig-mvs":
+        return rig_mvs(view, camera, sel, cfg.depth.sweep, regions)
+    K_small = scale_K(np.asarray(w.doc.K), small.width / W, small.height / H)
+    return video_mvs(view, camera, sel, w.cam_from_world, K_small, cfg.depth.sweep,
+                     _sfm_depth_ranges(w.root / "sfm" / "model", w.cam_from_world), regions)
 
 
 def _sfm_depth_ranges(model: Path, cam_from_world: np.ndarray) -> list[tuple[float, float] | None] | None:
