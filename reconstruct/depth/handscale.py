@@ -3,12 +3,17 @@
 SfM of one RGB video has an arbitrary scale, video-MVS gives depth only to what is still relative to the scene
 (a moving hand gets low confidence), and hand-lift (:mod:`hoicap.reconstruct.depth.handlift`) gives metric
 camera-frame hand depth in every frame MediaPipe sees a hand. The clip's factor ``m`` (metres per scan unit) is
-measured where both exist: per frame and hand, the hand-lift pixels (confidence >= ``hand_min_confidence``) where
-video-MVS is confident (>= :data:`MVS_MIN_CONFIDENCE`: the hand was still there). Each such hand-frame is one clue
-(:func:`hoicap.reconstruct.depth.metric_fit.hand_clues`); clues whose median log ratio lies more than
-:data:`REJECT_MADS` robust standard deviations (1.4826 MAD) from the clues' median are rejected, and ``m`` is
-the robust scale of the metric fit (:func:`hoicap.reconstruct.depth.metric_fit.fit_clip`, model 'scale': the
-weighted median of metric / MVS depth, each clue one observation), with its relative standard error ``se``.
+measured where a hand is still, from two kinds of clue (log m each):
+
+* ``mvs`` (:func:`mvs_clues`): per frame and hand, the hand-lift pixels (confidence >= ``hand_min_confidence``,
+  :func:`hoicap.reconstruct.depth.metric_fit.hand_clues`) where video-MVS is confident (>=
+  :data:`MVS_MIN_CONFIDENCE`: the hand was still there): the median log(hand-lift depth / MVS depth);
+* ``still`` (:func:`still_hand_clues`): windows of :data:`WINDOW` posed frames where a lifted hand stays put in the
+  world while the camera moves: least squares for its world point and 1 / m.
+
+Clues further than :data:`REJECT_MADS` robust standard deviations (1.4826 MAD, floored at :data:`SPREAD_FLOOR`)
+from their median are rejected; ``m`` is the exponential of the median of the rest, with relative standard error
+``se`` = their spread / sqrt(count) (:func:`estimate_scale`).
 
 With ``m``, the hand pixels get hand-lift's depth divided by ``m`` and the confidence
 ``c_lift x 2^-(se / SCALE_SE_HALF)^2`` (a factor known to 15 % halves it, to 4.7 % costs 6 %), MVS keeps
