@@ -183,10 +183,9 @@ def test_mediapipe_graph_start_is_quiet_and_still_detects() -> None:
     assert "hands 0" not in proc.stdout and "hands" in proc.stdout
     # TFLite's one "INFO: Created TensorFlow Lite XNNPACK delegate for CPU." line comes from a graph thread at any
     # time (racy to silence without hiding hoicap's own stderr), its two writes sometimes around our own line
-    # ("INFO: after"); that one message is taken out, once, and everything else must be off
-    text = proc.stderr
-    if "XNNPACK delegate" in text:
-        text = re.sub(r"Created TensorFlow Lite XNNPACK delegate for CPU\.?", "", text, count=1)
-        text = text.replace("INFO: ", "", 1)
+    # ("INFO: after"), or only its "INFO: " prefix lands after the silencing ends (seen under load); that one
+    # message (or its prefix) is taken out, once, and everything else must be off
+    text = re.sub(r"Created TensorFlow Lite XNNPACK delegate for CPU\.?", "", proc.stderr, count=1)
+    text = text.replace("INFO: ", "", 1)
     rest = [ln for ln in text.splitlines() if ln.strip()]
     assert rest == ["after"], proc.stderr[-2000:]
