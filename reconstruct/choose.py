@@ -92,7 +92,8 @@ def choose_depth(cfg: ReconstructConfig, session: Session, camera: str, pose_sou
         return "sfm-points", ("photos posed by SfM: the SfM points each photo sees (seconds); dense: --depth "
                               "video-mvs (minutes per photo on a CPU)")
     if pose_source == "sfm":
-        return "video-mvs", "one moving camera posed by SfM: plane sweep over temporal neighbours (static parts)"
+        return "video-mvs", ("one moving camera posed by SfM: stereo against temporal neighbours (static parts); "
+                             "hands from hand-lift in SfM units (one metric factor per clip)")
     from hoicap.reconstruct.backends import backends_status
 
     status = {b["name"]: b for b in backends_status()}
