@@ -9,6 +9,7 @@ on MediaPipe's 21 landmarks per hand (px) and label maps at the mask stage's wor
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from hoicap.conventions import LABEL_LEFT_HAND, LABEL_RIGHT_HAND
@@ -72,3 +73,54 @@ def body_behind_wrists(tracked: np.ndarray, maps: np.ndarray, label: int, landma
         hand = max(int((maps[j] == LABEL_LEFT_HAND).sum()), int((maps[j] == LABEL_RIGHT_HAND).sum()))
         hits += int(f > 0.5 and obj.sum() > hand)
     return n > 0 and hits >= BODY_FRAMES * n
+
+
+#: MediaPipe's fingertip landmarks (thumb to little finger)
+FINGERTIPS = (4, 8, 12, 16, 20)
+#: a hand touches an object on a frame when one of its landmarks lies within this many palm lengths of the
+#: object's pixels; its fingertips touch it when one of the fingertips does
+TOUCH_PALMS = 0.5
+#: an automatic object is a part of the body the hand rests on (the lap, the trousers, a sleeve) when, of the
+#: frames on which a hand touches it, fewer than this fraction have the fingertips on it (measured on the real
+#: clips: the teddy clip's trousers and sleeve 0.00-0.44, 03_blocks' mat between the blocks 0.22; the real
+#: cups and blocks 0.57-0.88), over at least ``TOUCH_FRAMES`` touching frames
+FINGERTIP_SHARE, TOUCH_FRAMES = 0.5, 2
+
+
+def hand_contact(obj: np.ndarray, landmarks: np.ndarray) -> tuple[bool, bool] | None:
+    """Whether the hands of a frame (``landmarks`` [2, 21, 2] px, NaN where a hand is not seen) touch the object
+    (bool [h, w]) with any landmark, and with a fingertip: within ``TOUCH_PALMS`` palm lengths (wrist to middle
+    MCP) of its pixels. None when no hand is seen or the object is empty."""
+    if not obj.any():
+        return None
+    h, w = obj.shape
+    dist = cv2.distanceTransform((~obj).astype(np.uint8), cv2.DIST_L2, 3)
+    touch = tip = False
+    seen = False
+    for xy in np.asarray(landmarks, np.float64):
+        if not np.isfinite(xy).all():
+            continue
+        palm = float(np.linalg.norm(xy[MIDDLE_MCP] - xy[WRIST]))
+        if palm < 2.0:
+            continue
+        seen = True
+        x, y = np.clip(np.round(xy).astype(int), [0, 0], [w - 1, h - 1]).T
+        near = dist[y, x] < TOUCH_PALMS * palm
+        touch |= bool(near.any())
+        tip |= bool(near[list(FINGERTIPS)].any())
+    return (touch, tip) if seen else None
+
+
+def touched_not_by_fingers(tracked: np.ndarray, label: int, landmarks: np.ndarray, frames: list[int]) -> bool:
+    """Whether automatic object ``label`` (label maps ``tracked`` [F, h, w]) is touched by the hands but not
+    held: on at least ``TOUCH_FRAMES`` of ``frames`` a hand touches it (:func:`hand_contact`; ``landmarks``
+    [F, 2, 21, 2] px at the maps' size), and on fewer than ``FINGERTIP_SHARE`` of those the fingertips do. An
+    object the hand holds, pushes or turns lies at the fingers; the lap, the trousers or the sleeve the flow
+    followed from the arm touches the hand at the wrist or the heel of the palm."""
+    touch = tip = 0
+    for j in frames:
+        c = hand_contact(tracked[j] == label, landmarks[j])
+        if c is not None and c[0]:
+            touch += 1
+            tip += int(c[1])
+    return touch >= TOUCH_FRAMES and tip < FINGERTIP_SHARE * touch

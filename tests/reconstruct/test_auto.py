@@ -93,6 +93,38 @@ def test_body_behind_the_wrists_is_refused_and_a_held_object_is_not():
     assert not body_behind_wrists(small, maps, 6, lm, frames)
 
 
+def test_a_region_touched_at_the_wrist_is_refused_and_one_at_the_fingertips_is_kept():
+    """The lap or a sleeve beside the wrist, which the hand rests on (the teddy clip's trousers), is touched by
+    the hand but never by the fingertips, and is refused; a cup under the fingertips, and one the fingertips
+    touch on half of the frames that touch it (the side of the fingers on the rest), are kept; so is a region
+    touched on fewer than two frames."""
+    from hoicap.reconstruct.masks.auto_checks import hand_contact, touched_not_by_fingers
+
+    F, h, w = 8, 240, 320
+    lm = np.full((F, 2, 21, 2), np.nan)
+    tracked = np.zeros((F, h, w), np.uint8)
+    for j in range(F):
+        x = 90 + 4 * j
+        lm[j, 0] = _hand_pointing_down((x, 100.0))
+        tracked[j, 80:115, x - 50:x - 14] = 3  # the lap beside the wrist and the heel of the palm
+        tracked[j, 150:190, x - 20:x + 20] = 4  # a cup under the fingertips
+        if j % 2:  # the fingertips on it on every other frame, the side of the fingers on the rest
+            tracked[j, 138:150, x + 18:x + 50] = 5
+        else:
+            tracked[j, 100:130, x + 26:x + 60] = 5
+    assert hand_contact(tracked[0] == 3, lm[0]) == (True, False)
+    assert hand_contact(tracked[0] == 4, lm[0]) == (True, True)
+    assert hand_contact(tracked[0] == 5, lm[0]) == (True, True)
+    assert hand_contact(tracked[1] == 5, lm[1]) == (True, False)
+    assert hand_contact(np.zeros((h, w), bool), lm[0]) is None
+    assert hand_contact(tracked[0] == 4, np.full((2, 21, 2), np.nan)) is None
+    frames = list(range(F))
+    assert touched_not_by_fingers(tracked, 3, lm, frames)
+    assert not touched_not_by_fingers(tracked, 4, lm, frames)
+    assert not touched_not_by_fingers(tracked, 5, lm, frames)
+    assert not touched_not_by_fingers(tracked, 3, lm, [0])  # one touching frame says nothing
+
+
 @pytest.mark.realdata
 @pytest.mark.slow
 def test_cli_masks_on_a_real_clip_takes_no_part_of_the_body(tmp_path):

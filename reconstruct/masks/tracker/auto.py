@@ -12,7 +12,7 @@ import numpy as np
 
 from hoicap.conventions import LABEL_LEFT_HAND, LABEL_RIGHT_HAND
 from hoicap.log import get_logger
-from hoicap.reconstruct.masks.auto_checks import body_behind_wrists
+from hoicap.reconstruct.masks.auto_checks import body_behind_wrists, touched_not_by_fingers
 from hoicap.reconstruct.masks.config import HandConfig
 from hoicap.reconstruct.masks.hands import landmark_mask
 from hoicap.reconstruct.masks.tracker.colour import _bin_index, colour_hist, grabcut_refine
@@ -294,7 +294,9 @@ class _AutoObjects:
         masks, against everything else: fingertips the detector missed), or, on a static camera, most of its
         pixels matching the background plate (a patch of the table the flow slid over), or touching the image border
         on most frames or lying along the forearms beyond the wrists (``landmarks`` [F, 2, 21, 2] px at work
-        size; more than ``_ARM_MAX`` of its pixels): the sleeve or the clothes the flow followed from the arm."""
+        size; more than ``_ARM_MAX`` of its pixels): the sleeve or the clothes the flow followed from the arm; or the
+        body behind the wrists, or a region the hands touch but not with the fingertips (the lap, the trousers:
+        :mod:`hoicap.reconstruct.masks.auto_checks`)."""
         frames = self.clip.frames
         sample = [j for j in range(0, frames.n, 4) if (tracked[j] == label).any()]
         if not sample:
@@ -320,6 +322,8 @@ class _AutoObjects:
             return "tracked: along the forearm"
         if landmarks is not None and body_behind_wrists(tracked, maps, label, landmarks, sample):
             return "tracked: the body behind the wrists"  # the torso, a sleeve, the lap
+        if landmarks is not None and touched_not_by_fingers(tracked, label, landmarks, sample):
+            return "tracked: touched by the hand but not by the fingers"  # the lap, the trousers, a sleeve
         log.debug("automatic object %d: skin %.2f, plate %.2f", label, skin_px / total, plate_px / total)
         if plate_px > _PLATE_OBJECT * total:
             return "tracked: mostly the background plate"
