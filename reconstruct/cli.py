@@ -84,6 +84,10 @@ def reconstruct_command(  # a long signature (every option documented), a short 
                                                                              "[0, 1]).")] = _R.points.min_confidence,
     max_points: Annotated[int, typer.Option("--max-points", help="Points per frame at most (labelled first).")
                           ] = _R.points.max_points,
+    object_size: Annotated[list[str] | None, typer.Option(
+        "--object-size", help="A known object height (repeatable): NAME=METRES, the object standing on the table, "
+        "from the table to its highest point, e.g. mug=0.095; a clue for imported / learned depth's metric fit. "
+        "NAME: an object of the --masks folder.")] = None,
     device: Annotated[str, typer.Option(help="Plane-sweep device: auto (CUDA when present), cpu, cuda.")
                       ] = _R.depth.sweep.device,
     config: Annotated[Path | None, typer.Option(help="A JSON file with a full ReconstructConfig (nested keys; "
@@ -107,6 +111,21 @@ def reconstruct_command(  # a long signature (every option documented), a short 
 
     cfg = replace(config_file(ReconstructConfig, config), **RECONSTRUCT.overrides(locals(), ctx,
                                                                                   from_file=config is not None))
+    if object_size:
+        cfg = replace(cfg, **{"depth.fit.object_sizes": _object_sizes(object_size, cfg.masks)})
     out = run(input, output, cfg, overwrite=overwrite, intrinsics=parse_intrinsics(intrinsics), input_fps=input_fps,
               wait=wait)
     typer.echo(str(out))
+
+
+def _object_sizes(items: list[str], masks: str) -> tuple[str, ...]:
+    """``--object-size`` items, checked before anything runs: NAME=METRES each, and masks to name the objects
+    (the names themselves are checked against the scan's objects when the depth is fitted)."""
+    from hoicap.errors import InputError
+    from hoicap.reconstruct.config import parse_object_sizes
+
+    parse_object_sizes(items)
+    if masks == "none":
+        raise InputError("--object-size needs the objects' masks: give --masks FOLDER (label maps with names) or "
+                         "use `hoicap scan`, which tracks them")
+    return tuple(items)

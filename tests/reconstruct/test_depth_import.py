@@ -308,6 +308,35 @@ def test_cli_refuses_a_bad_object_size_before_anything_runs(tmp_path, capture):
         assert not out.exists()  # refused before the scan folder (or the session) was made
 
 
+def test_cli_reconstruct_takes_an_object_size_too(tmp_path, capture):
+    """`hoicap reconstruct ... --object-size NAME=H` gives the metric fit the same clue as `hoicap scan`; without
+    masks to name the object it is refused in one line before anything is written."""
+    s = Session.read(capture)
+    F = s.num_frames("cam0")
+    masks = gt_masks_folder(s, tmp_path / "masks", noise=None)
+    out, truth = imported.simulate_model_output([s.gt.depth("cam0", k) for k in range(F)], "relative", seed=5,
+                                                jitter=0.0, noise=0.0, blur_px=0.0)
+    (tmp_path / "model").mkdir()
+    for k, d in enumerate(out):
+        np.save(tmp_path / "model" / f"{k:06d}.npy", d)
+    name, height = max(_heights(capture).items(), key=lambda kv: kv[1])
+    common = ["--depth", "import", "--depth-from", str(tmp_path / "model"), "--depth-kind", "relative"]
+
+    def reconstruct(folder, *more):
+        return subprocess.run([sys.executable, "-m", "hoicap.cli.main", "reconstruct", str(capture), "-o",
+                               str(folder), *common, *more], capture_output=True, text=True, timeout=600)
+
+    proc = reconstruct(tmp_path / "given", "--masks", str(masks), "--object-size", f"{name}={height:.4f}")
+    assert proc.returncode == 0, proc.stderr
+    fit = Scan.read(tmp_path / "given").stages["depth"].info["metric_fit"]
+    assert fit["clues"]["object-size"]["objects"][name]["given_m"] == pytest.approx(height, abs=1e-4)
+    assert abs(fit["a"] * truth["alpha"] - 1) < 0.01, fit
+    proc = reconstruct(tmp_path / "bare", "--object-size", f"{name}={height:.4f}")
+    errors = [ln for ln in proc.stderr.splitlines() if "error" in ln.lower()]
+    assert proc.returncode != 0 and len(errors) == 1 and "--masks FOLDER" in errors[0], proc.stderr
+    assert not (tmp_path / "bare").exists()
+
+
 def test_a_known_height_needs_the_walls_for_inverse_depth(capture):
     """Inverse depth without ``table-walls``: a given height is not used (it would move the shift) and the fit
     says why; with the walls, both are in the fit's clue list and the map is the truth's."""
