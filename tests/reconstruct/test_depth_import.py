@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -257,21 +258,28 @@ def test_standing_walls_fix_the_shift_of_inverse_depth(capture):
         scene_clues(lambda k: vals[k], F, scene, MetricFitConfig(object_sizes=("teapot=0.1",)), "scale-shift", True)
 
 
-def test_cli_scan_object_size_fixes_the_metric_scale(tmp_path, capture):
-    """`hoicap scan CAPTURE --masks M --depth import --depth-from D --depth-kind relative --object-size NAME=H`:
-    the known height is a clue with its own weight and residual in the manifest, the fitted scale is the truth's
-    within 1 %, and a wrong height moves it (the clue is used, not only recorded)."""
+def _relative_model(tmp_path, capture) -> tuple[Path, dict, str, float]:
+    """Noise-free GT mask maps (tmp_path/masks) and a 'relative' model output of the GT depth (tmp_path/model,
+    one .npy per frame): the masks folder, the simulation's truth, the tallest object's name and height (m).
+    Noise-free maps: the height measured through them is exact (with noise its 99.5th percentile is biased up,
+    a few %: bench/bench_depth_import.py measures that)."""
     s = Session.read(capture)
     F = s.num_frames("cam0")
     masks = gt_masks_folder(s, tmp_path / "masks", noise=None)
-    # noise-free maps: the height measured through them is exact (with noise its 99.5th percentile is biased up,
-    # a few %: bench/bench_depth_import.py measures that)
     out, truth = imported.simulate_model_output([s.gt.depth("cam0", k) for k in range(F)], "relative", seed=5,
                                                 jitter=0.0, noise=0.0, blur_px=0.0)
     (tmp_path / "model").mkdir()
     for k, d in enumerate(out):
         np.save(tmp_path / "model" / f"{k:06d}.npy", d)
     name, height = max(_heights(capture).items(), key=lambda kv: kv[1])  # the tallest: most pixels of height
+    return masks, truth, name, height
+
+
+def test_cli_scan_object_size_fixes_the_metric_scale(tmp_path, capture):
+    """`hoicap scan CAPTURE --masks M --depth import --depth-from D --depth-kind relative --object-size NAME=H`:
+    the known height is a clue with its own weight and residual in the manifest, the fitted scale is the truth's
+    within 1 %, and a wrong height moves it (the clue is used, not only recorded)."""
+    masks, truth, name, height = _relative_model(tmp_path, capture)
 
     def scan(folder, *more):
         proc = subprocess.run([sys.executable, "-m", "hoicap.cli.main", "scan", str(capture), "-o", str(folder),
@@ -311,15 +319,7 @@ def test_cli_refuses_a_bad_object_size_before_anything_runs(tmp_path, capture):
 def test_cli_reconstruct_takes_an_object_size_too(tmp_path, capture):
     """`hoicap reconstruct ... --object-size NAME=H` gives the metric fit the same clue as `hoicap scan`; without
     masks to name the object it is refused in one line before anything is written."""
-    s = Session.read(capture)
-    F = s.num_frames("cam0")
-    masks = gt_masks_folder(s, tmp_path / "masks", noise=None)
-    out, truth = imported.simulate_model_output([s.gt.depth("cam0", k) for k in range(F)], "relative", seed=5,
-                                                jitter=0.0, noise=0.0, blur_px=0.0)
-    (tmp_path / "model").mkdir()
-    for k, d in enumerate(out):
-        np.save(tmp_path / "model" / f"{k:06d}.npy", d)
-    name, height = max(_heights(capture).items(), key=lambda kv: kv[1])
+    masks, truth, name, height = _relative_model(tmp_path, capture)
     common = ["--depth", "import", "--depth-from", str(tmp_path / "model"), "--depth-kind", "relative"]
 
     def reconstruct(folder, *more):
