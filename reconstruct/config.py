@@ -448,6 +448,14 @@ class TableConfig:
     #: an object point should lie within this of its true place (m): a standing object's confidence carries the
     #: probability that the table height's uncertainty, propagated to the object's depth, keeps it within this
     object_tol_m: float = 0.04
+    #: held memory: an object a hand touched keeps the hand's depth in the frames before and after while its mask
+    #: stays still; off: only frames with a touch place it at the hand's depth
+    memory: bool = True
+    #: ... still = the mask's centroid column and foot row (95th percentile of its rows) within this fraction of
+    #: its size (square root of its area) of where they are at the contact, on every frame in between
+    memory_move_tol: float = 0.15
+    #: ... the remembered confidence decays as exp(-frames since the contact / this) (frames of the depth stage)
+    memory_tau_frames: float = 600.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -459,6 +467,9 @@ class TableConfig:
         if not 0 < self.rest_angle_deg <= 90 or not 0 < self.rest_flatness <= 1 or self.rest_move_fraction <= 0:
             raise InputError("depth.table.rest_angle_deg must be in (0, 90] degrees, rest_flatness in (0, 1], "
                              "rest_move_fraction > 0")
+        if self.memory_move_tol <= 0 or self.memory_tau_frames <= 0:
+            raise InputError("depth.table.memory_move_tol (fraction of the object's size) and memory_tau_frames "
+                             "must be > 0")
         if self.min_rest_frames < 1 or self.object_tol_m <= 0:
             raise InputError("depth.table.min_rest_frames must be >= 1 and object_tol_m > 0 (m)")
         if self.iterations < 1 or self.points_per_hand < 3 or self.min_edges < 2:

@@ -17,6 +17,12 @@ Hand-lift gives metric depth on the hands only. The objects get depth from what 
    standing on that foot facing the camera (``shape='vertical'``; ``'facing'``: the foot's depth).
 3. **Objects held in a hand** (the mask touches a hand and the standing hypothesis puts the foot farther than
    ``held_tol_m`` from the hand's depth): the touching hand pixels' median depth plus a finger's thickness.
+4. **Held memory** (:func:`held_memory`, ``memory``): an object that a hand touched (held or not) keeps that
+   depth in the frames before and after the contact while its mask stays still (its centroid column and foot
+   row within ``memory_move_tol`` of its size of where they are in the frame, on every frame in between). With
+   a standing placement too, the two are fused by inverse variance where they agree (within 3 combined
+   sigmas), else the surer one is kept; the shape is the standing wall shifted to the fused depth (no clean
+   foot: facing the camera at it).
 
 Confidence, in [0, 1] on the object's pixels:
 
@@ -25,7 +31,11 @@ Confidence, in [0, 1] on the object's pixels:
   (:meth:`TablePlane.height_weight`) of a measured height: the probability that its standard error, carried
   to the object's depth, keeps it within ``object_tol_m``; else touches 0.95, hands 0.55, x
   ``exp(-rmse / 0.05 m)``;
-* held: ``0.85 x`` the median hand confidence where the object touches the hand.
+* held: ``0.85 x`` the median hand confidence where the object touches the hand;
+* remembered: the best contact's held confidence ``x exp(-|frames to it| / memory_tau_frames) x (1 - (m /
+  memory_move_tol)^2)``, m the largest mask move on the way; fused with a standing placement: each confidence
+  read as P(|error| <= object_tol_m) of a Gaussian error, sigma = tol / (sqrt 2 erfinv c), the fused sigma
+  (1 / sqrt(sum sigma^-2)) read back the same way.
 
 The module takes per-frame hand depth [H, W] (m, NaN off the hands), confidence and label maps, and K; it does
 not care where the hand depth came from.
@@ -592,15 +602,98 @@ def _lowest_per_frame_mm(heights: np.ndarray, frame_of: np.ndarray) -> list[floa
     return [round(float(x) * 1000, 1) for x in np.percentile(lowest, [5, 50, 95])]
 
 
-def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None, K: np.ndarray,
-                  plane: TablePlane | None, cfg: TableConfig) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
-    """Hand depth/confidence [H, W] with the frame's object pixels added (copies; hand pixels unchanged).
+def mask_place(obj: np.ndarray) -> np.ndarray:
+    """Where an object's mask [H, W] (bool, not empty) sits in the image: [centroid column, foot row (95th
+    percentile of its rows), size (square root of its area)] (px)."""
+    v, u = np.nonzero(obj)
+    return np.array([u.mean(), np.quantile(v, 0.95), np.sqrt(len(v))])
 
-    Returns (depth, confidence, counts) with counts ``{"standing": n, "held": n}`` (objects placed).
+
+def _moved(a: np.ndarray, b: np.ndarray) -> float:
+    """How far the mask moved between two :func:`mask_place` readings, in units of its size (the larger)."""
+    return float(max(abs(a[0] - b[0]), abs(a[1] - b[1])) / max(a[2], b[2], 1.0))
+
+
+@dataclass
+class Memory:
+    """An object's remembered depth in one frame: depth (m), confidence and the frames of the contacts."""
+
+    depth: float
+    confidence: float
+    contacts: list[int]
+
+
+def held_memory(places: list[dict[int, np.ndarray]], contacts: list[dict[int, Touch]], cfg: TableConfig
+                ) -> list[dict[int, Memory]]:
+    """Per frame, the objects that keep a hand's depth: ``places[k][o]`` the :func:`mask_place` of object ``o``
+    in frame ``k``, ``contacts[k][o]`` a hand's :class:`Touch` of it. For a frame without a touch of ``o``, walk
+    to earlier and later frames while the mask is there and within ``memory_move_tol`` of its place in this
+    frame; the nearest touch met on each side is a candidate, depth ``touch + FINGER_THICKNESS_M``, confidence
+    ``HELD_WEIGHT x touch confidence x exp(-|dk| / memory_tau_frames) x (1 - (m / memory_move_tol)^2)`` (m: the
+    largest move on the way); the surer candidate is kept."""
+    tol, tau = cfg.memory_move_tol, cfg.memory_tau_frames
+    F = len(places)
+    out: list[dict[int, Memory]] = [{} for _ in range(F)]
+    touched = sorted({o for c in contacts for o in c})
+    for o in touched:
+        for k in range(F):
+            if o not in places[k] or o in contacts[k]:
+                continue
+            ref = places[k][o]
+            cand: list[tuple[int, float, float]] = []
+            for step in (-1, 1):
+                j, worst = k + step, 0.0
+                while 0 <= j < F and o in places[j]:
+                    m = _moved(places[j][o], ref)
+                    if m > tol:
+                        break
+                    worst = max(worst, m)
+                    t = contacts[j].get(o)
+                    if t is not None:  # the nearest contact on this side: the hand as it found or left it
+                        c = HELD_WEIGHT * t.confidence * np.exp(-abs(j - k) / tau) * (1 - (worst / tol) ** 2)
+                        cand.append((j, t.depth + FINGER_THICKNESS_M, float(c)))
+                        break
+                    j += step
+            if not cand:
+                continue
+            j, z, c = max(cand, key=lambda x: x[2])
+            out[k][o] = Memory(z, c, [j])
+    return out
+
+
+def _sigma(c: float, tol: float) -> float:
+    """The Gaussian depth error (m) of a placement whose confidence ``c`` is P(|error| <= tol)."""
+    from scipy.special import erfinv
+
+    return float(tol / (np.sqrt(2.0) * erfinv(np.clip(c, 1e-3, 1 - 1e-6))))
+
+
+def fuse(z_a: float, c_a: float, z_b: float, c_b: float, tol: float) -> tuple[float, float, bool]:
+    """Two depth readings (m) with confidences (P(|error| <= tol)): inverse-variance fused (depth, confidence,
+    True) where they agree within 3 combined sigmas, else the surer one (depth, confidence, False)."""
+    from math import erf
+
+    sa, sb = _sigma(c_a, tol), _sigma(c_b, tol)
+    if abs(z_a - z_b) > 3 * np.hypot(sa, sb):
+        return (z_a, c_a, False) if c_a >= c_b else (z_b, c_b, False)
+    wa, wb = sa ** -2, sb ** -2
+    sf = (wa + wb) ** -0.5
+    return float((wa * z_a + wb * z_b) / (wa + wb)), float(erf(tol / (np.sqrt(2.0) * sf))), True
+
+
+def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None, K: np.ndarray,
+                  plane: TablePlane | None, cfg: TableConfig, memory: dict[int, Memory] | None = None,
+                  took: list[int] | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+    """Hand depth/confidence [H, W] with the frame's object pixels added (copies; hand pixels unchanged);
+    ``memory``: the frame's remembered depths (:func:`held_memory`); ``took`` receives the labels placed by them.
+
+    Returns (depth, confidence, counts) with counts ``{"standing": n, "held": n, "remembered": n, "fused": n}``
+    (objects placed; remembered: by their remembered depth alone or the surer, fused: with a standing placement).
     """
     depth = np.array(depth, np.float32, copy=True)
     conf = np.array(conf, np.float32, copy=True)
-    counts = {"standing": 0, "held": 0}
+    counts = {"standing": 0, "held": 0, "remembered": 0, "fused": 0}
+    memory = memory or {}
     if labels is None or plane is None or not (labels >= FIRST_OBJECT_LABEL).any():
         return depth, conf, counts
     touch = touches(depth, conf, labels, cfg)
@@ -617,7 +710,14 @@ def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None
             conf[obj] = HELD_WEIGHT * t.confidence
             counts["held"] += 1
             continue
+        mem = memory.get(int(o))
         if good.sum() < 2:
+            if mem is not None:  # no visible foot: facing the camera at the remembered depth
+                depth[obj] = mem.depth
+                conf[obj] = mem.confidence
+                counts["remembered"] += 1
+                if took is not None:
+                    took.append(int(o))
             continue  # no visible foot and no hand: nothing tells where it is
         # a foot for every column: the clean ones, the others interpolated from their neighbours
         foot_z = np.interp(cols, cols[good], z_foot[good])
@@ -634,9 +734,17 @@ def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None
         cos = np.median(np.abs(rn @ plane.normal) / np.linalg.norm(rn, axis=1))
         q = plane.quality if plane.source == "known" else plane.orientation_weight * plane.height_weight(z_stand)
         c = q * (0.5 + 0.5 * good.sum() / len(cols)) * min(1.0, float(cos) / 0.2)
+        kind = "standing"
+        if mem is not None:  # the standing wall shifted so that its median depth is the fused (or surer) one
+            z_med = float(np.median(z))  # a held object's depth is one value on all its pixels
+            zf, c_new, fused = fuse(z_med, c, mem.depth, mem.confidence, cfg.object_tol_m)
+            kind = "fused" if fused else ("remembered" if zf != z_med or c_new != c else "standing")
+            z, c = z + (zf - z_med), c_new
         depth[v_all, u_all] = z.astype(np.float32)
         conf[v_all, u_all] = np.float32(c)
-        counts["standing"] += 1
+        counts[kind] += 1
+        if took is not None and kind != "standing":
+            took.append(int(o))
     return depth, conf, counts
 
 
@@ -650,6 +758,8 @@ def with_table_objects(frames: Iterable[tuple[np.ndarray, np.ndarray]], labels_f
     rng = np.random.default_rng(cfg.seed)
     kept: list[tuple[tuple[int, int], np.ndarray, np.ndarray, np.ndarray]] = []
     contacts: list[FrameContacts] = []
+    places: list[dict[int, np.ndarray]] = []
+    touched: list[dict[int, Touch]] = []
     for k, (d, c) in enumerate(frames):
         lab = labels_for_frame(k)
         d = np.asarray(d, np.float32)
@@ -659,7 +769,11 @@ def with_table_objects(frames: Iterable[tuple[np.ndarray, np.ndarray]], labels_f
         idx = np.flatnonzero(np.isfinite(d))
         kept.append((d.shape, idx, d.ravel()[idx], c.ravel()[idx]))
         contacts.append(frame_contacts(d, c, lab, K, cfg, rng))
+        objs = np.unique(lab[lab >= FIRST_OBJECT_LABEL]) if lab is not None and cfg.memory else []
+        places.append({int(o): mask_place(lab == o) for o in objs})
+        touched.append(touches(d, c, lab, cfg) if len(objs) else {})
     plane = fit_table(contacts, K, cfg) if plane is None else plane
+    memory = held_memory(places, touched, cfg) if cfg.memory else [{} for _ in kept]
     info["table"] = plane.as_dict() if plane is not None else {"source": "none", "why": "no hand points in any "
                                                                 "frame: nothing tells where the table is"}
     if plane is None:
@@ -667,17 +781,44 @@ def with_table_objects(frames: Iterable[tuple[np.ndarray, np.ndarray]], labels_f
     else:
         log.info("table plane (%s): normal %s, %.3f m below the camera, rmse %.1f mm over %d frames", plane.source,
                  np.round(plane.normal, 3).tolist(), plane.offset, plane.rmse_m * 1000, plane.frames)
-    standing = held = frames_with = 0
+    total = {"standing": 0, "held": 0, "remembered": 0, "fused": 0}
+    frames_with = 0
+    used: dict[int, set[int]] = {}  # object -> frames of the contacts its remembered depths came from
     for k, (shape, idx, dv, cv) in enumerate(kept):
         d = np.full(shape, np.nan, np.float32)
         c = np.zeros(shape, np.float32)
         d.ravel()[idx], c.ravel()[idx] = dv, cv
-        d, c, n = place_objects(d, c, labels_for_frame(k), K, plane, cfg)
-        standing += n["standing"]
-        held += n["held"]
-        frames_with += int(n["standing"] + n["held"] > 0)
+        took: list[int] = []
+        d, c, n = place_objects(d, c, labels_for_frame(k), K, plane, cfg, memory[k], took)
+        for key in total:
+            total[key] += n[key]
+        frames_with += int(sum(n.values()) > 0)
+        for o in took:
+            used.setdefault(o, set()).update(memory[k][o].contacts)
         yield d, c
-    info["objects_placed"] = {"standing": standing, "held": held, "frames_with_objects": frames_with}
+    info["objects_placed"] = {**total, "frames_with_objects": frames_with}
+    if plane is not None:
+        info["table"]["memory"] = memory_info(memory, used, total) if cfg.memory else "off"
+
+
+def _runs(frames: Iterable[int]) -> list[list[int]]:
+    """Sorted frame indices as [first, last] runs of consecutive frames."""
+    out: list[list[int]] = []
+    for f in sorted(frames):
+        if out and f == out[-1][1] + 1:
+            out[-1][1] = f
+        else:
+            out.append([f, f])
+    return out
+
+
+def memory_info(memory: list[dict[int, Memory]], used: dict[int, set[int]], total: dict[str, int]
+                ) -> dict[str, Any]:
+    """``depth.info.table.memory``: how many object-frames had a remembered depth, how many took it (alone or
+    the surer, ``remembered``; fused with a standing placement, ``fused``) and, per object label, the frames
+    (indices of the depth stage, as [first, last] runs) of the contacts they came from."""
+    return {"object_frames": int(sum(len(m) for m in memory)), "remembered": total["remembered"],
+            "fused": total["fused"], "contacts": {str(o): _runs(f) for o, f in sorted(used.items())}}
 
 
 def place_on_table(frames: Iterable[tuple[np.ndarray, np.ndarray]],
