@@ -683,9 +683,11 @@ def fuse(z_a: float, c_a: float, z_b: float, c_b: float, tol: float) -> tuple[fl
 
 def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None, K: np.ndarray,
                   plane: TablePlane | None, cfg: TableConfig, memory: dict[int, Memory] | None = None,
-                  took: list[int] | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+                  took: list[int] | None = None, touch: dict[int, Touch] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
     """Hand depth/confidence [H, W] with the frame's object pixels added (copies; hand pixels unchanged);
-    ``memory``: the frame's remembered depths (:func:`held_memory`); ``took`` receives the labels placed by them.
+    ``memory``: the frame's remembered depths (:func:`held_memory`); ``took`` receives the labels placed by them;
+    ``touch``: the frame's :func:`touches` when already measured.
 
     Returns (depth, confidence, counts) with counts ``{"standing": n, "held": n, "remembered": n, "fused": n}``
     (objects placed; remembered: by their remembered depth alone or the surer, fused: with a standing placement).
@@ -696,7 +698,7 @@ def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None
     memory = memory or {}
     if labels is None or plane is None or not (labels >= FIRST_OBJECT_LABEL).any():
         return depth, conf, counts
-    touch = touches(depth, conf, labels, cfg)
+    touch = touches(depth, conf, labels, cfg) if touch is None else touch
     for o in np.unique(labels[labels >= FIRST_OBJECT_LABEL]):
         obj = labels == o
         v_all, u_all = np.nonzero(obj)
@@ -789,7 +791,8 @@ def with_table_objects(frames: Iterable[tuple[np.ndarray, np.ndarray]], labels_f
         c = np.zeros(shape, np.float32)
         d.ravel()[idx], c.ravel()[idx] = dv, cv
         took: list[int] = []
-        d, c, n = place_objects(d, c, labels_for_frame(k), K, plane, cfg, memory[k], took)
+        d, c, n = place_objects(d, c, labels_for_frame(k), K, plane, cfg, memory[k], took,
+                                touched[k] if cfg.memory else None)
         for key in total:
             total[key] += n[key]
         frames_with += int(sum(n.values()) > 0)

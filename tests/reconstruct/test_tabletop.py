@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -151,7 +153,7 @@ def test_a_held_object_gets_the_hands_depth():
     d, c, lab = _scene(hand_depth=0.5, object_foot_row=110)
     out_d, out_c, n = tt.place_objects(d, c, lab, K, _level_plane(), TableConfig())
     obj = lab == 3
-    assert n == {"standing": 0, "held": 1}
+    assert n == {"standing": 0, "held": 1, "remembered": 0, "fused": 0}
     np.testing.assert_allclose(out_d[obj], 0.5 + tt.FINGER_THICKNESS_M, atol=1e-6)
     np.testing.assert_allclose(out_c[obj], tt.HELD_WEIGHT * 0.9, atol=1e-6)
     np.testing.assert_array_equal(out_d[lab == 2], d[lab == 2])
@@ -200,13 +202,13 @@ def test_nothing_is_placed_without_object_labels():
     hands_only = np.where(lab == 3, 0, lab).astype(np.uint8)
     for labels in (hands_only, None):
         out_d, out_c, n = tt.place_objects(d, c, labels, K, _level_plane(), TableConfig())
-        assert n == {"standing": 0, "held": 0}
+        assert n == {"standing": 0, "held": 0, "remembered": 0, "fused": 0}
         np.testing.assert_array_equal(out_d, d)
         np.testing.assert_array_equal(out_c, c)
     info: dict = {}
     out = list(tt.with_table_objects([(d, c)], lambda k: hands_only, K, TableConfig(), info))
     assert np.isfinite(out[0][0]).sum() == (lab == 2).sum()
-    assert info["objects_placed"] == {"standing": 0, "held": 0, "frames_with_objects": 0}
+    assert info["objects_placed"] == {"standing": 0, "held": 0, "remembered": 0, "fused": 0, "frames_with_objects": 0}
 
 
 def test_a_bad_table_option_is_one_clear_error():
@@ -244,6 +246,67 @@ def test_cli_hand_lift_places_objects_with_their_labels(tmp_path, monkeypatch, c
         with_obj += bool(labs & objects)
         assert labs <= objects | {1, 2}  # hands and objects only, never background
     assert with_obj >= 0.75 * len(scan), with_obj
+    memory = stage.info["table"]["memory"]  # held memory: how many object-frames, from which contacts
+    assert memory["object_frames"] >= memory["remembered"] + memory["fused"] >= 0
+    assert all(isinstance(o, str) and runs for o, runs in memory["contacts"].items())
+
+
+def _hold_and_release(moves_after: bool):
+    """12 frames: an object standing still (0-3), touched by a hand at 0.5 m (4-7: held, its foot high in the
+    image, off the table), the hand gone (8-11); the object still, or moving 15 px a frame after the release."""
+    frames, labels = [], []
+    for k in range(12):
+        d, c, lab = _scene(hand_depth=0.5, object_foot_row=110)
+        if k < 4 or k >= 8:  # the hand is away: no touch
+            lab[lab == 2] = 0
+            lab[200:230, 10:40] = 2
+            d = np.where(lab == 2, 0.5, np.nan).astype(np.float32)
+            c = np.where(lab == 2, 0.9, 0.0).astype(np.float32)
+        if moves_after and k >= 8:
+            obj = lab == 3
+            lab[obj] = 0
+            lab[np.roll(obj, 15 * (k - 7), axis=1)] = 3
+        frames.append((d, c))
+        labels.append(lab)
+    return frames, labels
+
+
+#: a table whose height only the hands' lowest points tell (quality 0.55): surer than a standing object on it is
+#: the hand's depth where it touched the object, remembered while the object stands still
+HANDS_PLANE = _level_plane("edges+hands")
+
+
+def test_an_object_a_hand_held_keeps_its_depth_while_it_stands_still():
+    frames, labels = _hold_and_release(moves_after=False)
+    info: dict = {}
+    out = list(tt.with_table_objects(frames, lambda k: labels[k], K, TableConfig(), info, plane=HANDS_PLANE))
+    held = 0.5 + tt.FINGER_THICKNESS_M
+    for k, (d, c) in enumerate(out):
+        obj = labels[k] == 3
+        # before the grab and after the release: the hand's depth (within 1 cm), sure enough for the points
+        assert abs(float(np.median(d[obj])) - held) < 0.01, (k, np.median(d[obj]))
+        assert float(np.median(c[obj])) >= 0.5, (k, np.median(c[obj]))
+    memory = info["table"]["memory"]
+    assert memory["object_frames"] == 8 and memory["contacts"] == {"3": [[4, 4], [7, 7]]}
+    assert info["objects_placed"]["held"] == 4
+
+
+def test_an_object_that_moves_after_the_release_does_not_keep_the_hands_depth():
+    frames, labels = _hold_and_release(moves_after=True)
+    info: dict = {}
+    out = list(tt.with_table_objects(frames, lambda k: labels[k], K, TableConfig(), info, plane=HANDS_PLANE))
+    for k in range(8, 12):  # moved: no remembered depth (the standing hypothesis or nothing)
+        d, c = out[k]
+        obj = labels[k] == 3
+        assert not (np.isfinite(d[obj]).any() and abs(float(np.nanmedian(d[obj])) - 0.518) < 0.01 and
+                    float(np.median(c[obj])) >= 0.5), k
+    assert info["table"]["memory"]["contacts"] == {"3": [[4, 4]]}  # only the frames before the grab remember
+    d_off, _ = list(tt.with_table_objects(frames, lambda k: labels[k], K, TableConfig(memory=False), {},
+                                          plane=HANDS_PLANE))[0]
+    obj0 = labels[0] == 3  # before the grab: the foot's standing depth without memory, the hand's with it
+    held = 0.5 + tt.FINGER_THICKNESS_M
+    assert abs(float(np.median(d_off[obj0])) - held) > TableConfig().held_tol_m
+    assert abs(float(np.median(out[0][0][obj0])) - held) < 0.01
 
 
 def test_a_moving_camera_gets_no_table_and_says_why():
@@ -372,3 +435,15 @@ def test_the_resting_palms_orient_the_table_where_the_edges_are_wrong_or_missing
 
 def _distinct_edges(contacts: list[tt.FrameContacts]) -> np.ndarray:
     return tt._distinct(np.concatenate([c.edges for c in contacts]))
+
+
+def test_two_depth_readings_fuse_by_inverse_variance_or_keep_the_surer():
+    tol = 0.04
+    z, c, fused = tt.fuse(0.50, 0.6, 0.52, 0.6, tol)  # agree: halfway, surer than either (sigma / sqrt 2)
+    assert fused and abs(z - 0.51) < 1e-9 and c > 0.6
+    sigma = tt._sigma(0.6, tol)
+    assert abs(c - math.erf(tol * math.sqrt(2) / (math.sqrt(2.0) * sigma))) < 1e-9
+    z, c, fused = tt.fuse(0.50, 0.9, 0.70, 0.6, tol)  # 20 cm apart: the surer one, unchanged
+    assert not fused and (z, c) == (0.50, 0.9)
+    z, c, fused = tt.fuse(0.50, 0.6, 0.70, 0.9, tol)
+    assert not fused and (z, c) == (0.70, 0.9)
