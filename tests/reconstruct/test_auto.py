@@ -162,3 +162,100 @@ def test_cli_masks_on_a_real_clip_takes_no_part_of_the_body(tmp_path):
     assert objs, tr.info["objects"]  # the cups are still found
     sample = list(range(0, len(tr), 4))
     assert not any(body_behind_wrists(labels, labels, k, tr.landmarks_2d, sample) for k in objs)
+
+
+def _held_box_clip(frames: int = 12) -> tuple[object, np.ndarray]:
+    """A handheld-camera clip (RGB 240x320): a textured background panning 3 px per frame, and a hand (drawn
+    from its landmarks, fingers down) holding a blue box at its fingertips, both moving 4 px right and 2 px down
+    per frame; the box (100 x 100 px) is 6x the hand. Returns the masks Clip (landmarks given) and the box's
+    ground truth (bool [F, 240, 320])."""
+    import cv2
+
+    from hoicap.reconstruct.masks.backends.base import Clip
+    from hoicap.reconstruct.masks.hands import landmark_mask
+
+    h, w = 240, 320
+    rng = np.random.default_rng(0)
+    canvas = cv2.GaussianBlur(rng.integers(0, 255, (h, w + 3 * frames + 8, 3)).astype(np.uint8), (0, 0), 1.5)
+    canvas = np.clip((canvas.astype(float) - 128) * 3 * np.array([0.5, 0.7, 0.5]) + 110, 0, 255).astype(np.uint8)
+    box_tex = cv2.GaussianBlur(rng.integers(0, 255, (100, 100)).astype(np.uint8), (0, 0), 1.5)
+    images, lm, gt = [], np.full((frames, 2, 21, 2), np.nan, np.float32), np.zeros((frames, h, w), bool)
+    for j in range(frames):
+        im = np.ascontiguousarray(canvas[:, 3 * j:3 * j + w])  # greyish green, not blue
+        x, y = 100 + 4 * j, 40 + 2 * j
+        box = np.zeros((h, w), bool)
+        box[y + 50:y + 150, x - 50:x + 50] = True
+        im[box] = np.stack([box_tex // 4, box_tex // 3, 90 + box_tex // 2], -1).reshape(-1, 3)
+        lm[j, 1] = _hand_pointing_down((float(x), float(y)), 30.0)
+        hand = landmark_mask(lm[j, 1], (h, w), 0.28, 1.0, 0.6, 0.45).astype(bool)
+        im[hand] = (205, 150, 120)
+        gt[j] = box & ~hand
+        images.append(im)
+    return Clip(lambda i: images[i], frames, w, h, landmarks=lm), gt
+
+
+def test_a_box_held_on_a_moving_camera_is_found_as_what_moves_as_the_hand():
+    """Handheld camera, no depth, no plate: the region moving with the hand holds the box and is larger than 3
+    hands, so the moving-region search refuses it as too large; the held search (pixels whose flow is the
+    hand's) finds it and tracks it onto the box."""
+    from hoicap.reconstruct.masks import MaskConfig
+    from hoicap.reconstruct.masks.api import track_clip
+
+    clip, gt = _held_box_clip()
+    tr = track_clip(clip, MaskConfig())
+    found = tr.info["objects"]["found"]
+    assert found and found[0]["why"].startswith("held:"), tr.info["objects"]
+    assert tr.info["objects"]["rejected"].get("size", 0) >= 1  # the moving-region search: too large
+    k = [k for k in tr.label_names if k >= 3][0]
+    labels = np.stack([tr.labels(i) for i in range(len(tr))]) == k
+    assert (labels & gt).sum() / (labels | gt).sum() > 0.6
+
+
+def test_an_object_whose_colour_goes_on_to_the_border_continues_out_of_view():
+    """A patch of the trousers (same colour as the cloth around it, which reaches the image border) continues
+    out of view; a box of its own colour inside the image does not, nor does the same box with the hand (left
+    out) between it and a border-touching band of the box's colour."""
+    from hoicap.reconstruct.masks.tracker.auto import _continues_to_border
+
+    h, w = 120, 160
+    rgb = np.full((h, w, 3), (60, 160, 80), np.uint8)  # green background
+    rgb[70:, :] = (30, 30, 30)  # the trousers, down to the bottom border
+    rgb[20:60, 60:100] = (40, 60, 200)  # a blue box
+    hands = np.zeros((h, w), bool)
+    patch = np.zeros((h, w), bool)
+    patch[75:90, 70:90] = True
+    box = np.zeros((h, w), bool)
+    box[20:60, 60:100] = True
+    assert _continues_to_border(rgb, patch, hands)
+    assert not _continues_to_border(rgb, box, hands)
+    rgb[0:10, 60:100] = (40, 60, 200)  # a band of the box's colour at the top border ...
+    hands[10:20, 55:105] = True  # ... behind the hand that holds the box
+    assert not _continues_to_border(rgb, box, hands)
+    hands[:] = False
+    rgb[10:20, 60:100] = (40, 60, 200)  # the box's colour goes on to the border: not an object in the hand
+    assert _continues_to_border(rgb, box, hands)
+
+
+def test_on_a_moving_camera_a_tracked_patch_of_the_background_continues_out_of_view():
+    """The tracked-object checks of a moving camera (no plate): a patch of the panning background, whose colours
+    go on to the border on every frame, is refused as continuing out of view; the held box is kept."""
+    from hoicap.reconstruct.masks import MaskConfig
+    from hoicap.reconstruct.masks.classical import ClassicalTracker
+    from hoicap.reconstruct.masks.hands import landmark_mask
+    from hoicap.reconstruct.masks.tracker.auto import _AutoObjects
+    from hoicap.reconstruct.masks.tracker.flow import FlowCache, Frames
+
+    clip, gt = _held_box_clip()
+    cfg = MaskConfig()
+    frames = Frames(clip.read, clip.num_frames, (clip.width, clip.height), cfg.work_size)
+    state = ClassicalTracker(cfg)._clip(frames, FlowCache(frames, cfg.flow), None, None)
+    assert state.plate is None  # the camera moves
+    maps = np.zeros(gt.shape, np.uint8)
+    for j in range(len(maps)):  # the right hand, as drawn
+        maps[j][landmark_mask(clip.landmarks[j, 1], gt.shape[1:], 0.28, 1.0, 0.6, 0.45) > 0] = 2
+    tracked = maps.copy()
+    tracked[gt] = 3
+    tracked[:, 20:60, 250:300] = 4  # a patch of the background
+    search = _AutoObjects(state)
+    assert search._tracked_unlike_object(tracked, maps, 3) == ""
+    assert search._tracked_unlike_object(tracked, maps, 4) == "tracked: continues out of view"

@@ -1,9 +1,11 @@
-"""Automatic objects: regions in contact with a hand that move with it (flow) or stand on the table next to it
-(depth), each tracked through the clip as soon as it is found."""
+"""Automatic objects: regions in contact with a hand that move with it (flow; on a moving camera also those
+moving as the hand does, a held object) or stand on the table next to it (depth), each tracked through the
+clip as soon as it is found."""
 
 from __future__ import annotations
 
 import collections
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -36,6 +38,27 @@ _PLATE_OBJECT = 0.85
 _ARM_MAX = 0.15
 #: the forearm beyond a hand's wrist, in palm lengths (wrist to middle MCP): how far and how wide
 _FOREARM_LENGTH, _FOREARM_WIDTH = 4.0, 1.2
+#: on a moving camera (no background plate), a held object is searched for as the pixels whose flow is the
+#: hand's own (within this fraction of the hand's speed relative to the background), when the hand moves at
+#: least ``_HELD_SPEED`` px per frame relative to the background; such an object may fill up to ``_HELD_AREA``
+#: of the frame (a teddy bear in the lap of a person filmed from close by)
+_HELD_TOL, _HELD_SPEED, _HELD_AREA = 0.35, 2.0, 0.4
+#: on a moving camera, an automatic object whose colour region continues to the image border on more than this
+#: fraction of its sampled frames is a piece of a surface that goes on out of view (the trousers, the floor)
+_BEYOND_MAX = 0.3
+
+
+def _continues_to_border(rgb: np.ndarray, obj: np.ndarray, hands: np.ndarray) -> bool:
+    """Whether an object's colour region reaches the image border: the pixels (RGB [h, w, 3], bool masks [h, w])
+    whose colour is likelier under the object's colour model than under the rest's (hands left out), connected
+    to the object (8-connected). A held object ends at its outline; the trousers or the floor a piece of which
+    the flow took go on to the border."""
+    idx = _bin_index(rgb)
+    like = colour_hist(rgb, obj)[idx] > colour_hist(rgb, ~obj & ~hands)[idx]
+    _, cc = cv2.connectedComponents(((like & ~hands) | obj).astype(np.uint8), connectivity=8)
+    ids = np.unique(cc[obj])
+    region = np.isin(cc, ids[ids > 0])
+    return bool(region[0].any() or region[-1].any() or region[:, 0].any() or region[:, -1].any())
 
 
 def _forearms(landmarks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -123,6 +146,8 @@ class _Look:
     why: str
     #: without depth, on a static camera: pixels that do not look like the background plate
     off_plate: np.ndarray | None
+    #: on a moving camera: the candidates are the pixels moving like the hand (a held object), not just moving
+    held: bool = False
 
 
 class _AutoObjects:
@@ -132,6 +157,8 @@ class _AutoObjects:
         self.clip, self.cfg, self.plate = clip, clip.cfg, clip.plate
         self.rejected: collections.Counter[str] = collections.Counter()
         self._skin_models: tuple[np.ndarray, np.ndarray] | None = None  # this clip's, made on first use
+        #: a moving camera: no background plate and no depth (where a held object is searched for)
+        self.moving = clip.plate is None and all(a is None for a in clip.above)
 
     def find(self, maps: np.ndarray, depth: Callable[[int], np.ndarray | None] | None, K: np.ndarray | None,
              first_label: int, landmarks: np.ndarray | None = None) -> tuple[list[tuple[_Instance, str]], np.ndarray]:
@@ -140,6 +167,8 @@ class _AutoObjects:
         Without depth, on a static camera's background plate, a candidate must also not look like the plate
         (the table's texture the flow slid over, a shadow) and lie off the forearm: the band beyond each
         hand's wrist (``landmarks`` [F, 2, 21, 2] at work size) is the arm or the sleeve, not an object.
+        On a moving camera (no plate, no depth) each frame is searched again for a held object: the pixels
+        whose flow is the hand's own (:meth:`_held`), which may be much larger than the hand.
         Returns the objects found (with why) and ``maps`` [F, h, w] with them tracked through the clip."""
         cfg, frames = self.cfg.objects, self.clip.frames
         min_px = cfg.min_area * frames.h * frames.w
@@ -154,27 +183,51 @@ class _AutoObjects:
             look, plane = self._look(i, maps, claimed, depth, K, plane, landmarks)
             if look is None:
                 continue
-            cand = cv2.morphologyEx(look.cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(2))
-            n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
-            for k in range(1, n):
-                m, why_not = self._candidate(look, cc, stats[k], k, claimed, bool(found), first_label, min_px)
-                if m is None:
-                    self.rejected[why_not] += 1
-                    continue
-                name = f"object_{label - first_label + 1}"
-                inst = _Instance(label, name, {i: (m, None)}, auto=True)
-                # track it through the clip now, so later candidates that are this object are not taken again
-                tracked = track_all(self.clip, [inst], claimed)
-                why_not = "" if look.use_depth else self._tracked_not_object(tracked, maps, label, landmarks, min_px)
-                if why_not:
-                    self.rejected[why_not] += 1
-                    continue
-                found.append((inst, look.why))
-                claimed = tracked
-                label += 1
-                if len(found) >= cfg.max_auto:
-                    break
+            # the moving candidates; on a moving camera then those moving as the hand does (a held object)
+            for searched in (look, self._held(look)):
+                if searched is not None and len(found) < cfg.max_auto:
+                    label, claimed = self._search_look(searched, maps, claimed, found, label, first_label, landmarks,
+                                                       min_px)
         return found, claimed
+
+    def _held(self, look: _Look) -> _Look | None:
+        """On a moving camera (no plate, no depth), frame ``look.i`` searched again for a held object: of the
+        candidates, the pixels whose flow is the hand's own (within ``_HELD_TOL`` of its speed relative to the
+        background); None on a static camera or when the hand moves too little to tell them apart."""
+        if not self.moving or look.use_depth or look.hand_speed < _HELD_SPEED:
+            return None
+        like_hand = np.linalg.norm(look.rel - look.hand_v, axis=2) < _HELD_TOL * look.hand_speed
+        return dataclasses.replace(look, cand=look.cand & like_hand, held=True,
+                                   why="held: in contact with the hand and moving as the hand does (optical flow)")
+
+    def _search_look(self, look: _Look, maps: np.ndarray, claimed: np.ndarray, found: list[tuple[_Instance, str]],
+                     label: int, first_label: int, landmarks: np.ndarray | None, min_px: float
+                     ) -> tuple[int, np.ndarray]:
+        """The candidates of one searched frame: each accepted one is tracked through the clip, checked and added
+        to ``found``. Returns the next free label and the label maps [F, h, w] with what was found."""
+        cfg = self.cfg.objects
+        cand = cv2.morphologyEx(look.cand.astype(np.uint8), cv2.MORPH_OPEN, _disc(2))
+        n, cc, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=8)
+        i = look.i
+        for k in range(1, n):
+            m, why_not = self._candidate(look, cc, stats[k], k, claimed, bool(found), first_label, min_px)
+            if m is None:
+                self.rejected[("held: " if look.held else "") + why_not] += 1
+                continue
+            name = f"object_{label - first_label + 1}"
+            inst = _Instance(label, name, {i: (m, None)}, auto=True)
+            # track it through the clip now, so later candidates that are this object are not taken again
+            tracked = track_all(self.clip, [inst], claimed)
+            why_not = "" if look.use_depth else self._tracked_not_object(tracked, maps, label, landmarks, min_px)
+            if why_not:
+                self.rejected[("held: " if look.held else "") + why_not] += 1
+                continue
+            found.append((inst, look.why))
+            claimed = tracked
+            label += 1
+            if len(found) >= cfg.max_auto:
+                break
+        return label, claimed
 
     def _look(self, i: int, maps: np.ndarray, claimed: np.ndarray, depth: Callable[[int], np.ndarray | None] | None,
               K: np.ndarray | None, plane: np.ndarray | None, landmarks: np.ndarray | None
@@ -225,7 +278,8 @@ class _AutoObjects:
         first mask, refined; or None and why it is none. ``after``: objects were found before."""
         frames, i = self.clip.frames, look.i
         area = stats[cv2.CC_STAT_AREA]
-        if area < min_px or area > min(0.25 * frames.h * frames.w, 3 * look.hand_area):
+        largest = _HELD_AREA * frames.h * frames.w if look.held else min(0.25 * frames.h * frames.w, 3 * look.hand_area)
+        if area < min_px or area > largest:
             return None, "size"
         x, y, bw, bh = stats[:4]
         edges = (x == 0) + (y == 0) + (x + bw >= frames.w) + (y + bh >= frames.h)
@@ -296,16 +350,20 @@ class _AutoObjects:
         on most frames or lying along the forearms beyond the wrists (``landmarks`` [F, 2, 21, 2] px at work
         size; more than ``_ARM_MAX`` of its pixels): the sleeve or the clothes the flow followed from the arm; or the
         body behind the wrists, or a region the hands touch but not with the fingertips (the lap, the trousers:
-        :mod:`hoicap.reconstruct.masks.auto_checks`)."""
+        :mod:`hoicap.reconstruct.masks.auto_checks`); on a moving camera, one whose colour region goes on to the
+        image border on more than ``_BEYOND_MAX`` of the frames (:func:`_continues_to_border`)."""
         frames = self.clip.frames
         sample = [j for j in range(0, frames.n, 4) if (tracked[j] == label).any()]
         if not sample:
             return "empty when tracked"
         skin_model, rest_model = self._skin(maps)
-        skin_px = plate_px = total = border = arm_px = 0
+        skin_px = plate_px = total = border = arm_px = beyond = 0
         for j in sample:
             obj = tracked[j] == label
             border += int(obj[0].any() or obj[-1].any() or obj[:, 0].any() or obj[:, -1].any())
+            if self.moving:  # what goes on out of view is no object in the hand
+                hands = (maps[j] == LABEL_LEFT_HAND) | (maps[j] == LABEL_RIGHT_HAND)
+                beyond += int(_continues_to_border(frames.rgb(j), obj, hands))
             if landmarks is not None:
                 arm_px += int((obj & _forearms(landmarks[j], obj.shape)).sum())
             rgb = frames.rgb(j)
@@ -320,6 +378,8 @@ class _AutoObjects:
             return "tracked: enters from the border"  # the arm, the sleeve, the clothes
         if arm_px > _ARM_MAX * total:
             return "tracked: along the forearm"
+        if beyond > _BEYOND_MAX * len(sample):
+            return "tracked: continues out of view"  # the trousers, the floor
         if landmarks is not None and body_behind_wrists(tracked, maps, label, landmarks, sample):
             return "tracked: the body behind the wrists"  # the torso, a sleeve, the lap
         if landmarks is not None and touched_not_by_fingers(tracked, label, landmarks, sample):
