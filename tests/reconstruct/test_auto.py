@@ -164,9 +164,9 @@ def test_cli_masks_on_a_real_clip_takes_no_part_of_the_body(tmp_path):
     assert not any(body_behind_wrists(labels, labels, k, tr.landmarks_2d, sample) for k in objs)
 
 
-def _held_box_clip(frames: int = 12) -> tuple[object, np.ndarray]:
-    """A handheld-camera clip (RGB 240x320): a textured background panning 3 px per frame, and a hand (drawn
-    from its landmarks, fingers down) holding a blue box at its fingertips, both moving 4 px right and 2 px down
+def _held_box_clip(frames: int = 12, pan: int = 3) -> tuple[object, np.ndarray]:
+    """A handheld-camera clip (RGB 240x320): a textured background panning ``pan`` px per frame, and a hand
+    (drawn from its landmarks, fingers down) holding a blue box at its fingertips, both moving 4 px right and 2 px down
     per frame; the box (100 x 100 px) is 6x the hand. Returns the masks Clip (landmarks given) and the box's
     ground truth (bool [F, 240, 320])."""
     import cv2
@@ -176,12 +176,13 @@ def _held_box_clip(frames: int = 12) -> tuple[object, np.ndarray]:
 
     h, w = 240, 320
     rng = np.random.default_rng(0)
-    canvas = cv2.GaussianBlur(rng.integers(0, 255, (h, w + 3 * frames + 8, 3)).astype(np.uint8), (0, 0), 1.5)
+    canvas = cv2.GaussianBlur(rng.integers(0, 255, (h, w + pan * frames + 8, 3)).astype(np.uint8), (0, 0), 1.5)
+    # greyish green and contrasted (no blue: the box's colour), so that a panning camera shows no plate
     canvas = np.clip((canvas.astype(float) - 128) * 3 * np.array([0.5, 0.7, 0.5]) + 110, 0, 255).astype(np.uint8)
     box_tex = cv2.GaussianBlur(rng.integers(0, 255, (100, 100)).astype(np.uint8), (0, 0), 1.5)
     images, lm, gt = [], np.full((frames, 2, 21, 2), np.nan, np.float32), np.zeros((frames, h, w), bool)
     for j in range(frames):
-        im = np.ascontiguousarray(canvas[:, 3 * j:3 * j + w])  # greyish green, not blue
+        im = np.ascontiguousarray(canvas[:, pan * j:pan * j + w])
         x, y = 100 + 4 * j, 40 + 2 * j
         box = np.zeros((h, w), bool)
         box[y + 50:y + 150, x - 50:x + 50] = True
@@ -259,3 +260,23 @@ def test_on_a_moving_camera_a_tracked_patch_of_the_background_continues_out_of_v
     search = _AutoObjects(state)
     assert search._tracked_unlike_object(tracked, maps, 3) == ""
     assert search._tracked_unlike_object(tracked, maps, 4) == "tracked: continues out of view"
+
+
+def test_the_held_search_needs_a_moving_camera_not_only_a_missing_plate():
+    """A static camera whose plate was missed (02_cups is at the plate's threshold) is no moving camera: the
+    background's median flow is ~0 there, ~3 px per frame when the camera pans 3 px."""
+    import dataclasses
+
+    from hoicap.reconstruct.masks import MaskConfig
+    from hoicap.reconstruct.masks.classical import ClassicalTracker
+    from hoicap.reconstruct.masks.tracker.auto import _AutoObjects
+    from hoicap.reconstruct.masks.tracker.flow import FlowCache, Frames
+
+    cfg = MaskConfig()
+    for pan, moving in ((3, True), (0, False)):
+        clip, _ = _held_box_clip(pan=pan)
+        frames = Frames(clip.read, clip.num_frames, (clip.width, clip.height), cfg.work_size)
+        flows = FlowCache(frames, cfg.flow)
+        assert abs(flows.background_speed() - pan) < 0.5
+        state = dataclasses.replace(ClassicalTracker(cfg)._clip(frames, flows, None, None), plate=None)
+        assert _AutoObjects(state).moving is moving

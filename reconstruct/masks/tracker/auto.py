@@ -43,6 +43,9 @@ _FOREARM_LENGTH, _FOREARM_WIDTH = 4.0, 1.2
 #: least ``_HELD_SPEED`` px per frame relative to the background; such an object may fill up to ``_HELD_AREA``
 #: of the frame (a teddy bear in the lap of a person filmed from close by)
 _HELD_TOL, _HELD_SPEED, _HELD_AREA = 0.35, 2.0, 0.4
+#: the camera moves when the median flow of its frames is at least this long (px per frame at work size;
+#: measured: the handheld teddy clip 4.9, the static 02_cups 0.13, which may miss its plate, and 03_blocks 0.00)
+_CAMERA_SPEED = 1.0
 #: on a moving camera, an automatic object whose colour region continues to the image border on more than this
 #: fraction of its sampled frames is a piece of a surface that goes on out of view (the trousers, the floor)
 _BEYOND_MAX = 0.3
@@ -157,8 +160,10 @@ class _AutoObjects:
         self.clip, self.cfg, self.plate = clip, clip.cfg, clip.plate
         self.rejected: collections.Counter[str] = collections.Counter()
         self._skin_models: tuple[np.ndarray, np.ndarray] | None = None  # this clip's, made on first use
-        #: a moving camera: no background plate and no depth (where a held object is searched for)
-        self.moving = clip.plate is None and all(a is None for a in clip.above)
+        #: a moving camera (where a held object is searched for): no depth, no background plate, and the
+        #: background moves by at least ``_CAMERA_SPEED`` px per frame
+        self.moving = (clip.plate is None and all(a is None for a in clip.above)
+                       and clip.flows.background_speed() >= _CAMERA_SPEED)
 
     def find(self, maps: np.ndarray, depth: Callable[[int], np.ndarray | None] | None, K: np.ndarray | None,
              first_label: int, landmarks: np.ndarray | None = None) -> tuple[list[tuple[_Instance, str]], np.ndarray]:

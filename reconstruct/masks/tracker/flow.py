@@ -64,6 +64,15 @@ class FlowCache:
                 self._cache.pop(next(iter(self._cache)))
         return self._cache[key]
 
+    def background_speed(self, samples: int = 12) -> float:
+        """How fast the camera moves: the median, over up to ``samples`` neighbouring frame pairs spread over
+        the clip, of the length of the frame's median flow (px per frame at work size; 0 for one frame)."""
+        if self.frames.n < 2:
+            return 0.0
+        idx = np.unique(np.linspace(0, self.frames.n - 2, min(samples, self.frames.n - 1)).round().astype(int))
+        return float(np.median([np.linalg.norm(np.median(self.flow(int(i), int(i) + 1).reshape(-1, 2), axis=0))
+                                for i in idx]))
+
     def warp(self, mask: np.ndarray, src: int, dst: int) -> np.ndarray:
         """A mask (uint8 [h, w]) of frame ``src`` carried to frame ``dst`` (backward warping with flow dst->src)."""
         f = self.flow(dst, src)
