@@ -355,7 +355,9 @@ def _hand_scale_cfg(cfg: ReconstructConfig) -> dict[str, Any]:
 
     return {"hand_lift": "metric factor", "min_confidence": cfg.depth.fit.hand_min_confidence,
             "min_clues": hs.MIN_CLUES, "window": hs.WINDOW, "still_rms_m": hs.STILL_RMS_M,
-            "scale_se_half": hs.SCALE_SE_HALF}
+            "scale_se_half": hs.SCALE_SE_HALF, "objects": cfg.depth.objects,
+            **({"held": {k: getattr(cfg.depth.table, k) for k in ("min_hand_confidence", "touch_fraction")}}
+               if cfg.depth.objects == "table" else {})}
 
 
 def _depth_inputs(cfg: ReconstructConfig, src: str) -> Any:
@@ -504,7 +506,8 @@ def _run_depth(src: str, cfg: ReconstructConfig, session: Session, camera: str, 
     if src == "video-mvs":  # the hands from hand-lift, in SfM's units by the clip's metric factor
         from hoicap.reconstruct.depth.handscale import scale_hands
 
-        info["hand_scale"] = scale_hands(session, camera, sel, w, labels, cfg.depth.fit)
+        info["hand_scale"] = scale_hands(session, camera, sel, w, labels, cfg.depth.fit,
+                                         cfg.depth.table if cfg.depth.objects == "table" else None)
     return {**info, "valid_fraction_mean": round(float(np.mean(valid)), 4) if valid else 0.0,
             "confidence_mean": round(float(np.mean(confs)), 4) if confs else 0.0}
 
@@ -597,6 +600,7 @@ def _other_views(session: Session, camera: str, sel: list[int], cam_from_world: 
 
 def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list[int], w: ScanWriter,
                 labels: LabelSource, consistency: str = "off") -> dict[str, Any]:
+    from hoicap.reconstruct.depth.handscale import held_frames
     from hoicap.reconstruct.points import consistent_pixels, frame_points
 
     scan = Scan.read(w.root)
@@ -609,8 +613,9 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
     rng = np.random.default_rng(cfg.points.seed)
     counts, dropped, rejected = [], 0, 0
     views = _other_views(session, camera, sel, scan.cam_from_world) if consistency == "views" else None
-    lifted_hands = bool(scan.stages["depth"].info.get("hand_scale", {}).get("applied")) if "depth" in scan.stages \
-        else False
+    scaled = scan.stages["depth"].info.get("hand_scale", {}) if "depth" in scan.stages else {}
+    lifted_hands = bool(scaled.get("applied"))
+    held = held_frames(scaled, len(sel))  # objects placed in a lifted hand move with it, like the hands
     for k, i in enumerate(progress(sel, "points", total=len(sel))):
         T = scan.cam_from_world[k]
         dc = scan.depth(k)
@@ -630,7 +635,7 @@ def _run_points(cfg: ReconstructConfig, session: Session, camera: str, sel: list
                           if j != k and (dj := scan.depth(j)) is not None]
             keep = consistent_pixels(dc[0], dc[1], T, K, others, cfg.points, require_seen=views is None)
             if lifted_hands and lab is not None:  # hand-lift's hands move: checked by the lift, not the frames
-                keep |= np.isin(lab, list(HAND_LABELS))
+                keep |= np.isin(lab, [*HAND_LABELS, *held[k]])
             rejected += int((~keep & (dc[1] >= cfg.points.min_confidence) & np.isfinite(dc[0])).sum())
         cloud, info = frame_points(session.rgb(camera, i), dc[0], dc[1], lab, K, T, cfg.points, dist, keep=keep,
                                    rng=rng)

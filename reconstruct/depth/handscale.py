@@ -17,8 +17,10 @@ from their median are rejected; ``m`` is the exponential of the median of the re
 
 With ``m``, the hand pixels get hand-lift's depth divided by ``m`` and the confidence
 ``c_lift x 2^-(se / SCALE_SE_HALF)^2`` (a factor known to 15 % halves it, to 4.7 % costs 6 %), MVS keeps
-the rest. With fewer than :data:`MIN_CLUES` clues no scale is invented: the depth stays video-MVS's, and one
-warning says why.
+the rest, but for objects held in a hand (:func:`held_objects`): an object a lifted hand touches on which
+video-MVS is sure of less than half of the pixels (it moves with the hand) gets the touching hand pixels' median
+depth plus a finger's thickness, as on a static camera (:mod:`hoicap.reconstruct.depth.tabletop`, held). With
+fewer than :data:`MIN_CLUES` clues no scale is invented: the depth stays video-MVS's, and one warning says why.
 """
 
 from __future__ import annotations
@@ -30,10 +32,11 @@ from typing import Any
 import numpy as np
 
 from hoicap import io as hio
-from hoicap.conventions import HAND_LABELS
+from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS
 from hoicap.errors import MissingDependencyError
 from hoicap.log import get_logger
-from hoicap.reconstruct.config import MetricFitConfig
+from hoicap.reconstruct.config import MetricFitConfig, TableConfig
+from hoicap.reconstruct.depth.tabletop import FINGER_THICKNESS_M, HELD_WEIGHT, frame_runs, touches
 
 log = get_logger("reconstruct")
 #: one frame's depth and confidence [H, W]
@@ -190,11 +193,35 @@ def fuse_frame(mvs: tuple[np.ndarray, np.ndarray], lifted: tuple[np.ndarray, np.
     return d, c
 
 
-def scale_hands(session: Any, camera: str, frames: list[int], writer: Any, labels: Any, cfg: MetricFitConfig
-                ) -> dict[str, Any]:
+def held_objects(frame: Frame, lifted: Frame, lab: np.ndarray | None, scale: HandScale, cfg: TableConfig
+                 ) -> tuple[Frame, list[int]]:
+    """A moving camera's objects held in a hand, in one frame (depth in scan units and confidence [H, W] after
+    :func:`fuse_frame`; ``lifted``: hand-lift's metric depth and confidence): each object a lifted hand touches
+    (:func:`~hoicap.reconstruct.depth.tabletop.touches`) on which video-MVS is sure (>= ``MVS_MIN_CONFIDENCE``)
+    of fewer than half of its pixels gets, on all of them, the touching hand pixels' median depth + a finger's
+    thickness (/ ``m``) and ``HELD_WEIGHT x`` their confidence ``x`` the factor's. Returns the new frame and the
+    labels placed."""
+    if lab is None or scale.m is None or not (lab >= FIRST_OBJECT_LABEL).any():
+        return frame, []
+    d, c = frame[0].copy(), frame[1].copy()
+    placed = []
+    for o, t in touches(lifted[0], lifted[1], lab, cfg).items():
+        obj = lab == o
+        if (c[obj] >= MVS_MIN_CONFIDENCE).mean() >= 0.5:
+            continue  # video-MVS sees it still: its own depth
+        d[obj] = (t.depth + FINGER_THICKNESS_M) / scale.m
+        c[obj] = HELD_WEIGHT * t.confidence * scale.confidence_factor
+        placed.append(int(o))
+    return (d, c), placed
+
+
+def scale_hands(session: Any, camera: str, frames: list[int], writer: Any, labels: Any, cfg: MetricFitConfig,
+                table: TableConfig | None = None) -> dict[str, Any]:
     """After video-MVS wrote the depth stage's maps (``writer``'s current depth/confidence folders): lift the
-    hands, measure the factor and rewrite the frames with lifted hands (:func:`fuse_frame`). Returns the
-    manifest's record (:meth:`HandScale.as_info`, plus ``hand_lift``: the track's numbers)."""
+    hands, measure the factor and rewrite the frames with lifted hands (:func:`fuse_frame`), with the objects
+    they hold (:func:`held_objects`, given ``table``: ``depth.objects=table``). Returns the manifest's record
+    (:meth:`HandScale.as_info`, plus ``hand_lift``: the track's numbers, and ``held``: per object label the
+    frames it was placed in the hand, as [first, last] runs of depth-stage indices)."""
     from hoicap.reconstruct.depth.handlift import hand_lift_depth
 
     hand_info: dict[str, Any] = {}
@@ -230,13 +257,32 @@ def scale_hands(session: Any, camera: str, frames: list[int], writer: Any, label
         return info
     log.info("video-mvs: hand-lift hands in SfM units: %.4g m per unit (+-%.1f %%, %s)", scale.m, 100 * scale.se,
              scale.why)
-    n = 0
+    n, held = 0, {}
     for k, sp in enumerate(sparse):
         if len(sp[0]):
-            writer.write_depth(k, *fuse_frame(read(k), lifted(k), labels.labels_for_frame(k), scale))
+            lab = labels.labels_for_frame(k)
+            frame = fuse_frame(read(k), lifted(k), lab, scale)
+            if table is not None:
+                frame, placed = held_objects(frame, lifted(k), lab, scale, table)
+                for o in placed:
+                    held.setdefault(o, []).append(k)
+            writer.write_depth(k, *frame)
             n += 1
     info["frames_with_lifted_hands"] = n
+    info["held"] = {str(o): frame_runs(f) for o, f in sorted(held.items())} if table is not None else "off"
     return info
+
+
+def held_frames(info: dict[str, Any], F: int) -> list[set[int]]:
+    """Per depth-stage frame (``F`` of them), the object labels :func:`scale_hands` placed in a hand (its record
+    ``info``'s ``held`` runs)."""
+    out: list[set[int]] = [set() for _ in range(F)]
+    held = info.get("held")
+    for o, runs in (held.items() if isinstance(held, dict) else ()):
+        for a, b in runs:
+            for k in range(a, min(b, F - 1) + 1):
+                out[k].add(int(o))
+    return out
 
 
 def _sparse(d: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

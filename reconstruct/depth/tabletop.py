@@ -804,7 +804,7 @@ def with_table_objects(frames: Iterable[tuple[np.ndarray, np.ndarray]], labels_f
         info["table"]["memory"] = memory_info(memory, used, total) if cfg.memory else "off"
 
 
-def _runs(frames: Iterable[int]) -> list[list[int]]:
+def frame_runs(frames: Iterable[int]) -> list[list[int]]:
     """Sorted frame indices as [first, last] runs of consecutive frames."""
     out: list[list[int]] = []
     for f in sorted(frames):
@@ -821,7 +821,7 @@ def memory_info(memory: list[dict[int, Memory]], used: dict[int, set[int]], tota
     the surer, ``remembered``; fused with a standing placement, ``fused``) and, per object label, the frames
     (indices of the depth stage, as [first, last] runs) of the contacts they came from."""
     return {"object_frames": int(sum(len(m) for m in memory)), "remembered": total["remembered"],
-            "fused": total["fused"], "contacts": {str(o): _runs(f) for o, f in sorted(used.items())}}
+            "fused": total["fused"], "contacts": {str(o): frame_runs(f) for o, f in sorted(used.items())}}
 
 
 def place_on_table(frames: Iterable[tuple[np.ndarray, np.ndarray]],

@@ -14,9 +14,10 @@ import pytest
 from hoicap.formats.scan import Scan
 from hoicap.formats.session import Session
 from hoicap.geometry import invert_pose
-from hoicap.reconstruct.config import MetricFitConfig
+from hoicap.reconstruct.config import MetricFitConfig, TableConfig
 from hoicap.reconstruct.depth import handlift
 from hoicap.reconstruct.depth import handscale as hs
+from hoicap.reconstruct.depth import tabletop as tt
 from hoicap.reconstruct.pipeline import run
 
 from .helpers import gt_masks_folder, synthetic
@@ -116,6 +117,30 @@ def test_fused_frame_takes_the_hands_from_the_lift_and_the_rest_from_mvs():
     assert (d[lab != 1] == 2.0).all() and (c[lab != 1] == np.float32(0.7)).all()
 
 
+def test_an_object_a_lifted_hand_holds_gets_its_depth_where_mvs_is_unsure():
+    H, W = 30, 30
+    lab = np.zeros((H, W), np.uint8)
+    lab[10:20, 5:12] = 1  # the hand
+    lab[10:20, 12:20] = 3  # held: touches the hand, MVS unsure (it moves)
+    lab[0:4, 0:4] = 4  # touches no hand
+    lab[20:30, 5:12] = 5  # touches the hand, MVS sure (it stands still)
+    lift_d = np.where(lab == 1, 0.5, np.nan).astype(np.float32)
+    lift_c = np.where(lab == 1, 0.8, 0.0).astype(np.float32)
+    mvs_c = np.where(np.isin(lab, [4, 5]), 0.9, 0.1).astype(np.float32)
+    sc = hs.estimate_scale({"still": list(np.log(0.25) + np.array([-0.01, 0.0, 0.01, 0.02]))})
+    frame = hs.fuse_frame((np.full((H, W), 2.0, np.float32), mvs_c), (lift_d, lift_c), lab, sc)
+    (d, c), placed = hs.held_objects(frame, (lift_d, lift_c), lab, sc, TableConfig())
+    assert placed == [3]
+    np.testing.assert_allclose(d[lab == 3], (0.5 + tt.FINGER_THICKNESS_M) / sc.m, rtol=1e-6)
+    np.testing.assert_allclose(c[lab == 3], tt.HELD_WEIGHT * 0.8 * sc.confidence_factor, rtol=1e-6)
+    for o in (0, 1, 4, 5):  # the rest as fused: MVS's, the hand's
+        np.testing.assert_array_equal(d[lab == o], frame[0][lab == o])
+        np.testing.assert_array_equal(c[lab == o], frame[1][lab == o])
+    runs = hs.held_frames({"held": {"3": [[0, 1], [4, 4]], "5": [[1, 2]]}}, 5)
+    assert runs == [{3}, {3, 5}, {5}, set(), {3}]
+    assert hs.held_frames({"held": "off"}, 2) == [set(), set()]
+
+
 def test_a_video_without_hands_keeps_its_depth_without_a_warning(tmp_path, caplog):
     """No hand in the frames (MediaPipe runs and finds none): the MVS maps stay as written, the record says why,
     and nothing is worth a warning."""
@@ -179,6 +204,14 @@ def test_reconstruct_cli_moving_camera_gives_hand_points_in_gt_metres(tmp_path):
     visible = _hand_frames(s)
     with_hand = [k for k in visible if np.isin(scan.points(k).labels, [1, 2]).any()]
     assert len(with_hand) >= 0.95 * len(visible), (len(with_hand), len(visible))
+    # the bowl the hand lifts moves, so video-MVS gives it points in 6 of 49 frames (measured, 2026-12-22); held,
+    # at the hand's depth + a finger, it has points while the hand holds it, a flat surface near the GT bowl
+    (label, runs), = info["held"].items()
+    name = scan.label_names[int(label)]
+    held = sum(b - a + 1 for a, b in runs)
+    with_obj = [k for k in range(len(scan.frame_names)) if (scan.points(k).labels == int(label)).any()]
+    assert held >= 15 and len(with_obj) >= held, (runs, len(with_obj))
+    assert res["chamfer_mean_m"][name] < 0.03, res["chamfer_mean_m"]
 
 
 @pytest.mark.slow
