@@ -15,7 +15,7 @@ from hoicap.log import get_logger
 from hoicap.reconstruct.masks.auto_checks import body_behind_wrists, touched_not_by_fingers
 from hoicap.reconstruct.masks.config import HandConfig
 from hoicap.reconstruct.masks.hands import landmark_mask
-from hoicap.reconstruct.masks.tracker.colour import _bin_index, colour_hist, grabcut_refine
+from hoicap.reconstruct.masks.tracker.colour import _bin_index, colour_hist, complete_by_colour, grabcut_refine
 from hoicap.reconstruct.masks.tracker.flow import FlowCache, Frames
 from hoicap.reconstruct.masks.tracker.plane import _above_table
 from hoicap.reconstruct.masks.tracker.plate import _on_plate, _shadow
@@ -36,6 +36,9 @@ _PLATE_OBJECT = 0.85
 _ARM_MAX = 0.15
 #: the forearm beyond a hand's wrist, in palm lengths (wrist to middle MCP): how far and how wide
 _FOREARM_LENGTH, _FOREARM_WIDTH = 4.0, 1.2
+#: a candidate carried by the hand: the next frame warped back by the flow matches its pixels with at most this
+#: fraction of the error of the next frame as it is, and at most this many grey levels (medians over its pixels)
+_CARRIED, _CARRIED_MAX = 0.6, 12.0
 
 
 def _forearms(landmarks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -61,6 +64,29 @@ def _drawn_hands(hc: HandConfig, landmarks: np.ndarray, shape: tuple[int, int]) 
         if np.isfinite(xy).all():
             out |= landmark_mask(xy, shape, hc.finger_width, 1.0, hc.wrist_length, hc.wrist_width).astype(bool)
     return out
+
+
+def _carry_errors(rgb0: np.ndarray, rgb1: np.ndarray, flow: np.ndarray, comp: np.ndarray) -> tuple[float, float]:
+    """How well the flow (px [h, w, 2], frame 0 to 1) explains the change of the region ``comp`` (bool [h, w]) of
+    frame 0 (RGB [h, w, 3]): the median over its pixels of the largest channel difference (grey levels) to frame
+    1 sampled at x + flow(x), and to frame 1 at x (standing still)."""
+    ys, xs = np.nonzero(comp)
+    dst = np.stack([xs + flow[ys, xs, 0], ys + flow[ys, xs, 1]], axis=1).astype(np.float32)
+    moved = cv2.remap(rgb1, dst[:, None, 0], dst[:, None, 1], cv2.INTER_LINEAR)[:, 0]
+    a = rgb0[ys, xs].astype(np.int16)
+    warp_err = float(np.median(np.abs(moved.astype(np.int16) - a).max(axis=1)))
+    still_err = float(np.median(np.abs(rgb1[ys, xs].astype(np.int16) - a).max(axis=1)))
+    return warp_err, still_err
+
+
+def _flow_explains(rgb0: np.ndarray, rgb1: np.ndarray, flow: np.ndarray, comp: np.ndarray) -> bool:
+    """Whether the flow carries the region ``comp`` from frame 0 to frame 1 (:func:`_carry_errors`): the
+    warped error is at most ``_CARRIED`` of the still one and at most ``_CARRIED_MAX``. A thing carried along
+    keeps its colours where the flow takes it; the motion blur trailing a fast hand over a still background,
+    the shading that moves along an arm, or the clothes an arm slides over (the flow there is the arm's, bled
+    over) are not explained by it."""
+    warp_err, still_err = _carry_errors(rgb0, rgb1, flow, comp)
+    return warp_err <= min(_CARRIED * still_err, _CARRIED_MAX)
 
 
 def _moves_on(frames: Frames, flows: FlowCache, comp: np.ndarray, i: int, steps: int, speed: float) -> bool:
@@ -123,6 +149,8 @@ class _Look:
     why: str
     #: without depth, on a static camera: pixels that do not look like the background plate
     off_plate: np.ndarray | None
+    #: pixels an object may not take: the hands and (without depth) their landmark drawings grown by half a band
+    hand_zone: np.ndarray | None = None
 
 
 class _AutoObjects:
@@ -201,7 +229,7 @@ class _AutoObjects:
                 cand = above & (claimed[i] == 0) & ~hands
                 why = "stands above the table plane next to the hand (depth, RANSAC)"
                 use_depth = True
-        off_plate = None
+        off_plate, hand_zone = None, hands
         if not use_depth:
             if hand_speed < 1.0:  # a still hand moves nothing
                 return None, plane
@@ -214,10 +242,11 @@ class _AutoObjects:
             if landmarks is not None:
                 cand &= ~_forearms(landmarks[i], (frames.h, frames.w))
                 drawn = _drawn_hands(self.cfg.hands, landmarks[i], (frames.h, frames.w))
-                cand &= ~_within(drawn, max(2, self.cfg.band // 2))
+                hand_zone = hands | _within(drawn, max(2, self.cfg.band // 2))
+                cand &= ~hand_zone
                 hand_dist = _distance(hands | drawn)
         return _Look(i, hands, near, rel, hand_v, hand_speed, int(hands.sum()), skin, hand_dist, use_depth, cand,
-                     why, off_plate), plane
+                     why, off_plate, hand_zone), plane
 
     def _candidate(self, look: _Look, cc: np.ndarray, stats: np.ndarray, k: int, claimed: np.ndarray, after: bool,
                    first_label: int, min_px: float) -> tuple[np.ndarray | None, str]:
@@ -243,6 +272,8 @@ class _AutoObjects:
             if why_not:
                 return None, why_not
         m = grabcut_refine(frames.rgb(i), comp, self.cfg.band, max(1, self.cfg.grabcut_iters), None, claimed[i] > 0)
+        if not look.use_depth:  # the moving part the flow saw (a cup's lit side) completed to the whole thing
+            m = complete_by_colour(frames.rgb(i), m, (claimed[i] > 0) | look.hand_zone)
         m, why_not = self._refined_object(look, m, min_px)
         return (None, why_not) if why_not else (m, "")
 
@@ -259,6 +290,8 @@ class _AutoObjects:
             return "the image does not change"  # the image does not change there: flow bled over from the hand
         if not _moves_on(frames, flows, comp, i, 2 * look.hand_speed, 0.4 * look.hand_speed):
             return "does not move on"  # a flicker of the flow, not an object carried along
+        if not _flow_explains(frames.rgb(i), frames.rgb(i + 1), flows.flow(i, i + 1), comp):
+            return "the flow does not carry its pixels"  # motion blur or shading along the hand, not a thing
         return ""
 
     def _refined_object(self, look: _Look, m: np.ndarray, min_px: float) -> tuple[np.ndarray, str]:

@@ -144,6 +144,29 @@ def _bin_index(rgb: np.ndarray) -> np.ndarray:
     return (q[..., 0] * _BINS + q[..., 1]) * _BINS + q[..., 2]
 
 
+#: a mask completed by its colour takes the connected pixels its colour model explains this many nats better than
+#: the frame's (the re-detection's margin: ~4.5x as likely), up to this many times its own area (more: the colour
+#: is everywhere, e.g. a table, and the mask is kept as it is)
+_COMPLETE_RATIO, _COMPLETE_MAX = 1.5, 4.0
+
+
+def complete_by_colour(rgb: np.ndarray, mask: np.ndarray, forbid: np.ndarray) -> np.ndarray:
+    """A mask (bool [h, w]) that covers part of a uniformly coloured thing, completed to all of it: the mask
+    and the pixels connected to it (8-connected, not ``forbid``) that its colour model explains
+    ``_COMPLETE_RATIO`` nats better than the frame's (``rgb`` [h, w, 3]). A seed on the lit side of a red cup
+    becomes the cup; pixels of the table or the wall, common in the frame, are not taken. Kept as it is when
+    the completion would exceed ``_COMPLETE_MAX`` times its area."""
+    if not mask.any():
+        return mask
+    idx = _bin_index(rgb)
+    ratio = np.log(colour_hist(rgb, mask)[idx]) - np.log(colour_hist(rgb, ~forbid)[idx])
+    cand = cv2.morphologyEx(((ratio > _COMPLETE_RATIO) & ~forbid).astype(np.uint8), cv2.MORPH_OPEN, _disc(1))
+    n, cc = cv2.connectedComponents((cand.astype(bool) | mask).astype(np.uint8), connectivity=8)
+    keep = np.unique(cc[mask])
+    out = np.isin(cc, keep[keep > 0])
+    return out if out.sum() <= _COMPLETE_MAX * mask.sum() else mask
+
+
 def refine_joint(rgb: np.ndarray, priors: dict[int, np.ndarray], models: dict[int, np.ndarray], band: int,
                  background: np.ndarray | None = None, above: np.ndarray | None = None,
                  spatial: float = 4.0, limits: dict[int, tuple[float, float]] | None = None,

@@ -168,6 +168,32 @@ def test_joint_refinement_area_limits() -> None:
     assert not (capped[1] & capped[2]).any()
 
 
+def test_a_seed_on_part_of_a_thing_is_completed_by_its_colour() -> None:
+    """An automatic object's first mask on the lit side of a red cup becomes the cup (not the table around it,
+    not what another label holds); a seed whose colour fills much of the frame is kept as it is."""
+    from hoicap.reconstruct.masks.tracker.colour import complete_by_colour
+
+    rng = np.random.default_rng(1)
+    rgb = np.clip(rng.normal(225, 4, (120, 200, 3)), 0, 255).astype(np.uint8)  # a white table (the cup: 5%)
+    rgb[30:70, 40:70] = (200, 30, 50)  # the cup
+    rgb[30:70, 40:48] = (235, 80, 100)  # its lit side, where the flow saw it move
+    seed = np.zeros((120, 200), bool)
+    seed[30:70, 40:50] = True  # the lit side and a little of the red beside it
+    forbid = np.zeros((120, 200), bool)
+    out = complete_by_colour(rgb, seed, forbid)
+    cup = np.zeros((120, 200), bool)
+    cup[30:70, 40:70] = True
+    assert (out & cup).sum() >= 0.95 * cup.sum() and not (out & ~cup).any()
+    forbid[30:70, 62:70] = True  # another label holds the cup's right edge
+    assert not (complete_by_colour(rgb, seed, forbid) & forbid).any()
+    # a red over 15% of the frame (a tablecloth): far more than 4x the seed, kept as it is
+    cloth = rgb.copy()
+    cloth[:, :30] = (200, 30, 50)
+    small = np.zeros((120, 200), bool)
+    small[40:44, 10:14] = True
+    assert (complete_by_colour(cloth, small, np.zeros((120, 200), bool)) == small).all()
+
+
 def test_tracking_is_deterministic(pour) -> None:
     import cv2
 

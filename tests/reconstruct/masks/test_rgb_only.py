@@ -106,6 +106,36 @@ def test_rgb_only_automatic_object_found_and_none_before_the_touch(synthetic_ses
     assert before.info["objects"]["found"] == [] and all(k < 3 for k in before.label_names)
 
 
+def test_a_candidate_the_flow_does_not_carry_is_no_object() -> None:
+    """The photometric test of an automatic object's candidate: a textured patch that moves 5 px with the flow
+    is carried by it; the same flow bled over a still patch that a hand's motion blur fades over is not (the
+    flow explains its change no better than standing still), nor over a still patch that does not change, nor
+    a patch the flow takes to pixels 30 grey levels off."""
+    from hoicap.reconstruct.masks.tracker.auto import _flow_explains
+
+    rng = np.random.default_rng(0)
+    bg = rng.integers(0, 255, (60, 80, 3)).astype(np.uint8)
+    patch = rng.integers(0, 255, (20, 20, 3)).astype(np.uint8)
+    rgb0, rgb1 = bg.copy(), bg.copy()
+    rgb0[20:40, 20:40] = patch
+    rgb1[20:40, 25:45] = patch
+    comp = np.zeros((60, 80), bool)
+    comp[20:40, 20:40] = True
+    flow = np.zeros((60, 80, 2), np.float32)
+    flow[comp] = (5.0, 0.0)
+    assert _flow_explains(rgb0, rgb1, flow, comp)
+    # a still patch the blur of a passing hand fades over, with the hand's flow bled onto it
+    blur = bg.copy()
+    blur[20:40, 20:40] = (0.5 * bg[20:40, 20:40] + 0.5 * np.array([220, 170, 150])).astype(np.uint8)
+    assert not _flow_explains(bg, blur, flow, comp)
+    assert not _flow_explains(bg, bg, flow, comp)  # nothing changes: the flow explains nothing
+    # the flow takes it somewhere it half fits (30 grey levels off, still far better than standing still): the
+    # clothes an arm slides over, with the arm's flow on them
+    shaded = rgb1.copy()
+    shaded[20:40, 25:45] = np.clip(patch.astype(np.int16) + 30, 0, 255).astype(np.uint8)
+    assert not _flow_explains(rgb0, shaded, flow, comp)
+
+
 @pytest.mark.realdata
 @pytest.mark.slow
 def test_cli_masks_on_a_real_clip_finds_a_non_skin_object_where_the_hands_are(tmp_path: Path) -> None:
