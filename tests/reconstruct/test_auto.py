@@ -156,7 +156,11 @@ def test_cli_masks_on_a_real_clip_takes_no_part_of_the_body(tmp_path):
     r = CliRunner().invoke(app, ["masks", str(clip), "-o", str(out)])
     assert r.exit_code == 0, r.output[-2000:]
     tr = MaskTrack.load(out)
-    assert tr.info["objects"]["rejected"].get("tracked: the body behind the wrists", 0) >= 1, tr.info["objects"]
+    # the shirt's candidates are refused: as the body behind the wrists once tracked or, since the flow test, before
+    # (the flow there is the arm's, bled over: it does not carry the shirt's pixels)
+    rejected = tr.info["objects"]["rejected"]
+    assert rejected.get("tracked: the body behind the wrists", 0) + rejected.get("the flow does not carry its pixels",
+                                                                                  0) >= 1, tr.info["objects"]
     labels = np.stack([tr.labels(i) for i in range(len(tr))])
     objs = [k for k in tr.label_names if k >= 3]
     assert objs, tr.info["objects"]  # the cups are still found
