@@ -197,6 +197,8 @@ class _AutoObjects:
                 if why_not:
                     self.rejected[why_not] += 1
                     continue
+                if not look.use_depth:
+                    inst, tracked = self._completed(look, inst, claimed, tracked)
                 found.append((inst, look.why))
                 claimed = tracked
                 label += 1
@@ -272,10 +274,22 @@ class _AutoObjects:
             if why_not:
                 return None, why_not
         m = grabcut_refine(frames.rgb(i), comp, self.cfg.band, max(1, self.cfg.grabcut_iters), None, claimed[i] > 0)
-        if not look.use_depth:  # the moving part the flow saw (a cup's lit side) completed to the whole thing
-            m = complete_by_colour(frames.rgb(i), m, (claimed[i] > 0) | look.hand_zone)
         m, why_not = self._refined_object(look, m, min_px)
         return (None, why_not) if why_not else (m, "")
+
+    def _completed(self, look: _Look, inst: _Instance, claimed: np.ndarray, tracked: np.ndarray
+                   ) -> tuple[_Instance, np.ndarray]:
+        """Without depth, an object accepted: its first mask completed by its colour (the part the flow saw
+        move, a cup's lit side, becomes the cup: :func:`complete_by_colour`) and tracked through the clip
+        again from there; as it is when nothing is added. The checks ran on the mask the flow found: completed
+        first, a patch of the trousers next to a hand grew and passed them (teddy)."""
+        i = look.i
+        m = inst.anchors[i][0]
+        whole = complete_by_colour(self.clip.frames.rgb(i), m, (claimed[i] > 0) | look.hand_zone)
+        if whole.sum() <= m.sum():
+            return inst, tracked
+        inst = _Instance(inst.label, inst.name, {i: (whole, None)}, auto=True)
+        return inst, track_all(self.clip, [inst], claimed)
 
     def _not_carried(self, look: _Look, comp: np.ndarray) -> str:
         """Without depth: why the component ``comp`` (bool [h, w]) is not carried along by the hand, or ""."""

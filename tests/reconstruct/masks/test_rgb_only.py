@@ -136,6 +136,38 @@ def test_a_candidate_the_flow_does_not_carry_is_no_object() -> None:
     assert not _flow_explains(rgb0, shaded, flow, comp)
 
 
+def test_an_accepted_automatic_object_is_completed_and_tracked_again(monkeypatch) -> None:
+    """Without depth an accepted object's first mask (the part the flow saw) is completed by its colour and the
+    object tracked again from the whole of it, keeping off the hands; a mask that is whole already is kept with
+    its tracking (no second pass)."""
+    from types import SimpleNamespace
+
+    from hoicap.reconstruct.masks.tracker import auto
+    from hoicap.reconstruct.masks.tracker.state import _Instance
+
+    rng = np.random.default_rng(2)
+    rgb = np.clip(rng.normal(225, 4, (120, 200, 3)), 0, 255).astype(np.uint8)
+    rgb[30:70, 40:70] = (200, 30, 50)  # a red cup on a white table
+    calls = []
+    monkeypatch.setattr(auto, "track_all", lambda clip, insts, base: calls.append(insts[0]) or base + 1)
+    search = auto._AutoObjects.__new__(auto._AutoObjects)
+    search.clip = SimpleNamespace(frames=SimpleNamespace(rgb=lambda i: rgb))
+    hand = np.zeros((120, 200), bool)
+    hand[30:70, 66:80] = True  # the hand holds the cup's right edge
+    look = SimpleNamespace(i=5, hand_zone=hand)
+    part = np.zeros((120, 200), bool)
+    part[30:70, 40:50] = True
+    claimed = np.zeros((8, 120, 200), np.uint8)
+    inst, tracked = search._completed(look, _Instance(3, "object_1", {5: (part, None)}, auto=True), claimed, claimed)
+    whole = inst.anchors[5][0]
+    cup = np.zeros((120, 200), bool)
+    cup[30:70, 40:70] = True
+    assert (whole & cup & ~hand).sum() >= 0.95 * (cup & ~hand).sum() and not (whole & (hand | ~cup)).any()
+    assert calls == [inst] and (tracked == 1).all()  # tracked again from the completed mask
+    again, kept = search._completed(look, inst, claimed, tracked)
+    assert again is inst and kept is tracked and len(calls) == 1
+
+
 @pytest.mark.realdata
 @pytest.mark.slow
 def test_cli_masks_on_a_real_clip_finds_a_non_skin_object_where_the_hands_are(tmp_path: Path) -> None:
