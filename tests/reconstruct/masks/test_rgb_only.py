@@ -106,6 +106,68 @@ def test_rgb_only_automatic_object_found_and_none_before_the_touch(synthetic_ses
     assert before.info["objects"]["found"] == [] and all(k < 3 for k in before.label_names)
 
 
+def test_a_candidate_the_flow_does_not_carry_is_no_object() -> None:
+    """The photometric test of an automatic object's candidate: a textured patch that moves 5 px with the flow
+    is carried by it; the same flow bled over a still patch that a hand's motion blur fades over is not (the
+    flow explains its change no better than standing still), nor over a still patch that does not change, nor
+    a patch the flow takes to pixels 30 grey levels off."""
+    from hoicap.reconstruct.masks.tracker.auto import _flow_explains
+
+    rng = np.random.default_rng(0)
+    bg = rng.integers(0, 255, (60, 80, 3)).astype(np.uint8)
+    patch = rng.integers(0, 255, (20, 20, 3)).astype(np.uint8)
+    rgb0, rgb1 = bg.copy(), bg.copy()
+    rgb0[20:40, 20:40] = patch
+    rgb1[20:40, 25:45] = patch
+    comp = np.zeros((60, 80), bool)
+    comp[20:40, 20:40] = True
+    flow = np.zeros((60, 80, 2), np.float32)
+    flow[comp] = (5.0, 0.0)
+    assert _flow_explains(rgb0, rgb1, flow, comp)
+    # a still patch the blur of a passing hand fades over, with the hand's flow bled onto it
+    blur = bg.copy()
+    blur[20:40, 20:40] = (0.5 * bg[20:40, 20:40] + 0.5 * np.array([220, 170, 150])).astype(np.uint8)
+    assert not _flow_explains(bg, blur, flow, comp)
+    assert not _flow_explains(bg, bg, flow, comp)  # nothing changes: the flow explains nothing
+    # the flow takes it somewhere it half fits (30 grey levels off, still far better than standing still): the
+    # clothes an arm slides over, with the arm's flow on them
+    shaded = rgb1.copy()
+    shaded[20:40, 25:45] = np.clip(patch.astype(np.int16) + 30, 0, 255).astype(np.uint8)
+    assert not _flow_explains(rgb0, shaded, flow, comp)
+
+
+def test_an_accepted_automatic_object_is_completed_and_tracked_again(monkeypatch) -> None:
+    """Without depth an accepted object's first mask (the part the flow saw) is completed by its colour and the
+    object tracked again from the whole of it, keeping off the hands; a mask that is whole already is kept with
+    its tracking (no second pass)."""
+    from types import SimpleNamespace
+
+    from hoicap.reconstruct.masks.tracker import auto
+    from hoicap.reconstruct.masks.tracker.state import _Instance
+
+    rng = np.random.default_rng(2)
+    rgb = np.clip(rng.normal(225, 4, (120, 200, 3)), 0, 255).astype(np.uint8)
+    rgb[30:70, 40:70] = (200, 30, 50)  # a red cup on a white table
+    calls = []
+    monkeypatch.setattr(auto, "track_all", lambda clip, insts, base: calls.append(insts[0]) or base + 1)
+    search = auto._AutoObjects.__new__(auto._AutoObjects)
+    search.clip = SimpleNamespace(frames=SimpleNamespace(rgb=lambda i: rgb))
+    hand = np.zeros((120, 200), bool)
+    hand[30:70, 66:80] = True  # the hand holds the cup's right edge
+    look = SimpleNamespace(i=5, hand_zone=hand)
+    part = np.zeros((120, 200), bool)
+    part[30:70, 40:50] = True
+    claimed = np.zeros((8, 120, 200), np.uint8)
+    inst, tracked = search._completed(look, _Instance(3, "object_1", {5: (part, None)}, auto=True), claimed, claimed)
+    whole = inst.anchors[5][0]
+    cup = np.zeros((120, 200), bool)
+    cup[30:70, 40:70] = True
+    assert (whole & cup & ~hand).sum() >= 0.95 * (cup & ~hand).sum() and not (whole & (hand | ~cup)).any()
+    assert calls == [inst] and (tracked == 1).all()  # tracked again from the completed mask
+    again, kept = search._completed(look, inst, claimed, tracked)
+    assert again is inst and kept is tracked and len(calls) == 1
+
+
 @pytest.mark.realdata
 @pytest.mark.slow
 def test_cli_masks_on_a_real_clip_finds_a_non_skin_object_where_the_hands_are(tmp_path: Path) -> None:
