@@ -306,7 +306,7 @@ class _AutoObjects:
                 cand &= ~hand_zone
                 hand_dist = _distance(hands | drawn)
         return _Look(i, hands, near, rel, hand_v, hand_speed, int(hands.sum()), skin, hand_dist, use_depth, cand,
-                     why, off_plate, hand_zone), plane
+                     why, off_plate, hand_zone=hand_zone), plane
 
     def _candidate(self, look: _Look, cc: np.ndarray, stats: np.ndarray, k: int, claimed: np.ndarray, after: bool,
                    first_label: int, min_px: float) -> tuple[np.ndarray | None, str]:
