@@ -32,11 +32,8 @@ def open_input(path: str | Path, scan_dir: str | Path, *, K: np.ndarray | None =
         raise NotFoundError(path, "input", "give a session folder, a video, an image folder or an RGB-D folder")
     if (path / SESSION_FILE).is_file() or path.name == SESSION_FILE:
         session = Session.read(path)
-        rec = {"path": str(session.root.resolve()), "kind": "session",
-               "fingerprint": digest(path_identity(session.root))}
-        if session.doc.source.get("warnings"):
-            rec["warnings"] = [str(w) for w in session.doc.source["warnings"]]
-        return session, rec
+        return session, _with_warnings(session, {"path": str(session.root.resolve()), "kind": "session",
+                                                 "fingerprint": digest(path_identity(session.root))})
     from hoicap.capture.sources.files import FileSource
 
     target = Path(scan_dir) / "session"
@@ -50,11 +47,16 @@ def open_input(path: str | Path, scan_dir: str | Path, *, K: np.ndarray | None =
         log.info("recording %s (%s) into %s (%s)", path, layout, target, why)
         _record_aside(source, target)
     session = Session.read(target)
-    rec = {"path": str(path.resolve()), "kind": layout, "session": str(target.resolve()),
-           "fingerprint": digest({"source": want, "session": path_identity(target)})}
-    if session.doc.source.get("warnings"):  # e.g. a truncated video: what decoded was recorded
-        rec["warnings"] = [str(w) for w in session.doc.source["warnings"]]
-    return session, rec
+    return session, _with_warnings(session, {"path": str(path.resolve()), "kind": layout,
+                                             "session": str(target.resolve()),
+                                             "fingerprint": digest({"source": want, "session": path_identity(target)})})
+
+
+def _with_warnings(session: Session, rec: dict[str, Any]) -> dict[str, Any]:
+    """The input record ``rec`` with the recording's warnings (e.g. a truncated video: what decoded was recorded),
+    when the session has any."""
+    warnings = session.doc.source.get("warnings")
+    return {**rec, "warnings": [str(w) for w in warnings]} if warnings else rec
 
 
 def _why_not_reuse(target: Path, want: dict[str, Any]) -> str | None:

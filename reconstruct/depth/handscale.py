@@ -260,10 +260,10 @@ def scale_hands(session: Any, camera: str, frames: list[int], writer: Any, label
     n, held = 0, {}
     for k, sp in enumerate(sparse):
         if len(sp[0]):
-            lab = labels.labels_for_frame(k)
-            frame = fuse_frame(read(k), lifted(k), lab, scale)
+            lab, lk = labels.labels_for_frame(k), lifted(k)
+            frame = fuse_frame(read(k), lk, lab, scale)
             if table is not None:
-                frame, placed = held_objects(frame, lifted(k), lab, scale, table)
+                frame, placed = held_objects(frame, lk, lab, scale, table)
                 for o in placed:
                     held.setdefault(o, []).append(k)
             writer.write_depth(k, *frame)

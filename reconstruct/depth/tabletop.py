@@ -616,11 +616,11 @@ def _moved(a: np.ndarray, b: np.ndarray) -> float:
 
 @dataclass
 class Memory:
-    """An object's remembered depth in one frame: depth (m), confidence and the frames of the contacts."""
+    """An object's remembered depth in one frame: depth (m), confidence and the frame of the contact."""
 
     depth: float
     confidence: float
-    contacts: list[int]
+    contact: int
 
 
 def held_memory(places: list[dict[int, np.ndarray]], contacts: list[dict[int, Touch]], cfg: TableConfig
@@ -657,7 +657,7 @@ def held_memory(places: list[dict[int, np.ndarray]], contacts: list[dict[int, To
             if not cand:
                 continue
             j, z, c = max(cand, key=lambda x: x[2])
-            out[k][o] = Memory(z, c, [j])
+            out[k][o] = Memory(z, c, j)
     return out
 
 
@@ -740,7 +740,7 @@ def place_objects(depth: np.ndarray, conf: np.ndarray, labels: np.ndarray | None
         if mem is not None:  # the standing wall shifted so that its median depth is the fused (or surer) one
             z_med = float(np.median(z))  # a held object's depth is one value on all its pixels
             zf, c_new, fused = fuse(z_med, c, mem.depth, mem.confidence, cfg.object_tol_m)
-            kind = "fused" if fused else ("remembered" if zf != z_med or c_new != c else "standing")
+            kind = "fused" if fused else ("remembered" if c < mem.confidence else "standing")  # fuse kept the surer
             z, c = z + (zf - z_med), c_new
         depth[v_all, u_all] = z.astype(np.float32)
         conf[v_all, u_all] = np.float32(c)
@@ -771,9 +771,9 @@ def with_table_objects(frames: Iterable[tuple[np.ndarray, np.ndarray]], labels_f
         idx = np.flatnonzero(np.isfinite(d))
         kept.append((d.shape, idx, d.ravel()[idx], c.ravel()[idx]))
         contacts.append(frame_contacts(d, c, lab, K, cfg, rng))
-        objs = np.unique(lab[lab >= FIRST_OBJECT_LABEL]) if lab is not None and cfg.memory else []
-        places.append({int(o): mask_place(lab == o) for o in objs})
-        touched.append(touches(d, c, lab, cfg) if len(objs) else {})
+        objs = np.unique(lab[lab >= FIRST_OBJECT_LABEL]) if lab is not None else []
+        places.append({int(o): mask_place(lab == o) for o in objs} if cfg.memory else {})
+        touched.append(touches(d, c, lab, cfg) if len(objs) else {})  # measured once: memory and placement
     plane = fit_table(contacts, K, cfg) if plane is None else plane
     memory = held_memory(places, touched, cfg) if cfg.memory else [{} for _ in kept]
     info["table"] = plane.as_dict() if plane is not None else {"source": "none", "why": "no hand points in any "
@@ -791,13 +791,12 @@ def with_table_objects(frames: Iterable[tuple[np.ndarray, np.ndarray]], labels_f
         c = np.zeros(shape, np.float32)
         d.ravel()[idx], c.ravel()[idx] = dv, cv
         took: list[int] = []
-        d, c, n = place_objects(d, c, labels_for_frame(k), K, plane, cfg, memory[k], took,
-                                touched[k] if cfg.memory else None)
+        d, c, n = place_objects(d, c, labels_for_frame(k), K, plane, cfg, memory[k], took, touched[k])
         for key in total:
             total[key] += n[key]
         frames_with += int(sum(n.values()) > 0)
         for o in took:
-            used.setdefault(o, set()).update(memory[k][o].contacts)
+            used.setdefault(o, set()).add(memory[k][o].contact)
         yield d, c
     info["objects_placed"] = {**total, "frames_with_objects": frames_with}
     if plane is not None:

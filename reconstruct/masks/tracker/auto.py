@@ -49,6 +49,9 @@ _CAMERA_SPEED = 1.0
 #: on a moving camera, an automatic object whose colour region continues to the image border on more than this
 #: fraction of its sampled frames is a piece of a surface that goes on out of view (the trousers, the floor)
 _BEYOND_MAX = 0.3
+#: a candidate carried by the hand: the next frame warped back by the flow matches its pixels with at most this
+#: fraction of the error of the next frame as it is, and at most this many grey levels (medians over its pixels)
+_CARRIED, _CARRIED_MAX = 0.6, 12.0
 
 
 def _continues_to_border(rgb: np.ndarray, obj: np.ndarray, hands: np.ndarray) -> bool:
@@ -62,9 +65,6 @@ def _continues_to_border(rgb: np.ndarray, obj: np.ndarray, hands: np.ndarray) ->
     ids = np.unique(cc[obj])
     region = np.isin(cc, ids[ids > 0])
     return bool(region[0].any() or region[-1].any() or region[:, 0].any() or region[:, -1].any())
-#: a candidate carried by the hand: the next frame warped back by the flow matches its pixels with at most this
-#: fraction of the error of the next frame as it is, and at most this many grey levels (medians over its pixels)
-_CARRIED, _CARRIED_MAX = 0.6, 12.0
 
 
 def _forearms(landmarks: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
