@@ -75,7 +75,8 @@ def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanS
     if posed < len(scan):
         warnings.append(f"{len(scan) - posed} of {len(scan)} frames have no camera pose")
     if scan.doc.flags:
-        warnings.append(f"{len(scan.doc.flags)} frames flagged (see manifest.json 'flags')")
+        warnings.append(f"{len(scan.doc.flags)} frames flagged ({flag_breakdown(scan.doc.flags)}; see manifest.json "
+                        "'flags')")
     rec = scan.stages.get("condition")
     for name, flags in (rec.info.get("flagged_clips", {}) if rec else {}).items():
         warnings.append(f"{name}: {', '.join(sorted(flags))}")
@@ -89,6 +90,38 @@ def summarise(root: Path, clips: list[Path], seconds: dict[str, float]) -> ScanS
                        {k: round(v, 2) for k, v in seconds.items()}, with_points, hands, objects,
                        int(np.median(background)) if background else None, _pose_path(scan),
                        _depth_path(scan))
+
+
+#: the mask stage's flag kinds (reconstruct/masks/quality.py), as the summary names them
+_MASK_KINDS = (("iou", "low IoU with the previous frame"), ("area jump", "area jumps"), ("empty", "lost"))
+#: the stage behind a flag that does not start with ``stage:`` (reconstruct/pipeline.py's points and poses flags)
+_FLAG_STAGES = (("no points", "points"), ("not posed by", "poses"), ("camera moving", "poses"))
+
+
+def _flag_stage(reason: str) -> str:
+    """The stage that wrote a frame flag."""
+    return next((s for p, s in _FLAG_STAGES if reason.startswith(p)), reason.split(":", 1)[0].strip())
+
+
+def flag_breakdown(flags: dict[str, list[str]]) -> str:
+    """What a scan's frame flags (``{frame: ["stage: ...", ...]}``) are, in a few words: frames per stage that
+    flagged them (``masks 52, condition 26``), and for the mask stage its label-frames by kind (a fast hand's
+    low IoU with the previous frame is common and harmless; a lost label is not)."""
+    stages: dict[str, int] = {}
+    kinds = dict.fromkeys((k for k, _ in _MASK_KINDS), 0)
+    for reasons in flags.values():
+        for stage in dict.fromkeys(_flag_stage(r) for r in reasons):
+            stages[stage] = stages.get(stage, 0) + 1
+        for r in reasons:
+            if r.startswith("masks:"):
+                kind = next((k for k, _ in _MASK_KINDS if k in r.rsplit(":", 1)[-1]), None)
+                if kind is not None:
+                    kinds[kind] += 1
+    parts = []
+    for stage, n in sorted(stages.items(), key=lambda x: -x[1]):
+        detail = [f"{kinds[k]} {words}" for k, words in _MASK_KINDS if kinds[k]] if stage == "masks" else []
+        parts.append(f"{stage} {n}" + (f" (per label and frame: {', '.join(detail)})" if detail else ""))
+    return "; ".join(parts)
 
 
 def _depth_path(scan: Scan) -> str:
