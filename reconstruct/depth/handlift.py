@@ -746,23 +746,55 @@ def _per_image(folder: Path) -> bool:
         return False
 
 
+#: a second detection's hand is the mask folder's hand when its palm centre (the :data:`PALM` joints' mean) lies
+#: within this many of that hand's palm lengths (wrist to middle MCP): then it lies on that palm. On 02_cups the
+#: two sets' palm centres of one hand are within 0.93 palm lengths in 271 of 286 pairs; the other 15 lie 1.2-25
+#: off, 10 of them on the other hand (video mode's duplicate of a hand)
+SAME_HAND_PALMS = 1.0
+
+
 def same_sides(new: tuple[np.ndarray, np.ndarray, np.ndarray], ref: tuple[np.ndarray, np.ndarray, np.ndarray]
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``new`` landmarks (2D [F, 2, 21, 2], 3D, scores) with their left/right slots swapped, per frame, where
-    that brings them closer to the ``ref`` landmarks' slots (the mask stage's identities, which its masks use)."""
+    """``new`` landmarks (2D [F, 2, 21, 2], 3D, scores) put, per frame, in the slots of the ``ref`` landmarks'
+    hands they lie on (the mask stage's identities, which its masks use).
+
+    A new hand lies on a ref hand when its palm centre is within :data:`SAME_HAND_PALMS` of that hand's palm
+    lengths; each ref hand takes the nearest such new hand (left/right as the pair that matches more hands,
+    then nearer, says). A new hand on no ref hand takes a slot the ref frame leaves free; one on a ref hand
+    that a nearer one took (the detector's duplicate of a hand), or on no ref hand with no free slot, is
+    dropped (NaN): it would lift another hand's depth into this hand's track. A frame without ref hands keeps
+    the new hands' own slots."""
     l2, l3, sc = (np.array(a, copy=True) for a in new)
+    out = tuple(np.full_like(a, np.nan) for a in (l2, l3, sc))
     for k in range(len(l2)):
-        keep, swap = _match(l2[k], ref[0][k]), _match(l2[k, ::-1], ref[0][k])
-        if (swap[0], -swap[1]) > (keep[0], -keep[1]):  # more hands matched, then nearer
-            l2[k], l3[k], sc[k] = l2[k, ::-1], l3[k, ::-1], sc[k, ::-1]
-    return l2, l3, sc
+        for i, slot in _assign(l2[k], ref[0][k]):
+            out[0][k, slot], out[1][k, slot], out[2][k, slot] = l2[k, i], l3[k, i], sc[k, i]
+    return out
 
 
-def _match(a: np.ndarray, b: np.ndarray) -> tuple[int, float]:
-    """Hands present in both slot lists [2, 21, 2] and their summed mean landmark distance (px)."""
-    d = [float(np.mean(np.linalg.norm(a[h] - b[h], axis=1))) for h in range(2)
-         if np.isfinite(a[h]).all() and np.isfinite(b[h]).all()]
-    return len(d), float(np.sum(d))
+def _assign(a: np.ndarray, b: np.ndarray) -> list[tuple[int, int]]:
+    """(new hand, slot) pairs of one frame's new hands ``a`` [2, 21, 2] on the ref hands ``b`` [2, 21, 2]
+    (:func:`same_sides`); NaN = absent."""
+    new = [i for i in range(2) if np.isfinite(a[i]).all()]
+    ref = [h for h in range(2) if np.isfinite(b[h]).all()]
+    if not ref:
+        return [(i, i) for i in new]
+    palm = list(PALM)
+    d = np.full((2, 2), np.inf)
+    for i in new:
+        for h in ref:
+            d[i, h] = (np.linalg.norm(a[i, palm].mean(0) - b[h, palm].mean(0))
+                       / max(float(np.linalg.norm(b[h, 9] - b[h, 0])), 4.0))
+
+    def pairs(perm: tuple[int, int]) -> list[tuple[int, int]]:
+        return [(i, perm[i]) for i in new if d[i, perm[i]] <= SAME_HAND_PALMS]
+    best = max(((0, 1), (1, 0)), key=lambda p: (len(pairs(p)), -sum(d[i, h] for i, h in pairs(p))))
+    got = pairs(best)
+    free = [h for h in range(2) if h not in ref]  # pairs only take ref slots
+    for i in new:  # a hand the ref frame does not have, in a free slot
+        if all(j != i for j, _ in got) and (d[i] > SAME_HAND_PALMS).all() and free:
+            got.append((i, free.pop(0)))
+    return got
 
 
 def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndarray,
@@ -774,7 +806,7 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
     Landmarks from ``landmarks`` (a mask folder holding ``landmarks.npz``: the scan's own ``masks/`` or a
     ``hoicap masks`` folder) when it has the frames (``frame_names``, default ``%06d`` of ``frames``), they
     fit well (:data:`REUSE_MAX_FIT`) and come from video-mode tracking (else also detected again by
-    ``detector``, with the folder's left/right, and the set with the larger summed confidence is kept),
+    ``detector``, each hand in the slot of the folder's hand it lies on (:func:`same_sides`), and both sets fused),
     otherwise from ``detector`` (MediaPipe in video mode by default).
     ``labels(k)``: the frame's label map, to keep each hand's
     depth on its own mask. ``info`` (a dict) receives the track's numbers and ``track`` (:class:`HandTrack`).
@@ -796,12 +828,15 @@ def hand_lift_depth(session: Session, camera: str, frames: list[int], K: np.ndar
             except MissingDependencyError:
                 why = f"{reason}; MediaPipe cannot run here to detect them again: used as they are"
             else:  # detected again at full resolution in video mode: both sets are lifted and their depths fused
-                again = same_sides(detect_clip(session, camera, frames, det), got)
+                found = detect_clip(session, camera, frames, det)
+                again = same_sides(found, got)
+                dropped = int(np.isfinite(found[0][..., 0, 0]).sum() - np.isfinite(again[0][..., 0, 0]).sum())
                 a = float(track.confidence.sum())
                 track = track_hands(*got, K, t_s, also=again)
                 why = (f"{reason}: detected again at full resolution (left/right from the mask folder) and both "
                        f"sets' depths fused; summed confidence {a:.1f} (mask folder alone) -> "
-                       f"{float(track.confidence.sum()):.1f} (fused)")
+                       f"{float(track.confidence.sum()):.1f} (fused); {dropped} detected hands on no mask-folder "
+                       "hand of their own dropped")
                 source = f"mask stage (landmarks.npz) + {'detector' if detector is not None else 'MediaPipe'}"
     if got is None:
         det = detector or mediapipe_detector()

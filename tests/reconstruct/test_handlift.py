@@ -541,3 +541,32 @@ def test_smoother_with_2d_sizes_never_raises_the_error_without_its_pnp_bias(monk
     _, se0 = handlift.smooth_depths(t, z, 0.03)
     _, se1 = handlift.smooth_depths(t, z, 0.03, log_size=ls, change=np.full(40, 0.01))
     assert (se1 <= se0 + 1e-12).all() and np.median(se1) < 0.8 * np.median(se0)
+
+
+def test_second_detection_keeps_only_hands_on_the_mask_folders_own(clip):
+    """The second detection's hands go to the slot of the mask-folder hand they lie on: a swapped pair is put
+    back, the detector's duplicate of a hand (both its hands on one) and a hand on no mask-folder hand are
+    dropped, a hand the folder missed takes the free slot, a frame without folder hands keeps its own slots."""
+    s = Session.read(clip)
+    F = s.num_frames("cam0")
+    ref = [np.array(x, copy=True) for x in handlift.gt_landmarks(s.gt, "cam0", list(range(F)), None)]
+    one = int(np.isfinite(ref[0][:, 0, 0, 0]).sum() < np.isfinite(ref[0][:, 1, 0, 0]).sum())  # the clip's hand
+    for x, shift in zip(ref, ([-100.0, 0.0], 0.0, 0.0), strict=True):  # a second hand 100 px beside it
+        x[:, 1 - one] = x[:, one] + shift
+    ref = [x[:, ::-1] if one == 0 else x for x in ref]  # the clip's hand on the right
+    both = np.flatnonzero(np.isfinite(ref[0]).all(axis=(1, 2, 3)))
+    assert len(both) >= 5
+    a, b, c, d, e = both[:5]
+    new = [np.array(x[:, ::-1], copy=True) for x in ref]  # every hand called by the other side's name
+    new[0][b, 1] = ref[0][b, 1] + 2.0  # frame b: both detections on the right hand (the exact one is nearer)
+    new[0][c, 1] = ref[0][c, 1] + [0.0, 200.0]  # frame c: its left hand on no hand (200 px below the right one)
+    ref_d = [np.array(x, copy=True) for x in ref]
+    for x in ref_d:  # frame d: the folder missed the left hand; frame e: it saw no hand at all
+        x[d, 0], x[e] = np.nan, np.nan
+    l2, _, sc = handlift.same_sides(tuple(new), tuple(ref_d))
+    np.testing.assert_allclose(l2[a], ref[0][a])
+    assert np.isnan(l2[b, 0]).all() and np.allclose(l2[b, 1], ref[0][b, 1])
+    assert np.isnan(l2[c, 0]).all() and np.allclose(l2[c, 1], ref[0][c, 1])  # no free slot for the far hand
+    np.testing.assert_allclose(l2[d], ref[0][d])  # the right one matched, the left one takes the free slot
+    np.testing.assert_allclose(l2[e], new[0][e])
+    assert np.isnan(sc[b, 0]) and np.isfinite(sc[b, 1])
