@@ -452,7 +452,8 @@ class TableConfig:
     #: stays still; off: only frames with a touch place it at the hand's depth
     memory: bool = True
     #: ... still = the mask's centroid column and foot row (95th percentile of its rows) within this fraction of
-    #: its size (square root of its area) of where they are at the contact, on every frame in between
+    #: its size (square root of its area) of where they are at the contact, on every frame in between (a moving
+    #: camera: of where its place, carried by the poses at the remembered depth, falls, and its size too)
     memory_move_tol: float = 0.15
     #: ... the remembered confidence decays as exp(-frames since the contact / this) (frames of the depth stage)
     memory_tau_frames: float = 600.0

@@ -356,7 +356,8 @@ def _hand_scale_cfg(cfg: ReconstructConfig) -> dict[str, Any]:
     return {"hand_lift": "metric factor", "min_confidence": cfg.depth.fit.hand_min_confidence,
             "min_clues": hs.MIN_CLUES, "window": hs.WINDOW, "still_rms_m": hs.STILL_RMS_M,
             "scale_se_half": hs.SCALE_SE_HALF, "objects": cfg.depth.objects,
-            **({"held": {k: getattr(cfg.depth.table, k) for k in ("min_hand_confidence", "touch_fraction")}}
+            **({"held": {k: getattr(cfg.depth.table, k) for k in ("min_hand_confidence", "touch_fraction", "memory",
+                                                                  "memory_move_tol", "memory_tau_frames")}}
                if cfg.depth.objects == "table" else {})}
 
 

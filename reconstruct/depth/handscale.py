@@ -19,8 +19,11 @@ With ``m``, the hand pixels get hand-lift's depth divided by ``m`` and the confi
 ``c_lift x 2^-(se / SCALE_SE_HALF)^2`` (a factor known to 15 % halves it, to 4.7 % costs 6 %), MVS keeps
 the rest, but for objects held in a hand (:func:`held_objects`): an object a lifted hand touches on which
 video-MVS is sure of less than half of the pixels (it moves with the hand) gets the touching hand pixels' median
-depth plus a finger's thickness, as on a static camera (:mod:`hoicap.reconstruct.depth.tabletop`, held). With
-fewer than :data:`MIN_CLUES` clues no scale is invented: the depth stays video-MVS's, and one warning says why.
+depth plus a finger's thickness, as on a static camera (:mod:`hoicap.reconstruct.depth.tabletop`, held), and
+keeps it in the frames before and after while it stays still in the world (the static camera's held memory,
+judged after the camera's motion: :class:`~hoicap.reconstruct.depth.tabletop.Carry`, :func:`remembered_objects`).
+With fewer than :data:`MIN_CLUES` clues no scale is invented: the depth stays video-MVS's, and one warning says
+why.
 """
 
 from __future__ import annotations
@@ -36,7 +39,8 @@ from hoicap.conventions import FIRST_OBJECT_LABEL, HAND_LABELS
 from hoicap.errors import MissingDependencyError
 from hoicap.log import get_logger
 from hoicap.reconstruct.config import MetricFitConfig, TableConfig
-from hoicap.reconstruct.depth.tabletop import FINGER_THICKNESS_M, HELD_WEIGHT, frame_runs, touches
+from hoicap.reconstruct.depth import tabletop as tt
+from hoicap.reconstruct.depth.tabletop import FINGER_THICKNESS_M, HELD_WEIGHT, Memory, Touch, frame_runs, touches
 
 log = get_logger("reconstruct")
 #: one frame's depth and confidence [H, W]
@@ -193,19 +197,20 @@ def fuse_frame(mvs: tuple[np.ndarray, np.ndarray], lifted: tuple[np.ndarray, np.
     return d, c
 
 
-def held_objects(frame: Frame, lifted: Frame, lab: np.ndarray | None, scale: HandScale, cfg: TableConfig
-                 ) -> tuple[Frame, list[int]]:
+def held_objects(frame: Frame, lifted: Frame, lab: np.ndarray | None, scale: HandScale, cfg: TableConfig,
+                 touch: dict[int, Touch] | None = None) -> tuple[Frame, list[int]]:
     """A moving camera's objects held in a hand, in one frame (depth in scan units and confidence [H, W] after
     :func:`fuse_frame`; ``lifted``: hand-lift's metric depth and confidence): each object a lifted hand touches
-    (:func:`~hoicap.reconstruct.depth.tabletop.touches`) on which video-MVS is sure (>= ``MVS_MIN_CONFIDENCE``)
-    of fewer than half of its pixels gets, on all of them, the touching hand pixels' median depth + a finger's
-    thickness (/ ``m``) and ``HELD_WEIGHT x`` their confidence ``x`` the factor's. Returns the new frame and the
-    labels placed."""
+    (:func:`~hoicap.reconstruct.depth.tabletop.touches`, or ``touch`` when already measured) on which video-MVS
+    is sure (>= ``MVS_MIN_CONFIDENCE``) of fewer than half of its pixels gets, on all of them, the touching hand
+    pixels' median depth + a finger's thickness (/ ``m``) and ``HELD_WEIGHT x`` their confidence ``x`` the
+    factor's. Returns the new frame and the labels placed."""
     if lab is None or scale.m is None or not (lab >= FIRST_OBJECT_LABEL).any():
         return frame, []
     d, c = frame[0].copy(), frame[1].copy()
     placed = []
-    for o, t in touches(lifted[0], lifted[1], lab, cfg).items():
+    touch = touches(lifted[0], lifted[1], lab, cfg) if touch is None else touch
+    for o, t in touch.items():
         obj = lab == o
         if (c[obj] >= MVS_MIN_CONFIDENCE).mean() >= 0.5:
             continue  # video-MVS sees it still: its own depth
@@ -215,13 +220,53 @@ def held_objects(frame: Frame, lifted: Frame, lab: np.ndarray | None, scale: Han
     return (d, c), placed
 
 
+def remembered_objects(frame: Frame, lab: np.ndarray | None, memory: dict[int, Memory], scale: HandScale
+                       ) -> tuple[Frame, list[int]]:
+    """A moving camera's held memory in one frame (depth in scan units and confidence [H, W]; ``memory``:
+    :func:`~hoicap.reconstruct.depth.tabletop.held_memory` with a
+    :class:`~hoicap.reconstruct.depth.tabletop.Carry`, depths in scan units, none for an object a hand touches
+    here): each remembered object on which video-MVS is sure of fewer than half of its pixels takes, on all of
+    them, the remembered depth with the memory's confidence ``x`` the factor's, facing the camera, where that is
+    at least :data:`MVS_MIN_CONFIDENCE` (a memory less sure than video-MVS's sure pixels would only take them
+    away). Returns the new frame and the labels remembered."""
+    if lab is None or not memory:
+        return frame, []
+    d, c = frame[0].copy(), frame[1].copy()
+    took = []
+    for o, mem in memory.items():
+        obj = lab == o
+        cm = mem.confidence * scale.confidence_factor
+        if cm < MVS_MIN_CONFIDENCE or not obj.any() or (c[obj] >= MVS_MIN_CONFIDENCE).mean() >= 0.5:
+            continue  # less sure than video-MVS's sure pixels, or MVS sees it: the frame's own depth
+        d[obj], c[obj] = mem.depth, cm
+        took.append(int(o))
+    return (d, c), took
+
+
+def _frame_evidence(sparse: list[Any], lifted: Callable[[int], Frame], labels: Any, cfg: TableConfig
+                    ) -> tuple[list[dict[int, np.ndarray]], list[dict[int, Touch]]]:
+    """Per frame, the objects' :func:`~hoicap.reconstruct.depth.tabletop.mask_place` and the lifted hands'
+    touches of them (none in a frame without lifted hands)."""
+    places: list[dict[int, np.ndarray]] = []
+    contacts: list[dict[int, Touch]] = []
+    for k, sp in enumerate(sparse):
+        lab = labels.labels_for_frame(k)
+        objs = np.unique(lab[lab >= FIRST_OBJECT_LABEL]) if lab is not None else []
+        places.append({int(o): tt.mask_place(lab == o) for o in objs})
+        contacts.append(touches(*lifted(k), lab, cfg) if len(sp[0]) and len(objs) else {})
+    return places, contacts
+
+
 def scale_hands(session: Any, camera: str, frames: list[int], writer: Any, labels: Any, cfg: MetricFitConfig,
                 table: TableConfig | None = None) -> dict[str, Any]:
     """After video-MVS wrote the depth stage's maps (``writer``'s current depth/confidence folders): lift the
     hands, measure the factor and rewrite the frames with lifted hands (:func:`fuse_frame`), with the objects
-    they hold (:func:`held_objects`, given ``table``: ``depth.objects=table``). Returns the manifest's record
-    (:meth:`HandScale.as_info`, plus ``hand_lift``: the track's numbers, and ``held``: per object label the
-    frames it was placed in the hand, as [first, last] runs of depth-stage indices)."""
+    they hold (:func:`held_objects`, given ``table``: ``depth.objects=table``) and, with ``table.memory``, the
+    frames (lifted hands or not) where a touched object keeps a contact's depth carried by the camera's motion
+    (:func:`remembered_objects`). Returns the manifest's record (:meth:`HandScale.as_info`, plus ``hand_lift``:
+    the track's numbers, ``held`` and ``remembered``: per object label the frames it was placed in the hand /
+    by the memory, as [first, last] runs of depth-stage indices, and ``memory``:
+    :func:`~hoicap.reconstruct.depth.tabletop.memory_info`)."""
     from hoicap.reconstruct.depth.handlift import hand_lift_depth
 
     hand_info: dict[str, Any] = {}
@@ -257,31 +302,50 @@ def scale_hands(session: Any, camera: str, frames: list[int], writer: Any, label
         return info
     log.info("video-mvs: hand-lift hands in SfM units: %.4g m per unit (+-%.1f %%, %s)", scale.m, 100 * scale.se,
              scale.why)
-    n, held = 0, {}
+    n, placed_in = 0, {"held": {}, "remembered": {}}
+    places, contacts = _frame_evidence(sparse, lifted, labels, table) if table is not None else ([], [])
+    memory = (tt.held_memory(places, contacts, table, tt.Carry(np.asarray(writer.doc.K), writer.cam_from_world,
+                                                               1.0 / scale.m))
+              if table is not None and table.memory else [{} for _ in sparse])
+    used: dict[int, set[int]] = {}  # object -> the contacts its remembered depths came from
     for k, sp in enumerate(sparse):
+        if not len(sp[0]) and not memory[k]:
+            continue  # video-MVS's depth as written
+        lab, frame, placed = labels.labels_for_frame(k), read(k), []
         if len(sp[0]):
-            lab, lk = labels.labels_for_frame(k), lifted(k)
-            frame = fuse_frame(read(k), lk, lab, scale)
+            lk = lifted(k)
+            frame = fuse_frame(frame, lk, lab, scale)
             if table is not None:
-                frame, placed = held_objects(frame, lk, lab, scale, table)
-                for o in placed:
-                    held.setdefault(o, []).append(k)
-            writer.write_depth(k, *frame)
+                frame, placed = held_objects(frame, lk, lab, scale, table, contacts[k])
             n += 1
+        frame, took = remembered_objects(frame, lab, memory[k], scale)
+        for key, objs in (("held", placed), ("remembered", took)):
+            for o in objs:
+                placed_in[key].setdefault(o, []).append(k)
+        for o in took:
+            used.setdefault(o, set()).add(memory[k][o].contact)
+        writer.write_depth(k, *frame)
     info["frames_with_lifted_hands"] = n
-    info["held"] = {str(o): frame_runs(f) for o, f in sorted(held.items())} if table is not None else "off"
+    for key, by in placed_in.items():
+        info[key] = {str(o): frame_runs(f) for o, f in sorted(by.items())} if table is not None else "off"
+    if table is not None:
+        n_of = {"remembered": sum(len(f) for f in placed_in["remembered"].values()), "fused": 0}
+        info["memory"] = tt.memory_info(memory, used, n_of) if table.memory else "off"
     return info
 
 
 def held_frames(info: dict[str, Any], F: int) -> list[set[int]]:
-    """Per depth-stage frame (``F`` of them), the object labels :func:`scale_hands` placed in a hand (its record
-    ``info``'s ``held`` runs)."""
+    """Per depth-stage frame (``F`` of them), the object labels :func:`scale_hands` placed in a hand or by the
+    held memory (its record ``info``'s ``held`` and ``remembered`` runs): their depth is a hand's (here, or
+    carried from a contact), one value facing the camera that neighbouring frames' video-MVS cannot confirm, so
+    the points stage does not check them against neighbouring frames (like the hands)."""
     out: list[set[int]] = [set() for _ in range(F)]
-    held = info.get("held")
-    for o, runs in (held.items() if isinstance(held, dict) else ()):
-        for a, b in runs:
-            for k in range(a, min(b, F - 1) + 1):
-                out[k].add(int(o))
+    for key in ("held", "remembered"):
+        placed = info.get(key)
+        for o, runs in (placed.items() if isinstance(placed, dict) else ()):
+            for a, b in runs:
+                for k in range(a, min(b, F - 1) + 1):
+                    out[k].add(int(o))
     return out
 
 

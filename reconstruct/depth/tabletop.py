@@ -22,7 +22,8 @@ Hand-lift gives metric depth on the hands only. The objects get depth from what 
    row within ``memory_move_tol`` of its size of where they are in the frame, on every frame in between). With
    a standing placement too, the two are fused by inverse variance where they agree (within 3 combined
    sigmas), else the surer one is kept; the shape is the standing wall shifted to the fused depth (no clean
-   foot: facing the camera at it).
+   foot: facing the camera at it). A moving camera (:mod:`hoicap.reconstruct.depth.handscale`) uses the same
+   memory with a :class:`Carry` of its poses: "still" is judged after the camera's own motion.
 
 Confidence, in [0, 1] on the object's pixels:
 
@@ -604,9 +605,9 @@ def _lowest_per_frame_mm(heights: np.ndarray, frame_of: np.ndarray) -> list[floa
 
 def mask_place(obj: np.ndarray) -> np.ndarray:
     """Where an object's mask [H, W] (bool, not empty) sits in the image: [centroid column, foot row (95th
-    percentile of its rows), size (square root of its area)] (px)."""
+    percentile of its rows), size (square root of its area), centroid row] (px)."""
     v, u = np.nonzero(obj)
-    return np.array([u.mean(), np.quantile(v, 0.95), np.sqrt(len(v))])
+    return np.array([u.mean(), np.quantile(v, 0.95), np.sqrt(len(v)), v.mean()])
 
 
 def _moved(a: np.ndarray, b: np.ndarray) -> float:
@@ -616,22 +617,69 @@ def _moved(a: np.ndarray, b: np.ndarray) -> float:
 
 @dataclass
 class Memory:
-    """An object's remembered depth in one frame: depth (m), confidence and the frame of the contact."""
+    """An object's remembered depth in one frame: depth (m; on a moving camera, :class:`Carry`, scan units),
+    confidence and the frame of the contact."""
 
     depth: float
     confidence: float
     contact: int
 
 
-def held_memory(places: list[dict[int, np.ndarray]], contacts: list[dict[int, Touch]], cfg: TableConfig
-                ) -> list[dict[int, Memory]]:
+@dataclass(frozen=True)
+class Carry:
+    """A moving camera for :func:`held_memory`: whether a mask stayed still is judged after the camera's own
+    motion. ``K`` [3, 3], ``cam_from_world`` [F, 4, 4] (scan units; NaN where a frame is not posed),
+    ``per_metre``: scan units per metre (1 / the clip's metric factor; the touches' depths are metric)."""
+
+    K: np.ndarray
+    cam_from_world: np.ndarray
+    per_metre: float
+
+    def _world(self, k: int, u: np.ndarray, v: np.ndarray, z: float) -> np.ndarray | None:
+        """World points [N, 3] of frame ``k``'s pixels (u, v) [N] at depth ``z`` (scan units); None: not posed."""
+        T = self.cam_from_world[k]
+        if not np.isfinite(T).all() or not np.isfinite(z):
+            return None
+        return (rays(self.K, u, v) * z - T[:3, 3]) @ T[:3, :3]  # R^T (x - t), row-wise
+
+    def _camera(self, i: int, X: np.ndarray) -> np.ndarray | None:
+        """World points X [N, 3] in frame ``i``'s camera [N, 3]; None: not posed."""
+        T = self.cam_from_world[i]
+        return X @ T[:3, :3].T + T[:3, 3] if np.isfinite(T).all() else None
+
+    def depth_in(self, j: int, place: np.ndarray, z: float, k: int) -> float:
+        """The depth (scan units) in frame ``k`` of the point on frame ``j``'s mask centroid ray (``place``, a
+        :func:`mask_place`) at depth ``z`` (scan units); NaN where a frame is not posed."""
+        X = self._world(j, place[:1], place[3:4], z)
+        x = None if X is None else self._camera(k, X)
+        return float(x[0, 2]) if x is not None else float("nan")
+
+    def move(self, k: int, ref: np.ndarray, z: float, i: int, place: np.ndarray) -> float:
+        """How far frame ``k``'s mask (``ref``, a :func:`mask_place`), at depth ``z`` (scan units) there and
+        carried into frame ``i`` by the camera's motion, lies from frame ``i``'s mask (``place``): the largest of
+        the centroid column's, the foot row's and the size's (``size x z / z_i``) differences, in units of the
+        size (the larger); inf where a frame is not posed or the point is behind the camera."""
+        X = self._world(k, ref[[0, 0]], ref[[3, 1]], z)  # the centroid and the foot, at the carried depth
+        x = None if X is None else self._camera(i, X)
+        if x is None or not (x[:, 2] > 0).all():
+            return float("inf")
+        uv = x @ np.asarray(self.K, np.float64).T
+        uv = uv[:, :2] / uv[:, 2:]
+        size = ref[2] * z / x[0, 2]
+        d = max(abs(place[0] - uv[0, 0]), abs(place[1] - uv[1, 1]), abs(place[2] - size))
+        return float(d / max(place[2], size, 1.0))
+
+
+def held_memory(places: list[dict[int, np.ndarray]], contacts: list[dict[int, Touch]], cfg: TableConfig,
+                carry: Carry | None = None) -> list[dict[int, Memory]]:
     """Per frame, the objects that keep a hand's depth: ``places[k][o]`` the :func:`mask_place` of object ``o``
     in frame ``k``, ``contacts[k][o]`` a hand's :class:`Touch` of it. For a frame without a touch of ``o``, walk
     to earlier and later frames while the mask is there and within ``memory_move_tol`` of its place in this
     frame; the nearest touch met on each side is a candidate, depth ``touch + FINGER_THICKNESS_M``, confidence
     ``HELD_WEIGHT x touch confidence x exp(-|dk| / memory_tau_frames) x (1 - (m / memory_move_tol)^2)`` (m: the
-    largest move on the way); the surer candidate is kept."""
-    tol, tau = cfg.memory_move_tol, cfg.memory_tau_frames
+    largest move on the way); the surer candidate is kept. ``carry``: a moving camera (:class:`Carry`): the
+    touch's depth is carried along the contact's centroid ray into this frame (scan units), and the move of
+    each frame on the way is :meth:`Carry.move` of this frame's mask at that depth; None: a still camera."""
     F = len(places)
     out: list[dict[int, Memory]] = [{} for _ in range(F)]
     touched = sorted({o for c in contacts for o in c})
@@ -639,26 +687,39 @@ def held_memory(places: list[dict[int, np.ndarray]], contacts: list[dict[int, To
         for k in range(F):
             if o not in places[k] or o in contacts[k]:
                 continue
-            ref = places[k][o]
-            cand: list[tuple[int, float, float]] = []
-            for step in (-1, 1):
-                j, worst = k + step, 0.0
-                while 0 <= j < F and o in places[j]:
-                    m = _moved(places[j][o], ref)
-                    if m > tol:
-                        break
-                    worst = max(worst, m)
-                    t = contacts[j].get(o)
-                    if t is not None:  # the nearest contact on this side: the hand as it found or left it
-                        c = HELD_WEIGHT * t.confidence * np.exp(-abs(j - k) / tau) * (1 - (worst / tol) ** 2)
-                        cand.append((j, t.depth + FINGER_THICKNESS_M, float(c)))
-                        break
-                    j += step
-            if not cand:
-                continue
-            j, z, c = max(cand, key=lambda x: x[2])
-            out[k][o] = Memory(z, c, j)
+            cand = [m for step in (-1, 1) if (m := _remembered(places, contacts, o, k, step, cfg, carry))]
+            if cand:
+                out[k][o] = max(cand, key=lambda m: m.confidence)
     return out
+
+
+def _remembered(places: list[dict[int, np.ndarray]], contacts: list[dict[int, Touch]], o: int, k: int, step: int,
+                cfg: TableConfig, carry: Carry | None) -> Memory | None:
+    """:func:`held_memory`'s candidate for object ``o`` in frame ``k`` from the nearest contact in direction
+    ``step`` (-1, +1); None where the mask leaves, moves or no contact is met."""
+    tol, ref = cfg.memory_move_tol, places[k][o]
+    j, worst, path = k + step, 0.0, []
+    while 0 <= j < len(places) and o in places[j]:
+        if carry is None:  # a still camera: the mask's own place
+            m = _moved(places[j][o], ref)
+            if m > tol:
+                return None
+            worst = max(worst, m)
+        path.append(j)
+        t = contacts[j].get(o)
+        if t is not None:  # the nearest contact on this side: the hand as it found or left it
+            break
+        j += step
+    else:
+        return None
+    z = t.depth + FINGER_THICKNESS_M
+    if carry is not None:
+        z = carry.depth_in(j, places[j][o], z * carry.per_metre, k)
+        worst = max(carry.move(k, ref, z, i, places[i][o]) for i in path)
+        if not worst <= tol:
+            return None
+    c = HELD_WEIGHT * t.confidence * np.exp(-abs(j - k) / cfg.memory_tau_frames) * (1 - (worst / tol) ** 2)
+    return Memory(z, float(c), j)
 
 
 def _sigma(c: float, tol: float) -> float:

@@ -177,7 +177,9 @@ def _hand_frames(s: Session) -> list[int]:
 def test_reconstruct_cli_moving_camera_gives_hand_points_in_gt_metres(tmp_path):
     """`hoicap reconstruct SESSION --masks FOLDER` on a handheld RGB capture (poses: SfM, arbitrary scale; depth:
     video-MVS), landmarks with MediaPipe-sized noise: the factor is measured where the hand rests, the hand points
-    lie on the GT hand (in GT metres after the scan's similarity alignment) in >= 95 % of the hand frames."""
+    lie on the GT hand (in GT metres after the scan's similarity alignment) in >= 95 % of the hand frames; the
+    lifted bowl has points while held and, by the held memory, in frames before the grab and after the
+    release."""
     cap = synthetic(scene="lift", camera_path="handheld", frames=49, width=320, height=240, seed=6)
     s = Session.read(cap)
     masks = gt_masks_folder(s, tmp_path / "masks", handlift.LandmarkNoise(), seed=6)
@@ -212,6 +214,11 @@ def test_reconstruct_cli_moving_camera_gives_hand_points_in_gt_metres(tmp_path):
     with_obj = [k for k in range(len(scan.frame_names)) if (scan.points(k).labels == int(label)).any()]
     assert held >= 15 and len(with_obj) >= held, (runs, len(with_obj))
     assert res["chamfer_mean_m"][name] < 0.03, res["chamfer_mean_m"]
+    # held memory, carried by the camera's motion: the bowl standing before the grab and set down after the
+    # release keeps the hand's depth (measured 2026-12-22: frames 12, 39, 40 with points, none without the
+    # memory); the Chamfer bound above holds with them
+    remembered = {k for a, b in info["remembered"].get(label, []) for k in range(a, b + 1)}
+    assert len(remembered & set(with_obj)) >= 2 and not remembered & {k for a, b in runs for k in range(a, b + 1)}
 
 
 @pytest.mark.slow
@@ -230,3 +237,114 @@ def test_no_still_hand_keeps_video_mvs_and_warns(tmp_path, caplog):
     assert len(warned) == 1, warned
     with_hand = [k for k in _hand_frames(s) if np.isin(scan.points(k).labels, [1, 2]).any()]
     assert len(with_hand) <= 0.2 * len(_hand_frames(s))
+
+
+#: a moving camera's pinhole for the held memory's tests (100 x 80 px) and the clip's factor there
+MK = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
+M_PER_UNIT = 0.25
+
+
+def _box_mask(T: np.ndarray, X: np.ndarray, half: float = 0.2) -> np.ndarray:
+    """The image [80, 100] of a square of side 2 x ``half`` (scan units) facing the camera at world point X [3]
+    seen from cam_from_world T [4, 4]."""
+    x = T[:3, :3] @ X + T[:3, 3]
+    u, v = MK[0, 0] * x[0] / x[2] + MK[0, 2], MK[1, 1] * x[1] / x[2] + MK[1, 2]
+    r = MK[0, 0] * half / x[2]
+    m = np.zeros((80, 100), bool)
+    m[int(round(v - r)):int(round(v + r)), int(round(u - r)):int(round(u + r))] = True
+    return m
+
+
+def _memory(poses: np.ndarray, masks: list[np.ndarray], carry: bool) -> list[dict[int, tt.Memory]]:
+    """held_memory of object 3 (``masks`` per frame) touched at 0.75 confidence in frame 0 by a hand whose
+    depth + a finger is 2 scan units (0.5 m), with the camera's motion (``carry``) or as a still camera."""
+    places = [{3: tt.mask_place(m)} for m in masks]
+    contacts = [{3: tt.Touch(3, 2.0 * M_PER_UNIT - tt.FINGER_THICKNESS_M, 0.75)}] + [{} for _ in masks[1:]]
+    return tt.held_memory(places, contacts, TableConfig(),
+                          tt.Carry(MK, poses, 1.0 / M_PER_UNIT) if carry else None)
+
+
+def test_a_moving_cameras_memory_follows_an_object_still_in_the_world_not_its_image():
+    """A camera sliding 0.12 scan units a frame past an object 2 units away (its mask moves 6 px, 0.3 of its
+    size, a frame): the memory carried by the camera's motion keeps the contact's depth on every later frame, the
+    still camera's rule (the mask must stay put in the image) keeps none; an object carried along with the
+    camera (its mask stays put) is remembered by the still rule and by no carried one."""
+    F = 6
+    X = np.array([0.0, 0.0, 2.0])
+    poses = np.stack([_pose(0.0, np.array([0.12 * k, 0.0, 0.0])) for k in range(F)])
+    still_in_world = [_box_mask(poses[k], X) for k in range(F)]
+    mem = _memory(poses, still_in_world, carry=True)
+    for k in range(1, F):
+        assert mem[k][3].contact == 0 and abs(mem[k][3].depth - 2.0) < 1e-9, (k, mem[k])
+        assert mem[k][3].confidence > 0.9 * tt.HELD_WEIGHT * 0.75 * np.exp(-k / TableConfig().memory_tau_frames)
+    assert not any(_memory(poses, still_in_world, carry=False)[1:])
+    with_camera = [still_in_world[0]] * F  # moves with the camera: the same image everywhere
+    assert not any(_memory(poses, with_camera, carry=True)[1:])
+    assert all(3 in m for m in _memory(poses, with_camera, carry=False)[1:])
+
+
+def test_a_moving_cameras_memory_checks_the_size_the_carried_depth_predicts():
+    """A camera moving towards the object 0.2 units a frame: the carried depth shrinks with it (2 -> 1.2 units)
+    while the mask grows as 1 / depth; a mask that keeps its size (the object moved off with the camera) is not
+    remembered past the first frame whose size the depth does not predict."""
+    F = 5
+    X = np.array([0.0, 0.0, 2.0])
+    poses = np.stack([_pose(0.0, np.array([0.0, 0.0, 0.2 * k])) for k in range(F)])
+    growing = [_box_mask(poses[k], X) for k in range(F)]
+    mem = _memory(poses, growing, carry=True)
+    for k in range(1, F):
+        np.testing.assert_allclose(mem[k][3].depth, 2.0 - 0.2 * k, rtol=1e-9)
+    same_size = [growing[0]] * F
+    mem = _memory(poses, same_size, carry=True)
+    assert 3 in mem[1] and not any(mem[2:])  # 10 % smaller than predicted passes, 25 % does not
+
+
+def test_a_still_cameras_carried_memory_is_the_still_memory():
+    """Identity poses (a camera that does not move) and masks that jitter by a pixel but keep their size:
+    the carried memory's depths, confidences and contacts are the still camera's (the size term is then 0)."""
+    F = 8
+    rng = np.random.default_rng(1)
+    masks = []
+    for _ in range(F):
+        m = np.zeros((80, 100), bool)
+        du, dv = rng.integers(-1, 2, 2)
+        m[30 + dv:50 + dv, 40 + du:60 + du] = True
+        masks.append(m)
+    poses = np.repeat(np.eye(4)[None], F, axis=0)
+    places = [{3: tt.mask_place(m)} for m in masks]
+    contacts = [{} for _ in range(F)]
+    contacts[2] = {3: tt.Touch(3, 0.6, 0.8)}
+    contacts[6] = {3: tt.Touch(3, 0.7, 0.6)}
+    still = tt.held_memory(places, contacts, TableConfig())
+    carried = tt.held_memory(places, contacts, TableConfig(), tt.Carry(MK, poses, 1.0))
+    assert sum(len(m) for m in still) == F - 2
+    for a, b in zip(still, carried, strict=True):
+        assert a.keys() == b.keys()
+        for o in a:
+            assert a[o].contact == b[o].contact
+            np.testing.assert_allclose([a[o].depth, a[o].confidence], [b[o].depth, b[o].confidence], rtol=1e-9)
+
+
+def test_remembered_objects_take_the_carried_depth_where_mvs_is_unsure_and_the_memory_sure():
+    """Remembered (scan units): an object MVS is unsure of takes the remembered depth on all its pixels where the
+    memory is sure (>= 0.5); one MVS is sure of, or remembered less surely, keeps its own."""
+    H, W = 30, 30
+    lab = np.zeros((H, W), np.uint8)
+    lab[10:20, 12:20] = 3  # remembered, MVS unsure
+    lab[0:4, 0:4] = 4  # remembered, but MVS sure of it: its own depth
+    lab[25:30, 20:30] = 8  # remembered less surely than MVS's sure pixels: as it was
+    mvs_c = np.where(lab == 4, 0.9, 0.1).astype(np.float32)
+    mvs_c[10, 12] = 0.95  # one pixel of 3 that MVS is sure of: the memory's like the rest (one depth per object)
+    frame = (np.full((H, W), 2.0, np.float32), mvs_c)
+    sc = hs.estimate_scale({"still": list(np.log(0.25) + np.array([-0.01, 0.0, 0.01, 0.02]))})
+    memory = {o: tt.Memory(1.5, 0.7, 0) for o in (3, 4, 6)}  # 6 is not in this frame
+    memory[8] = tt.Memory(1.5, 0.5, 0)
+    (d, c), took = hs.remembered_objects(frame, lab, memory, sc)
+    assert took == [3]
+    np.testing.assert_allclose(d[lab == 3], 1.5)
+    np.testing.assert_allclose(c[lab == 3], 0.7 * sc.confidence_factor, rtol=1e-6)
+    for o in (0, 4, 8):
+        np.testing.assert_array_equal(d[lab == o], frame[0][lab == o])
+        np.testing.assert_array_equal(c[lab == o], frame[1][lab == o])
+    runs = hs.held_frames({"held": {"3": [[0, 1]]}, "remembered": {"3": [[3, 3]], "4": [[1, 1]]}}, 4)
+    assert runs == [{3}, {3, 4}, set(), {3}]
