@@ -52,6 +52,12 @@ _BEYOND_MAX = 0.3
 #: a candidate carried by the hand: the next frame warped back by the flow matches its pixels with at most this
 #: fraction of the error of the next frame as it is, and at most this many grey levels (medians over its pixels)
 _CARRIED, _CARRIED_MAX = 0.6, 12.0
+#: on a moving camera, the pixels an object's colour completion adds must move with its first mask: on one of the
+#: next ``_WITH_FRAMES`` frames their median flow lies within this fraction of the mask's speed relative to the
+#: background from the mask's (measured, :func:`_apart_from_seed`: teddy's bear pieces 0.14 and 0.03, the
+#: trousers patch beside the paw 0.86; on the static clips, where it is not applied, cups 0.12 and 0.06, blocks
+#: 0.05, 0.06 and 0.83)
+_WITH_SEED, _WITH_FRAMES = 0.5, 3
 
 
 def _continues_to_border(rgb: np.ndarray, obj: np.ndarray, hands: np.ndarray) -> bool:
@@ -128,6 +134,25 @@ def _moves_on(frames: Frames, flows: FlowCache, comp: np.ndarray, i: int, steps:
         if np.median(rel[m > 0]) < speed:
             return False
     return True
+
+
+def _apart_from_seed(flows: FlowCache, n: int, seed: np.ndarray, added: np.ndarray, i: int) -> float:
+    """How far the pixels ``added`` to an object's first mask ``seed`` (bool [h, w], frame ``i`` of ``n``) move
+    from it: the least, over frames i .. i + ``_WITH_FRAMES`` - 1, of the distance between their median flows in
+    units of the seed's speed relative to the background (the frame's median flow), both carried on by their
+    own flow. The rest of a held thing moves with the part the flow saw; the trousers beside a paw, which the
+    hand's flow bled onto a patch of, stay with the background."""
+    s, a = seed.astype(np.uint8), added.astype(np.uint8)
+    best = np.inf
+    for j in range(i, min(n - 1, i + _WITH_FRAMES)):
+        if not s.any() or not a.any():
+            break
+        f = flows.flow(j, j + 1)
+        bg = np.median(f.reshape(-1, 2), axis=0)
+        vs, va = np.median(f[s > 0], axis=0), np.median(f[a > 0], axis=0)
+        best = min(best, float(np.linalg.norm(va - vs) / (np.linalg.norm(vs - bg) + 1e-6)))
+        s, a = flows.warp(s, j, j + 1), flows.warp(a, j, j + 1)
+    return best
 
 
 def _stands_apart(hc: HandConfig, tracked: np.ndarray, maps: np.ndarray, label: int, landmarks: np.ndarray | None,
@@ -256,7 +281,11 @@ class _AutoObjects:
                 self.rejected[("held: " if look.held else "") + why_not] += 1
                 continue
             if not look.use_depth:
-                inst, tracked = self._completed(look, inst, claimed, tracked)
+                done = self._completed(look, inst, claimed, tracked)
+                if done is None:
+                    self.rejected[("held: " if look.held else "") + "completed: the rest of its colour stays"] += 1
+                    continue
+                inst, tracked = done
             found.append((inst, look.why))
             claimed = tracked
             label += 1
@@ -337,16 +366,20 @@ class _AutoObjects:
         return (None, why_not) if why_not else (m, "")
 
     def _completed(self, look: _Look, inst: _Instance, claimed: np.ndarray, tracked: np.ndarray
-                   ) -> tuple[_Instance, np.ndarray]:
+                   ) -> tuple[_Instance, np.ndarray] | None:
         """Without depth, an object accepted: its first mask completed by its colour (the part the flow saw
         move, a cup's lit side, becomes the cup: :func:`complete_by_colour`) and tracked through the clip
         again from there; as it is when nothing is added. The checks ran on the mask the flow found: completed
-        first, a patch of the trousers next to a hand grew and passed them (teddy)."""
+        first, a patch of the trousers next to a hand grew and passed them (teddy). On a moving camera None
+        when the added pixels do not move with the mask (:func:`_apart_from_seed`): the mask is a patch of a
+        surface the hand's flow bled onto, the rest of which stays with the background."""
         i = look.i
         m = inst.anchors[i][0]
         whole = complete_by_colour(self.clip.frames.rgb(i), m, (claimed[i] > 0) | look.hand_zone)
         if whole.sum() <= m.sum():
             return inst, tracked
+        if self.moving and _apart_from_seed(self.clip.flows, self.clip.frames.n, m, whole & ~m, i) > _WITH_SEED:
+            return None
         inst = _Instance(inst.label, inst.name, {i: (whole, None)}, auto=True)
         return inst, track_all(self.clip, [inst], claimed)
 

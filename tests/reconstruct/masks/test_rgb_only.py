@@ -152,6 +152,7 @@ def test_an_accepted_automatic_object_is_completed_and_tracked_again(monkeypatch
     monkeypatch.setattr(auto, "track_all", lambda clip, insts, base: calls.append(insts[0]) or base + 1)
     search = auto._AutoObjects.__new__(auto._AutoObjects)
     search.clip = SimpleNamespace(frames=SimpleNamespace(rgb=lambda i: rgb))
+    search.moving = False
     hand = np.zeros((120, 200), bool)
     hand[30:70, 66:80] = True  # the hand holds the cup's right edge
     look = SimpleNamespace(i=5, hand_zone=hand)
@@ -166,6 +167,59 @@ def test_an_accepted_automatic_object_is_completed_and_tracked_again(monkeypatch
     assert calls == [inst] and (tracked == 1).all()  # tracked again from the completed mask
     again, kept = search._completed(look, inst, claimed, tracked)
     assert again is inst and kept is tracked and len(calls) == 1
+
+
+class _ShiftFlows:
+    """Flows of a moving camera for the completion test: the background moves ``bg`` px per frame, the pixels of
+    each region (bool [h, w]) by its own motion; the regions stay where they are (masks are not moved)."""
+
+    def __init__(self, bg: tuple[float, float], regions: list[tuple[np.ndarray, tuple[float, float]]]) -> None:
+        self.bg, self.regions = bg, regions
+
+    def flow(self, i: int, j: int) -> np.ndarray:
+        f = np.empty(self.regions[0][0].shape + (2,), np.float32)
+        f[:] = self.bg
+        for m, v in self.regions:
+            f[m] = v
+        return f
+
+    def warp(self, mask: np.ndarray, src: int, dst: int) -> np.ndarray:
+        return mask
+
+
+def test_on_a_moving_camera_a_completion_that_stays_with_the_background_refuses_the_object(monkeypatch) -> None:
+    """On a moving camera the pixels an object's colour completion adds must move with its first mask: a dark
+    patch the hand's flow bled onto, completed into the rest of the dark cloth that moves with the background,
+    is refused (None, not tracked again); the same completion moving with the patch (the rest of a held thing)
+    is kept, and on a static camera the completion is kept either way."""
+    from types import SimpleNamespace
+
+    from hoicap.reconstruct.masks.tracker import auto
+    from hoicap.reconstruct.masks.tracker.state import _Instance
+
+    rng = np.random.default_rng(3)
+    rgb = np.clip(rng.normal(225, 4, (120, 200, 3)), 0, 255).astype(np.uint8)
+    rgb[30:70, 40:70] = (40, 40, 45)  # dark cloth
+    part = np.zeros((120, 200), bool)
+    part[30:70, 40:50] = True
+    rest = np.zeros((120, 200), bool)
+    rest[30:70, 50:70] = True
+    calls = []
+    monkeypatch.setattr(auto, "track_all", lambda clip, insts, base: calls.append(insts[0]) or base + 1)
+    claimed = np.zeros((8, 120, 200), np.uint8)
+    look = SimpleNamespace(i=2, hand_zone=np.zeros((120, 200), bool))
+    search = auto._AutoObjects.__new__(auto._AutoObjects)
+    for moving, fg_rest, kept in ((True, (1.0, 0.0), False), (True, (6.0, 2.0), True), (False, (1.0, 0.0), True)):
+        flows = _ShiftFlows((1.0, 0.0), [(part, (6.0, 2.0)), (rest, fg_rest)])
+        search.clip = SimpleNamespace(frames=SimpleNamespace(rgb=lambda i: rgb, n=8), flows=flows)
+        search.moving = moving
+        done = search._completed(look, _Instance(3, "object_1", {2: (part, None)}, auto=True), claimed, claimed)
+        assert (done is not None) == kept
+        if kept:
+            assert done[0].anchors[2][0][rest].mean() > 0.9
+    assert len(calls) == 2  # the refused completion is not tracked
+    distance = auto._apart_from_seed(_ShiftFlows((1.0, 0.0), [(part, (6.0, 2.0))]), 8, part, rest, 2)
+    assert abs(distance - 1.0) < 1e-3  # the rest moves as the background: one seed speed from the seed
 
 
 @pytest.mark.realdata
