@@ -10,8 +10,9 @@ MediaPipe-sized noise (:class:`hoicap.reconstruct.depth.handlift.LandmarkNoise`)
 clue (a static camera has no other), SfM points the shape for a moving one. Per run: the median distance (mm)
 of the clip's hand / object points (confidence >= 0.5) to the GT surface (after the scan-to-GT alignment:
 the first pose for a static camera, Sim(3) on the camera centres for a moving one), the fitted depth's scale
-error on the labelled pixels (median of fitted / true depth of the noise-free map, times the metres per scan
-unit the hand clues measured when the scan has SfM units), the fit's residual and seconds per frame.
+error on the labelled pixels (median of fitted / true depth of each frame's noise-free jittered map through
+the fit, its static-camera registration included, times the metres per scan unit the hand clues measured when
+the scan has SfM units), the fit's residual and seconds per frame.
 
 Part 2 (``--learned``): a tiny random-config Depth Anything (:func:`hoicap.reconstruct.depth.learned.
 save_tiny_depth_anything`) through ``--depth learned`` end to end on the pour capture: depth shape, confidence
@@ -93,17 +94,18 @@ def measure(cap: Path, scan_dir: Path, kind: str, truth: dict) -> dict:
             dist["hands" if lv in (1, 2) else "objects"].append(d)
     fit = scan.stages["depth"].info["metric_fit"]
     a, b, mf = fit["a"], fit["b"], fit.get("metric_factor", 1.0)
+    reg = fit.get("align_frames", {})
+    s_k, t_k = reg.get("scale") or [1.0] * len(sel), reg.get("shift") or [0.0] * len(sel)
     ratios, obj = [], []
-    for i in sel:  # the fitted map on the noise-free model values vs the truth, labelled pixels
+    for k, i in enumerate(sel):  # each frame's fitted map on its noise-free model values vs the truth, labelled px
         z = gt.depth("cam0", i)
         on = (gt.masks("cam0", i) > 0) & np.isfinite(z)
         if not on.any():
             continue
         zt = z[on]
-        if kind == "inverse-relative":
-            zhat = 1.0 / (a * (truth["alpha"] / zt + truth["beta"]) + b)
-        else:
-            zhat = a * truth["alpha"] * zt
+        al, be = truth["frames"][i]  # the frame's jittered map, before the noise and the blur
+        q = ((al / zt + be if kind == "inverse-relative" else al * zt) - t_k[k]) / s_k[k]
+        zhat = 1.0 / (a * q + b) if kind == "inverse-relative" else a * q
         ratios.append(zhat * mf / zt)
         obj.append(gt.masks("cam0", i)[on] >= 3)
     r, o = np.concatenate(ratios), np.concatenate(obj)

@@ -355,6 +355,10 @@ class MetricFitConfig:
     #: this sigma (seconds) and shrunk towards none by ``frame_prior`` frames' worth of evidence; 0 = one map
     smooth_s: float = 0.0
     frame_prior: float = 1.0
+    #: a static camera: register each frame's model values to the clip's static background first (an affine map
+    #: per frame for inverse-relative depth, a scale otherwise; :func:`~hoicap.reconstruct.depth.metric_fit.
+    #: align_frames`), which removes the model's frame-to-frame flicker before the one map per clip
+    align_frames: bool = True
     #: scale-shift: a Gaussian prior b ~ N(0, (shift_prior_sd x the clues' median y)^2) on the shift, for fits
     #: that only hands determine (their depths span a narrow range; each clue counts as one observation); 0 = none
     shift_prior_sd: float = 0.5

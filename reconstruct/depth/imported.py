@@ -169,7 +169,7 @@ def imported_depth(session: Session, camera: str, frames: list[int], cfg: DepthC
 
     ``info`` receives ``import`` (folder, kind, files, how matched) and ``metric_fit`` (the fit, its residual
     and clues)."""
-    from hoicap.reconstruct.depth.metric_fit import Scene, fit_clip, resolve_model, scan_clues
+    from hoicap.reconstruct.depth.metric_fit import Scene, fit_clip, resolve_model, scan_clues, static_camera
 
     icfg, fcfg = cfg.imported, cfg.fit
     if not icfg.folder:
@@ -184,7 +184,8 @@ def imported_depth(session: Session, camera: str, frames: list[int], cfg: DepthC
     wants_fit = resolve_model(icfg.kind, fcfg, True) != "none"
     clues, why = scan_clues(session, camera, frames, writer, labels, fcfg) if wants_fit else ([], {})
     ts = session.timestamps_ns(camera)[frames]
-    scene = Scene(labels.labels_for_frame, dict(labels.label_names), np.asarray(writer.doc.K))
+    scene = Scene(labels.labels_for_frame, dict(labels.label_names), np.asarray(writer.doc.K),
+                  static=static_camera(writer.cam_from_world))
     fit = fit_clip(maps.values, clues, len(frames), icfg.kind, fcfg, (ts - ts[0]) / 1e9, scene)
     why = {**why, **fit.info.pop("missing_clues", {})}
     info["metric_fit"] = {**fit.info, **({"missing_clues": why} if why else {})}
@@ -211,7 +212,8 @@ def simulate_model_output(depth: list[np.ndarray], kind: str, seed: int = 0, jit
     'inverse-relative': ``d = alpha / z + beta`` (alpha, beta drawn once per clip), 'relative': ``d = alpha z``,
     'metric': ``d = (1 + e) z`` with e ~ N(0, ``scale_error``); per frame the map's parameters jitter by
     ``jitter`` (relative), then Gaussian noise of ``noise`` x the frame's median value and a Gaussian blur of
-    ``blur_px``. Returns the maps and the clip's true parameters (alpha, beta; 1/z = (d - beta) / alpha).
+    ``blur_px``. Returns the maps and the clip's true parameters (alpha, beta; 1/z = (d - beta) / alpha) with
+    each frame's jittered ones (``frames``: [(alpha_k, beta_k)] before the noise and the blur).
     """
     import cv2
 
@@ -224,14 +226,15 @@ def simulate_model_output(depth: list[np.ndarray], kind: str, seed: int = 0, jit
         alpha, beta = float(rng.uniform(0.2, 5.0)), 0.0
     else:
         alpha, beta = float(1.0 + rng.normal(0, scale_error)), 0.0
-    out = []
+    out, per = [], []
     for z in depth:
         a = alpha * (1 + rng.normal(0, jitter))
         b = beta + rng.normal(0, jitter) * alpha / zmed if kind == "inverse-relative" else 0.0
+        per.append((float(a), float(b)))
         zz = np.where(np.isfinite(z), z, 50.0)
         d = a / zz + b if kind == "inverse-relative" else a * zz
         d = d + rng.normal(0, noise * float(np.median(d)), d.shape)
         if blur_px > 0:
             d = cv2.GaussianBlur(d.astype(np.float32), (0, 0), blur_px)
         out.append(d.astype(np.float32))
-    return out, {"alpha": alpha, "beta": beta}
+    return out, {"alpha": alpha, "beta": beta, "frames": per}

@@ -17,14 +17,18 @@ or scan-unit depth samples of some frames' pixels:
   the current map on the frames where it stands clear; its pixels at the fitted depth x given / measured
   height, refitted to a fixed point (:func:`object_clues`).
 
-Each clue (one source, one frame, one hand) weighs its confidence in total, however many pixels it has, so a
-big hand does not outvote a small one. The fit minimises the relative residual ``(a p + b) / y - 1`` by
-iteratively reweighted least squares (Cauchy weights at 2.5 robust standard deviations); a Gaussian prior
-``b ~ N(0, (shift_prior_sd x median y)^2)`` keeps the shift finite where the clues do not determine it.
-Units: the depth must be in the poses' units
-(the points stage puts it into the world with them). With scan-unit clues (SfM of an RGB video: arbitrary
-scale) the map is fitted to them and the metric clues only measure the factor from scan units to metres
-(recorded, not applied); otherwise the map is fitted to the metric clues and the depth is metric.
+On a static camera (``Scene.static``, ``align_frames``) each frame's values are first registered to the clip's
+static background (:func:`align_frames`: per frame an affine map, a scale for depth kinds), which removes a
+relative model's frame-to-frame flicker; the map below is fitted to, and applied on, the registered values.
+Clue samples within ``edge_px`` of a jump in the model's depth are left out (a blurred map mixes a hand with the
+table behind it there). Each clue (one source, one frame, one hand) weighs its confidence in total, however
+many pixels it has, so a big hand does not outvote a small one. The fit minimises the relative residual
+``(a p + b) / y - 1`` by iteratively reweighted least squares (Cauchy weights at 2.5 robust standard
+deviations); a Gaussian prior ``b ~ N(0, (shift_prior_sd x median y)^2)`` keeps the shift finite where the
+clues do not determine it. Units: the depth must be in the poses' units (the points stage puts it into the
+world with them). With scan-unit clues (SfM of an RGB video: arbitrary scale) the map is fitted to them and the
+metric clues only measure the factor from scan units to metres (recorded, not applied); otherwise the map is
+fitted to the metric clues and the depth is metric.
 Optionally (``smooth_s`` > 0) each frame gets a correction of the clip's map: its clues' median log depth
 ratio, Gaussian-smoothed over time and shrunk towards none by ``frame_prior`` frames' worth of evidence.
 
@@ -39,6 +43,7 @@ blurred map mixes foreground and background).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -197,13 +202,24 @@ class ClipFit:
     metric_factor: float = 1.0
     #: covariance of (a[, b]) (each clue one observation); empty: no fit
     cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    #: per scan frame: the registration ``p = s_k q + t_k`` of its model values p to the clip's common values q
+    #: (:func:`align_frames`; empty: none, every frame as given)
+    frame_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    frame_shift: np.ndarray = field(default_factory=lambda: np.zeros(0))
     info: dict[str, Any] = field(default_factory=dict)
+
+    def aligned(self, k: int, p: np.ndarray) -> np.ndarray:
+        """Frame ``k``'s model values ``p`` [H, W] in the clip's common values, ``(p - t_k) / s_k`` (float64)."""
+        p = p.astype(np.float64)
+        if not len(self.frame_scale):
+            return p
+        return (p - self.frame_shift[k]) / self.frame_scale[k]
 
     def apply(self, k: int, p: np.ndarray) -> np.ndarray:
         """Depth [H, W] (scan units, NaN where the map gives none) of frame ``k``'s model values ``p`` [H, W]."""
         if self.model == "none":
             return np.where(np.isfinite(p) & (p > 0), p, np.nan).astype(np.float32)
-        y = self.a * p.astype(np.float64) + self.b
+        y = self.a * self.aligned(k, p) + self.b
         with np.errstate(divide="ignore", invalid="ignore"):
             z = (1.0 / y if self.inverse else y) * np.exp(self.correction[k] if len(self.correction) else 0.0)
         return np.where(np.isfinite(z) & (y > 1e-9), z, np.nan).astype(np.float32)
@@ -229,7 +245,7 @@ class ClipFit:
             e = cfg.residual_half
         elif not np.isfinite(e):
             e = np.inf
-        u = self.map_uncertainty(p) if p is not None else np.zeros(depth.shape, np.float32)
+        u = self.map_uncertainty(self.aligned(k, p)) if p is not None else np.zeros(depth.shape, np.float32)
         base = np.exp(-np.log(2) * np.sqrt(e ** 2 + u.astype(np.float64) ** 2) / cfg.residual_half)
         c = np.where(np.isfinite(depth), base, 0.0).astype(np.float32)
         if cfg.edge_tol > 0 and cfg.edge_px > 0:
@@ -303,6 +319,85 @@ def _wmedian(x: np.ndarray, w: np.ndarray) -> float:
     return float(x[o][np.searchsorted(cw, 0.5 * cw[-1])]) if len(x) else float("nan")
 
 
+#: align_frames: the background is sampled on at most this many pixels (a regular subsample of the image)
+ALIGN_SAMPLES = 6000
+#: align_frames: background pixels at least this far (px) from a labelled pixel (a blurred map mixes them)
+ALIGN_MARGIN_PX = 3
+#: align_frames: a frame with fewer background samples keeps its values as given
+ALIGN_MIN_SAMPLES = 200
+
+
+def _line_fit(x: np.ndarray, y: np.ndarray, shift: bool, iters: int = 6) -> tuple[float, float, float]:
+    """(s, t, robust sd of the residuals) of ``y ~ s x + t`` (``t`` = 0 without ``shift``), Cauchy IRLS."""
+    X = np.stack([x, np.ones_like(x)], 1) if shift else x[:, None]
+    w = np.ones(len(x))
+    coef = np.zeros(X.shape[1])
+    sd = 0.0
+    for _ in range(iters):
+        sw = np.sqrt(w)
+        coef = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)[0]
+        r = y - X @ coef
+        sd = max(1.4826 * float(np.median(np.abs(r - np.median(r)))), 1e-9 * float(np.median(np.abs(y))) + 1e-12)
+        w = 1.0 / (1.0 + (r / (2.5 * sd)) ** 2)
+    return float(coef[0]), float(coef[1]) if shift else 0.0, sd
+
+
+def _background_samples(values: Callable[[int], np.ndarray], F: int, labels: Callable[[int], np.ndarray | None],
+                        positive: bool) -> np.ndarray:
+    """[F, N] the frames' values on a regular subsample of the pixels; NaN where a pixel is not background
+    (label 0, ``ALIGN_MARGIN_PX`` from any label), has no value, or (``positive``) a value <= 0."""
+    import cv2
+
+    idx: np.ndarray | None = None
+    P = np.zeros(0)
+    ker = np.ones((2 * ALIGN_MARGIN_PX + 1,) * 2, np.uint8)
+    for k in range(F):
+        v = values(k)
+        if idx is None:
+            idx = _subsample(v.size, ALIGN_SAMPLES)
+            P = np.full((F, len(idx)), np.nan)
+        q = v.ravel()[idx].astype(np.float64)
+        ok = np.isfinite(q) & ((q > 0) if positive else True)
+        lab = labels(k)
+        if lab is not None:
+            ok &= cv2.dilate((lab > 0).astype(np.uint8), ker).ravel()[idx] == 0
+        P[k, ok] = q[ok]
+    return P
+
+
+def align_frames(values: Callable[[int], np.ndarray], F: int, labels: Callable[[int], np.ndarray | None],
+                 shift: bool, rounds: int = 3) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """A static camera's per-frame registration of the model values: ``(s [F], t [F], info)`` with frame k's
+    values ``p_k ~ s_k q + t_k`` over the static background (label 0, away from the labels), ``q`` the clip's
+    common values (per pixel the median over frames of the registered values; ``rounds`` times). A relative
+    model's map flickers from frame to frame (per-frame affine invariance: scale and, with ``shift``, inverse
+    depth's offset), which one map per clip cannot follow; the background's true depth does not change, so each
+    frame's map to it is measured there. Gauge: the median frame (median s = 1, median t = 0). Frames with fewer
+    than ``ALIGN_MIN_SAMPLES`` background samples keep their values (s = 1, t = 0)."""
+    P = _background_samples(values, F, labels, not shift)
+    s, t, sd = np.ones(F), np.zeros(F), np.full(F, np.nan)
+    for _ in range(rounds):
+        with warnings.catch_warnings():  # all-NaN columns: pixels never background
+            warnings.simplefilter("ignore", RuntimeWarning)
+            q = np.nanmedian((P - t[:, None]) / s[:, None], axis=0)
+        for k in range(F):
+            ok = np.isfinite(P[k]) & np.isfinite(q)
+            if ok.sum() >= ALIGN_MIN_SAMPLES:
+                s[k], t[k], sd[k] = _line_fit(q[ok], P[k, ok], shift)
+        ms = float(np.median(s))  # q' = ms q + mt: p = (s / ms) q' + t - (s / ms) mt
+        mt = ms * float(np.median(t / s))
+        s = s / ms
+        t = t - s * mt
+    fitted = np.isfinite(sd)
+    info: dict[str, Any] = {"frames": int(fitted.sum()), "samples": int(np.isfinite(P).sum(1).max())}
+    if fitted.any():  # relative to the median value: the scale's and the shift's spread, the residual
+        pm = float(np.nanmedian(np.abs(P)))
+        info.update({"scale_sd": round(float(np.std(np.log(s[fitted]))), 5),
+                     "shift_sd_rel": round(float(np.std(t[fitted])) / pm, 5),
+                     "residual_rel": round(float(np.median(sd[fitted])) / pm, 5)})
+    return s, t, info
+
+
 def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kind: str, cfg: MetricFitConfig,
              t_s: np.ndarray, scene: Scene | None = None) -> ClipFit:
     """Fit the clip's map of model values (``values(k)`` [H, W] of scan frame k of F) to ``clues``.
@@ -322,7 +417,8 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
         raise InputError(f"--depth-kind {kind}: no metric clue to fit the depth's scale to (no sensor depth, SfM "
                          "points or lifted hands); give a masks folder with hand landmarks (hoicap masks), record "
                          "with depth, move the camera (SfM), or import metric depth (--depth-kind metric)")
-    pv = _sample_clues(values, clues)
+    values, frame_scale, frame_shift = _aligned(values, F, scene, cfg, fit)
+    pv = _sample_clues(values, clues, cfg, inverse)
     scan_units = [j for j, c in enumerate(clues) if not c.metric]
     fit_on = scan_units if scan_units else list(range(len(clues)))
     missing: dict[str, str] = {}
@@ -351,7 +447,7 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
             oc, sizes = object_clues(sc, fit, values, scene.K, cfg, cfg.samples_per_frame)  # type: ignore[union-attr]
             if not oc:
                 break
-            clues_all, pv_all = clues[:base] + oc, pv[:base] + _sample_clues(values, oc)
+            clues_all, pv_all = clues[:base] + oc, pv[:base] + _sample_clues(values, oc, cfg, inverse)
             p, y, w, kk, js = _stack(clues_all, pv_all, list(range(len(clues_all))), inverse)
             src = np.array([clues_all[j].source == "object-size" for j in js], int)
             a, b, r, fit.cov = _robust_fit(p, y, w, model == "scale-shift", cfg.shift_prior_sd, ratio, src)
@@ -365,11 +461,7 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
     if sizes:
         fit.info["clues"]["object-size"].update({"weight": cfg.object_size_weight, "objects": sizes})
     if ratio is not None and sc is not None:
-        fit.info["clues"]["table-walls"] = {
-            "metric": True, "frames": len(sc.tables), "estimates": len(sc.walls), "objects": sc.wall_objects,
-            "shift_ratio": round(ratio[0], 6), "sd": round(ratio[1], 6),
-            "fitted_ratio": round(b / a, 6) if a else None,
-            "residual_sd": round(abs(b / a - ratio[0]) / ratio[1], 3) if a else None}
+        fit.info["clues"]["table-walls"] = _walls_info(sc, ratio, a, b)
     if missing:
         fit.info["missing_clues"] = missing
     _units(fit, clues, pv, scan_units)
@@ -381,7 +473,35 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
     if kind == "metric" and not 0.67 < a * fit.metric_factor < 1.5:
         log.warning("the imported 'metric' depth is %.3g x the clues' depth: relative depth? (--depth-kind "
                     "relative or inverse-relative)", a * fit.metric_factor)
+    fit.frame_scale, fit.frame_shift = frame_scale, frame_shift  # fitted on the aligned values: apply aligns
     return fit
+
+
+def _aligned(values: Callable[[int], np.ndarray], F: int, scene: Scene | None, cfg: MetricFitConfig, fit: ClipFit
+             ) -> tuple[Callable[[int], np.ndarray], np.ndarray, np.ndarray]:
+    """The values the clip's map is fitted to: on a static camera (``scene.static``, ``cfg.align_frames``) each
+    frame's registered to the clip's background (:func:`align_frames`; ``fit.info['align_frames']``), else as
+    given; and the registration's (s [F], t [F]) (empty: none)."""
+    if scene is None or not scene.static or not cfg.align_frames or F < 2:
+        if scene is not None and cfg.align_frames:
+            fit.info["align_frames"] = {"frames": 0, "why": "the camera moves" if F > 1 else "one frame"}
+        return values, np.zeros(0), np.zeros(0)
+    s, t, info = align_frames(values, F, scene.labels, fit.model == "scale-shift")
+    fit.info["align_frames"] = {**info, "scale": [round(float(x), 6) for x in s],
+                                "shift": [round(float(x), 8) for x in t]}
+
+    def aligned(k: int) -> np.ndarray:
+        return ((values(k).astype(np.float64) - t[k]) / s[k]).astype(np.float32)
+
+    return aligned, s, t
+
+
+def _walls_info(sc: SceneClues, ratio: tuple[float, float], a: float, b: float) -> dict[str, Any]:
+    """``clues.table-walls`` of the manifest: the walls' shift ratio and how the fit kept it."""
+    return {"metric": True, "frames": len(sc.tables), "estimates": len(sc.walls), "objects": sc.wall_objects,
+            "shift_ratio": round(ratio[0], 6), "sd": round(ratio[1], 6),
+            "fitted_ratio": round(b / a, 6) if a else None,
+            "residual_sd": round(abs(b / a - ratio[0]) / ratio[1], 3) if a else None}
 
 
 def _smoothed_corrections(r: np.ndarray, w: np.ndarray, kk: np.ndarray, inverse: bool, t_s: np.ndarray,
@@ -451,14 +571,22 @@ def _clue_summary(clues: list[Clue]) -> dict[str, dict[str, Any]]:
     return {k: {**v, "frames": len(v["frames"])} for k, v in by_src.items()}
 
 
-def _sample_clues(values: Callable[[int], np.ndarray], clues: list[Clue]) -> list[np.ndarray]:
-    """The model's values at every clue's pixels (float64, one array per clue; one read of each frame)."""
+def _sample_clues(values: Callable[[int], np.ndarray], clues: list[Clue], cfg: MetricFitConfig, inverse: bool
+                  ) -> list[np.ndarray]:
+    """The model's values at every clue's pixels (float64, one array per clue; one read of each frame); NaN
+    (not used) within ``cfg.edge_px`` of a jump above ``cfg.edge_tol`` in the model's depth (``1 / p`` for
+    inverse values): a blurred map mixes a hand's values with the table's behind it there, which biased the
+    scale (bench: hands' and objects' scale -0.6 .. -2 % with a 1 px blur, docs/reconstruct.md)."""
     by_k: dict[int, list[int]] = {}
     for j, c in enumerate(clues):
         by_k.setdefault(c.k, []).append(j)
     pv: list[np.ndarray] = [np.zeros(0)] * len(clues)
     for k, js in by_k.items():
         vals = values(k)
+        if cfg.edge_tol > 0 and cfg.edge_px > 0:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                z = 1.0 / vals.astype(np.float64) if inverse else vals
+            vals = np.where(depth_edges(z, cfg.edge_tol, cfg.edge_px), np.nan, vals)
         for j in js:
             pv[j] = vals[clues[j].v, clues[j].u].astype(np.float64)
     return pv
@@ -497,6 +625,18 @@ class Scene:
     labels: Callable[[int], np.ndarray | None]
     names: dict[int, str]
     K: np.ndarray
+    #: the camera does not move (every posed frame has the same pose): the background is pixel-aligned across
+    #: frames, and :func:`align_frames` registers the frames' values on it
+    static: bool = False
+
+
+def static_camera(cam_from_world: np.ndarray | None) -> bool:
+    """Whether the posed frames [F, 4, 4] all have one pose (frames without a pose: NaN, skipped)."""
+    if cam_from_world is None:
+        return False
+    poses = np.asarray(cam_from_world, np.float64)
+    posed = poses[np.isfinite(poses).all(axis=(1, 2))]
+    return len(posed) > 0 and bool(np.allclose(posed, posed[0], atol=1e-6))
 
 
 #: the scene clues look at this many scan frames (evenly spaced)

@@ -16,7 +16,7 @@ from hoicap.formats.scan import Scan
 from hoicap.formats.session import Session
 from hoicap.reconstruct.config import MetricFitConfig
 from hoicap.reconstruct.depth import imported
-from hoicap.reconstruct.depth.metric_fit import Clue, depth_edges, fit_clip
+from hoicap.reconstruct.depth.metric_fit import ClipFit, Clue, depth_edges, fit_clip
 
 from .helpers import gt_masks_folder, synthetic
 
@@ -378,3 +378,81 @@ def test_object_size_names_are_checked_against_the_prompts():
         check_object_sizes(("cup=0.1",), ScanOptions())
     with pytest.raises(InputError, match="needs object masks"):
         check_object_sizes(("cup=0.1",), ScanOptions(masks="none"))
+
+
+def _static_clip(F: int = 12, H: int = 48, W: int = 64, seed: int = 2) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A static camera: (true depth, label maps) per frame. The table 0.6..1.0 m down the image, a box (label 3)
+    sliding across it at 0.5 m, a hand (label 1) at 0.45 m moving down; on some frames an unlabelled blob at
+    0.3 m in the background (something the masks miss: the registration must not follow it)."""
+    rng = np.random.default_rng(seed)
+    table = np.tile(np.linspace(1.0, 0.6, H)[:, None], (1, W))
+    zs, labs = [], []
+    for k in range(F):
+        z, lab = table.copy(), np.zeros((H, W), np.uint8)
+        x0 = 8 + 3 * k
+        z[20:34, x0:x0 + 12], lab[20:34, x0:x0 + 12] = 0.5, 3
+        z[4 + k:14 + k, 44:54], lab[4 + k:14 + k, 44:54] = 0.45, 1
+        if k % 3 == 0:
+            y0, x1 = int(rng.integers(36, 42)), int(rng.integers(0, 40))
+            z[y0:y0 + 6, x1:x1 + 6] = 0.3
+        zs.append(z)
+        labs.append(lab)
+    return zs, labs
+
+
+def test_a_static_camera_registers_each_frame_on_the_background():
+    """A relative model flickers: every frame its own affine inverse map (3 % in scale and shift). On a static
+    camera the background's true depth does not change, so ``align_frames`` measures each frame's map there and
+    the one map per clip then holds in every frame; without it (a moving camera) the flicker stays."""
+    from hoicap.reconstruct.depth.metric_fit import Scene
+
+    zs, labs = _static_clip()
+    rng = np.random.default_rng(3)
+    alpha, beta = 2.0, 0.7
+    jit = [(alpha * (1 + rng.normal(0, 0.03)), beta + rng.normal(0, 0.03) * alpha / 0.8) for _ in zs]
+    values = [a / z + b for (a, b), z in zip(jit, zs, strict=True)]
+    K = np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]])
+    t = np.arange(len(zs)) * 0.05
+
+    def worst(static: bool) -> tuple[float, ClipFit]:
+        scene = Scene(lambda k: labs[k], {1: "right_hand", 3: "box"}, K, static=static)
+        fit = fit_clip(lambda k: values[k], _clues(zs, True, source="sensor"), len(zs), "inverse-relative",
+                       MetricFitConfig(clues=("sensor",)), t, scene)
+        return max(float(np.median(np.abs(fit.apply(k, values[k]) / zs[k] - 1))) for k in range(len(zs))), fit
+
+    err_static, fit = worst(True)
+    err_moving, moving = worst(False)
+    assert err_static < 0.002 < 0.01 < err_moving, (err_static, err_moving)
+    reg = fit.info["align_frames"]
+    assert reg["frames"] == len(zs) and len(reg["scale"]) == len(zs) and reg["scale_sd"] > 0.01
+    # the registration's scales are the flicker's up to the gauge (the median frame)
+    ratio = np.array(reg["scale"]) / np.array([a for a, _ in jit])
+    assert np.ptp(ratio) / np.median(ratio) < 0.002
+    assert moving.info["align_frames"] == {"frames": 0, "why": "the camera moves"}
+    # the confidence of the registered depth: high off the edges (the map's error is measured after registering)
+    c = fit.confidence(5, fit.apply(5, values[5]), MetricFitConfig(), values[5])
+    assert np.median(c) > 0.9
+
+
+def test_clue_samples_on_blurred_depth_edges_are_not_fitted():
+    """A model's map is blurred at a hand's outline: there the hand's values mix with the table's behind it, and
+    a clue on the whole hand mask (hand-lift's depth is the hand's) drags inverse depth's shift. The fit leaves
+    out the clue samples within ``edge_px`` of a jump above ``edge_tol``; with that off, the map is 4-5 % off at
+    the fingers' depths and 12 % at the table's."""
+    H, W = 60, 80
+    z = np.full((H, W), 0.9)
+    hand = np.zeros((H, W), bool)
+    for i, x0 in enumerate((6, 30, 54)):  # three fingers, 10 px wide, at 0.45, 0.53, 0.61 m over the table
+        hand[10:50, x0:x0 + 10] = True
+        z[10:50, x0:x0 + 10] = 0.45 + 0.08 * i
+    alpha, beta = 2.0, 1.0
+    p = cv2.GaussianBlur((alpha / z + beta).astype(np.float32), (0, 0), 1.0)  # inverse depth, 1 px blur
+    v, u = np.nonzero(hand)
+    clues = [Clue("hand-lift", True, 0, v, u, z[v, u])]
+    zz = np.array([0.45, 0.53, 0.61, 0.9])
+
+    def worst(cfg: MetricFitConfig) -> float:  # the fitted map on the noise-free values vs the truth
+        fit = fit_clip(lambda k: p, clues, 1, "inverse-relative", cfg, np.zeros(1))
+        return float(np.max(np.abs(1 / (fit.a * (alpha / zz + beta) + fit.b) / zz - 1)))
+
+    assert worst(MetricFitConfig()) < 0.002 < 0.05 < worst(MetricFitConfig(edge_tol=0.0))
