@@ -355,6 +355,10 @@ class MetricFitConfig:
     #: this sigma (seconds) and shrunk towards none by ``frame_prior`` frames' worth of evidence; 0 = one map
     smooth_s: float = 0.0
     frame_prior: float = 1.0
+    #: the same per-frame correction, by default, when the map is fitted to SfM points (a moving camera, where
+    #: ``align_frames`` cannot register the frames): every frame has its own points; this sigma (s) when
+    #: ``smooth_s`` is 0 (0.001: each frame its own; bench: hand-held objects 4.1-8.5 -> 2.3-4.6 mm); 0 = off
+    sfm_smooth_s: float = 0.001
     #: a static camera: register each frame's model values to the clip's static background first (an affine map
     #: per frame for inverse-relative depth, a scale otherwise; :func:`~hoicap.reconstruct.depth.metric_fit.
     #: align_frames`), which removes the model's frame-to-frame flicker before the one map per clip
@@ -385,8 +389,10 @@ class MetricFitConfig:
         _check_choice("depth.fit.model", self.model, FIT_MODELS)
         for c in self.clues:
             _check_choice("depth.fit.clues", c, FIT_CLUES)
-        if min(self.smooth_s, self.frame_prior, self.shift_prior_sd, self.edge_tol, self.edge_px) < 0:
-            raise InputError("depth.fit.smooth_s, frame_prior, shift_prior_sd, edge_tol and edge_px must be >= 0")
+        if min(self.smooth_s, self.sfm_smooth_s, self.frame_prior, self.shift_prior_sd, self.edge_tol,
+               self.edge_px) < 0:
+            raise InputError("depth.fit.smooth_s, sfm_smooth_s, frame_prior, shift_prior_sd, edge_tol and edge_px must "
+                             "be >= 0")
         if not 0 <= self.hand_min_confidence <= 1 or self.residual_half <= 0 or self.samples_per_frame < 10:
             raise InputError("depth.fit.hand_min_confidence must be in [0, 1], residual_half > 0, "
                              "samples_per_frame >= 10")

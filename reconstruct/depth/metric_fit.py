@@ -455,8 +455,9 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
             clues, pv = clues_all, pv_all
         _, sizes = object_clues(sc, fit, values, scene.K, cfg, 10)  # type: ignore[union-attr]
         fit.info["clues"] = _clue_summary(clues)
-    if cfg.smooth_s > 0:  # per-frame corrections of the clip's map, smoothed over time
-        fit.correction = _smoothed_corrections(r, w, kk, inverse, t_s, cfg)
+    smooth = cfg.smooth_s if cfg.smooth_s > 0 else cfg.sfm_smooth_s if scan_units else 0.0
+    if smooth > 0:  # per-frame corrections of the clip's map, smoothed over time
+        fit.correction = _smoothed_corrections(r, w, kk, inverse, t_s, smooth, cfg.frame_prior)
     _residuals(fit, clues, p, y, w, kk, js)
     if sizes:
         fit.info["clues"]["object-size"].update({"weight": cfg.object_size_weight, "objects": sizes})
@@ -467,7 +468,7 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
     _units(fit, clues, pv, scan_units)
     fit.info.update({"map": f"{'1/z' if inverse else 'z'} = a p{' + b' if model == 'scale-shift' else ''}",
                      "a": a, "b": b, "residual_median_rel": round(fit.clip_residual, 5),
-                     "metric_factor": fit.metric_factor, "smooth_s": cfg.smooth_s,
+                     "metric_factor": fit.metric_factor, "smooth_s": smooth,
                      "correction_std": round(float(np.std(fit.correction)), 5),
                      "frames_with_clues": int(np.isfinite(fit.residual).sum())})
     if kind == "metric" and not 0.67 < a * fit.metric_factor < 1.5:
@@ -505,10 +506,10 @@ def _walls_info(sc: SceneClues, ratio: tuple[float, float], a: float, b: float) 
 
 
 def _smoothed_corrections(r: np.ndarray, w: np.ndarray, kk: np.ndarray, inverse: bool, t_s: np.ndarray,
-                          cfg: MetricFitConfig) -> np.ndarray:
+                          smooth_s: float, frame_prior: float) -> np.ndarray:
     """Per-frame log corrections [F] of the clip's map: each frame's weighted median log ratio clue / fit
-    (``r`` the samples' residuals, ``kk`` their frames), smoothed with a Gaussian of ``cfg.smooth_s`` seconds and
-    pulled to 0 by ``cfg.frame_prior``."""
+    (``r`` the samples' residuals, ``kk`` their frames), smoothed with a Gaussian of ``smooth_s`` seconds and
+    pulled to 0 by ``frame_prior`` (frames of evidence)."""
     F = len(t_s)
     # the log depth ratio clue / fit: (a p + b) / y = 1 + r is z / zhat for inverse depth, zhat / z otherwise
     lr = np.log1p(np.clip(r, -0.9, 10)) * (1.0 if inverse else -1.0)
@@ -516,8 +517,8 @@ def _smoothed_corrections(r: np.ndarray, w: np.ndarray, kk: np.ndarray, inverse:
     for k in np.unique(kk):
         s = kk == k
         m[k], Wk[k] = _wmedian(lr[s], w[s]), float(w[s].sum())
-    G = np.exp(-0.5 * ((t_s[:, None] - t_s[None]) / cfg.smooth_s) ** 2)
-    return (G @ (Wk * m)) / (G @ Wk + cfg.frame_prior)
+    G = np.exp(-0.5 * ((t_s[:, None] - t_s[None]) / smooth_s) ** 2)
+    return (G @ (Wk * m)) / (G @ Wk + frame_prior)
 
 
 def _residuals(fit: ClipFit, clues: list[Clue], p: np.ndarray, y: np.ndarray, w: np.ndarray, kk: np.ndarray,

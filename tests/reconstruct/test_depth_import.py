@@ -456,3 +456,23 @@ def test_clue_samples_on_blurred_depth_edges_are_not_fitted():
         return float(np.max(np.abs(1 / (fit.a * (alpha / zz + beta) + fit.b) / zz - 1)))
 
     assert worst(MetricFitConfig()) < 0.002 < 0.05 < worst(MetricFitConfig(edge_tol=0.0))
+
+
+def test_a_map_fitted_to_sfm_points_follows_each_frames_flicker():
+    """A moving camera: no pixel-aligned background to register the frames on, but every frame has its own SfM
+    points, so by default (``sfm_smooth_s``) each frame gets its own correction (half of it: ``frame_prior`` 1
+    against one SfM clue per frame); off, the model's flicker stays in every frame."""
+    z = _scene(F=12)
+    flicker = 1 + 0.05 * np.random.default_rng(4).standard_normal(12)
+    values = [flicker[k] * d for k, d in enumerate(z)]
+    t = np.arange(12) / 30.0
+
+    def worst(cfg: MetricFitConfig) -> float:
+        fit = fit_clip(lambda k: values[k], _clues(z, False, unit=0.5, source="sfm"), 12, "relative", cfg, t)
+        return max(float(np.median(np.abs(fit.apply(k, values[k]) / (0.5 * z[k]) - 1))) for k in range(12))
+
+    on, off = worst(MetricFitConfig()), worst(MetricFitConfig(sfm_smooth_s=0.0))
+    assert on < 0.6 * off and off > 0.04, (on, off)
+    # the hand-lift clues alone (a static camera's only metric clue) get no per-frame correction by default
+    hands = fit_clip(lambda k: values[k], _clues(z, True), 12, "relative", MetricFitConfig(), t)
+    assert not np.any(hands.correction) and hands.info["smooth_s"] == 0.0
