@@ -485,7 +485,8 @@ def _aligned(values: Callable[[int], np.ndarray], F: int, scene: Scene | None, c
     given; and the registration's (s [F], t [F]) (empty: none)."""
     if scene is None or not scene.static or not cfg.align_frames or F < 2:
         if scene is not None and cfg.align_frames:
-            fit.info["align_frames"] = {"frames": 0, "why": "the camera moves" if F > 1 else "one frame"}
+            why = "one frame" if F < 2 else "the camera moves" if scene.static is False else "camera motion unknown"
+            fit.info["align_frames"] = {"frames": 0, "why": why}
         return values, np.zeros(0), np.zeros(0)
     s, t, info = align_frames(values, F, scene.labels, fit.model == "scale-shift")
     fit.info["align_frames"] = {**info, "scale": [round(float(x), 6) for x in s],
@@ -627,8 +628,8 @@ class Scene:
     names: dict[int, str]
     K: np.ndarray
     #: the camera does not move (every posed frame has the same pose): the background is pixel-aligned across
-    #: frames, and :func:`align_frames` registers the frames' values on it
-    static: bool = False
+    #: frames, and :func:`align_frames` registers the frames' values on it; None: not known (not registered)
+    static: bool | None = None
 
 
 def static_camera(cam_from_world: np.ndarray | None) -> bool:
