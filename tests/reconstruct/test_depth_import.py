@@ -403,7 +403,8 @@ def _static_clip(F: int = 12, H: int = 48, W: int = 64, seed: int = 2) -> tuple[
 def test_a_static_camera_registers_each_frame_on_the_background():
     """A relative model flickers: every frame its own affine inverse map (3 % in scale and shift). On a static
     camera the background's true depth does not change, so ``align_frames`` measures each frame's map there and
-    the one map per clip then holds in every frame; without it (a moving camera) the flicker stays."""
+    the one map per clip then holds in every frame; without it (a moving camera) the flicker stays (measured:
+    the worst frame's median error 0.02 % registered, 6.6 % not)."""
     from hoicap.reconstruct.depth.metric_fit import Scene
 
     zs, labs = _static_clip()
@@ -461,7 +462,8 @@ def test_clue_samples_on_blurred_depth_edges_are_not_fitted():
 def test_a_map_fitted_to_sfm_points_follows_each_frames_flicker():
     """A moving camera: no pixel-aligned background to register the frames on, but every frame has its own SfM
     points, so by default (``sfm_smooth_s``) each frame gets its own correction (half of it: ``frame_prior`` 1
-    against one SfM clue per frame); off, the model's flicker stays in every frame."""
+    against one SfM clue per frame); off, the model's flicker stays in every frame (measured: the worst frame
+    4.4 % on, 8.5 % off)."""
     z = _scene(F=12)
     flicker = 1 + 0.05 * np.random.default_rng(4).standard_normal(12)
     values = [flicker[k] * d for k, d in enumerate(z)]
