@@ -347,7 +347,7 @@ def learned_depth(session: Session, camera: str, frames: list[int], cfg: Learned
         yield from vggt_depth(session, camera, frames, cfg, writer, model, labels, fit_cfg, info)
         return
     from hoicap.log import progress
-    from hoicap.reconstruct.depth.metric_fit import Scene, fit_clip, scan_clues
+    from hoicap.reconstruct.depth.metric_fit import Scene, fit_clip, scan_clues, static_camera
     from hoicap.reconstruct.labels import NoLabels
 
     model = model or load_depth_anything(cfg.weights, cfg.repo, cfg.offline, cfg.device)
@@ -363,7 +363,8 @@ def learned_depth(session: Session, camera: str, frames: list[int], cfg: Learned
     labels = labels if labels is not None else NoLabels()
     clues, why = scan_clues(session, camera, frames, writer, labels, fit_cfg)
     ts = session.timestamps_ns(camera)[frames]
-    scene = Scene(labels.labels_for_frame, dict(labels.label_names), np.asarray(writer.doc.K))
+    scene = Scene(labels.labels_for_frame, dict(labels.label_names), np.asarray(writer.doc.K),
+                  static=static_camera(writer.cam_from_world))
     fit = fit_clip(lambda k: preds[k], clues, len(frames), kind, fit_cfg, (ts - ts[0]) / 1e9, scene)
     why = {**why, **fit.info.pop("missing_clues", {})}
     if info is not None:

@@ -212,7 +212,8 @@ def test_an_unreachable_hub_is_one_line_naming_the_command(tmp_path, monkeypatch
 def test_scan_auto_picks_a_fetched_model_and_fits_it_per_clip(tmp_path, monkeypatch, tiny_da):
     """`hoicap reconstruct CAPTURE --masks M` (--depth auto) on a static RGB capture once a tiny random Depth
     Anything was fetched into the cache: auto says it uses learned depth and which weights; one map per clip
-    fitted to the hand-lift clue; depth shapes, confidence in [0, 1], timing per frame recorded."""
+    fitted to the hand-lift clue, each frame registered to the still camera's background first; depth shapes,
+    confidence in [0, 1], timing per frame recorded."""
     import subprocess
     import sys
 
@@ -237,6 +238,8 @@ def test_scan_auto_picks_a_fetched_model_and_fits_it_per_clip(tmp_path, monkeypa
     rec = scan.stages["depth"]
     assert rec.inputs["source"] == "learned" and "weights are here" in rec.inputs["why"]
     assert rec.info["metric_fit"]["model"] == "scale-shift" and "hand-lift" in rec.info["metric_fit"]["clues"]
+    reg = rec.info["metric_fit"]["align_frames"]  # a still camera: each frame registered to the background
+    assert reg["frames"] == 6 and len(reg["scale"]) == 6, reg
     assert rec.info["seconds_per_frame"] > 0
     d, c = scan.depth(2)
     assert d.shape == (240, 320) and np.all((c >= 0) & (c <= 1))
