@@ -375,10 +375,14 @@ def learned_depth(session: Session, camera: str, frames: list[int], cfg: Learned
 
 
 # -- tests and benchmarks: no real weights are reachable here ------------------------------------------------
-def save_tiny_depth_anything(path: Path, **config: Any) -> Path:
+def save_tiny_depth_anything(path: Path, seed: int = 4, **config: Any) -> Path:
     """Save a 137k-parameter random-config Depth Anything into ``path`` as a downloaded checkpoint is laid out
     (config.json + model.safetensors; ``config``: more DepthAnythingConfig fields, e.g.
-    ``depth_estimation_type='metric'``). It exercises the loading, fetching and plumbing, not the accuracy."""
+    ``depth_estimation_type='metric'``). Its random weights come from ``seed`` (the same in any process, the
+    global torch RNG untouched; of seeds 0..5, two gave 0 (the final ReLU) on over half of the pour scene's
+    pixels, which no fit can use, and the unseeded pipeline test failed 2 of 3 runs; seed 4: 13 %). It
+    exercises the loading, fetching and plumbing, not the accuracy."""
+    import torch
     from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
 
     bb = Dinov2Config(hidden_size=32, num_hidden_layers=4, num_attention_heads=2, intermediate_size=64,
@@ -386,5 +390,8 @@ def save_tiny_depth_anything(path: Path, **config: Any) -> Path:
                       reshape_hidden_states=False)
     cfg = DepthAnythingConfig(backbone_config=bb, reassemble_hidden_size=32, neck_hidden_sizes=[8, 16, 32, 32],
                               fusion_hidden_size=16, head_hidden_size=8, **config)
-    DepthAnythingForDepthEstimation(cfg).save_pretrained(path)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = DepthAnythingForDepthEstimation(cfg)
+    model.save_pretrained(path)
     return Path(path)
