@@ -294,11 +294,12 @@ class SweepConfig:
 class LearnedConfig:
     """Learned depth backends (weights from a folder or the Hugging Face cache, fetched on first use when online)."""
 
-    #: 'depth-anything' or 'vggt'
+    #: 'depth-anything', 'depth-pro' (metric depth and the focal length, transformers) or 'vggt'
     model: str = "depth-anything"
     #: a local folder with the weights (Hugging Face layout); '' = the standard caches, fetched when absent
     weights: str = ""
-    #: the hub repository to use / fetch ('' = the model's default: Depth-Anything-V2-Small-hf, facebook/VGGT-1B)
+    #: the hub repository to use / fetch ('' = the model's default: Depth-Anything-V2-Small-hf, apple/DepthPro-hf,
+    #: facebook/VGGT-1B)
     repo: str = ""
     #: never try the model hub (also with HF_HUB_OFFLINE=1): a missing model is an error naming the command
     offline: bool = False
@@ -312,9 +313,14 @@ class LearnedConfig:
     chunk: int = 16
     #: 'cpu', 'cuda' or 'auto'
     device: str = "auto"
+    #: Depth Pro: the relative difference between its focal length (median over the clip) and the scan's K fx above
+    #: which a warning names --intrinsics (K is not changed)
+    focal_tol: float = 0.15
 
     def __post_init__(self) -> None:
-        _check_choice("learned.model", self.model, ("depth-anything", "vggt"))
+        _check_choice("learned.model", self.model, ("depth-anything", "depth-pro", "vggt"))
+        if not self.focal_tol > 0:
+            raise InputError(f"learned.focal_tol must be > 0, got {self.focal_tol}")
         _check_choice("learned.align", self.align, ("clip", "none"))
         _check_choice("learned.confidence", self.confidence, ("map", "percentile"))
         _check_choice("learned.device", self.device, ("auto", "cpu", "cuda"))

@@ -29,9 +29,10 @@ MEANINGS = {
     "hand-lift": "per hand and frame: landmark score x exp(-fit / 0.25) x exp(-se / 0.07), fit = the robust PnP's "
                  "inlier reprojection RMSE / hand pixel size, se = the temporal smoother's relative standard error "
                  "of the hand's depth; only on that hand's mask pixels (docs/reconstruct.md, Hand lift)",
-    "learned": "Depth Anything: as import without a confidence file (the clip's fit to the metric clues, per "
-               "pixel); VGGT: its depth_conf 1 + exp(x) mapped to 1 - 1/conf = sigmoid(x) (learned.confidence="
-               "'map'), or its per-frame percentile rank ('percentile')",
+    "learned": "Depth Anything and Depth Pro (which has no confidence output): as import without a confidence "
+               "file (the clip's fit to the metric clues, per pixel; 0 near depth jumps); VGGT: its depth_conf "
+               "1 + exp(x) mapped to 1 - 1/conf = sigmoid(x) (learned.confidence='map'), or its per-frame "
+               "percentile rank ('percentile')",
     "import": "the imported folder's confidence when it has one (DIR/confidence or the .npz), else exp(-ln2 x "
               "sqrt(e^2 + u^2) / depth.fit.residual_half), e the frame's median relative residual to the metric "
               "clues after the clip's fit (the clip's where the frame has none; 0.5 overall for metric depth kept as "

@@ -1,4 +1,4 @@
-"""``learned`` depth: Depth Anything V2 (transformers) and VGGT (its package).
+"""``learned`` depth: Depth Anything V2 and Depth Pro (transformers), and VGGT (its package).
 
 Weights come from a folder (``learned.weights``), the Hugging Face cache, or are fetched into the cache on first
 use when online (``huggingface_hub.snapshot_download``, its progress bars; ``learned.repo`` picks the repository);
@@ -10,6 +10,10 @@ scan's metric clues (hand-lift hands, SfM points, sensor depth;
 :mod:`hoicap.reconstruct.depth.metric_fit`). Confidence, per pixel: ``exp(-ln2 x sqrt(e^2 + u^2) / 0.07)``, e
 the frame's median relative clue residual, u the map's standard error at the pixel's value, 0 within 2 px of
 a relative depth jump above 5 % (where the network's output blurs a hand into the table behind it).
+Depth Pro (``DepthProForDepthEstimation``, :func:`depth_pro_run`) predicts metric depth and the horizontal field
+of view: its depth is kind 'metric' (a scale-only fit to the clues, as the Depth Anything metric variants) with
+the same confidence (it has no confidence output); its focal length per frame is recorded per clip
+(:func:`focal_record`) and compared with the scan's K.
 VGGT (``vggt.models.vggt.VGGT``, run on chunks of frames jointly, images resized as its
 ``load_and_preprocess_images``: width 518, height a multiple of 14, centre-cropped to 518) predicts depth up
 to one scale per chunk: each chunk's scale is fitted to its frames' metric clues as Depth Anything's map. Its
@@ -36,6 +40,11 @@ log = get_logger("reconstruct")
 DA_REPOS = ("depth-anything/Depth-Anything-V2-Small-hf", "depth-anything/Depth-Anything-V2-Base-hf",
             "depth-anything/Depth-Anything-V2-Large-hf")
 VGGT_REPO = "facebook/VGGT-1B"
+DEPTH_PRO_REPO = "apple/DepthPro-hf"
+#: the known hub repositories of each ``learned.model`` (the first is the default)
+MODEL_REPOS = {"depth-anything": DA_REPOS, "depth-pro": (DEPTH_PRO_REPO,), "vggt": (VGGT_REPO,)}
+#: each transformers model's name in messages
+HF_MODELS = {"depth-anything": "Depth Anything V2", "depth-pro": "Depth Pro"}
 
 
 def da_enable(repo: str = DA_REPOS[0]) -> str:
@@ -99,7 +108,7 @@ def find_weights(model: str, weights: str = "", repo: str = "") -> Path | None:
         if not p.is_dir():
             raise InputError(f"learned.weights {weights!r} is not a folder with model weights")
         return p
-    repos = (repo,) if repo else DA_REPOS if model == "depth-anything" else (VGGT_REPO,)
+    repos = (repo,) if repo else MODEL_REPOS[model]
     return next((s for s in (hf_model_in_cache(r) for r in repos) if s is not None), None)
 
 
@@ -108,9 +117,9 @@ def weights_path(model: str, weights: str = "", repo: str = "", offline: bool = 
     path = find_weights(model, weights, repo)
     if path is not None:
         return path
-    if model == "depth-anything":
-        return fetch_weights(repo or DA_REPOS[0], "Depth Anything V2 weights", da_enable(repo or DA_REPOS[0]),
-                             offline)
+    if model in HF_MODELS:
+        repo = repo or MODEL_REPOS[model][0]
+        return fetch_weights(repo, f"{HF_MODELS[model]} weights", da_enable(repo), offline)
     return fetch_weights(repo or VGGT_REPO, "VGGT weights", vggt_enable(), offline)
 
 
@@ -119,7 +128,7 @@ def present(cfg: LearnedConfig) -> Path | None:
     what makes ``--depth auto`` choose learned depth."""
     import importlib.util
 
-    pkg = "transformers" if cfg.model == "depth-anything" else "vggt"
+    pkg = "transformers" if cfg.model in HF_MODELS else "vggt"
     if importlib.util.find_spec(pkg) is None:
         return None
     try:
@@ -139,6 +148,8 @@ def model_entries() -> list[dict[str, Any]]:
     for name, model, repo, pkg, install, enable in (
             ("learned: Depth Anything V2", "depth-anything", DA_REPOS[0], "transformers", "pip install transformers",
              da_enable()),
+            ("learned: Depth Pro", "depth-pro", DEPTH_PRO_REPO, "transformers", "pip install transformers",
+             da_enable(DEPTH_PRO_REPO)),
             ("learned: VGGT", "vggt", VGGT_REPO, "vggt", VGGT_INSTALL, vggt_enable())):
         has_pkg = importlib.util.find_spec(pkg) is not None
         w = find_weights(model)
@@ -159,17 +170,26 @@ def model_entries() -> list[dict[str, Any]]:
     return out
 
 
-def load_depth_anything(weights: str = "", repo: str = "", offline: bool = False, device: str = "auto") -> Any:
-    """``AutoModelForDepthEstimation`` from a folder or the HF cache, fetched on first use when online
-    (:func:`weights_path`), on ``device`` ('auto': CUDA when present); raises :class:`MissingDependencyError`
-    when absent and not fetchable."""
+def load_depth_anything(weights: str = "", repo: str = "", offline: bool = False, device: str = "auto",
+                        model: str = "depth-anything") -> Any:
+    """``AutoModelForDepthEstimation`` of ``model`` ('depth-anything' or 'depth-pro') from a folder or the HF
+    cache, fetched on first use when online (:func:`weights_path`), on ``device`` ('auto': CUDA when present);
+    raises :class:`MissingDependencyError` when absent and not fetchable, :class:`InputError` when the folder
+    holds another model."""
     try:
         from transformers import AutoModelForDepthEstimation
     except ImportError:
-        raise MissingDependencyError("transformers (Depth Anything V2)", "pip install transformers") from None
-    path = weights_path("depth-anything", weights, repo, offline)
-    return AutoModelForDepthEstimation.from_pretrained(str(path), local_files_only=True).eval().to(
-        _torch_device(device))
+        raise MissingDependencyError(f"transformers ({HF_MODELS[model]})", "pip install transformers") from None
+    path = weights_path(model, weights, repo, offline)
+    net = AutoModelForDepthEstimation.from_pretrained(str(path), local_files_only=True)
+    if (net.config.model_type == "depth_pro") != (model == "depth-pro"):
+        raise InputError(f"learned.model={model}: the weights in {path} are a {net.config.model_type!r} model")
+    return net.eval().to(_torch_device(device))
+
+
+def load_depth_pro(weights: str = "", repo: str = "", offline: bool = False, device: str = "auto") -> Any:
+    """``DepthProForDepthEstimation`` (default ``apple/DepthPro-hf``) as :func:`load_depth_anything` loads."""
+    return load_depth_anything(weights, repo, offline, device, model="depth-pro")
 
 
 def output_kind(model: Any) -> str:
@@ -199,6 +219,68 @@ def relative_inverse_depth(model: Any, rgb: np.ndarray, size: int = 518) -> np.n
         out = model(pixel_values=torch.from_numpy(x).permute(2, 0, 1)[None].to(dev)).predicted_depth
     pred = out[0].float().cpu().numpy()
     return cv2.resize(pred, (W, H), interpolation=cv2.INTER_LINEAR)
+
+
+def depth_pro_input_size(model: Any) -> int:
+    """Depth Pro's square input side (px): ``patch_size / min(scaled_images_ratios)`` of its config (1536 for
+    ``apple/DepthPro-hf``, its image processor's size: the smallest scale is one 384 px patch)."""
+    cfg = model.config
+    return round(cfg.patch_size / min(cfg.scaled_images_ratios))
+
+
+def fov_to_focal(fov_deg: float, width: int) -> float:
+    """Focal length (px) at image width ``width`` (px) of a horizontal field of view (degrees):
+    ``0.5 W / tan(fov / 2)``; NaN when the field of view is not in (0, 180)."""
+    if not np.isfinite(fov_deg) or not 0.0 < fov_deg < 180.0:
+        return float("nan")
+    return float(0.5 * width / np.tan(np.deg2rad(fov_deg) / 2.0))
+
+
+def depth_pro_run(model: Any, rgb: np.ndarray, fx_fallback: float = float("nan")) -> tuple[np.ndarray, float]:
+    """Depth Pro's metric depth (m) [H, W] and focal length (px at width W; NaN without a field of view in
+    (0, 180) degrees) of RGB uint8 [H, W, 3], as its image processor and ``post_process_depth_estimation``:
+    normalised to [-1, 1] (mean = std = 0.5) and then resized (bilinear) to its square input; its canonical
+    inverse depth p times W / f, resized back to [H, W] (bilinear) and inverted: ``z = f / (W p)``, W p / f
+    clamped to [1e-4, 1e4]. Without a valid field of view f is ``fx_fallback`` (px at W: the scan's K, as
+    Depth Pro's ``infer(f_px=...)``)."""
+    import torch
+    import torch.nn.functional as F
+
+    H, W = rgb.shape[:2]
+    S = depth_pro_input_size(model)
+    x = (torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0 - 0.5) / 0.5
+    x = F.interpolate(x, size=(S, S), mode="bilinear", align_corners=False)
+    with torch.no_grad():
+        out = model(pixel_values=x.to(next(iter(model.parameters())).device))
+    fov = out.field_of_view
+    f = fov_to_focal(float(fov.flatten()[0]) if fov is not None else float("nan"), W)
+    inv = out.predicted_depth[:1, None].float().cpu() * (W / (f if np.isfinite(f) else fx_fallback))
+    inv = F.interpolate(inv, size=(H, W), mode="bilinear", align_corners=False)[0, 0]
+    return (1.0 / inv.clamp(1e-4, 1e4)).numpy().astype(np.float32), f
+
+
+def focal_record(focals: list[float], fx_k: float, width: int, tol: float) -> dict[str, Any]:
+    """Depth Pro's focal lengths (px at ``width``, one per frame, NaN = none) per clip: the median over the
+    frames, their spread (median absolute deviation / median; 10th and 90th percentiles) and the relative
+    difference to the scan's K ``fx_k`` (px at ``width``); logs a warning naming ``--intrinsics`` when it is
+    above ``tol``. K itself is not changed."""
+    f = np.asarray(focals, dtype=np.float64)
+    ok = f[np.isfinite(f)]
+    rec: dict[str, Any] = {"source": "Depth Pro's field of view: f = 0.5 W / tan(fov / 2)", "width_px": width,
+                           "frames": len(f), "valid_frames": len(ok), "K_fx_px": round(float(fx_k), 2),
+                           "tolerance_rel": tol}
+    if not len(ok):
+        return {**rec, "why": "no frame's field of view was in (0, 180) degrees: the depth used K's fx"}
+    med = float(np.median(ok))
+    diff = med / fx_k - 1.0
+    rec.update(fx_px_median=round(med, 2), fx_px_p10_p90=[round(float(np.percentile(ok, q)), 2) for q in (10, 90)],
+               spread_rel=round(float(np.median(np.abs(ok - med)) / med), 4), difference_rel=round(diff, 4),
+               agrees=bool(abs(diff) <= tol))
+    if not rec["agrees"]:
+        log.warning("Depth Pro's focal length %.1f px (median of %d frames) differs from the scan's K fx %.1f px "
+                    "by %+.0f %% (tolerance %.0f %%): check the camera's intrinsics (--intrinsics fx,fy,cx,cy); "
+                    "K is kept", med, len(ok), fx_k, 100 * diff, 100 * tol)
+    return rec
 
 
 def vggt_confidence(conf: np.ndarray) -> np.ndarray:
@@ -337,12 +419,14 @@ def vggt_depth(session: Session, camera: str, frames: list[int], cfg: LearnedCon
 def learned_depth(session: Session, camera: str, frames: list[int], cfg: LearnedConfig, writer: Any,
                   model: Any = None, labels: Any = None, fit_cfg: MetricFitConfig | None = None,
                   info: dict[str, Any] | None = None) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """Per frame: learned depth and confidence (Depth Anything V2, or VGGT through its package).
+    """Per frame: learned depth and confidence (Depth Anything V2 or Depth Pro, or VGGT through its package).
 
-    Depth Anything (affine-invariant inverse depth) runs on every frame first; one map per clip is then fitted
-    to the scan's metric clues (:mod:`hoicap.reconstruct.depth.metric_fit`, ``fit_cfg``; ``labels``: the scan's
-    label source, for the hand-lift clue), recorded in ``info['metric_fit']``; the model's values are held in
-    memory meanwhile (float32, 4 bytes per pixel and frame)."""
+    Depth Anything (affine-invariant inverse depth; metres for its metric variants) or Depth Pro (metres) runs
+    on every frame first; one map per clip is then fitted to the scan's metric clues
+    (:mod:`hoicap.reconstruct.depth.metric_fit`, ``fit_cfg``; ``labels``: the scan's label source, for the
+    hand-lift clue), recorded in ``info['metric_fit']``; Depth Pro's focal lengths in ``info['focal']``
+    (:func:`focal_record`). The model's values are held in memory meanwhile (float32, 4 bytes per pixel and
+    frame)."""
     if cfg.model == "vggt":
         yield from vggt_depth(session, camera, frames, cfg, writer, model, labels, fit_cfg, info)
         return
@@ -350,16 +434,28 @@ def learned_depth(session: Session, camera: str, frames: list[int], cfg: Learned
     from hoicap.reconstruct.depth.metric_fit import Scene, fit_clip, scan_clues, static_camera
     from hoicap.reconstruct.labels import NoLabels
 
-    model = model or load_depth_anything(cfg.weights, cfg.repo, cfg.offline, cfg.device)
+    model = model or load_depth_anything(cfg.weights, cfg.repo, cfg.offline, cfg.device, cfg.model)
+    K = np.asarray(writer.doc.K, dtype=np.float64)
+
+    def predict(i: int) -> tuple[np.ndarray, float]:  # the model's values [H, W], Depth Pro's focal (px at W)
+        rgb = session.rgb(camera, i)
+        if cfg.model != "depth-pro":
+            return relative_inverse_depth(model, rgb), float("nan")
+        return depth_pro_run(model, rgb, K[0, 0] * rgb.shape[1] / writer.doc.image_size[0])
     if cfg.align == "none":
         for i in frames:
-            pred = relative_inverse_depth(model, session.rgb(camera, i))
+            pred = predict(i)[0]
             yield np.full(pred.shape, np.nan, np.float32), np.zeros(pred.shape, np.float32)
         return
     fit_cfg = fit_cfg or MetricFitConfig()
-    kind = output_kind(model)
-    preds = [relative_inverse_depth(model, session.rgb(camera, i)) for i in
-             progress(frames, "Depth Anything", total=len(frames))]
+    kind = "metric" if cfg.model == "depth-pro" else output_kind(model)
+    out = [predict(i) for i in progress(frames, HF_MODELS[cfg.model], total=len(frames))]
+    preds = [p for p, _ in out]
+    if cfg.model == "depth-pro":
+        W = preds[0].shape[1]
+        focal = focal_record([f for _, f in out], K[0, 0] * W / writer.doc.image_size[0], W, cfg.focal_tol)
+        if info is not None:
+            info["focal"] = focal
     labels = labels if labels is not None else NoLabels()
     clues, why = scan_clues(session, camera, frames, writer, labels, fit_cfg)
     ts = session.timestamps_ns(camera)[frames]
@@ -393,5 +489,35 @@ def save_tiny_depth_anything(path: Path, seed: int = 4, **config: Any) -> Path:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = DepthAnythingForDepthEstimation(cfg)
+    model.save_pretrained(path)
+    return Path(path)
+
+
+def save_tiny_depth_pro(path: Path, fov_deg: float = 60.0, inverse_depth: float = 0.5, seed: int = 0) -> Path:
+    """Save a ~100k-parameter random-config Depth Pro (128 px input, field-of-view head) into ``path`` as a
+    downloaded checkpoint is laid out (config.json + model.safetensors). Its field of view is ``fov_deg``
+    (degrees) for any image (the head's last layer: zero weights, that bias); its canonical inverse depth is
+    ``inverse_depth`` plus the random layers' output (the last layer's bias; its weights scaled so that the
+    random part stays small); the random weights from ``seed`` (global torch RNG untouched). Plumbing, not
+    accuracy."""
+    import torch
+    from transformers import DepthProConfig, DepthProForDepthEstimation
+
+    sub = {"model_type": "dinov2", "hidden_size": 16, "num_hidden_layers": 2, "num_attention_heads": 2,
+           "intermediate_size": 32, "patch_size": 8, "image_size": 32}
+    cfg = DepthProConfig(patch_size=32, fusion_hidden_size=16, intermediate_hook_ids=[1, 0],
+                         intermediate_feature_dims=[8, 8], scaled_images_feature_dims=[16, 16, 8],
+                         merge_padding_value=1, use_fov_model=True, num_fov_head_layers=1,
+                         image_model_config=dict(sub), patch_model_config=dict(sub), fov_model_config=dict(sub))
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = DepthProForDepthEstimation(cfg)
+    with torch.no_grad():
+        last = model.fov_model.head.layers[-1]
+        last.weight.zero_()
+        last.bias.fill_(fov_deg)
+        out = model.head.layers[-2]  # the last conv before the final ReLU: a positive inverse depth
+        out.weight.mul_(0.0005 * inverse_depth / max(float(out.weight.abs().max()), 1e-12))
+        out.bias.fill_(inverse_depth)
     model.save_pretrained(path)
     return Path(path)

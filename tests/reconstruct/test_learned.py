@@ -1,6 +1,6 @@
-"""learned depth plumbing with a tiny random-config Depth Anything (loaded from a folder, or fetched from a
-loopback hub through the real huggingface_hub code), the offline switch, VGGT confidence mapping, the backend
-report and the auto choice (no real weights exist here)."""
+"""learned depth plumbing with a tiny random-config Depth Anything and Depth Pro (loaded from a folder, or fetched
+from a loopback hub through the real huggingface_hub code), the offline switch, Depth Pro's focal record, VGGT
+confidence mapping, the backend report and the auto choice (no real weights exist here)."""
 
 from __future__ import annotations
 
@@ -20,6 +20,88 @@ from .helpers import synthetic
 def tiny_da(tmp_path_factory):
     """A tiny random Depth Anything saved like a downloaded checkpoint."""
     return learned.save_tiny_depth_anything(tmp_path_factory.mktemp("tiny-da"))
+
+
+@pytest.fixture(scope="module")
+def tiny_dp(tmp_path_factory):
+    """A tiny random Depth Pro (field of view 60 degrees) saved like a downloaded checkpoint."""
+    return learned.save_tiny_depth_pro(tmp_path_factory.mktemp("tiny-dp"), fov_deg=60.0)
+
+
+def test_depth_pro_runs_through_the_pipeline_with_a_focal_record(tmp_path, tiny_dp, caplog):
+    """learned.model=depth-pro: metric depth (kind 'metric', a scale-only fit to the clues), confidence in [0, 1]
+    and 0 at depth jumps, the focal length of the 60 degree field of view recorded and compared with K."""
+    from hoicap.reconstruct.depth.metric_fit import depth_edges
+
+    cap = synthetic(scene="pour", cameras=1, frames=2, width=160, height=120, depth=True, seed=1)
+    cfg = {"depth": {"source": "learned", "learned": {"model": "depth-pro", "weights": str(tiny_dp)}}}
+    with caplog.at_level("WARNING", logger="hoicap"):
+        scan = Scan.read(run(cap, tmp_path / "scan", cfg))
+    rec = scan.stages["depth"]
+    assert rec.status == "done" and "Depth Pro" in rec.inputs["confidence_meaning"]
+    assert rec.info["metric_fit"]["kind"] == "metric" and rec.info["metric_fit"]["model"] == "scale"
+    focal = rec.info["focal"]
+    f60 = 0.5 * 160 / np.tan(np.deg2rad(30))  # 138.6 px; the synthetic camera's fx is 133.1 px (4 % less)
+    fx = np.asarray(scan.K)[0, 0]
+    assert focal["valid_frames"] == 2 and abs(focal["fx_px_median"] - f60) < 0.01 and focal["spread_rel"] == 0
+    assert abs(focal["K_fx_px"] - fx) < 0.01 and abs(focal["difference_rel"] - (f60 / fx - 1)) < 1e-4
+    assert focal["agrees"] and "--intrinsics" not in caplog.text
+    for k in range(2):
+        d, c = scan.depth(k)
+        assert d.shape == (120, 160) and np.isfinite(d).mean() > 0.5 and np.all((c >= 0) & (c <= 1))
+        jumps = depth_edges(d, 0.06, 2)  # above depth.fit.edge_tol 0.05 by more than the PNG's 1 mm rounding
+        assert c.max() > 0 and jumps.any() and np.all(c[jumps] == 0)  # the depth-edge rule of the fitted maps
+
+
+def test_depth_pro_focal_from_the_field_of_view_and_the_fallback(tmp_path):
+    """f = 0.5 W / tan(fov / 2) at the frame's width; z = f / (W p): a field of view outside (0, 180) degrees
+    gives no focal and the depth uses the given fallback focal (K's), proportionally."""
+    from transformers import AutoModelForDepthEstimation
+
+    assert abs(learned.fov_to_focal(90.0, 200) - 100.0) < 1e-9 and np.isnan(learned.fov_to_focal(-5.0, 200))
+    rgb = np.random.default_rng(0).integers(0, 255, (60, 80, 3), dtype=np.uint8)
+    bad = AutoModelForDepthEstimation.from_pretrained(str(learned.save_tiny_depth_pro(tmp_path / "bad", fov_deg=-5)))
+    assert learned.depth_pro_input_size(bad) == 128
+    d1, f1 = learned.depth_pro_run(bad, rgb, fx_fallback=50.0)
+    d2, _ = learned.depth_pro_run(bad, rgb, fx_fallback=100.0)
+    assert np.isnan(f1) and d1.shape == (60, 80)
+    ok = (d1 > 1e-3) & (d1 < 1e3)
+    np.testing.assert_allclose(d2[ok], 2 * d1[ok], rtol=1e-5)
+    good = AutoModelForDepthEstimation.from_pretrained(str(learned.save_tiny_depth_pro(tmp_path / "ok", fov_deg=90)))
+    d, f = learned.depth_pro_run(good, rgb, fx_fallback=1e6)  # a valid field of view: the fallback is not used
+    assert abs(f - 40.0) < 1e-3 and 0.3 < np.median(d) < 3  # inverse depth ~0.5 x W / f = 1: about 1 m
+
+
+def test_focal_record_warns_naming_intrinsics_beyond_the_tolerance(caplog):
+    rec = learned.focal_record([100.0, 110.0, float("nan"), 120.0], 100.0, 640, 0.15)
+    assert rec["valid_frames"] == 3 and rec["fx_px_median"] == 110 and abs(rec["difference_rel"] - 0.1) < 1e-9
+    assert rec["agrees"] and abs(rec["spread_rel"] - 10 / 110) < 1e-4
+    with caplog.at_level("WARNING", logger="hoicap"):
+        far = learned.focal_record([100.0, 110.0, 120.0], 80.0, 640, 0.15)
+    assert not far["agrees"] and "--intrinsics" in caplog.text and "K is kept" in caplog.text
+    none = learned.focal_record([float("nan")] * 2, 80.0, 640, 0.15)
+    assert none["valid_frames"] == 0 and "K's fx" in none["why"] and "fx_px_median" not in none
+
+
+def test_depth_pro_refuses_another_models_weights(tiny_da):
+    with pytest.raises(InputError, match="depth_anything"):
+        learned.load_depth_pro(str(tiny_da))
+
+
+def test_auto_sees_depth_pro_weights_in_the_cache_only(tmp_path, monkeypatch, tiny_dp):
+    """--depth auto's check (learned.present) for learned.model=depth-pro: its folder, or apple/DepthPro-hf in the
+    cache; an empty cache is None (auto never fetches)."""
+    import shutil
+
+    from hoicap.reconstruct.config import LearnedConfig
+
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    assert learned.present(LearnedConfig(model="depth-pro")) is None
+    assert learned.present(LearnedConfig(model="depth-pro", weights=str(tiny_dp))) == tiny_dp
+    snap = tmp_path / "hub" / "models--apple--DepthPro-hf" / "snapshots" / ("0" * 40)
+    shutil.copytree(tiny_dp, snap)
+    assert learned.present(LearnedConfig(model="depth-pro")) == snap
+    assert learned.present(LearnedConfig(model="depth-anything")) is None  # another model's repositories
 
 
 def test_metric_variants_are_fitted_by_scale_only(tmp_path):
@@ -59,14 +141,17 @@ def test_missing_weights_are_reported_with_the_enabling_command(tmp_path, monkey
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     with pytest.raises(MissingDependencyError, match="hf download depth-anything"):
         learned.load_depth_anything()
+    with pytest.raises(MissingDependencyError, match="hf download apple/DepthPro-hf"):
+        learned.load_depth_pro()
     status = {b["name"]: b for b in backends_status()}
     assert set(status) >= {"sfm", "rgbd-odometry", "plane-sweep", "hand-lift", "learned: Depth Anything V2",
-                           "learned: VGGT"}
+                           "learned: Depth Pro", "learned: VGGT"}
     for b in status.values():
         assert set(b) == {"name", "used_by", "available", "where", "enable"}
         assert b["available"] or b["enable"]
     assert status["sfm"]["available"] and status["plane-sweep"]["available"]
-    assert not status["learned: Depth Anything V2"]["available"]
+    assert not status["learned: Depth Anything V2"]["available"] and not status["learned: Depth Pro"]["available"]
+    assert "learned.model=depth-pro" in status["learned: Depth Pro"]["used_by"]
 
 
 class _FakeVGGT:
@@ -157,41 +242,57 @@ def _hub_env(monkeypatch, tmp_path, endpoint: str) -> None:
     monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
 
 
-def test_weights_are_fetched_on_first_use_then_read_from_the_cache(tmp_path, monkeypatch, tiny_da):
+#: per transformers model: (fixture, hub repository, ``hoicap env`` entry, how its output is compared)
+HF_CASES = {"depth-anything": ("tiny_da", learned.DA_REPOS[0], "learned: Depth Anything V2"),
+            "depth-pro": ("tiny_dp", learned.DEPTH_PRO_REPO, "learned: Depth Pro")}
+
+
+def _predict(model, rgb):
+    if model.config.model_type == "depth_pro":
+        return learned.depth_pro_run(model, rgb)[0]
+    return learned.relative_inverse_depth(model, rgb)
+
+
+@pytest.mark.parametrize("name", list(HF_CASES))
+def test_weights_are_fetched_on_first_use_then_read_from_the_cache(tmp_path, monkeypatch, request, name):
     from .hub import loopback_hub
 
-    repo = learned.DA_REPOS[0]
-    with loopback_hub({repo: tiny_da}) as (url, requests):
+    fixture, repo, entry_name = HF_CASES[name]
+    with loopback_hub({repo: request.getfixturevalue(fixture)}) as (url, requests):
         _hub_env(monkeypatch, tmp_path, url)
-        assert "fetchable" in {e["name"]: e for e in learned.model_entries()}["learned: Depth Anything V2"]["where"]
-        model = learned.load_depth_anything()
+        assert "fetchable" in {e["name"]: e for e in learned.model_entries()}[entry_name]["where"]
+        model = learned.load_depth_anything(model=name)  # the model's default repository
         assert any("/resolve/" in r for r in requests)
         snap = tmp_path / "hf" / "hub" / f"models--{repo.replace('/', '--')}" / "snapshots"
         assert (next(snap.iterdir()) / "model.safetensors").is_file()  # the cache as usual
         n = len(requests)
-        again = learned.load_depth_anything(offline=True)  # from the cache: the hub is not asked again
+        again = learned.load_depth_anything(offline=True, model=name)  # from the cache: the hub is not asked again
         assert len(requests) == n
     rgb = np.random.default_rng(0).integers(0, 255, (60, 80, 3), dtype=np.uint8)
-    np.testing.assert_allclose(learned.relative_inverse_depth(model, rgb), learned.relative_inverse_depth(again, rgb))
-    entry = {e["name"]: e for e in learned.model_entries()}["learned: Depth Anything V2"]
+    first = _predict(model, rgb)
+    assert first.shape == (60, 80)
+    np.testing.assert_allclose(first, _predict(again, rgb))
+    entry = {e["name"]: e for e in learned.model_entries()}[entry_name]
     assert entry["available"] and entry["where"].startswith("present: ") and not entry["enable"]
 
 
+@pytest.mark.parametrize("name", list(HF_CASES))
 @pytest.mark.parametrize("how", ["env", "flag"])
-def test_offline_never_tries_the_hub(tmp_path, monkeypatch, tiny_da, how):
+def test_offline_never_tries_the_hub(tmp_path, monkeypatch, request, how, name):
     from .hub import loopback_hub
 
-    with loopback_hub({learned.DA_REPOS[0]: tiny_da}) as (url, requests):
+    fixture, repo, entry_name = HF_CASES[name]
+    with loopback_hub({repo: request.getfixturevalue(fixture)}) as (url, requests):
         _hub_env(monkeypatch, tmp_path, url)
         if how == "env":
             monkeypatch.setenv("HF_HUB_OFFLINE", "1")
         with pytest.raises(MissingDependencyError) as e:
-            learned.load_depth_anything(offline=how == "flag")
+            learned.load_depth_anything(offline=how == "flag", model=name)
         assert requests == []
     msg = str(e.value)
-    assert "\n" not in msg and "offline" in msg and f"hf download {learned.DA_REPOS[0]}" in msg
+    assert "\n" not in msg and "offline" in msg and f"hf download {repo}" in msg
     if how == "env":
-        entry = {e["name"]: e for e in learned.model_entries()}["learned: Depth Anything V2"]
+        entry = {e["name"]: e for e in learned.model_entries()}[entry_name]
         assert not entry["available"] and "never fetched" in entry["where"]
 
 
