@@ -373,7 +373,8 @@ def align_frames(values: Callable[[int], np.ndarray], F: int, labels: Callable[[
     model's map flickers from frame to frame (per-frame affine invariance: scale and, with ``shift``, inverse
     depth's offset), which one map per clip cannot follow; the background's true depth does not change, so each
     frame's map to it is measured there. Gauge: the median frame (median s = 1, median t = 0). Frames with fewer
-    than ``ALIGN_MIN_SAMPLES`` background samples keep their values (s = 1, t = 0)."""
+    than ``ALIGN_MIN_SAMPLES`` background samples, or whose fit is degenerate (a scale <= 0: a map flat or 0 on
+    the background), keep their values (s = 1, t = 0)."""
     P = _background_samples(values, F, labels, not shift)
     s, t, sd = np.ones(F), np.zeros(F), np.full(F, np.nan)
     for _ in range(rounds):
@@ -383,15 +384,17 @@ def align_frames(values: Callable[[int], np.ndarray], F: int, labels: Callable[[
         for k in range(F):
             ok = np.isfinite(P[k]) & np.isfinite(q)
             if ok.sum() >= ALIGN_MIN_SAMPLES:
-                s[k], t[k], sd[k] = _line_fit(q[ok], P[k, ok], shift)
+                sk, tk, sdk = _line_fit(q[ok], P[k, ok], shift)
+                if np.isfinite(sk) and sk > 0:  # else degenerate (a map flat or 0 there): the values as given
+                    s[k], t[k], sd[k] = sk, tk, sdk
         ms = float(np.median(s))  # q' = ms q + mt: p = (s / ms) q' + t - (s / ms) mt
         mt = ms * float(np.median(t / s))
         s = s / ms
         t = t - s * mt
     fitted = np.isfinite(sd)
     info: dict[str, Any] = {"frames": int(fitted.sum()), "samples": int(np.isfinite(P).sum(1).max())}
-    if fitted.any():  # relative to the median value: the scale's and the shift's spread, the residual
-        pm = float(np.nanmedian(np.abs(P)))
+    pm = float(np.nanmedian(np.abs(P))) if np.isfinite(P).any() else 0.0
+    if fitted.any() and pm > 0:  # relative to the median value: the scale's and the shift's spread, the residual
         info.update({"scale_sd": round(float(np.std(np.log(s[fitted]))), 5),
                      "shift_sd_rel": round(float(np.std(t[fitted])) / pm, 5),
                      "residual_rel": round(float(np.median(sd[fitted])) / pm, 5)})
@@ -472,8 +475,8 @@ def fit_clip(values: Callable[[int], np.ndarray], clues: list[Clue], F: int, kin
                      "correction_std": round(float(np.std(fit.correction)), 5),
                      "frames_with_clues": int(np.isfinite(fit.residual).sum())})
     if kind == "metric" and not 0.67 < a * fit.metric_factor < 1.5:
-        log.warning("the imported 'metric' depth is %.3g x the clues' depth: relative depth? (--depth-kind "
-                    "relative or inverse-relative)", a * fit.metric_factor)
+        log.warning("the 'metric' depth is %.3g x the clues' depth (the fit rescales it): relative depth given as "
+                    "metric? (--depth import: --depth-kind relative or inverse-relative)", a * fit.metric_factor)
     fit.frame_scale, fit.frame_shift = frame_scale, frame_shift  # fitted on the aligned values: apply aligns
     return fit
 

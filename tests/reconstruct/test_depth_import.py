@@ -400,6 +400,25 @@ def _static_clip(F: int = 12, H: int = 48, W: int = 64, seed: int = 2) -> tuple[
     return zs, labs
 
 
+def test_registration_keeps_frames_whose_background_is_flat_zero():
+    """A model that outputs 0 on most of the background (a random tiny network's ReLU; a sky a model calls
+    infinitely far) gives no fit there: those frames keep their values (scale 1, shift 0) instead of a division
+    by zero (the median frame stays the gauge), and the frames with a real background are still registered."""
+    from hoicap.reconstruct.depth.metric_fit import align_frames
+
+    zs, labs = _static_clip()
+    values = [2.0 * (1 + 0.02 * k) / z + 0.5 for k, z in enumerate(zs)]
+    for k in (0, 2):
+        values[k] = np.zeros_like(values[k])
+    s, t, info = align_frames(lambda k: values[k], len(zs), lambda k: labs[k], shift=True)
+    assert np.isfinite(s).all() and np.isfinite(t).all() and (s[0], t[0]) == (s[2], t[2])
+    assert abs(s[0] - 1) < 0.05 and abs(t[0]) < 0.05  # as given, up to the gauge (the median frame)
+    assert info["frames"] == len(zs) - 2
+    every = [np.zeros_like(v) for v in values]
+    s, t, info = align_frames(lambda k: every[k], len(zs), lambda k: labs[k], shift=False)
+    assert np.all(s == 1) and np.all(t == 0) and info["frames"] == 0
+
+
 def test_a_static_camera_registers_each_frame_on_the_background():
     """A relative model flickers: every frame its own affine inverse map (3 % in scale and shift). On a static
     camera the background's true depth does not change, so ``align_frames`` measures each frame's map there and
