@@ -891,13 +891,12 @@ def place_on_table(frames: Iterable[tuple[np.ndarray, np.ndarray]],
     (every posed ``cam_from_world`` [F, 4, 4] the same), with a progress line per frame of the hand pass; else
     ``frames`` unchanged and the reason in ``info['table']``. Returns (frames, whether objects are placed)."""
     from hoicap.log import progress
+    from hoicap.reconstruct.depth.metric_fit import static_camera
 
-    poses = np.asarray(cam_from_world, np.float64)
-    posed = poses[np.isfinite(poses).all(axis=(1, 2))]
-    if len(posed) == 0 or not np.allclose(posed, posed[0], atol=1e-6):
+    if not static_camera(cam_from_world):
         info["table"] = {"source": "none", "why": "the camera moves (or no frame is posed): the table plane is "
                          "fitted for a static camera only; objects get no depth from hand-lift"}
         log.warning("depth.objects=table: the camera moves, so no table plane; objects get no depth")
         return frames, False
-    n = len(poses)
-    return with_table_objects(progress(frames, "depth (hand-lift)", total=n), labels_for_frame, K, cfg, info), True
+    hands = progress(frames, "depth (hand-lift)", total=len(cam_from_world))
+    return with_table_objects(hands, labels_for_frame, K, cfg, info), True
