@@ -141,7 +141,8 @@ def _apart_from_seed(flows: FlowCache, n: int, seed: np.ndarray, added: np.ndarr
     from it: the least, over frames i .. i + ``_WITH_FRAMES`` - 1, of the distance between their median flows in
     units of the seed's speed relative to the background (the frame's median flow), both carried on by their
     own flow. The rest of a held thing moves with the part the flow saw; the trousers beside a paw, which the
-    hand's flow bled onto a patch of, stay with the background."""
+    hand's flow bled onto a patch of, stay with the background. NaN when no frame follows ``i`` (the clip's last
+    frame): nothing to judge by."""
     s, a = seed.astype(np.uint8), added.astype(np.uint8)
     best = np.inf
     for j in range(i, min(n - 1, i + _WITH_FRAMES)):
@@ -152,7 +153,7 @@ def _apart_from_seed(flows: FlowCache, n: int, seed: np.ndarray, added: np.ndarr
         vs, va = np.median(f[s > 0], axis=0), np.median(f[a > 0], axis=0)
         best = min(best, float(np.linalg.norm(va - vs) / (np.linalg.norm(vs - bg) + 1e-6)))
         s, a = flows.warp(s, j, j + 1), flows.warp(a, j, j + 1)
-    return best
+    return best if np.isfinite(best) else float("nan")
 
 
 def _stands_apart(hc: HandConfig, tracked: np.ndarray, maps: np.ndarray, label: int, landmarks: np.ndarray | None,
@@ -372,14 +373,19 @@ class _AutoObjects:
         again from there; as it is when nothing is added. The checks ran on the mask the flow found: completed
         first, a patch of the trousers next to a hand grew and passed them (teddy). On a moving camera None
         when the added pixels do not move with the mask (:func:`_apart_from_seed`): the mask is a patch of a
-        surface the hand's flow bled onto, the rest of which stays with the background."""
+        surface the hand's flow bled onto, the rest of which stays with the background; found on the clip's
+        last frame (no flow to judge by), the object is kept as found, not completed."""
         i = look.i
         m = inst.anchors[i][0]
         whole = complete_by_colour(self.clip.frames.rgb(i), m, (claimed[i] > 0) | look.hand_zone)
         if whole.sum() <= m.sum():
             return inst, tracked
-        if self.moving and _apart_from_seed(self.clip.flows, self.clip.frames.n, m, whole & ~m, i) > _WITH_SEED:
-            return None
+        if self.moving:
+            apart = _apart_from_seed(self.clip.flows, self.clip.frames.n, m, whole & ~m, i)
+            if apart > _WITH_SEED:
+                return None
+            if not np.isfinite(apart):  # found on the last frame: the completion cannot be judged, not made
+                return inst, tracked
         inst = _Instance(inst.label, inst.name, {i: (whole, None)}, auto=True)
         return inst, track_all(self.clip, [inst], claimed)
 

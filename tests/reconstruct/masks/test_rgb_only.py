@@ -220,6 +220,12 @@ def test_on_a_moving_camera_a_completion_that_stays_with_the_background_refuses_
     assert len(calls) == 2  # the refused completion is not tracked
     distance = auto._apart_from_seed(_ShiftFlows((1.0, 0.0), [(part, (6.0, 2.0))]), 8, part, rest, 2)
     assert abs(distance - 1.0) < 1e-3  # the rest moves as the background: one seed speed from the seed
+    # found on the last frame: no flow follows, so the completion is not judged and not made (kept as found)
+    assert np.isnan(auto._apart_from_seed(_ShiftFlows((1.0, 0.0), [(part, (6.0, 2.0))]), 8, part, rest, 7))
+    search.moving = True
+    last = _Instance(3, "object_1", {7: (part, None)}, auto=True)
+    done = search._completed(SimpleNamespace(i=7, hand_zone=look.hand_zone), last, claimed, claimed)
+    assert done is not None and done[0] is last and len(calls) == 2
 
 
 @pytest.mark.realdata
